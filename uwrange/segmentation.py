@@ -14,7 +14,6 @@ Images in are BGR ``uint8`` arrays ``(H, W, 3)`` (OpenCV order); label maps and 
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,7 @@ import yaml
 from onnxruntime.capi import onnxruntime_pybind11_state as _ort_state
 
 from uwrange.errors import InputError, ModelError
+from uwrange.timing import StageTimer
 
 __all__ = [
     "CARD_FORMAT",
@@ -748,12 +748,19 @@ class Segmenter:
         ModelError
             The model fails at run time.
         """
-        t0 = time.perf_counter()
-        tensor = self._preprocess(image_bgr)
-        height, width = np.asarray(image_bgr).shape[:2]
-        t1 = time.perf_counter()
-        output = self._infer(tensor)
-        t2 = time.perf_counter()
+        timer = StageTimer()
+        with timer.stage("pre"):
+            tensor = self._preprocess(image_bgr)
+            height, width = np.asarray(image_bgr).shape[:2]
+        with timer.stage("infer"):
+            output = self._infer(tensor)
+        with timer.stage("post"):
+            labels = self._labels_full(output, (width, height))
+        return Segmentation(labels=labels, timing=_timing(timer))
+
+    def _labels_full(self, output: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+        """Label map ``(H, W)`` int32 at image size ``size_wh`` = (width, height)."""
+        width, height = size_wh
         if self.card.output_kind == "labels":
             labels = _resize_nearest(self._labels_small(output), (width, height))
         else:
@@ -763,8 +770,7 @@ class Segmenter:
                 labels = np.argmax(logits.reshape(height, width, -1), axis=2).astype(np.int32)
             else:
                 labels = _resize_nearest(np.argmax(logits, axis=2).astype(np.int32), (width, height))
-        t3 = time.perf_counter()
-        return Segmentation(labels=labels, timing=_timing(t0, t1, t2, t3))
+        return labels
 
     def target_mask(
         self,
@@ -810,12 +816,20 @@ class Segmenter:
         ids = self.card.class_ids(classes)
         if min_area_px < 0:
             raise InputError(f"expected min_area_px >= 0, got {min_area_px}")
-        t0 = time.perf_counter()
-        tensor = self._preprocess(image_bgr)
-        height, width = np.asarray(image_bgr).shape[:2]
-        t1 = time.perf_counter()
-        output = self._infer(tensor)
-        t2 = time.perf_counter()
+        timer = StageTimer()
+        with timer.stage("pre"):
+            tensor = self._preprocess(image_bgr)
+            height, width = np.asarray(image_bgr).shape[:2]
+        with timer.stage("infer"):
+            output = self._infer(tensor)
+        with timer.stage("post"):
+            mask = self._mask_full(output, ids, (width, height))
+            mask = clean_mask(mask, min_area_px=min_area_px, largest_only=largest_only)
+        return TargetMask(mask=mask, class_ids=ids, timing=_timing(timer))
+
+    def _mask_full(self, output: np.ndarray, ids: tuple[int, ...], size_wh: tuple[int, int]) -> np.ndarray:
+        """Bool mask ``(H, W)`` of the classes ``ids`` at image size ``size_wh``."""
+        width, height = size_wh
         if self.card.output_kind == "labels":
             small = np.isin(self._labels_small(output), ids)
             mask = _resize_nearest(small.astype(np.uint8), (width, height)).astype(bool)
@@ -833,9 +847,7 @@ class Segmenter:
                     mask = margin > 0
                 else:
                     mask = _resize_nearest((margin > 0).astype(np.uint8), (width, height)).astype(bool)
-        mask = clean_mask(mask, min_area_px=min_area_px, largest_only=largest_only)
-        t3 = time.perf_counter()
-        return TargetMask(mask=mask, class_ids=ids, timing=_timing(t0, t1, t2, t3))
+        return mask
 
 
 def _resize_image(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
@@ -868,5 +880,6 @@ def _resize_nearest(labels: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
     return cv2.resize(labels, size_wh, interpolation=cv2.INTER_NEAREST)
 
 
-def _timing(t0: float, t1: float, t2: float, t3: float) -> SegmentTiming:
-    return SegmentTiming(pre_ms=(t1 - t0) * 1e3, infer_ms=(t2 - t1) * 1e3, post_ms=(t3 - t2) * 1e3)
+def _timing(timer: StageTimer) -> SegmentTiming:
+    ms = timer.timing_ms
+    return SegmentTiming(pre_ms=ms["pre"], infer_ms=ms["infer"], post_ms=ms["post"])
