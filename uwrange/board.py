@@ -1,0 +1,350 @@
+"""Calibration board: spec parsing, chessboard corner detection and view quality checks.
+
+The board is described by its **inner corners** (``cols x rows``, the points where four squares
+meet; a board of 11 x 8 squares has 10 x 7 inner corners) and the square side in metres.
+Corner arrays are ``(N, 2)`` float64 pixel coordinates ``(u, v)``, ``N = cols * rows``, in
+OpenCV's row-major order (``cols`` corners per row).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from uwrange.errors import InputError
+
+__all__ = [
+    "BoardSpec",
+    "Detection",
+    "parse_corners",
+    "parse_length",
+    "to_gray",
+    "detect_corners",
+    "suggest_pattern_size",
+    "align_corner_order",
+    "sharpness",
+    "board_area_fraction",
+    "find_duplicate_views",
+    "coverage",
+    "Coverage",
+]
+
+#: Flags of ``cv2.findChessboardCornersSB``, the first detector tried.
+SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+#: Flags of the classic ``cv2.findChessboardCorners`` fallback.
+CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+#: ``cv2.cornerSubPix`` stopping criteria for the classic detector.
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
+
+_LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A planar chessboard.
+
+    Parameters
+    ----------
+    cols, rows : int
+        Inner corners per row and per column (not squares).
+    square_m : float
+        Side of one square in metres.
+    """
+
+    cols: int
+    rows: int
+    square_m: float
+
+    def __post_init__(self) -> None:
+        if self.cols < 2 or self.rows < 2:
+            raise InputError(f"expected at least 2x2 inner corners, got {self.cols}x{self.rows}")
+        if not np.isfinite(self.square_m) or self.square_m <= 0:
+            raise InputError(f"expected a positive square size in metres, got {self.square_m!r}")
+
+    @property
+    def pattern_size(self) -> tuple[int, int]:
+        """``(cols, rows)`` as OpenCV's ``patternSize``."""
+        return (self.cols, self.rows)
+
+    @property
+    def n_corners(self) -> int:
+        """Number of inner corners ``cols * rows``."""
+        return self.cols * self.rows
+
+    def object_points(self) -> np.ndarray:
+        """Board corners in the board frame (m), shape (N, 3) float32, z = 0, row-major."""
+        grid = np.zeros((self.n_corners, 3), np.float32)
+        grid[:, :2] = np.mgrid[0:self.cols, 0:self.rows].T.reshape(-1, 2) * self.square_m
+        return grid
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Result of corner detection in one image.
+
+    Attributes
+    ----------
+    corners_px : ndarray, shape (N, 2), or None
+        Sub-pixel corner positions, ``None`` when the board was not found.
+    method : str
+        ``"sb"`` (``findChessboardCornersSB``), ``"classic"`` (``findChessboardCorners`` +
+        ``cornerSubPix``) or ``"none"``.
+    """
+
+    corners_px: np.ndarray | None
+    method: str
+
+    @property
+    def found(self) -> bool:
+        """True when the board was detected."""
+        return self.corners_px is not None
+
+
+def parse_corners(text: str) -> tuple[int, int]:
+    """Parse ``"10x7"`` (inner corners, cols x rows) into ``(10, 7)``.
+
+    Raises
+    ------
+    InputError
+        If the text is not ``COLSxROWS`` with both at least 2.
+    """
+    match = re.fullmatch(r"\s*(\d+)\s*[xX*]\s*(\d+)\s*", str(text))
+    if not match:
+        raise InputError(f"expected inner corners as COLSxROWS (e.g. 10x7), got {text!r}")
+    cols, rows = int(match.group(1)), int(match.group(2))
+    if cols < 2 or rows < 2:
+        raise InputError(f"expected at least 2x2 inner corners, got {text!r}")
+    return cols, rows
+
+
+def parse_length(text: str) -> float:
+    """Parse a length with a unit (``"22mm"``, ``"2.2 cm"``, ``"0.022m"``) into metres.
+
+    Raises
+    ------
+    InputError
+        If the unit is missing or not one of mm, cm, m, or the value is not positive.
+    """
+    match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?\d+)?)\s*([a-zA-Z]*)\s*", str(text))
+    if not match:
+        raise InputError(f"expected a length such as 22mm, 2.2cm or 0.022m, got {text!r}")
+    value, unit = float(match.group(1)), match.group(2).lower()
+    if unit not in _LENGTH_UNITS_M:
+        raise InputError(
+            f"expected a length unit in mm, cm or m (e.g. 22mm), got {unit or 'no unit'!r} in {text!r}")
+    if value <= 0:
+        raise InputError(f"expected a positive length, got {text!r}")
+    return value * _LENGTH_UNITS_M[unit]
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """BGR/BGRA/gray ``uint8`` image (H, W[, C]) -> gray (H, W)."""
+    img = np.asarray(image)
+    if img.ndim == 2:
+        return img
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
+    raise InputError(f"expected a gray or BGR image of shape (H, W[, 3]), got {img.shape}")
+
+
+def _classic(gray: np.ndarray, pattern_size: tuple[int, int], *, fast: bool = False
+             ) -> np.ndarray | None:
+    flags = CLASSIC_FLAGS | (cv2.CALIB_CB_FAST_CHECK if fast else 0)
+    ok, corners = cv2.findChessboardCorners(gray, pattern_size, flags=flags)
+    if not ok:
+        return None
+    # The window half-size follows the corner spacing so that it never spans two corners.
+    pts = corners.reshape(-1, 2)
+    spacing = float(np.min(np.linalg.norm(np.diff(pts[: pattern_size[0]], axis=0), axis=1)))
+    half = int(np.clip(spacing / 3.0, 2, 11))
+    refined = cv2.cornerSubPix(gray, corners, (half, half), (-1, -1), SUBPIX_CRITERIA)
+    return refined.reshape(-1, 2).astype(np.float64)
+
+
+def detect_corners(image: np.ndarray, pattern_size: tuple[int, int], *,
+                   fallback: bool = True) -> Detection:
+    """Find the inner chessboard corners in one image.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3), uint8
+        Gray or BGR image.
+    pattern_size : tuple of int
+        Inner corners ``(cols, rows)``.
+    fallback : bool, optional
+        Try the classic detector (+ ``cornerSubPix``) when the SB detector fails.
+
+    Returns
+    -------
+    Detection
+        Corners (N, 2) or None, and which detector found them.
+
+    Notes
+    -----
+    ``cv2.findChessboardCornersSB`` (Duda & Frese, BMVC 2018) with NORMALIZE_IMAGE, EXHAUSTIVE
+    and ACCURACY is tried first: it is more accurate and robust to blur and noise. The classic
+    detector (Vezhnevets) with adaptive threshold is the fallback.
+    """
+    gray = to_gray(image)
+    ok, corners = cv2.findChessboardCornersSB(gray, tuple(pattern_size), flags=SB_FLAGS)
+    if ok:
+        return Detection(corners.reshape(-1, 2).astype(np.float64), "sb")
+    if fallback:
+        found = _classic(gray, tuple(pattern_size))
+        if found is not None:
+            return Detection(found, "classic")
+    return Detection(None, "none")
+
+
+def suggest_pattern_size(images: list[np.ndarray], pattern_size: tuple[int, int]
+                         ) -> tuple[int, int] | None:
+    """Look for a board of a nearby size when the given size is never found.
+
+    Tries, in order, the transposed size, one fewer corner in each direction (the common
+    "counted squares, not inner corners" mistake), and one more or one fewer in either
+    direction.
+
+    Parameters
+    ----------
+    images : list of ndarray
+        A few images (gray or BGR) that should show the board.
+    pattern_size : tuple of int
+        The size that was not found, ``(cols, rows)``.
+
+    Returns
+    -------
+    tuple of int or None
+        The first size ``(cols, rows)`` found in one of the images, or None.
+    """
+    cols, rows = pattern_size
+    candidates = [(rows, cols), (cols - 1, rows - 1), (cols - 1, rows), (cols, rows - 1),
+                  (cols + 1, rows), (cols, rows + 1), (cols + 1, rows + 1)]
+    candidates = [c for c in dict.fromkeys(candidates) if min(c) >= 2 and c != (cols, rows)]
+    grays = [to_gray(img) for img in images]
+    for size in candidates:
+        for gray in grays:
+            if _classic(gray, size, fast=True) is not None:
+                return size
+            ok, _ = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+            if ok:
+                return size
+    return None
+
+
+def align_corner_order(reference_px: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
+    """Reverse ``corners_px`` if its corner order runs opposite to ``reference_px``.
+
+    For a board with an odd and an even corner count the detectors may start from either
+    end of the board (a 180 degree ambiguity). Both images of a stereo pair must number the
+    corners alike, or ``cv2.stereoCalibrate`` fails (tens of px RMS). The views of one pair
+    are nearly parallel, so the first-to-last corner vectors of the two images point the same
+    way unless the order is reversed.
+
+    Parameters
+    ----------
+    reference_px, corners_px : ndarray, shape (N, 2)
+        Corners of the same board in the two images of a pair.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        ``corners_px`` in the reference's order.
+    """
+    ref = np.asarray(reference_px, np.float64)
+    pts = np.asarray(corners_px, np.float64)
+    if float((ref[-1] - ref[0]) @ (pts[-1] - pts[0])) < 0:
+        return pts[::-1].copy()
+    return pts
+
+
+def sharpness(image: np.ndarray, corners_px: np.ndarray | None = None) -> float:
+    """Variance of the Laplacian (px^-2 grey levels^2), inside the board's bounding box if given.
+
+    Notes
+    -----
+    Pech-Pacheco et al., "Diatom autofocusing in brightfield microscopy", ICPR 2000. Low values
+    mean blur; compare views of one session rather than an absolute threshold.
+    """
+    gray = to_gray(image)
+    if corners_px is not None:
+        x0, y0 = np.floor(np.min(corners_px, axis=0)).astype(int)
+        x1, y1 = np.ceil(np.max(corners_px, axis=0)).astype(int)
+        h, w = gray.shape
+        gray = gray[max(y0, 0):min(y1 + 1, h), max(x0, 0):min(x1 + 1, w)]
+    return float(cv2.Laplacian(gray, cv2.CV_64F).var())
+
+
+def board_area_fraction(corners_px: np.ndarray, image_size: tuple[int, int]) -> float:
+    """Area of the convex hull of the corners divided by the image area ``w * h``."""
+    hull = cv2.convexHull(np.asarray(corners_px, np.float32).reshape(-1, 1, 2))
+    return float(cv2.contourArea(hull)) / float(image_size[0] * image_size[1])
+
+
+def find_duplicate_views(corner_sets: list[np.ndarray], *, tol_px: float = 2.0
+                         ) -> dict[int, int]:
+    """Views whose corners all lie within ``tol_px`` (RMS) of an earlier view.
+
+    Parameters
+    ----------
+    corner_sets : list of ndarray, shape (N, 2)
+        Corners of each view (one camera).
+    tol_px : float, optional
+        RMS distance under which two views count as the same pose.
+
+    Returns
+    -------
+    dict
+        ``{duplicate_index: earlier_index}``.
+    """
+    dups: dict[int, int] = {}
+    for i, ci in enumerate(corner_sets):
+        for j in range(i):
+            if j in dups:
+                continue
+            cj = corner_sets[j]
+            d_fwd = np.sqrt(np.mean(np.sum((ci - cj) ** 2, axis=1)))
+            d_rev = np.sqrt(np.mean(np.sum((ci - cj[::-1]) ** 2, axis=1)))
+            if min(d_fwd, d_rev) < tol_px:
+                dups[i] = j
+                break
+    return dups
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """How well the corners of all views cover one camera's image.
+
+    Attributes
+    ----------
+    grid_fraction : float
+        Fraction of the cells of a ``grid`` over the image that hold at least one corner.
+    edge_fraction : float
+        Same, over the outer ring of cells only (where lens distortion is largest).
+    occupied : ndarray, shape (rows, cols), bool
+        Occupied cells.
+    """
+
+    grid_fraction: float
+    edge_fraction: float
+    occupied: np.ndarray
+
+
+def coverage(corner_sets: list[np.ndarray], image_size: tuple[int, int], *,
+             grid: tuple[int, int] = (8, 6)) -> Coverage:
+    """Coverage of the image ``(width, height)`` by corners, on a ``grid = (cols, rows)``."""
+    w, h = image_size
+    gc, gr = grid
+    occ = np.zeros((gr, gc), bool)
+    if corner_sets:
+        pts = np.concatenate([np.asarray(c).reshape(-1, 2) for c in corner_sets])
+        col = np.clip((pts[:, 0] / w * gc).astype(int), 0, gc - 1)
+        row = np.clip((pts[:, 1] / h * gr).astype(int), 0, gr - 1)
+        occ[row, col] = True
+    edge = np.ones_like(occ)
+    edge[1:-1, 1:-1] = False
+    return Coverage(float(occ.mean()), float(occ[edge].mean()), occ)
