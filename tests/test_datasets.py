@@ -365,3 +365,57 @@ def test_shared_middlebury_truth_convention_with_plain_sgbm():
         assert m.median_abs_error_px < 0.5, (s.name, m)
         assert m.bad_2px < 0.10, (s.name, m)
         assert m.density > 0.7, (s.name, m)  # measured 0.72-0.79
+
+
+# --------------------------------------------------------------------------- remaining raises
+
+
+def test_read_pfm_bad_scale_token(tmp_path):
+    path = tmp_path / "s.pfm"
+    path.write_bytes(b"Pf\n1 1\n1.2.3\n" + b"\x00" * 4)
+    with pytest.raises(DatasetError, match="number as the PFM scale"):
+        read_pfm(path)
+
+
+def test_middlebury_colour_pfm_and_16bit_image_rejected(tmp_path):
+    _middlebury_scene(tmp_path)
+    write_pfm(tmp_path / "disp0GT.pfm", np.zeros((6, 8, 3), np.float32))
+    with pytest.raises(DatasetError, match="single-channel PFM"):
+        open_dataset(tmp_path)[0]
+    _png(tmp_path / "im0.png", np.zeros((6, 8), np.uint16))
+    with pytest.raises(DatasetError, match=r"8-bit image at .*im0\.png, got uint16"):
+        open_dataset(tmp_path)[0]
+
+
+def test_rendered_missing_left_named(tmp_path):
+    _rendered_scene(tmp_path)
+    (tmp_path / "left.png").unlink()
+    with pytest.raises(DatasetError, match=r"left\.png \(or \.jpg\)"):
+        open_dataset(tmp_path)
+
+
+def test_middlebury2006_16bit_truth_rejected(tmp_path):
+    left, right = _pair()
+    _png(tmp_path / "left.png", left)
+    _png(tmp_path / "right.png", right)
+    _png(tmp_path / "true_disp.png", np.zeros((6, 8), np.uint16))
+    with pytest.raises(DatasetError, match="8-bit disparity PNG"):
+        open_dataset(tmp_path)[0]
+
+
+def test_kitti_no_frames_and_bad_projection_matrices(tmp_path):
+    (tmp_path / "image_2").mkdir()
+    (tmp_path / "image_3").mkdir()
+    with pytest.raises(DatasetError, match="KITTI frames"):
+        open_dataset(tmp_path)
+    _kitti(tmp_path)
+    calib = tmp_path / "calib_cam_to_cam" / "000000.txt"
+    calib.write_text("P_rect_02: 1 2 3\nP_rect_03: 1 2 3\n")
+    with pytest.raises(DatasetError, match="12 numbers in P_rect_02"):
+        open_dataset(tmp_path)[0]
+    # KITTI 2012 keys, with the cameras swapped: negative baseline
+    calib.write_text(KITTI_CALIB.replace("P_rect_02", "P3").replace("P_rect_03", "P2"))
+    with pytest.raises(DatasetError, match="positive focal length and baseline"):
+        open_dataset(tmp_path)[0]
+    calib.write_text(KITTI_CALIB.replace("P_rect_02", "P2").replace("P_rect_03", "P3"))
+    assert open_dataset(tmp_path)[0].calibration.baseline_m == pytest.approx(0.532726, abs=1e-6)

@@ -310,3 +310,26 @@ def test_overlay_bad_input():
         draw_overlay(image, [np.ones((5, 10))], ["a"])
     with pytest.raises(InputError, match="uint8"):
         draw_overlay(image.astype(np.float32), [], [])
+
+
+def test_atomic_write_failure_at_rename_cleans_up(tmp_path):
+    (tmp_path / "result.json").mkdir()  # a folder where the file must go: os.replace fails
+    with pytest.raises(InputError, match="expected to write"):
+        write_json(tmp_path / "result.json", {"a": 1})
+    assert _leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize(
+    "image, match",
+    [
+        (np.zeros((4, 4, 2), np.uint8), r"\(H, W\) or \(H, W, 1\|3\|4\)"),
+        (np.zeros((4, 4), np.float32), "uint8 or uint16"),
+        (np.zeros((0, 4), np.uint8), "non-empty"),
+    ],
+)
+def test_write_png_bad_image(tmp_path, image, match):
+    from uwrange.outputs import write_png
+
+    with pytest.raises(InputError, match=match):
+        write_png(tmp_path / "x.png", image)
+    assert list(tmp_path.iterdir()) == []
