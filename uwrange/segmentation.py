@@ -40,6 +40,7 @@ __all__ = [
     "TargetMask",
     "Target",
     "Segmenter",
+    "image_to_tensor",
     "clean_mask",
     "split_targets",
 ]
@@ -523,6 +524,56 @@ def split_targets(mask: np.ndarray, *, min_area_px: int = 1) -> list[Target]:
 # --------------------------------------------------------------------------- segmenter
 
 
+def image_to_tensor(image_bgr: np.ndarray, card: ModelCard) -> np.ndarray:
+    """Turn an image into the input tensor a card describes (the segmenter's pre-processing).
+
+    Parameters
+    ----------
+    image_bgr : numpy.ndarray
+        ``(H, W, 3)`` uint8 BGR image; ``(H, W)`` or ``(H, W, 1)`` grey is accepted.
+    card : ModelCard
+        The model card.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(1, 3, h, w)`` (NCHW) or ``(1, h, w, 3)`` (NHWC), float32 or uint8, where
+        ``(w, h) = card.input_size``.
+
+    Raises
+    ------
+    InputError
+        The image is not a uint8 colour or grey image.
+
+    Notes
+    -----
+    Resize to ``card.input_size`` (area averaging when shrinking, bilinear when enlarging),
+    reorder BGR to the card's colour order, normalise ``x' = (x - mean) / std`` per channel
+    (float32 models only), transpose to the layout and add the batch axis. Training code uses
+    this same function so that training and inference see identical tensors.
+    """
+    image = np.asarray(image_bgr)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2 and image.dtype == np.uint8 and image.size:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or image.size == 0:
+        raise InputError(
+            f"expected a BGR uint8 image of shape (H, W, 3), got {image.dtype} {image.shape}"
+        )
+    order = [2, 1, 0] if card.color_order == "rgb" else [0, 1, 2]
+    small = _resize_image(image, card.input_size)[:, :, order]
+    if card.dtype == "uint8":
+        tensor = np.ascontiguousarray(small)
+    else:
+        scale = 1.0 / np.asarray(card.std, np.float32)
+        offset = -np.asarray(card.mean, np.float32) * scale
+        tensor = small.astype(np.float32) * scale + offset
+    if card.layout == "NCHW":
+        tensor = tensor.transpose(2, 0, 1)
+    return np.ascontiguousarray(tensor[None])
+
+
 def _session(model_path: Path, *, threads: int) -> ort.InferenceSession:
     """onnxruntime CPU session: ``threads`` intra-op threads, spinning off (baselines.md)."""
     if not model_path.is_file():
@@ -603,11 +654,6 @@ class Segmenter:
         self.upsample = upsample
         self._session = _session(self.model_path, threads=threads)
         self._output_name = self._check_graph()
-        c = self.card
-        perm = [2, 1, 0] if c.color_order == "rgb" else [0, 1, 2]
-        self._bgr_to_model = perm
-        self._scale = (1.0 / np.asarray(c.std, np.float32)).astype(np.float32)
-        self._offset = (-np.asarray(c.mean, np.float32) * self._scale).astype(np.float32)
 
     @classmethod
     def from_card(cls, card_path: str | Path, **options: Any) -> Segmenter:
@@ -682,23 +728,7 @@ class Segmenter:
     # ---------------------------------------------------------------- stages
 
     def _preprocess(self, image_bgr: np.ndarray) -> np.ndarray:
-        image = np.asarray(image_bgr)
-        if image.ndim == 3 and image.shape[2] == 1:
-            image = image[:, :, 0]
-        if image.ndim == 2:
-            image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or image.size == 0:
-            raise InputError(
-                f"expected a BGR uint8 image of shape (H, W, 3), got {image.dtype} {image.shape}"
-            )
-        small = _resize_image(image, self.card.input_size)[:, :, self._bgr_to_model]
-        if self.card.dtype == "uint8":
-            tensor = np.ascontiguousarray(small)
-        else:
-            tensor = small.astype(np.float32) * self._scale + self._offset
-        if self.card.layout == "NCHW":
-            tensor = tensor.transpose(2, 0, 1)
-        return np.ascontiguousarray(tensor[None])
+        return image_to_tensor(image_bgr, self.card)
 
     def _infer(self, tensor: np.ndarray) -> np.ndarray:
         try:

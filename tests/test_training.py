@@ -1,0 +1,156 @@
+"""Tests of uwrange.training: the DeepLabv3+ model, ONNX export + card, dataset, training loop.
+
+All need torch (the ``train`` extra) and skip without it; they use random weights and tiny
+inputs, so they do not depend on a trained model and stay fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+from uwrange.errors import InputError, ModelError  # noqa: E402
+from uwrange.segmentation import Segmenter, card_path_for, image_to_tensor, load_model_card  # noqa: E402
+from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus, make_divisible  # noqa: E402
+from uwrange.training.export import (  # noqa: E402
+    INPUT_NAME,
+    export_model,
+    export_onnx,
+    load_checkpoint,
+    make_card,
+)
+
+
+@pytest.fixture(scope="module")
+def small_model():
+    torch.manual_seed(0)
+    model = DeepLabV3Plus(DeepLabConfig(num_classes=3, width=0.35, aspp_channels=32,
+                                        low_level_channels=16, decoder_channels=32))
+    # Non-trivial batch-norm statistics, so that eval-mode export is really tested.
+    model.train()
+    with torch.no_grad():
+        for _ in range(2):
+            model(torch.randn(2, 3, 64, 96))
+    return model.eval()
+
+
+def test_make_divisible():
+    # MobileNet's rounding: 32 * 0.35 = 11.2 -> 16 (8 would be < 90 % of 11.2); 24 * 0.5 = 12 -> 16.
+    assert make_divisible(11.2) == 16
+    assert make_divisible(12) == 16
+    assert make_divisible(320 * 0.5) == 160
+    assert make_divisible(3) == 8
+
+
+@pytest.mark.parametrize("width", [0.35, 0.5])
+def test_output_stride_and_shapes(width):
+    model = DeepLabV3Plus(DeepLabConfig(num_classes=3, width=width)).eval()
+    x = torch.zeros(1, 3, 96, 128)  # (N, C, H, W): height 96, width 128
+    with torch.no_grad():
+        low, high = model.backbone(x)
+        out = model(x)
+    # Low-level features at 1/4, high-level at 1/16 (output stride 16), logits at input size.
+    assert low.shape == (1, make_divisible(24 * width), 24, 32)
+    assert high.shape == (1, make_divisible(320 * width), 6, 8)
+    assert out.shape == (1, 3, 96, 128)
+
+
+def test_dilation_replaces_last_stride():
+    model = DeepLabV3Plus(DeepLabConfig(width=0.35))
+    convs = [m for m in model.backbone.modules() if isinstance(m, torch.nn.Conv2d)]
+    strides = [m.stride[0] for m in convs]
+    dilations = sorted({m.dilation[0] for m in convs})
+    # Stem + 3 stride-2 stages = 4 stride-2 convolutions (stride 16); the 5th stage is dilated.
+    assert strides.count(2) == 4
+    assert dilations == [1, 2]
+    aspp_dilations = sorted({m.dilation[0] for m in model.aspp.modules() if isinstance(m, torch.nn.Conv2d)})
+    assert aspp_dilations == [1, 6, 12, 18]
+
+
+def test_aspp_and_decoder_are_separable():
+    model = DeepLabV3Plus(DeepLabConfig(width=0.5, aspp_channels=64, decoder_channels=64))
+    for part in (model.aspp, model.decoder):
+        for m in part.modules():
+            if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3):
+                assert m.groups == m.in_channels  # depthwise
+
+
+def test_width_changes_size():
+    small = sum(p.numel() for p in DeepLabV3Plus(DeepLabConfig(width=0.35)).parameters())
+    large = sum(p.numel() for p in DeepLabV3Plus(DeepLabConfig(width=0.5)).parameters())
+    assert small < large
+
+
+def test_config_validation_and_roundtrip():
+    cfg = DeepLabConfig(num_classes=3, width=0.35, atrous_rates=(3, 6, 9))
+    assert DeepLabConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(InputError, match="num_classes >= 2"):
+        DeepLabConfig(num_classes=1)
+    with pytest.raises(InputError, match="width multiplier"):
+        DeepLabConfig(width=0.0)
+    with pytest.raises(InputError, match="3 atrous rates"):
+        DeepLabConfig(atrous_rates=(6, 12))
+    with pytest.raises(InputError, match="aspp_channels >= 1"):
+        DeepLabConfig(aspp_channels=0)
+
+
+def test_export_matches_torch_through_segmenter(tmp_path, small_model):
+    """ONNX export + card, run through the same Segmenter as any user model."""
+    path = tmp_path / "m.onnx"
+    card = export_model(small_model, path, input_size_wh=(96, 64), classes=["background", "target", "seabed"],
+                        info={"training_data": "none (random weights)"}, speed_image_size_wh=(192, 128))
+    import onnx
+
+    assert max(op.version for op in onnx.load(str(path)).opset_import if op.domain in ("", "ai.onnx")) >= 17
+    loaded = load_model_card(card_path_for(path))
+    assert loaded.input_size == (96, 64) and loaded.classes == ("background", "target", "seabed")
+    assert loaded.info["training_data"] == "none (random weights)"
+    assert loaded.info["file_size_bytes"] == path.stat().st_size
+    assert loaded.info["speed_ms"]["total_ms"] > 0
+    assert loaded.info["architecture"]["width"] == 0.35
+    assert card.to_dict() == loaded.to_dict()
+    # The segmenter's label map at model size equals the torch argmax on the same tensor.
+    rng = np.random.default_rng(1)
+    image = rng.integers(0, 256, (64, 96, 3), dtype=np.uint8)
+    tensor = image_to_tensor(image, loaded)
+    with torch.no_grad():
+        ref = small_model(torch.from_numpy(tensor)).numpy()[0].argmax(axis=0)
+    labels = Segmenter(path).segment(image).labels
+    # Float summation order differs between torch and onnxruntime (~1e-5 in the logits), so
+    # only near-ties could flip: allow 0.1 % of pixels.
+    assert labels.shape == (64, 96)
+    assert np.mean(labels != ref) < 1e-3
+
+
+def test_export_errors(tmp_path, small_model):
+    with pytest.raises(InputError, match="opset >= 17"):
+        export_onnx(small_model, tmp_path / "a.onnx", input_size_wh=(64, 64), opset=13)
+    with pytest.raises(InputError, match="multiples of 16"):
+        export_onnx(small_model, tmp_path / "a.onnx", input_size_wh=(60, 64))
+    assert not list(tmp_path.iterdir())
+
+
+def test_make_card_fields():
+    card = make_card((256, 192), ["background", "target"])
+    assert card.input_name == INPUT_NAME and card.layout == "NCHW" and card.color_order == "rgb"
+    assert card.input_size == (256, 192)
+    assert card.mean == (127.5,) * 3 and card.std == (127.5,) * 3
+
+
+def test_checkpoint_roundtrip_and_errors(tmp_path, small_model):
+    path = tmp_path / "ck.pt"
+    torch.save({"config": small_model.config.to_dict(), "state_dict": small_model.state_dict(),
+                "input_size": [96, 64], "classes": ["background", "target", "seabed"]}, path)
+    model, meta = load_checkpoint(path)
+    x = torch.randn(1, 3, 64, 96)
+    with torch.no_grad():
+        assert torch.equal(model(x), small_model(x))
+    assert meta["input_size"] == [96, 64]
+    with pytest.raises(ModelError, match="checkpoint not found"):
+        load_checkpoint(tmp_path / "none.pt")
+    torch.save({"state_dict": {}}, tmp_path / "bad.pt")
+    with pytest.raises(ModelError, match="expected a uwrange training checkpoint"):
+        load_checkpoint(tmp_path / "bad.pt")
