@@ -20,6 +20,7 @@ from __future__ import annotations
 import fnmatch
 import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -271,8 +272,14 @@ def _read_pair(pair: ImagePair) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
+def _detect_pair(pair: ImagePair, board: BoardSpec):
+    left, right = _read_pair(pair)
+    return left, right, detect_corners(left, board.pattern_size), detect_corners(
+        right, board.pattern_size)
+
+
 def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
-                 progress: ProgressFn | None = None) -> StereoViews:
+                 progress: ProgressFn | None = None, workers: int = 1) -> StereoViews:
     """Detect the board in both images of every pair and check view quality.
 
     Parameters
@@ -281,6 +288,8 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
     board : BoardSpec
     progress : callable, optional
         Called as ``progress(done, total)`` after each pair.
+    workers : int, optional
+        Threads detecting pairs in parallel (OpenCV releases the GIL).
 
     Returns
     -------
@@ -302,8 +311,16 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
     names, lefts, rights, methods, sharp, rejected = [], [], [], [], [], []
     first_images = []
     found_any = False
-    for k, pair in enumerate(pairs):
-        left, right = _read_pair(pair)
+    if workers < 1:
+        raise InputError(f"expected at least 1 worker, got {workers}")
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        results = pool.map(lambda p: _detect_pair(p, board), pairs)
+        detected = []
+        for k, res in enumerate(results):
+            detected.append(res)
+            if progress is not None:
+                progress(k + 1, len(pairs))
+    for pair, (left, right, dl, dr) in zip(pairs, detected):
         this_size = (left.shape[1], left.shape[0])
         if size is None:
             size = this_size
@@ -312,8 +329,6 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
                              f"{this_size[0]}x{this_size[1]} in {pair.name}")
         if len(first_images) < 2:
             first_images.append(left)
-        dl = detect_corners(left, board.pattern_size)
-        dr = detect_corners(right, board.pattern_size)
         found_any = found_any or dl.found or dr.found
         if dl.found and dr.found:
             names.append(pair.name)
@@ -325,8 +340,6 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
             where = "either image" if not (dl.found or dr.found) else (
                 "the right image" if dl.found else "the left image")
             rejected.append(RejectedView(pair.name, f"board not found in {where}"))
-        if progress is not None:
-            progress(k + 1, len(pairs))
     if not found_any:
         hint = suggest_pattern_size(first_images, board.pattern_size)
         msg = (f"expected a {board.cols}x{board.rows} board (inner corners), got none in "
@@ -477,6 +490,8 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
         current = current.subset([i for i in range(len(es)) if i not in drop])
     rms_s, K1, D1, K2, D2, R, T, pv = _stereo(current, K1, D1, K2, D2,
                                               cv2.CALIB_USE_INTRINSIC_GUESS | mflags)
+    n_coef = 8 if mflags & cv2.CALIB_RATIONAL_MODEL else 5   # OpenCV pads to 14 coefficients
+    D1, D2 = D1[:n_coef], D2[:n_coef]
     per_view = np.column_stack([pv, _stereo_view_rms(pv)])
     R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, current.image_size,
                                        refraction_model="none", alpha=alpha)
@@ -564,7 +579,7 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
                     prune_k: float | None = DEFAULT_PRUNE_K,
                     min_views: int = DEFAULT_MIN_VIEWS, water_index: float | None = None,
                     report_dir: str | os.PathLike | None = None,
-                    progress: ProgressFn | None = None) -> CalibrationResult:
+                    progress: ProgressFn | None = None, workers: int = 1) -> CalibrationResult:
     """Calibrate a stereo rig from a folder and write the calibration file (and report).
 
     Everything is computed before anything is written; the file is written atomically, so a
@@ -582,6 +597,8 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
         Where to write the PNG report (per-view errors, coverage) and ``summary.txt``.
     progress : callable, optional
         ``progress(done, total)`` during corner detection.
+    workers : int, optional
+        Detection threads.
 
     Returns
     -------
@@ -596,7 +613,7 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
 
     pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
                              side_by_side=side_by_side, frame_glob=frame_glob)
-    views = detect_views(pairs, board, progress=progress)
+    views = detect_views(pairs, board, progress=progress, workers=workers)
     result = calibrate_views(views, distortion_model=distortion_model, prune_k=prune_k,
                              min_views=min_views, medium=medium, water_index=water_index,
                              source=f"uwrange calibrate {Path(folder).name} "

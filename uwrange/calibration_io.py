@@ -290,7 +290,7 @@ def read_calibration(path: str | os.PathLike) -> StereoCalibration:
         return read_middlebury_calib(p)
     try:
         fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
+    except (cv2.error, SystemError) as exc:  # the parser's cv2.error may surface as SystemError
         raise CalibrationFileError(f"expected a readable OpenCV YAML calibration file, got a "
                                    f"parse error in {p} (truncated or edited?)") from exc
     try:

@@ -46,9 +46,11 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="Water index to record with a --medium water calibration.")
 @click.option("--report-dir", type=click.Path(file_okay=False), default=None,
               help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
+@click.option("--jobs", type=int, default=1, show_default=True, help="Corner detection threads.")
 @click.option("--json", "as_json", is_flag=True, help="Print the JSON summary on stdout.")
 def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
-              output, distortion, prune_k, no_prune, min_views, water_index, report_dir, as_json):
+              output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
+              as_json):
     """Stereo-calibrate from chessboard image pairs in FOLDER."""
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
@@ -66,7 +68,7 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
             right_glob=right_glob, side_by_side=side_by_side, frame_glob=frame_glob,
             distortion_model=distortion, prune_k=None if no_prune else prune_k,
             min_views=min_views, water_index=water_index, report_dir=report_dir,
-            progress=progress)
+            progress=progress, workers=jobs)
     if as_json:
         click.echo(json.dumps(result.summary(output), indent=2))
     else:
