@@ -26,6 +26,8 @@ from uwrange.roi import Window, merge_windows
 __all__ = [
     "MATCHER_MODES",
     "DISPARITY_STEP_PX",
+    "SUBPIXEL_FLOOR_PX",
+    "LR_ERROR_SCALE",
     "MatcherConfig",
     "StereoMatch",
     "disparity_search_range",
@@ -51,8 +53,15 @@ _SGBM_MODES = {
 #: OpenCV's disparity resolution: fixed point with 4 fractional bits.
 DISPARITY_STEP_PX = 1.0 / 16.0
 
-# 1.4826 * MAD estimates the standard deviation of a normal distribution.
-_MAD_TO_SIGMA = 1.4826
+#: Smallest disparity noise reported by :func:`estimate_disparity_noise_px`, px. OpenCV's
+#: parabolic sub-pixel fit locks towards integer disparities: on a synthetic random-dot pair
+#: with known disparity the mean |error| is 0.002-0.14 px depending on the fractional part
+#: (largest at half a pixel), an error the left-right disagreement does not see.
+SUBPIXEL_FLOOR_PX = 0.1
+
+#: True disparity error / left-right disagreement, measured (see
+#: :func:`estimate_disparity_noise_px`): both directions share most of the error.
+LR_ERROR_SCALE = 3.0
 
 
 @dataclass(frozen=True)
@@ -534,7 +543,8 @@ def estimate_disparity_noise_px(
     mask: np.ndarray | None = None,
     *,
     max_abs_px: float = 1.0,
-    floor_px: float = DISPARITY_STEP_PX,
+    floor_px: float = SUBPIXEL_FLOOR_PX,
+    scale: float = LR_ERROR_SCALE,
     min_samples: int = 20,
 ) -> float:
     """Disparity noise (standard deviation, px) from left-right disagreement.
@@ -548,14 +558,19 @@ def estimate_disparity_noise_px(
     max_abs_px : float, optional
         Differences larger than this are mismatches (removed by the check), not noise.
     floor_px : float, optional
-        Lower bound: the result is never below OpenCV's 1/16 px resolution.
+        Lower bound for the sub-pixel error that both directions share and the
+        disagreement cannot see (:data:`SUBPIXEL_FLOOR_PX`).
+    scale : float, optional
+        Ratio of the true disparity error to the left-right disagreement
+        (:data:`LR_ERROR_SCALE`, measured).
     min_samples : int, optional
         Fewer usable differences give NaN (no estimate).
 
     Returns
     -------
     float
-        :math:`\\sigma_d = \\max(1.4826\\,\\mathrm{MAD}(e) / \\sqrt{2},\\ \\sigma_{floor})`, or NaN.
+        :math:`\\sigma_d = \\max(k \\sqrt{\\overline{e^2} / 2},\\ \\sigma_{floor})`, or NaN
+        (:math:`k` = ``scale``).
 
     Raises
     ------
@@ -564,17 +579,18 @@ def estimate_disparity_noise_px(
 
     Notes
     -----
-    If the left and right disparities carry independent errors of standard deviation
-    :math:`\\sigma_d`, their difference :math:`e = d_L - d_R` has standard deviation
-    :math:`\\sqrt{2}\\sigma_d`. The median absolute deviation (MAD) scaled by 1.4826 estimates
-    the standard deviation of normally distributed data robustly against mismatches [1]_.
-    Errors of neighbouring pixels are correlated (block support, path aggregation), so the
-    estimate is a per-pixel noise level, not an error of a mean.
-
-    References
-    ----------
-    .. [1] P. J. Rousseeuw and C. Croux, "Alternatives to the median absolute deviation",
-       J. Am. Stat. Assoc. 88(424):1273-1283, 1993.
+    If the left and right disparities carried independent errors of standard deviation
+    :math:`\\sigma_d`, their difference :math:`e = d_L - d_R` would have the mean square
+    :math:`2\\sigma_d^2`. The two directions match the same image content, so part of the
+    error (sub-pixel "pixel locking", blur) is common to both and invisible to :math:`e`:
+    measured, the true RMS error (of pixels within 1 px of the truth) is 2.6-3.8 times
+    :math:`\\sqrt{\\overline{e^2}/2}` on a synthetic pair with image noise of 0-40 grey
+    levels and 2.9 times on Middlebury Cones (0.21 vs 0.072 px), hence :math:`k = 3`. The
+    floor keeps the estimate from collapsing to OpenCV's 1/16 px quantisation on clean
+    images; the estimate grows above it where the images are noisy or the match is
+    ambiguous. Errors of neighbouring pixels are correlated
+    (block support, path aggregation): this is a per-pixel noise level, not an error of a
+    mean.
     """
     difference = np.asarray(lr_difference_px, dtype=np.float32)
     if difference.ndim != 2:
@@ -586,9 +602,8 @@ def estimate_disparity_noise_px(
                 f"expected a mask of shape {difference.shape}, got {mask.shape}"
             )
         difference = difference[mask]
-    values = difference[np.isfinite(difference)]
+    values = difference[np.isfinite(difference)].astype(np.float64)
     values = values[np.abs(values) <= max_abs_px]
     if values.size < min_samples:
         return math.nan
-    mad = float(np.median(np.abs(values - np.median(values))))
-    return max(_MAD_TO_SIGMA * mad / math.sqrt(2.0), floor_px)
+    return max(scale * math.sqrt(float(np.mean(values**2)) / 2.0), floor_px)
