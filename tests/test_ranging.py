@@ -1,0 +1,214 @@
+"""Tests for uwrange.ranging: depth and 3D formulas against hand values and OpenCV, per-target
+statistics, uncertainty, the unreliable flag and every raise."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from uwrange.errors import InputError, NoTargetError
+from uwrange.ranging import (
+    RectifiedGeometry,
+    depth_from_disparity,
+    depth_uncertainty_m,
+    measure_target,
+    points_from_disparity,
+    range_point,
+)
+
+GEOMETRY = RectifiedGeometry(focal_px=800.0, cx=160.0, cy=120.0, baseline_m=0.1)
+
+
+def test_depth_hand_values():
+    # Z = f B / (d + doffs) - Delta with f B = 1000 * 0.1 = 100 px m.
+    d = np.array([50.0, 25.0, np.nan, 0.0, -5.0])
+    np.testing.assert_allclose(depth_from_disparity(d, focal_px=1000, baseline_m=0.1),
+                               [2.0, 4.0, np.nan, np.nan, np.nan])
+    assert depth_from_disparity(40.0, focal_px=1000, baseline_m=0.1, doffs_px=10.0) == 2.0
+    assert depth_from_disparity(50.0, focal_px=1000, baseline_m=0.1,
+                                centre_shift_m=0.002) == pytest.approx(1.998, abs=1e-12)
+
+
+def test_uncertainty_hand_values():
+    # baselines.md: f = 1200 px, T = 60 mm, 0.25 px -> 0.35 % at 1 m and 1 % at 3 m.
+    sigma = depth_uncertainty_m(np.array([1.0, 3.0]), focal_px=1200, baseline_m=0.06,
+                                disparity_noise_px=0.25)
+    np.testing.assert_allclose(sigma, [0.25 / 72, 9 * 0.25 / 72])
+    # With Delta the derivative uses the depth from the virtual centre, Z + Delta.
+    assert depth_uncertainty_m(0.998, focal_px=1200, baseline_m=0.06, disparity_noise_px=0.25,
+                               centre_shift_m=0.002) == pytest.approx(0.25 / 72)
+
+
+def test_points_match_opencv_reproject():
+    rng = np.random.default_rng(0)
+    geometry = RectifiedGeometry(focal_px=700.0, cx=150.5, cy=110.25, baseline_m=0.12,
+                                 doffs_px=3.0)
+    disp = rng.uniform(10, 60, (240, 320)).astype(np.float32)
+    disp[5, 7] = np.nan
+    ours = points_from_disparity(disp, geometry)
+    theirs = cv2.reprojectImageTo3D(disp, geometry.to_q())
+    finite = np.isfinite(disp)
+    # OpenCV works in float32: agreement to about 1e-6 relative.
+    np.testing.assert_allclose(ours[finite], theirs[finite], rtol=1e-5, atol=1e-6)
+    assert np.isnan(ours[5, 7]).all()
+
+
+def test_points_with_centre_shift_hand_values():
+    geometry = RectifiedGeometry(focal_px=100.0, cx=0.0, cy=0.0, baseline_m=1.0,
+                                 centre_shift_m=0.5)
+    disp = np.full((3, 3), 50.0)
+    x, y, z = points_from_disparity(disp, geometry)[2, 1]
+    # Z_v = 100 / 50 = 2 m; X = 1 * 2 / 100, Y = 2 * 2 / 100; Z = 2 - 0.5.
+    assert (x, y, z) == pytest.approx((0.02, 0.04, 1.5))
+    with pytest.raises(InputError, match="disparity map"):
+        points_from_disparity(np.zeros(4), geometry)
+
+
+def test_geometry_from_stereo_rectify_q():
+    k = np.array([[900.0, 0, 320], [0, 900.0, 240], [0, 0, 1]])
+    r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(
+        k, np.zeros(5), k, np.zeros(5), (640, 480), np.eye(3), np.array([[-0.06], [0.0], [0.0]]),
+        flags=0, alpha=0)
+    geometry = RectifiedGeometry.from_q(q)
+    assert geometry.baseline_m == pytest.approx(0.06, rel=1e-9)
+    assert geometry.focal_px == pytest.approx(p1[0, 0])
+    assert geometry.cx == pytest.approx(p1[0, 2]) and geometry.cy == pytest.approx(p1[1, 2])
+    assert geometry.doffs_px == pytest.approx(p2[0, 2] - p1[0, 2], abs=1e-9)
+    np.testing.assert_allclose(RectifiedGeometry.from_q(geometry.to_q()).to_q(), geometry.to_q())
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(focal_px=0.0), dict(baseline_m=-0.1), dict(cx=math.nan), dict(doffs_px="1")],
+)
+def test_geometry_rejects_bad_values(kwargs):
+    values = dict(focal_px=800.0, cx=160.0, cy=120.0, baseline_m=0.1) | kwargs
+    with pytest.raises(InputError, match="expected"):
+        RectifiedGeometry(**values)
+
+
+def test_geometry_from_q_rejects_bad_matrix():
+    with pytest.raises(InputError, match="4x4"):
+        RectifiedGeometry.from_q(np.eye(3))
+    with pytest.raises(InputError, match="4x4"):
+        RectifiedGeometry.from_q(np.zeros((4, 4)))
+
+
+def _plane(disparity_px=40.0):
+    """Constant disparity; target = columns 100..199, rows 60..139 (100 x 80 px)."""
+    disp = np.full((240, 320), disparity_px)
+    mask = np.zeros((240, 320), bool)
+    mask[60:140, 100:200] = True
+    return disp, mask
+
+
+def test_measure_target_on_plane_hand_values():
+    disp, mask = _plane()
+    m = measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.2)
+    z = 800 * 0.1 / 40  # 2 m
+    assert m.depth_m == pytest.approx(z)
+    # Median pixel (149.5, 99.5) -> X = (149.5 - 160) z / f, Y = (99.5 - 120) z / f.
+    x, y = (149.5 - 160) * z / 800, (99.5 - 120) * z / 800
+    assert m.centroid_m == pytest.approx((x, y, z))
+    assert m.range_m == pytest.approx(math.sqrt(x * x + y * y + z * z))
+    # Percentiles of the 8000 samples (linear interpolation at index p/100 * 7999): columns
+    # (80 samples each) 1.98 .. 97.02 -> 95.04 px; rows (100 samples each) 1 .. 78 -> 77 px.
+    assert m.size_m == pytest.approx((95.04 * z / 800, 77 * z / 800))
+    assert z < m.nearest_m < m.range_m
+    assert m.bbox == (100, 60, 100, 80)
+    assert (m.valid_px, m.target_px, m.valid_fraction) == (8000, 8000, 1.0)
+    # MAD = 0: the uncertainty is the disparity-noise term alone, z^2 sigma_d / (f B).
+    assert m.uncertainty_m == pytest.approx(z * z * 0.2 / 80)
+    assert m.reliable and m.reason == ""
+    as_dict = m.to_dict()
+    assert as_dict["centroid_m"] == list(m.centroid_m) and as_dict["bbox"] == [100, 60, 100, 80]
+
+
+def test_measure_target_median_and_gate_reject_background():
+    disp, mask = _plane()
+    disp[60:68, 100:200] = 4.0  # 10 % of the mask sees the background at 20 m
+    m = measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.2)
+    assert m.depth_m == pytest.approx(2.0)  # median is robust
+    gated = measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.2, depth_gate_m=(0.5, 5))
+    assert gated.valid_fraction == pytest.approx(0.9) and gated.depth_m == pytest.approx(2.0)
+    # The far pixels stretch the ungated extent (their X, Y are 10x larger); gated, the
+    # size is that of the remaining 100 x 72 px at 2 m. MAD is 0 in both cases (> 50 % of
+    # the depths are exactly 2 m), so both uncertainties are the noise term alone.
+    assert m.size_m[1] > gated.size_m[1]
+    assert gated.uncertainty_m == pytest.approx(m.uncertainty_m)
+
+
+def test_measure_target_uncertainty_combines_sampling_error():
+    disp, mask = _plane()
+    rng = np.random.default_rng(1)
+    depth = 2.0 + rng.normal(0, 0.01, disp.shape)  # 10 mm spread of true depths
+    disp = 80.0 / depth
+    m = measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.2)
+    z = np.asarray(80.0 / disp[mask])
+    mad = np.median(np.abs(z - np.median(z)))
+    sampling = math.sqrt(math.pi / 2) * 1.4826 * mad / math.sqrt(mask.sum())
+    noise = m.depth_m**2 * 0.2 / 80
+    assert m.uncertainty_m == pytest.approx(math.hypot(noise, sampling), rel=1e-9)
+    # 1.4826 MAD estimates the 10 mm spread to a few % with 8000 samples.
+    assert 1.4826 * mad == pytest.approx(0.01, rel=0.05)
+
+
+def test_measure_target_unreliable_cases():
+    disp, mask = _plane()
+    sparse = disp.copy()
+    sparse[60:130, 100:200] = np.nan  # 12.5 % valid (1000 px)
+    m = measure_target(sparse, mask, GEOMETRY, disparity_noise_px=0.2)
+    assert not m.reliable and "valid disparity" in m.reason and m.valid_px == 1000
+    assert math.isfinite(m.depth_m)  # still measured, just flagged
+    few = measure_target(sparse, mask, GEOMETRY, disparity_noise_px=0.2, min_valid_px=2000,
+                         min_valid_fraction=0.0)
+    assert not few.reliable and "only 1000 valid" in few.reason
+    unknown = measure_target(disp, mask, GEOMETRY, disparity_noise_px=math.nan)
+    assert not unknown.reliable and "noise" in unknown.reason and math.isnan(unknown.uncertainty_m)
+    empty = measure_target(np.full_like(disp, np.nan), mask, GEOMETRY, disparity_noise_px=0.2)
+    assert not empty.reliable and empty.valid_px == 0 and math.isnan(empty.depth_m)
+    assert empty.bbox == (100, 60, 100, 80)
+
+
+def test_measure_target_errors():
+    disp, mask = _plane()
+    with pytest.raises(InputError, match="same shape"):
+        measure_target(disp, mask[:, :10], GEOMETRY, disparity_noise_px=0.2)
+    with pytest.raises(InputError, match="non-empty"):
+        measure_target(disp, np.zeros_like(mask), GEOMETRY, disparity_noise_px=0.2)
+    with pytest.raises(InputError, match="disparity_noise_px"):
+        measure_target(disp, mask, GEOMETRY, disparity_noise_px=-1.0)
+    with pytest.raises(InputError, match="depth_gate_m"):
+        measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.2, depth_gate_m=(3.0, 1.0))
+
+
+def test_range_point_neighbourhood_median():
+    disp, _ = _plane()
+    disp[100, 150] = 10.0  # one outlier in the 5x5 neighbourhood
+    disp[99, 150] = np.nan
+    p = range_point(disp, 150, 100, GEOMETRY, disparity_noise_px=0.2)
+    assert p.disparity_px == 40.0 and p.valid_px == 24
+    z = 2.0
+    assert p.point_m == pytest.approx(((150 - 160) * z / 800, (100 - 120) * z / 800, z))
+    assert p.range_m == pytest.approx(np.linalg.norm(p.point_m))
+    assert p.uncertainty_m == pytest.approx(z * z * 0.2 / 80)
+    edge = range_point(disp, 0, 0, GEOMETRY)  # clipped neighbourhood at the corner
+    assert edge.valid_px == 9 and math.isnan(edge.uncertainty_m)
+
+
+def test_range_point_errors():
+    disp, _ = _plane()
+    with pytest.raises(InputError, match="inside"):
+        range_point(disp, 320, 10, GEOMETRY)
+    with pytest.raises(InputError, match="inside"):
+        range_point(disp, 10, -1, GEOMETRY)
+    with pytest.raises(InputError, match="radius_px"):
+        range_point(disp, 10, 10, GEOMETRY, radius_px=-1)
+    with pytest.raises(InputError, match="disparity map"):
+        range_point(disp[0], 10, 0, GEOMETRY)
+    disp[:20, :20] = np.nan
+    with pytest.raises(NoTargetError, match="valid disparity"):
+        range_point(disp, 5, 5, GEOMETRY)
