@@ -139,8 +139,9 @@ def test_search_range_hand_values():
     # doffs 10 px and Delta 2 mm: d(Z) = 72 / (Z + 0.002) - 10.
     lo, n = disparity_search_range(1200.0, 0.06, 0.5, 2.0, doffs_px=10.0, centre_shift_m=0.002,
                                    margin_px=0)
-    assert lo == math.floor(72 / 2.002 - 10)
-    assert lo + n - 1 >= math.ceil(72 / 0.502 - 10) and n % 16 == 0 and n - 16 < 134 - lo
+    assert lo == math.floor(72 / 2.002 - 10)  # 25
+    high = math.ceil(72 / 0.502 - 10)  # 134
+    assert n == 16 * math.ceil((high - lo + 1) / 16)
 
 
 @pytest.mark.parametrize(

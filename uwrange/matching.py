@@ -274,7 +274,9 @@ def disparity_search_range(
         raise InputError(f"expected margin_px >= 0, got {margin_px}")
     fb = focal_px * baseline_m
     d_high = fb / (min_depth_m + centre_shift_m) - doffs_px
-    d_low = fb / (max_depth_m + centre_shift_m) - doffs_px if math.isfinite(max_depth_m) else -doffs_px
+    d_low = -doffs_px
+    if math.isfinite(max_depth_m):
+        d_low += fb / (max_depth_m + centre_shift_m)
     min_disparity = math.floor(d_low) - margin_px
     span = math.ceil(d_high) + margin_px - min_disparity + 1
     return int(min_disparity), int(16 * math.ceil(span / 16))

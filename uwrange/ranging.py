@@ -406,7 +406,7 @@ def measure_target(
     .. math::
 
         \\sigma_Z = \\sqrt{\\left(\\frac{(\\tilde Z + \\Delta)^2 \\sigma_d}{f B}\\right)^2
-                    + \\left(\\sqrt{\\pi/2}\\,\\frac{1.4826\\,\\mathrm{MAD}(Z)}{\\sqrt{n}}\\right)^2}
+            + \\left(\\sqrt{\\pi/2}\\,\\frac{1.4826\\,\\mathrm{MAD}(Z)}{\\sqrt{n}}\\right)^2}
 
     with f the focal length (px), B the baseline (m), :math:`\\Delta` the virtual-centre
     shift, :math:`\\sigma_d` the disparity noise (px), n the number of valid pixels and
