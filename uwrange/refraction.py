@@ -1,0 +1,323 @@
+"""Flat-port refraction: exact vector-Snell ray tracing and the single-viewpoint radial law.
+
+Pure numpy. A camera looks through a flat port (air | glass | outer medium). Rays are given in
+the camera frame (x right, y down, z forward, centre of projection at the origin) and *after*
+in-air undistortion, so refraction acts on ideal pinhole rays. The outer medium is water for
+underwater use, or air (index 1) for a housing used in air, where the plate only shifts rays.
+
+References
+----------
+refraction.md §1 (project note); T. Treibitz, Y. Schechner, C. Kunz, H. Singh, "Flat refractive
+geometry", IEEE TPAMI 34(1), 2012; A. Agrawal, S. Ramalingam, Y. Taguchi, V. Chari, "A theory of
+multi-layer flat refractive geometry", CVPR 2012.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uwrange.errors import InputError
+
+__all__ = [
+    "FlatPort",
+    "refract",
+    "trace_to_water",
+    "project_to_air",
+    "virtual_centre_shift_m",
+    "radial_virtual_from_air",
+    "radial_air_from_virtual",
+    "radial_taylor_coefficients",
+]
+
+
+@dataclass(frozen=True)
+class FlatPort:
+    """A flat port (plane-parallel window) in front of a camera.
+
+    Parameters
+    ----------
+    distance_m : float
+        Distance d from the centre of projection (entrance pupil) to the inner glass surface,
+        along the port normal, in metres (>= 0).
+    thickness_m : float
+        Glass thickness t in metres (>= 0).
+    glass_index : float
+        Refractive index n_g of the glass (1.52 glass, 1.49 acrylic, 1.77 sapphire).
+    normal : tuple of float
+        Port normal in the camera frame, pointing outwards (z > 0). ``(0, 0, 1)`` is an aligned
+        port; a tilt alpha makes ``angle(normal, e_z) = alpha``. Normalised on construction.
+    """
+
+    distance_m: float
+    thickness_m: float
+    glass_index: float = 1.52
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.distance_m) or self.distance_m < 0:
+            raise InputError(f"expected port distance >= 0 m, got {self.distance_m!r}")
+        if not np.isfinite(self.thickness_m) or self.thickness_m < 0:
+            raise InputError(f"expected glass thickness >= 0 m, got {self.thickness_m!r}")
+        if not 1.0 <= self.glass_index <= 3.0:
+            raise InputError(f"expected glass index in [1, 3], got {self.glass_index!r}")
+        n = np.asarray(self.normal, dtype=np.float64)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or n[2] <= 0:
+            raise InputError(f"expected a port normal (nx, ny, nz) with nz > 0, got {self.normal!r}")
+        object.__setattr__(self, "normal", tuple(float(v) for v in n / np.linalg.norm(n)))
+
+    @property
+    def normal_vec(self) -> np.ndarray:
+        """Port normal as a unit vector, shape (3,)."""
+        return np.asarray(self.normal, dtype=np.float64)
+
+    @classmethod
+    def tilted(cls, distance_m: float, thickness_m: float, glass_index: float = 1.52, *,
+               tilt_x_rad: float = 0.0, tilt_y_rad: float = 0.0) -> "FlatPort":
+        """Port whose normal is rotated by ``tilt_x_rad`` about x, then ``tilt_y_rad`` about y."""
+        cx, sx = np.cos(tilt_x_rad), np.sin(tilt_x_rad)
+        cy, sy = np.cos(tilt_y_rad), np.sin(tilt_y_rad)
+        n = np.array([sy * cx, -sx, cy * cx])
+        return cls(distance_m, thickness_m, glass_index, tuple(n))
+
+
+def refract(v: np.ndarray, normal: np.ndarray, n1: float, n2: float) -> np.ndarray:
+    """Vector form of Snell's law for unit directions crossing a plane interface.
+
+    Parameters
+    ----------
+    v : ndarray, shape (N, 3)
+        Unit propagation directions in the first medium, with ``v . normal > 0``.
+    normal : ndarray, shape (3,)
+        Unit interface normal oriented along the propagation.
+    n1, n2 : float
+        Indices of the first and second medium.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Unit directions in the second medium.
+
+    Notes
+    -----
+    ``w = eta v + (sqrt(1 - eta^2 (1 - c^2)) - eta c) n`` with ``eta = n1/n2`` and
+    ``c = v . n``. Total internal reflection cannot occur for rays leaving air
+    (refraction.md §1.2); it is reported as an error if it ever does.
+    """
+    eta = n1 / n2
+    c = v @ normal
+    k = 1.0 - eta * eta * (1.0 - c * c)
+    if np.any(k < 0):
+        raise InputError("total internal reflection: expected rays from the denser side to stay "
+                         "inside the critical angle")
+    return eta * v + (np.sqrt(k) - eta * c)[:, None] * normal[None, :]
+
+
+def trace_to_water(air_dirs: np.ndarray, port: FlatPort, outer_index: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project pinhole rays through the port: air -> glass -> outer medium.
+
+    Parameters
+    ----------
+    air_dirs : ndarray, shape (N, 3)
+        Unit ray directions in the camera frame (after in-air undistortion), ``z > 0``.
+    port : FlatPort
+        The port geometry.
+    outer_index : float
+        Index n_w of the outer medium (water ~1.33-1.35; 1.0 for a housing in air).
+
+    Returns
+    -------
+    origins : ndarray, shape (N, 3)
+        Points where the rays leave the outer glass surface (m).
+    dirs : ndarray, shape (N, 3)
+        Unit directions in the outer medium.
+
+    Notes
+    -----
+    ``P1 = d / (a.n) a``, ``g = refract(a, n, 1, n_g)``, ``P2 = P1 + t / (g.n) g``,
+    ``w = refract(g, n, n_g, n_w)`` (refraction.md §1.2).
+    """
+    a = np.asarray(air_dirs, dtype=np.float64)
+    n = port.normal_vec
+    cos_a = a @ n
+    if np.any(cos_a <= 0):
+        raise InputError("expected rays pointing through the port (a . normal > 0)")
+    p1 = (port.distance_m / cos_a)[:, None] * a
+    g = refract(a, n, 1.0, port.glass_index)
+    p2 = p1 + (port.thickness_m / (g @ n))[:, None] * g
+    w = refract(g, n, port.glass_index, outer_index)
+    return p2, w
+
+
+def _tan_from_sin(scale: float | np.ndarray, q: np.ndarray) -> np.ndarray:
+    """T(a, q) = a q / sqrt(1 - a^2 q^2): tangent in a layer where sin = a q."""
+    s = scale * q
+    return s / np.sqrt(1.0 - s * s)
+
+
+def _dtan_dq(scale: float | np.ndarray, q: np.ndarray) -> np.ndarray:
+    s = scale * q
+    return scale / (1.0 - s * s) ** 1.5
+
+
+def project_to_air(points: np.ndarray, port: FlatPort, outer_index: float, *,
+                   iterations: int = 50, tol: float = 1e-15) -> np.ndarray:
+    """Forward projection: the in-air pinhole direction that images a 3D point through the port.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Points in the camera frame (m), in the outer medium beyond the port.
+    port : FlatPort
+        The port geometry.
+    outer_index : float
+        Index n_w of the outer medium.
+    iterations : int, optional
+        Maximum Newton iterations (converges in a few).
+    tol : float, optional
+        Convergence tolerance on ``q = sin(theta_w)``.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Unit air directions ``a``; ``a[:, :2] / a[:, 2:]`` are normalised pinhole coordinates.
+
+    Raises
+    ------
+    InputError
+        If a point lies inside the housing (``n . X <= d + t``).
+
+    Notes
+    -----
+    In the plane of the normal n and X, with ``z' = n.X``, ``rho = |X - z' n|`` and
+    ``q = sin(theta_w)``, solve (refraction.md §1.3)
+
+    ``F(q) = d T(n_w, q) + t T(n_w/n_g, q) + (z' - d - t) T(1, q) - rho = 0``,
+    ``T(a, q) = a q / sqrt(1 - a^2 q^2)``.
+
+    F is increasing and convex on ``[0, 1/n_w)``; Newton starts from the virtual-pinhole guess
+    ``q0 = sin(atan(rho / (z' + Delta)))`` and is safeguarded by bisection brackets. Then
+    ``a = sqrt(1 - n_w^2 q^2) n + n_w q e`` with ``e = (X - z' n) / rho``.
+    """
+    X = np.asarray(points, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise InputError(f"expected points of shape (N, 3), got {X.shape}")
+    n = port.normal_vec
+    d, t, ng, nw = port.distance_m, port.thickness_m, port.glass_index, float(outer_index)
+    zp = X @ n
+    if np.any(zp <= d + t):
+        raise InputError("expected points beyond the port's outer surface, got a point inside "
+                         "the housing (too close to the camera)")
+    lateral = X - zp[:, None] * n[None, :]
+    rho = np.linalg.norm(lateral, axis=1)
+    delta = virtual_centre_shift_m(port, nw)
+    q = np.sin(np.arctan2(rho, np.maximum(zp + delta, 1e-12)))
+    q_hi = np.full_like(q, (1.0 - 1e-15) / max(nw, nw / ng, 1.0))
+    q_lo = np.zeros_like(q)
+    q = np.clip(q, q_lo, q_hi)
+    water = zp - d - t
+    for _ in range(iterations):
+        f = d * _tan_from_sin(nw, q) + t * _tan_from_sin(nw / ng, q) + water * _tan_from_sin(1.0, q) - rho
+        fp = d * _dtan_dq(nw, q) + t * _dtan_dq(nw / ng, q) + water * _dtan_dq(1.0, q)
+        q_lo = np.where(f < 0, q, q_lo)
+        q_hi = np.where(f > 0, q, q_hi)
+        q_new = q - f / fp
+        outside = (q_new <= q_lo) | (q_new >= q_hi)
+        q_new = np.where(outside, 0.5 * (q_lo + q_hi), q_new)
+        step = np.max(np.abs(q_new - q)) if q.size else 0.0
+        q = q_new
+        if step < tol:
+            break
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = np.where(rho[:, None] > 0, lateral / rho[:, None], 0.0)
+    sin_a = nw * q
+    return np.sqrt(1.0 - sin_a * sin_a)[:, None] * n[None, :] + sin_a[:, None] * e
+
+
+def virtual_centre_shift_m(port: FlatPort, outer_index: float) -> float:
+    """Paraxial offset Delta of the virtual centre behind the physical one (m).
+
+    Notes
+    -----
+    ``Delta = (n_w - 1) d + (n_w / n_g - 1) t`` (refraction.md §1.4). Positive means behind the
+    camera; depth from the physical centre is then ``Z = Z_virtual - Delta``.
+    """
+    nw = float(outer_index)
+    return (nw - 1.0) * port.distance_m + (nw / port.glass_index - 1.0) * port.thickness_m
+
+
+def _as_xy(xy: np.ndarray) -> np.ndarray:
+    arr = np.asarray(xy, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InputError(f"expected normalised coordinates of shape (N, 2), got {arr.shape}")
+    return arr
+
+
+def radial_virtual_from_air(xy_air: np.ndarray, water_index: float) -> np.ndarray:
+    """Exact single-viewpoint law, air -> virtual normalised coordinates.
+
+    Parameters
+    ----------
+    xy_air : ndarray, shape (N, 2)
+        In-air normalised coordinates (``tan(theta_a)`` times the azimuth unit vector).
+    water_index : float
+        n_w.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        Normalised coordinates ``tan(theta_w)`` of the virtual pinhole camera whose focal is
+        ``f_v = n_w f`` (pixel = ``K_v @ [x_v, 1]``, same principal point as in air).
+
+    Notes
+    -----
+    From ``sin(theta_a) = n_w sin(theta_w)`` (refraction.md §1.2, §1.5):
+    ``tan(theta_w) = tan(theta_a) / sqrt(n_w^2 + (n_w^2 - 1) tan^2(theta_a))``.
+    Paraxially ``f_v tan(theta_w) = f tan(theta_a)``: the "x n_w" focal rule.
+    """
+    xa = _as_xy(xy_air)
+    n2 = float(water_index) ** 2
+    r2 = np.sum(xa * xa, axis=1, keepdims=True)
+    return xa / np.sqrt(n2 + (n2 - 1.0) * r2)
+
+
+def radial_air_from_virtual(xy_virtual: np.ndarray, water_index: float) -> np.ndarray:
+    """Inverse of :func:`radial_virtual_from_air`: virtual -> in-air normalised coordinates.
+
+    Parameters
+    ----------
+    xy_virtual : ndarray, shape (N, 2)
+        Virtual normalised coordinates ``tan(theta_w)`` (``K_v^-1 p_v`` with ``f_v = n_w f``).
+    water_index : float
+        n_w.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        In-air normalised coordinates; NaN beyond the critical angle (no air ray maps there).
+
+    Notes
+    -----
+    ``x_a = n_w x_v / sqrt(1 - (n_w^2 - 1) |x_v|^2)`` (refraction.md §1.5, remap table).
+    """
+    nw = float(water_index)
+    u = _as_xy(xy_virtual)
+    r2 = np.sum(u * u, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore"):
+        denom = np.sqrt(1.0 - (nw * nw - 1.0) * r2)
+    return np.where(denom > 0, nw * u / denom, np.nan)
+
+
+def radial_taylor_coefficients(water_index: float) -> tuple[float, float, float]:
+    """Taylor coefficients (k1, k2, k3) of the radial law in OpenCV's polynomial model.
+
+    Notes
+    -----
+    In normalised coordinates of the virtual camera, ``x_d = x_u (1 - (n^2-1) r^2)^(-1/2)``, so
+    ``k1 = (n^2-1)/2``, ``k2 = 3 (n^2-1)^2 / 8``, ``k3 = 5 (n^2-1)^3 / 16`` (refraction.md §1.5);
+    0.3884, 0.2263, 0.1465 for n = 1.333.
+    """
+    m = float(water_index) ** 2 - 1.0
+    return m / 2.0, 3.0 * m * m / 8.0, 5.0 * m**3 / 16.0

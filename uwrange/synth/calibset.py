@@ -1,0 +1,140 @@
+"""Synthetic checkerboard calibration sets: board poses that keep the board inside both images.
+
+The board has ``cols x rows`` inner corners (``(cols+1) x (rows+1)`` squares) of ``square_m``.
+Board frame: inner corner ``(i, j)`` at ``(i * square_m, j * square_m, 0)``, x along the rows of
+corners, y down the columns, z into the board. A pose ``(R, t)`` maps board to world (the left
+camera frame): ``X = R @ x_board + t``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from uwrange.errors import InputError
+from uwrange.synth.geometry import Plane
+from uwrange.synth.render import BoardTexture, Scene
+from uwrange.synth.rig import StereoRig
+
+__all__ = ["BoardSpec", "BoardPose", "board_scene", "board_corners_world", "sample_board_poses"]
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """Checkerboard: inner corners (cols, rows) and square size in metres."""
+
+    cols: int = 10
+    rows: int = 7
+    square_m: float = 0.022
+
+    def __post_init__(self) -> None:
+        if self.cols < 2 or self.rows < 2:
+            raise InputError(f"expected at least 2x2 inner corners, got {self.cols}x{self.rows}")
+        if not 0 < self.square_m < 1:
+            raise InputError(f"expected a square size in (0, 1) m, got {self.square_m!r}")
+
+    @property
+    def border_m(self) -> float:
+        return 0.8 * self.square_m
+
+    @property
+    def half_size_m(self) -> tuple[float, float]:
+        """Half width and height of the printed board including its white border."""
+        return ((self.cols + 1) * self.square_m / 2 + self.border_m,
+                (self.rows + 1) * self.square_m / 2 + self.border_m)
+
+    def object_points(self) -> np.ndarray:
+        """Inner corners in the board frame, (cols*rows, 3), row-major (x fastest)."""
+        j, i = np.mgrid[0:self.rows, 0:self.cols]
+        return np.stack([i.ravel(), j.ravel(), np.zeros(i.size)], axis=1) * self.square_m
+
+
+@dataclass(frozen=True)
+class BoardPose:
+    """Board-to-world rotation ``R`` (3, 3) and translation ``t`` (3,) in metres."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"R": np.asarray(self.R).tolist(), "t": np.asarray(self.t).tolist()}
+
+
+def board_corners_world(spec: BoardSpec, pose: BoardPose) -> np.ndarray:
+    """World coordinates of the inner corners, (cols*rows, 3)."""
+    return spec.object_points() @ np.asarray(pose.R).T + np.asarray(pose.t)
+
+
+def _outline_world(spec: BoardSpec, pose: BoardPose) -> np.ndarray:
+    hw, hh = spec.half_size_m
+    cx, cy = (spec.cols - 1) * spec.square_m / 2, (spec.rows - 1) * spec.square_m / 2
+    local = np.array([[cx - hw, cy - hh, 0], [cx + hw, cy - hh, 0], [cx + hw, cy + hh, 0],
+                      [cx - hw, cy + hh, 0]])
+    return local @ np.asarray(pose.R).T + np.asarray(pose.t)
+
+
+def board_scene(spec: BoardSpec, pose: BoardPose, *, water: str) -> Scene:
+    """A scene holding only the board (open water or a plain lab background behind it)."""
+    centre_local = np.array([(spec.cols - 1) * spec.square_m / 2, (spec.rows - 1) * spec.square_m / 2, 0])
+    R = np.asarray(pose.R)
+    board = Plane(1, "checker", point=R @ centre_local + pose.t, normal=R[:, 2], u_axis=R[:, 0],
+                  half_size=spec.half_size_m, is_target=True, name="board")
+    return Scene([board], water=water, ambient=0.7, light_dir=(0.0, -0.3, -1.0),
+                 board=BoardTexture(spec.cols, spec.rows, spec.square_m, spec.border_m))
+
+
+def _inside(uv: np.ndarray, size_wh: tuple[int, int], margin_px: float) -> bool:
+    return bool(np.all(np.isfinite(uv)) and np.all(uv[:, 0] >= margin_px)
+                and np.all(uv[:, 1] >= margin_px) and np.all(uv[:, 0] <= size_wh[0] - 1 - margin_px)
+                and np.all(uv[:, 1] <= size_wh[1] - 1 - margin_px))
+
+
+def sample_board_poses(rig: StereoRig, spec: BoardSpec, n_views: int, *, seed: int,
+                       distance_range_m: tuple[float, float] = (0.38, 0.85),
+                       max_tilt_deg: float = 38.0, margin_px: float = 12.0,
+                       max_tries: int = 4000) -> list[BoardPose]:
+    """Random board poses seen whole by both cameras, spread over the image.
+
+    Each view aims the board centre at one cell of a jittered grid over the left image
+    (so the corners cover the image edges, where distortion is largest), at a random distance
+    and tilt, and is kept only if the whole printed board projects inside both images.
+
+    Raises
+    ------
+    InputError
+        If ``n_views < 1`` or no valid pose is found for some view (board too large for the
+        distance range).
+    """
+    if n_views < 1:
+        raise InputError(f"expected at least 1 view, got {n_views}")
+    rng = np.random.default_rng(seed)
+    w, h = rig.left.image_size
+    g = int(np.ceil(np.sqrt(n_views)))
+    cells = [((i + 0.5) / g, (j + 0.5) / g) for j in range(g) for i in range(g)]
+    rng.shuffle(cells)
+    centre_local = np.array([(spec.cols - 1) * spec.square_m / 2, (spec.rows - 1) * spec.square_m / 2, 0])
+    poses: list[BoardPose] = []
+    for view in range(n_views):
+        cu, cv = cells[view % len(cells)]
+        for _ in range(max_tries):
+            fu = np.clip(cu + rng.uniform(-0.5, 0.5) / g, 0.05, 0.95)
+            fv = np.clip(cv + rng.uniform(-0.5, 0.5) / g, 0.05, 0.95)
+            o, d, _ = rig.world_rays("left", np.array([[fu * (w - 1), fv * (h - 1)]]))
+            dist = rng.uniform(*distance_range_m)
+            centre = o[0] + d[0] * (dist / d[0, 2])
+            tilt = np.deg2rad(max_tilt_deg)
+            rvec = np.array([rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt),
+                             rng.uniform(-0.3, 0.3)])
+            R = cv2.Rodrigues(rvec)[0]
+            pose = BoardPose(R, centre - R @ centre_local)
+            outline = _outline_world(spec, pose)
+            if all(_inside(rig.project(side, outline), rig.left.image_size, margin_px)
+                   for side in ("left", "right")):
+                poses.append(pose)
+                break
+        else:
+            raise InputError(f"expected a board pose inside both images for view {view}, found none: "
+                             f"the board is too large for distances {distance_range_m} m")
+    return poses
