@@ -44,8 +44,10 @@ def _register() -> None:
     # One line per command module, in the order shown by --help.
     from uwrange.cli import synth_cmd
     from uwrange.cli import calibrate_cmd
+    from uwrange.cli import measure_cmd
 
     main.add_command(synth_cmd.synth)
+    main.add_command(measure_cmd.measure)
     main.add_command(calibrate_cmd.calibrate); main.add_command(calibrate_cmd.refract); main.add_command(calibrate_cmd.calib_compare)  # noqa: E702
 
 

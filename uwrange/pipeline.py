@@ -1,0 +1,377 @@
+"""``measure``: the one place where the stages are composed.
+
+load -> rectify (one remap per camera, maps computed once per calibration) -> segment the
+rectified left image (ONNX) or take a user mask / box -> match with SGBM only inside one crop
+window per target (:mod:`uwrange.roi`) -> range each target (:mod:`uwrange.ranging`).
+
+Use :class:`Pipeline` from Python to measure many pairs with one calibration and one model
+(set-up once); :func:`measure` is the one-shot convenience the CLI calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uwrange.calibration_io import StereoCalibration, read_calibration
+from uwrange.config import RunConfig
+from uwrange.errors import ImageError, InputError, ModelError
+from uwrange.matching import (MatcherConfig, StereoMatch, disparity_search_range,
+                              estimate_disparity_noise_px, match_stereo)
+from uwrange.ranging import (PointMeasurement, RectifiedGeometry, TargetMeasurement,
+                             depth_from_disparity, measure_target, points_from_disparity, range_point)
+from uwrange.rectification import (Rectification, build_rectification, check_valid_area,
+                                   map_mask_to_rectified, rectify_points)
+from uwrange.roi import Window, area_fraction, crop_window, merge_windows
+from uwrange.segmentation import Segmenter, Target, clean_mask, split_targets
+from uwrange.timing import StageTimer
+
+__all__ = ["Pipeline", "RoiSource", "PairResult", "read_image", "apply_variant", "VARIANTS",
+           "measure"]
+
+#: The paper's image variants (Sci. Rep. 2024, Tables 3-4).
+VARIANTS = ("original", "target", "mixed", "generated")
+_RED_BGR = np.array([30, 30, 220], dtype=np.float32)
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an 8-bit image as BGR (H, W, 3) uint8 (grey files are expanded).
+
+    Raises
+    ------
+    ImageError
+        Missing or undecodable file.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ImageError(f"expected an image file, {p} does not exist")
+    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ImageError(f"expected an image OpenCV can decode, could not read {p}")
+    return img
+
+
+@dataclass(frozen=True)
+class RoiSource:
+    """Where the targets come from.
+
+    kind : 'model' (segment the rectified left image), 'mask' (a raw-left-frame mask image),
+    'roi' (a box ``(x, y, w, h)`` in raw left pixels), or 'none' (no target: ``--point`` only).
+    """
+
+    kind: str = "model"
+    mask_path: Path | None = None
+    box_xywh: tuple[int, int, int, int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("model", "mask", "roi", "none"):
+            raise InputError(f"expected an ROI source model|mask|roi|none, got {self.kind!r}")
+        if self.kind == "mask" and self.mask_path is None:
+            raise InputError("expected a mask path for ROI source 'mask'")
+        if self.kind == "roi" and self.box_xywh is None:
+            raise InputError("expected a box (x, y, w, h) for ROI source 'roi'")
+
+
+@dataclass
+class PairResult:
+    """Everything one measurement produced (rectified left frame)."""
+
+    targets: list[TargetMeasurement]
+    target_masks: list[np.ndarray]
+    disparity_px: np.ndarray
+    windows: tuple[Window, ...]
+    timing_ms: dict[str, float]
+    rectified_left: np.ndarray
+    roi_mask: np.ndarray
+    matcher: MatcherConfig
+    geometry: RectifiedGeometry
+    point: PointMeasurement | None = None
+    warnings: list[str] = field(default_factory=list)
+    full_frame: "PairResult | None" = None
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        """Depth Z (H, W) float32 from the physical left camera, NaN invalid."""
+        g = self.geometry
+        return depth_from_disparity(self.disparity_px, focal_px=g.focal_px, baseline_m=g.baseline_m,
+                                    doffs_px=g.doffs_px, centre_shift_m=g.centre_shift_m
+                                    ).astype(np.float32)
+
+
+def apply_variant(image: np.ndarray, mask: np.ndarray, variant: str) -> np.ndarray:
+    """The paper's image variants of a BGR image and its target mask (H, W) bool.
+
+    ``original`` unchanged; ``target`` (target map) background black, target texture kept;
+    ``mixed`` target tinted 50 % red over the kept background; ``generated`` target filled
+    with one red, background black (textureless: matching must fail there).
+
+    Raises
+    ------
+    InputError
+        Unknown variant.
+    """
+    if variant not in VARIANTS:
+        raise InputError(f"expected a variant in {VARIANTS}, got {variant!r}")
+    if variant == "original":
+        return image
+    out = image.astype(np.float32)
+    m = mask.astype(bool)
+    if variant == "target":
+        out[~m] = 0
+    elif variant == "mixed":
+        out[m] = 0.5 * out[m] + 0.5 * _RED_BGR
+    else:
+        out[~m] = 0
+        out[m] = _RED_BGR
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+class Pipeline:
+    """A calibrated rig, a segmenter and matcher settings, ready to measure pairs.
+
+    Parameters
+    ----------
+    calibration : StereoCalibration or path
+        The calibration (``measure`` needs nothing else about the rig).
+    config : RunConfig
+        Working range, matcher and segmentation options, model and classes.
+    segmenter : Segmenter, optional
+        Pre-built segmenter (for model-based ROI); built lazily from ``config.model`` (or the
+        bundled model) when first needed.
+
+    Raises
+    ------
+    CalibrationError
+        Rectification loses most of the image (bad calibration or wrong alpha).
+    """
+
+    def __init__(self, calibration: StereoCalibration | str | Path, config: RunConfig, *,
+                 segmenter: Segmenter | None = None) -> None:
+        self.calibration_path = None if isinstance(calibration, StereoCalibration) else Path(calibration)
+        self.calibration = (calibration if isinstance(calibration, StereoCalibration)
+                            else read_calibration(calibration))
+        self.config = config
+        self.rectification: Rectification = build_rectification(self.calibration)
+        self.valid_area = (1.0, 1.0)
+        if not self.calibration.prerectified:
+            self.valid_area = check_valid_area(self.rectification)
+        r = self.rectification
+        self.geometry = RectifiedGeometry(r.focal_px, r.principal_point_px[0], r.principal_point_px[1],
+                                          abs(r.baseline_m), r.doffs_px, r.centre_shift_m)
+        lo, n = disparity_search_range(r.focal_px, abs(r.baseline_m), config.min_distance_m,
+                                       config.max_distance_m, doffs_px=r.doffs_px,
+                                       centre_shift_m=r.centre_shift_m)
+        m = config.matcher
+        self.matcher = MatcherConfig(mode=m.mode, block_size=m.block_size, min_disparity=lo,
+                                     num_disparities=n, lr_check=m.lr_check)
+        self._segmenter = segmenter
+        self.model_path: Path | None = None if segmenter is None else segmenter.model_path
+
+    # ------------------------------------------------------------------ set-up helpers
+    @property
+    def segmenter(self) -> Segmenter:
+        """The ONNX segmenter (built on first use)."""
+        if self._segmenter is None:
+            from uwrange.models import DEFAULT_MODEL_PATH
+
+            path = self.config.model or DEFAULT_MODEL_PATH
+            if not Path(path).is_file():
+                raise ModelError(
+                    f"expected a segmentation model, {path} does not exist: pass --model FILE.onnx "
+                    "(with its card), or choose the target with --mask PNG or --roi x,y,w,h")
+            self._segmenter = Segmenter(path)
+            self.model_path = Path(path)
+        return self._segmenter
+
+    def target_classes(self) -> tuple[str, ...]:
+        if self.config.target_classes:
+            return self.config.target_classes
+        from uwrange.models import DEFAULT_TARGET_CLASS
+
+        return (DEFAULT_TARGET_CLASS,)
+
+    # ------------------------------------------------------------------ stages
+    def _check_pair(self, left: np.ndarray, right: np.ndarray) -> None:
+        if left.shape != right.shape:
+            raise ImageError(f"expected left and right images of the same size, got "
+                             f"{left.shape[1]}x{left.shape[0]} and {right.shape[1]}x{right.shape[0]}")
+        w, h = self.calibration.image_size
+        if left.shape[:2] != (h, w):
+            raise ImageError(f"expected images of {w}x{h} px (the calibrated size), got "
+                             f"{left.shape[1]}x{left.shape[0]}: use the calibration of this camera "
+                             "and resolution")
+
+    def _roi_mask(self, source: RoiSource, rect_left: np.ndarray, timer: StageTimer) -> np.ndarray:
+        """Target mask (H, W) bool in the rectified left frame."""
+        w, h = self.calibration.image_size
+        if source.kind == "model":
+            with timer.stage("segment"):
+                tm = self.segmenter.target_mask(rect_left, self.target_classes(),
+                                                min_area_px=self.config.segmentation.min_area_px,
+                                                largest_only=self.config.segmentation.largest_only)
+            return tm.mask
+        with timer.stage("segment"):
+            if source.kind == "mask":
+                raw = cv2.imread(str(source.mask_path), cv2.IMREAD_GRAYSCALE)
+                if raw is None:
+                    raise ImageError(f"expected a mask image (PNG, non-zero = target), could not "
+                                     f"read {source.mask_path}")
+                if raw.shape != (h, w):
+                    raise ImageError(f"expected a mask of {w}x{h} px (raw left image size), got "
+                                     f"{raw.shape[1]}x{raw.shape[0]}")
+                mask = map_mask_to_rectified(raw > 0, self.rectification)
+                return clean_mask(mask, min_area_px=self.config.segmentation.min_area_px,
+                                  largest_only=self.config.segmentation.largest_only)
+            if source.kind == "roi":
+                x, y, bw, bh = source.box_xywh
+                if bw <= 0 or bh <= 0 or x < 0 or y < 0 or x + bw > w or y + bh > h:
+                    raise InputError(f"expected --roi x,y,w,h inside the {w}x{h} image, got "
+                                     f"{x},{y},{bw},{bh}")
+                raw = np.zeros((h, w), bool)
+                raw[y:y + bh, x:x + bw] = True
+                return map_mask_to_rectified(raw, self.rectification)
+            return np.zeros((h, w), bool)
+
+    def measure_pair(self, left: np.ndarray, right: np.ndarray, *, source: RoiSource = RoiSource(),
+                     full_frame: bool = False, variant: str = "original",
+                     point_uv: tuple[float, float] | None = None,
+                     timer: StageTimer | None = None) -> PairResult:
+        """Measure the targets of one raw stereo pair (BGR or grey, calibrated size).
+
+        Parameters
+        ----------
+        left, right : ndarray
+            Raw images (H, W, 3) BGR or (H, W).
+        source : RoiSource
+            Where targets come from.
+        full_frame : bool
+            Match the whole frame instead of the crop windows (the paper's "original" timing).
+        variant : str
+            One of :data:`VARIANTS`. Non-original variants mask both rectified images, each
+            with its own segmentation, so they need ``source.kind == 'model'``.
+        point_uv : tuple of float, optional
+            A raw left pixel to range on its own (the paper's "selected point").
+        timer : StageTimer, optional
+            To continue timing (the CLI times loading too).
+
+        Returns
+        -------
+        PairResult
+
+        Raises
+        ------
+        ImageError, InputError, ModelError
+            Bad images, options or model.
+        """
+        timer = timer or StageTimer()
+        self._check_pair(left, right)
+        if variant != "original" and source.kind != "model":
+            raise InputError(f"expected --variant original with --{source.kind}: the other "
+                             "variants mask both images, which needs the segmentation model")
+        warnings: list[str] = []
+        with timer.stage("rectify"):
+            rect_l, rect_r = self.rectification.rectify_pair(left, right)
+        mask = self._roi_mask(source, rect_l, timer)
+        targets: list[Target] = split_targets(mask, min_area_px=max(1, self.config.segmentation.min_area_px)) \
+            if mask.any() else []
+        gray_l = cv2.cvtColor(rect_l, cv2.COLOR_BGR2GRAY) if rect_l.ndim == 3 else rect_l
+        gray_r = cv2.cvtColor(rect_r, cv2.COLOR_BGR2GRAY) if rect_r.ndim == 3 else rect_r
+        if variant != "original":
+            with timer.stage("segment"):
+                right_mask = self.segmenter.target_mask(
+                    rect_r, self.target_classes(),
+                    min_area_px=self.config.segmentation.min_area_px).mask
+                gray_l = cv2.cvtColor(apply_variant(rect_l, mask, variant), cv2.COLOR_BGR2GRAY)
+                gray_r = cv2.cvtColor(apply_variant(rect_r, right_mask, variant), cv2.COLOR_BGR2GRAY)
+        point_rect = None
+        if point_uv is not None:
+            point_rect = tuple(rectify_points(np.array([point_uv], float), self.calibration, "left")[0])
+            w, h = self.calibration.image_size
+            if not (0 <= point_rect[0] < w and 0 <= point_rect[1] < h):
+                raise InputError(f"expected --point inside the rectified image, got raw {point_uv} "
+                                 f"-> rectified ({point_rect[0]:.1f}, {point_rect[1]:.1f})")
+        windows = None if full_frame else self._windows(targets, point_rect)
+        with timer.stage("match"):
+            if windows is not None and not windows:
+                match = StereoMatch(np.full(gray_l.shape, np.nan, np.float32), None, ())
+            else:
+                match = match_stereo(gray_l, gray_r, self.matcher, windows=windows)
+        with timer.stage("range"):
+            measured = self.range_targets(match, [t.mask for t in targets])
+            point = None
+            if point_rect is not None:
+                noise = self._noise(match, None)
+                point = range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
+                                    disparity_noise_px=noise)
+        if self.valid_area[0] < 0.8:
+            warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
+                            "left image: check the calibration")
+        return PairResult(measured, [t.mask for t in targets], match.disparity_px, match.windows,
+                          timer.timing_ms, rect_l, mask, self.matcher, self.geometry, point, warnings)
+
+    def _windows(self, targets: list[Target], point_rect) -> tuple[Window, ...]:
+        size = self.calibration.image_size
+        boxes = [t.bbox for t in targets]
+        if point_rect is not None:
+            u, v = int(round(point_rect[0])), int(round(point_rect[1]))
+            x0, y0 = max(u - 4, 0), max(v - 4, 0)
+            boxes.append((x0, y0, min(9, size[0] - x0), min(9, size[1] - y0)))
+        wins = [crop_window(b, image_size_wh=size, min_disparity=self.matcher.min_disparity,
+                            num_disparities=self.matcher.num_disparities,
+                            margin_px=self.config.matcher.margin_px) for b in boxes]
+        return merge_windows(wins)
+
+    def _noise(self, match: StereoMatch, mask: np.ndarray | None) -> float:
+        if match.lr_difference_px is None:
+            return math.nan
+        return estimate_disparity_noise_px(match.lr_difference_px, mask)
+
+    def range_targets(self, match: StereoMatch, masks: list[np.ndarray]) -> list[TargetMeasurement]:
+        """Range each target mask (rectified left frame) from one match; depth-gated to the
+        working range, disparity noise from the left-right disagreement inside the target."""
+        gate = (self.config.min_distance_m, self.config.max_distance_m)
+        return [measure_target(match.disparity_px, m, self.geometry,
+                               disparity_noise_px=self._noise(match, m), depth_gate_m=gate)
+                for m in masks]
+
+    def points_m(self, result: PairResult) -> np.ndarray:
+        """3D points (H, W, 3) of a result in the rectified left frame (m)."""
+        return points_from_disparity(result.disparity_px, self.geometry)
+
+    def windows_fraction(self, result: PairResult) -> float:
+        """Fraction of the image area that was matched."""
+        return area_fraction(result.windows, self.calibration.image_size) if result.windows else 0.0
+
+
+def measure(left_path: str | Path, right_path: str | Path, pipeline: Pipeline, *,
+            source: RoiSource = RoiSource(), full_frame: bool = False, variant: str = "original",
+            point_uv: tuple[float, float] | None = None, compare_full: bool = False) -> PairResult:
+    """Load a pair and measure it (times ``load`` too); optionally also full-frame for comparison.
+
+    With ``compare_full`` the same rectified pair is also matched on the full frame with the
+    same matcher and range (its timing: rectify + match + range; no segmentation) and ranged
+    with the same target masks; the result is in ``result.full_frame``.
+    """
+    timer = StageTimer()
+    with timer.stage("load"):
+        left, right = read_image(left_path), read_image(right_path)
+    result = pipeline.measure_pair(left, right, source=source, full_frame=full_frame,
+                                   variant=variant, point_uv=point_uv, timer=timer)
+    if compare_full:
+        ftimer = StageTimer()
+        with ftimer.stage("rectify"):
+            rect_l, rect_r = pipeline.rectification.rectify_pair(left, right)
+            gray_l = cv2.cvtColor(rect_l, cv2.COLOR_BGR2GRAY)
+            gray_r = cv2.cvtColor(rect_r, cv2.COLOR_BGR2GRAY)
+        with ftimer.stage("match"):
+            match = match_stereo(gray_l, gray_r, pipeline.matcher)
+        with ftimer.stage("range"):
+            measured = pipeline.range_targets(match, result.target_masks)
+        result.full_frame = PairResult(measured, result.target_masks, match.disparity_px,
+                                       match.windows, ftimer.timing_ms, rect_l, result.roi_mask,
+                                       pipeline.matcher, pipeline.geometry)
+    return result
