@@ -17,7 +17,27 @@ __all__ = ["main", "UwrangeGroup"]
 
 
 class UwrangeGroup(click.Group):
-    """A click group that maps :class:`UwrangeError` to ``uwrange: error: ...`` and an exit code."""
+    """A click group that maps :class:`UwrangeError` to ``uwrange: error: ...`` and an exit code.
+
+    Usage errors found by click itself (unknown option, bad choice) are printed the same way:
+    one line, exit status 2.
+    """
+
+    def main(self, args=None, prog_name=None, **extra):
+        try:
+            return super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+        except click.UsageError as exc:
+            hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+            click.echo(f"uwrange: error: {exc.format_message()}{hint}", err=True)
+            sys.exit(exc.exit_code)
+        except click.exceptions.Exit as exc:
+            sys.exit(exc.exit_code)
+        except click.exceptions.Abort:
+            click.echo("uwrange: aborted", err=True)
+            sys.exit(1)
+        except click.ClickException as exc:
+            click.echo(f"uwrange: error: {exc.format_message()}", err=True)
+            sys.exit(exc.exit_code)
 
     def invoke(self, ctx: click.Context):
         try:

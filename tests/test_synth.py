@@ -1,0 +1,197 @@
+"""The renderer: geometry, textures, truth, determinism, calib_data checks and bad input."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from conftest import CALIB_DATA, require
+from uwrange.cli import main
+from uwrange.errors import InputError
+from uwrange.synth.calibset import BoardSpec, board_corners_world, sample_board_poses
+from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
+from uwrange.synth.render import Scene, render_stereo
+from uwrange.synth.rig import default_rig
+from uwrange.synth.scenes import PipeSceneSpec, pipe_scene, random_target_scene
+from uwrange.synth.textures import MATERIALS, material_albedo
+
+ORIGIN = np.zeros((1, 3))
+FWD = np.array([[0.0, 0.0, 1.0]])
+
+
+def test_intersections_known_distances():
+    assert Plane(1, "sand", point=[0, 0, 2.0], normal=[0, 0, -1]).intersect(ORIGIN, FWD)[0] == pytest.approx(2.0)
+    assert Sphere(1, "rock", centre=[0, 0, 3.0], radius=0.5).intersect(ORIGIN, FWD)[0] == pytest.approx(2.5)
+    cyl = Cylinder(1, "rust", centre=[0, 0, 1.0], axis=[0, 1, 0], radius=0.1, length=1.0)
+    assert cyl.intersect(ORIGIN, FWD)[0] == pytest.approx(0.9)
+    box = Box(1, "metal", centre=[0, 0, 1.0], half_sizes=[0.1, 0.1, 0.2])
+    assert box.intersect(ORIGIN, FWD)[0] == pytest.approx(0.8)
+    # misses: beside the finite cylinder, and behind the ray origin
+    assert np.isinf(cyl.intersect(np.array([[0.0, 0.8, 0.0]]), FWD)[0])
+    assert np.isinf(Sphere(1, "rock", centre=[0, 0, -3.0], radius=0.5).intersect(ORIGIN, FWD)[0])
+
+
+def test_cylinder_normal_points_out():
+    cyl = Cylinder(1, "rust", centre=[0, 0, 1.0], axis=[0, 1, 0], radius=0.1, length=1.0)
+    n, _ = cyl.surface(np.array([[0.0, 0.0, 0.9]]))
+    assert np.allclose(n, [[0, 0, -1]])
+
+
+def test_textures_are_seamless_and_deterministic():
+    mat = MATERIALS["rust"]
+    period = mat.TILE_PX * mat.TEXEL_M
+    uv = np.array([[0.0123, 0.2], [0.0123 + period, 0.2 - 2 * period]])
+    a = material_albedo("rust", uv)
+    assert np.allclose(a[0], a[1], atol=1e-6)
+    assert np.all((a >= 0) & (a <= 1))
+    with pytest.raises(InputError, match="material"):
+        material_albedo("gold", uv)
+
+
+@pytest.fixture(scope="module")
+def small_rig():
+    return default_rig((320, 240), medium_index=1.34)
+
+
+def test_truth_depth_of_a_wall_through_the_port(small_rig):
+    wall = Plane(1, "wall", point=[0, 0, 1.25], normal=[0, 0, -1], is_target=True)
+    pair = render_stereo(small_rig, Scene([wall], water="clear"), supersample=1)
+    # Depth is Z in the physical left frame: the wall at Z = 1.25 m everywhere, through the
+    # port and the pincushion, to float32 rounding.
+    assert np.nanmax(np.abs(pair.depth_m - 1.25)) < 1e-6
+    assert pair.target_mask.all() and pair.left.shape == (240, 320, 3)
+
+
+def test_render_is_deterministic(small_rig):
+    scene = pipe_scene(small_rig, PipeSceneSpec(0.8, "clear", seed=3))
+    a = render_stereo(small_rig, scene, supersample=1, seed=5)
+    b = render_stereo(small_rig, scene, supersample=1, seed=5)
+    assert np.array_equal(a.left, b.left) and np.array_equal(a.right, b.right)
+    assert np.array_equal(a.depth_m, b.depth_m, equal_nan=True)
+    # the pipe is aimed at the image centre with its front surface at the nominal 0.8 m
+    # (2 mm: the pixel centres are 0.5 px off the aim point, the surface curves away)
+    assert float(np.mean(a.depth_m[119:121, 159:161])) == pytest.approx(0.8, abs=0.002)
+
+
+def test_right_image_is_consistent_with_truth(small_rig):
+    """A point's left pixel and its exact right projection see the same surface colour."""
+    wall = Plane(1, "rust", point=[0, 0, 0.9], normal=[0, 0, -1], is_target=True)
+    pair = render_stereo(small_rig, Scene([wall], water="clear"), supersample=2, noise_sigma=0)
+    uv_left = np.array([[100.0, 120.0], [200.0, 60.0]])
+    o, d, _ = small_rig.world_rays("left", uv_left)
+    points = o + d * ((0.9 - o[:, 2]) / d[:, 2])[:, None]
+    uv_right = small_rig.project("right", points)
+    for (ul, vl), (ur, vr) in zip(uv_left, uv_right):
+        left_patch = pair.left[int(vl) - 1:int(vl) + 2, int(ul) - 1:int(ul) + 2].astype(float)
+        right_patch = cv2.getRectSubPix(pair.right, (3, 3), (float(ur), float(vr))).astype(float)
+        # textures are smooth at this scale; bilinear resampling of the right image
+        assert np.abs(left_patch.mean(axis=(0, 1)) - right_patch.mean(axis=(0, 1))).max() < 12
+
+
+def test_random_training_scene_has_a_target(small_rig):
+    from uwrange.synth.render import render_truth
+
+    hits = 0
+    for seed in range(6):
+        _, ids = render_truth(small_rig, random_target_scene(small_rig, seed))
+        hits += (ids == 1).any()
+    assert hits >= 5  # targets are aimed at the image; rarely fully occluded by clutter
+
+
+def test_board_poses_stay_inside_both_images():
+    rig = default_rig((640, 480), medium_index=1.34)
+    spec = BoardSpec()
+    for pose in sample_board_poses(rig, spec, 5, seed=1):
+        corners = board_corners_world(spec, pose)
+        for side in ("left", "right"):
+            uv = rig.project(side, corners)
+            assert np.all((uv >= 0) & (uv < [640, 480]))
+
+
+def test_bad_synth_input():
+    with pytest.raises(InputError, match="distance"):
+        PipeSceneSpec(-1.0)
+    with pytest.raises(InputError, match="radius"):
+        PipeSceneSpec(1.0, radius_m=-0.1)
+    with pytest.raises(InputError, match="cylinder radius"):
+        Cylinder(1, "rust", radius=0.0)
+    with pytest.raises(InputError, match="object ids"):
+        Scene([Sphere(1, "rock"), Sphere(1, "rock")])
+    with pytest.raises(InputError, match="water type"):
+        Scene([Sphere(1, "rock")], water="mud")
+    with pytest.raises(InputError, match="rig in water"):
+        pipe_scene(default_rig((64, 48)), PipeSceneSpec(1.0, "clear"))
+    with pytest.raises(InputError, match="too large"):
+        sample_board_poses(default_rig((320, 240)), BoardSpec(10, 7, 0.2), 1, seed=0, max_tries=20)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["synth", "scene", "OUT", "--distance", "1", "--water", "mud"], "--water"),
+    (["synth", "scene", "OUT", "--distance", "-1"], "distance"),
+    (["synth", "scene", "OUT", "--distance", "1", "--aim", "2,2"], "aim"),
+    (["synth", "scene", "OUT", "--distance", "1", "--aim", "x"], "aim"),
+    (["synth", "calib", "OUT", "--views", "0"], "--views"),
+    (["synth", "calib", "OUT", "--square", "-5mm", "--views", "1"], "length"),
+])
+def test_cli_bad_input_one_line(tmp_path, args, needle):
+    args = [str(tmp_path / "out") if a == "OUT" else a for a in args]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_renders_a_small_scene(tmp_path):
+    res = CliRunner().invoke(main, ["synth", "scene", str(tmp_path / "s"), "--distance", "0.6",
+                                    "--width", "160", "--height", "120"])
+    assert res.exit_code == 0, res.output
+    truth = json.loads((tmp_path / "s" / "truth.json").read_text())
+    assert truth["target"]["nominal_distance_m"] == 0.6
+    depth = cv2.imread(str(tmp_path / "s" / "depth.png"), cv2.IMREAD_UNCHANGED)
+    assert depth.dtype == np.uint16 and depth.shape == (120, 160)
+
+
+# ------------------------------------------------------------------ on the bundled calib_data
+
+@pytest.mark.parametrize("medium", ["air", "water"])
+def test_detected_corners_match_analytic_projection(medium):
+    from uwrange.board import detect_corners
+
+    folder = require(CALIB_DATA / medium / "truth.json").parent
+    truth = json.loads((folder / "truth.json").read_text())
+    errors = []
+    for view in truth["views"][:6]:  # 6 views x 2 cameras x 70 corners keep the test fast
+        for side in ("left", "right"):
+            img = cv2.imread(str(folder / view[side]), cv2.IMREAD_GRAYSCALE)
+            det = detect_corners(img, (10, 7))
+            found = np.asarray(det.corners_px).reshape(-1, 2)
+            exact = np.asarray(view[f"corners_{side}_px"])
+            e = np.linalg.norm(found - exact, axis=1)
+            e_rev = np.linalg.norm(found[::-1] - exact, axis=1)  # the detector may number from the far end
+            errors.append(e if e.mean() < e_rev.mean() else e_rev)
+    med = float(np.median(np.concatenate(errors)))
+    assert med < 0.1, f"median corner error {med:.3f} px"  # the issue's 0.1 px
+
+
+def test_full_frame_sgbm_on_air_scene_within_1_percent():
+    from uwrange.matching import MatcherConfig, match_stereo
+    from uwrange.rectification import build_rectification
+    from uwrange.synth.truth import truth_air_calibration
+
+    folder = require(CALIB_DATA / "scenes" / "air_0.87")
+    rig = default_rig()
+    rect = build_rectification(truth_air_calibration(rig))
+    left = cv2.imread(str(folder / "left.jpg"), cv2.IMREAD_GRAYSCALE)
+    right = cv2.imread(str(folder / "right.jpg"), cv2.IMREAD_GRAYSCALE)
+    rl, rr = rect.rectify_pair(left, right)
+    disp = match_stereo(rl, rr, MatcherConfig(min_disparity=32, num_disparities=112, lr_check=False)).disparity_px
+    mask = cv2.imread(str(folder / "target_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    from uwrange.rectification import map_mask_to_rectified
+
+    mask_r = map_mask_to_rectified(mask, rect)
+    z = rect.focal_px * abs(rect.baseline_m) / disp[mask_r & np.isfinite(disp)]
+    truth = json.loads((folder / "truth.json").read_text())["target"]["median_depth_m"]
+    assert abs(np.median(z) / truth - 1) < 0.01
