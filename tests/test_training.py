@@ -154,3 +154,98 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, small_model):
     torch.save({"state_dict": {}}, tmp_path / "bad.pt")
     with pytest.raises(ModelError, match="expected a uwrange training checkpoint"):
         load_checkpoint(tmp_path / "bad.pt")
+
+
+# --------------------------------------------------------------------------- dataset
+
+
+def test_random_scene_is_seeded_and_has_targets():
+    from uwrange.training.dataset import random_scene
+
+    a, b = random_scene(7), random_scene(7)
+    assert a.describe() == b.describe()
+    assert random_scene(8).describe() != a.describe()
+    for seed in range(20):
+        scene = random_scene(seed)
+        targets = [o for o in scene.objects if o.is_target]
+        assert 1 <= len(targets) <= 2
+        assert scene.water in ("clear", "coastal", "turbid")
+
+
+def test_render_sample_and_split_roundtrip(tmp_path):
+    from uwrange.training.dataset import load_split, render_sample, save_split
+
+    samples = [render_sample(seed, (48, 32)) for seed in (3, 4)]
+    for s in samples:
+        assert s.image.shape == (32, 48, 3) and s.image.dtype == np.uint8
+        assert s.labels.shape == (32, 48) and set(np.unique(s.labels)) <= {0, 1}
+    again = render_sample(3, (48, 32))
+    assert np.array_equal(again.image, samples[0].image)
+    assert np.array_equal(again.labels, samples[0].labels)
+    path = save_split(samples, tmp_path / "s.npz")
+    images, labels, seeds = load_split(path)
+    assert images.shape == (2, 32, 48, 3) and labels.shape == (2, 32, 48)
+    assert seeds.tolist() == [3, 4]
+    assert np.array_equal(images[1], samples[1].image)
+
+
+def test_split_errors(tmp_path):
+    from uwrange.errors import DatasetError
+    from uwrange.training.dataset import load_split, save_split
+
+    with pytest.raises(DatasetError, match="expected a rendered split"):
+        load_split(tmp_path / "none.npz")
+    np.savez(tmp_path / "bad.npz", other=np.zeros(3))
+    with pytest.raises(DatasetError, match="expected images/labels/seeds"):
+        load_split(tmp_path / "bad.npz")
+    with pytest.raises(InputError, match="at least one sample"):
+        save_split([], tmp_path / "e.npz")
+
+
+# --------------------------------------------------------------------------- training
+
+
+def test_iou_known_answers():
+    from uwrange.training.train import iou
+
+    a = np.zeros((4, 4), bool)
+    b = np.zeros((4, 4), bool)
+    a[:2] = True  # 8 px
+    b[1:3] = True  # 8 px, 4 shared -> 4 / 12
+    assert iou(a, b) == pytest.approx(1 / 3)
+    assert iou(a, a) == 1.0
+    assert iou(np.zeros(3, bool), np.zeros(3, bool)) == 1.0
+    assert iou(a, ~a) == 0.0
+
+
+def test_train_model_reduces_loss_and_keeps_best_epoch():
+    """A few steps on an easy task (bright square = target): the training loss must fall."""
+    from uwrange.training.train import evaluate, to_tensors, train_model
+
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 60, (8, 32, 32, 3), dtype=np.uint8)
+    labels = np.zeros((8, 32, 32), np.uint8)
+    for i in range(8):
+        y0, x0 = rng.integers(0, 16, 2)
+        images[i, y0:y0 + 14, x0:x0 + 14] = 230
+        labels[i, y0:y0 + 14, x0:x0 + 14] = 1
+    x, y = to_tensors(images, labels, (32, 32))
+    assert x.shape == (8, 3, 32, 32) and x.dtype == torch.float32
+    # to_tensors uses the export card: RGB, (x - 127.5) / 127.5.
+    assert float(x[0, 0, 0, 0]) == pytest.approx((float(images[0, 0, 0, 2]) - 127.5) / 127.5)
+    cfg = DeepLabConfig(num_classes=2, width=0.35, aspp_channels=16, low_level_channels=8,
+                        decoder_channels=16)
+    model, history = train_model(x, y, x, y, config=cfg, epochs=4, batch=4, lr=1e-2, seed=0,
+                                 max_minutes=5)
+    losses = [e["loss"] for e in history["epochs"]]
+    # Cross-entropy + Dice starts near 0.7 + 0.8; eight Adam steps on this task lower it
+    # clearly (measured 1.45 -> 1.05); asserting only "lower" keeps the test robust.
+    assert losses[-1] < losses[0]
+    assert len(losses) == 4
+    # The returned weights are those of the best validation epoch.
+    assert evaluate(model, x, y) == pytest.approx(history["best_iou"], abs=1e-6)
+    best = max(history["epochs"], key=lambda e: e["val_iou"])
+    assert history["best_epoch"] == best["epoch"]
+    # The time guard stops after the first epoch that crosses it.
+    _, short = train_model(x, y, x, y, config=cfg, epochs=3, batch=8, lr=1e-2, seed=0, max_minutes=0)
+    assert len(short["epochs"]) == 1

@@ -1,0 +1,259 @@
+"""Train the bundled DeepLabv3+ on rendered underwater scenes and export it (one command).
+
+::
+
+    python -m uwrange.training.train --out uwrange/models/uwrange-pipe-deeplabv3p.onnx
+
+renders the training split (seeds ``0 .. n-1``) and the held-out validation split (seeds from
+:data:`~uwrange.training.dataset.VALIDATION_SEED_OFFSET`), trains with a fixed seed, keeps the
+epoch with the best validation IoU of class ``target``, exports it to ONNX with its model card
+(validation IoU, speed, size, training description) and prints progress on the way. Rendered
+splits are cached (``--cache``) so a second run skips rendering. Everything is seeded; on the
+2-core reference machine the defaults take about 5 min of rendering and 15 min of training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Sequence
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from uwrange.errors import InputError
+from uwrange.segmentation import image_to_tensor
+from uwrange.training.dataset import (CLASSES, VALIDATION_SEED_OFFSET, load_split, render_sample,
+                                      save_split)
+from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
+from uwrange.training.export import export_model, make_card
+
+__all__ = ["iou", "to_tensors", "train_model", "evaluate", "main"]
+
+
+def iou(pred: np.ndarray, truth: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty).
+
+    Notes
+    -----
+    ``IoU = |P & T| / |P | T|`` over all pixels given (a dataset-level IoU when the arrays
+    stack several images), as in the PASCAL VOC benchmark.
+    """
+    pred, truth = np.asarray(pred, bool), np.asarray(truth, bool)
+    union = np.logical_or(pred, truth).sum()
+    return 1.0 if union == 0 else float(np.logical_and(pred, truth).sum() / union)
+
+
+def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int, int]
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Images (N, H, W, 3) uint8 BGR and labels (N, H, W) -> model tensors.
+
+    The images go through :func:`uwrange.segmentation.image_to_tensor` with the export card,
+    the very pre-processing the segmenter applies at run time.
+    """
+    card = make_card(input_size_wh, CLASSES)
+    x = np.concatenate([image_to_tensor(im, card) for im in images])
+    return torch.from_numpy(x), torch.from_numpy(labels.astype(np.int64))
+
+
+def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: str) -> tuple:
+    t0 = time.perf_counter()
+    args = [(int(s), size) for s in seeds]
+    if workers > 1:
+        with get_context("spawn").Pool(workers) as pool:
+            samples = pool.starmap(render_sample, args, chunksize=8)
+    else:
+        samples = [render_sample(*a) for a in args]
+    print(f"rendered {len(samples)} {label} images {size[0]}x{size[1]} in "
+          f"{time.perf_counter() - t0:.0f} s", flush=True)
+    return samples
+
+
+def _split(cache: Path | None, name: str, seeds: Sequence[int], size, workers):
+    path = None if cache is None else cache / f"{name}-{size[0]}x{size[1]}-{seeds[0]}-{len(seeds)}.npz"
+    if path is not None and path.is_file():
+        images, labels, _ = load_split(path)
+        print(f"loaded {len(images)} {name} images from {path}", flush=True)
+        return images, labels
+    samples = _render(seeds, size, workers, name)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_split(samples, path)
+    return np.stack([s.image for s in samples]), np.stack([s.labels for s in samples])
+
+
+def _loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy + soft Dice of the target class (Dice counters the class imbalance)."""
+    ce = F.cross_entropy(logits, labels)
+    p = torch.softmax(logits, dim=1)[:, 1]
+    t = (labels == 1).float()
+    dice = 1 - (2 * (p * t).sum() + 1) / (p.sum() + t.sum() + 1)
+    return ce + dice
+
+
+def evaluate(model: DeepLabV3Plus, x: torch.Tensor, y: torch.Tensor, *, batch: int = 16) -> float:
+    """Dataset-level IoU of class 1 (``target``) of ``model`` on tensors ``x``, ``y``."""
+    model.eval()
+    preds = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            preds.append(model(x[i:i + batch].contiguous(memory_format=torch.channels_last)).argmax(1))
+    return iou(torch.cat(preds).numpy() == 1, y.numpy() == 1)
+
+
+def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Tensor, *,
+                config: DeepLabConfig, epochs: int, batch: int, lr: float, seed: int,
+                max_minutes: float) -> tuple[DeepLabV3Plus, dict]:
+    """Train with AdamW and a one-cycle schedule; keep the best validation epoch.
+
+    Parameters
+    ----------
+    x, y : torch.Tensor
+        Training tensors (N, 3, H, W) float and (N, H, W) int64.
+    xv, yv : torch.Tensor
+        Validation tensors.
+    config : DeepLabConfig
+        Model hyper-parameters.
+    epochs, batch : int
+        Epochs and batch size.
+    lr : float
+        Peak learning rate.
+    seed : int
+        Seed of weights, shuffling and augmentation.
+    max_minutes : float
+        Stop after the epoch that crosses this wall time.
+
+    Returns
+    -------
+    model : DeepLabV3Plus
+        Best-epoch weights, eval mode.
+    history : dict
+        Per-epoch loss and validation IoU, best epoch, wall time.
+    """
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    model = DeepLabV3Plus(config).to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    steps_per_epoch = math.ceil(len(x) / batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch,
+                                                pct_start=0.15)
+    history = {"epochs": [], "best_epoch": 0, "best_iou": -1.0}
+    best_state = None
+    t0 = time.perf_counter()
+    for epoch in range(1, epochs + 1):
+        model.train()
+        order = torch.randperm(len(x), generator=gen)
+        losses = []
+        for i in range(0, len(x), batch):
+            idx = order[i:i + batch]
+            xb, yb = x[idx], y[idx]
+            flip = torch.rand(len(idx), generator=gen) < 0.5  # horizontal flip augmentation
+            xb[flip] = xb[flip].flip(-1)
+            yb[flip] = yb[flip].flip(-1)
+            loss = _loss(model(xb.contiguous(memory_format=torch.channels_last)), yb)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+        val_iou = evaluate(model, xv, yv)
+        elapsed = (time.perf_counter() - t0) / 60
+        history["epochs"].append({"epoch": epoch, "loss": round(float(np.mean(losses)), 4),
+                                  "val_iou": round(val_iou, 4), "minutes": round(elapsed, 2)})
+        print(f"epoch {epoch}/{epochs}: loss {np.mean(losses):.4f}  val IoU(target) {val_iou:.4f}  "
+              f"{elapsed:.1f} min", flush=True)
+        if val_iou > history["best_iou"]:
+            history["best_iou"], history["best_epoch"] = val_iou, epoch
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        if elapsed > max_minutes and epoch < epochs:
+            print(f"stopping: {elapsed:.1f} min > --max-minutes {max_minutes}", flush=True)
+            break
+    history["minutes"] = round((time.perf_counter() - t0) / 60, 2)
+    model.load_state_dict(best_state)
+    return model.eval().to(memory_format=torch.contiguous_format), history
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError as exc:
+        raise InputError(f"expected a size WIDTHxHEIGHT such as 256x192, got {text!r}") from exc
+    return w, h
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Command-line entry: render, train, export (see the module docstring)."""
+    p = argparse.ArgumentParser(description="Train and export the bundled uwrange segmenter.")
+    p.add_argument("--out", required=True, help="destination .onnx (card written next to it)")
+    p.add_argument("--input-size", type=_size, default=(256, 192), help="model input WIDTHxHEIGHT")
+    p.add_argument("--width", type=float, default=0.35, help="MobileNetV2 width multiplier")
+    p.add_argument("--aspp-channels", type=int, default=96)
+    p.add_argument("--decoder-channels", type=int, default=64)
+    p.add_argument("--train-images", type=int, default=800)
+    p.add_argument("--val-images", type=int, default=100)
+    p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--workers", type=int, default=2, help="rendering processes")
+    p.add_argument("--max-minutes", type=float, default=30.0, help="training time guard")
+    p.add_argument("--cache", type=Path, default=Path("build/train-cache"),
+                   help="folder for rendered splits (reused by later runs)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    size = args.input_size
+    if args.train_images >= VALIDATION_SEED_OFFSET:
+        raise InputError(f"expected fewer than {VALIDATION_SEED_OFFSET} training images, got {args.train_images}")
+    t_start = time.perf_counter()
+    images, labels = _split(args.cache, "train", range(args.train_images), size, args.workers)
+    v_images, v_labels = _split(args.cache, "val", range(VALIDATION_SEED_OFFSET,
+                                VALIDATION_SEED_OFFSET + args.val_images), size, args.workers)
+    render_min = (time.perf_counter() - t_start) / 60
+    x, y = to_tensors(images, labels, size)
+    xv, yv = to_tensors(v_images, v_labels, size)
+    print(f"target pixels: train {y.float().mean():.3f}, val {yv.float().mean():.3f}", flush=True)
+    config = DeepLabConfig(num_classes=len(CLASSES), width=args.width, aspp_channels=args.aspp_channels,
+                           decoder_channels=args.decoder_channels)
+    model, history = train_model(x, y, xv, yv, config=config, epochs=args.epochs, batch=args.batch,
+                                 lr=args.lr, seed=args.seed, max_minutes=args.max_minutes)
+    out = Path(args.out)
+    info = {
+        "description": "uwrange bundled segmenter: man-made underwater targets (pipes, pile legs, "
+                       "cylinders, subsea modules) vs. everything else",
+        "training_data": {
+            "source": "uwrange.synth ray-traced underwater scenes (uwrange.training.dataset.random_scene)",
+            "train_images": args.train_images, "train_seeds": [0, args.train_images - 1],
+            "val_images": args.val_images,
+            "val_seeds": [VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET + args.val_images - 1],
+            "image_size": list(size),
+            "varies": "target shape/size/pose/distance 0.4-3.5 m/material, partial views, "
+                      "distractor rocks, open water/seabed/rock wall, clear/coastal/turbid water, "
+                      "light direction, ambient, lamp, exposure, sensor noise",
+        },
+        "training": {"epochs_run": len(history["epochs"]), "best_epoch": history["best_epoch"],
+                     "batch": args.batch, "lr": args.lr, "seed": args.seed,
+                     "loss": "cross-entropy + soft Dice (target)", "augmentation": "horizontal flip",
+                     "render_minutes": round(render_min, 1), "train_minutes": history["minutes"],
+                     "history": history["epochs"],
+                     "command": "python -m uwrange.training.train "
+                                + " ".join(sys.argv[1:] if argv is None else argv)},
+        "validation_iou": {"target": round(history["best_iou"], 4),
+                           "note": "dataset-level IoU at model input size on the held-out split"},
+        "license": "Apache-2.0",
+    }
+    ckpt = out.with_suffix(".pt")
+    torch.save({"config": config.to_dict(), "state_dict": model.state_dict(), "input_size": list(size),
+                "classes": list(CLASSES), "card_info": info}, Path(args.cache) / ckpt.name)
+    card = export_model(model, out, input_size_wh=size, classes=CLASSES, info=info)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) and its card; validation IoU "
+          f"{history['best_iou']:.4f}; speed at 1280x960 {card.info['speed_ms']}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
