@@ -66,6 +66,7 @@ def _atomic_dir(out_dir: Path) -> Path:
 def _commit_dir(tmp: Path, out_dir: Path) -> None:
     if out_dir.exists():
         shutil.rmtree(out_dir)
+    tmp.chmod(0o755)  # mkdtemp makes it private; the data set is meant to be shared
     os.replace(tmp, out_dir)
 
 
