@@ -102,6 +102,11 @@ class PairResult:
                                     ).astype(np.float32)
 
 
+def _grey(image: np.ndarray) -> np.ndarray:
+    """Matching runs on grey images: colour costs up to 2x for 3-way SGBM (baselines.md)."""
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+
+
 def apply_variant(image: np.ndarray, mask: np.ndarray, variant: str) -> np.ndarray:
     """The paper's image variants of a BGR image and its target mask (H, W) bool.
 
@@ -278,15 +283,14 @@ class Pipeline:
         mask = self._roi_mask(source, rect_l, timer)
         targets: list[Target] = split_targets(mask, min_area_px=max(1, self.config.segmentation.min_area_px)) \
             if mask.any() else []
-        gray_l = cv2.cvtColor(rect_l, cv2.COLOR_BGR2GRAY) if rect_l.ndim == 3 else rect_l
-        gray_r = cv2.cvtColor(rect_r, cv2.COLOR_BGR2GRAY) if rect_r.ndim == 3 else rect_r
+        gray_l, gray_r = _grey(rect_l), _grey(rect_r)
         if variant != "original":
             with timer.stage("segment"):
                 right_mask = self.segmenter.target_mask(
                     rect_r, self.target_classes(),
                     min_area_px=self.config.segmentation.min_area_px).mask
-                gray_l = cv2.cvtColor(apply_variant(rect_l, mask, variant), cv2.COLOR_BGR2GRAY)
-                gray_r = cv2.cvtColor(apply_variant(rect_r, right_mask, variant), cv2.COLOR_BGR2GRAY)
+                gray_l = _grey(apply_variant(rect_l, mask, variant))
+                gray_r = _grey(apply_variant(rect_r, right_mask, variant))
         point_rect = None
         if point_uv is not None:
             point_rect = tuple(rectify_points(np.array([point_uv], float), self.calibration, "left")[0])
@@ -338,6 +342,26 @@ class Pipeline:
                                disparity_noise_px=self._noise(match, m), depth_gate_m=gate)
                 for m in masks]
 
+    def measure_full_frame(self, left: np.ndarray, right: np.ndarray,
+                           masks: list[np.ndarray]) -> PairResult:
+        """The reference a user would write: rectify, match the full frame, range ``masks``.
+
+        Same matcher and disparity range as :meth:`measure_pair`; no segmentation (the masks
+        are given), so its timing is rectify + match + range.
+        """
+        self._check_pair(left, right)
+        timer = StageTimer()
+        with timer.stage("rectify"):
+            rect_l, rect_r = self.rectification.rectify_pair(left, right)
+            gray_l, gray_r = _grey(rect_l), _grey(rect_r)
+        with timer.stage("match"):
+            match = match_stereo(gray_l, gray_r, self.matcher)
+        with timer.stage("range"):
+            measured = self.range_targets(match, masks)
+        roi = np.any(masks, axis=0) if masks else np.zeros(gray_l.shape, bool)
+        return PairResult(measured, list(masks), match.disparity_px, match.windows,
+                          timer.timing_ms, rect_l, roi, self.matcher, self.geometry)
+
     def points_m(self, result: PairResult) -> np.ndarray:
         """3D points (H, W, 3) of a result in the rectified left frame (m)."""
         return points_from_disparity(result.disparity_px, self.geometry)
@@ -362,16 +386,5 @@ def measure(left_path: str | Path, right_path: str | Path, pipeline: Pipeline, *
     result = pipeline.measure_pair(left, right, source=source, full_frame=full_frame,
                                    variant=variant, point_uv=point_uv, timer=timer)
     if compare_full:
-        ftimer = StageTimer()
-        with ftimer.stage("rectify"):
-            rect_l, rect_r = pipeline.rectification.rectify_pair(left, right)
-            gray_l = cv2.cvtColor(rect_l, cv2.COLOR_BGR2GRAY)
-            gray_r = cv2.cvtColor(rect_r, cv2.COLOR_BGR2GRAY)
-        with ftimer.stage("match"):
-            match = match_stereo(gray_l, gray_r, pipeline.matcher)
-        with ftimer.stage("range"):
-            measured = pipeline.range_targets(match, result.target_masks)
-        result.full_frame = PairResult(measured, result.target_masks, match.disparity_px,
-                                       match.windows, ftimer.timing_ms, rect_l, result.roi_mask,
-                                       pipeline.matcher, pipeline.geometry)
+        result.full_frame = pipeline.measure_full_frame(left, right, result.target_masks)
     return result

@@ -65,9 +65,11 @@ def _register() -> None:
     from uwrange.cli import synth_cmd
     from uwrange.cli import calibrate_cmd
     from uwrange.cli import measure_cmd
+    from uwrange.cli import bench_cmd
 
     main.add_command(synth_cmd.synth)
     main.add_command(measure_cmd.measure)
+    main.add_command(bench_cmd.bench)
     main.add_command(calibrate_cmd.calibrate); main.add_command(calibrate_cmd.refract); main.add_command(calibrate_cmd.calib_compare)  # noqa: E702
 
 

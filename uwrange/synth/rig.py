@@ -15,7 +15,7 @@ from uwrange.camera import normalised_to_pixels, normalised_to_rays, pixels_to_n
 from uwrange.errors import InputError
 from uwrange.refraction import FlatPort, project_to_air, trace_to_water
 
-__all__ = ["CameraIntrinsics", "StereoRig", "default_rig", "subpixel_offsets"]
+__all__ = ["CameraIntrinsics", "StereoRig", "default_rig", "rig_from_dict", "subpixel_offsets"]
 
 
 @dataclass(frozen=True)
@@ -180,6 +180,27 @@ class StereoRig:
             "port_left": port_dict(self.port_left), "port_right": port_dict(self.port_right),
             "medium_index": float(self.medium_index),
         }
+
+
+def rig_from_dict(data: dict) -> StereoRig:
+    """Rebuild a :class:`StereoRig` from :meth:`StereoRig.to_dict` (e.g. a truth.json ``rig``).
+
+    Raises
+    ------
+    InputError
+        A key is missing or malformed.
+    """
+    try:
+        cams = [CameraIntrinsics(np.array(data[s]["K"], float), np.array(data[s]["dist"], float),
+                                 tuple(int(v) for v in data[s]["image_size"])) for s in ("left", "right")]
+        ports = [None if data[k] is None else FlatPort(
+            data[k]["distance_m"], data[k]["thickness_m"], data[k]["glass_index"],
+            tuple(data[k]["normal"])) for k in ("port_left", "port_right")]
+        return StereoRig(cams[0], cams[1], np.array(data["R"], float), np.array(data["T"], float),
+                         ports[0], ports[1], float(data["medium_index"]), name=str(data.get("name", "rig")))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"expected a rig description with K, dist, R, T, ports and medium_index, "
+                         f"got a malformed one ({exc})") from exc
 
 
 def _rotation(rx: float, ry: float, rz: float) -> np.ndarray:
