@@ -118,9 +118,12 @@ def sample_board_poses(rig: StereoRig, spec: BoardSpec, n_views: int, *, seed: i
     poses: list[BoardPose] = []
     for view in range(n_views):
         cu, cv = cells[view % len(cells)]
-        for _ in range(max_tries):
-            fu = np.clip(cu + rng.uniform(-0.5, 0.5) / g, 0.05, 0.95)
-            fv = np.clip(cv + rng.uniform(-0.5, 0.5) / g, 0.05, 0.95)
+        for attempt in range(max_tries):
+            # Pull the aim towards the centre as attempts fail: corner cells may not fit a
+            # board at the nearest distances (the field of view is 25 % narrower in water).
+            pull = 1.0 - 0.6 * attempt / max_tries
+            fu = np.clip(0.5 + (cu + rng.uniform(-0.5, 0.5) / g - 0.5) * pull, 0.05, 0.95)
+            fv = np.clip(0.5 + (cv + rng.uniform(-0.5, 0.5) / g - 0.5) * pull, 0.05, 0.95)
             o, d, _ = rig.world_rays("left", np.array([[fu * (w - 1), fv * (h - 1)]]))
             dist = rng.uniform(*distance_range_m)
             centre = o[0] + d[0] * (dist / d[0, 2])

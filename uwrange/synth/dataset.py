@@ -100,7 +100,9 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
         ``out_dir``.
     """
     out_dir = Path(out_dir)
-    poses = sample_board_poses(rig, board, n_views, seed=seed)
+    # In water the field of view is ~25 % narrower: the same board needs to be farther away.
+    distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
+    poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
     water = "clear" if rig.in_water else "air"
     tmp = _atomic_dir(out_dir)
     try:
