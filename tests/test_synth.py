@@ -195,3 +195,52 @@ def test_full_frame_sgbm_on_air_scene_within_1_percent():
     z = rect.focal_px * abs(rect.baseline_m) / disp[mask_r & np.isfinite(disp)]
     truth = json.loads((folder / "truth.json").read_text())["target"]["median_depth_m"]
     assert abs(np.median(z) / truth - 1) < 0.01
+
+
+@pytest.fixture(scope="module")
+def plain_opencv_calibrations():
+    """Plain OpenCV (SB detector, calibrateCamera, stereoCalibrate) on 12 views of each set."""
+    out = {}
+    for medium in ("air", "water"):
+        folder = require(CALIB_DATA / medium / "truth.json").parent
+        truth = json.loads((folder / "truth.json").read_text())
+        obj = np.zeros((70, 3), np.float32)
+        obj[:, :2] = np.mgrid[0:10, 0:7].T.reshape(-1, 2) * 0.022
+        objs, pts_l, pts_r = [], [], []
+        for view in truth["views"][:12]:
+            found = []
+            for side in ("left", "right"):
+                img = cv2.imread(str(folder / view[side]), cv2.IMREAD_GRAYSCALE)
+                ok, c = cv2.findChessboardCornersSB(img, (10, 7), flags=cv2.CALIB_CB_ACCURACY)
+                found.append(c if ok else None)
+            if found[0] is None or found[1] is None:
+                continue
+            # the SB detector may number a board from either end; make right follow left
+            if np.linalg.norm(found[0][0] - found[1][0]) > np.linalg.norm(found[0][0] - found[1][-1]):
+                found[1] = found[1][::-1].copy()
+            objs.append(obj)
+            pts_l.append(found[0])
+            pts_r.append(found[1])
+        size = (1280, 960)
+        _, K1, D1, _, _ = cv2.calibrateCamera(objs, pts_l, size, None, None)
+        _, K2, D2, _, _ = cv2.calibrateCamera(objs, pts_r, size, None, None)
+        rms, K1, D1, K2, D2, R, T, _, _ = cv2.stereoCalibrate(
+            objs, pts_l, pts_r, K1, D1, K2, D2, size, flags=cv2.CALIB_USE_INTRINSIC_GUESS)
+        out[medium] = {"K1": K1, "K2": K2, "T": T.ravel(), "rms": rms, "views": len(objs),
+                       "truth": truth}
+    return out
+
+
+@pytest.mark.slow
+def test_plain_opencv_recovers_air_focal_and_water_ratio(plain_opencv_calibrations):
+    air, water = plain_opencv_calibrations["air"], plain_opencv_calibrations["water"]
+    K_true = np.array(air["truth"]["rig"]["left"]["K"])
+    # the issue: air fx, fy within 0.3 % of truth (the plate in front of the lens shifts rays a
+    # little: refraction.md 2j)
+    assert abs(air["K1"][0, 0] / K_true[0, 0] - 1) < 0.003
+    assert abs(air["K1"][1, 1] / K_true[1, 1] - 1) < 0.003
+    # f_water / f_air within 0.5 % of the water index used to render (1.34)
+    n_w = water["truth"]["water_index"]
+    for k in ("K1", "K2"):
+        ratio = water[k][0, 0] / air[k][0, 0]
+        assert abs(ratio / n_w - 1) < 0.005, ratio

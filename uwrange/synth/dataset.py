@@ -15,7 +15,8 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
@@ -52,22 +53,28 @@ BUNDLED_SCENES: dict[str, PipeSceneSpec] = {
 }
 
 
-def _header() -> dict:
+def _header(rig: StereoRig, kind: str) -> dict:
     return {"format": TRUTH_FORMAT, "made_by": f"uwrange {__version__} (uwrange.synth)",
-            "units": "metres; pixels (u right, v down, pixel centres at integers)"}
+            "units": "metres; pixels (u right, v down, pixel centres at integers)", "kind": kind,
+            "rig": rig.to_dict(), "medium": "water" if rig.in_water else "air",
+            "water_index": float(rig.medium_index)}
 
 
-def _atomic_dir(out_dir: Path) -> Path:
-    """A temporary sibling folder; renamed onto ``out_dir`` when complete (nothing half-written)."""
+@contextmanager
+def _staged_dir(out_dir: Path) -> Iterator[Path]:
+    """A temporary sibling folder renamed onto ``out_dir`` only when complete: a failure (or
+    Ctrl-C) leaves nothing half-written and keeps any previous ``out_dir``."""
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-
-
-def _commit_dir(tmp: Path, out_dir: Path) -> None:
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    tmp.chmod(0o755)  # mkdtemp makes it private; the data set is meant to be shared
-    os.replace(tmp, out_dir)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        yield tmp
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.chmod(0o755)  # mkdtemp makes it private; the data set is meant to be shared
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
@@ -104,8 +111,7 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
     distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
     poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
     water = "clear" if rig.in_water else "air"
-    tmp = _atomic_dir(out_dir)
-    try:
+    with _staged_dir(out_dir) as tmp:
         views = []
         for k, pose in enumerate(poses, start=1):
             pair = render_stereo(rig, board_scene(board, pose, water=water), supersample=supersample,
@@ -119,16 +125,11 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
                           "corners_right_px": rig.project("right", corners).tolist()})
             if progress:
                 progress(f"view {k}/{n_views}")
-        truth = {**_header(), "kind": "calibration", "rig": rig.to_dict(),
-                 "medium": "water" if rig.in_water else "air", "water_index": float(rig.medium_index),
+        truth = {**_header(rig, "calibration"),
                  "board": {"inner_corners": [board.cols, board.rows], "square_m": board.square_m,
                            "corner_order": "row-major from the board's first inner corner, x fastest"},
                  "views": views}
         (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
-        _commit_dir(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out_dir
 
 
@@ -138,8 +139,7 @@ def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, sup
     out_dir = Path(out_dir)
     scene = pipe_scene(rig, spec)
     pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma, seed=spec.seed)
-    tmp = _atomic_dir(out_dir)
-    try:
+    with _staged_dir(out_dir) as tmp:
         _imwrite(tmp / "left.jpg", pair.left)
         _imwrite(tmp / "right.jpg", pair.right)
         depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)
@@ -158,16 +158,10 @@ def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, sup
             "bbox_left_px": [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1),
                              int(ys.max() - ys.min() + 1)] if z.size else None,
         }
-        truth = {**_header(), "kind": "scene", "rig": rig.to_dict(),
-                 "medium": "water" if rig.in_water else "air", "water_index": float(rig.medium_index),
-                 "water_type": spec.water, "depth_png_unit_m": DEPTH_UNIT_M,
+        truth = {**_header(rig, "scene"), "water_type": spec.water, "depth_png_unit_m": DEPTH_UNIT_M,
                  "depth_definition": "Z along the optical axis of the physical (unrectified) left camera",
                  "target": target, "scene": scene.describe()}
         (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
-        _commit_dir(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out_dir
 
 
