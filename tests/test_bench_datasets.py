@@ -8,7 +8,6 @@ import pytest
 
 from conftest import CALIB_DATA, SHARED_DATA, require
 from uwrange.bench_datasets import (
-    DEFAULT_MATCHER,
     direct_opencv_sgbm,
     disparity_range_from_truth,
     evaluate_dataset,
@@ -19,7 +18,7 @@ from uwrange.bench_datasets import (
     truth_calibration,
 )
 from uwrange.calibration_io import write_calibration
-from uwrange.datasets import open_dataset, write_pfm
+from uwrange.datasets import write_pfm
 from uwrange.errors import DatasetError, InputError
 from uwrange.matching import MatcherConfig
 from uwrange.ranging import depth_from_disparity

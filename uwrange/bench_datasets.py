@@ -22,7 +22,6 @@ import math
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import cv2
@@ -608,7 +607,8 @@ class DatasetReport:
                     f"{num(disp.get('epe_px'))} {num(disp.get('median_abs_error_px'))} "
                     f"{num(disp.get('d1_all'), 100)} {num(disp.get('bad_1px'), 100)} "
                     f"{num(disp.get('bad_2px'), 100)} {num(disp.get('bad_3px'), 100)} ")
-            text += (f"{num(depth.get('mae_m'), 1000, 7, 1)} {num(depth.get('rmse_m'), 1000, 7, 1)} "
+            text += (f"{num(depth.get('mae_m'), 1000, 7, 1)} "
+                     f"{num(depth.get('rmse_m'), 1000, 7, 1)} "
                      f"{num(depth.get('imae_per_km'), 1, 6, 1)} "
                      f"{num(depth.get('irmse_per_km'), 1, 6, 1)} {num(depth.get('silog'))}")
             return text.rstrip()
@@ -697,8 +697,8 @@ def evaluate_sample(
     gap: dict[str, dict[str, float]] = {}
     if layout == "rendered":
         with timer.stage("rectify"):
-            rig = rig_from_truth(sample.meta.get("truth", {}),
-                                 source=str(sample.meta.get("files", {}).get("truth", "truth.json")))
+            truth_file = sample.meta.get("files", {}).get("truth", "truth.json")
+            rig = rig_from_truth(sample.meta.get("truth", {}), source=str(truth_file))
             if calibration is not None:
                 calib, rect = cache.get(f"user:{id(calibration)}", lambda: calibration)
                 how = f"calibration {calibration.source or 'given'}"
