@@ -84,7 +84,7 @@ def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
 
 
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
-                          n_views: int = 23, seed: int = 0, supersample: int = 3,
+                          n_views: int = 23, seed: int = 0, supersample: int = 2,
                           progress: Progress | None = None) -> Path:
     """Render ``n_views`` stereo views of a checkerboard and write them with their truth.
 
