@@ -261,13 +261,17 @@ def test_rendered_scene_end_to_end(small_scene, tmp_path):
 
 @pytest.mark.slow
 def test_bundled_water_scene_truth_and_accuracy():
+    """One bundled 1280x960 scene (about 30 s on a loaded 2-core machine)."""
     scene = require(CALIB_DATA / "scenes" / "water_0.80")
     (row,) = evaluate_dataset(scene).samples
-    # 1280x960 water rig (d = 5 mm, t = 8 mm): the radial model's viewpoint error is a few
-    # tenths of a px at most (flat wall at 0.9 m: max 0.33 px).
-    assert row.model_gap_px["target"]["max"] < 0.5
-    assert row.disparity["target"].density > 0.8
-    assert row.depth["target"].abs_rel < 0.01
+    # Port d = 5 mm, t = 8 mm: the radial model's viewpoint error on the pipe at the image
+    # centre is a few hundredths of a px (measured max 0.059 px; flat wall at 0.9 m: 0.33 px
+    # in the corners).
+    assert row.model_gap_px["target"]["max"] < 0.2
+    assert row.disparity["target"].density > 0.95  # measured 1.00
+    # d ~ 92 px on the pipe; measured median |error| 0.11 px, AbsRel 0.14 %.
+    assert row.disparity["target"].median_abs_error_px < 0.25
+    assert row.depth["target"].abs_rel < 0.005
 
 
 # --------------------------------------------------------------------------- bad input
