@@ -321,7 +321,9 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
         target = root / "scenes" if bundled else root
         if progress:
             progress(f"dataset accuracy: {target}")
-        doc["datasets"] = evaluate_dataset(target).to_dict()
+        report = evaluate_dataset(target)
+        doc["datasets"] = report.to_dict()
+        doc["datasets_table"] = report.format_table()
     return doc
 
 
@@ -396,12 +398,9 @@ def format_report(doc: dict[str, Any]) -> str:
         for r in sp["area_sweep"]:
             lines.append(f"  {100 * r['target_area_fraction']:5.1f}% -> {100 * r['matched_area_fraction']:5.1f}%"
                          f"  {r['match_ms']['median']:8.1f} ms  {r['speedup']:5.2f}x")
-    ds = doc.get("datasets")
-    if ds:
-        from uwrange.bench_datasets import format_table
-
-        lines.append("\nDataset accuracy")
-        lines.append(format_table(ds))
+    if doc.get("datasets_table"):
+        lines.append("\nDataset accuracy (full-frame SGBM 3-way, truth calibration for rendered scenes)")
+        lines.append(doc["datasets_table"])
     return "\n".join(lines)
 
 

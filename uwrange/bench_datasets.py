@@ -40,8 +40,7 @@ from uwrange.rectification import (
     map_mask_to_rectified,
     rectify_points,
 )
-from uwrange.refraction import FlatPort
-from uwrange.synth.rig import CameraIntrinsics, StereoRig
+from uwrange.synth.rig import StereoRig, rig_from_dict
 from uwrange.synth.truth import truth_air_calibration, truth_water_calibration
 from uwrange.timing import StageTimer
 
@@ -106,25 +105,8 @@ def rig_from_truth(truth: dict[str, Any], *, source: str = "truth.json") -> Ster
         If the rig record is missing or malformed.
     """
     try:
-        rig = truth["rig"]
-
-        def camera(d: dict) -> CameraIntrinsics:
-            return CameraIntrinsics(np.array(d["K"], np.float64).reshape(3, 3),
-                                    np.array(d["dist"], np.float64).reshape(-1),
-                                    tuple(int(v) for v in d["image_size"]))
-
-        def port(d: dict | None) -> FlatPort | None:
-            if d is None:
-                return None
-            return FlatPort(float(d["distance_m"]), float(d["thickness_m"]),
-                            float(d["glass_index"]), tuple(float(v) for v in d["normal"]))
-
-        return StereoRig(camera(rig["left"]), camera(rig["right"]),
-                         np.array(rig["R"], np.float64).reshape(3, 3),
-                         np.array(rig["T"], np.float64).reshape(3),
-                         port(rig["port_left"]), port(rig["port_right"]),
-                         float(rig["medium_index"]), name=str(rig.get("name", "rig")))
-    except (KeyError, TypeError, ValueError) as exc:
+        return rig_from_dict(truth["rig"])
+    except (KeyError, TypeError, InputError) as exc:
         raise DatasetError(f"expected a rig record (left, right, R, T, ports, medium_index) in "
                            f"{source}, got an error at {exc!r}; re-render the scene with "
                            "uwrange synth") from exc

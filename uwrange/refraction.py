@@ -163,7 +163,7 @@ def _dtan_dq(scale: float | np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def project_to_air(points: np.ndarray, port: FlatPort, outer_index: float, *,
-                   iterations: int = 50, tol: float = 1e-15) -> np.ndarray:
+                   iterations: int = 50, tol: float = 1e-13) -> np.ndarray:
     """Forward projection: the in-air pinhole direction that images a 3D point through the port.
 
     Parameters
