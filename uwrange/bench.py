@@ -155,6 +155,22 @@ def prepare_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
 
 # ---------------------------------------------------------------------------- paper tables
 
+def _segmenter_or_none(config: RunConfig):
+    """The configured (or bundled) segmenter, or None when there is no model file."""
+    from uwrange.errors import ModelError
+
+    try:
+        return Pipeline.load_segmenter(config)
+    except ModelError:
+        return None
+
+
+def _source(folder: Path, segmenter) -> RoiSource:
+    """The model when there is one, else the scene's truth mask (reported as roi_source)."""
+    return RoiSource("model") if segmenter is not None else RoiSource(
+        "mask", mask_path=folder / "target_mask.png")
+
+
 def _scene_truth(folder: Path) -> dict:
     t = _truth(folder)
     return {"name": folder.name, "medium": t["medium"], "truth_m": t["target"]["median_depth_m"],
@@ -166,6 +182,7 @@ def _row(scene: dict, model: str, variant: str, matching: str, result) -> dict[s
     measured = target.depth_m if target is not None else math.nan
     compute_ms = sum(v for k, v in result.timing_ms.items() if k not in ("total", "load", "write"))
     return {"scene": scene["name"], "medium": scene["medium"], "truth_m": scene["truth_m"],
+            "water_type": scene["water_type"],
             "nominal_m": scene["nominal_m"], "model": model, "variant": variant, "matching": matching,
             "measured_m": measured,
             "rel_error": (measured - scene["truth_m"]) / scene["truth_m"] if math.isfinite(measured) else math.nan,
@@ -182,13 +199,11 @@ def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunCo
     if not scenes:
         raise DatasetError(f"expected scene folders with truth.json in {root / 'scenes'}, got none")
     pipelines: dict[str, Pipeline] = {}
-    segmenter = None
+    segmenter = _segmenter_or_none(config)
 
     def pipe(name: str) -> Pipeline:
-        nonlocal segmenter
         if name not in pipelines:
             pipelines[name] = Pipeline(calibs[name], config, segmenter=segmenter)
-            segmenter = pipelines[name].segmenter
         return pipelines[name]
 
     rows = []
@@ -199,14 +214,16 @@ def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunCo
             progress(f"paper table: {scene['name']}")
         paper_model = "air calibration" if scene["medium"] == "air" else "in-water calibration (paper)"
         p = pipe(paper_model)
-        for variant in PAPER_VARIANTS:
-            res = p.measure_pair(left, right, full_frame=True, variant=variant)
+        source = _source(folder, segmenter)
+        # Without a model only the original variant can run (the others mask both images).
+        for variant in PAPER_VARIANTS if segmenter is not None else ("original",):
+            res = p.measure_pair(left, right, source=source, full_frame=True, variant=variant)
             rows.append(_row(scene, paper_model, variant, "full-frame", res))
         models = (["air calibration", "truth (air)"] if scene["medium"] == "air" else
                   ["in-water calibration (paper)", "air + paraxial", "air + radial",
                    "air + radial + shift", "truth + radial + shift"])
         for model in models:
-            res = pipe(model).measure_pair(left, right, source=RoiSource("model"))
+            res = pipe(model).measure_pair(left, right, source=source)
             rows.append(_row(scene, model, "original", "roi", res))
     return rows
 
@@ -230,18 +247,18 @@ def speed(root: Path, calib: StereoCalibration, config: RunConfig, options: Benc
     if not (folder / "left.jpg").is_file():
         raise DatasetError(f"expected the speed scene at {folder}, got no left.jpg")
     left, right = read_image(folder / "left.jpg"), read_image(folder / "right.jpg")
+    segmenter = _segmenter_or_none(config)
     out: dict[str, Any] = {"scene": options.speed_scene, "image_size": list(calib.image_size),
-                           "repeats": options.repeats, "modes": {}}
-    segmenter = None
+                           "repeats": options.repeats, "modes": {},
+                           "roi_source": "model" if segmenter is not None else "truth mask"}
     for mode in options.modes:
         if progress:
             progress(f"speed: {mode}")
         cfg = replace(config, matcher=replace(config.matcher, mode=mode))
         p = Pipeline(calib, cfg, segmenter=segmenter)
-        segmenter = p.segmenter
         roi_runs, full_runs, fraction = [], [], math.nan
         for k in range(options.repeats + 1):  # first run is the warm-up
-            roi = p.measure_pair(left, right)
+            roi = p.measure_pair(left, right, source=_source(folder, segmenter))
             full = p.measure_full_frame(left, right, roi.target_masks)
             fraction = p.windows_fraction(roi)
             if k:

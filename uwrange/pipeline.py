@@ -177,19 +177,30 @@ class Pipeline:
         self.model_path: Path | None = None if segmenter is None else segmenter.model_path
 
     # ------------------------------------------------------------------ set-up helpers
+    @staticmethod
+    def load_segmenter(config: RunConfig) -> Segmenter:
+        """The segmenter of ``config.model``, else the bundled model.
+
+        Raises
+        ------
+        ModelError
+            The model file does not exist (or is not a valid ONNX model with a card).
+        """
+        from uwrange.models import DEFAULT_MODEL_PATH
+
+        path = Path(config.model or DEFAULT_MODEL_PATH)
+        if not path.is_file():
+            raise ModelError(
+                f"expected a segmentation model, {path} does not exist: pass --model FILE.onnx "
+                "(with its card), or choose the target with --mask PNG or --roi x,y,w,h")
+        return Segmenter(path)
+
     @property
     def segmenter(self) -> Segmenter:
         """The ONNX segmenter (built on first use)."""
         if self._segmenter is None:
-            from uwrange.models import DEFAULT_MODEL_PATH
-
-            path = self.config.model or DEFAULT_MODEL_PATH
-            if not Path(path).is_file():
-                raise ModelError(
-                    f"expected a segmentation model, {path} does not exist: pass --model FILE.onnx "
-                    "(with its card), or choose the target with --mask PNG or --roi x,y,w,h")
-            self._segmenter = Segmenter(path)
-            self.model_path = Path(path)
+            self._segmenter = self.load_segmenter(self.config)
+            self.model_path = self._segmenter.model_path
         return self._segmenter
 
     def target_classes(self) -> tuple[str, ...]:
