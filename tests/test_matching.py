@@ -4,6 +4,7 @@ synthetic pair with known disparity, and the ROI contract on synthetic and real 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -19,6 +20,7 @@ from uwrange.matching import (
     create_matcher,
     disparity_search_range,
     estimate_disparity_noise_px,
+    estimate_disparity_range,
     fixed_point_to_px,
     left_right_difference,
     match_stereo,
@@ -444,3 +446,119 @@ def test_synthetic_pair_ranges_to_known_depth(pair):
     assert target.reliable and target.valid_fraction > 0.95
     # The error bar covers the actual error.
     assert abs(target.depth_m - truth_m) <= 3 * target.uncertainty_m
+
+
+# ---------------------------------------------------------------- shifted crops, coarse range
+
+BOX = (120, 80, 100, 80)  # the synthetic target's box
+
+
+@pytest.mark.parametrize("mode", ["sgbm3way", "sgbm", "hh", "hh4"])
+@pytest.mark.parametrize("lr_check", [False, True])
+@pytest.mark.parametrize("d0, n", [(8, 32), (16, 16)])
+def test_shifted_crop_reproduces_windowed_match(pair, mode, lr_check, d0, n):
+    left, right, mask = pair
+    kwargs = dict(image_size_wh=(320, 240), min_disparity=d0, num_disparities=n)
+    plain, shifted = crop_window(BOX, **kwargs), crop_window(BOX, **kwargs, shifted=True)
+    assert shifted.x0 == plain.x0 + d0  # d0 columns saved on the left
+    # With OpenCV's internal left-right check off (disp12MaxDiff huge) the shifted crop is
+    # bit-identical to the unshifted window, disparity and left-right difference alike.
+    exact = MatcherConfig(mode=mode, min_disparity=d0, num_disparities=n, lr_check=lr_check,
+                          disp12_max_diff=1000)
+    a = match_stereo(left, right, exact, windows=[plain])
+    b = match_stereo(left, right, exact, windows=[shifted], window_ranges=[None])
+    assert b.window_ranges == ((d0, n),) and b.windows == (shifted,)
+    assert _agreement(a.disparity_px[mask], b.disparity_px[mask]) == (1.0, 0.0)
+    if lr_check:
+        assert _agreement(a.lr_difference_px[mask], b.lr_difference_px[mask]) == (1.0, 0.0)
+    # Default disp12MaxDiff = 1: OpenCV's pseudo right disparity decides a few occlusion-edge
+    # pixels differently. Measured on this pair: at most 0.25 % of target pixels differ, by
+    # at most 1/16 px (SGBM, 3-way) or 0.625 px (HH, HH4); allow 0.5 % and 1 px.
+    config = replace(exact, disp12_max_diff=1)
+    a = match_stereo(left, right, config, windows=[plain]).disparity_px[mask]
+    b = match_stereo(left, right, config, windows=[shifted], window_ranges=[None]).disparity_px
+    same, max_diff = _agreement(a, b[mask])
+    assert same >= 0.995 and max_diff <= 1.0
+    assert np.nanmedian(b[mask]) == np.nanmedian(a)
+
+
+def test_shifted_crop_errors(pair):
+    left, right, _ = pair
+    config = MatcherConfig(num_disparities=48)
+    with pytest.raises(InputError, match="expected windows with window_ranges"):
+        match_stereo(left, right, config, window_ranges=[(0, 16)])
+    with pytest.raises(InputError, match="one range per window"):
+        match_stereo(left, right, config, windows=[Window(0, 0, 100, 100)], window_ranges=[])
+    with pytest.raises(InputError, match="multiple of 16"):
+        match_stereo(left, right, config, windows=[Window(0, 0, 100, 100)],
+                     window_ranges=[(0, 20)])
+
+
+@pytest.fixture(scope="module")
+def wide_pair():
+    """640 x 480 pair, target at 60.25 px over a background at 20.5 px."""
+    return synthetic_pair(size_wh=(640, 480), box=(300, 180, 160, 120), target_px=60.25,
+                          background_px=20.5, seed=1)
+
+
+def test_coarse_range_contains_truth_and_keeps_the_median(wide_pair):
+    left, right, mask = wide_pair
+    config = MatcherConfig(min_disparity=4, num_disparities=192)
+    d0, n = estimate_disparity_range(left, right, mask, config)
+    # Measured (4, 80): the 2nd percentile sees the occluded background strip at the target's
+    # left edge (20.5 px); the range must contain the target (60.25 px) with the margin of
+    # 2 s + 8 = 16 px on the near side and stay inside the configured range.
+    assert n % 16 == 0 and config.min_disparity <= d0 and d0 + n <= 4 + 192
+    assert d0 <= 60.25 - 16 and d0 + n - 1 >= 60.25 + 16
+    assert n <= 96  # at most half of the configured 192 disparities
+    full = match_stereo(left, right, config).disparity_px
+    window = crop_window((300, 180, 160, 120), image_size_wh=(640, 480), min_disparity=d0,
+                         num_disparities=n, shifted=True)
+    roi = match_stereo(left, right, config, windows=[window], window_ranges=[(d0, n)])
+    # The narrower range changes SGBM's path costs, so pixels may differ; the target's median
+    # disparity (its distance) must agree to 0.1 % (measured: identical, 60.1875 px).
+    assert np.nanmedian(roi.disparity_px[mask]) == pytest.approx(np.nanmedian(full[mask]),
+                                                                 rel=1e-3)
+    assert np.isfinite(roi.disparity_px[mask]).mean() >= 0.95  # measured 0.99
+
+
+def test_coarse_range_falls_back_without_texture(wide_pair):
+    left, right, mask = wide_pair
+    config = MatcherConfig(min_disparity=4, num_disparities=192)
+    flat = np.full_like(left, 128)
+    # No texture: every cost is 0 and OpenCV returns the first disparity of the range, which
+    # is not used, so the configured range comes back.
+    assert estimate_disparity_range(flat, flat, mask, config) == (4, 192)
+    # Fewer valid coarse pixels than min_valid_px (the reduced target has 40 x 30 px).
+    assert estimate_disparity_range(left, right, mask, config, min_valid_px=5000) == (4, 192)
+    # A target thinner than a coarse pixel's majority still gives a range (from any coverage).
+    thin = np.zeros_like(mask)
+    thin[200:202, 320:330] = True
+    d0, n = estimate_disparity_range(left, right, thin, config, min_valid_px=1)
+    assert 4 <= d0 and d0 + n <= 196 and n % 16 == 0
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(scale=0), "scale"),
+        (dict(scale=2.0), "scale"),
+        (dict(margin_px=-1), "margin_px"),
+        (dict(low_percentile=50.0, high_percentile=50.0), "percentiles"),
+        (dict(min_valid_px=0), "min_valid_px"),
+    ],
+)
+def test_coarse_range_errors(wide_pair, kwargs, match):
+    left, right, mask = wide_pair
+    with pytest.raises(InputError, match=match):
+        estimate_disparity_range(left, right, mask, MatcherConfig(), **kwargs)
+
+
+def test_coarse_range_mask_errors(wide_pair):
+    left, right, mask = wide_pair
+    with pytest.raises(InputError, match="shape"):
+        estimate_disparity_range(left, right, mask[:10], MatcherConfig())
+    with pytest.raises(InputError, match="empty"):
+        estimate_disparity_range(left, right, np.zeros_like(mask), MatcherConfig())
+    with pytest.raises(InputError, match="uint8"):
+        estimate_disparity_range(left.astype(float), right, mask, MatcherConfig())

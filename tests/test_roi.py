@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from uwrange.errors import InputError
-from uwrange.roi import DEFAULT_MARGIN_PX, Window, area_fraction, crop_window, merge_windows
+from uwrange.roi import (DEFAULT_MARGIN_PX, Window, area_fraction, crop_window,
+                         merge_ranged_windows, merge_windows, shifted_bounds)
 
 
 def test_window_properties():
@@ -99,3 +100,66 @@ def test_area_fraction_errors():
         area_fraction(["x"], (100, 10))
     with pytest.raises(InputError, match="positive"):
         area_fraction([], (100, -1))
+
+
+# ---------------------------------------------------------------- shifted crops
+
+
+def test_crop_window_shifted_hand_values():
+    # Shifted: the left extension is N + m = 64 + 32 only, not d0 + N + m; no right
+    # extension for d0 < 0 is needed either (minDisparity 0 in the crop).
+    w = crop_window((300, 200, 100, 60), image_size_wh=(640, 480), min_disparity=16,
+                    num_disparities=64, margin_px=32, shifted=True)
+    assert w == Window(300 - 64 - 32, 200 - 32, 400 + 32, 260 + 32)
+    w = crop_window((100, 50, 20, 20), image_size_wh=(640, 480), min_disparity=-8,
+                    num_disparities=32, margin_px=0, shifted=True)
+    assert w == Window(68, 50, 120, 70)
+
+
+def test_crop_window_shifted_clips_to_existing_right_crop():
+    # d0 = 200: left columns < 200 have no right partner; the box reaches 150 + 100 = 250.
+    w = crop_window((150, 0, 100, 10), image_size_wh=(640, 480), min_disparity=200,
+                    num_disparities=32, margin_px=8, shifted=True)
+    assert w == Window(200, 0, 258, 18)
+    # d0 = -20: the right crop [x0 + 20, x1 + 20) must end inside the 640 px image.
+    w = crop_window((600, 0, 40, 10), image_size_wh=(640, 480), min_disparity=-20,
+                    num_disparities=16, margin_px=8, shifted=True)
+    assert w == Window(576, 0, 620, 18)
+    with pytest.raises(InputError, match="no right pixel"):
+        crop_window((10, 0, 50, 10), image_size_wh=(640, 480), min_disparity=100,
+                    num_disparities=16, margin_px=0, shifted=True)
+
+
+def test_shifted_bounds_hand_values():
+    assert shifted_bounds(-40, 700, min_disparity=14, image_width=640) == (14, 640)
+    assert shifted_bounds(5, 700, min_disparity=-10, image_width=640) == (5, 630)
+    assert shifted_bounds(0, 10, min_disparity=20, image_width=640) == (20, 10)  # empty
+
+
+def test_merge_ranged_windows_union_range_and_start():
+    # Window a evaluates from x0 + N = 100 + 32 = 132, b from 150 + 16 = 166. The union range
+    # [10, 70) has 60 -> 64 disparities, so the merged window starts at 132 - 64 = 68.
+    a, b = Window(100, 0, 200, 50), Window(150, 20, 260, 80)
+    merged = merge_ranged_windows([a, b], [(10, 32), (50, 16)], image_size_wh=(640, 480))
+    assert merged == ((Window(68, 0, 260, 80), (10, 64)),)
+    far = Window(400, 300, 450, 350)
+    merged = merge_ranged_windows([far, a], [(20, 16), (10, 32)], image_size_wh=(640, 480))
+    assert merged == ((a, (10, 32)), (far, (20, 16)))
+    # A window entirely left of its min_disparity is dropped (nothing can be matched).
+    assert merge_ranged_windows([Window(0, 0, 10, 10)], [(16, 16)],
+                                image_size_wh=(640, 480)) == ()
+
+
+@pytest.mark.parametrize(
+    "windows, ranges, match",
+    [
+        ([Window(0, 0, 5, 5)], [], "one range per window"),
+        ([(0, 0, 5, 5)], [(0, 16)], "expected Window"),
+        ([Window(0, 0, 5, 5)], [(0, 24)], "multiple of 16"),
+        ([Window(0, 0, 5, 5)], [(0.5, 16)], "integers"),
+        ([Window(0, 0, 5, 5)], [16], "min_disparity, num_disparities"),
+    ],
+)
+def test_merge_ranged_windows_errors(windows, ranges, match):
+    with pytest.raises(InputError, match=match):
+        merge_ranged_windows(windows, ranges, image_size_wh=(640, 480))

@@ -21,7 +21,8 @@ import cv2
 import numpy as np
 
 from uwrange.errors import ConfigError, InputError
-from uwrange.roi import Window, merge_windows
+from uwrange.roi import (DEFAULT_MARGIN_PX, Window, crop_window, merge_ranged_windows,
+                         merge_windows)
 
 __all__ = [
     "MATCHER_MODES",
@@ -36,6 +37,7 @@ __all__ = [
     "match_stereo",
     "compute_disparity",
     "compute_disparity_in_windows",
+    "estimate_disparity_range",
     "left_right_difference",
     "estimate_disparity_noise_px",
 ]
@@ -196,12 +198,17 @@ class StereoMatch:
         (:func:`left_right_difference`, before the check removed pixels), NaN where either is
         invalid; ``None`` when ``lr_check`` is off.
     windows : tuple of Window
-        The windows that were matched (one full-frame window without ROI), after merging.
+        The windows that were matched (one full-frame window without ROI), after merging;
+        with ``window_ranges`` the left crops of the shifted crops.
+    window_ranges : tuple of (int, int)
+        ``(min_disparity, num_disparities)`` searched in each window (the configured range
+        for unshifted windows); empty when nothing was matched.
     """
 
     disparity_px: np.ndarray
     lr_difference_px: np.ndarray | None
     windows: tuple[Window, ...]
+    window_ranges: tuple[tuple[int, int], ...] = ()
 
 
 def disparity_search_range(
@@ -433,21 +440,34 @@ def _match_window(
     window: Window,
     matcher,
     config: MatcherConfig,
+    *,
+    shift_px: int = 0,
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Disparity (and left-right difference) of one crop window, in crop coordinates."""
+    """Disparity (and left-right difference) of one crop window, in crop coordinates.
+
+    The left crop is ``window``, the right crop the same window ``shift_px`` columns further
+    left; ``config`` holds the crop's search range and the result is shifted back to
+    ``d = u_left - u_right``. The left-right difference does not depend on the shift.
+    """
     rows, cols = window.slices
-    disparity = _match_left(left[rows, cols], right[rows, cols], matcher, config)
+    right_cols = slice(window.x0 - shift_px, window.x1 - shift_px)
+    disparity = _match_left(left[rows, cols], right[rows, right_cols], matcher, config)
     if not config.lr_check:
-        return disparity, None
+        return disparity + np.float32(shift_px), None
     # Right pixels of the target match left pixels up to num_disparities further right, so
     # the mirrored matcher needs the window extended to the right by num_disparities.
-    x1_right = min(window.x1 + config.num_disparities, left.shape[1])
-    wide = slice(window.x0, x1_right)
-    disparity_right = _match_right(left[rows, wide], right[rows, wide], matcher, config)
+    width = left.shape[1]
+    x1_wide = min(window.x1 + config.num_disparities, width, width + shift_px)
+    disparity_right = _match_right(
+        left[rows, window.x0:x1_wide],
+        right[rows, window.x0 - shift_px:x1_wide - shift_px],
+        matcher,
+        config,
+    )
     padded = np.full(disparity_right.shape, np.nan, dtype=np.float32)
     padded[:, : window.width] = disparity
     difference = left_right_difference(padded, disparity_right)[:, : window.width]
-    return disparity, difference
+    return disparity + np.float32(shift_px), difference
 
 
 def match_stereo(
@@ -456,6 +476,7 @@ def match_stereo(
     config: MatcherConfig,
     *,
     windows: Iterable[Window] | None = None,
+    window_ranges: Iterable[tuple[int, int] | None] | None = None,
 ) -> StereoMatch:
     """Match a rectified pair on the full frame or only inside crop windows.
 
@@ -469,22 +490,42 @@ def match_stereo(
     windows : iterable of Window, optional
         Crop windows from :func:`uwrange.roi.crop_window`; overlapping windows are merged
         first. ``None`` matches the full frame.
+    window_ranges : iterable of (int, int) or None, optional
+        Match *shifted crops*: one ``(min_disparity, num_disparities)`` per window (``None``
+        items: the configured range), windows from ``crop_window(..., shifted=True)``.
+        Overlapping windows are merged with the union of their ranges
+        (:func:`uwrange.roi.merge_ranged_windows`). ``None`` (default): every window is
+        matched unshifted with the configured range.
 
     Returns
     -------
     StereoMatch
         Disparity (NaN outside the windows and where invalid), the left-right difference
-        and the matched windows.
+        and the matched windows with their ranges.
 
     Raises
     ------
     InputError
-        Bad image arrays, a window outside the image, or (full frame) an image too narrow for
-        the disparity search range.
+        Bad image arrays, a window outside the image, ``window_ranges`` without windows or of
+        another length, a bad range, or (full frame) an image too narrow for the disparity
+        search range.
+
+    Notes
+    -----
+    A shifted crop pairs the left window :math:`[x_0, x_1)` with the right columns
+    :math:`[x_0 - d_0, x_1 - d_0)` and searches crop disparities :math:`d' \\in [0, N)`;
+    left pixel :math:`x` and right pixel :math:`x - d_0 - d'` then meet at the image
+    disparity :math:`d = d_0 + d'`, which is what is returned. OpenCV's path aggregation
+    starts at the first evaluated column :math:`x_0 + N`, the same image column as in an
+    unshifted window :math:`d_0` columns wider, so with the same range the two agree inside
+    the target (``docs/matching.md``: measured bit-identical on the synthetic pair).
     """
     channels = _check_pair(left_gray, right_gray)
     height, width = left_gray.shape[:2]
     if windows is None:
+        if window_ranges is not None:
+            raise InputError("expected windows with window_ranges, got windows=None; "
+                             "pass the shifted crop windows too")
         if not _evaluable(width, config):
             raise InputError(
                 f"expected an image wider than min_disparity + num_disparities + block_size = "
@@ -501,13 +542,25 @@ def match_stereo(
                 )
         if config.mode == "sgbm3way" and config.exact_3way_roi:
             windows = [Window(w.x0, 0, w.x1, height) for w in windows]
+    if window_ranges is None:
         windows = merge_windows(windows)
-    matcher = create_matcher(config, channels=channels)
+        jobs = [(w, (config.min_disparity, config.num_disparities), 0) for w in windows]
+    else:
+        ranges = [(config.min_disparity, config.num_disparities) if r is None else r
+                  for r in window_ranges]
+        merged = merge_ranged_windows(windows, ranges, image_size_wh=(width, height))
+        jobs = [(w, r, r[0]) for w, r in merged]
+    matchers: dict[tuple[int, int], tuple[cv2.StereoMatcher, MatcherConfig]] = {}
     disparity = np.full((height, width), np.nan, dtype=np.float32)
     difference = np.full((height, width), np.nan, dtype=np.float32) if config.lr_check else None
-    for window in windows:
+    for window, (d0, n), shift_px in jobs:
+        crop_range = (d0 - shift_px, n)
+        if crop_range not in matchers:
+            crop_config = config.with_range(*crop_range)
+            matchers[crop_range] = (create_matcher(crop_config, channels=channels), crop_config)
+        matcher, crop_config = matchers[crop_range]
         window_disparity, window_difference = _match_window(
-            left_gray, right_gray, window, matcher, config
+            left_gray, right_gray, window, matcher, crop_config, shift_px=shift_px
         )
         disparity[window.slices] = window_disparity
         if difference is not None:
@@ -515,7 +568,12 @@ def match_stereo(
     if difference is not None:
         with np.errstate(invalid="ignore"):
             disparity[np.abs(difference) > config.lr_max_diff_px] = np.nan
-    return StereoMatch(disparity_px=disparity, lr_difference_px=difference, windows=windows)
+    return StereoMatch(
+        disparity_px=disparity,
+        lr_difference_px=difference,
+        windows=tuple(w for w, _, _ in jobs),
+        window_ranges=tuple(r for _, r, _ in jobs),
+    )
 
 
 def compute_disparity(
@@ -538,6 +596,134 @@ def compute_disparity_in_windows(
     See :func:`match_stereo` for parameters and errors.
     """
     return match_stereo(left_gray, right_gray, config, windows=windows).disparity_px
+
+
+def estimate_disparity_range(
+    left_gray: np.ndarray,
+    right_gray: np.ndarray,
+    mask: np.ndarray,
+    config: MatcherConfig,
+    *,
+    scale: int = 4,
+    margin_px: int | None = None,
+    low_percentile: float = 2.0,
+    high_percentile: float = 98.0,
+    min_valid_px: int = 20,
+) -> tuple[int, int]:
+    """Disparity range of one target from a coarse match of a downscaled pair.
+
+    Parameters
+    ----------
+    left_gray, right_gray : numpy.ndarray
+        Rectified pair, ``(H, W)`` uint8 (or ``(H, W, 3)`` for SGBM modes).
+    mask : numpy.ndarray
+        ``(H, W)`` bool, the target's pixels in the rectified left image.
+    config : MatcherConfig
+        Matcher options; its range is the working range the result is clipped to.
+    scale : int, optional
+        Downscaling factor :math:`s` (1-16); the coarse match costs about :math:`1/s^3` of
+        a full-resolution match of the same window (:math:`s^2` fewer pixels, :math:`s`
+        fewer disparities).
+    margin_px : int, optional
+        Safety margin added on both ends, full-resolution px; default :math:`2 s + 8`.
+    low_percentile, high_percentile : float, optional
+        Robust ends of the coarse target disparities, percent.
+    min_valid_px : int, optional
+        Fewer valid coarse target pixels fall back to the configured range.
+
+    Returns
+    -------
+    min_disparity : int
+        Smallest disparity to search for this target, px.
+    num_disparities : int
+        Number of disparities, a multiple of 16, inside the configured range wherever the
+        configured range allows (it is never wider than the configured range).
+
+    Raises
+    ------
+    InputError
+        Bad image arrays, a mask of another shape or without pixels, ``scale`` outside
+        1-16, a negative ``margin_px``, percentiles not in ``0 <= low < high <= 100`` or
+        ``min_valid_px < 1``.
+
+    Notes
+    -----
+    Both images are reduced by :math:`s` with ``cv2.INTER_AREA`` and matched with the
+    configured options over :math:`[\\lfloor d_0 / s \\rfloor, \\lceil (d_0 + N) / s \\rceil)`
+    (:math:`N` rounded up to 16) in a shifted crop around the reduced target
+    (margin :math:`64 / s`). With :math:`p_{lo}, p_{hi}` the percentiles of the valid coarse
+    disparities in the reduced mask and :math:`m` the margin, the range is
+
+    .. math::
+
+        [\\lfloor s\\, p_{lo} - m \\rfloor,\\; \\lceil s\\, p_{hi} + m \\rceil]
+
+    clipped to :math:`[d_0, d_0 + N)` and widened to a multiple of 16. A coarse disparity
+    is good to about a coarse pixel, :math:`s` px at full resolution, hence :math:`m = 2s + 8`
+    (the 8 px also keep the true disparities off the ends of the range, where OpenCV gives
+    no sub-pixel refinement). Coarse disparities at either end of the coarse range are not
+    used. Too few valid coarse pixels (textureless or tiny target): the configured range.
+    """
+    _check_pair(left_gray, right_gray)
+    height, width = left_gray.shape[:2]
+    target = np.asarray(mask, dtype=bool)
+    if target.shape != (height, width):
+        raise InputError(f"expected a mask of shape {(height, width)}, got {target.shape}")
+    if not target.any():
+        raise InputError("expected a target mask with at least one pixel, got an empty mask")
+    if not (isinstance(scale, (int, np.integer)) and 1 <= scale <= 16):
+        raise InputError(f"expected an integer scale in [1, 16], got {scale!r}")
+    margin_px = 2 * scale + 8 if margin_px is None else margin_px
+    if margin_px < 0:
+        raise InputError(f"expected margin_px >= 0, got {margin_px}")
+    if not 0.0 <= low_percentile < high_percentile <= 100.0:
+        raise InputError(
+            "expected percentiles 0 <= low < high <= 100, got "
+            f"{low_percentile}, {high_percentile}"
+        )
+    if min_valid_px < 1:
+        raise InputError(f"expected min_valid_px >= 1, got {min_valid_px}")
+    configured = (config.min_disparity, config.num_disparities)
+    size = (width // scale, height // scale)
+    if min(size) < 1:
+        return configured
+    small = [cv2.resize(im[: size[1] * scale, : size[0] * scale], size,
+                        interpolation=cv2.INTER_AREA) for im in (left_gray, right_gray)]
+    cover = cv2.resize(target[: size[1] * scale, : size[0] * scale].astype(np.float32), size,
+                       interpolation=cv2.INTER_AREA)
+    small_mask = cover >= 0.5
+    if not small_mask.any():
+        small_mask = cover > 0
+    if not small_mask.any():
+        return configured
+    low = math.floor(config.min_disparity / scale)
+    span = math.ceil((config.min_disparity + config.num_disparities) / scale) - low
+    coarse = replace(config, min_disparity=low, num_disparities=16 * math.ceil(span / 16),
+                     speckle_window_size=config.speckle_window_size // scale**2,
+                     exact_3way_roi=False)
+    box = cv2.boundingRect(small_mask.astype(np.uint8))
+    try:
+        window = crop_window(box, image_size_wh=size, min_disparity=coarse.min_disparity,
+                             num_disparities=coarse.num_disparities,
+                             margin_px=math.ceil(DEFAULT_MARGIN_PX / scale), shifted=True)
+    except InputError:
+        return configured  # the target lies where no right pixel can match it
+    match = match_stereo(*small, coarse, windows=[window], window_ranges=[None])
+    values = match.disparity_px[small_mask]
+    # Values at the ends of the coarse range are no measurement: OpenCV refines none there,
+    # and a target outside the range or a flat region (all costs 0) lands there.
+    values = values[(values > coarse.min_disparity) & (values < coarse.max_disparity)]
+    if values.size < min_valid_px:
+        return configured
+    p_low, p_high = np.percentile(values.astype(np.float64), [low_percentile, high_percentile])
+    first = max(math.floor(scale * p_low - margin_px), config.min_disparity)
+    last = min(math.ceil(scale * p_high + margin_px), config.max_disparity)
+    if last < first:
+        return configured
+    count = min(16 * math.ceil((last - first + 1) / 16), config.num_disparities)
+    first = max(config.min_disparity, min(first, config.min_disparity + config.num_disparities
+                                          - count))
+    return int(first), int(count)
 
 
 def estimate_disparity_noise_px(

@@ -7,10 +7,15 @@ disparities inside the target equal the full-frame ones (see ``docs/matching.md`
 
 All coordinates are rectified pixels; windows are half-open ``[x0, x1) x [y0, y1)``; image
 sizes are ``(width, height)``; arrays are ``(H, W)``.
+
+A *shifted* crop (``crop_window(..., shifted=True)``) pairs the left window with a right
+window moved left by the window's own ``min_disparity``, so a target whose disparities are
+known to lie in a narrow range far from zero needs a much smaller window.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -22,7 +27,9 @@ __all__ = [
     "DEFAULT_MARGIN_PX",
     "Window",
     "crop_window",
+    "shifted_bounds",
     "merge_windows",
+    "merge_ranged_windows",
     "area_fraction",
 ]
 
@@ -126,6 +133,7 @@ def crop_window(
     min_disparity: int,
     num_disparities: int,
     margin_px: int = DEFAULT_MARGIN_PX,
+    shifted: bool = False,
 ) -> Window:
     """Window to match on so that disparities inside ``bbox_xywh`` equal full-frame ones.
 
@@ -139,12 +147,18 @@ def crop_window(
         The matcher's disparity search range (``MatcherConfig``).
     margin_px : int, optional
         Context added on every side for block support and path aggregation.
+    shifted : bool, optional
+        Geometry of a *shifted crop* (``match_stereo(..., window_ranges=...)``): the window
+        is the left crop, the right crop is the same window moved ``min_disparity`` columns
+        to the left, so the window extends left only by ``num_disparities + margin_px``.
 
     Returns
     -------
     Window
-        The crop window, clipped to the image. Cut the same window out of both rectified
-        images; disparities computed on the crop need no correction.
+        The crop window, clipped to the image. Unshifted: cut the same window out of both
+        rectified images; disparities computed on the crop need no correction. Shifted: the
+        left crop; also clipped to ``x0 >= max(d_0, 0)`` and ``x1 <= W + min(d_0, 0)`` so that
+        the right crop ``[x0 - d_0, x1 - d_0)`` lies inside the image (:func:`shifted_bounds`).
 
     Raises
     ------
@@ -167,6 +181,17 @@ def crop_window(
     crop columns :math:`x \\ge d_0 + N` (and, for :math:`d_0 < 0`, drops the last
     :math:`-d_0` columns). Clipping at the image border is exact because the crop border then
     is the image border. The measured effect of :math:`m` is in ``docs/matching.md``.
+
+    Shifted (``shifted=True``), the matcher searches crop disparities :math:`[0, N)` between
+    the left crop and a right crop :math:`d_0` columns further left and adds :math:`d_0`, so
+    the window is
+
+    .. math::
+
+        [x_a - N - m,\\; x_b + m) \\times [y_a - m,\\; y_b + m)
+
+    clipped to the image and to the columns whose right crop exists. With the
+    window's own (narrow) range this saves :math:`d_0` columns of the left extension.
     """
     width, height = _check_size(image_size_wh)
     try:
@@ -184,6 +209,15 @@ def crop_window(
         raise InputError(
             f"expected num_disparities a positive multiple of 16, got {num_disparities}"
         )
+    if shifted:
+        x0, x1 = shifted_bounds(x - num_disparities - margin_px, x + w + margin_px,
+                                min_disparity=min_disparity, image_width=width)
+        if x1 <= x0:
+            raise InputError(
+                f"expected a box that reaches right of column {max(min_disparity, 0)} "
+                f"(min_disparity), got {(x, y, w, h)}; no right pixel matches it"
+            )
+        return Window(x0, max(y - margin_px, 0), x1, min(y + h + margin_px, height))
     left_px = max(min_disparity + num_disparities, 0) + margin_px
     right_px = max(-min_disparity, 0) + margin_px
     return Window(
@@ -192,6 +226,140 @@ def crop_window(
         min(x + w + right_px, width),
         min(y + h + margin_px, height),
     )
+
+
+def shifted_bounds(x0: int, x1: int, *, min_disparity: int, image_width: int) -> tuple[int, int]:
+    """Clip a shifted crop's left columns ``[x0, x1)`` so that its right crop exists.
+
+    Parameters
+    ----------
+    x0, x1 : int
+        Wanted left-crop columns (may lie outside the image).
+    min_disparity : int
+        The crop's shift :math:`d_0`; the right crop is ``[x0 - d_0, x1 - d_0)``.
+    image_width : int
+        Image width :math:`W`, px.
+
+    Returns
+    -------
+    x0, x1 : int
+        ``max(x0, d_0, 0)`` and ``min(x1, W, W + d_0)``; ``x1 <= x0`` when nothing is left.
+
+    Notes
+    -----
+    Full-frame matching evaluates left columns :math:`x \\ge d_0 + N` only, so the left
+    columns :math:`x < d_0` that the clip removes never carry a disparity of their own; the
+    shifted crop's first evaluated column :math:`x_0 + N` then coincides with the full
+    frame's. For :math:`d_0 < 0` the full frame also reaches columns
+    :math:`[d_0 + N, N)` at the left image border that a shifted crop cannot (it would need
+    left pixels left of the image).
+    """
+    return max(int(x0), int(min_disparity), 0), min(int(x1), image_width,
+                                                   image_width + int(min_disparity))
+
+
+def _union_range(ranges: Sequence[tuple[int, int]]) -> tuple[int, int]:
+    """Smallest range ``(d_0, N)``, N a multiple of 16, that contains every range."""
+    low = min(d0 for d0, _ in ranges)
+    end = max(d0 + n for d0, n in ranges)
+    return low, 16 * math.ceil((end - low) / 16)
+
+
+def merge_ranged_windows(
+    windows: Iterable[Window],
+    ranges: Iterable[tuple[int, int]],
+    *,
+    image_size_wh: tuple[int, int],
+) -> tuple[tuple[Window, tuple[int, int]], ...]:
+    """Merge overlapping shifted-crop windows, each with its own disparity range.
+
+    Parameters
+    ----------
+    windows : iterable of Window
+        Shifted-crop windows (``crop_window(..., shifted=True)``), one per target.
+    ranges : iterable of (int, int)
+        ``(min_disparity, num_disparities)`` of each window.
+    image_size_wh : tuple of int
+        Image size ``(width, height)``.
+
+    Returns
+    -------
+    tuple of (Window, (int, int))
+        Pairwise disjoint windows with their ranges, sorted by ``(y0, x0)``, each clipped by
+        :func:`shifted_bounds` (windows left empty by the clip are dropped: no column in them
+        can be matched).
+
+    Raises
+    ------
+    InputError
+        The counts differ, an item is not a :class:`Window`, a range is not two integers with
+        ``num_disparities`` a positive multiple of 16, or the size is not positive.
+
+    Notes
+    -----
+    Two overlapping windows :math:`i, j` become one window with the union range
+    :math:`[d_u, d_u + N_u)` (:math:`N_u` rounded up to 16). Window :math:`i` evaluates its
+    columns from :math:`x_{0,i} + N_i` on; the merged window keeps every such column
+    evaluated by starting at :math:`\\min_i (x_{0,i} + N_i) - N_u`, so it keeps each
+    target's margin (the union only adds context and search range).
+    """
+    width, _ = _check_size(image_size_wh)
+    pending = []
+    items = list(windows)
+    range_list = list(ranges)
+    if len(items) != len(range_list):
+        raise InputError(
+            f"expected one range per window, got {len(items)} windows and "
+            f"{len(range_list)} ranges"
+        )
+    for window, window_range in zip(items, range_list):
+        if not isinstance(window, Window):
+            raise InputError(f"expected Window objects, got {type(window).__name__}")
+        pending.append((window, _check_range(window_range)))
+    merged: list[tuple[Window, tuple[int, int]]] = []
+    while pending:
+        current = pending.pop()
+        changed = True
+        while changed:
+            changed = False
+            for other in [*pending, *merged]:
+                if current[0].overlaps(other[0]):
+                    current = _merge_two(current, other)
+                    (pending if other in pending else merged).remove(other)
+                    changed = True
+        merged.append(current)
+    clipped = []
+    for window, (d0, n) in merged:
+        x0, x1 = shifted_bounds(window.x0, window.x1, min_disparity=d0, image_width=width)
+        if x1 > x0:
+            clipped.append((Window(x0, window.y0, x1, window.y1), (d0, n)))
+    return tuple(sorted(clipped, key=lambda item: (item[0].y0, item[0].x0, item[0].y1,
+                                                   item[0].x1)))
+
+
+def _check_range(window_range) -> tuple[int, int]:
+    try:
+        d0, n = window_range
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"expected a range (min_disparity, num_disparities), got {window_range!r}"
+        ) from exc
+    ok = all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in (d0, n))
+    if not ok or n <= 0 or n % 16:
+        raise InputError(
+            "expected a range (min_disparity, num_disparities) of integers with "
+            f"num_disparities a positive multiple of 16, got {window_range!r}"
+        )
+    return int(d0), int(n)
+
+
+def _merge_two(a: tuple[Window, tuple[int, int]],
+               b: tuple[Window, tuple[int, int]]) -> tuple[Window, tuple[int, int]]:
+    (wa, (da, na)), (wb, (db, nb)) = a, b
+    d0, n = _union_range([(da, na), (db, nb)])
+    union = wa.union(wb)
+    x0 = max(min(wa.x0 + na, wb.x0 + nb) - n, 0)
+    return Window(min(x0, union.x0), union.y0, union.x1, union.y1), (d0, n)
 
 
 def merge_windows(windows: Iterable[Window]) -> tuple[Window, ...]:
