@@ -16,6 +16,7 @@ Example ``uwrange.yaml``::
       block_size: 5
       margin_px: 64
       lr_check: true
+      adaptive_range: true             # coarse per-target disparity range (faster)
     segmentation:
       min_area_px: 400
       largest_only: false
@@ -46,6 +47,9 @@ class MatchOptions:
     block_size: int = 5
     margin_px: int = 64
     lr_check: bool = True
+    #: Per-target disparity range from a coarse 1/4-size match, and shifted crops
+    #: (docs/matching.md §2b): 3.6-6.7x faster matching at identical median disparity.
+    adaptive_range: bool = True
 
 
 @dataclass(frozen=True)

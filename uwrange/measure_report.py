@@ -57,9 +57,11 @@ def result_document(result: PairResult, pipeline: Pipeline, *, left: str, right:
                     "min_disparity": result.matcher.min_disparity,
                     "num_disparities": result.matcher.num_disparities,
                     "margin_px": pipeline.config.matcher.margin_px,
+                    "adaptive_range": pipeline.config.matcher.adaptive_range,
                     "lr_check": result.matcher.lr_check},
         "working_range_m": [pipeline.config.min_distance_m, pipeline.config.max_distance_m],
         "windows": [[w.x0, w.y0, w.x1, w.y1] for w in result.windows],
+        "window_disparity_ranges": [list(r) for r in result.window_ranges],
         "matched_area_fraction": pipeline.windows_fraction(result),
         "targets": [_target_dict(i + 1, t) for i, t in enumerate(result.targets)],
         "point": None if result.point is None else _dataclass_dict(result.point),
@@ -115,6 +117,9 @@ def format_summary(doc: dict[str, Any]) -> str:
                  f"{m['min_disparity'] + m['num_disparities'] - 1} px for "
                  f"{doc['working_range_m'][0]:g}-{doc['working_range_m'][1]:g} m; "
                  f"{100 * doc['matched_area_fraction']:.1f} % of the image matched)")
+    for w, r in zip(doc["windows"], doc["window_disparity_ranges"]):
+        lines.append(f"  window x {w[0]}..{w[2] - 1}, y {w[1]}..{w[3] - 1}: disparities "
+                     f"{r[0]}..{r[0] + r[1] - 1} px (coarse estimate)")
     if not doc["targets"]:
         lines.append("no target")
     for t in doc["targets"]:

@@ -21,7 +21,7 @@ from uwrange.calibration_io import StereoCalibration, read_calibration
 from uwrange.config import RunConfig
 from uwrange.errors import ImageError, InputError, ModelError
 from uwrange.matching import (MatcherConfig, StereoMatch, disparity_search_range,
-                              estimate_disparity_noise_px, match_stereo)
+                              estimate_disparity_noise_px, estimate_disparity_range, match_stereo)
 from uwrange.ranging import (PointMeasurement, RectifiedGeometry, TargetMeasurement,
                              depth_from_disparity, measure_target, points_from_disparity, range_point)
 from uwrange.rectification import (Rectification, build_rectification, check_valid_area,
@@ -89,6 +89,7 @@ class PairResult:
     roi_mask: np.ndarray
     matcher: MatcherConfig
     geometry: RectifiedGeometry
+    window_ranges: tuple = ()
     point: PointMeasurement | None = None
     warnings: list[str] = field(default_factory=list)
     full_frame: "PairResult | None" = None
@@ -309,12 +310,16 @@ class Pipeline:
             if not (0 <= point_rect[0] < w and 0 <= point_rect[1] < h):
                 raise InputError(f"expected --point inside the rectified image, got raw {point_uv} "
                                  f"-> rectified ({point_rect[0]:.1f}, {point_rect[1]:.1f})")
-        windows = None if full_frame else self._windows(targets, point_rect)
         with timer.stage("match"):
-            if windows is not None and not windows:
-                match = StereoMatch(np.full(gray_l.shape, np.nan, np.float32), None, ())
+            if full_frame:
+                match = match_stereo(gray_l, gray_r, self.matcher)
             else:
-                match = match_stereo(gray_l, gray_r, self.matcher, windows=windows)
+                windows, ranges = self._windows(gray_l, gray_r, targets, point_rect)
+                if not windows:
+                    match = StereoMatch(np.full(gray_l.shape, np.nan, np.float32), None, ())
+                else:
+                    match = match_stereo(gray_l, gray_r, self.matcher, windows=windows,
+                                         window_ranges=ranges)
         with timer.stage("range"):
             measured = self.range_targets(match, [t.mask for t in targets])
             point = None
@@ -326,19 +331,39 @@ class Pipeline:
             warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
                             "left image: check the calibration")
         return PairResult(measured, [t.mask for t in targets], match.disparity_px, match.windows,
-                          timer.timing_ms, rect_l, mask, self.matcher, self.geometry, point, warnings)
+                          timer.timing_ms, rect_l, mask, self.matcher, self.geometry,
+                          tuple(match.window_ranges), point, warnings)
 
-    def _windows(self, targets: list[Target], point_rect) -> tuple[Window, ...]:
+    def _windows(self, gray_l: np.ndarray, gray_r: np.ndarray, targets: list[Target], point_rect
+                 ) -> tuple[list[Window], list[tuple[int, int] | None]]:
+        """One crop window per target (and the point), with its disparity range.
+
+        With ``adaptive_range`` each target's range comes from a coarse match of the pair at
+        1/4 size (:func:`uwrange.matching.estimate_disparity_range`) and the window is a
+        shifted crop that extends left only by that range; otherwise every window searches
+        the working range (the crop then extends left by its largest disparity).
+        """
         size = self.calibration.image_size
-        boxes = [t.bbox for t in targets]
+        opts = self.config.matcher
+        boxes: list[tuple[tuple[int, int, int, int], tuple[int, int] | None]] = []
+        for t in targets:
+            rng = (estimate_disparity_range(gray_l, gray_r, t.mask, self.matcher)
+                   if opts.adaptive_range else None)
+            boxes.append((t.bbox, rng))
         if point_rect is not None:
             u, v = int(round(point_rect[0])), int(round(point_rect[1]))
             x0, y0 = max(u - 4, 0), max(v - 4, 0)
-            boxes.append((x0, y0, min(9, size[0] - x0), min(9, size[1] - y0)))
-        wins = [crop_window(b, image_size_wh=size, min_disparity=self.matcher.min_disparity,
-                            num_disparities=self.matcher.num_disparities,
-                            margin_px=self.config.matcher.margin_px) for b in boxes]
-        return merge_windows(wins)
+            boxes.append(((x0, y0, min(9, size[0] - x0), min(9, size[1] - y0)), None))
+        windows, ranges = [], []
+        for box, rng in boxes:
+            lo, n = rng if rng is not None else (self.matcher.min_disparity, self.matcher.num_disparities)
+            windows.append(crop_window(box, image_size_wh=size, min_disparity=lo, num_disparities=n,
+                                       margin_px=opts.margin_px, shifted=opts.adaptive_range))
+            ranges.append(rng)
+        if not opts.adaptive_range:
+            merged = list(merge_windows(windows))
+            return merged, [None] * len(merged)
+        return windows, ranges
 
     def _noise(self, match: StereoMatch, mask: np.ndarray | None) -> float:
         if match.lr_difference_px is None:
