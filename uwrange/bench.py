@@ -41,7 +41,7 @@ from uwrange.errors import DatasetError
 from uwrange.matching import match_stereo
 from uwrange.pipeline import Pipeline, RoiSource, read_image
 from uwrange.refract_models import derive_water_calibration
-from uwrange.refraction import FlatPort
+from uwrange.refraction import FlatPort, virtual_centre_shift_m
 from uwrange.roi import area_fraction, crop_window, merge_windows
 from uwrange.synth.rig import rig_from_dict
 from uwrange.synth.truth import truth_air_calibration, truth_water_calibration
@@ -127,9 +127,17 @@ def prepare_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
                                           workers=2)
     air, water = results["air"].calibration, results["water"].calibration
     rig_water = rig_from_dict(water_truth["rig"])
+    # A housing used in air still has its plate: rays are shifted, not bent, and the virtual
+    # centre sits Delta_air = (1/n_g - 1) t in front of the lens (refraction.md §1.4, n_w = 1).
+    shift_air = virtual_centre_shift_m(port, 1.0)
+    truth_air = truth_air_calibration(rig_water.in_medium(1.0))
     calibs = {
         "air calibration": air,
-        "truth (air)": truth_air_calibration(rig_water.in_medium(1.0)),
+        "air calibration + port shift": air.replace(centre_shift_m=shift_air, port_distance_m=port.distance_m,
+                                                    port_thickness_m=port.thickness_m,
+                                                    port_glass_index=port.glass_index),
+        "truth (air)": truth_air,
+        "truth (air) + port shift": truth_air.replace(centre_shift_m=shift_air),
         "in-water calibration (paper)": water,
         "air + paraxial": derive_water_calibration(air, model="paraxial", water_index=n_w),
         "air + radial": derive_water_calibration(air, model="radial", water_index=n_w, port=port,
@@ -219,7 +227,8 @@ def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunCo
         for variant in PAPER_VARIANTS if segmenter is not None else ("original",):
             res = p.measure_pair(left, right, source=source, full_frame=True, variant=variant)
             rows.append(_row(scene, paper_model, variant, "full-frame", res))
-        models = (["air calibration", "truth (air)"] if scene["medium"] == "air" else
+        models = (["air calibration", "air calibration + port shift", "truth (air)",
+                   "truth (air) + port shift"] if scene["medium"] == "air" else
                   ["in-water calibration (paper)", "air + paraxial", "air + radial",
                    "air + radial + shift", "truth + radial + shift"])
         for model in models:
