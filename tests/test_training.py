@@ -169,7 +169,12 @@ def test_random_scene_is_seeded_and_has_targets():
         scene = random_scene(seed)
         targets = [o for o in scene.objects if o.is_target]
         assert 1 <= len(targets) <= 2
-        assert scene.water in ("clear", "coastal", "turbid")
+        # The target class is cylinders only; boxes and spheres are always background.
+        assert all(type(o).__name__ == "Cylinder" for o in targets)
+        assert all(type(o).__name__ != "Cylinder" for o in scene.objects if not o.is_target)
+        assert scene.water in ("air", "clear", "coastal", "turbid")
+    waters = {random_scene(seed).water for seed in range(40)}
+    assert "air" in waters and len(waters) == 4
 
 
 def test_render_sample_and_split_roundtrip(tmp_path):
@@ -206,7 +211,7 @@ def test_split_errors(tmp_path):
 
 
 def test_iou_known_answers():
-    from uwrange.training.train import iou
+    from uwrange.training.evaluate import iou
 
     a = np.zeros((4, 4), bool)
     b = np.zeros((4, 4), bool)
@@ -249,3 +254,55 @@ def test_train_model_reduces_loss_and_keeps_best_epoch():
     # The time guard stops after the first epoch that crosses it.
     _, short = train_model(x, y, x, y, config=cfg, epochs=3, batch=8, lr=1e-2, seed=0, max_minutes=0)
     assert len(short["epochs"]) == 1
+
+
+# --------------------------------------------------------------------------- scene evaluation
+
+
+def _identity_segmenter(tmp_path):
+    """A 2-class model whose logits are the R and G channels: red pixels = class 0."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    from uwrange.segmentation import ModelCard
+
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 30, 40])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 2, 30, 40])
+    inits = [helper.make_tensor(n, TensorProto.INT64, [1], [v]) for n, v in (("s", 0), ("e", 2), ("a", 1))]
+    graph = helper.make_graph([helper.make_node("Slice", ["x", "s", "e", "a"], ["y"])], "g", [x], [y],
+                              initializer=inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, str(tmp_path / "m.onnx"))
+    card = ModelCard(input_name="x", input_size=(40, 30), layout="NCHW", color_order="rgb",
+                     mean=(0, 0, 0), std=(1, 1, 1), output_kind="logits", classes=("red", "target"))
+    return Segmenter(tmp_path / "m.onnx", card)
+
+
+def test_score_scenes_known_iou(tmp_path):
+    import cv2
+
+    from uwrange.errors import DatasetError
+    from uwrange.training.evaluate import score_scenes
+
+    seg = _identity_segmenter(tmp_path)
+    scene = tmp_path / "scenes" / "a"
+    scene.mkdir(parents=True)
+    image = np.zeros((30, 40, 3), np.uint8)
+    image[:, :20] = (0, 0, 200)  # red (class 0) on the left
+    image[:, 20:] = (0, 200, 0)  # green (class 1 = target) on the right
+    truth = np.zeros((30, 40), np.uint8)
+    truth[:, 10:] = 255  # 30 columns, 20 of them predicted
+    cv2.imwrite(str(scene / "left.png"), image)
+    cv2.imwrite(str(scene / "target_mask.png"), truth)
+    (score,) = score_scenes(tmp_path / "scenes", seg)
+    # Prediction = columns 20-39 (exact at model size), truth = columns 10-39: IoU 20 / 30.
+    assert score.name == "a"
+    assert score.iou == pytest.approx(2 / 3)
+    assert score.truth_fraction == pytest.approx(0.75) and score.predicted_fraction == pytest.approx(0.5)
+    with pytest.raises(DatasetError, match="expected scene folders"):
+        score_scenes(tmp_path / "nothing", seg)
+    (tmp_path / "scenes" / "b").mkdir()
+    (tmp_path / "scenes" / "b" / "target_mask.png").write_bytes(b"x")
+    with pytest.raises(DatasetError, match="expected a readable image"):
+        score_scenes(tmp_path / "scenes", seg)

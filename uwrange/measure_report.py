@@ -119,7 +119,7 @@ def format_summary(doc: dict[str, Any]) -> str:
                  f"{100 * doc['matched_area_fraction']:.1f} % of the image matched)")
     for w, r in zip(doc["windows"], doc["window_disparity_ranges"]):
         lines.append(f"  window x {w[0]}..{w[2] - 1}, y {w[1]}..{w[3] - 1}: disparities "
-                     f"{r[0]}..{r[0] + r[1] - 1} px (coarse estimate)")
+                     f"{r[0]}..{r[0] + r[1] - 1} px")
     if not doc["targets"]:
         lines.append("no target")
     for t in doc["targets"]:

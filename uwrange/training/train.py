@@ -28,25 +28,13 @@ import torch.nn.functional as F
 
 from uwrange.errors import InputError
 from uwrange.segmentation import image_to_tensor
-from uwrange.training.dataset import (CLASSES, VALIDATION_SEED_OFFSET, load_split, render_sample,
-                                      save_split)
+from uwrange.training.dataset import (CLASSES, DATASET_VERSION, VALIDATION_SEED_OFFSET, load_split,
+                                      render_sample, save_split)
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
+from uwrange.training.evaluate import iou
 from uwrange.training.export import export_model, make_card
 
-__all__ = ["iou", "to_tensors", "train_model", "evaluate", "main"]
-
-
-def iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    """Intersection over union of two boolean masks (1.0 when both are empty).
-
-    Notes
-    -----
-    ``IoU = |P & T| / |P | T|`` over all pixels given (a dataset-level IoU when the arrays
-    stack several images), as in the PASCAL VOC benchmark.
-    """
-    pred, truth = np.asarray(pred, bool), np.asarray(truth, bool)
-    union = np.logical_or(pred, truth).sum()
-    return 1.0 if union == 0 else float(np.logical_and(pred, truth).sum() / union)
+__all__ = ["to_tensors", "train_model", "evaluate", "main"]
 
 
 def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int, int]
@@ -75,7 +63,7 @@ def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: st
 
 
 def _split(cache: Path | None, name: str, seeds: Sequence[int], size, workers):
-    path = None if cache is None else cache / f"{name}-{size[0]}x{size[1]}-{seeds[0]}-{len(seeds)}.npz"
+    path = None if cache is None else cache / f"{name}-v{DATASET_VERSION}-{size[0]}x{size[1]}-{seeds[0]}-{len(seeds)}.npz"
     if path is not None and path.is_file():
         images, labels, _ = load_split(path)
         print(f"loaded {len(images)} {name} images from {path}", flush=True)
