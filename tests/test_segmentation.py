@@ -552,6 +552,8 @@ def test_bundled_model_on_held_out_renders():
         truth = sample.labels == 1
         inter += int((mask & truth).sum())
         union += int((mask | truth).sum())
-    # Held-out seeds beyond the card's validation split; measured IoU is in the comment
-    # below and in docs/model-card.md; the bound leaves room for 3 scenes' sampling noise.
-    assert inter / union > BUNDLED_HELD_OUT_IOU_MIN
+    # Held-out seeds beyond the card's validation split. Measured with the shipped model
+    # (10 epochs): IoU 0.80 on these 3 scenes (0.56 on the 100-scene validation split, see
+    # docs/model-card.md). 0.5 catches a broken export / pre-processing (IoU near 0.2, the
+    # target fraction) while allowing for the model's current modest quality.
+    assert inter / union > 0.5

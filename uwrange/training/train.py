@@ -9,7 +9,8 @@ renders the training split (seeds ``0 .. n-1``) and the held-out validation spli
 epoch with the best validation IoU of class ``target``, exports it to ONNX with its model card
 (validation IoU, speed, size, training description) and prints progress on the way. Rendered
 splits are cached (``--cache``) so a second run skips rendering. Everything is seeded; on the
-2-core reference machine the defaults take about 5 min of rendering and 15 min of training.
+2-core reference machine rendering 900 images takes about 4 min (2 processes) and one epoch of
+800 images about 0.6 min when the machine is quiet (0.36 s per step of 8), 3-6 min when shared.
 """
 
 from __future__ import annotations
