@@ -231,9 +231,14 @@ def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunCo
                    "truth (air) + port shift"] if scene["medium"] == "air" else
                   ["in-water calibration (paper)", "air + paraxial", "air + radial",
                    "air + radial + shift", "truth + radial + shift"])
+        # Our pipeline as a user runs it: the paper's calibration, segmentation, ROI matching.
+        res = p.measure_pair(left, right, source=source)
+        rows.append(_row(scene, paper_model, "original", "roi", res) | {"roi_source": source.kind})
+        # The refraction models compared on the truth mask, so segmentation errors do not mix in.
+        truth_mask = RoiSource("mask", mask_path=folder / "target_mask.png")
         for model in models:
-            res = pipe(model).measure_pair(left, right, source=source)
-            rows.append(_row(scene, model, "original", "roi", res))
+            res = pipe(model).measure_pair(left, right, source=truth_mask)
+            rows.append(_row(scene, model, "original", "roi-truth-mask", res) | {"roi_source": "truth mask"})
     return rows
 
 
@@ -397,9 +402,10 @@ def format_report(doc: dict[str, Any]) -> str:
         lines.append(f"{'median time':<28}" + "".join(f"{t:>20}" for t in times)
                      + f"{(f'{np.median(roi_t):.0f} ms' if roi_t else ''):>20}")
         lines.append("(* = flagged unreliable by uwrange)")
-    roi_rows = [r for r in rows if r["matching"] == "roi"]
+    roi_rows = [r for r in rows if r["matching"] == "roi-truth-mask"]
     if roi_rows:
-        lines.append("\nRefraction models (ROI pipeline): relative error of the target distance")
+        lines.append("\nRefraction models (ROI pipeline on the truth target mask): relative error of "
+                     "the target distance")
         models = list(dict.fromkeys(r["model"] for r in roi_rows))
         lines.append(f"{'scene':<20}" + "".join(f"{m[:22]:>24}" for m in models))
         for scene in sorted({r["scene"] for r in roi_rows}, key=lambda s: (_scene_truth_m(rows, s), s)):
@@ -442,7 +448,7 @@ def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     written = []
     rows = doc.get("paper_tables") or []
-    roi_rows = [r for r in rows if r["matching"] == "roi"]
+    roi_rows = [r for r in rows if r["matching"] == "roi-truth-mask"]
     if roi_rows:
         series = {}
         for m in dict.fromkeys(r["model"] for r in roi_rows):

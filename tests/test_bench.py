@@ -1,0 +1,97 @@
+"""The bench: bad input, sections on small rendered data, report and plots."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from uwrange.bench import BenchOptions, area_sweep, environment, format_report, run_bench, write_plots
+from uwrange.cli import main
+from uwrange.config import RunConfig
+from uwrange.errors import DatasetError
+from uwrange.pipeline import read_image
+from uwrange.plots import bar_chart, line_chart
+from uwrange.synth.dataset import write_scene
+from uwrange.synth.rig import default_rig
+from uwrange.synth.scenes import PipeSceneSpec
+from uwrange.synth.truth import truth_water_calibration
+
+
+@pytest.fixture(scope="module")
+def tiny_scenes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bench") / "scenes"
+    rig = default_rig((320, 240), medium_index=1.34)
+    write_scene(root / "water_0.60", rig, PipeSceneSpec(0.6, "clear", seed=1), supersample=1)
+    return root, rig
+
+
+def test_cli_missing_and_unknown_dataset(tmp_path):
+    res = CliRunner().invoke(main, ["bench", str(tmp_path / "nope")])
+    assert res.exit_code == 2 and "does not exist" in res.output and len(res.output.strip().splitlines()) == 1
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "readme.txt").write_text("x")
+    res = CliRunner().invoke(main, ["bench", str(tmp_path / "junk")])
+    assert res.exit_code == 2, res.output
+    errors = [ln for ln in res.output.splitlines() if ln.startswith("uwrange: error")]
+    # progress lines go to stderr before it; the error itself is one line naming the folder
+    assert len(errors) == 1 and "junk" in errors[0] and res.output.strip().endswith(errors[0])
+
+
+def test_dataset_section_on_rendered_scene(tiny_scenes, tmp_path):
+    root, _ = tiny_scenes
+    doc = run_bench(root, work_dir=tmp_path, options=BenchOptions(sections=("datasets",)))
+    (sample,) = doc["datasets"]["samples"]
+    assert sample["name"] == "water_0.60"
+    text = format_report(doc)
+    assert "water_0.60" in text and "Dataset accuracy" in text
+    json.dumps(doc)  # the whole report is JSON-ready
+
+
+def test_area_sweep_grows_with_area(tiny_scenes):
+    root, rig = tiny_scenes
+    left, right = read_image(root / "water_0.60" / "left.jpg"), read_image(root / "water_0.60" / "right.jpg")
+    rows = area_sweep(left, right, truth_water_calibration(rig), RunConfig(min_distance_m=0.4, max_distance_m=3),
+                      repeats=1, fractions=(0.05, 0.25, 1.0))
+    matched = [r["matched_area_fraction"] for r in rows]
+    assert matched == sorted(matched) and matched[-1] == 1.0 and rows[-1]["speedup"] == 1.0
+
+
+def test_report_and_plots_from_a_document(tmp_path):
+    row = dict(scene="water_0.30", medium="water", truth_m=0.3, nominal_m=0.3, water_type="clear",
+               model="in-water calibration (paper)", measured_m=0.301, rel_error=0.0033,
+               uncertainty_m=0.001, reliable=True, valid_fraction=0.9, time_ms=100.0, timing_ms={})
+    rows = [dict(row, variant=v, matching="full-frame") for v in ("mixed", "generated", "target", "original")]
+    rows.append(dict(row, variant="original", matching="roi"))
+    rows.append(dict(row, variant="original", matching="roi-truth-mask", model="air + radial",
+                     measured_m=math.nan, rel_error=math.nan, reliable=False))
+    stage = {"median": 10.0, "iqr": 1.0, "min": 9.0, "max": 11.0, "n": 3}
+    speed = {"scene": "water_0.30", "image_size": [1280, 960], "repeats": 3, "roi_source": "model",
+             "modes": {"sgbm3way": {"roi": {k: stage for k in ("rectify", "segment", "match", "range", "total")},
+                                    "full_frame": {k: stage for k in ("rectify", "match", "range", "total")},
+                                    "matched_area_fraction": 0.3, "num_disparities": 64,
+                                    "speedup_total": 3.0, "speedup_match": 4.0}},
+             "area_sweep": [{"target_area_fraction": f, "matched_area_fraction": f, "match_ms": stage,
+                             "speedup": 1.0} for f in (0.1, 1.0)]}
+    doc = {"environment": environment(), "paper_tables": rows, "speed": speed}
+    text = format_report(doc)
+    assert "Table 4 (water)" in text and "+0.33%" in text and "n/a" in text and "3.00x" in text
+    written = write_plots(doc, tmp_path)
+    assert {p.name for p in written} == {"error_vs_distance.png", "time_per_stage.png", "area_vs_time.png"}
+
+
+def test_charts_draw_something():
+    img = line_chart({"a": ([0, 1, 2], [1.0, math.nan, 3.0])}, title="t", xlabel="x", ylabel="y")
+    assert img.shape == (520, 900, 3) and (img < 255).any()
+    img = bar_chart(["g1", "g2"], {"s": [1.0, 2.0]}, title="t", ylabel="y")
+    assert (img[:, :, 0] != img[:, :, 2]).any()  # coloured bars, not only black text
+
+
+def test_bundled_layout_needs_truth(tmp_path):
+    from uwrange.bench import prepare_calibrations
+
+    for d in ("air", "water", "scenes"):
+        (tmp_path / d).mkdir()
+    with pytest.raises(DatasetError, match="truth.json"):
+        prepare_calibrations(tmp_path, tmp_path / "work")
