@@ -78,7 +78,8 @@ def test_report_and_plots_from_a_document(tmp_path):
     text = format_report(doc)
     assert "Table 4 (water)" in text and "+0.33%" in text and "n/a" in text and "3.00x" in text
     written = write_plots(doc, tmp_path)
-    assert {p.name for p in written} == {"error_vs_distance.png", "time_per_stage.png", "area_vs_time.png"}
+    assert {p.name for p in written} == {"error_vs_distance_water.png", "time_per_stage.png",
+                                         "area_vs_time.png"}
 
 
 def test_charts_draw_something():

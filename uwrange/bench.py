@@ -270,23 +270,31 @@ def speed(root: Path, calib: StereoCalibration, config: RunConfig, options: Benc
             progress(f"speed: {mode}")
         cfg = replace(config, matcher=replace(config.matcher, mode=mode))
         p = Pipeline(calib, cfg, segmenter=segmenter)
-        roi_runs, full_runs, fraction = [], [], math.nan
-        for k in range(options.repeats + 1):  # first run is the warm-up
-            roi = p.measure_pair(left, right, source=_source(folder, segmenter))
-            full = p.measure_full_frame(left, right, roi.target_masks)
-            fraction = p.windows_fraction(roi)
-            if k:
-                roi_runs.append(dict(roi.timing_ms))
-                full_runs.append(dict(full.timing_ms))
-        roi_med, full_med = _stage_medians(roi_runs), _stage_medians(full_runs)
-        out["modes"][mode] = {
-            "roi": roi_med, "full_frame": full_med, "matched_area_fraction": fraction,
-            "num_disparities": p.matcher.num_disparities,
-            "speedup_total": full_med["total"]["median"] / roi_med["total"]["median"],
-            "speedup_match": full_med["match"]["median"] / roi_med["match"]["median"],
-        }
+        out["modes"][mode] = _speed_of(p, left, right, _source(folder, segmenter), options.repeats)
+        # The same with the truth target mask: the pipeline's speed without the segmenter's
+        # false positives (each extra blob adds a window).
+        out.setdefault("modes_truth_mask", {})[mode] = _speed_of(
+            p, left, right, RoiSource("mask", mask_path=folder / "target_mask.png"), options.repeats)
     out["area_sweep"] = area_sweep(left, right, calib, config, repeats=options.repeats)
     return out
+
+
+def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: RoiSource,
+              repeats: int) -> dict[str, Any]:
+    """Median stage times of the ROI pipeline and of full-frame matching (same masks)."""
+    roi_runs, full_runs, fraction = [], [], math.nan
+    for k in range(repeats + 1):  # the first run is the warm-up
+        roi = p.measure_pair(left, right, source=source)
+        full = p.measure_full_frame(left, right, roi.target_masks)
+        fraction = p.windows_fraction(roi)
+        if k:
+            roi_runs.append(dict(roi.timing_ms))
+            full_runs.append(dict(full.timing_ms))
+    roi_med, full_med = _stage_medians(roi_runs), _stage_medians(full_runs)
+    return {"roi": roi_med, "full_frame": full_med, "matched_area_fraction": fraction,
+            "targets": len(roi.targets), "num_disparities": p.matcher.num_disparities,
+            "speedup_total": full_med["total"]["median"] / roi_med["total"]["median"],
+            "speedup_match": full_med["match"]["median"] / roi_med["match"]["median"]}
 
 
 def area_sweep(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, config: RunConfig, *,
@@ -418,14 +426,19 @@ def format_report(doc: dict[str, Any]) -> str:
     if sp:
         lines.append(f"\nSpeed on {sp['scene']} ({sp['image_size'][0]}x{sp['image_size'][1]}), "
                      f"median of {sp['repeats']} after a warm-up (ms)")
-        lines.append(f"{'mode':<10}{'ROI total':>10}{'match':>8}{'segment':>9}{'full total':>11}"
-                     f"{'match':>8}{'speed-up':>10}{'match x':>9}{'area':>7}")
-        for mode, m in sp["modes"].items():
-            lines.append(f"{mode:<10}{m['roi']['total']['median']:10.1f}{m['roi']['match']['median']:8.1f}"
-                         f"{m['roi'].get('segment', {}).get('median', math.nan):9.1f}"
-                         f"{m['full_frame']['total']['median']:11.1f}{m['full_frame']['match']['median']:8.1f}"
-                         f"{m['speedup_total']:9.2f}x{m['speedup_match']:8.2f}x"
-                         f"{100 * m['matched_area_fraction']:6.1f}%")
+        lines.append(f"{'mode':<10}{'targets':<14}{'ROI total':>10}{'match':>8}{'segment':>9}"
+                     f"{'full total':>11}{'match':>8}{'speed-up':>10}{'match x':>9}{'area':>7}")
+        for key, label in (("modes", f"{sp.get('roi_source', 'model')}"), ("modes_truth_mask", "truth mask")):
+            for mode, m in sp.get(key, {}).items():
+                lines.append(
+                    f"{mode:<10}{label + ' (' + str(m.get('targets', '?')) + ')':<14}"
+                    f"{m['roi']['total']['median']:10.1f}{m['roi']['match']['median']:8.1f}"
+                    f"{m['roi'].get('segment', {}).get('median', math.nan):9.1f}"
+                    f"{m['full_frame']['total']['median']:11.1f}{m['full_frame']['match']['median']:8.1f}"
+                    f"{m['speedup_total']:9.2f}x{m['speedup_match']:8.2f}x"
+                    f"{100 * m['matched_area_fraction']:6.1f}%")
+        lines.append("(ROI total = rectify + segment + match + range; full = rectify + full-frame "
+                     "match + range, same matcher and working range)")
         lines.append("area sweep (3-way): target area -> matched area, match ms, speed-up")
         for r in sp["area_sweep"]:
             lines.append(f"  {100 * r['target_area_fraction']:5.1f}% -> {100 * r['matched_area_fraction']:5.1f}%"
@@ -449,26 +462,32 @@ def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
     written = []
     rows = doc.get("paper_tables") or []
     roi_rows = [r for r in rows if r["matching"] == "roi-truth-mask"]
-    if roi_rows:
+    for medium in ("water", "air"):
+        sel_rows = [r for r in roi_rows if r["medium"] == medium]
+        if not sel_rows:
+            continue
         series = {}
-        for m in dict.fromkeys(r["model"] for r in roi_rows):
-            sel = sorted((r for r in roi_rows if r["model"] == m and "turbid" not in r["scene"]
+        for m in dict.fromkeys(r["model"] for r in sel_rows):
+            sel = sorted((r for r in sel_rows if r["model"] == m and "turbid" not in r["scene"]
                           and "corner" not in r["scene"]), key=lambda r: r["truth_m"])
             series[m] = ([r["truth_m"] for r in sel], [100 * r["rel_error"] for r in sel])
-        written.append(write_png(out / "error_vs_distance.png", line_chart(
-            series, title="Relative error of the target distance (ROI pipeline)",
-            xlabel="true distance (m)", ylabel="error (%)", zero_line=True)))
+        written.append(write_png(out / f"error_vs_distance_{medium}.png", line_chart(
+            series, title=f"Relative error of the target distance, {medium} (truth mask)",
+            xlabel="true distance (m)", ylabel="error (%)", zero_line=True, size_wh=(1000, 520))))
     sp = doc.get("speed")
     if sp:
         stages = ["rectify", "segment", "match", "range"]
         groups, series = [], {s: [] for s in stages}
-        for mode, m in sp["modes"].items():
+        modes = sp.get("modes_truth_mask") or sp["modes"]
+        for mode, m in modes.items():
             for kind in ("roi", "full_frame"):
                 groups.append(f"{mode} {'ROI' if kind == 'roi' else 'full'}")
                 for s in stages:
                     series[s].append(m[kind].get(s, {}).get("median", 0.0))
         written.append(write_png(out / "time_per_stage.png", bar_chart(
-            groups, series, title=f"Time per stage, median ms ({sp['scene']})", ylabel="ms")))
+            groups, series, ylabel="ms",
+            title=f"Time per stage, median ms ({sp['scene']}, "
+                  f"{'truth mask' if sp.get('modes_truth_mask') else sp.get('roi_source', 'model')})")))
         sweep = sp["area_sweep"]
         written.append(write_png(out / "area_vs_time.png", line_chart(
             {"match (3-way)": ([100 * r["target_area_fraction"] for r in sweep],

@@ -16,9 +16,9 @@ __all__ = ["line_chart", "bar_chart", "PALETTE"]
 
 #: Distinguishable BGR colours (Okabe-Ito palette).
 PALETTE = [(178, 114, 0), (0, 159, 230), (115, 158, 0), (0, 94, 213), (167, 121, 204),
-           (66, 228, 240), (233, 180, 86), (0, 0, 0)]
+           (66, 228, 240), (233, 180, 86), (0, 0, 0), (128, 128, 128), (60, 20, 140)]
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
-_L, _R, _T, _B = 90, 200, 50, 70  # margins: left axis labels, right legend, title, x labels
+_L, _R, _T, _B = 90, 250, 50, 70  # margins: left axis labels, right legend, title, x labels
 
 
 def _nice_ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
@@ -60,7 +60,7 @@ def _legend(img, names):
     for i, name in enumerate(names):
         y = _T + 20 + 24 * i
         cv2.rectangle(img, (w - _R + 12, y - 10), (w - _R + 30, y + 4), PALETTE[i % len(PALETTE)], -1)
-        cv2.putText(img, name[:22], (w - _R + 36, y + 3), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, name[:30], (w - _R + 36, y + 3), _FONT, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
 
 
 def line_chart(series: Mapping[str, tuple[Sequence[float], Sequence[float]]], *, title: str,
