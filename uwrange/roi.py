@@ -316,18 +316,7 @@ def merge_ranged_windows(
         if not isinstance(window, Window):
             raise InputError(f"expected Window objects, got {type(window).__name__}")
         pending.append((window, _check_range(window_range)))
-    merged: list[tuple[Window, tuple[int, int]]] = []
-    while pending:
-        current = pending.pop()
-        changed = True
-        while changed:
-            changed = False
-            for other in [*pending, *merged]:
-                if current[0].overlaps(other[0]):
-                    current = _merge_two(current, other)
-                    (pending if other in pending else merged).remove(other)
-                    changed = True
-        merged.append(current)
+    merged = _merge_until_disjoint(pending, lambda a, b: a[0].overlaps(b[0]), _merge_two)
     clipped = []
     for window, (d0, n) in merged:
         x0, x1 = shifted_bounds(window.x0, window.x1, min_disparity=d0, image_width=width)
@@ -385,19 +374,27 @@ def merge_windows(windows: Iterable[Window]) -> tuple[Window, ...]:
     for item in pending:
         if not isinstance(item, Window):
             raise InputError(f"expected Window objects, got {type(item).__name__}")
-    merged: list[Window] = []
+    merged = _merge_until_disjoint(pending, Window.overlaps, Window.union)
+    return tuple(sorted(merged, key=lambda w: (w.y0, w.x0, w.y1, w.x1)))
+
+
+def _merge_until_disjoint(pending: list, overlaps, merge) -> list:
+    """Merge overlapping items (``merge(a, b)``) until no two ``overlaps``; order-independent
+    result for windows, since a merged item can overlap items already set aside."""
+    pending = list(pending)
+    merged: list = []
     while pending:
         current = pending.pop()
         changed = True
         while changed:
             changed = False
             for other in [*pending, *merged]:
-                if current.overlaps(other):
-                    current = current.union(other)
+                if overlaps(current, other):
+                    current = merge(current, other)
                     (pending if other in pending else merged).remove(other)
                     changed = True
         merged.append(current)
-    return tuple(sorted(merged, key=lambda w: (w.y0, w.x0, w.y1, w.x1)))
+    return merged
 
 
 def area_fraction(windows: Iterable[Window], image_size_wh: tuple[int, int]) -> float:
