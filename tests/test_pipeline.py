@@ -197,3 +197,17 @@ def test_cli_bad_input(scene, tmp_path, monkeypatch, case, needle):
     assert res.exit_code == 2, res.output
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], res.output
+
+
+def test_textureless_blob_is_not_matched(scene, pipeline, tmp_path):
+    """A blob of open water (a typical segmentation false positive) finds no disparity in the
+    coarse pass: it is reported unreliable and not matched over the whole working range."""
+    blob = np.zeros((SIZE[1], SIZE[0]), np.uint8)
+    blob[10:60, 10:80] = 255  # top-left: open water, backscatter only
+    cv2.imwrite(str(tmp_path / "blob.png"), blob)
+    d = scene["dir"]
+    res = measure(d / "left.jpg", d / "right.jpg", pipeline,
+                  source=RoiSource("mask", mask_path=tmp_path / "blob.png"))
+    (t,) = res.targets
+    assert not t.reliable and "coarse pass" in t.reason
+    assert res.windows == ()

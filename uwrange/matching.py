@@ -609,7 +609,8 @@ def estimate_disparity_range(
     low_percentile: float = 2.0,
     high_percentile: float = 98.0,
     min_valid_px: int = 20,
-) -> tuple[int, int]:
+    fallback_to_configured: bool = True,
+) -> tuple[int, int] | None:
     """Disparity range of one target from a coarse match of a downscaled pair.
 
     Parameters
@@ -630,14 +631,18 @@ def estimate_disparity_range(
         Robust ends of the coarse target disparities, percent.
     min_valid_px : int, optional
         Fewer valid coarse target pixels fall back to the configured range.
+    fallback_to_configured : bool, optional
+        When the coarse pass finds no usable disparity, return the configured range (True)
+        or None (False: the caller may skip a target that is very likely unmatchable, e.g.
+        a textureless false-positive blob, instead of matching it over the whole range).
 
     Returns
     -------
-    min_disparity : int
-        Smallest disparity to search for this target, px.
-    num_disparities : int
-        Number of disparities, a multiple of 16, inside the configured range wherever the
-        configured range allows (it is never wider than the configured range).
+    tuple of int or None
+        ``(min_disparity, num_disparities)``: the smallest disparity to search for this
+        target (px) and the number of disparities, a multiple of 16, inside the configured
+        range wherever it allows (never wider than it); None on failure when
+        ``fallback_to_configured`` is False.
 
     Raises
     ------
@@ -683,7 +688,7 @@ def estimate_disparity_range(
         )
     if min_valid_px < 1:
         raise InputError(f"expected min_valid_px >= 1, got {min_valid_px}")
-    configured = (config.min_disparity, config.num_disparities)
+    configured = (config.min_disparity, config.num_disparities) if fallback_to_configured else None
     size = (width // scale, height // scale)
     if min(size) < 1:
         return configured

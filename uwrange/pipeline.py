@@ -11,7 +11,7 @@ Use :class:`Pipeline` from Python to measure many pairs with one calibration and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -310,11 +310,12 @@ class Pipeline:
             if not (0 <= point_rect[0] < w and 0 <= point_rect[1] < h):
                 raise InputError(f"expected --point inside the rectified image, got raw {point_uv} "
                                  f"-> rectified ({point_rect[0]:.1f}, {point_rect[1]:.1f})")
+        skipped: set[int] = set()
         with timer.stage("match"):
             if full_frame:
                 match = match_stereo(gray_l, gray_r, self.matcher)
             else:
-                windows, ranges = self._windows(gray_l, gray_r, targets, point_rect)
+                windows, ranges, skipped = self._windows(gray_l, gray_r, targets, point_rect)
                 if not windows:
                     match = StereoMatch(np.full(gray_l.shape, np.nan, np.float32), None, ())
                 else:
@@ -322,6 +323,10 @@ class Pipeline:
                                          window_ranges=ranges)
         with timer.stage("range"):
             measured = self.range_targets(match, [t.mask for t in targets])
+            for k in skipped:
+                measured[k] = replace(measured[k], reliable=False, reason=(
+                    "no disparity found by the coarse pass (textureless, occluded or outside "
+                    "the working range): not matched"))
             point = None
             if point_rect is not None:
                 noise = self._noise(match, None)
@@ -335,20 +340,28 @@ class Pipeline:
                           tuple(match.window_ranges), point, warnings)
 
     def _windows(self, gray_l: np.ndarray, gray_r: np.ndarray, targets: list[Target], point_rect
-                 ) -> tuple[list[Window], list[tuple[int, int] | None]]:
+                 ) -> tuple[list[Window], list[tuple[int, int] | None], set[int]]:
         """One crop window per target (and the point), with its disparity range.
 
         With ``adaptive_range`` each target's range comes from a coarse match of the pair at
         1/4 size (:func:`uwrange.matching.estimate_disparity_range`) and the window is a
         shifted crop that extends left only by that range; otherwise every window searches
-        the working range (the crop then extends left by its largest disparity).
+        the working range (the crop then extends left by its largest disparity). Targets
+        where the coarse pass finds nothing (textureless, e.g. a false-positive blob of open
+        water) are not matched; their indices are returned as the third item.
         """
         size = self.calibration.image_size
         opts = self.config.matcher
         boxes: list[tuple[tuple[int, int, int, int], tuple[int, int] | None]] = []
-        for t in targets:
-            rng = (estimate_disparity_range(gray_l, gray_r, t.mask, self.matcher)
-                   if opts.adaptive_range else None)
+        skipped: set[int] = set()
+        for k, t in enumerate(targets):
+            rng = None
+            if opts.adaptive_range:
+                rng = estimate_disparity_range(gray_l, gray_r, t.mask, self.matcher,
+                                               fallback_to_configured=False)
+                if rng is None:  # nothing matchable at 1/4 size: do not search 336 px for it
+                    skipped.add(k)
+                    continue
             boxes.append((t.bbox, rng))
         if point_rect is not None:
             u, v = int(round(point_rect[0])), int(round(point_rect[1]))
@@ -362,8 +375,8 @@ class Pipeline:
             ranges.append(rng)
         if not opts.adaptive_range:
             merged = list(merge_windows(windows))
-            return merged, [None] * len(merged)
-        return windows, ranges
+            return merged, [None] * len(merged), skipped
+        return windows, ranges, skipped
 
     def _noise(self, match: StereoMatch, mask: np.ndarray | None) -> float:
         if match.lr_difference_px is None:
