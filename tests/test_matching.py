@@ -529,6 +529,8 @@ def test_coarse_range_falls_back_without_texture(wide_pair):
     # No texture: every cost is 0 and OpenCV returns the first disparity of the range, which
     # is not used, so the configured range comes back.
     assert estimate_disparity_range(flat, flat, mask, config) == (4, 192)
+    # the pipeline asks for None instead, and then skips the (unmatchable) target
+    assert estimate_disparity_range(flat, flat, mask, config, fallback_to_configured=False) is None
     # Fewer valid coarse pixels than min_valid_px (the reduced target has 40 x 30 px).
     assert estimate_disparity_range(left, right, mask, config, min_valid_px=5000) == (4, 192)
     # A target thinner than a coarse pixel's majority still gives a range (from any coverage).
