@@ -148,3 +148,35 @@ def test_calibrate_refract_compare_end_to_end(tmp_path):
         r = runner.invoke(main, ["calib-compare", DEFAULT_CALIBRATION_FILE, "water.yaml", "--json"])
         assert r.exit_code == 0, r.output
         assert json.loads(r.stdout)["focal_ratio_left"] == pytest.approx(n)
+
+
+def test_refract_medium_air_applies_the_plate_shift(tmp_path):
+    """A housed camera calibrated in air: only the port's plate shift changes (refraction.md §1.4)."""
+    from uwrange.calibration_io import read_calibration, write_calibration
+    from uwrange.synth.rig import default_rig
+    from uwrange.synth.truth import truth_air_calibration
+
+    air = write_calibration(truth_air_calibration(default_rig((320, 240))), tmp_path / "air.yaml")
+    out = tmp_path / "housed.yaml"
+    res = CliRunner().invoke(main, ["refract", str(air), "-o", str(out), "--medium", "air",
+                                    "--port-distance", "5mm", "--glass-thickness", "8mm"])
+    assert res.exit_code == 0, res.output
+    housed = read_calibration(out)
+    # Delta_air = (1/1.52 - 1) * 8 mm = -2.737 mm: the virtual centre is in front of the lens
+    assert housed.centre_shift_m == pytest.approx((1 / 1.52 - 1) * 0.008, abs=1e-9)
+    assert housed.medium == "air" and housed.refraction_model == "none"
+    res = CliRunner().invoke(main, ["refract", str(air), "-o", str(tmp_path / "x.yaml"), "--medium", "air"])
+    assert res.exit_code == 2 and "--port-distance" in res.output.strip().splitlines()[-1]
+    assert not (tmp_path / "x.yaml").exists()
+
+
+def test_housed_air_calibration_needs_an_air_calibration():
+    from uwrange.errors import InputError
+    from uwrange.refract_models import housed_air_calibration
+    from uwrange.refraction import FlatPort
+    from uwrange.synth.rig import default_rig
+    from uwrange.synth.truth import truth_water_calibration
+
+    water = truth_water_calibration(default_rig((320, 240), medium_index=1.34))
+    with pytest.raises(InputError, match="in-air calibration"):
+        housed_air_calibration(water, FlatPort(0.005, 0.008))

@@ -40,8 +40,8 @@ from uwrange.config import MatchOptions, RunConfig
 from uwrange.errors import DatasetError
 from uwrange.matching import match_stereo
 from uwrange.pipeline import Pipeline, RoiSource, read_image
-from uwrange.refract_models import derive_water_calibration
-from uwrange.refraction import FlatPort, virtual_centre_shift_m
+from uwrange.refract_models import derive_water_calibration, housed_air_calibration
+from uwrange.refraction import FlatPort
 from uwrange.roi import area_fraction, crop_window, merge_windows
 from uwrange.synth.rig import rig_from_dict
 from uwrange.synth.truth import truth_air_calibration, truth_water_calibration
@@ -129,15 +129,12 @@ def prepare_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
     rig_water = rig_from_dict(water_truth["rig"])
     # A housing used in air still has its plate: rays are shifted, not bent, and the virtual
     # centre sits Delta_air = (1/n_g - 1) t in front of the lens (refraction.md §1.4, n_w = 1).
-    shift_air = virtual_centre_shift_m(port, 1.0)
     truth_air = truth_air_calibration(rig_water.in_medium(1.0))
     calibs = {
         "air calibration": air,
-        "air calibration + port shift": air.replace(centre_shift_m=shift_air, port_distance_m=port.distance_m,
-                                                    port_thickness_m=port.thickness_m,
-                                                    port_glass_index=port.glass_index),
+        "air calibration + port shift": housed_air_calibration(air, port),
         "truth (air)": truth_air,
-        "truth (air) + port shift": truth_air.replace(centre_shift_m=shift_air),
+        "truth (air) + port shift": housed_air_calibration(truth_air, port),
         "in-water calibration (paper)": water,
         "air + paraxial": derive_water_calibration(air, model="paraxial", water_index=n_w),
         "air + radial": derive_water_calibration(air, model="radial", water_index=n_w, port=port,

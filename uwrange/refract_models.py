@@ -114,12 +114,39 @@ def derive_water_calibration(air: StereoCalibration, *, model: str, water_index:
         source=f"uwrange refract --model {model} (n_w = {water_index:.5f}) from: {air.source}")
 
 
+def housed_air_calibration(air: StereoCalibration, port: FlatPort) -> StereoCalibration:
+    """An in-air calibration of a housed camera, with the port's plate shift applied.
+
+    In air a plane-parallel port bends no ray but shifts them: the virtual centre sits
+    ``Delta_air = (1/n_g - 1) t`` from the lens (negative: in front; refraction.md §1.4 with
+    n = 1). A calibration through the port cannot see this offset (it is degenerate with the
+    board distance), so depth needs ``Z = f B / d - Delta_air``. Measured on the bundled air
+    scenes: -1.2 % -> -0.2 % at 0.27 m (docs/benchmarks.md).
+
+    Raises
+    ------
+    InputError
+        If the calibration was not made in air with model ``none``.
+    """
+    if air.calibrated_in != "air" or air.refraction_model != "none" or air.prerectified:
+        raise InputError(f"expected an in-air calibration (model none), got one calibrated in "
+                         f"{air.calibrated_in} with model {air.refraction_model!r}")
+    return air.replace(
+        centre_shift_m=virtual_centre_shift_m(port, 1.0), port_distance_m=port.distance_m,
+        port_thickness_m=port.thickness_m, port_glass_index=port.glass_index,
+        source=f"uwrange refract --medium air (port plate shift) from: {air.source}")
+
+
 def refract_file(air_path, output_path, *, model: str, water_index: float | None = None,
                  salinity_psu: float | None = None, temperature_c: float | None = None,
                  wavelength_nm: float | None = None, preset: str | None = None,
                  port_distance_m: float | None = None, port_thickness_m: float | None = None,
-                 glass_index: float = 1.52, use_centre_shift: bool = True) -> StereoCalibration:
+                 glass_index: float = 1.52, use_centre_shift: bool = True,
+                 medium: str = "water") -> StereoCalibration:
     """Read an air calibration file, derive the water model and write it (``uwrange refract``).
+
+    With ``medium="air"`` the rig stays in air and only the port's plate shift is applied
+    (:func:`housed_air_calibration`; the port is required, the water index is not used).
 
     Parameters
     ----------
@@ -149,6 +176,16 @@ def refract_file(air_path, output_path, *, model: str, water_index: float | None
     """
     from uwrange.calibration_io import read_calibration, write_calibration
 
+    if medium not in ("water", "air"):
+        raise InputError(f"expected medium 'water' or 'air', got {medium!r}")
+    if medium == "air":
+        if port_distance_m is None or port_thickness_m is None:
+            raise InputError("expected --port-distance and --glass-thickness with --medium air "
+                             "(the plate shift is all that changes in air)")
+        housed = housed_air_calibration(read_calibration(air_path),
+                                        FlatPort(port_distance_m, port_thickness_m, glass_index))
+        write_calibration(housed, output_path)
+        return housed
     n_w = resolve_water_index(water_index=water_index, salinity_psu=salinity_psu,
                               temperature_c=temperature_c, wavelength_nm=wavelength_nm,
                               preset=preset)

@@ -91,23 +91,26 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
 @click.option("--glass-thickness", default=None, help="Port thickness, e.g. 8mm.")
 @click.option("--glass-index", type=float, default=1.52, show_default=True)
 @click.option("--no-centre-shift", is_flag=True, help="Do not move the virtual centre by Delta.")
+@click.option("--medium", type=click.Choice(["water", "air"]), default="water", show_default=True,
+              help="air: keep the rig in air and apply only the port's plate shift.")
 @click.option("--json", "as_json", is_flag=True)
 def refract(air_calib, output, model, water_index, salinity, temperature, wavelength, preset,
-            port_distance, glass_thickness, glass_index, no_centre_shift, as_json):
+            port_distance, glass_thickness, glass_index, no_centre_shift, medium, as_json):
     """Derive a water calibration from an in-air one (paraxial or radial flat-port model)."""
     water = refract_file(
         air_calib, output, model=model, water_index=water_index, salinity_psu=salinity,
         temperature_c=temperature, wavelength_nm=wavelength, preset=preset,
         port_distance_m=None if port_distance is None else parse_length(port_distance),
         port_thickness_m=None if glass_thickness is None else parse_length(glass_thickness),
-        glass_index=glass_index, use_centre_shift=not no_centre_shift)
+        glass_index=glass_index, use_centre_shift=not no_centre_shift, medium=medium)
     info = {"output": str(output), "refraction_model": water.refraction_model,
             "water_index": water.water_index, "centre_shift_m": water.centre_shift_m,
             "rectified_focal_px": water.rectified_focal_px, "baseline_m": water.baseline_m}
     if as_json:
         click.echo(json.dumps(info, indent=2))
     else:
-        click.echo(f"wrote {output}: model {water.refraction_model}, n_w {water.water_index:.5f}, "
+        n_text = "in air" if water.water_index is None else f"n_w {water.water_index:.5f}"
+        click.echo(f"wrote {output}: model {water.refraction_model}, {n_text}, "
                    f"rectified focal {water.rectified_focal_px:.1f} px, "
                    f"Delta {water.centre_shift_m * 1e3:.2f} mm")
 
