@@ -96,3 +96,13 @@ def test_bundled_layout_needs_truth(tmp_path):
         (tmp_path / d).mkdir()
     with pytest.raises(DatasetError, match="truth.json"):
         prepare_calibrations(tmp_path, tmp_path / "work")
+
+
+def test_missing_scenes_raise(tmp_path):
+    from uwrange.bench import paper_tables, speed
+
+    (tmp_path / "scenes").mkdir()
+    with pytest.raises(DatasetError, match="scene folders"):
+        paper_tables(tmp_path, {}, RunConfig())
+    with pytest.raises(DatasetError, match="speed scene"):
+        speed(tmp_path, None, RunConfig(), BenchOptions())

@@ -100,6 +100,12 @@ def test_pipeline_errors(scene, pipeline, tmp_path):
         pipeline.measure_pair(left, left, source=RoiSource("roi", box_xywh=(0, 0, 10, 10)), variant="target")
     with pytest.raises(InputError, match="ROI source"):
         RoiSource("lasso")
+    with pytest.raises(InputError, match="mask path"):
+        RoiSource("mask")
+    with pytest.raises(InputError, match="box"):
+        RoiSource("roi")
+    with pytest.raises(InputError, match="--point inside"):
+        pipeline.measure_pair(left, left, source=RoiSource("none"), point_uv=(-900.0, -900.0))
 
 
 # ------------------------------------------------------------------ CLI
@@ -211,3 +217,34 @@ def test_textureless_blob_is_not_matched(scene, pipeline, tmp_path):
     (t,) = res.targets
     assert not t.reliable and "coarse pass" in t.reason
     assert res.windows == ()
+
+
+def test_cli_no_options_uses_working_directory_files(scene, tmp_path, monkeypatch):
+    """`uwrange measure L R` alone: ./uwrange_calib.yaml and the bundled model."""
+    import shutil
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(scene["calib"], tmp_path / "uwrange_calib.yaml")
+    d = scene["dir"]
+    res = _run([d / "left.jpg", d / "right.jpg", "--json"])
+    assert res.exit_code in (0, 1), res.output  # 1 = the model found no target: still a result
+    doc = json.loads(res.stdout)
+    assert doc["calibration"]["path"].endswith("uwrange_calib.yaml")
+    assert doc["model"]["path"].endswith("uwrange-pipe-deeplabv3p.onnx") and doc["roi_source"] == "model"
+
+
+def test_cli_run_config_and_flag_override(scene, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "uwrange.yaml").write_text(
+        f"calibration: {scene['calib']}\nmin_distance_m: 0.4\nmax_distance_m: 2.5\n"
+        "matcher:\n  mode: sgbm\n")
+    d = scene["dir"]
+    res = _run([d / "left.jpg", d / "right.jpg", "--mask", d / "target_mask.png", "--json",
+                "--max-distance", "3"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["working_range_m"] == [0.4, 3.0]  # file value, then the flag overrides
+    assert doc["matcher"]["mode"] == "sgbm"
+    (tmp_path / "uwrange.yaml").write_text("colour: blue\n")
+    res = _run([d / "left.jpg", d / "right.jpg", "--mask", d / "target_mask.png"])
+    assert res.exit_code == 2 and "unknown ['colour']" in res.output
