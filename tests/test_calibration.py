@@ -192,7 +192,7 @@ def test_calib_data_air_against_truth(air_data):
 
 @pytest.mark.slow
 def test_calib_data_water_focal_ratio(air_data, water_data):
-    (air, rig), (water, wrig) = air_data, water_data
+    (air, _), (water, wrig) = air_data, water_data
     n_w = float(wrig.get("medium_index", 1.34))
     cmp = compare_air_water(air.calibration, water.calibration)
     # Issue 3 target: f_water / f_air within 0.5 % of the water index (refraction.md §2c:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from uwrange.outputs import (provenance, write_depth_colormap, write_depth_npy, write_depth_png_mm,
-                             write_disparity_colormap, write_json, write_mask_png, write_overlay,
+                             write_disparity_colormap, write_mask_png, write_overlay,
                              write_ply)
 from uwrange.pipeline import PairResult, Pipeline
 from uwrange.timing import format_timing_report
