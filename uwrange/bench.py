@@ -39,7 +39,7 @@ from uwrange.calibration_io import StereoCalibration
 from uwrange.config import MatchOptions, RunConfig
 from uwrange.errors import DatasetError
 from uwrange.matching import match_stereo
-from uwrange.pipeline import Pipeline, RoiSource, read_image
+from uwrange.pipeline import COMPUTE_STAGES, Pipeline, RoiSource, read_image
 from uwrange.refract_models import derive_water_calibration, housed_air_calibration
 from uwrange.refraction import FlatPort
 from uwrange.roi import area_fraction, crop_window, merge_windows
@@ -185,7 +185,6 @@ def _scene_truth(folder: Path) -> dict:
 def _row(scene: dict, model: str, variant: str, matching: str, result) -> dict[str, Any]:
     target = result.targets[0] if result.targets else None
     measured = target.depth_m if target is not None else math.nan
-    compute_ms = sum(v for k, v in result.timing_ms.items() if k not in ("total", "load", "write"))
     return {"scene": scene["name"], "medium": scene["medium"], "truth_m": scene["truth_m"],
             "water_type": scene["water_type"],
             "nominal_m": scene["nominal_m"], "model": model, "variant": variant, "matching": matching,
@@ -194,7 +193,7 @@ def _row(scene: dict, model: str, variant: str, matching: str, result) -> dict[s
             "uncertainty_m": target.uncertainty_m if target is not None else math.nan,
             "reliable": bool(target.reliable) if target is not None else False,
             "valid_fraction": target.valid_fraction if target is not None else 0.0,
-            "time_ms": compute_ms, "timing_ms": dict(result.timing_ms)}
+            "time_ms": result.compute_ms, "timing_ms": dict(result.timing_ms)}
 
 
 def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunConfig, *,
@@ -473,7 +472,7 @@ def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
             xlabel="true distance (m)", ylabel="error (%)", zero_line=True, size_wh=(1000, 520))))
     sp = doc.get("speed")
     if sp:
-        stages = ["rectify", "segment", "match", "range"]
+        stages = list(COMPUTE_STAGES)
         groups, series = [], {s: [] for s in stages}
         modes = sp.get("modes_truth_mask") or sp["modes"]
         for mode, m in modes.items():

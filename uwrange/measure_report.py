@@ -74,8 +74,7 @@ def result_document(result: PairResult, pipeline: Pipeline, *, left: str, right:
         doc["full_frame"] = {"timing_ms": dict(ff.timing_ms),
                              "targets": [_target_dict(i + 1, t) for i, t in enumerate(ff.targets)]}
         # Compute only: loading and writing are the same work with or without ROI.
-        roi_ms = sum(v for k, v in result.timing_ms.items() if k in ("rectify", "segment", "match", "range"))
-        doc["speedup"] = ff.timing_ms["total"] / roi_ms
+        doc["speedup"] = ff.timing_ms["total"] / result.compute_ms
         doc["agreement"] = _agreement(result, ff)
     return doc
 

@@ -30,8 +30,12 @@ from uwrange.roi import Window, area_fraction, crop_window, merge_windows
 from uwrange.segmentation import Segmenter, Target, clean_mask, split_targets
 from uwrange.timing import StageTimer
 
-__all__ = ["Pipeline", "RoiSource", "PairResult", "read_image", "apply_variant", "VARIANTS",
+__all__ = ["Pipeline", "RoiSource", "PairResult", "COMPUTE_STAGES", "read_image", "apply_variant", "VARIANTS",
            "measure"]
+
+#: The stages that compare between ROI and full-frame runs (loading and writing are the same
+#: work either way).
+COMPUTE_STAGES = ("rectify", "segment", "match", "range")
 
 #: The paper's image variants (Sci. Rep. 2024, Tables 3-4).
 VARIANTS = ("original", "target", "mixed", "generated")
@@ -93,6 +97,11 @@ class PairResult:
     point: PointMeasurement | None = None
     warnings: list[str] = field(default_factory=list)
     full_frame: "PairResult | None" = None
+
+    @property
+    def compute_ms(self) -> float:
+        """Per-pair compute time: :data:`COMPUTE_STAGES` (loading and writing left out)."""
+        return sum(v for k, v in self.timing_ms.items() if k in COMPUTE_STAGES)
 
     @property
     def depth_m(self) -> np.ndarray:

@@ -443,6 +443,13 @@ def _check_mask(mask: np.ndarray) -> np.ndarray:
     return mask.astype(bool, copy=False)
 
 
+def _check_mask_and_area(mask: np.ndarray, min_area_px: int) -> np.ndarray:
+    mask = _check_mask(mask)
+    if min_area_px < 0:
+        raise InputError(f"expected min_area_px >= 0, got {min_area_px}")
+    return mask
+
+
 def _components(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
     """8-connected components of a bool mask (label 0 = background)."""
     return cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)[:3]
@@ -470,9 +477,7 @@ def clean_mask(mask: np.ndarray, *, min_area_px: int = 0, largest_only: bool = F
     InputError
         The mask is not 2-D or ``min_area_px`` is negative.
     """
-    mask = _check_mask(mask)
-    if min_area_px < 0:
-        raise InputError(f"expected min_area_px >= 0, got {min_area_px}")
+    mask = _check_mask_and_area(mask, min_area_px)
     if min_area_px <= 1 and not largest_only:
         return mask.copy()
     count, labels, stats = _components(mask)
@@ -506,9 +511,7 @@ def split_targets(mask: np.ndarray, *, min_area_px: int = 1) -> list[Target]:
     InputError
         The mask is not 2-D or ``min_area_px`` is negative.
     """
-    mask = _check_mask(mask)
-    if min_area_px < 0:
-        raise InputError(f"expected min_area_px >= 0, got {min_area_px}")
+    mask = _check_mask_and_area(mask, min_area_px)
     count, labels, stats = _components(mask)
     order = sorted(
         (i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_area_px),
