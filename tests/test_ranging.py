@@ -67,6 +67,28 @@ def test_points_with_centre_shift_hand_values():
         points_from_disparity(np.zeros(4), geometry)
 
 
+def test_points_rotated_into_the_physical_camera_frame():
+    """x_cam = R1^T x_rect with R1 a 1 deg rotation about y: hand values, same ranges."""
+    yaw = math.radians(1.0)
+    r1 = cv2.Rodrigues(np.array([0.0, yaw, 0.0]))[0]
+    rotated = RectifiedGeometry(focal_px=100.0, cx=0.0, cy=0.0, baseline_m=1.0,
+                                rectified_to_camera=tuple(r1.T.ravel()))
+    plain = RectifiedGeometry(focal_px=100.0, cx=0.0, cy=0.0, baseline_m=1.0)
+    disp = np.full((1, 61), 50.0)  # Z_rect = 2 m; u = 60 px -> X_rect = 1.2 m
+    rect, cam = points_from_disparity(disp, plain), points_from_disparity(disp, rotated)
+    # R1 = [[c, 0, s], [0, 1, 0], [-s, 0, c]], so Z_cam = (R1^T x)_z = s X_rect + c Z_rect.
+    x, z = rect[0, 60, 0], rect[0, 60, 2]
+    assert cam[0, 60, 2] == pytest.approx(x * math.sin(yaw) + z * math.cos(yaw), abs=1e-12)
+    assert cam[0, 60, 2] / z - 1 == pytest.approx(0.0103, abs=2e-4)  # +1.0 % at X/Z = 0.6
+    np.testing.assert_allclose(np.linalg.norm(cam, axis=-1), np.linalg.norm(rect, axis=-1))
+    # measure_target reports in the same frame.
+    m = measure_target(disp, np.ones_like(disp, bool), rotated, disparity_noise_px=0.1)
+    assert m.depth_m == pytest.approx(np.median(cam[0, :, 2]))
+    with pytest.raises(InputError, match="3x3 rotation"):
+        RectifiedGeometry(focal_px=100.0, cx=0.0, cy=0.0, baseline_m=1.0,
+                          rectified_to_camera=(2.0,) * 9)
+
+
 def test_geometry_from_stereo_rectify_q():
     k = np.array([[900.0, 0, 320], [0, 900.0, 240], [0, 0, 1]])
     r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(

@@ -223,7 +223,7 @@ def test_iou_known_answers():
     assert iou(a, ~a) == 0.0
 
 
-def test_train_model_reduces_loss_and_keeps_best_epoch():
+def test_train_model_reduces_loss_and_keeps_best_epoch(tmp_path):
     """A few steps on an easy task (bright square = target): the training loss must fall."""
     from uwrange.training.train import evaluate, to_tensors, train_model
 
@@ -252,8 +252,47 @@ def test_train_model_reduces_loss_and_keeps_best_epoch():
     best = max(history["epochs"], key=lambda e: e["val_iou"])
     assert history["best_epoch"] == best["epoch"]
     # The time guard stops after the first epoch that crosses it.
-    _, short = train_model(x, y, x, y, config=cfg, epochs=3, batch=8, lr=1e-2, seed=0, max_minutes=0)
+    _, short = train_model(x, y, x, y, config=cfg, epochs=3, batch=8, lr=1e-2, seed=0, max_minutes=0,
+                           checkpoint=tmp_path / "best.pt")
     assert len(short["epochs"]) == 1
+    # The best-so-far checkpoint loads as a model (a run stopped early keeps its best epoch).
+    saved = torch.load(tmp_path / "best.pt", weights_only=True)
+    again = DeepLabV3Plus(DeepLabConfig.from_dict(saved["config"]))
+    again.load_state_dict(saved["state_dict"])
+
+
+def test_augment_keeps_labels_on_their_pixels():
+    """Flip and zoom move image and labels together; jitter stays in the normalised range."""
+    from uwrange.training.train import augment
+
+    n, h, w = 64, 24, 32
+    y = torch.zeros(n, h, w, dtype=torch.long)
+    y[:, 6:14, 4:12] = 1
+    # Image channel 0 is +1 on the target and -1 elsewhere: after any flip / zoom the target
+    # pixels must still be the bright ones (photometric jitter keeps their order).
+    x = (y.float() * 2 - 1)[:, None].repeat(1, 3, 1, 1)
+    xa, ya = augment(x, y, torch.Generator().manual_seed(0))
+    assert xa.shape == x.shape and ya.shape == y.shape and ya.dtype == torch.long
+    assert float(xa.min()) >= -1.0 and float(xa.max()) <= 1.0
+    for i in range(n):
+        bright = xa[i, 0] > xa[i, 0].mean()
+        # Bilinear image vs nearest labels differ by at most a one-pixel rim at the edges.
+        assert (bright != (ya[i] == 1)).float().mean() < 0.05
+    assert torch.equal(x, (y.float() * 2 - 1)[:, None].repeat(1, 3, 1, 1))  # inputs untouched
+    flipped = [i for i in range(n) if bool(ya[i, 10, 26]) and not bool(ya[i, 10, 5])]
+    zoomed = [i for i in range(n) if int(ya[i].sum()) > 64 + 8]
+    assert flipped and zoomed  # both happen with these probabilities over 64 samples
+    again = augment(x, y, torch.Generator().manual_seed(0))
+    assert torch.equal(again[0], xa) and torch.equal(again[1], ya)  # seeded
+
+
+def test_render_sample_redraws_unanswerable_scenes():
+    """Targets the model cannot see (under 0.2 % of the image) or that fill it are re-drawn."""
+    from uwrange.training.dataset import render_sample
+
+    for seed in range(6):
+        fraction = render_sample(seed, (64, 48)).labels.mean()
+        assert 0.002 <= fraction <= 0.6
 
 
 # --------------------------------------------------------------------------- scene evaluation

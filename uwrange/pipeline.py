@@ -105,7 +105,12 @@ class PairResult:
 
     @property
     def depth_m(self) -> np.ndarray:
-        """Depth Z (H, W) float32 from the physical left camera, NaN invalid."""
+        """Depth Z (H, W) float32 on the rectified pixel grid, NaN invalid.
+
+        Z is measured from the physical camera centre along the *rectified* optical axis (the
+        grid's own frame); target statistics use the physical camera's axis instead
+        (:mod:`uwrange.ranging`), which differs by up to 0.6 % at the image corners.
+        """
         g = self.geometry
         return depth_from_disparity(self.disparity_px, focal_px=g.focal_px, baseline_m=g.baseline_m,
                                     doffs_px=g.doffs_px, centre_shift_m=g.centre_shift_m
@@ -175,8 +180,11 @@ class Pipeline:
         if not self.calibration.prerectified:
             self.valid_area = check_valid_area(self.rectification)
         r = self.rectification
+        # Targets are reported in the physical left camera frame (x_cam = R1^T x_rect): the
+        # rectification rotation moves Z by up to 0.6 % at the image corners (ranging.py).
         self.geometry = RectifiedGeometry(r.focal_px, r.principal_point_px[0], r.principal_point_px[1],
-                                          abs(r.baseline_m), r.doffs_px, r.centre_shift_m)
+                                          abs(r.baseline_m), r.doffs_px, r.centre_shift_m,
+                                          tuple(np.asarray(self.calibration.R1, np.float64).T.ravel()))
         lo, n = disparity_search_range(r.focal_px, abs(r.baseline_m), config.min_distance_m,
                                        config.max_distance_m, doffs_px=r.doffs_px,
                                        centre_shift_m=r.centre_shift_m)
@@ -421,7 +429,7 @@ class Pipeline:
                           timer.timing_ms, rect_l, roi, self.matcher, self.geometry)
 
     def points_m(self, result: PairResult) -> np.ndarray:
-        """3D points (H, W, 3) of a result in the rectified left frame (m)."""
+        """3D points (H, W, 3) of a result in the physical left camera frame (m)."""
         return points_from_disparity(result.disparity_px, self.geometry)
 
     def windows_fraction(self, result: PairResult) -> float:

@@ -1,8 +1,13 @@
 """Disparity to depth, 3D points, per-target ranging statistics and their uncertainty.
 
-All quantities are in the rectified left camera frame (x right, y down, z forward), metres;
-disparities are float px with NaN invalid; arrays are ``(H, W)``. Depth ``Z`` (along the
-optical axis) and range (Euclidean distance) are reported separately. The formulas and the
+Pixels and disparities are in the rectified left image (float px, NaN invalid, arrays
+``(H, W)``). 3D points are computed in the rectified left camera frame (x right, y down,
+z forward, metres) and, when the geometry carries the rectification rotation, reported in the
+*physical* left camera frame: the frame a user points at the target, and the one the truth of
+``calib_data`` is given in. The two share their origin but differ by the rotation ``R1``
+(``cv2.stereoRectify``): for the bundled rig (0.8 deg) Z differs by 0.6 % at the image
+corner, 0.0 % at the centre; ranges are the same in both. Depth ``Z`` (along the optical
+axis) and range (Euclidean distance) are reported separately. The formulas and the
 uncertainty model are explained in ``docs/matching.md``.
 """
 
@@ -51,11 +56,16 @@ class RectifiedGeometry:
     centre_shift_m : float
         Refraction virtual-centre shift Delta, m: the virtual camera centre lies Delta behind
         the physical one, and depths are reported from the physical camera.
+    rectified_to_camera : tuple of float, optional
+        Row-major 3x3 rotation taking rectified-frame points to the physical left camera
+        frame, ``R1.T`` for ``R1`` of ``cv2.stereoRectify`` (``x_cam = R1^T x_rect``). None
+        (pre-rectified pairs, e.g. Middlebury) keeps the rectified frame.
 
     Raises
     ------
     InputError
-        ``focal_px`` or ``baseline_m`` not finite and positive, or a value not finite.
+        ``focal_px`` or ``baseline_m`` not finite and positive, a value not finite, or
+        ``rectified_to_camera`` not a rotation.
     """
 
     focal_px: float
@@ -64,8 +74,15 @@ class RectifiedGeometry:
     baseline_m: float
     doffs_px: float = 0.0
     centre_shift_m: float = 0.0
+    rectified_to_camera: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.rectified_to_camera is not None:
+            rot = np.asarray(self.rectified_to_camera, dtype=np.float64)
+            if (rot.size != 9 or not np.all(np.isfinite(rot))
+                    or not np.allclose(rot.reshape(3, 3) @ rot.reshape(3, 3).T, np.eye(3), atol=1e-6)):
+                raise InputError(f"expected a 3x3 rotation for rectified_to_camera, got {rot.tolist()}")
+            object.__setattr__(self, "rectified_to_camera", tuple(float(v) for v in rot.ravel()))
         for name in ("focal_px", "cx", "cy", "baseline_m", "doffs_px", "centre_shift_m"):
             value = getattr(self, name)
             if not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
@@ -122,7 +139,7 @@ class RectifiedGeometry:
 
 @dataclass(frozen=True)
 class TargetMeasurement:
-    """Ranging statistics of one target (rectified left camera frame, metres).
+    """Ranging statistics of one target (physical left camera frame, metres; see the module).
 
     Attributes
     ----------
@@ -274,7 +291,11 @@ def _points(
     )
     # Rays leave the virtual centre, which lies Delta behind the physical one.
     scale = (depth + g.centre_shift_m) / g.focal_px
-    return np.stack([(u - g.cx) * scale, (v - g.cy) * scale, depth], axis=-1)
+    points = np.stack([(u - g.cx) * scale, (v - g.cy) * scale, depth], axis=-1)
+    if g.rectified_to_camera is None:
+        return points
+    # x_cam = R x_rect for each point (row vectors: x_rect @ R^T).
+    return points @ np.asarray(g.rectified_to_camera).reshape(3, 3).T
 
 
 def points_from_disparity(disp_px: np.ndarray, geometry: RectifiedGeometry) -> np.ndarray:
@@ -290,7 +311,9 @@ def points_from_disparity(disp_px: np.ndarray, geometry: RectifiedGeometry) -> n
     Returns
     -------
     numpy.ndarray
-        ``(H, W, 3)`` float64 ``(X, Y, Z)``, m; NaN where the disparity is invalid.
+        ``(H, W, 3)`` float64 ``(X, Y, Z)``, m, in the physical left camera frame when
+        ``geometry.rectified_to_camera`` is set (else the rectified frame); NaN where the
+        disparity is invalid.
 
     Raises
     ------
@@ -300,8 +323,9 @@ def points_from_disparity(disp_px: np.ndarray, geometry: RectifiedGeometry) -> n
     Notes
     -----
     With :math:`Z_v = f B / (d + d_o)` the depth from the virtual centre,
-    :math:`X = (u - c_x) Z_v / f`, :math:`Y = (v - c_y) Z_v / f`, :math:`Z = Z_v - \\Delta`.
-    For :math:`\\Delta = 0` this equals ``cv2.reprojectImageTo3D(disp, geometry.to_q())``.
+    :math:`X = (u - c_x) Z_v / f`, :math:`Y = (v - c_y) Z_v / f`, :math:`Z = Z_v - \\Delta`
+    (rectified frame), then :math:`x_{cam} = R_1^T x_{rect}`. For :math:`\\Delta = 0` and no
+    rotation this equals ``cv2.reprojectImageTo3D(disp, geometry.to_q())``.
     """
     disp = np.asarray(disp_px, dtype=np.float64)
     if disp.ndim != 2:
@@ -382,7 +406,8 @@ def measure_target(
         Smallest number of valid pixels for a reliable result.
     depth_gate_m : tuple of float, optional
         ``(min, max)`` depth Z, m; pixels outside (background seen through the mask, gross
-        mismatches) are not used. Usually the working range.
+        mismatches) are not used. Usually the working range. Depths, centroid and size are
+        in the frame of :func:`points_from_disparity`.
 
     Returns
     -------

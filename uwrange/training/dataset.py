@@ -6,13 +6,19 @@ seeded generator, so a split is defined by its seed: the validation split uses s
 training split never uses.
 
 What varies (:func:`random_scene`): target shape (horizontal / oblique pipes, vertical pile
-legs: the ``target`` class is cylinders only), size (radius 2-30 cm), distance (0.4-3.5 m;
-less in turbid water), pose, material (rust, metal, yellow, concrete, paint), partial views
-(centres up to the image border and beyond), distractors that are *never* targets (rocks,
-buoys, boxes / subsea modules, as in ``calib_data/scenes``), background (open water, seabed at
-varying height and tilt, rock wall; in air a lab floor and wall), medium (25 % air, else
-clear, coastal or turbid water), light direction, ambient level, camera lamp, exposure and
-sensor noise.
+legs: the ``target`` class is cylinders only), size (radius 2-30 cm), distance (0.3-3.5 m;
+less in coastal and turbid water), pose, material (rust, metal, yellow, concrete, paint),
+partial views (15 % of targets centred near or beyond the image border), distractors that are
+*never* targets (rocks, buoys, boxes / subsea modules, as in ``calib_data/scenes``), background
+(open water, seabed at varying height and tilt, rock wall; in air a lab floor and wall),
+medium (25 % air, else clear, coastal or turbid water), light direction, ambient level, camera
+lamp, exposure and sensor noise.
+
+The scenes are meant to be *answerable*: a label the camera cannot see teaches the model
+noise. So (dataset version 3) a target is at least 1.2 % of the focal length across
+(2 r / Z >= 0.012: 11 px at 1280x960, 3 px at a 256-wide model input), no farther than the
+water type lets it be seen, and a rendered sample whose target covers less than 0.2 % or more
+than 60 % of the image is re-drawn (:func:`render_sample`).
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ import numpy as np
 
 from uwrange.errors import DatasetError, InputError
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
-from uwrange.synth.render import Scene, render_stereo
+from uwrange.synth.render import Scene, render_truth, render_view
 from uwrange.synth.rig import default_rig
 from uwrange.water import water_index_from_preset
 
@@ -36,11 +42,18 @@ _TARGET_MATERIALS = ("rust", "metal", "yellow", "concrete", "paint")
 _WATERS = ("clear", "coastal", "turbid")
 # Farthest target per water type: beyond it the target fades into the water colour and its
 # label would be noise (measured on renders: turbid targets vanish at about 2 m).
-_MAX_DISTANCE_M = {"air": 3.5, "clear": 3.5, "coastal": 3.0, "turbid": 1.8}
+# Version 3 shortened coastal and turbid after looking at the worst validation renders of
+# version 2: a rust pipe at 1.6 m in turbid water is the water's colour.
+_MAX_DISTANCE_M = {"air": 3.5, "clear": 3.5, "coastal": 2.5, "turbid": 1.3}
+# Smallest apparent diameter 2 r / Z (fraction of the focal length), see the module docstring.
+_MIN_ANGULAR_DIAMETER = 0.012
+# Target pixel fraction accepted by render_sample; outside it the scene is re-drawn.
+_TARGET_FRACTION_RANGE = (0.002, 0.6)
+_MAX_ATTEMPTS = 8
 #: Fraction of lab scenes in air (``calib_data`` also has in-air target scenes).
 AIR_FRACTION = 0.25
 #: Version of the scene generator (part of cache names: a change must not reuse old renders).
-DATASET_VERSION = 2
+DATASET_VERSION = 3
 # Seeds of the validation split start here; training seeds are 0..n-1 (n < this).
 VALIDATION_SEED_OFFSET = 1_000_000
 
@@ -59,15 +72,19 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _target(rng: np.random.Generator, object_id: int, max_distance_m: float) -> Cylinder:
-    """A random pipe / pile leg / cylinder somewhere in the (about 70 x 55 deg) field of view."""
-    z = float(np.exp(rng.uniform(np.log(0.4), np.log(max_distance_m))))
-    # Image-plane position in normalised coordinates; beyond +-0.6 gives partial views.
-    x = rng.uniform(-0.75, 0.75) * z
-    y = rng.uniform(-0.55, 0.55) * z
+    """A random pipe / pile leg / cylinder in the (about 70 x 55 deg) field of view."""
+    z = float(np.exp(rng.uniform(np.log(0.3), np.log(max_distance_m))))
+    # Image-plane position in normalised coordinates (the image spans about +-0.7 x +-0.52):
+    # mostly inside, 15 % near or beyond the border (partial views).
+    reach = (0.85, 0.65) if rng.random() < 0.15 else (0.6, 0.45)
+    x = rng.uniform(-reach[0], reach[0]) * z
+    y = rng.uniform(-reach[1], reach[1]) * z
     centre = np.array([x, y, z])
     material = str(rng.choice(_TARGET_MATERIALS))
     kind = rng.choice(["pipe", "pile", "oblique"], p=[0.4, 0.35, 0.25])
-    radius = float(np.exp(rng.uniform(np.log(0.02), np.log(0.3))))
+    r_min = max(0.02, _MIN_ANGULAR_DIAMETER / 2 * z)
+    r_max = max(r_min, min(0.3, 0.12 * z))
+    radius = float(np.exp(rng.uniform(np.log(r_min), np.log(r_max))))
     length = float(rng.uniform(0.6, 5.0))
     if kind == "pipe":
         axis = np.array([1.0, rng.normal(0, 0.15), rng.normal(0, 0.6)])
@@ -84,13 +101,16 @@ def _bottom_y(obj: Cylinder) -> float:
     return float(obj.centre[1] + abs(obj.axis[1]) * obj.length / 2 + obj.radius)
 
 
-def random_scene(seed: int) -> Scene:
+def random_scene(seed: int, attempt: int = 0) -> Scene:
     """A random scene with one or two targets (see the module docstring).
 
     Parameters
     ----------
     seed : int
         Seed; the same seed gives the same scene.
+    attempt : int, optional
+        Re-draw number (:func:`render_sample` re-draws scenes whose target is too small or too
+        large in the image); attempt 0 is the seed's first scene.
 
     Returns
     -------
@@ -99,7 +119,7 @@ def random_scene(seed: int) -> Scene:
         boxes and spheres are always background, as in ``calib_data/scenes``); world frame =
         left camera frame; ``water == "air"`` for the lab scenes.
     """
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(seed if attempt == 0 else [seed, attempt])
     water = "air" if rng.random() < AIR_FRACTION else str(rng.choice(_WATERS))
     in_air = water == "air"
     objects: list = []
@@ -145,11 +165,15 @@ def random_scene(seed: int) -> Scene:
     return Scene(objects, water=water, light_dir=tuple(_unit(light)),
                  ambient=float(rng.uniform(0.25, 0.7)), lamp=lamp,
                  exposure=float(np.exp(rng.uniform(np.log(0.6), np.log(1.8)))),
-                 meta={"seed": int(seed), "background": background})
+                 meta={"seed": int(seed), "attempt": int(attempt), "background": background})
 
 
 def render_sample(seed: int, image_size_wh: tuple[int, int]) -> Sample:
     """Render the left image and target labels of :func:`random_scene` ``(seed)``.
+
+    A scene whose target covers less than 0.2 % or more than 60 % of the image (a far thin
+    pipe behind a rock, the camera inside a pile leg) is re-drawn (``attempt`` 1, 2, ...; after
+    8 attempts the last one is kept), so a seed still defines its sample.
 
     Parameters
     ----------
@@ -162,12 +186,20 @@ def render_sample(seed: int, image_size_wh: tuple[int, int]) -> Sample:
     -------
     Sample
     """
-    scene = random_scene(seed)
-    index = 1.0 if scene.water == "air" else water_index_from_preset("sea")
-    rig = default_rig(tuple(image_size_wh), medium_index=index)
+    for attempt in range(_MAX_ATTEMPTS):
+        scene = random_scene(seed, attempt)
+        index = 1.0 if scene.water == "air" else water_index_from_preset("sea")
+        rig = default_rig(tuple(image_size_wh), medium_index=index)
+        # The id map (one unshaded ray per pixel) is cheap: check the target's size on it and
+        # shade only the accepted scene, and only the left view (the model sees no right).
+        _, ids = render_truth(rig, scene)
+        target = np.isin(ids, [o.object_id for o in scene.objects if o.is_target])
+        if _TARGET_FRACTION_RANGE[0] <= target.mean() <= _TARGET_FRACTION_RANGE[1]:
+            break
     noise = float(np.random.default_rng(seed + 17).uniform(0.5, 3.0))
-    out = render_stereo(rig, scene, supersample=1, noise_sigma=noise, seed=seed)
-    return Sample(image=out.left, labels=out.target_mask.astype(np.uint8), seed=seed)
+    image = render_view(rig, scene, "left", supersample=1, noise_sigma=noise,
+                        rng=np.random.default_rng(seed))
+    return Sample(image=image, labels=target.astype(np.uint8), seed=seed)
 
 
 def render_split(seeds: range | list[int], image_size_wh: tuple[int, int]) -> Iterator[Sample]:

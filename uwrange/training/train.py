@@ -85,6 +85,49 @@ def _loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     return ce + dice
 
 
+def augment(xb: torch.Tensor, yb: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random flip, zoom and photometric jitter of a normalised batch (new tensors).
+
+    - horizontal flip (p = 0.5): scenes have no left/right preference;
+    - zoom (p = 0.4): a random window of 1/s of the image, s in [1, 1.6], resized back
+      (bilinear image, nearest labels): targets nearer than rendered, and partial views;
+    - per image: contrast c in [0.7, 1.3] about the image mean, per-channel gain in
+      [0.85, 1.15] and an offset in [-0.15, 0.15] (about +-19 DN), clamped to the
+      normalised range [-1, 1]: white balance, exposure and water colour the renderer did not
+      draw. No vertical flip: the seabed is below.
+
+    Parameters
+    ----------
+    xb : torch.Tensor
+        (N, 3, H, W) images normalised to [-1, 1] (``(v - 127.5) / 127.5``).
+    yb : torch.Tensor
+        (N, H, W) int64 labels.
+    gen : torch.Generator
+        Seeded generator (training is reproducible).
+    """
+    n, _, h, w = xb.shape
+    xb, yb = xb.clone(), yb.clone()
+    flip = torch.rand(n, generator=gen) < 0.5
+    xb[flip] = xb[flip].flip(-1)
+    yb[flip] = yb[flip].flip(-1)
+    zoom = torch.rand(n, generator=gen) < 0.4
+    for i in torch.nonzero(zoom).flatten().tolist():
+        s = 1.0 + 0.6 * float(torch.rand(1, generator=gen))
+        ch, cw = max(8, int(h / s)), max(8, int(w / s))
+        y0 = int(torch.randint(0, h - ch + 1, (1,), generator=gen))
+        x0 = int(torch.randint(0, w - cw + 1, (1,), generator=gen))
+        xb[i] = F.interpolate(xb[i:i + 1, :, y0:y0 + ch, x0:x0 + cw], size=(h, w), mode="bilinear",
+                              align_corners=False)[0]
+        yb[i] = F.interpolate(yb[i:i + 1, None, y0:y0 + ch, x0:x0 + cw].float(), size=(h, w),
+                              mode="nearest")[0, 0].long()
+    contrast = 0.7 + 0.6 * torch.rand(n, 1, 1, 1, generator=gen)
+    gain = 0.85 + 0.3 * torch.rand(n, 3, 1, 1, generator=gen)
+    offset = 0.3 * torch.rand(n, 1, 1, 1, generator=gen) - 0.15
+    mean = xb.mean(dim=(1, 2, 3), keepdim=True)
+    xb = ((xb - mean) * contrast + mean) * gain + offset
+    return xb.clamp_(-1.0, 1.0), yb
+
+
 def evaluate(model: DeepLabV3Plus, x: torch.Tensor, y: torch.Tensor, *, batch: int = 16) -> float:
     """Dataset-level IoU of class 1 (``target``) of ``model`` on tensors ``x``, ``y``."""
     model.eval()
@@ -97,7 +140,7 @@ def evaluate(model: DeepLabV3Plus, x: torch.Tensor, y: torch.Tensor, *, batch: i
 
 def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Tensor, *,
                 config: DeepLabConfig, epochs: int, batch: int, lr: float, seed: int,
-                max_minutes: float) -> tuple[DeepLabV3Plus, dict]:
+                max_minutes: float, checkpoint: Path | None = None) -> tuple[DeepLabV3Plus, dict]:
     """Train with AdamW and a one-cycle schedule; keep the best validation epoch.
 
     Parameters
@@ -116,6 +159,9 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
         Seed of weights, shuffling and augmentation.
     max_minutes : float
         Stop after the epoch that crosses this wall time.
+    checkpoint : Path, optional
+        Where to save the best weights so far after each improving epoch (``config`` and
+        ``state_dict``), so that a long run stopped early still leaves its best model.
 
     Returns
     -------
@@ -140,10 +186,7 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
         losses = []
         for i in range(0, len(x), batch):
             idx = order[i:i + batch]
-            xb, yb = x[idx], y[idx]
-            flip = torch.rand(len(idx), generator=gen) < 0.5  # horizontal flip augmentation
-            xb[flip] = xb[flip].flip(-1)
-            yb[flip] = yb[flip].flip(-1)
+            xb, yb = augment(x[idx], y[idx], gen)
             loss = _loss(model(xb.contiguous(memory_format=torch.channels_last)), yb)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -159,6 +202,9 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
         if val_iou > history["best_iou"]:
             history["best_iou"], history["best_epoch"] = val_iou, epoch
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            if checkpoint is not None:
+                torch.save({"config": config.to_dict(), "state_dict": best_state,
+                            "history": history}, checkpoint)
         if elapsed > max_minutes and epoch < epochs:
             print(f"stopping: {elapsed:.1f} min > --max-minutes {max_minutes}", flush=True)
             break
@@ -210,7 +256,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     config = DeepLabConfig(num_classes=len(CLASSES), width=args.width, aspp_channels=args.aspp_channels,
                            decoder_channels=args.decoder_channels)
     model, history = train_model(x, y, xv, yv, config=config, epochs=args.epochs, batch=args.batch,
-                                 lr=args.lr, seed=args.seed, max_minutes=args.max_minutes)
+                                 lr=args.lr, seed=args.seed, max_minutes=args.max_minutes,
+                                 checkpoint=Path(args.cache) / "best-so-far.pt")
     out = Path(args.out)
     info = {
         "description": "uwrange bundled segmenter: man-made underwater targets (pipes, pile legs, "
@@ -221,13 +268,17 @@ def main(argv: Sequence[str] | None = None) -> None:
             "val_images": args.val_images,
             "val_seeds": [VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET + args.val_images - 1],
             "image_size": list(size),
-            "varies": "target shape/size/pose/distance 0.4-3.5 m/material, partial views, "
+            "dataset_version": DATASET_VERSION,
+            "varies": "target shape/size/pose/distance 0.3-3.5 m (coastal 2.5 m, turbid 1.3 m; at "
+                      "least 1.2 % of the focal length across, 0.2-60 % of the image)/material, "
+                      "partial views, "
                       "distractor rocks, open water/seabed/rock wall, clear/coastal/turbid water, "
                       "light direction, ambient, lamp, exposure, sensor noise",
         },
         "training": {"epochs_run": len(history["epochs"]), "best_epoch": history["best_epoch"],
                      "batch": args.batch, "lr": args.lr, "seed": args.seed,
-                     "loss": "cross-entropy + soft Dice (target)", "augmentation": "horizontal flip",
+                     "loss": "cross-entropy + soft Dice (target)", "augmentation": "horizontal flip, zoom 1-1.6x (p 0.4), contrast/gain/offset "
+                                     "jitter (uwrange.training.train.augment)",
                      "render_minutes": round(render_min, 1), "train_minutes": history["minutes"],
                      "history": history["epochs"],
                      "command": "python -m uwrange.training.train "
