@@ -8,9 +8,11 @@ renders the training split (seeds ``0 .. n-1``) and the held-out validation spli
 :data:`~uwrange.training.dataset.VALIDATION_SEED_OFFSET`), trains with a fixed seed, keeps the
 epoch with the best validation IoU of class ``target``, exports it to ONNX with its model card
 (validation IoU, speed, size, training description) and prints progress on the way. Rendered
-splits are cached (``--cache``) so a second run skips rendering. Everything is seeded; on the
-2-core reference machine rendering 900 images takes about 4 min (2 processes) and one epoch of
-800 images about 0.6 min when the machine is quiet (0.36 s per step of 8), 3-6 min when shared.
+splits are cached (``--cache``) so a second run skips rendering. Everything is seeded. The
+defaults are the shipped model's settings (320x240 input, width 0.35, 4000 training and 200
+validation images, 9 epochs); on the 2-core reference machine rendering the 4200 images takes
+about 8 min (2 processes) and one epoch of 4000 images about 9 min (500 steps of 8 at about
+1.1 s), so the whole command takes about 1 h 35 min.
 """
 
 from __future__ import annotations
@@ -225,19 +227,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry: render, train, export (see the module docstring)."""
     p = argparse.ArgumentParser(description="Train and export the bundled uwrange segmenter.")
     p.add_argument("--out", required=True, help="destination .onnx (card written next to it)")
-    p.add_argument("--input-size", type=_size, default=(256, 192), help="model input WIDTHxHEIGHT")
+    p.add_argument("--input-size", type=_size, default=(320, 240), help="model input WIDTHxHEIGHT")
     p.add_argument("--width", type=float, default=0.35, help="MobileNetV2 width multiplier")
     p.add_argument("--aspp-channels", type=int, default=96)
     p.add_argument("--decoder-channels", type=int, default=64)
-    p.add_argument("--train-images", type=int, default=800)
-    p.add_argument("--val-images", type=int, default=100)
-    p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--train-images", type=int, default=4000)
+    p.add_argument("--val-images", type=int, default=200)
+    p.add_argument("--epochs", type=int, default=9)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--workers", type=int, default=2, help="rendering processes")
-    p.add_argument("--max-minutes", type=float, default=30.0, help="training time guard")
+    p.add_argument("--max-minutes", type=float, default=180.0, help="training time guard")
     p.add_argument("--cache", type=Path, default=Path("build/train-cache"),
                    help="folder for rendered splits (reused by later runs)")
     args = p.parse_args(argv)
