@@ -286,6 +286,33 @@ def test_augment_keeps_labels_on_their_pixels():
     assert torch.equal(again[0], xa) and torch.equal(again[1], ya)  # seeded
 
 
+def test_air_fraction_sets_the_medium_mix():
+    from uwrange.training.dataset import random_scene
+
+    assert {random_scene(seed, air_fraction=1.0).water for seed in range(10)} == {"air"}
+    assert "air" not in {random_scene(seed, air_fraction=0.0).water for seed in range(10)}
+
+
+def test_fine_tuning_starts_from_the_given_weights():
+    from uwrange.training.train import main, to_tensors, train_model
+
+    rng = np.random.default_rng(1)
+    x, y = to_tensors(rng.integers(0, 255, (4, 32, 32, 3), dtype=np.uint8),
+                      (rng.random((4, 32, 32)) > 0.5).astype(np.uint8), (32, 32))
+    cfg = DeepLabConfig(num_classes=2, width=0.35, aspp_channels=16, low_level_channels=8,
+                        decoder_channels=16)
+    torch.manual_seed(5)
+    start = {k: v.clone() for k, v in DeepLabV3Plus(cfg).state_dict().items()}
+    # A vanishing learning rate: the weights stay the initial ones (batch-norm running
+    # statistics still update in train mode, so only parameters are compared).
+    model, _ = train_model(x, y, x, y, config=cfg, epochs=1, batch=4, lr=1e-12, seed=0,
+                           max_minutes=5, init_state=start)
+    for name, value in model.named_parameters():
+        assert torch.allclose(value, start[name], atol=1e-6), name
+    with pytest.raises(InputError, match="air-fraction"):
+        main(["--out", "unused.onnx", "--air-fraction", "1.5"])
+
+
 def test_render_sample_redraws_unanswerable_scenes():
     """Targets the model cannot see (under 0.2 % of the image) or that fill it are re-drawn."""
     from uwrange.training.dataset import render_sample

@@ -101,7 +101,7 @@ def _bottom_y(obj: Cylinder) -> float:
     return float(obj.centre[1] + abs(obj.axis[1]) * obj.length / 2 + obj.radius)
 
 
-def random_scene(seed: int, attempt: int = 0) -> Scene:
+def random_scene(seed: int, attempt: int = 0, *, air_fraction: float = AIR_FRACTION) -> Scene:
     """A random scene with one or two targets (see the module docstring).
 
     Parameters
@@ -111,6 +111,8 @@ def random_scene(seed: int, attempt: int = 0) -> Scene:
     attempt : int, optional
         Re-draw number (:func:`render_sample` re-draws scenes whose target is too small or too
         large in the image); attempt 0 is the seed's first scene.
+    air_fraction : float, optional
+        Probability of an in-air lab scene (a fine-tuning mix may raise it).
 
     Returns
     -------
@@ -120,7 +122,7 @@ def random_scene(seed: int, attempt: int = 0) -> Scene:
         left camera frame; ``water == "air"`` for the lab scenes.
     """
     rng = np.random.default_rng(seed if attempt == 0 else [seed, attempt])
-    water = "air" if rng.random() < AIR_FRACTION else str(rng.choice(_WATERS))
+    water = "air" if rng.random() < air_fraction else str(rng.choice(_WATERS))
     in_air = water == "air"
     objects: list = []
     next_id = 1
@@ -168,7 +170,7 @@ def random_scene(seed: int, attempt: int = 0) -> Scene:
                  meta={"seed": int(seed), "attempt": int(attempt), "background": background})
 
 
-def render_sample(seed: int, image_size_wh: tuple[int, int]) -> Sample:
+def render_sample(seed: int, image_size_wh: tuple[int, int], air_fraction: float = AIR_FRACTION) -> Sample:
     """Render the left image and target labels of :func:`random_scene` ``(seed)``.
 
     A scene whose target covers less than 0.2 % or more than 60 % of the image (a far thin
@@ -181,13 +183,15 @@ def render_sample(seed: int, image_size_wh: tuple[int, int]) -> Sample:
         Scene seed (also seeds the sensor noise).
     image_size_wh : tuple of int
         Image ``(width, height)``: the model input size.
+    air_fraction : float, optional
+        Probability of an in-air lab scene (:func:`random_scene`).
 
     Returns
     -------
     Sample
     """
     for attempt in range(_MAX_ATTEMPTS):
-        scene = random_scene(seed, attempt)
+        scene = random_scene(seed, attempt, air_fraction=air_fraction)
         index = 1.0 if scene.water == "air" else water_index_from_preset("sea")
         rig = default_rig(tuple(image_size_wh), medium_index=index)
         # The id map (one unshaded ray per pixel) is cheap: check the target's size on it and

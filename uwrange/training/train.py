@@ -31,8 +31,8 @@ import torch.nn.functional as F
 
 from uwrange.errors import InputError
 from uwrange.segmentation import image_to_tensor
-from uwrange.training.dataset import (CLASSES, DATASET_VERSION, VALIDATION_SEED_OFFSET, load_split,
-                                      render_sample, save_split)
+from uwrange.training.dataset import (AIR_FRACTION, CLASSES, DATASET_VERSION, VALIDATION_SEED_OFFSET,
+                                      load_split, render_sample, save_split)
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 from uwrange.training.evaluate import iou
 from uwrange.training.export import export_model, make_card
@@ -52,9 +52,10 @@ def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int,
     return torch.from_numpy(x), torch.from_numpy(labels.astype(np.int64))
 
 
-def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: str) -> tuple:
+def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: str,
+            air_fraction: float = AIR_FRACTION) -> tuple:
     t0 = time.perf_counter()
-    args = [(int(s), size) for s in seeds]
+    args = [(int(s), size, air_fraction) for s in seeds]
     if workers > 1:
         with get_context("spawn").Pool(workers) as pool:
             samples = pool.starmap(render_sample, args, chunksize=8)
@@ -65,13 +66,15 @@ def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: st
     return samples
 
 
-def _split(cache: Path | None, name: str, seeds: Sequence[int], size, workers):
-    path = None if cache is None else cache / f"{name}-v{DATASET_VERSION}-{size[0]}x{size[1]}-{seeds[0]}-{len(seeds)}.npz"
+def _split(cache: Path | None, name: str, seeds: Sequence[int], size, workers,
+           air_fraction: float = AIR_FRACTION):
+    mix = "" if air_fraction == AIR_FRACTION else f"-air{air_fraction:g}"
+    path = None if cache is None else cache / f"{name}-v{DATASET_VERSION}{mix}-{size[0]}x{size[1]}-{seeds[0]}-{len(seeds)}.npz"
     if path is not None and path.is_file():
         images, labels, _ = load_split(path)
         print(f"loaded {len(images)} {name} images from {path}", flush=True)
         return images, labels
-    samples = _render(seeds, size, workers, name)
+    samples = _render(seeds, size, workers, name, air_fraction)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_split(samples, path)
@@ -142,7 +145,8 @@ def evaluate(model: DeepLabV3Plus, x: torch.Tensor, y: torch.Tensor, *, batch: i
 
 def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Tensor, *,
                 config: DeepLabConfig, epochs: int, batch: int, lr: float, seed: int,
-                max_minutes: float, checkpoint: Path | None = None) -> tuple[DeepLabV3Plus, dict]:
+                max_minutes: float, checkpoint: Path | None = None,
+                init_state: dict | None = None) -> tuple[DeepLabV3Plus, dict]:
     """Train with AdamW and a one-cycle schedule; keep the best validation epoch.
 
     Parameters
@@ -164,6 +168,8 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
     checkpoint : Path, optional
         Where to save the best weights so far after each improving epoch (``config`` and
         ``state_dict``), so that a long run stopped early still leaves its best model.
+    init_state : dict, optional
+        Start from these weights (fine-tuning) instead of a random initialisation.
 
     Returns
     -------
@@ -174,7 +180,10 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
     """
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
-    model = DeepLabV3Plus(config).to(memory_format=torch.channels_last)
+    model = DeepLabV3Plus(config)
+    if init_state is not None:
+        model.load_state_dict(init_state)
+    model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     steps_per_epoch = math.ceil(len(x) / batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch,
@@ -240,6 +249,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--workers", type=int, default=2, help="rendering processes")
     p.add_argument("--max-minutes", type=float, default=180.0, help="training time guard")
+    p.add_argument("--air-fraction", type=float, default=AIR_FRACTION,
+                   help="share of in-air lab scenes in the training split (validation keeps the default)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="fine-tune from this checkpoint (.pt written by a previous run)")
     p.add_argument("--cache", type=Path, default=Path("build/train-cache"),
                    help="folder for rendered splits (reused by later runs)")
     args = p.parse_args(argv)
@@ -248,7 +261,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.train_images >= VALIDATION_SEED_OFFSET:
         raise InputError(f"expected fewer than {VALIDATION_SEED_OFFSET} training images, got {args.train_images}")
     t_start = time.perf_counter()
-    images, labels = _split(args.cache, "train", range(args.train_images), size, args.workers)
+    if not 0.0 <= args.air_fraction <= 1.0:
+        raise InputError(f"expected --air-fraction in [0, 1], got {args.air_fraction}")
+    init_state = None
+    if args.init is not None:
+        from uwrange.training.export import load_checkpoint
+
+        base, _ = load_checkpoint(args.init)
+        init_state = base.state_dict()
+    images, labels = _split(args.cache, "train", range(args.train_images), size, args.workers,
+                            args.air_fraction)
     v_images, v_labels = _split(args.cache, "val", range(VALIDATION_SEED_OFFSET,
                                 VALIDATION_SEED_OFFSET + args.val_images), size, args.workers)
     render_min = (time.perf_counter() - t_start) / 60
@@ -257,9 +279,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"target pixels: train {y.float().mean():.3f}, val {yv.float().mean():.3f}", flush=True)
     config = DeepLabConfig(num_classes=len(CLASSES), width=args.width, aspp_channels=args.aspp_channels,
                            decoder_channels=args.decoder_channels)
+    if args.init is not None:
+        config = base.config  # fine-tuning keeps the checkpoint's architecture
     model, history = train_model(x, y, xv, yv, config=config, epochs=args.epochs, batch=args.batch,
                                  lr=args.lr, seed=args.seed, max_minutes=args.max_minutes,
-                                 checkpoint=Path(args.cache) / "best-so-far.pt")
+                                 checkpoint=Path(args.cache) / "best-so-far.pt", init_state=init_state)
     out = Path(args.out)
     info = {
         "description": "uwrange bundled segmenter: man-made underwater targets (pipes, pile legs, "
@@ -267,6 +291,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         "training_data": {
             "source": "uwrange.synth ray-traced underwater scenes (uwrange.training.dataset.random_scene)",
             "train_images": args.train_images, "train_seeds": [0, args.train_images - 1],
+            "air_fraction": args.air_fraction,
             "val_images": args.val_images,
             "val_seeds": [VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET + args.val_images - 1],
             "image_size": list(size),
@@ -285,6 +310,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                      "history": history["epochs"],
                      "command": "python -m uwrange.training.train "
                                 + " ".join(sys.argv[1:] if argv is None else argv)},
+        **({"fine_tuned_from": str(args.init)} if args.init is not None else {}),
         "validation_iou": {"target": round(history["best_iou"], 4),
                            "note": "dataset-level IoU at model input size on the held-out split"},
         "license": "Apache-2.0",
