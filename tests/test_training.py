@@ -253,12 +253,16 @@ def test_train_model_reduces_loss_and_keeps_best_epoch(tmp_path):
     assert history["best_epoch"] == best["epoch"]
     # The time guard stops after the first epoch that crosses it.
     _, short = train_model(x, y, x, y, config=cfg, epochs=3, batch=8, lr=1e-2, seed=0, max_minutes=0,
-                           checkpoint=tmp_path / "best.pt")
+                           checkpoint=tmp_path / "best.pt",
+                           checkpoint_meta={"input_size": [32, 32], "classes": ["background", "target"]})
     assert len(short["epochs"]) == 1
     # The best-so-far checkpoint loads as a model (a run stopped early keeps its best epoch).
     saved = torch.load(tmp_path / "best.pt", weights_only=True)
     again = DeepLabV3Plus(DeepLabConfig.from_dict(saved["config"]))
     again.load_state_dict(saved["state_dict"])
+    # ... and carries what the export needs (python -m uwrange.training.export).
+    _, meta = load_checkpoint(tmp_path / "best.pt")
+    assert meta["input_size"] == [32, 32] and meta["classes"] == ["background", "target"]
 
 
 def test_augment_keeps_labels_on_their_pixels():

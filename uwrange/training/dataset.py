@@ -16,7 +16,7 @@ lamp, exposure and sensor noise.
 
 The scenes are meant to be *answerable*: a label the camera cannot see teaches the model
 noise. So (dataset version 3) a target is at least 1.2 % of the focal length across
-(2 r / Z >= 0.012: 11 px at 1280x960, 3 px at a 256-wide model input), no farther than the
+(2 r / Z >= 0.012: 11 px at 1280x960, about 3 px at the 320-wide model input), no farther than the
 water type lets it be seen, and a rendered sample whose target covers less than 0.2 % or more
 than 60 % of the image is re-drawn (:func:`render_sample`).
 """

@@ -11,8 +11,8 @@ epoch with the best validation IoU of class ``target``, exports it to ONNX with 
 splits are cached (``--cache``) so a second run skips rendering. Everything is seeded. The
 defaults are the shipped model's settings (320x240 input, width 0.35, 4000 training and 200
 validation images, 9 epochs); on the 2-core reference machine rendering the 4200 images takes
-about 8 min (2 processes) and one epoch of 4000 images about 9 min (500 steps of 8 at about
-1.1 s), so the whole command takes about 1 h 35 min.
+about 8 min (2 processes) and one epoch of 4000 images 5.2 min when the machine is quiet
+(500 steps of 8 at 0.63 s), 8-10 min when shared: the shipped run trained for 58 min.
 """
 
 from __future__ import annotations
@@ -146,7 +146,8 @@ def evaluate(model: DeepLabV3Plus, x: torch.Tensor, y: torch.Tensor, *, batch: i
 def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Tensor, *,
                 config: DeepLabConfig, epochs: int, batch: int, lr: float, seed: int,
                 max_minutes: float, checkpoint: Path | None = None,
-                init_state: dict | None = None) -> tuple[DeepLabV3Plus, dict]:
+                init_state: dict | None = None, checkpoint_meta: dict | None = None
+                ) -> tuple[DeepLabV3Plus, dict]:
     """Train with AdamW and a one-cycle schedule; keep the best validation epoch.
 
     Parameters
@@ -170,6 +171,9 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
         ``state_dict``), so that a long run stopped early still leaves its best model.
     init_state : dict, optional
         Start from these weights (fine-tuning) instead of a random initialisation.
+    checkpoint_meta : dict, optional
+        Extra entries of ``checkpoint`` (``input_size``, ``classes``), so that
+        ``python -m uwrange.training.export`` can export it.
 
     Returns
     -------
@@ -215,7 +219,7 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             if checkpoint is not None:
                 torch.save({"config": config.to_dict(), "state_dict": best_state,
-                            "history": history}, checkpoint)
+                            "history": history, **(checkpoint_meta or {})}, checkpoint)
         if elapsed > max_minutes and epoch < epochs:
             print(f"stopping: {elapsed:.1f} min > --max-minutes {max_minutes}", flush=True)
             break
@@ -260,15 +264,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     size = args.input_size
     if args.train_images >= VALIDATION_SEED_OFFSET:
         raise InputError(f"expected fewer than {VALIDATION_SEED_OFFSET} training images, got {args.train_images}")
-    t_start = time.perf_counter()
     if not 0.0 <= args.air_fraction <= 1.0:
         raise InputError(f"expected --air-fraction in [0, 1], got {args.air_fraction}")
     init_state = None
-    if args.init is not None:
+    if args.init is not None:  # loaded before rendering, so a bad checkpoint fails at once
         from uwrange.training.export import load_checkpoint
 
         base, _ = load_checkpoint(args.init)
         init_state = base.state_dict()
+        config = base.config  # fine-tuning keeps the checkpoint's architecture
+    else:
+        config = DeepLabConfig(num_classes=len(CLASSES), width=args.width,
+                               aspp_channels=args.aspp_channels, decoder_channels=args.decoder_channels)
+    t_start = time.perf_counter()
     images, labels = _split(args.cache, "train", range(args.train_images), size, args.workers,
                             args.air_fraction)
     v_images, v_labels = _split(args.cache, "val", range(VALIDATION_SEED_OFFSET,
@@ -277,13 +285,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     x, y = to_tensors(images, labels, size)
     xv, yv = to_tensors(v_images, v_labels, size)
     print(f"target pixels: train {y.float().mean():.3f}, val {yv.float().mean():.3f}", flush=True)
-    config = DeepLabConfig(num_classes=len(CLASSES), width=args.width, aspp_channels=args.aspp_channels,
-                           decoder_channels=args.decoder_channels)
-    if args.init is not None:
-        config = base.config  # fine-tuning keeps the checkpoint's architecture
     model, history = train_model(x, y, xv, yv, config=config, epochs=args.epochs, batch=args.batch,
                                  lr=args.lr, seed=args.seed, max_minutes=args.max_minutes,
-                                 checkpoint=Path(args.cache) / "best-so-far.pt", init_state=init_state)
+                                 checkpoint=Path(args.cache) / "best-so-far.pt", init_state=init_state,
+                                 checkpoint_meta={"input_size": list(size), "classes": list(CLASSES)})
     out = Path(args.out)
     info = {
         "description": "uwrange bundled segmenter: man-made underwater targets (pipes, pile legs, "
