@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test data venv clean
+.PHONY: demo test data model venv clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,17 @@ test: $(STAMP)
 
 data: $(STAMP)
 	$(BIN)/uwrange synth dataset calib_data
+
+# Re-train the bundled segmenter from scratch (the `train` extra: CPU torch + onnx). Two seeded
+# stages, the shipped recipe (docs/model-card.md): 9 epochs on random scenes (about 66 min on
+# 2 cores), then 6 epochs with 2000 lab scenes added (about 50 min). Not needed to use uwrange.
+MODEL_OUT ?= uwrange/models/uwrange-pipe-deeplabv3p.onnx
+model: $(STAMP)
+	$(BIN)/pip install -q -e '.[train]'
+	$(BIN)/python -m uwrange.training.train --out build/model-base/uwrange-pipe-deeplabv3p.onnx
+	$(BIN)/python -m uwrange.training.train --init build/train-cache/uwrange-pipe-deeplabv3p.pt \
+		--lab-images 2000 --lab-val-images 100 --epochs 6 --lr 1.5e-3 --out $(MODEL_OUT)
+	$(BIN)/python -m uwrange.training.evaluate calib_data/scenes --model $(MODEL_OUT)
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

@@ -326,6 +326,39 @@ def test_render_sample_redraws_unanswerable_scenes():
         assert 0.002 <= fraction <= 0.6
 
 
+def test_lab_scene_is_seeded_and_structured():
+    """Lab scenes: one cylinder target before a floor, a wall in air, boxes never targets."""
+    from uwrange.training.dataset import lab_scene, random_scene
+
+    assert lab_scene(5).describe() == lab_scene(5).describe()
+    assert lab_scene(5).describe() != lab_scene(6).describe()
+    assert lab_scene(5).describe() != random_scene(5).describe()  # its own random stream
+    for seed in range(20):
+        scene = lab_scene(seed, air_fraction=1.0)
+        targets = [o for o in scene.objects if o.is_target]
+        assert len(targets) == 1 and type(targets[0]).__name__ == "Cylinder"
+        assert scene.water == "air" and scene.meta["background"] == "lab"
+        names = [o.name for o in scene.objects]
+        assert "floor" in names and "wall" in names  # the lab wall is always there in air
+        assert all(type(o).__name__ in ("Box", "Sphere", "Plane") for o in scene.objects if not o.is_target)
+    assert "air" not in {lab_scene(seed, air_fraction=0.0).water for seed in range(10)}
+    # Half of the lab scenes are in air by default.
+    assert 5 <= sum(lab_scene(seed).water == "air" for seed in range(40)) <= 35
+
+
+def test_render_sample_families_and_errors():
+    from uwrange.training.dataset import render_sample
+    from uwrange.training.train import main
+
+    lab = render_sample(3, (64, 48), family="lab")
+    assert lab.image.shape == (48, 64, 3) and 0.002 <= lab.labels.mean() <= 0.6
+    assert not np.array_equal(lab.image, render_sample(3, (64, 48)).image)
+    with pytest.raises(InputError, match="scene family"):
+        render_sample(3, (64, 48), family="nope")
+    with pytest.raises(InputError, match="lab-images"):
+        main(["--out", "unused.onnx", "--lab-images", "-1"])
+
+
 # --------------------------------------------------------------------------- scene evaluation
 
 

@@ -23,10 +23,10 @@ than 60 % of the image is re-drawn (:func:`render_sample`).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from uwrange.errors import DatasetError, InputError
@@ -35,7 +35,8 @@ from uwrange.synth.render import Scene, render_truth, render_view
 from uwrange.synth.rig import default_rig
 from uwrange.water import water_index_from_preset
 
-__all__ = ["CLASSES", "Sample", "random_scene", "render_sample", "render_split", "save_split", "load_split"]
+__all__ = ["CLASSES", "FAMILIES", "Sample", "random_scene", "lab_scene", "render_sample", "save_split",
+           "load_split"]
 
 CLASSES = ("background", "target")
 _TARGET_MATERIALS = ("rust", "metal", "yellow", "concrete", "paint")
@@ -56,6 +57,12 @@ AIR_FRACTION = 0.25
 DATASET_VERSION = 3
 # Seeds of the validation split start here; training seeds are 0..n-1 (n < this).
 VALIDATION_SEED_OFFSET = 1_000_000
+#: Seeds of the held-out validation split of :func:`lab_scene` start here.
+LAB_VALIDATION_SEED_OFFSET = 1_500_000
+#: Fraction of in-air scenes among the lab scenes.
+LAB_AIR_FRACTION = 0.5
+# Random stream tag of lab_scene: its scenes never share a stream with random_scene's.
+_LAB_STREAM = 4
 
 
 @dataclass(frozen=True)
@@ -170,8 +177,105 @@ def random_scene(seed: int, attempt: int = 0, *, air_fraction: float = AIR_FRACT
                  meta={"seed": int(seed), "attempt": int(attempt), "background": background})
 
 
-def render_sample(seed: int, image_size_wh: tuple[int, int], air_fraction: float = AIR_FRACTION) -> Sample:
-    """Render the left image and target labels of :func:`random_scene` ``(seed)``.
+def lab_scene(seed: int, attempt: int = 0, *, air_fraction: float = LAB_AIR_FRACTION) -> Scene:
+    """A structured test-rig scene: one pipe before a floor, a back wall, rocks and boxes.
+
+    The layout of :func:`uwrange.synth.scenes.pipe_scene` (the ``calib_data/scenes`` pairs and
+    a typical tank or harbour set-up) with every parameter drawn instead of fixed: a pipe / pile
+    leg (mostly near-vertical, leaning up to 40 deg; 35 % horizontal) of any target material at
+    0.25-3.5 m (visibility-limited as in :func:`random_scene`), anywhere in the image; a flat
+    floor (concrete in air, sand or rock in water); in air a textured lab wall 0.6-3 m behind
+    it (in water a rock wall in 20 % of the scenes, else open water); rocks and 0-2 boxes on the
+    floor, half of them right beside the target (boxes in the target's colours are the
+    distractors that fooled the version-3 model); the default light with little jitter and
+    mostly no lamp. :func:`random_scene` rarely draws this combination (a grey pipe before a
+    grey wall in flat light), and the in-air bundled scenes are exactly that.
+
+    Parameters
+    ----------
+    seed, attempt : int
+        As in :func:`random_scene` (its own random stream: a lab scene and a random scene of the
+        same seed are unrelated).
+    air_fraction : float, optional
+        Probability of an in-air scene.
+
+    Returns
+    -------
+    Scene
+        The pipe has ``is_target`` set; ``meta["background"] == "lab"``.
+    """
+    rng = np.random.default_rng([seed, attempt, _LAB_STREAM])
+    water = "air" if rng.random() < air_fraction else str(rng.choice(["clear", "clear", "coastal", "turbid"]))
+    in_air = water == "air"
+    z = float(np.exp(rng.uniform(np.log(0.25), np.log(_MAX_DISTANCE_M[water]))))
+    r_min = max(0.015, _MIN_ANGULAR_DIAMETER / 2 * z)
+    radius = float(np.exp(rng.uniform(np.log(r_min), np.log(max(r_min, min(0.15, 0.08 * z))))))
+    reach = (0.8, 0.6) if rng.random() < 0.15 else (0.6, 0.42)
+    centre = np.array([rng.uniform(-reach[0], reach[0]) * (z + radius),
+                       rng.uniform(-reach[1], reach[1]) * (z + radius), z + radius])
+    horizontal = rng.random() < 0.35
+    if horizontal:
+        axis = np.array([1.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.8, 0.8)])
+    else:
+        tilt = np.deg2rad(rng.uniform(-40.0, 40.0))
+        axis = np.array([np.sin(tilt), np.cos(tilt), rng.uniform(-0.2, 0.2)])
+    materials = (["metal", "metal", "concrete", "paint", "rust", "yellow"] if in_air
+                 else ["rust", "rust", "metal", "yellow", "concrete", "paint"])
+    target = Cylinder(1, str(rng.choice(materials)), centre=centre, axis=_unit(axis), radius=radius,
+                      length=float(rng.uniform(0.3, 3.0)), is_target=True,
+                      name="pipe" if horizontal else "pile")
+    objects: list = [target]
+    # Floor below the camera; a horizontal pipe lies on it or above it, a pile leg stands in it.
+    floor_y = float(rng.uniform(0.3, 0.9) + 0.1 * z)
+    if horizontal:
+        floor_y = max(floor_y, _bottom_y(target))
+    u = rng.normal(size=2)
+    objects.append(Plane(2, "concrete" if in_air else str(rng.choice(["sand", "sand", "rock"])),
+                         point=np.array([0.0, floor_y, 0.0]),
+                         normal=_unit(np.array([rng.normal(0, 0.05), -1.0, rng.normal(0, 0.05)])),
+                         u_axis=_unit(np.array([u[0], 0.0, u[1]])), name="floor"))
+    back_z = z + float(rng.uniform(0.6, 3.0))
+    if in_air or rng.random() < 0.2:
+        objects.append(Plane(3, str(rng.choice(["wall", "wall", "concrete"])) if in_air else "rock",
+                             point=np.array([0.0, 0.0, back_z]),
+                             normal=_unit(np.array([rng.normal(0, 0.15), rng.normal(0, 0.05), -1.0])),
+                             u_axis=np.array([1.0, 0.0, 0.0]), name="wall"))
+    next_id = 4
+    for _ in range(int(rng.integers(0, 5))):  # rocks on the floor
+        rz = float(rng.uniform(0.6 * z, back_z))
+        r = float(rng.uniform(0.05, 0.25) * (0.5 + 0.3 * z))
+        objects.append(Sphere(next_id, "rock", centre=np.array([rng.uniform(-0.5, 0.5) * rz, floor_y - 0.4 * r, rz]),
+                              radius=r, name="distractor"))
+        next_id += 1
+    box_materials = (["wall", "concrete", "metal", "yellow"] if in_air
+                     else ["yellow", "yellow", "concrete", "metal", "rust"])
+    for _ in range(int(rng.integers(0, 3))):  # boxes on the floor, half of them beside the target
+        half = rng.uniform(0.06, 0.3, size=3) * (0.6 + 0.2 * z)
+        if rng.random() < 0.5:
+            side = rng.choice([-1.0, 1.0])
+            bx = centre[0] + side * (radius + half[0] + rng.uniform(0.02, 0.5))
+            bz = float(max(0.3, z + rng.uniform(-0.2, 1.0)))
+        else:
+            bz = float(rng.uniform(0.6 * z, back_z))
+            bx = rng.uniform(-0.6, 0.6) * bz
+        rot = cv2.Rodrigues(np.array([0.0, rng.uniform(-0.8, 0.8), 0.0]))[0]
+        objects.append(Box(next_id, str(rng.choice(box_materials)), centre=np.array([bx, floor_y - half[1], bz]),
+                           rotation=rot, half_sizes=half, name="distractor"))
+        next_id += 1
+    light = np.array([-0.25, -1.0, -0.45]) + rng.normal(0, 0.2, size=3)
+    lamp = 0.0 if rng.random() < 0.7 else float(rng.uniform(0.1, 0.8))
+    return Scene(objects, water=water, light_dir=tuple(_unit(light)), ambient=float(rng.uniform(0.35, 0.6)),
+                 lamp=lamp, exposure=float(np.exp(rng.uniform(np.log(0.75), np.log(1.35)))),
+                 meta={"seed": int(seed), "attempt": int(attempt), "background": "lab"})
+
+
+#: Scene families by name (``render_sample(family=...)``).
+FAMILIES = {"random": random_scene, "lab": lab_scene}
+
+
+def render_sample(seed: int, image_size_wh: tuple[int, int], air_fraction: float | None = None,
+                  family: str = "random") -> Sample:
+    """Render the left image and target labels of a scene family's scene ``(seed)``.
 
     A scene whose target covers less than 0.2 % or more than 60 % of the image (a far thin
     pipe behind a rock, the camera inside a pile leg) is re-drawn (``attempt`` 1, 2, ...; after
@@ -184,14 +288,26 @@ def render_sample(seed: int, image_size_wh: tuple[int, int], air_fraction: float
     image_size_wh : tuple of int
         Image ``(width, height)``: the model input size.
     air_fraction : float, optional
-        Probability of an in-air lab scene (:func:`random_scene`).
+        Probability of an in-air scene; default: the family's own (:data:`AIR_FRACTION`,
+        :data:`LAB_AIR_FRACTION`).
+    family : str, optional
+        ``random`` (:func:`random_scene`) or ``lab`` (:func:`lab_scene`).
 
     Returns
     -------
     Sample
+
+    Raises
+    ------
+    InputError
+        Unknown ``family``.
     """
+    if family not in FAMILIES:
+        raise InputError(f"expected a scene family in {sorted(FAMILIES)}, got {family!r}")
+    make_scene = FAMILIES[family]
+    mix = {} if air_fraction is None else {"air_fraction": air_fraction}
     for attempt in range(_MAX_ATTEMPTS):
-        scene = random_scene(seed, attempt, air_fraction=air_fraction)
+        scene = make_scene(seed, attempt, **mix)
         index = 1.0 if scene.water == "air" else water_index_from_preset("sea")
         rig = default_rig(tuple(image_size_wh), medium_index=index)
         # The id map (one unshaded ray per pixel) is cheap: check the target's size on it and
@@ -204,12 +320,6 @@ def render_sample(seed: int, image_size_wh: tuple[int, int], air_fraction: float
     image = render_view(rig, scene, "left", supersample=1, noise_sigma=noise,
                         rng=np.random.default_rng(seed))
     return Sample(image=image, labels=target.astype(np.uint8), seed=seed)
-
-
-def render_split(seeds: range | list[int], image_size_wh: tuple[int, int]) -> Iterator[Sample]:
-    """Render the samples of the given seeds, in order."""
-    for seed in seeds:
-        yield render_sample(int(seed), image_size_wh)
 
 
 def save_split(samples: list[Sample], path: str | Path) -> Path:

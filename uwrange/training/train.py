@@ -31,13 +31,13 @@ import torch.nn.functional as F
 
 from uwrange.errors import InputError
 from uwrange.segmentation import image_to_tensor
-from uwrange.training.dataset import (AIR_FRACTION, CLASSES, DATASET_VERSION, VALIDATION_SEED_OFFSET,
-                                      load_split, render_sample, save_split)
+from uwrange.training.dataset import (AIR_FRACTION, CLASSES, DATASET_VERSION, LAB_VALIDATION_SEED_OFFSET,
+                                      VALIDATION_SEED_OFFSET, load_split, render_sample, save_split)
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 from uwrange.training.evaluate import iou
 from uwrange.training.export import export_model, make_card
 
-__all__ = ["to_tensors", "train_model", "evaluate", "main"]
+__all__ = ["to_tensors", "train_model", "predict", "evaluate", "main"]
 
 
 def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int, int]
@@ -53,9 +53,9 @@ def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int,
 
 
 def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: str,
-            air_fraction: float = AIR_FRACTION) -> tuple:
+            air_fraction: float | None, family: str) -> tuple:
     t0 = time.perf_counter()
-    args = [(int(s), size, air_fraction) for s in seeds]
+    args = [(int(s), size, air_fraction, family) for s in seeds]
     if workers > 1:
         with get_context("spawn").Pool(workers) as pool:
             samples = pool.starmap(render_sample, args, chunksize=8)
@@ -67,14 +67,16 @@ def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: st
 
 
 def _split(cache: Path | None, name: str, seeds: Sequence[int], size, workers,
-           air_fraction: float = AIR_FRACTION):
-    mix = "" if air_fraction == AIR_FRACTION else f"-air{air_fraction:g}"
-    path = None if cache is None else cache / f"{name}-v{DATASET_VERSION}{mix}-{size[0]}x{size[1]}-{seeds[0]}-{len(seeds)}.npz"
+           air_fraction: float | None = None, family: str = "random"):
+    """Images and labels of ``seeds`` from the cache, or rendered (and cached)."""
+    mix = "" if air_fraction is None else f"-air{air_fraction:g}"
+    kind = "" if family == "random" else f"-{family}"
+    path = None if cache is None else cache / f"{name}{kind}-v{DATASET_VERSION}{mix}-{size[0]}x{size[1]}-{seeds[0]}-{len(seeds)}.npz"
     if path is not None and path.is_file():
         images, labels, _ = load_split(path)
         print(f"loaded {len(images)} {name} images from {path}", flush=True)
         return images, labels
-    samples = _render(seeds, size, workers, name, air_fraction)
+    samples = _render(seeds, size, workers, name + kind, air_fraction, family)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_split(samples, path)
@@ -133,20 +135,26 @@ def augment(xb: torch.Tensor, yb: torch.Tensor, gen: torch.Generator) -> tuple[t
     return xb.clamp_(-1.0, 1.0), yb
 
 
-def evaluate(model: DeepLabV3Plus, x: torch.Tensor, y: torch.Tensor, *, batch: int = 16) -> float:
-    """Dataset-level IoU of class 1 (``target``) of ``model`` on tensors ``x``, ``y``."""
+def predict(model: DeepLabV3Plus, x: torch.Tensor, *, batch: int = 16) -> np.ndarray:
+    """Target masks (N, H, W) bool of ``model`` (eval mode) on tensors ``x``."""
     model.eval()
     preds = []
     with torch.no_grad():
         for i in range(0, len(x), batch):
             preds.append(model(x[i:i + batch].contiguous(memory_format=torch.channels_last)).argmax(1))
-    return iou(torch.cat(preds).numpy() == 1, y.numpy() == 1)
+    return torch.cat(preds).numpy() == 1
+
+
+def evaluate(model: DeepLabV3Plus, x: torch.Tensor, y: torch.Tensor, *, batch: int = 16) -> float:
+    """Dataset-level IoU of class 1 (``target``) of ``model`` on tensors ``x``, ``y``."""
+    return iou(predict(model, x, batch=batch), y.numpy() == 1)
 
 
 def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Tensor, *,
                 config: DeepLabConfig, epochs: int, batch: int, lr: float, seed: int,
                 max_minutes: float, checkpoint: Path | None = None,
-                init_state: dict | None = None, checkpoint_meta: dict | None = None
+                init_state: dict | None = None, checkpoint_meta: dict | None = None,
+                lab_val: tuple[torch.Tensor, torch.Tensor] | None = None
                 ) -> tuple[DeepLabV3Plus, dict]:
     """Train with AdamW and a one-cycle schedule; keep the best validation epoch.
 
@@ -174,6 +182,9 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
     checkpoint_meta : dict, optional
         Extra entries of ``checkpoint`` (``input_size``, ``classes``), so that
         ``python -m uwrange.training.export`` can export it.
+    lab_val : tuple of torch.Tensor, optional
+        A second validation split (the lab scenes); the best epoch is then chosen on the IoU
+        of both splits together, and each split's IoU is recorded.
 
     Returns
     -------
@@ -208,12 +219,20 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
             opt.step()
             sched.step()
             losses.append(loss.item())
-        val_iou = evaluate(model, xv, yv)
+        pred = predict(model, xv)
+        val_iou = iou(pred, yv.numpy() == 1)
+        entry = {"epoch": epoch, "loss": round(float(np.mean(losses)), 4), "val_iou": round(val_iou, 4)}
+        text = f"val IoU(target) {val_iou:.4f}"
+        if lab_val is not None:
+            lab_pred, lab_truth = predict(model, lab_val[0]), lab_val[1].numpy() == 1
+            entry["lab_val_iou"] = round(iou(lab_pred, lab_truth), 4)
+            val_iou = iou(np.concatenate([pred, lab_pred]), np.concatenate([yv.numpy() == 1, lab_truth]))
+            entry["all_val_iou"] = round(val_iou, 4)
+            text += f"  lab {entry['lab_val_iou']:.4f}  both {val_iou:.4f}"
         elapsed = (time.perf_counter() - t0) / 60
-        history["epochs"].append({"epoch": epoch, "loss": round(float(np.mean(losses)), 4),
-                                  "val_iou": round(val_iou, 4), "minutes": round(elapsed, 2)})
-        print(f"epoch {epoch}/{epochs}: loss {np.mean(losses):.4f}  val IoU(target) {val_iou:.4f}  "
-              f"{elapsed:.1f} min", flush=True)
+        entry["minutes"] = round(elapsed, 2)
+        history["epochs"].append(entry)
+        print(f"epoch {epoch}/{epochs}: loss {np.mean(losses):.4f}  {text}  {elapsed:.1f} min", flush=True)
         if val_iou > history["best_iou"]:
             history["best_iou"], history["best_epoch"] = val_iou, epoch
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -255,6 +274,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--max-minutes", type=float, default=180.0, help="training time guard")
     p.add_argument("--air-fraction", type=float, default=AIR_FRACTION,
                    help="share of in-air lab scenes in the training split (validation keeps the default)")
+    p.add_argument("--lab-images", type=int, default=0,
+                   help="add this many lab scenes (uwrange.training.dataset.lab_scene) to the training split")
+    p.add_argument("--lab-val-images", type=int, default=0,
+                   help="held-out lab scenes; the best epoch is then chosen on both validation splits")
     p.add_argument("--init", type=Path, default=None,
                    help="fine-tune from this checkpoint (.pt written by a previous run)")
     p.add_argument("--cache", type=Path, default=Path("build/train-cache"),
@@ -266,21 +289,33 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise InputError(f"expected fewer than {VALIDATION_SEED_OFFSET} training images, got {args.train_images}")
     if not 0.0 <= args.air_fraction <= 1.0:
         raise InputError(f"expected --air-fraction in [0, 1], got {args.air_fraction}")
-    init_state = None
+    if min(args.lab_images, args.lab_val_images) < 0 or args.train_images + args.lab_images >= VALIDATION_SEED_OFFSET:
+        raise InputError(f"expected --lab-images and --lab-val-images >= 0 and fewer than {VALIDATION_SEED_OFFSET} "
+                         f"training images in all, got {args.lab_images}, {args.lab_val_images}")
+    init_state, base_info = None, None
     if args.init is not None:  # loaded before rendering, so a bad checkpoint fails at once
         from uwrange.training.export import load_checkpoint
 
-        base, _ = load_checkpoint(args.init)
+        base, base_meta = load_checkpoint(args.init)
+        base_info = base_meta.get("card_info")
         init_state = base.state_dict()
         config = base.config  # fine-tuning keeps the checkpoint's architecture
     else:
         config = DeepLabConfig(num_classes=len(CLASSES), width=args.width,
                                aspp_channels=args.aspp_channels, decoder_channels=args.decoder_channels)
     t_start = time.perf_counter()
-    images, labels = _split(args.cache, "train", range(args.train_images), size, args.workers,
-                            args.air_fraction)
+    mix = None if args.air_fraction == AIR_FRACTION else args.air_fraction
+    images, labels = _split(args.cache, "train", range(args.train_images), size, args.workers, mix)
+    if args.lab_images:  # lab seeds follow the random seeds (their streams differ anyway)
+        lab_images, lab_labels = _split(args.cache, "train", range(args.train_images, args.train_images
+                                        + args.lab_images), size, args.workers, family="lab")
+        images, labels = np.concatenate([images, lab_images]), np.concatenate([labels, lab_labels])
     v_images, v_labels = _split(args.cache, "val", range(VALIDATION_SEED_OFFSET,
                                 VALIDATION_SEED_OFFSET + args.val_images), size, args.workers)
+    lab_val = None
+    if args.lab_val_images:
+        lab_val = to_tensors(*_split(args.cache, "val", range(LAB_VALIDATION_SEED_OFFSET, LAB_VALIDATION_SEED_OFFSET
+                                     + args.lab_val_images), size, args.workers, family="lab"), size)
     render_min = (time.perf_counter() - t_start) / 60
     x, y = to_tensors(images, labels, size)
     xv, yv = to_tensors(v_images, v_labels, size)
@@ -288,8 +323,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     model, history = train_model(x, y, xv, yv, config=config, epochs=args.epochs, batch=args.batch,
                                  lr=args.lr, seed=args.seed, max_minutes=args.max_minutes,
                                  checkpoint=Path(args.cache) / "best-so-far.pt", init_state=init_state,
-                                 checkpoint_meta={"input_size": list(size), "classes": list(CLASSES)})
+                                 checkpoint_meta={"input_size": list(size), "classes": list(CLASSES)},
+                                 lab_val=lab_val)
     out = Path(args.out)
+    best = history["epochs"][history["best_epoch"] - 1]
     info = {
         "description": "uwrange bundled segmenter: man-made underwater targets (pipes, pile legs, "
                        "cylinders, subsea modules) vs. everything else",
@@ -299,6 +336,13 @@ def main(argv: Sequence[str] | None = None) -> None:
             "air_fraction": args.air_fraction,
             "val_images": args.val_images,
             "val_seeds": [VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET + args.val_images - 1],
+            "lab_images": args.lab_images,
+            **({"lab_seeds": [args.train_images, args.train_images + args.lab_images - 1],
+                "lab_source": "uwrange.training.dataset.lab_scene (pipe before floor, wall, rocks, boxes; "
+                              "half in air)"} if args.lab_images else {}),
+            "lab_val_images": args.lab_val_images,
+            **({"lab_val_seeds": [LAB_VALIDATION_SEED_OFFSET, LAB_VALIDATION_SEED_OFFSET + args.lab_val_images - 1]}
+               if args.lab_val_images else {}),
             "image_size": list(size),
             "dataset_version": DATASET_VERSION,
             "varies": "target shape/size/pose/distance 0.3-3.5 m (coastal 2.5 m, turbid 1.3 m; at "
@@ -315,9 +359,14 @@ def main(argv: Sequence[str] | None = None) -> None:
                      "history": history["epochs"],
                      "command": "python -m uwrange.training.train "
                                 + " ".join(sys.argv[1:] if argv is None else argv)},
-        **({"fine_tuned_from": str(args.init)} if args.init is not None else {}),
-        "validation_iou": {"target": round(history["best_iou"], 4),
-                           "note": "dataset-level IoU at model input size on the held-out split"},
+        **({"fine_tuned_from": {"checkpoint": str(args.init), **{k: base_info[k] for k in
+                                ("training_data", "training", "validation_iou") if k in base_info}}}
+           if args.init is not None and base_info else {}),
+        "validation_iou": {"target": best["val_iou"],
+                           **({"lab": best["lab_val_iou"], "both": best["all_val_iou"]} if lab_val else {}),
+                           "note": "dataset-level IoU at model input size on the held-out split"
+                                   + (" (random scenes); lab: held-out lab scenes; the best epoch is "
+                                      "chosen on both" if lab_val else "")},
         "license": "Apache-2.0",
     }
     ckpt = out.with_suffix(".pt")
@@ -325,7 +374,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 "classes": list(CLASSES), "card_info": info}, Path(args.cache) / ckpt.name)
     card = export_model(model, out, input_size_wh=size, classes=CLASSES, info=info)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) and its card; validation IoU "
-          f"{history['best_iou']:.4f}; speed at 1280x960 {card.info['speed_ms']}", flush=True)
+          f"{info['validation_iou']}; speed at 1280x960 {card.info['speed_ms']}", flush=True)
 
 
 if __name__ == "__main__":
