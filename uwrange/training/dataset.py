@@ -19,6 +19,11 @@ noise. So (dataset version 3) a target is at least 1.2 % of the focal length acr
 (2 r / Z >= 0.012: 11 px at 1280x960, about 3 px at the 320-wide model input), no farther than the
 water type lets it be seen, and a rendered sample whose target covers less than 0.2 % or more
 than 60 % of the image is re-drawn (:func:`render_sample`).
+
+A second family, :func:`lab_scene`, draws the structured set-up of a test tank or lab (and of
+``calib_data/scenes``): one pipe before a floor and, in air, a textured wall, with boxes in the
+target's colours beside it. :func:`random_scene` rarely draws it, and a model trained on
+random scenes alone failed there (``docs/model-card.md``).
 """
 
 from __future__ import annotations

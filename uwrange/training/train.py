@@ -8,11 +8,17 @@ renders the training split (seeds ``0 .. n-1``) and the held-out validation spli
 :data:`~uwrange.training.dataset.VALIDATION_SEED_OFFSET`), trains with a fixed seed, keeps the
 epoch with the best validation IoU of class ``target``, exports it to ONNX with its model card
 (validation IoU, speed, size, training description) and prints progress on the way. Rendered
-splits are cached (``--cache``) so a second run skips rendering. Everything is seeded. The
-defaults are the shipped model's settings (320x240 input, width 0.35, 4000 training and 200
-validation images, 9 epochs); on the 2-core reference machine rendering the 4200 images takes
-about 8 min (2 processes) and one epoch of 4000 images 5.2 min when the machine is quiet
-(500 steps of 8 at 0.63 s), 8-10 min when shared: the shipped run trained for 58 min.
+splits are cached (``--cache``) so a later run skips rendering. Everything is seeded. The
+defaults are the first stage of the shipped model (320x240 input, width 0.35, 4000 training
+and 200 validation images, 9 epochs); on the 2-core reference machine rendering the 4200
+images takes about 8 min (2 processes) and one epoch of 4000 images 5.2 min when the machine
+is quiet (500 steps of 8 at 0.63 s), 8-10 min when shared: that stage trained for 58 min.
+
+``--init CKPT`` fine-tunes a checkpoint; ``--lab-images N`` adds N lab scenes
+(:func:`~uwrange.training.dataset.lab_scene`, seeds following the random ones) and
+``--lab-val-images N`` a held-out lab split, on which together with the random one the best
+epoch is then chosen. The shipped model is three such stages (``make model``,
+``docs/model-card.md``).
 """
 
 from __future__ import annotations
@@ -360,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                      "command": "python -m uwrange.training.train "
                                 + " ".join(sys.argv[1:] if argv is None else argv)},
         **({"fine_tuned_from": {"checkpoint": str(args.init), **{k: base_info[k] for k in
-                                ("training_data", "training", "validation_iou") if k in base_info}}}
+                                ("training_data", "training", "validation_iou", "fine_tuned_from") if k in base_info}}}
            if args.init is not None and base_info else {}),
         "validation_iou": {"target": best["val_iou"],
                            **({"lab": best["lab_val_iou"], "both": best["all_val_iou"]} if lab_val else {}),
