@@ -249,6 +249,54 @@ def test_bilinear_mask_equals_argmax_for_two_classes(tmp_path):
     assert 0.2 < mask.mean() < 0.8  # random colours: both classes present
 
 
+def test_drop_weak_blobs_known_answer():
+    from uwrange.segmentation import drop_weak_blobs
+
+    margin = np.full((10, 12), -2.0, np.float32)
+    margin[1:4, 1:4] = 3.0   # strong blob: mean 3
+    margin[6:9, 6:11] = 1.0  # weak blob: mean 1
+    margin[6, 6] = 4.0       # ... mean (14 * 1 + 4) / 15 = 1.2
+    mask = margin > 0
+    kept = drop_weak_blobs(mask, margin, 2.0)
+    assert kept[1:4, 1:4].all() and not kept[6:9, 6:11].any()
+    assert int(kept.sum()) == 9
+    assert drop_weak_blobs(mask, margin, 1.2)[6:9, 6:11].all()  # mean 1.2 >= 1.2 is kept
+    assert drop_weak_blobs(mask, margin, 0.0) is mask  # 0 = off
+    assert not drop_weak_blobs(np.zeros_like(mask), margin, 2.0).any()
+
+
+@pytest.mark.parametrize("upsample", ["nearest", "bilinear"])
+def test_min_blob_margin_drops_weak_blobs_at_image_size(tmp_path, upsample):
+    """A card's output.min_blob_margin removes a weak blob and keeps the strong one whole."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper
+
+    # Two classes: logits = (R, G) of the normalised input, margin = G - R.
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, H, W])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 2, H, W])
+    inits = [helper.make_tensor(n, TensorProto.INT64, [1], [v]) for n, v in (("s", 0), ("e", 2), ("a", 1))]
+    graph = helper.make_graph([helper.make_node("Slice", ["x", "s", "e", "a"], ["y"])], "g", [x], [y],
+                              initializer=inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp_path / "two.onnx"
+    onnx.save(model, str(path))
+    # Model pixels (W x H = 8 x 6): a strong blob (margin 200) in columns 0-2, a weak one
+    # (margin 20) in columns 6-7, background (margin -100) between; each model pixel is 5x5
+    # image pixels.
+    small = np.zeros((H, W, 3), np.uint8)
+    small[:, :, 2] = 100                     # R (BGR index 2): background margin -100
+    small[1:5, 0:3, 2], small[1:5, 0:3, 1] = 0, 200   # strong: margin +200
+    small[1:5, 6:8, 2], small[1:5, 6:8, 1] = 0, 20    # weak: margin +20
+    image = cv2.resize(small, (IMG_W, IMG_H), interpolation=cv2.INTER_NEAREST)
+    for margin, weak_kept in ((0.0, True), (50.0, False)):
+        _write_card(card_path_for(path), classes=["a", "b"], output__min_blob_margin=margin)
+        mask = Segmenter(path, upsample=upsample).target_mask(image, "b").mask
+        assert mask[10:20, 2:12].all()  # the strong blob's interior survives either way
+        assert bool(mask[10:20, 32:38].any()) == weak_kept
+    assert load_model_card(card_path_for(path)).to_dict()["output"]["min_blob_margin"] == 50.0
+
+
 def test_grey_image_accepted(tiny):
     grey = np.full((IMG_H, IMG_W), 100, np.uint8)
     labels = Segmenter(tiny["identity_nchw"]).segment(grey).labels
@@ -344,6 +392,10 @@ def test_card_missing_field_is_named(tmp_path, field, name):
         ({"input__normalization": {"scale": 0, "offset": 0}}, "non-zero normalization.scale"),
         ({"input__normalization": {"scale": 1}}, "missing field 'input.normalization.offset'"),
         ({"input__normalization": 3}, "to be a mapping"),
+        ({"output__min_blob_margin": -1.0}, "min_blob_margin as a number >= 0"),
+        ({"output__min_blob_margin": "high"}, "min_blob_margin as a number >= 0"),
+        ({"output__min_blob_margin": True}, "min_blob_margin as a number >= 0"),
+        ({"output__min_blob_margin": 1.0, "output__kind": "labels"}, "needs output.kind logits"),
     ],
 )
 def test_card_invalid_values(over, match):

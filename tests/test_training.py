@@ -154,6 +154,12 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, small_model):
     torch.save({"state_dict": {}}, tmp_path / "bad.pt")
     with pytest.raises(ModelError, match="expected a uwrange training checkpoint"):
         load_checkpoint(tmp_path / "bad.pt")
+    from uwrange.training.export import main as export_main
+
+    with pytest.raises(InputError, match="min-blob-margin >= 0"):
+        export_main([str(path), "--out", str(tmp_path / "m.onnx"), "--min-blob-margin", "-1"])
+    assert not (tmp_path / "m.onnx").exists()
+    assert make_card((32, 24), ["a", "b"], min_blob_margin=1.5).to_dict()["output"]["min_blob_margin"] == 1.5
 
 
 # --------------------------------------------------------------------------- dataset

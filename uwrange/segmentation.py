@@ -96,6 +96,12 @@ class ModelCard:
         Input tensor element type; ``uint8`` inputs are fed raw (no normalisation).
     model_file : str or None
         The model file name, relative to the card's folder (used by :meth:`Segmenter.from_card`).
+    min_blob_margin : float
+        ``output.min_blob_margin`` (logits models only; 0 = off): a connected blob of the
+        requested classes is dropped when its mean score margin (target logit minus the best
+        other logit, a log-odds for two classes) is below this. Weak blobs are the typical
+        false positives (a rock, a box); the bundled model's value is chosen on its
+        validation splits (``docs/model-card.md``).
     classes : tuple of str
         Class names, index = label value.
     info : dict
@@ -115,6 +121,7 @@ class ModelCard:
     output_name: str | None = None
     dtype: str = "float32"
     model_file: str | None = None
+    min_blob_margin: float = 0.0
     info: Mapping[str, Any] = field(default_factory=dict)
     source: str = "<dict>"
 
@@ -171,6 +178,14 @@ class ModelCard:
                 f"names, got {classes!r}"
             )
         output_name = out.get("name")
+        min_blob_margin = out.get("min_blob_margin", 0.0)
+        if isinstance(min_blob_margin, bool) or not isinstance(min_blob_margin, (int, float)) \
+                or not 0.0 <= float(min_blob_margin) < float("inf"):
+            raise ModelError(f"model card {source}: expected output.min_blob_margin as a number >= 0, "
+                             f"got {min_blob_margin!r}")
+        if min_blob_margin and out.get("kind") != "logits":
+            raise ModelError(f"model card {source}: output.min_blob_margin needs output.kind logits "
+                             f"(a label map has no scores), got kind {out.get('kind')!r}")
         known = {"format", "format_version", "model", "input", "output", "classes"}
         return cls(
             input_name=str(_field(inp, "input.name", source)),
@@ -189,6 +204,7 @@ class ModelCard:
                 str(_field(out, "output.kind", source)), _OUTPUT_KINDS, "output.kind", source
             ),
             output_name=None if output_name is None else str(output_name),
+            min_blob_margin=float(min_blob_margin),
             classes=tuple(classes),
             model_file=None if data.get("model") is None else str(data["model"]),
             info={k: v for k, v in data.items() if k not in known},
@@ -209,6 +225,8 @@ class ModelCard:
         out: dict[str, Any] = {"kind": self.output_kind}
         if self.output_name is not None:
             out["name"] = self.output_name
+        if self.min_blob_margin:
+            out["min_blob_margin"] = self.min_blob_margin
         head: dict[str, Any] = {"format": CARD_FORMAT, "format_version": CARD_FORMAT_VERSION}
         if self.model_file is not None:
             head["model"] = self.model_file
@@ -876,11 +894,47 @@ class Segmenter:
                 margin = scores[is_target].max(axis=0) - scores[~is_target].max(axis=0)
                 margin = margin.astype(np.float32, copy=False)
                 if self.upsample == "bilinear":
-                    margin = cv2.resize(margin, (width, height), interpolation=cv2.INTER_LINEAR)
-                    mask = margin > 0
+                    mask = cv2.resize(margin, (width, height), interpolation=cv2.INTER_LINEAR) > 0
+                    if self.card.min_blob_margin > 0:
+                        # Blobs are judged at the model's resolution (1/16 of the pixels of a
+                        # 1280x960 image: about 1 ms instead of 25), and the kept ones widened by
+                        # one model pixel, which covers the bilinear spread of their borders.
+                        keep = drop_weak_blobs(margin > 0, margin, self.card.min_blob_margin)
+                        keep = cv2.dilate(keep.astype(np.uint8), np.ones((3, 3), np.uint8))
+                        mask &= _resize_nearest(keep, (width, height)).astype(bool)
                 else:
-                    mask = _resize_nearest((margin > 0).astype(np.uint8), (width, height)).astype(bool)
+                    small = drop_weak_blobs(margin > 0, margin, self.card.min_blob_margin)
+                    mask = _resize_nearest(small.astype(np.uint8), (width, height)).astype(bool)
         return mask
+
+
+def drop_weak_blobs(mask: np.ndarray, margin: np.ndarray, min_mean_margin: float) -> np.ndarray:
+    """Keep the 8-connected blobs of ``mask`` whose mean ``margin`` is at least ``min_mean_margin``.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        ``(H, W)`` bool.
+    margin : numpy.ndarray
+        ``(H, W)`` float score margin (target minus best other logit).
+    min_mean_margin : float
+        Threshold on each blob's mean margin; ``0`` returns ``mask`` unchanged.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` bool.
+    """
+    if min_mean_margin <= 0:
+        return mask
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return mask
+    sums = np.bincount(labels.ravel(), weights=margin.ravel(), minlength=n)
+    counts = np.bincount(labels.ravel(), minlength=n)
+    keep = sums / np.maximum(counts, 1) >= min_mean_margin
+    keep[0] = False  # label 0 is the background
+    return keep[labels]
 
 
 def _resize_image(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:

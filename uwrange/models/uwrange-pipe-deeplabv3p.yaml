@@ -10,7 +10,7 @@ input:
   normalization:
     mean: [127.5, 127.5, 127.5]
     std: [127.5, 127.5, 127.5]
-output: {kind: logits, name: logits}
+output: {kind: logits, name: logits, min_blob_margin: 1.5}
 classes: [background, target]
 description: 'uwrange bundled segmenter: man-made underwater targets (pipes, pile legs, cylinders, subsea
   modules) vs. everything else'
@@ -128,6 +128,10 @@ fine_tuned_from:
 validation_iou: {target: 0.8855, lab: 0.8847, both: 0.8853, note: 'dataset-level IoU at model input size
     on the held-out split (random scenes); lab: held-out lab scenes; the best epoch is chosen on both'}
 license: Apache-2.0
+postprocess: {min_blob_margin: 1.5, chosen_on: 'the two validation splits (320x240): dataset IoU for a
+    mean-margin threshold of 0 / 1 / 1.5 / 2 / 3: random 0.8855 / 0.8871 / 0.8890 / 0.8884 / 0.8831, lab
+    0.8847 / 0.8851 / 0.8846 / 0.8841 / 0.8734; 1.5 is the best on random scenes, within 0.0005 of the
+    best on lab scenes'}
 architecture:
   name: DeepLabv3+ (Chen et al. 2018), MobileNetV2 backbone, output stride 16, depthwise-separable ASPP
     and decoder
@@ -145,8 +149,8 @@ speed_ms:
   threads: 2
   onnxruntime: 1.32.0
   cpu: x86_64
-  pre_ms: 2.32
-  infer_ms: 6.24
-  post_ms: 1.14
-  total_ms: 9.7
+  pre_ms: 2.24
+  infer_ms: 6.22
+  post_ms: 2.71
+  total_ms: 11.23
   note: median of 20 runs of Segmenter.target_mask incl. pre- and post-processing

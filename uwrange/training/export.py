@@ -54,6 +54,7 @@ def make_card(
     *,
     model_file: str | None = None,
     info: Mapping[str, Any] | None = None,
+    min_blob_margin: float = 0.0,
 ) -> ModelCard:
     """The model card of a uwrange DeepLabv3+ export.
 
@@ -67,6 +68,8 @@ def make_card(
         Model file name relative to the card.
     info : mapping, optional
         Free fields (training data, validation IoU, speed, size, ...).
+    min_blob_margin : float, optional
+        ``output.min_blob_margin`` of the card (:class:`~uwrange.segmentation.ModelCard`).
 
     Returns
     -------
@@ -83,6 +86,7 @@ def make_card(
         output_name=OUTPUT_NAME,
         classes=tuple(classes),
         model_file=model_file,
+        min_blob_margin=float(min_blob_margin),
         info=dict(info or {}),
         source="<export>",
     )
@@ -180,7 +184,8 @@ def measure_speed(model_path: str | Path, card: ModelCard, *, image_size_wh: tup
 
 def export_model(model: DeepLabV3Plus, out_path: str | Path, *, input_size_wh: tuple[int, int],
                  classes: Sequence[str], info: Mapping[str, Any] | None = None,
-                 speed_image_size_wh: tuple[int, int] = (1280, 960)) -> ModelCard:
+                 speed_image_size_wh: tuple[int, int] = (1280, 960),
+                 min_blob_margin: float = 0.0) -> ModelCard:
     """Export to ONNX, check it against torch, measure its speed and write its card.
 
     Parameters
@@ -197,6 +202,8 @@ def export_model(model: DeepLabV3Plus, out_path: str | Path, *, input_size_wh: t
         Extra card fields (training data, validation IoU, ...).
     speed_image_size_wh : tuple of int, optional
         Image size for the speed measurement written into the card.
+    min_blob_margin : float, optional
+        The card's ``output.min_blob_margin`` (0 = keep every blob).
 
     Returns
     -------
@@ -221,7 +228,7 @@ def export_model(model: DeepLabV3Plus, out_path: str | Path, *, input_size_wh: t
     err = float(np.abs(got - ref).max())
     if err > 1e-3:
         raise ModelError(f"expected the ONNX export to match torch within 1e-3, got {err:.2e}")
-    card = make_card(input_size_wh, classes, model_file=out_path.name)
+    card = make_card(input_size_wh, classes, model_file=out_path.name, min_blob_margin=min_blob_margin)
     speed = measure_speed(out_path, card, image_size_wh=speed_image_size_wh)
     full = dict(info or {})
     full.update({
@@ -242,7 +249,8 @@ def export_model(model: DeepLabV3Plus, out_path: str | Path, *, input_size_wh: t
             "note": "median of 20 runs of Segmenter.target_mask incl. pre- and post-processing",
         },
     })
-    card = make_card(input_size_wh, classes, model_file=out_path.name, info=full)
+    card = make_card(input_size_wh, classes, model_file=out_path.name, info=full,
+                     min_blob_margin=min_blob_margin)
     write_model_card(card, card_path_for(out_path))
     return card
 
@@ -279,10 +287,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoint")
     parser.add_argument("--out", required=True, help="destination .onnx (card written next to it)")
+    parser.add_argument("--min-blob-margin", type=float, default=0.0,
+                        help="card output.min_blob_margin: drop blobs whose mean logit margin is below it")
     args = parser.parse_args(argv)
+    if not 0.0 <= args.min_blob_margin < float("inf"):
+        raise InputError(f"expected --min-blob-margin >= 0, got {args.min_blob_margin}")
     model, meta = load_checkpoint(args.checkpoint)
     card = export_model(model, args.out, input_size_wh=tuple(meta["input_size"]),
-                        classes=meta["classes"], info=meta.get("card_info"))
+                        classes=meta["classes"], info=meta.get("card_info"),
+                        min_blob_margin=args.min_blob_margin)
     print(f"wrote {args.out} and {card_path_for(args.out)}; speed {card.info['speed_ms']}")
 
 
