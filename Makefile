@@ -33,21 +33,26 @@ test: $(STAMP)
 data: $(STAMP)
 	$(BIN)/uwrange synth dataset calib_data
 
-# Re-train the bundled segmenter from scratch (the `train` extra: CPU torch + onnx). Three seeded
+# Re-train the bundled segmenter from scratch (the `train` extra: CPU torch + onnx). Four seeded
 # stages, the shipped recipe (docs/model-card.md): 9 epochs on random scenes (about 66 min on
-# 2 cores), 6 epochs with 2000 lab scenes added (46 min), 3 epochs with 3000 (32 min).
-# Not needed to use uwrange.
+# 2 cores), then 6, 3 and 3 epochs with 2000, 3000 and 4500 lab scenes added (46, 29, 32 min),
+# then the export with the card's blob filter. Not needed to use uwrange.
 MODEL_OUT ?= uwrange/models/uwrange-pipe-deeplabv3p.onnx
 CKPT := build/train-cache/uwrange-pipe-deeplabv3p.pt
+TRAIN := $(BIN)/python -m uwrange.training.train
 model: $(STAMP)
 	$(BIN)/pip install -q -e '.[train]'
-	$(BIN)/python -m uwrange.training.train --out build/model-base/uwrange-pipe-deeplabv3p.onnx
+	$(TRAIN) --out build/model-stage1/uwrange-pipe-deeplabv3p.onnx
 	cp $(CKPT) build/stage1.pt
-	$(BIN)/python -m uwrange.training.train --init build/stage1.pt --lab-images 2000 --lab-val-images 100 \
-		--epochs 6 --lr 1.5e-3 --out build/model-stage2/uwrange-pipe-deeplabv3p.onnx
+	$(TRAIN) --init build/stage1.pt --lab-images 2000 --lab-val-images 100 --epochs 6 --lr 1.5e-3 \
+		--out build/model-stage2/uwrange-pipe-deeplabv3p.onnx
 	cp $(CKPT) build/stage2.pt
-	$(BIN)/python -m uwrange.training.train --init build/stage2.pt --lab-images 3000 --lab-val-images 100 \
-		--epochs 3 --lr 8e-4 --out $(MODEL_OUT)
+	$(TRAIN) --init build/stage2.pt --lab-images 3000 --lab-val-images 100 --epochs 3 --lr 8e-4 \
+		--out build/model-stage3/uwrange-pipe-deeplabv3p.onnx
+	cp $(CKPT) build/stage3.pt
+	$(TRAIN) --init build/stage3.pt --lab-images 4500 --lab-val-images 100 --epochs 3 --lr 5e-4 \
+		--out build/model-stage4/uwrange-pipe-deeplabv3p.onnx
+	$(BIN)/python -m uwrange.training.export $(CKPT) --min-blob-margin 1.5 --out $(MODEL_OUT)
 	$(BIN)/python -m uwrange.training.evaluate calib_data/scenes --model $(MODEL_OUT)
 
 clean:

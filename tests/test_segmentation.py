@@ -589,6 +589,8 @@ def test_bundled_model_card():
         assert key in info
     assert info["file_size_bytes"] == DEFAULT_MODEL_PATH.stat().st_size
     assert info["onnx_opset"] >= 17
+    # The blob filter chosen on validation is part of the shipped card (docs/model-card.md).
+    assert seg.card.min_blob_margin > 0 and "postprocess" in info
 
 
 def test_bundled_model_on_held_out_renders():
@@ -611,12 +613,11 @@ def test_bundled_model_on_held_out_renders():
 
 
 def test_bundled_model_on_calib_scenes():
-    """The shipped model on the bundled scenes (1280x960) where it is meant to work.
+    """The shipped model on the bundled scenes (1280x960).
 
-    Measured (docs/model-card.md): IoU 0.95-0.99 on these scenes (in air at 0.27 and 0.87 m,
-    in water at 0.3-0.9 m and in turbid water); 0.90 leaves room for onnxruntime / OpenCV
-    resize differences between machines. Below 0.85, not asserted: air_1.12 (0.81, the mask
-    has holes), water_0.80, 1.50 and 2.00 (0.69-0.76: false blobs on the box and rocks).
+    Measured (docs/model-card.md): IoU 0.855-0.995 on all 13 scenes. The threshold 0.80
+    leaves room for onnxruntime / OpenCV resize differences between machines; it still fails
+    for a broken model or pre-processing (the version-3 model scored 0.01 in air).
     """
     from uwrange.training.evaluate import score_scenes
 
@@ -624,5 +625,6 @@ def test_bundled_model_on_calib_scenes():
     if not (root / "water_0.30").is_dir():
         pytest.skip("calib_data/scenes is not present")
     scores = {s.name: s.iou for s in score_scenes(root, _bundled())}
-    for name in ("air_0.27", "air_0.87", "water_0.30", "water_0.55", "water_0.90", "water_turbid_0.80"):
-        assert scores[name] >= 0.90, (name, scores[name])
+    assert len(scores) == 13
+    for name, value in scores.items():
+        assert value >= 0.80, (name, value)

@@ -17,7 +17,7 @@ is quiet (500 steps of 8 at 0.63 s), 8-10 min when shared: that stage trained fo
 ``--init CKPT`` fine-tunes a checkpoint; ``--lab-images N`` adds N lab scenes
 (:func:`~uwrange.training.dataset.lab_scene`, seeds following the random ones) and
 ``--lab-val-images N`` a held-out lab split, on which together with the random one the best
-epoch is then chosen. The shipped model is three such stages (``make model``,
+epoch is then chosen. The shipped model is four such stages (``make model``,
 ``docs/model-card.md``).
 """
 
