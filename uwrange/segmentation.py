@@ -43,6 +43,7 @@ __all__ = [
     "image_to_tensor",
     "clean_mask",
     "split_targets",
+    "drop_weak_blobs",
 ]
 
 CARD_FORMAT = "uwrange-model-card"

@@ -211,6 +211,10 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
                                                 pct_start=0.15)
     history = {"epochs": [], "best_epoch": 0, "best_iou": -1.0}
     best_state = None
+    # Truth masks of the validation splits, once (they do not change between epochs).
+    val_truth = yv.numpy() == 1
+    lab_truth = None if lab_val is None else lab_val[1].numpy() == 1
+    all_truth = None if lab_val is None else np.concatenate([val_truth, lab_truth])
     t0 = time.perf_counter()
     for epoch in range(1, epochs + 1):
         model.train()
@@ -226,13 +230,13 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
             sched.step()
             losses.append(loss.item())
         pred = predict(model, xv)
-        val_iou = iou(pred, yv.numpy() == 1)
+        val_iou = iou(pred, val_truth)
         entry = {"epoch": epoch, "loss": round(float(np.mean(losses)), 4), "val_iou": round(val_iou, 4)}
         text = f"val IoU(target) {val_iou:.4f}"
         if lab_val is not None:
-            lab_pred, lab_truth = predict(model, lab_val[0]), lab_val[1].numpy() == 1
+            lab_pred = predict(model, lab_val[0])
             entry["lab_val_iou"] = round(iou(lab_pred, lab_truth), 4)
-            val_iou = iou(np.concatenate([pred, lab_pred]), np.concatenate([yv.numpy() == 1, lab_truth]))
+            val_iou = iou(np.concatenate([pred, lab_pred]), all_truth)
             entry["all_val_iou"] = round(val_iou, 4)
             text += f"  lab {entry['lab_val_iou']:.4f}  both {val_iou:.4f}"
         elapsed = (time.perf_counter() - t0) / 60
