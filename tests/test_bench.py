@@ -6,16 +6,18 @@ import math
 import pytest
 from click.testing import CliRunner
 
-from uwrange.bench import BenchOptions, area_sweep, environment, format_report, run_bench, write_plots
+from uwrange.bench.options import BenchOptions
+from uwrange.bench.run import environment, format_report, run_bench, write_plots
+from uwrange.bench.speed import area_sweep
 from uwrange.cli import main
-from uwrange.config import RunConfig
 from uwrange.errors import DatasetError
-from uwrange.pipeline import read_image
-from uwrange.plots import bar_chart, line_chart
-from uwrange.synth.dataset import write_scene
+from uwrange.io.images import read_image
+from uwrange.pipeline.config import RunConfig
+from uwrange.synth.bundle import write_scene
 from uwrange.synth.rig import default_rig
 from uwrange.synth.scenes import PipeSceneSpec
 from uwrange.synth.truth import truth_water_calibration
+from uwrange.viz.charts import bar_chart, line_chart
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +91,7 @@ def test_charts_draw_something():
 
 
 def test_bundled_layout_needs_truth(tmp_path):
-    from uwrange.bench import prepare_calibrations
+    from uwrange.bench.paper import prepare_calibrations
 
     for d in ("air", "water", "scenes"):
         (tmp_path / d).mkdir()
@@ -98,7 +100,8 @@ def test_bundled_layout_needs_truth(tmp_path):
 
 
 def test_missing_scenes_raise(tmp_path):
-    from uwrange.bench import paper_tables, speed
+    from uwrange.bench.paper import paper_tables
+    from uwrange.bench.speed import speed
 
     (tmp_path / "scenes").mkdir()
     with pytest.raises(DatasetError, match="scene folders"):

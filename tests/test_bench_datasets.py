@@ -5,9 +5,9 @@ import json
 import cv2
 import numpy as np
 import pytest
-
 from conftest import CALIB_DATA, SHARED_DATA, require
-from uwrange.bench_datasets import (
+
+from uwrange.bench.evaluate import (
     direct_opencv_sgbm,
     disparity_range_from_truth,
     evaluate_dataset,
@@ -17,13 +17,13 @@ from uwrange.bench_datasets import (
     sample_raw_depth,
     truth_calibration,
 )
-from uwrange.calibration_io import write_calibration
-from uwrange.datasets import write_pfm
+from uwrange.calib.file import write_calibration
+from uwrange.calib.rectification import build_rectification
 from uwrange.errors import DatasetError, InputError
-from uwrange.matching import MatcherConfig
-from uwrange.ranging import depth_from_disparity
-from uwrange.rectification import build_rectification
-from uwrange.synth.dataset import write_scene
+from uwrange.io.formats import write_pfm
+from uwrange.stereo.matching import MatcherConfig
+from uwrange.stereo.ranging import depth_from_disparity
+from uwrange.synth.bundle import write_scene
 from uwrange.synth.geometry import Plane
 from uwrange.synth.render import Scene, render_stereo
 from uwrange.synth.rig import default_rig
@@ -140,7 +140,7 @@ def test_disparity_range_rule():
 
 
 def _plain_truth(sample_dir, name):
-    """Truth as stored, read with plain cv2 (independent of uwrange.datasets)."""
+    """Truth as stored, read with plain cv2 (independent of uwrange.bench.datasets)."""
     if name == "Cones":
         raw = cv2.imread(str(sample_dir / "Cones_LEFT_GT.tif"), cv2.IMREAD_UNCHANGED)
     else:

@@ -6,9 +6,19 @@ import cv2
 import numpy as np
 import pytest
 
-from uwrange.board import (BoardSpec, align_corner_order, board_area_fraction, coverage,
-                           detect_corners, find_duplicate_views, parse_corners, parse_length,
-                           sharpness, suggest_pattern_size, to_gray)
+from uwrange.calib.board import (
+    BoardSpec,
+    align_corner_order,
+    board_area_fraction,
+    coverage,
+    detect_corners,
+    find_duplicate_views,
+    parse_corners,
+    parse_length,
+    sharpness,
+    suggest_pattern_size,
+    to_gray,
+)
 from uwrange.errors import InputError
 
 OPENCV_SET = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "opencv-stereo-chessboard"

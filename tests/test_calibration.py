@@ -7,12 +7,17 @@ import cv2
 import numpy as np
 import pytest
 
-from uwrange.board import BoardSpec, align_corner_order
-from uwrange.calib_report import format_summary, write_report
-from uwrange.calibration import (StereoViews, calibrate_views, compare_air_water, detect_views,
-                                 find_image_pairs)
+from uwrange.calib.board import BoardSpec, align_corner_order
+from uwrange.calib.report import format_summary, write_report
+from uwrange.calib.water_models import derive_water_calibration, resolve_water_index
+from uwrange.calib.zhang import (
+    StereoViews,
+    calibrate_views,
+    compare_air_water,
+    detect_views,
+    find_image_pairs,
+)
 from uwrange.errors import BoardNotFoundError, CalibrationError, InputError
-from uwrange.refract_models import derive_water_calibration, resolve_water_index
 
 ROOT = Path(__file__).resolve().parents[1]
 OPENCV_SET = ROOT / ".." / "shared" / "data" / "opencv-stereo-chessboard"

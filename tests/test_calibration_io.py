@@ -5,11 +5,15 @@ import numpy as np
 import pytest
 import yaml
 
-from uwrange.calibration_io import (DEFAULT_CALIBRATION_FILE, StereoCalibration,
-                                    read_calibration, read_middlebury_calib, write_calibration,
-                                    write_ros_camera_info)
+from uwrange.calib.file import (
+    DEFAULT_CALIBRATION_FILE,
+    read_calibration,
+    write_calibration,
+)
+from uwrange.calib.foreign import read_middlebury_calib, write_ros_camera_info
+from uwrange.calib.model import StereoCalibration
+from uwrange.calib.rectification import stereo_rectify
 from uwrange.errors import CalibrationFileError, InputError
-from uwrange.rectification import stereo_rectify
 
 
 def make_calibration(model="none", water_index=None, size=(320, 240)):

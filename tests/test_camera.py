@@ -3,8 +3,12 @@
 import numpy as np
 import pytest
 
-from uwrange.camera import normalised_to_pixels, normalised_to_rays, pixels_to_normalised
 from uwrange.errors import InputError
+from uwrange.optics.camera import (
+    normalised_to_pixels,
+    normalised_to_rays,
+    pixels_to_normalised,
+)
 
 K = np.array([[914.0, 0, 643.5], [0, 913.2, 478.0], [0, 0, 1]])
 # strong pincushion, like a flat port in water absorbed by the polynomial (refraction.md §2b)

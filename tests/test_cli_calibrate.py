@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from test_board import render_board
-from uwrange.calibration_io import DEFAULT_CALIBRATION_FILE, read_calibration
+
+from uwrange.calib.file import DEFAULT_CALIBRATION_FILE, read_calibration
 from uwrange.cli import main
 
 OPENCV_SET = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "opencv-stereo-chessboard"
@@ -152,7 +152,7 @@ def test_calibrate_refract_compare_end_to_end(tmp_path):
 
 def test_refract_medium_air_applies_the_plate_shift(tmp_path):
     """A housed camera calibrated in air: only the port's plate shift changes (refraction.md §1.4)."""
-    from uwrange.calibration_io import read_calibration, write_calibration
+    from uwrange.calib.file import read_calibration, write_calibration
     from uwrange.synth.rig import default_rig
     from uwrange.synth.truth import truth_air_calibration
 
@@ -171,9 +171,9 @@ def test_refract_medium_air_applies_the_plate_shift(tmp_path):
 
 
 def test_housed_air_calibration_needs_an_air_calibration():
+    from uwrange.calib.water_models import housed_air_calibration
     from uwrange.errors import InputError
-    from uwrange.refract_models import housed_air_calibration
-    from uwrange.refraction import FlatPort
+    from uwrange.optics.refraction import FlatPort
     from uwrange.synth.rig import default_rig
     from uwrange.synth.truth import truth_water_calibration
 

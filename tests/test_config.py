@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from uwrange.config import RunConfig, find_run_config, load_run_config
 from uwrange.errors import ConfigError
+from uwrange.pipeline.config import RunConfig, find_run_config, load_run_config
 
 
 def test_load_resolves_paths_and_types(tmp_path):

@@ -1,4 +1,4 @@
-"""Tests of uwrange.datasets: PFM, layout detection and readers, on tiny files and real data."""
+"""Tests of uwrange.bench.datasets: PFM, layout detection and readers, on tiny files and real data."""
 
 from __future__ import annotations
 
@@ -10,15 +10,14 @@ import cv2
 import numpy as np
 import pytest
 
-from uwrange.datasets import (
+from uwrange.bench.datasets import (
     detect_layout,
     open_dataset,
     read_depth_png,
     read_kitti_disparity,
-    read_pfm,
-    write_pfm,
 )
 from uwrange.errors import DatasetError, InputError
+from uwrange.io.formats import read_pfm, write_pfm
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 NAN = float("nan")
@@ -348,8 +347,8 @@ def test_shared_middlebury_truth_convention_with_plain_sgbm():
     A wrong scale (x3 at third size), a flipped sign or a flipped row order gives a median of
     several px, so median < 0.5 px and bad-2 < 10 % are tight enough to catch them.
     """
-    from uwrange.matching import fixed_point_to_px
-    from uwrange.metrics import disparity_metrics
+    from uwrange.bench.metrics import disparity_metrics
+    from uwrange.stereo.matching import fixed_point_to_px
 
     samples = list(open_dataset(_shared("middlebury2006"))) + list(
         open_dataset(_shared("middlebury2003-cones"))

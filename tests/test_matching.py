@@ -1,4 +1,4 @@
-"""Tests for uwrange.matching: configuration, search range, fixed point, accuracy on a
+"""Tests for uwrange.stereo.matching: configuration, search range, fixed point, accuracy on a
 synthetic pair with known disparity, and the ROI contract on synthetic and real data."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from uwrange.errors import ConfigError, InputError
-from uwrange.matching import (
+from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
     MatcherConfig,
     compute_disparity,
@@ -25,8 +25,8 @@ from uwrange.matching import (
     left_right_difference,
     match_stereo,
 )
-from uwrange.ranging import RectifiedGeometry, measure_target
-from uwrange.roi import Window, crop_window
+from uwrange.stereo.ranging import RectifiedGeometry, measure_target
+from uwrange.stereo.roi import Window, crop_window
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 

@@ -1,4 +1,4 @@
-"""Tests of uwrange.metrics against values computed by hand on tiny arrays.
+"""Tests of uwrange.bench.metrics against values computed by hand on tiny arrays.
 
 Tolerances: the expected values are written as the arithmetic done by hand (so they are exact
 up to float64 rounding); ``rel=1e-12`` allows only rounding differences in sums of a handful
@@ -12,13 +12,13 @@ import math
 import numpy as np
 import pytest
 
-from uwrange.errors import InputError
-from uwrange.metrics import (
+from uwrange.bench.metrics import (
     bad_pixel_fraction,
     depth_metrics,
     disparity_metrics,
     valid_pixels,
 )
+from uwrange.errors import InputError
 
 NAN = float("nan")
 INF = float("inf")

@@ -1,4 +1,4 @@
-"""Tests of uwrange.outputs: every writer's file is read back and checked."""
+"""Tests of uwrange.io.formats: every writer's file is read back and checked."""
 
 from __future__ import annotations
 
@@ -12,25 +12,25 @@ import numpy as np
 import pytest
 
 from uwrange import __version__
-from uwrange.datasets import read_depth_png
+from uwrange.bench.datasets import read_depth_png
 from uwrange.errors import InputError
-from uwrange.outputs import (
-    atomic_write,
-    colorize,
-    draw_overlay,
-    label_font,
+from uwrange.io.atomic import atomic_write
+from uwrange.io.formats import (
     provenance,
-    render_colormap,
     to_jsonable,
-    write_depth_colormap,
     write_depth_npy,
     write_depth_png_mm,
-    write_disparity_colormap,
     write_json,
     write_mask_png,
-    write_overlay,
     write_ply,
 )
+from uwrange.viz.colormap import (
+    colorize,
+    render_colormap,
+    write_depth_colormap,
+    write_disparity_colormap,
+)
+from uwrange.viz.overlay import draw_overlay, label_font, write_overlay
 
 TURBO_LUT = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(1, -1), cv2.COLORMAP_TURBO)[0]
 
@@ -328,7 +328,7 @@ def test_atomic_write_failure_at_rename_cleans_up(tmp_path):
     ],
 )
 def test_write_png_bad_image(tmp_path, image, match):
-    from uwrange.outputs import write_png
+    from uwrange.io.formats import write_png
 
     with pytest.raises(InputError, match=match):
         write_png(tmp_path / "x.png", image)

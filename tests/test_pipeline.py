@@ -6,14 +6,14 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from conftest import ROOT
-from uwrange.calibration_io import write_calibration
+
+from uwrange.calib.file import write_calibration
 from uwrange.cli import main
-from uwrange.config import RunConfig
 from uwrange.errors import ImageError, InputError
-from uwrange.pipeline import Pipeline, RoiSource, apply_variant, measure
-from uwrange.synth.dataset import write_scene
+from uwrange.pipeline.config import RunConfig
+from uwrange.pipeline.run import Pipeline, RoiSource, apply_variant, measure
+from uwrange.synth.bundle import write_scene
 from uwrange.synth.rig import default_rig
 from uwrange.synth.scenes import PipeSceneSpec
 from uwrange.synth.truth import truth_water_calibration

@@ -1,4 +1,4 @@
-"""Tests for uwrange.ranging: depth and 3D formulas against hand values and OpenCV, per-target
+"""Tests for uwrange.stereo.ranging: depth and 3D formulas against hand values and OpenCV, per-target
 statistics, uncertainty, the unreliable flag and every raise."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from uwrange.errors import InputError, NoTargetError
-from uwrange.ranging import (
+from uwrange.stereo.ranging import (
     RectifiedGeometry,
     depth_from_disparity,
     depth_uncertainty_m,

@@ -3,17 +3,28 @@
 import cv2
 import numpy as np
 import pytest
-
 from test_calibration_io import make_calibration
-from uwrange.calibration_io import read_middlebury_calib
-from uwrange.camera import normalised_to_pixels
+
+from uwrange.calib.foreign import read_middlebury_calib
+from uwrange.calib.rectification import (
+    build_rectification,
+    check_valid_area,
+    epipolar_error_px,
+    fit_virtual_distortion,
+    map_mask_to_rectified,
+    paraxial_camera_matrix,
+    rectify_points,
+    stereo_rectify,
+    valid_area_fraction,
+)
+from uwrange.calib.water_models import derive_water_calibration
 from uwrange.errors import CalibrationError, InputError
-from uwrange.rectification import (build_rectification, check_valid_area, epipolar_error_px,
-                                   fit_virtual_distortion, map_mask_to_rectified,
-                                   paraxial_camera_matrix, rectify_points, stereo_rectify,
-                                   valid_area_fraction)
-from uwrange.refract_models import derive_water_calibration
-from uwrange.refraction import FlatPort, project_to_air, radial_taylor_coefficients
+from uwrange.optics.camera import normalised_to_pixels
+from uwrange.optics.refraction import (
+    FlatPort,
+    project_to_air,
+    radial_taylor_coefficients,
+)
 
 N_W = 1.34
 

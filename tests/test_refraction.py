@@ -3,11 +3,18 @@
 import numpy as np
 import pytest
 
-from uwrange.camera import normalised_to_rays
 from uwrange.errors import InputError
-from uwrange.refraction import (FlatPort, project_to_air, radial_air_from_virtual,
-                                radial_taylor_coefficients, radial_virtual_from_air, refract,
-                                trace_to_water, virtual_centre_shift_m)
+from uwrange.optics.camera import normalised_to_rays
+from uwrange.optics.refraction import (
+    FlatPort,
+    project_to_air,
+    radial_air_from_virtual,
+    radial_taylor_coefficients,
+    radial_virtual_from_air,
+    refract,
+    trace_to_water,
+    virtual_centre_shift_m,
+)
 
 F_PX = 914.0  # focal of the bundled rig: converts normalised errors to pixels
 

@@ -1,12 +1,19 @@
-"""Tests for uwrange.roi: window geometry, merging and area fraction (hand-computed values)."""
+"""Tests for uwrange.stereo.roi: window geometry, merging and area fraction (hand-computed values)."""
 
 from __future__ import annotations
 
 import pytest
 
 from uwrange.errors import InputError
-from uwrange.roi import (DEFAULT_MARGIN_PX, Window, area_fraction, crop_window,
-                         merge_ranged_windows, merge_windows, shifted_bounds)
+from uwrange.stereo.roi import (
+    DEFAULT_MARGIN_PX,
+    Window,
+    area_fraction,
+    crop_window,
+    merge_ranged_windows,
+    merge_windows,
+    shifted_bounds,
+)
 
 
 def test_window_properties():

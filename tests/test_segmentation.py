@@ -1,4 +1,4 @@
-"""Tests of uwrange.segmentation: model card, graph checks, pre/post-processing, targets.
+"""Tests of uwrange.segment.onnx: model card, graph checks, pre/post-processing, targets.
 
 Two kinds of models are used:
 
@@ -19,15 +19,14 @@ import pytest
 import yaml
 
 from uwrange.errors import InputError, ModelError
-from uwrange.segmentation import (
+from uwrange.segment.card import (
     ModelCard,
-    Segmenter,
     card_path_for,
-    clean_mask,
     load_model_card,
-    split_targets,
     write_model_card,
 )
+from uwrange.segment.masks import clean_mask, split_targets
+from uwrange.segment.onnx import Segmenter
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 VOC_DIR = DATA / "deeplabv3-mnv2-voc"
@@ -250,7 +249,7 @@ def test_bilinear_mask_equals_argmax_for_two_classes(tmp_path):
 
 
 def test_drop_weak_blobs_known_answer():
-    from uwrange.segmentation import drop_weak_blobs
+    from uwrange.segment.masks import drop_weak_blobs
 
     margin = np.full((10, 12), -2.0, np.float32)
     margin[1:4, 1:4] = 3.0   # strong blob: mean 3
@@ -578,7 +577,11 @@ def _bundled():
 
 
 def test_bundled_model_card():
-    from uwrange.models import DEFAULT_CARD_PATH, DEFAULT_MODEL_PATH, DEFAULT_TARGET_CLASS
+    from uwrange.models import (
+        DEFAULT_CARD_PATH,
+        DEFAULT_MODEL_PATH,
+        DEFAULT_TARGET_CLASS,
+    )
 
     seg = _bundled()
     assert seg.card.source == str(DEFAULT_CARD_PATH)
@@ -596,7 +599,7 @@ def test_bundled_model_card():
 def test_bundled_model_on_held_out_renders():
     """The shipped model on 3 held-out validation scenes (seeds never used for training)."""
     pytest.importorskip("uwrange.synth.render")
-    from uwrange.training.dataset import VALIDATION_SEED_OFFSET, render_sample
+    from uwrange.training.samples import VALIDATION_SEED_OFFSET, render_sample
 
     seg = _bundled()
     inter = union = 0

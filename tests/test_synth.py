@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from conftest import CALIB_DATA, require
+
 from uwrange.cli import main
 from uwrange.errors import InputError
 from uwrange.synth.calibset import BoardSpec, board_corners_world, sample_board_poses
@@ -158,7 +158,7 @@ def test_cli_renders_a_small_scene(tmp_path):
 
 @pytest.mark.parametrize("medium", ["air", "water"])
 def test_detected_corners_match_analytic_projection(medium):
-    from uwrange.board import detect_corners
+    from uwrange.calib.board import detect_corners
 
     folder = require(CALIB_DATA / medium / "truth.json").parent
     truth = json.loads((folder / "truth.json").read_text())
@@ -177,8 +177,8 @@ def test_detected_corners_match_analytic_projection(medium):
 
 
 def test_full_frame_sgbm_on_air_scene_within_1_percent():
-    from uwrange.matching import MatcherConfig, match_stereo
-    from uwrange.rectification import build_rectification
+    from uwrange.calib.rectification import build_rectification
+    from uwrange.stereo.matching import MatcherConfig, match_stereo
     from uwrange.synth.truth import truth_air_calibration
 
     folder = require(CALIB_DATA / "scenes" / "air_0.87")
@@ -189,7 +189,7 @@ def test_full_frame_sgbm_on_air_scene_within_1_percent():
     rl, rr = rect.rectify_pair(left, right)
     disp = match_stereo(rl, rr, MatcherConfig(min_disparity=32, num_disparities=112, lr_check=False)).disparity_px
     mask = cv2.imread(str(folder / "target_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
-    from uwrange.rectification import map_mask_to_rectified
+    from uwrange.calib.rectification import map_mask_to_rectified
 
     mask_r = map_mask_to_rectified(mask, rect)
     z = rect.focal_px * abs(rect.baseline_m) / disp[mask_r & np.isfinite(disp)]

@@ -13,7 +13,8 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("onnx")
 
 from uwrange.errors import InputError, ModelError  # noqa: E402
-from uwrange.segmentation import Segmenter, card_path_for, image_to_tensor, load_model_card  # noqa: E402
+from uwrange.segment.card import card_path_for, load_model_card  # noqa: E402
+from uwrange.segment.onnx import Segmenter, image_to_tensor  # noqa: E402
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus, make_divisible  # noqa: E402
 from uwrange.training.export import (  # noqa: E402
     INPUT_NAME,
@@ -166,7 +167,7 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, small_model):
 
 
 def test_random_scene_is_seeded_and_has_targets():
-    from uwrange.training.dataset import random_scene
+    from uwrange.training.samples import random_scene
 
     a, b = random_scene(7), random_scene(7)
     assert a.describe() == b.describe()
@@ -184,7 +185,7 @@ def test_random_scene_is_seeded_and_has_targets():
 
 
 def test_render_sample_and_split_roundtrip(tmp_path):
-    from uwrange.training.dataset import load_split, render_sample, save_split
+    from uwrange.training.samples import load_split, render_sample, save_split
 
     samples = [render_sample(seed, (48, 32)) for seed in (3, 4)]
     for s in samples:
@@ -202,7 +203,7 @@ def test_render_sample_and_split_roundtrip(tmp_path):
 
 def test_split_errors(tmp_path):
     from uwrange.errors import DatasetError
-    from uwrange.training.dataset import load_split, save_split
+    from uwrange.training.samples import load_split, save_split
 
     with pytest.raises(DatasetError, match="expected a rendered split"):
         load_split(tmp_path / "none.npz")
@@ -297,7 +298,7 @@ def test_augment_keeps_labels_on_their_pixels():
 
 
 def test_air_fraction_sets_the_medium_mix():
-    from uwrange.training.dataset import random_scene
+    from uwrange.training.samples import random_scene
 
     assert {random_scene(seed, air_fraction=1.0).water for seed in range(10)} == {"air"}
     assert "air" not in {random_scene(seed, air_fraction=0.0).water for seed in range(10)}
@@ -325,7 +326,7 @@ def test_fine_tuning_starts_from_the_given_weights():
 
 def test_render_sample_redraws_unanswerable_scenes():
     """Targets the model cannot see (under 0.2 % of the image) or that fill it are re-drawn."""
-    from uwrange.training.dataset import render_sample
+    from uwrange.training.samples import render_sample
 
     for seed in range(6):
         fraction = render_sample(seed, (64, 48)).labels.mean()
@@ -334,7 +335,7 @@ def test_render_sample_redraws_unanswerable_scenes():
 
 def test_lab_scene_is_seeded_and_structured():
     """Lab scenes: one cylinder target before a floor, a wall in air, boxes never targets."""
-    from uwrange.training.dataset import lab_scene, random_scene
+    from uwrange.training.samples import lab_scene, random_scene
 
     assert lab_scene(5).describe() == lab_scene(5).describe()
     assert lab_scene(5).describe() != lab_scene(6).describe()
@@ -353,7 +354,7 @@ def test_lab_scene_is_seeded_and_structured():
 
 
 def test_render_sample_families_and_errors():
-    from uwrange.training.dataset import render_sample
+    from uwrange.training.samples import render_sample
     from uwrange.training.train import main
 
     lab = render_sample(3, (64, 48), family="lab")
@@ -373,7 +374,7 @@ def _identity_segmenter(tmp_path):
     import onnx
     from onnx import TensorProto, helper
 
-    from uwrange.segmentation import ModelCard
+    from uwrange.segment.card import ModelCard
 
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 30, 40])
     y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 2, 30, 40])

@@ -3,8 +3,12 @@
 import pytest
 
 from uwrange.errors import InputError
-from uwrange.water import (WATER_PRESETS, pressure_corrected_index, quan_fry_index,
-                           water_index_from_preset)
+from uwrange.optics.water import (
+    WATER_PRESETS,
+    pressure_corrected_index,
+    quan_fry_index,
+    water_index_from_preset,
+)
 
 
 @pytest.mark.parametrize("s, t, lam, n", [

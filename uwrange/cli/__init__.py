@@ -1,27 +1,66 @@
 """Command-line interface: a thin click group over the library.
 
-Each command group lives in its own module and is registered here. Library errors
-(:class:`uwrange.errors.UwrangeError`) are turned into a one-line message and the error's
-exit status in exactly one place, :class:`UwrangeGroup`; ``--debug`` shows the traceback.
+Each command lives in its own module and is imported only when it runs (or when its own
+``--help`` is asked for), so ``uwrange --help`` and ``uwrange --version`` start without
+loading OpenCV or onnxruntime. Library errors (:class:`uwrange.errors.UwrangeError`) are
+turned into a one-line message and the error's exit status in exactly one place,
+:class:`UwrangeGroup`; ``--debug`` shows the traceback.
 """
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 import click
 
 from uwrange.errors import UwrangeError
 
-__all__ = ["main", "UwrangeGroup"]
+__all__ = ["main", "UwrangeGroup", "COMMANDS"]
+
+#: Command name -> (module, attribute, one-line help shown by ``uwrange --help``), in the order
+#: shown. The help line is kept here so that listing the commands imports none of them.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "calibrate": ("uwrange.cli.calibrate", "calibrate",
+                  "Zhang stereo calibration from checkerboard pairs, in air or in water."),
+    "refract": ("uwrange.cli.calibrate", "refract",
+                "Carry an in-air calibration into water with a flat-port refraction model."),
+    "calib-compare": ("uwrange.cli.calibrate", "calib_compare",
+                      "Compare an air and a water calibration (the paper's f_water / f_air)."),
+    "measure": ("uwrange.cli.measure", "measure",
+                "Range the target(s) of one stereo pair: rectify, segment, ROI SGBM, Z = fT/d."),
+    "bench": ("uwrange.cli.bench", "bench",
+              "Speed and accuracy against ground truth (the paper's tables)."),
+    "synth": ("uwrange.cli.synth", "synth",
+              "Render calibration sets and target scenes with exact ground truth."),
+}
 
 
 class UwrangeGroup(click.Group):
-    """A click group that maps :class:`UwrangeError` to ``uwrange: error: ...`` and an exit code.
+    """A click group with lazily imported commands that maps errors to one line and an exit code.
 
-    Usage errors found by click itself (unknown option, bad choice) are printed the same way:
-    one line, exit status 2.
+    :class:`UwrangeError` becomes ``uwrange: error: ...`` with the error's ``exit_code``; usage
+    errors found by click itself (unknown option, bad choice) are printed the same way: one
+    line, exit status 2.
     """
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(COMMANDS) + sorted(set(self.commands) - set(COMMANDS))
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name in self.commands:
+            return self.commands[name]
+        if name not in COMMANDS:
+            return None
+        module, attr, _ = COMMANDS[name]
+        command = getattr(importlib.import_module(module), attr)
+        self.add_command(command, name)
+        return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, COMMANDS[name][2]) for name in COMMANDS]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
 
     def main(self, args=None, prog_name=None, **extra):
         try:
@@ -49,28 +88,17 @@ class UwrangeGroup(click.Group):
             sys.exit(exc.exit_code)
 
 
+def _version() -> str:
+    from uwrange import __version__
+
+    return __version__
+
+
 @click.group(cls=UwrangeGroup)
 @click.option("--debug", is_flag=True, help="Show full tracebacks instead of one-line errors.")
-@click.version_option(package_name="uwrange")
+@click.version_option(version=_version(), prog_name="uwrange")
 @click.pass_context
 def main(ctx: click.Context, debug: bool) -> None:
     """uwrange: underwater stereo ranging (calibrate, refract, measure, bench, synth)."""
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
-
-
-def _register() -> None:
-    """Attach every command module; each defines one click command or group."""
-    # One line per command module, in the order shown by --help.
-    from uwrange.cli import synth_cmd
-    from uwrange.cli import calibrate_cmd
-    from uwrange.cli import measure_cmd
-    from uwrange.cli import bench_cmd
-
-    main.add_command(synth_cmd.synth)
-    main.add_command(measure_cmd.measure)
-    main.add_command(bench_cmd.bench)
-    main.add_command(calibrate_cmd.calibrate); main.add_command(calibrate_cmd.refract); main.add_command(calibrate_cmd.calib_compare)  # noqa: E702
-
-
-_register()

@@ -2,7 +2,7 @@
 
 Per pixel (and per sub-pixel sample, for anti-aliasing) a ray is built from the in-air lens
 model (``cv2.undistortPointsIter`` with convergence criteria), refracted through the port by
-vector Snell (``uwrange.refraction``), intersected with analytic objects, shaded, attenuated and
+vector Snell (``uwrange.optics.refraction``), intersected with analytic objects, shaded, attenuated and
 back-scattered by the water, blurred by forward scatter, and quantised with sensor noise.
 Everything is vectorised numpy, processed in chunks of rays to bound memory.
 """
@@ -15,10 +15,15 @@ import numpy as np
 
 from uwrange.errors import InputError
 from uwrange.synth.geometry import SceneObject
+from uwrange.synth.medium import (
+    WaterOptics,
+    apply_forward_scatter,
+    attenuate,
+    to_8bit_bgr,
+    water_optics,
+)
 from uwrange.synth.rig import StereoRig, subpixel_offsets
 from uwrange.synth.textures import checkerboard_albedo, material_albedo
-from uwrange.synth.water_optics import (WaterOptics, apply_forward_scatter, attenuate,
-                                        to_8bit_bgr, water_optics)
 
 __all__ = ["Scene", "BoardTexture", "StereoRender", "render_stereo", "render_view", "render_truth",
            "trace_nearest"]

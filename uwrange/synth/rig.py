@@ -11,9 +11,13 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from uwrange.camera import normalised_to_pixels, normalised_to_rays, pixels_to_normalised
 from uwrange.errors import InputError
-from uwrange.refraction import FlatPort, project_to_air, trace_to_water
+from uwrange.optics.camera import (
+    normalised_to_pixels,
+    normalised_to_rays,
+    pixels_to_normalised,
+)
+from uwrange.optics.refraction import FlatPort, project_to_air, trace_to_water
 
 __all__ = ["CameraIntrinsics", "StereoRig", "default_rig", "rig_from_dict", "subpixel_offsets"]
 

@@ -1,4 +1,4 @@
-"""The true calibration of a rendered rig, as a :class:`~uwrange.calibration_io.StereoCalibration`.
+"""The true calibration of a rendered rig, as a :class:`~uwrange.calib.model.StereoCalibration`.
 
 Used by tests and the bench to separate model error (refraction, matching) from calibration
 error: ranging with the truth calibration + the exact refraction model leaves only what the
@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from uwrange.calibration_io import StereoCalibration
-from uwrange.rectification import stereo_rectify
-from uwrange.refract_models import derive_water_calibration
+from uwrange.calib.model import StereoCalibration
+from uwrange.calib.rectification import stereo_rectify
+from uwrange.calib.water_models import derive_water_calibration
 from uwrange.synth.rig import StereoRig
 
 __all__ = ["truth_air_calibration", "truth_water_calibration"]

@@ -1,7 +1,7 @@
 """Evaluate a segmenter on rendered target scenes with truth masks (``calib_data/scenes``).
 
 For each scene folder (``left.jpg`` or ``left.png`` and ``target_mask.png``, as written by
-:func:`uwrange.synth.dataset.write_scene`) the model's ``target`` mask of the left image is
+:func:`uwrange.synth.bundle.write_scene`) the model's ``target`` mask of the left image is
 compared with the truth mask: IoU, and the time of the segmenter stages. Needs no torch.
 
 Command line::
@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from uwrange.errors import DatasetError
-from uwrange.segmentation import Segmenter
+from uwrange.segment.onnx import Segmenter
 
 __all__ = ["SceneScore", "iou", "score_scenes", "main"]
 

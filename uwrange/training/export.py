@@ -3,7 +3,7 @@
 The exported graph takes ``(1, 3, h, w)`` float32 RGB normalised with
 :data:`MEAN_RGB` / :data:`STD_RGB` (``x' = (x - 127.5) / 127.5``) and returns
 ``(1, C, h, w)`` logits. The card is written next to the model (same name, ``.yaml``) and is
-what :class:`uwrange.segmentation.Segmenter` reads.
+what :class:`uwrange.segment.onnx.Segmenter` reads.
 
 Command line (re-export a checkpoint written by :mod:`uwrange.training.train`)::
 
@@ -24,7 +24,8 @@ import onnxruntime as ort
 import torch
 
 from uwrange.errors import InputError, ModelError
-from uwrange.segmentation import ModelCard, Segmenter, card_path_for, write_model_card
+from uwrange.segment.card import ModelCard, card_path_for, write_model_card
+from uwrange.segment.onnx import Segmenter
 from uwrange.timing import median_and_spread
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 
@@ -69,7 +70,7 @@ def make_card(
     info : mapping, optional
         Free fields (training data, validation IoU, speed, size, ...).
     min_blob_margin : float, optional
-        ``output.min_blob_margin`` of the card (:class:`~uwrange.segmentation.ModelCard`).
+        ``output.min_blob_margin`` of the card (:class:`~uwrange.segment.card.ModelCard`).
 
     Returns
     -------

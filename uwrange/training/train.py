@@ -5,7 +5,7 @@
     python -m uwrange.training.train --out uwrange/models/uwrange-pipe-deeplabv3p.onnx
 
 renders the training split (seeds ``0 .. n-1``) and the held-out validation split (seeds from
-:data:`~uwrange.training.dataset.VALIDATION_SEED_OFFSET`), trains with a fixed seed, keeps the
+:data:`~uwrange.training.samples.VALIDATION_SEED_OFFSET`), trains with a fixed seed, keeps the
 epoch with the best validation IoU of class ``target``, exports it to ONNX with its model card
 (validation IoU, speed, size, training description) and prints progress on the way. Rendered
 splits are cached (``--cache``) so a later run skips rendering. Everything is seeded. The
@@ -15,7 +15,7 @@ images takes about 8 min (2 processes) and one epoch of 4000 images 5.2 min when
 is quiet (500 steps of 8 at 0.63 s), 8-10 min when shared: that stage trained for 58 min.
 
 ``--init CKPT`` fine-tunes a checkpoint; ``--lab-images N`` adds N lab scenes
-(:func:`~uwrange.training.dataset.lab_scene`, seeds following the random ones) and
+(:func:`~uwrange.training.samples.lab_scene`, seeds following the random ones) and
 ``--lab-val-images N`` a held-out lab split, on which together with the random one the best
 epoch is then chosen. The shipped model is four such stages (``make model``,
 ``docs/model-card.md``).
@@ -36,12 +36,20 @@ import torch
 import torch.nn.functional as F
 
 from uwrange.errors import InputError
-from uwrange.segmentation import image_to_tensor
-from uwrange.training.dataset import (AIR_FRACTION, CLASSES, DATASET_VERSION, LAB_VALIDATION_SEED_OFFSET,
-                                      VALIDATION_SEED_OFFSET, load_split, render_sample, save_split)
+from uwrange.segment.onnx import image_to_tensor
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 from uwrange.training.evaluate import iou
 from uwrange.training.export import export_model, make_card
+from uwrange.training.samples import (
+    AIR_FRACTION,
+    CLASSES,
+    DATASET_VERSION,
+    LAB_VALIDATION_SEED_OFFSET,
+    VALIDATION_SEED_OFFSET,
+    load_split,
+    render_sample,
+    save_split,
+)
 
 __all__ = ["to_tensors", "train_model", "predict", "evaluate", "main"]
 
@@ -50,7 +58,7 @@ def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int,
                ) -> tuple[torch.Tensor, torch.Tensor]:
     """Images (N, H, W, 3) uint8 BGR and labels (N, H, W) -> model tensors.
 
-    The images go through :func:`uwrange.segmentation.image_to_tensor` with the export card,
+    The images go through :func:`uwrange.segment.onnx.image_to_tensor` with the export card,
     the very pre-processing the segmenter applies at run time.
     """
     card = make_card(input_size_wh, CLASSES)
@@ -285,7 +293,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--air-fraction", type=float, default=AIR_FRACTION,
                    help="share of in-air lab scenes in the training split (validation keeps the default)")
     p.add_argument("--lab-images", type=int, default=0,
-                   help="add this many lab scenes (uwrange.training.dataset.lab_scene) to the training split")
+                   help="add this many lab scenes (uwrange.training.samples.lab_scene) to the training split")
     p.add_argument("--lab-val-images", type=int, default=0,
                    help="held-out lab scenes; the best epoch is then chosen on both validation splits")
     p.add_argument("--init", type=Path, default=None,
@@ -341,14 +349,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         "description": "uwrange bundled segmenter: man-made underwater targets (pipes, pile legs, "
                        "cylinders, subsea modules) vs. everything else",
         "training_data": {
-            "source": "uwrange.synth ray-traced underwater scenes (uwrange.training.dataset.random_scene)",
+            "source": "uwrange.synth ray-traced underwater scenes (uwrange.training.samples.random_scene)",
             "train_images": args.train_images, "train_seeds": [0, args.train_images - 1],
             "air_fraction": args.air_fraction,
             "val_images": args.val_images,
             "val_seeds": [VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET + args.val_images - 1],
             "lab_images": args.lab_images,
             **({"lab_seeds": [args.train_images, args.train_images + args.lab_images - 1],
-                "lab_source": "uwrange.training.dataset.lab_scene (pipe before floor, wall, rocks, boxes; "
+                "lab_source": "uwrange.training.samples.lab_scene (pipe before floor, wall, rocks, boxes; "
                               "half in air)"} if args.lab_images else {}),
             "lab_val_images": args.lab_val_images,
             **({"lab_val_seeds": [LAB_VALIDATION_SEED_OFFSET, LAB_VALIDATION_SEED_OFFSET + args.lab_val_images - 1]}

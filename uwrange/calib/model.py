@@ -1,0 +1,140 @@
+"""The in-memory stereo calibration: :class:`StereoCalibration`, everything ``measure`` needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from uwrange.errors import InputError
+
+__all__ = ['REFRACTION_MODELS', 'MEDIA', 'StereoCalibration']
+#: Refraction models: ``none`` (in air, or pass-through), ``watercal`` (calibrated in water),
+#: ``paraxial`` (f x n_w), ``radial`` (exact single-viewpoint law), see refraction.md §6.1.
+REFRACTION_MODELS = ("none", "watercal", "paraxial", "radial")
+MEDIA = ("air", "water")
+_MATRICES = {"K_left": (3, 3), "K_right": (3, 3), "R": (3, 3), "T": (3, 1),
+             "R1": (3, 3), "R2": (3, 3), "P1": (3, 4), "P2": (3, 4), "Q": (4, 4)}
+
+
+@dataclass(frozen=True)
+class StereoCalibration:
+    """A calibrated stereo rig, everything ``measure`` needs.
+
+    Attributes
+    ----------
+    K_left, K_right : ndarray, shape (3, 3)
+        Camera matrices of the lens model calibrated in ``calibrated_in`` (for ``paraxial`` and
+        ``radial`` that is the in-air lens; the water model is applied on top).
+    dist_left, dist_right : ndarray, shape (k,)
+        OpenCV distortion coefficients (5: k1 k2 p1 p2 k3, or 8 with the rational model).
+    R : ndarray, shape (3, 3)
+        ``R_right_from_left``: ``x_right = R @ x_left + T``.
+    T : ndarray, shape (3,)
+        Translation in metres (``-R.T @ T`` is the right camera centre in the left frame).
+    image_size : tuple of int
+        ``(width, height)`` in px.
+    medium : str
+        Where the rig is used: ``"air"`` or ``"water"``.
+    refraction_model : str
+        One of :data:`REFRACTION_MODELS`.
+    R1, R2, P1, P2, Q : ndarray
+        Rectification of the effective (in-medium) cameras as ``cv2.stereoRectify`` returns it:
+        shapes (3, 3), (3, 3), (3, 4), (3, 4), (4, 4).
+    calibrated_in : str
+        Medium of the board images that gave K, dist, R, T.
+    water_index : float or None
+        n_w used by the refraction model (or recorded for a water calibration).
+    port_distance_m, port_thickness_m, port_glass_index : float or None
+        Flat-port geometry, when known.
+    centre_shift_m : float
+        Virtual-centre shift Delta; depth from the physical camera is ``f_v B / d - Delta``.
+    rms_px : dict
+        ``{"left", "right", "stereo"}`` reprojection RMS in px (NaN when unknown).
+    per_view_rms_px : ndarray, shape (V, 3)
+        Per used view: left, right, stereo RMS in px.
+    view_names : tuple of str
+        Names of the used views, in the order of ``per_view_rms_px``.
+    epipolar_error_px : float
+        RMS vertical disparity of the board corners after rectification (NaN when unknown).
+    doffs_px : float
+        Disparity offset (Middlebury ``doffs``); 0 for our own rectification.
+    prerectified : bool
+        True when the images are already rectified (Middlebury): no remap is applied.
+    source : str
+        What made this calibration (for the record).
+    """
+
+    K_left: np.ndarray
+    dist_left: np.ndarray
+    K_right: np.ndarray
+    dist_right: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    image_size: tuple[int, int]
+    medium: str
+    refraction_model: str
+    R1: np.ndarray
+    R2: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    Q: np.ndarray
+    calibrated_in: str = "air"
+    water_index: float | None = None
+    port_distance_m: float | None = None
+    port_thickness_m: float | None = None
+    port_glass_index: float | None = None
+    centre_shift_m: float = 0.0
+    rms_px: dict = field(default_factory=lambda: {"left": np.nan, "right": np.nan,
+                                                  "stereo": np.nan})
+    per_view_rms_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    view_names: tuple[str, ...] = ()
+    epipolar_error_px: float = float("nan")
+    doffs_px: float = 0.0
+    prerectified: bool = False
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        for name, shape in _MATRICES.items():
+            arr = np.asarray(getattr(self, name), np.float64)
+            if name == "T":
+                arr = arr.reshape(-1)
+                shape = (3,)
+            if arr.shape != shape:
+                raise InputError(f"expected {name} of shape {shape}, got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        for name in ("dist_left", "dist_right"):
+            arr = np.asarray(getattr(self, name), np.float64).reshape(-1)
+            if arr.size not in (4, 5, 8, 12, 14):
+                raise InputError(f"expected 4, 5, 8, 12 or 14 distortion coefficients in "
+                                 f"{name}, got {arr.size}")
+            object.__setattr__(self, name, arr)
+        w, h = (int(v) for v in self.image_size)
+        if w <= 0 or h <= 0:
+            raise InputError(f"expected a positive image size (width, height), got {self.image_size}")
+        object.__setattr__(self, "image_size", (w, h))
+        if self.medium not in MEDIA or self.calibrated_in not in MEDIA:
+            raise InputError(f"expected medium in {MEDIA}, got {self.medium!r}/{self.calibrated_in!r}")
+        if self.refraction_model not in REFRACTION_MODELS:
+            raise InputError(f"expected a refraction model in {REFRACTION_MODELS}, "
+                             f"got {self.refraction_model!r}")
+        if self.refraction_model in ("paraxial", "radial") and not self.water_index:
+            raise InputError(f"expected a water index for the {self.refraction_model} model, got none")
+        object.__setattr__(self, "per_view_rms_px",
+                           np.asarray(self.per_view_rms_px, np.float64).reshape(-1, 3))
+        object.__setattr__(self, "view_names", tuple(str(v) for v in self.view_names))
+
+    @property
+    def baseline_m(self) -> float:
+        """Distance between the two camera centres, ``|T|`` in metres."""
+        return float(np.linalg.norm(self.T))
+
+    @property
+    def rectified_focal_px(self) -> float:
+        """Focal length of the rectified (effective) cameras, ``P1[0, 0]`` in px."""
+        return float(self.P1[0, 0])
+
+    def replace(self, **changes) -> "StereoCalibration":
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return replace(self, **changes)

@@ -1,0 +1,76 @@
+"""``uwrange calibrate`` as one call: find the pairs, detect corners, calibrate, write the file and report.
+
+The steps live in :mod:`uwrange.calib.zhang` (algorithm), :mod:`uwrange.calib.file` (the file)
+and :mod:`uwrange.calib.report` (the charts); this module only composes them, so that the
+algorithm does not depend on its report.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from uwrange.calib.board import BoardSpec
+from uwrange.calib.file import write_calibration
+from uwrange.calib.report import write_report
+from uwrange.calib.zhang import (
+    DEFAULT_MIN_VIEWS,
+    DEFAULT_PRUNE_K,
+    CalibrationResult,
+    ProgressFn,
+    calibrate_views,
+    detect_views,
+    find_image_pairs,
+)
+
+__all__ = ["run_calibration"]
+
+
+def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
+                    output: str | os.PathLike, medium: str = "air", left_glob: str = "left*",
+                    right_glob: str = "right*", side_by_side: bool = False,
+                    frame_glob: str = "*", distortion_model: str = "standard",
+                    prune_k: float | None = DEFAULT_PRUNE_K,
+                    min_views: int = DEFAULT_MIN_VIEWS, water_index: float | None = None,
+                    report_dir: str | os.PathLike | None = None,
+                    progress: ProgressFn | None = None, workers: int = 1) -> CalibrationResult:
+    """Calibrate a stereo rig from a folder and write the calibration file (and report).
+
+    Everything is computed before anything is written; the file is written atomically, so a
+    failure leaves no output behind.
+
+    Parameters
+    ----------
+    folder : str or path-like
+    board : BoardSpec
+    output : str or path-like
+        Calibration file to write (``.yaml``).
+    medium, left_glob, right_glob, side_by_side, frame_glob, distortion_model, prune_k, min_views, water_index
+        See :func:`find_image_pairs` and :func:`calibrate_views`.
+    report_dir : str or path-like, optional
+        Where to write the PNG report (per-view errors, coverage) and ``summary.txt``.
+    progress : callable, optional
+        ``progress(done, total)`` during corner detection.
+    workers : int, optional
+        Detection threads.
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    InputError, ImageError, BoardNotFoundError, CalibrationError
+        See the steps.
+    """
+    pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
+                             side_by_side=side_by_side, frame_glob=frame_glob)
+    views = detect_views(pairs, board, progress=progress, workers=workers)
+    result = calibrate_views(views, distortion_model=distortion_model, prune_k=prune_k,
+                             min_views=min_views, medium=medium, water_index=water_index,
+                             source=f"uwrange calibrate {Path(folder).name} "
+                                    f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
+    write_calibration(result.calibration, output)
+    if report_dir is not None:
+        write_report(result, report_dir)
+    return result

@@ -1,0 +1,57 @@
+"""``uwrange bench [DATASET_DIR]``: speed and accuracy against ground truth."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import click
+
+__all__ = ["bench"]
+
+DEFAULT_ROOT = Path("calib_data")
+
+
+@click.command("bench")
+@click.argument("dataset_dir", required=False, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--repeats", type=click.IntRange(1, 100), default=3, show_default=True,
+              help="Timed runs per configuration, after one warm-up.")
+@click.option("--modes", default="sgbm3way,sgbm,bm", show_default=True,
+              help="Matcher modes of the speed section (comma-separated; hh and hh4 are slow).")
+@click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets"]),
+              help="Run only these sections (repeatable); default all.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write bench.json, plots and the calibrations here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
+    """Benchmark on DATASET_DIR (default: ./calib_data, the bundled data).
+
+    On a calib_data-like folder (air/, water/, scenes/) it calibrates, reproduces the paper's
+    Tables 3-4 with our refraction models as extra rows, times ROI vs full-frame matching and
+    evaluates disparity/depth metrics; on any other folder (Middlebury, KITTI or rendered
+    layout) it evaluates the metrics only.
+    """
+    from uwrange.bench.options import BenchOptions
+    from uwrange.bench.run import format_report, run_bench, write_plots
+    from uwrange.errors import DatasetError
+    from uwrange.io.formats import to_jsonable, write_json
+
+    root = dataset_dir or DEFAULT_ROOT
+    if not root.is_dir():
+        raise DatasetError(f"expected a dataset folder, {root} does not exist (run from the repo "
+                           "root for the bundled calib_data, or pass DATASET_DIR)")
+    options = BenchOptions(repeats=repeats, modes=tuple(m.strip() for m in modes.split(",") if m.strip()),
+                           sections=tuple(sections) or BenchOptions().sections)
+    work = Path(tempfile.mkdtemp(prefix="uwrange-bench-")) if out_dir is None else out_dir
+    try:
+        doc = run_bench(root, work_dir=work, options=options,
+                        progress=lambda msg: click.echo(f"[bench] {msg}", err=True))
+        if out_dir is not None:
+            write_json(out_dir / "bench.json", doc)
+            write_plots(doc, out_dir)
+    finally:
+        if out_dir is None:
+            shutil.rmtree(work, ignore_errors=True)
+    click.echo(json.dumps(to_jsonable(doc)) if as_json else format_report(doc))

@@ -1,0 +1,136 @@
+"""``uwrange calibrate``, ``uwrange refract`` and ``uwrange calib-compare``: thin click commands.
+
+Each parses its options, calls one library function and prints; errors are turned into one
+line and exit status 2 by :class:`uwrange.cli.UwrangeGroup`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+
+import click
+
+from uwrange.calib.board import BoardSpec, parse_corners, parse_length
+from uwrange.calib.file import DEFAULT_CALIBRATION_FILE, read_calibration
+from uwrange.calib.report import format_summary
+from uwrange.calib.run import run_calibration
+from uwrange.calib.water_models import WATER_MODELS, refract_file
+from uwrange.calib.zhang import (
+    DEFAULT_MIN_VIEWS,
+    DEFAULT_PRUNE_K,
+    DISTORTION_MODELS,
+    compare_air_water,
+)
+from uwrange.optics.water import WATER_PRESETS
+
+__all__ = ["calibrate", "refract", "calib_compare"]
+
+
+@click.command()
+@click.argument("folder", type=click.Path(file_okay=False))
+@click.option("--corners", required=True, help="Inner corners COLSxROWS (not squares), e.g. 10x7.")
+@click.option("--square", required=True, help="Square side with unit: 22mm, 2.2cm, 0.022m.")
+@click.option("--medium", type=click.Choice(["air", "water"]), default="air", show_default=True,
+              help="Where the board images were taken.")
+@click.option("--left-glob", default="left*", show_default=True)
+@click.option("--right-glob", default="right*", show_default=True)
+@click.option("--side-by-side", is_flag=True,
+              help="Each frame holds left|right halves of one sensor (split down the middle).")
+@click.option("--frame-glob", default="*", show_default=True, help="Frames for --side-by-side.")
+@click.option("-o", "--output", default=DEFAULT_CALIBRATION_FILE, show_default=True,
+              type=click.Path(dir_okay=False), help="Calibration file to write.")
+@click.option("--distortion", type=click.Choice(sorted(DISTORTION_MODELS)), default="standard",
+              show_default=True, help="standard: k1 k2 p1 p2 k3; rational: + k4 k5 k6.")
+@click.option("--prune-k", type=float, default=DEFAULT_PRUNE_K, show_default=True,
+              help="Drop views whose error exceeds K x the median error.")
+@click.option("--no-prune", is_flag=True, help="Keep every view.")
+@click.option("--min-views", type=int, default=DEFAULT_MIN_VIEWS, show_default=True)
+@click.option("--water-index", type=float, default=None,
+              help="Water index to record with a --medium water calibration.")
+@click.option("--report-dir", type=click.Path(file_okay=False), default=None,
+              help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
+@click.option("--jobs", type=int, default=1, show_default=True, help="Corner detection threads.")
+@click.option("--json", "as_json", is_flag=True, help="Print the JSON summary on stdout.")
+def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
+              output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
+              as_json):
+    """Stereo-calibrate from chessboard image pairs in FOLDER."""
+    cols, rows = parse_corners(corners)
+    board = BoardSpec(cols, rows, parse_length(square))
+    with contextlib.ExitStack() as stack:
+        bar = []
+
+        def progress(done: int, total: int) -> None:
+            if not bar:
+                bar.append(stack.enter_context(click.progressbar(
+                    length=total, label="detecting corners", file=sys.stderr)))
+            bar[0].update(1)
+
+        result = run_calibration(
+            folder, board, output=output, medium=medium, left_glob=left_glob,
+            right_glob=right_glob, side_by_side=side_by_side, frame_glob=frame_glob,
+            distortion_model=distortion, prune_k=None if no_prune else prune_k,
+            min_views=min_views, water_index=water_index, report_dir=report_dir,
+            progress=progress, workers=jobs)
+    if as_json:
+        click.echo(json.dumps(result.summary(output), indent=2))
+    else:
+        click.echo(format_summary(result))
+        click.echo(f"wrote {output}")
+
+
+@click.command()
+@click.argument("air_calib", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Water calibration file to write.")
+@click.option("--model", type=click.Choice(WATER_MODELS), default="radial", show_default=True)
+@click.option("--water-index", type=float, default=None, help="n_w directly.")
+@click.option("--salinity", type=float, default=None, help="PSU (Quan & Fry).")
+@click.option("--temperature", type=float, default=None, help="degC (Quan & Fry).")
+@click.option("--wavelength", type=float, default=None, help="nm (default 540).")
+@click.option("--water", "preset", type=click.Choice(sorted(WATER_PRESETS)), default=None,
+              help="Water preset.")
+@click.option("--port-distance", default=None, help="Entrance pupil to inner glass, e.g. 10mm.")
+@click.option("--glass-thickness", default=None, help="Port thickness, e.g. 8mm.")
+@click.option("--glass-index", type=float, default=1.52, show_default=True)
+@click.option("--no-centre-shift", is_flag=True, help="Do not move the virtual centre by Delta.")
+@click.option("--medium", type=click.Choice(["water", "air"]), default="water", show_default=True,
+              help="air: keep the rig in air and apply only the port's plate shift.")
+@click.option("--json", "as_json", is_flag=True)
+def refract(air_calib, output, model, water_index, salinity, temperature, wavelength, preset,
+            port_distance, glass_thickness, glass_index, no_centre_shift, medium, as_json):
+    """Derive a water calibration from an in-air one (paraxial or radial flat-port model)."""
+    water = refract_file(
+        air_calib, output, model=model, water_index=water_index, salinity_psu=salinity,
+        temperature_c=temperature, wavelength_nm=wavelength, preset=preset,
+        port_distance_m=None if port_distance is None else parse_length(port_distance),
+        port_thickness_m=None if glass_thickness is None else parse_length(glass_thickness),
+        glass_index=glass_index, use_centre_shift=not no_centre_shift, medium=medium)
+    info = {"output": str(output), "refraction_model": water.refraction_model,
+            "water_index": water.water_index, "centre_shift_m": water.centre_shift_m,
+            "rectified_focal_px": water.rectified_focal_px, "baseline_m": water.baseline_m}
+    if as_json:
+        click.echo(json.dumps(info, indent=2))
+    else:
+        n_text = "in air" if water.water_index is None else f"n_w {water.water_index:.5f}"
+        click.echo(f"wrote {output}: model {water.refraction_model}, {n_text}, "
+                   f"rectified focal {water.rectified_focal_px:.1f} px, "
+                   f"Delta {water.centre_shift_m * 1e3:.2f} mm")
+
+
+@click.command("calib-compare")
+@click.argument("air_calib", type=click.Path(dir_okay=False))
+@click.argument("water_calib", type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True)
+def calib_compare(air_calib, water_calib, as_json):
+    """Compare an air and a water calibration of one rig (f_water/f_air, baseline change)."""
+    cmp = compare_air_water(read_calibration(air_calib), read_calibration(water_calib))
+    if as_json:
+        click.echo(json.dumps(cmp.as_dict(), indent=2))
+    else:
+        click.echo(f"f_water/f_air: left {cmp.focal_ratio_left:.4f}, right {cmp.focal_ratio_right:.4f}"
+                   f"; baseline {cmp.baseline_air_m * 1e3:.2f} -> {cmp.baseline_water_m * 1e3:.2f} mm"
+                   f" ({cmp.baseline_change:+.2%}); (f B)_water/(f B)_air "
+                   f"{cmp.focal_baseline_ratio:.4f}")

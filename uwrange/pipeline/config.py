@@ -1,0 +1,189 @@
+"""Run configuration of ``uwrange measure``: frozen dataclasses, loaded and validated from YAML.
+
+Precedence (highest first): command-line flags, the YAML run config (``--config FILE``, else
+``uwrange.yaml`` in the working directory), built-in defaults. The library never looks at the
+working directory itself; :func:`find_run_config` does it when the CLI asks.
+
+Example ``uwrange.yaml``::
+
+    calibration: water_calib.yaml      # relative paths are relative to this file
+    model: models/my-deeplab.onnx      # its card is models/my-deeplab.yaml
+    target_classes: [target]
+    min_distance_m: 0.3
+    max_distance_m: 3.0
+    matcher:
+      mode: sgbm3way                   # sgbm3way | sgbm | hh | hh4 | bm
+      block_size: 5
+      margin_px: 64
+      lr_check: true
+      adaptive_range: true             # coarse per-target disparity range (faster)
+    segmentation:
+      min_area_px: 400
+      largest_only: false
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from uwrange.errors import ConfigError
+
+__all__ = ["MatchOptions", "SegmentOptions", "RunConfig", "load_run_config", "find_run_config",
+           "RUN_CONFIG_NAME"]
+
+#: The run config looked for in the working directory when ``--config`` is not given.
+RUN_CONFIG_NAME = "uwrange.yaml"
+
+
+@dataclass(frozen=True)
+class MatchOptions:
+    """Matcher settings (see :class:`uwrange.stereo.matching.MatcherConfig`)."""
+
+    mode: str = "sgbm3way"
+    block_size: int = 5
+    margin_px: int = 64
+    lr_check: bool = True
+    #: Per-target disparity range from a coarse 1/4-size match, and shifted crops
+    #: (docs/matching.md §2b): 3.6-6.7x faster matching at identical median disparity.
+    adaptive_range: bool = True
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Mask post-processing: drop components under ``min_area_px``; optionally keep the largest."""
+
+    min_area_px: int = 400
+    largest_only: bool = False
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything ``measure`` needs besides the two images.
+
+    Attributes
+    ----------
+    calibration : Path or None
+        Calibration file (``uwrange calibrate`` output, or a Middlebury ``calib.txt``).
+    model : Path or None
+        ONNX segmentation model (card next to it); None = the bundled model.
+    target_classes : tuple of str
+        Classes of the model that are targets; empty = the model's default target class.
+    min_distance_m, max_distance_m : float
+        Working range: sets the disparity search range and the depth gate.
+    matcher : MatchOptions
+    segmentation : SegmentOptions
+    source : str
+        Where the values came from (for the record).
+    """
+
+    calibration: Path | None = None
+    model: Path | None = None
+    target_classes: tuple[str, ...] = ()
+    min_distance_m: float = 0.25
+    max_distance_m: float = 5.0
+    matcher: MatchOptions = field(default_factory=MatchOptions)
+    segmentation: SegmentOptions = field(default_factory=SegmentOptions)
+    source: str = "defaults"
+
+    def __post_init__(self) -> None:
+        if not (0 < self.min_distance_m < self.max_distance_m):
+            raise ConfigError(f"expected 0 < min_distance_m < max_distance_m, got "
+                              f"{self.min_distance_m} and {self.max_distance_m}")
+        if self.max_distance_m > 1000:
+            raise ConfigError(f"expected max_distance_m <= 1000 m, got {self.max_distance_m}")
+
+    def with_overrides(self, **values: Any) -> "RunConfig":
+        """A copy with the non-None values replaced (flags override the file)."""
+        top = {k: v for k, v in values.items() if v is not None and k not in ("matcher", "segmentation")}
+        out = replace(self, **top)
+        for group in ("matcher", "segmentation"):
+            sub = values.get(group) or {}
+            sub = {k: v for k, v in sub.items() if v is not None}
+            if sub:
+                out = replace(out, **{group: replace(getattr(out, group), **sub)})
+        return out
+
+
+def _typed(section: str, data: dict, cls) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"expected keys of {section!r} in {sorted(known)}, got unknown {unknown}")
+    out = {}
+    for name, value in data.items():
+        default = getattr(cls(), name)
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"expected true/false for {section}.{name}, got {value!r}")
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"expected an integer for {section}.{name}, got {value!r}")
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise ConfigError(f"expected a string for {section}.{name}, got {value!r}")
+        out[name] = value
+    return cls(**out)
+
+
+def load_run_config(path: str | Path) -> RunConfig:
+    """Read and validate a YAML run config.
+
+    Relative ``calibration`` and ``model`` paths are resolved against the file's folder.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing, not YAML, not a mapping, has unknown keys or wrong types.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise ConfigError(f"expected a run config file, {path} does not exist") from exc
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"expected a readable YAML run config, could not parse {path}: "
+                          f"{str(exc).splitlines()[0]}") from exc
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ConfigError(f"expected a mapping at the top of {path}, got {type(data).__name__}")
+    allowed = {"calibration", "model", "target_classes", "min_distance_m", "max_distance_m",
+               "matcher", "segmentation"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f"expected keys of {path.name} in {sorted(allowed)}, got unknown {unknown}")
+    values: dict[str, Any] = {"source": str(path)}
+    for key in ("calibration", "model"):
+        if data.get(key) is not None:
+            if not isinstance(data[key], str):
+                raise ConfigError(f"expected a path string for {key!r} in {path}, got {data[key]!r}")
+            p = Path(data[key]).expanduser()
+            values[key] = p if p.is_absolute() else (path.parent / p)
+    classes = data.get("target_classes")
+    if classes is not None:
+        if isinstance(classes, str):
+            classes = [c.strip() for c in classes.split(",") if c.strip()]
+        if not isinstance(classes, list) or not all(isinstance(c, str) for c in classes):
+            raise ConfigError(f"expected a list of class names for 'target_classes', got {classes!r}")
+        values["target_classes"] = tuple(classes)
+    for key in ("min_distance_m", "max_distance_m"):
+        if key in data:
+            if isinstance(data[key], bool) or not isinstance(data[key], (int, float)):
+                raise ConfigError(f"expected a number in metres for {key!r}, got {data[key]!r}")
+            values[key] = float(data[key])
+    for key, cls in (("matcher", MatchOptions), ("segmentation", SegmentOptions)):
+        if key in data:
+            if not isinstance(data[key], dict):
+                raise ConfigError(f"expected a mapping for {key!r}, got {data[key]!r}")
+            values[key] = _typed(key, data[key], cls)
+    return RunConfig(**values)
+
+
+def find_run_config(explicit: str | Path | None, working_dir: str | Path) -> RunConfig:
+    """The run config from ``explicit``, else ``uwrange.yaml`` in ``working_dir``, else defaults."""
+    if explicit is not None:
+        return load_run_config(explicit)
+    candidate = Path(working_dir) / RUN_CONFIG_NAME
+    return load_run_config(candidate) if candidate.is_file() else RunConfig()

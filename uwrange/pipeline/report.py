@@ -1,0 +1,185 @@
+"""Presenting a measurement: the stable JSON document, the text summary, and the output files.
+
+The JSON schema (``format: uwrange-measure/1``) is documented in ``docs/measure.md``; scripts
+depend on it, so keys are only ever added, never renamed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uwrange.io.formats import (
+    provenance,
+    write_depth_npy,
+    write_depth_png_mm,
+    write_mask_png,
+    write_ply,
+)
+from uwrange.pipeline.run import PairResult, Pipeline
+from uwrange.timing import format_timing_report
+from uwrange.viz.colormap import write_depth_colormap, write_disparity_colormap
+from uwrange.viz.overlay import write_overlay
+
+__all__ = ["MEASURE_FORMAT", "result_document", "format_summary", "write_measure_outputs"]
+
+MEASURE_FORMAT = "uwrange-measure/1"
+
+
+def _target_dict(index: int, t) -> dict[str, Any]:
+    d = t.to_dict()
+    d["id"] = index
+    return d
+
+
+def result_document(result: PairResult, pipeline: Pipeline, *, left: str, right: str,
+                    roi_source: str, variant: str, full_frame: bool,
+                    output_dir: str | None = None) -> dict[str, Any]:
+    """The JSON document of a measurement (see ``docs/measure.md`` for every key)."""
+    calib = pipeline.calibration
+    r = pipeline.rectification
+    doc: dict[str, Any] = {
+        "format": MEASURE_FORMAT,
+        "made_by": provenance(),
+        "units": "metres, pixels of the rectified left image, milliseconds",
+        "left": left, "right": right,
+        "calibration": {
+            "path": str(pipeline.calibration_path) if pipeline.calibration_path else None,
+            "medium": calib.medium, "refraction_model": calib.refraction_model,
+            "water_index": calib.water_index, "focal_px": r.focal_px,
+            "baseline_m": abs(r.baseline_m), "centre_shift_m": r.centre_shift_m,
+            "doffs_px": r.doffs_px, "image_size": list(calib.image_size),
+        },
+        "model": ({"path": str(pipeline.model_path), "classes": list(pipeline.target_classes())}
+                  if roi_source == "model" else None),
+        "roi_source": roi_source,
+        "matching": "full-frame" if full_frame else "roi",
+        "variant": variant,
+        "matcher": {"mode": result.matcher.mode, "block_size": result.matcher.block_size,
+                    "min_disparity": result.matcher.min_disparity,
+                    "num_disparities": result.matcher.num_disparities,
+                    "margin_px": pipeline.config.matcher.margin_px,
+                    "adaptive_range": pipeline.config.matcher.adaptive_range,
+                    "lr_check": result.matcher.lr_check},
+        "working_range_m": [pipeline.config.min_distance_m, pipeline.config.max_distance_m],
+        "windows": [[w.x0, w.y0, w.x1, w.y1] for w in result.windows],
+        "window_disparity_ranges": [list(r) for r in result.window_ranges],
+        "matched_area_fraction": pipeline.windows_fraction(result),
+        "targets": [_target_dict(i + 1, t) for i, t in enumerate(result.targets)],
+        "point": None if result.point is None else _dataclass_dict(result.point),
+        "timing_ms": dict(result.timing_ms),
+        "warnings": list(result.warnings),
+        "output_dir": output_dir,
+    }
+    if result.full_frame is not None:
+        ff = result.full_frame
+        doc["full_frame"] = {"timing_ms": dict(ff.timing_ms),
+                             "targets": [_target_dict(i + 1, t) for i, t in enumerate(ff.targets)]}
+        # Compute only: loading and writing are the same work with or without ROI.
+        doc["speedup"] = ff.timing_ms["total"] / result.compute_ms
+        doc["agreement"] = _agreement(result, ff)
+    return doc
+
+
+def _dataclass_dict(obj) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(obj).items()}
+
+
+def _agreement(roi: PairResult, full: PairResult) -> dict[str, Any]:
+    """How far the ROI result is from the full-frame one inside the targets."""
+    per_target = []
+    for mask, a, b in zip(roi.target_masks, roi.targets, full.targets):
+        da, db = roi.disparity_px[mask], full.disparity_px[mask]
+        both = np.isfinite(da) & np.isfinite(db)
+        same = both & (da == db)
+        per_target.append({
+            "depth_rel_diff": (a.depth_m - b.depth_m) / b.depth_m if b.depth_m else math.nan,
+            "identical_fraction": float(same.sum() / max(both.sum(), 1)),
+            "max_abs_diff_px": float(np.max(np.abs(da[both] - db[both]))) if both.any() else math.nan,
+            "validity_changed_fraction": float(np.mean(np.isfinite(da) != np.isfinite(db)))
+            if mask.any() else math.nan,
+        })
+    return {"targets": per_target}
+
+
+def format_summary(doc: dict[str, Any]) -> str:
+    """Human-readable summary (millimetres for people, as the conventions say)."""
+    lines = []
+    cal = doc["calibration"]
+    lines.append(f"calibration: {cal['path'] or '(in memory)'} ({cal['medium']}, "
+                 f"model {cal['refraction_model']}, f = {cal['focal_px']:.1f} px, "
+                 f"B = {1000 * cal['baseline_m']:.2f} mm)")
+    if doc["model"]:
+        lines.append(f"segmentation: {doc['model']['path']} (classes {', '.join(doc['model']['classes'])})")
+    else:
+        lines.append(f"target from: --{doc['roi_source']}")
+    m = doc["matcher"]
+    lines.append(f"matching: {doc['matching']} ({m['mode']}, disparities {m['min_disparity']}.."
+                 f"{m['min_disparity'] + m['num_disparities'] - 1} px for "
+                 f"{doc['working_range_m'][0]:g}-{doc['working_range_m'][1]:g} m; "
+                 f"{100 * doc['matched_area_fraction']:.1f} % of the image matched)")
+    for w, r in zip(doc["windows"], doc["window_disparity_ranges"]):
+        lines.append(f"  window x {w[0]}..{w[2] - 1}, y {w[1]}..{w[3] - 1}: disparities "
+                     f"{r[0]}..{r[0] + r[1] - 1} px")
+    if not doc["targets"]:
+        lines.append("no target")
+    for t in doc["targets"]:
+        flag = "" if t["reliable"] else f"  UNRELIABLE: {t['reason']}"
+        lines.append(
+            f"target {t['id']}: depth {1000 * t['depth_m']:.1f} +- {1000 * t['uncertainty_m']:.1f} mm, "
+            f"range {1000 * t['range_m']:.1f} mm, size {1000 * t['size_m'][0]:.0f} x "
+            f"{1000 * t['size_m'][1]:.0f} mm, valid {100 * t['valid_fraction']:.0f} % "
+            f"of {t['target_px']} px{flag}" if t["valid_px"] else
+            f"target {t['id']}: no valid disparity ({t['reason']})")
+    if doc.get("point"):
+        p = doc["point"]
+        lines.append(f"point ({p['u']:.1f}, {p['v']:.1f}): depth {1000 * p['depth_m']:.1f} mm, "
+                     f"range {1000 * p['range_m']:.1f} mm")
+    for w in doc["warnings"]:
+        lines.append(f"warning: {w}")
+    ref = doc.get("full_frame", {}).get("timing_ms") if doc.get("full_frame") else None
+    lines.append(format_timing_report(doc["timing_ms"], reference_ms=ref))
+    if ref:
+        lines.append(f"speed-up vs full frame: {doc['speedup']:.2f}x")
+        for i, a in enumerate(doc["agreement"]["targets"], start=1):
+            lines.append(f"  target {i}: depth differs by {100 * a['depth_rel_diff']:+.3f} %, "
+                         f"{100 * a['identical_fraction']:.1f} % of disparities identical "
+                         f"(max diff {a['max_abs_diff_px']:.3f} px)")
+    return "\n".join(lines)
+
+
+def write_measure_outputs(result: PairResult, pipeline: Pipeline, out_dir: str | Path) -> list[Path]:
+    """Write overlay, colour maps, depth (16-bit mm PNG and .npy), PLY per target and mask.
+
+    ``result.json`` is written by the caller last (it includes the ``write`` timing).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    depth = result.depth_m
+    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + ("" if t.reliable else " (unreliable)")
+              if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
+              for i, t in enumerate(result.targets)]
+    written.append(write_overlay(out / "overlay.png", result.rectified_left, result.target_masks,
+                                 labels, title="uwrange measure"))
+    written.append(write_disparity_colormap(out / "disparity.png", result.disparity_px))
+    written.append(write_depth_colormap(out / "depth_color.png", depth))
+    write_depth_png_mm(out / "depth_mm.png", depth)
+    written.append(out / "depth_mm.png")
+    written.append(write_depth_npy(out / "depth.npy", depth))
+    written.append(write_mask_png(out / "mask.png", result.roi_mask))
+    points = pipeline.points_m(result)
+    colours = result.rectified_left if result.rectified_left.ndim == 3 else None
+    for i, mask in enumerate(result.target_masks, start=1):
+        sel = mask & np.all(np.isfinite(points), axis=2)
+        lo, hi = pipeline.config.min_distance_m, pipeline.config.max_distance_m
+        sel &= (points[..., 2] >= lo) & (points[..., 2] <= hi)
+        path = out / f"target_{i}.ply"
+        write_ply(path, points[sel], colors_bgr=None if colours is None else colours[sel],
+                  comments=(f"target {i}", "frame: rectified left camera, metres"))
+        written.append(path)
+    return written

@@ -1,0 +1,555 @@
+"""Disparity to depth, 3D points, per-target ranging statistics and their uncertainty.
+
+Pixels and disparities are in the rectified left image (float px, NaN invalid, arrays
+``(H, W)``). 3D points are computed in the rectified left camera frame (x right, y down,
+z forward, metres) and, when the geometry carries the rectification rotation, reported in the
+*physical* left camera frame: the frame a user points at the target, and the one the truth of
+``calib_data`` is given in. The two share their origin but differ by the rotation ``R1``
+(``cv2.stereoRectify``): for the bundled rig (0.8 deg) Z differs by 0.6 % at the image
+corner, 0.0 % at the centre; ranges are the same in both. Depth ``Z`` (along the optical
+axis) and range (Euclidean distance) are reported separately. The formulas and the
+uncertainty model are explained in ``docs/matching.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+
+from uwrange.errors import InputError, NoTargetError
+
+__all__ = [
+    "RectifiedGeometry",
+    "TargetMeasurement",
+    "PointMeasurement",
+    "depth_from_disparity",
+    "depth_uncertainty_m",
+    "points_from_disparity",
+    "measure_target",
+    "range_point",
+]
+
+# Standard error of the median of n normal samples is sqrt(pi/2) * sigma / sqrt(n).
+_MEDIAN_SE_FACTOR = math.sqrt(math.pi / 2.0)
+# 1.4826 * MAD estimates the standard deviation of a normal distribution.
+_MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class RectifiedGeometry:
+    """Geometry of a rectified stereo pair, as needed for ranging.
+
+    Attributes
+    ----------
+    focal_px : float
+        Rectified focal length f, px (both axes).
+    cx, cy : float
+        Principal point of the rectified left camera, px.
+    baseline_m : float
+        Baseline B (magnitude), m.
+    doffs_px : float
+        Principal point x of the right camera minus that of the left, px (Middlebury
+        ``doffs``; 0 for pairs rectified with a common principal point).
+    centre_shift_m : float
+        Refraction virtual-centre shift Delta, m: the virtual camera centre lies Delta behind
+        the physical one, and depths are reported from the physical camera.
+    rectified_to_camera : tuple of float, optional
+        Row-major 3x3 rotation taking rectified-frame points to the physical left camera
+        frame, ``R1.T`` for ``R1`` of ``cv2.stereoRectify`` (``x_cam = R1^T x_rect``). None
+        (pre-rectified pairs, e.g. Middlebury) keeps the rectified frame.
+
+    Raises
+    ------
+    InputError
+        ``focal_px`` or ``baseline_m`` not finite and positive, a value not finite, or
+        ``rectified_to_camera`` not a rotation.
+    """
+
+    focal_px: float
+    cx: float
+    cy: float
+    baseline_m: float
+    doffs_px: float = 0.0
+    centre_shift_m: float = 0.0
+    rectified_to_camera: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.rectified_to_camera is not None:
+            rot = np.asarray(self.rectified_to_camera, dtype=np.float64)
+            if (rot.size != 9 or not np.all(np.isfinite(rot))
+                    or not np.allclose(rot.reshape(3, 3) @ rot.reshape(3, 3).T, np.eye(3), atol=1e-6)):
+                raise InputError(f"expected a 3x3 rotation for rectified_to_camera, got {rot.tolist()}")
+            object.__setattr__(self, "rectified_to_camera", tuple(float(v) for v in rot.ravel()))
+        for name in ("focal_px", "cx", "cy", "baseline_m", "doffs_px", "centre_shift_m"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
+                raise InputError(f"expected a finite number for {name}, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.focal_px <= 0 or self.baseline_m <= 0:
+            raise InputError(
+                f"expected focal_px > 0 and baseline_m > 0, got {self.focal_px} and "
+                f"{self.baseline_m}"
+            )
+
+    @classmethod
+    def from_q(cls, q: np.ndarray, *, centre_shift_m: float = 0.0) -> RectifiedGeometry:
+        """Build from the 4x4 reprojection matrix ``Q`` of ``cv2.stereoRectify``.
+
+        ``Q = [[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, f], [0, 0, -1/Tx, (cx - cx')/Tx]]``
+        with ``Tx = -B``, so ``B = 1 / Q[3, 2]`` and ``doffs = cx' - cx = Q[3, 3] / Q[3, 2]``.
+
+        Raises
+        ------
+        InputError
+            ``q`` is not a finite 4x4 matrix of that form.
+        """
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (4, 4) or not np.all(np.isfinite(q)) or q[3, 2] == 0:
+            raise InputError(
+                f"expected a finite 4x4 Q matrix from cv2.stereoRectify with Q[3, 2] != 0, "
+                f"got shape {q.shape}"
+            )
+        return cls(
+            focal_px=q[2, 3],
+            cx=-q[0, 3],
+            cy=-q[1, 3],
+            baseline_m=1.0 / q[3, 2],
+            doffs_px=q[3, 3] / q[3, 2],
+            centre_shift_m=centre_shift_m,
+        )
+
+    def to_q(self) -> np.ndarray:
+        """The 4x4 ``Q`` matrix (OpenCV convention) for ``cv2.reprojectImageTo3D``.
+
+        It reproduces this geometry only for ``centre_shift_m == 0``.
+        """
+        b = self.baseline_m
+        return np.array(
+            [
+                [1.0, 0.0, 0.0, -self.cx],
+                [0.0, 1.0, 0.0, -self.cy],
+                [0.0, 0.0, 0.0, self.focal_px],
+                [0.0, 0.0, 1.0 / b, self.doffs_px / b],
+            ]
+        )
+
+
+@dataclass(frozen=True)
+class TargetMeasurement:
+    """Ranging statistics of one target (physical left camera frame, metres; see the module).
+
+    Attributes
+    ----------
+    depth_m : float
+        Median depth Z of the valid target pixels.
+    range_m : float
+        Euclidean distance to ``centroid_m``.
+    nearest_m : float
+        Range of the nearest target points (2nd percentile of the point ranges).
+    centroid_m : tuple of float
+        Median 3D point ``(X, Y, Z)`` (per-axis medians; ``Z == depth_m``).
+    size_m : tuple of float
+        Robust width and height ``(w, h)``: 2nd to 98th percentile of X and of Y.
+    uncertainty_m : float
+        One-sigma uncertainty of ``depth_m`` (see :func:`measure_target`).
+    disparity_noise_px : float
+        Disparity noise used for ``uncertainty_m``.
+    valid_fraction : float
+        Valid pixels / target pixels.
+    valid_px, target_px : int
+        Pixels with a valid, gated disparity; pixels in the target mask.
+    bbox : tuple of int
+        ``(x, y, w, h)`` of the mask in the rectified left image.
+    reliable : bool
+        Enough valid pixels and a finite noise estimate.
+    reason : str
+        Why the measurement is unreliable; empty when reliable.
+    """
+
+    depth_m: float
+    range_m: float
+    nearest_m: float
+    centroid_m: tuple[float, float, float]
+    size_m: tuple[float, float]
+    uncertainty_m: float
+    disparity_noise_px: float
+    valid_fraction: float
+    valid_px: int
+    target_px: int
+    bbox: tuple[int, int, int, int]
+    reliable: bool
+    reason: str
+
+    def to_dict(self) -> dict:
+        """Plain Python types (lists for tuples), e.g. for JSON."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class PointMeasurement:
+    """Range of one selected pixel (the neighbourhood median disparity).
+
+    Attributes
+    ----------
+    u, v : float
+        The pixel, rectified left image.
+    disparity_px : float
+        Median valid disparity in the neighbourhood.
+    depth_m, range_m : float
+        Depth Z and Euclidean range of the point.
+    point_m : tuple of float
+        ``(X, Y, Z)``.
+    uncertainty_m : float
+        One-sigma depth uncertainty from ``disparity_noise_px`` (NaN if not given).
+    valid_px : int
+        Valid pixels in the neighbourhood.
+    """
+
+    u: float
+    v: float
+    disparity_px: float
+    depth_m: float
+    range_m: float
+    point_m: tuple[float, float, float]
+    uncertainty_m: float
+    valid_px: int
+
+
+def depth_from_disparity(
+    disp_px: np.ndarray | float,
+    *,
+    focal_px: float,
+    baseline_m: float,
+    doffs_px: float = 0.0,
+    centre_shift_m: float = 0.0,
+) -> np.ndarray:
+    """Depth Z from disparity.
+
+    Parameters
+    ----------
+    disp_px : numpy.ndarray or float
+        Disparity, px, any shape; NaN invalid.
+    focal_px : float
+        Rectified focal length f, px.
+    baseline_m : float
+        Baseline B, m.
+    doffs_px : float, optional
+        Principal point offset :math:`d_o` (right minus left), px.
+    centre_shift_m : float, optional
+        Virtual-centre shift :math:`\\Delta`, m.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 depth, m, same shape; NaN where the disparity is NaN or
+        :math:`d + d_o \\le 0` (a point at or beyond infinity).
+
+    Notes
+    -----
+    :math:`Z = f B / (d + d_o) - \\Delta` (``docs/conventions.md``): the triangulated depth of
+    the virtual pinhole pair, moved to the physical camera centre, which lies
+    :math:`\\Delta` in front of the virtual one (``refraction.md`` section 1.4).
+    """
+    d = np.asarray(disp_px, dtype=np.float64) + doffs_px
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(d > 0, focal_px * baseline_m / d, np.nan) - centre_shift_m
+    return depth
+
+
+def depth_uncertainty_m(
+    depth_m: np.ndarray | float,
+    *,
+    focal_px: float,
+    baseline_m: float,
+    disparity_noise_px: float,
+    centre_shift_m: float = 0.0,
+) -> np.ndarray:
+    """One-sigma depth error caused by a disparity error of ``disparity_noise_px``.
+
+    Notes
+    -----
+    Differentiating :math:`Z = f B / d - \\Delta` gives
+    :math:`\\sigma_Z = (Z + \\Delta)^2 \\sigma_d / (f B)`, with :math:`Z + \\Delta` the depth
+    from the virtual centre, :math:`\\sigma_d` the disparity noise (px), f the focal length
+    (px) and B the baseline (m).
+    """
+    virtual = np.asarray(depth_m, dtype=np.float64) + centre_shift_m
+    return virtual**2 * disparity_noise_px / (focal_px * baseline_m)
+
+
+def _points(
+    u: np.ndarray, v: np.ndarray, disp_px: np.ndarray, geometry: RectifiedGeometry
+) -> np.ndarray:
+    """``(N, 3)`` points for pixels ``(u, v)`` with disparities ``disp_px`` (1-D arrays)."""
+    g = geometry
+    depth = depth_from_disparity(
+        disp_px, focal_px=g.focal_px, baseline_m=g.baseline_m, doffs_px=g.doffs_px,
+        centre_shift_m=g.centre_shift_m,
+    )
+    # Rays leave the virtual centre, which lies Delta behind the physical one.
+    scale = (depth + g.centre_shift_m) / g.focal_px
+    points = np.stack([(u - g.cx) * scale, (v - g.cy) * scale, depth], axis=-1)
+    if g.rectified_to_camera is None:
+        return points
+    # x_cam = R x_rect for each point (row vectors: x_rect @ R^T).
+    return points @ np.asarray(g.rectified_to_camera).reshape(3, 3).T
+
+
+def points_from_disparity(disp_px: np.ndarray, geometry: RectifiedGeometry) -> np.ndarray:
+    """3D points of every pixel of a disparity map.
+
+    Parameters
+    ----------
+    disp_px : numpy.ndarray
+        ``(H, W)`` disparity, px, NaN invalid.
+    geometry : RectifiedGeometry
+        The rectified pair.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W, 3)`` float64 ``(X, Y, Z)``, m, in the physical left camera frame when
+        ``geometry.rectified_to_camera`` is set (else the rectified frame); NaN where the
+        disparity is invalid.
+
+    Raises
+    ------
+    InputError
+        ``disp_px`` is not 2-D.
+
+    Notes
+    -----
+    With :math:`Z_v = f B / (d + d_o)` the depth from the virtual centre,
+    :math:`X = (u - c_x) Z_v / f`, :math:`Y = (v - c_y) Z_v / f`, :math:`Z = Z_v - \\Delta`
+    (rectified frame), then :math:`x_{cam} = R_1^T x_{rect}`. For :math:`\\Delta = 0` and no
+    rotation this equals ``cv2.reprojectImageTo3D(disp, geometry.to_q())``.
+    """
+    disp = np.asarray(disp_px, dtype=np.float64)
+    if disp.ndim != 2:
+        raise InputError(f"expected an (H, W) disparity map, got shape {disp.shape}")
+    v, u = np.indices(disp.shape, dtype=np.float64)
+    return _points(u, v, disp, geometry)
+
+
+def _check_maps(disp_px: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    disp = np.asarray(disp_px, dtype=np.float64)
+    mask = np.asarray(mask)
+    if disp.ndim != 2 or mask.shape != disp.shape:
+        raise InputError(
+            f"expected an (H, W) disparity map and a mask of the same shape, got "
+            f"{disp.shape} and {mask.shape}"
+        )
+    mask = mask.astype(bool)
+    if not mask.any():
+        raise InputError("expected a non-empty target mask, got no target pixels")
+    return disp, mask
+
+
+def _gate(
+    depth: np.ndarray, depth_gate_m: tuple[float, float] | None
+) -> np.ndarray:
+    if depth_gate_m is None:
+        return np.isfinite(depth)
+    low, high = depth_gate_m
+    if not low < high:
+        raise InputError(f"expected depth_gate_m (min, max) with min < max, got {depth_gate_m}")
+    with np.errstate(invalid="ignore"):
+        return (depth >= low) & (depth <= high)
+
+
+def _unreliable_reason(
+    valid_px: int, valid_fraction: float, noise_px: float, min_valid_px: int,
+    min_valid_fraction: float,
+) -> str:
+    if valid_px < min_valid_px:
+        return f"only {valid_px} valid target pixels (need {min_valid_px})"
+    if valid_fraction < min_valid_fraction:
+        return (
+            f"only {100 * valid_fraction:.0f} % of target pixels have a valid disparity "
+            f"(need {100 * min_valid_fraction:.0f} %)"
+        )
+    if not math.isfinite(noise_px):
+        return "no disparity noise estimate (too few left-right checked pixels)"
+    return ""
+
+
+def measure_target(
+    disp_px: np.ndarray,
+    mask: np.ndarray,
+    geometry: RectifiedGeometry,
+    *,
+    disparity_noise_px: float,
+    min_valid_fraction: float = 0.3,
+    min_valid_px: int = 50,
+    depth_gate_m: tuple[float, float] | None = None,
+) -> TargetMeasurement:
+    """Robust depth, range, position, size and uncertainty of one target.
+
+    Parameters
+    ----------
+    disp_px : numpy.ndarray
+        ``(H, W)`` disparity, px, NaN invalid (rectified left image).
+    mask : numpy.ndarray
+        ``(H, W)`` bool, the target's pixels.
+    geometry : RectifiedGeometry
+        The rectified pair.
+    disparity_noise_px : float
+        Per-pixel disparity noise :math:`\\sigma_d`, px, e.g. from
+        :func:`uwrange.stereo.matching.estimate_disparity_noise_px`; NaN = unknown (the result is
+        then marked unreliable and ``uncertainty_m`` is NaN).
+    min_valid_fraction : float, optional
+        Smallest valid / target pixel fraction for a reliable result.
+    min_valid_px : int, optional
+        Smallest number of valid pixels for a reliable result.
+    depth_gate_m : tuple of float, optional
+        ``(min, max)`` depth Z, m; pixels outside (background seen through the mask, gross
+        mismatches) are not used. Usually the working range. Depths, centroid and size are
+        in the frame of :func:`points_from_disparity`.
+
+    Returns
+    -------
+    TargetMeasurement
+        With NaN statistics and ``reliable=False`` when no pixel is valid.
+
+    Raises
+    ------
+    InputError
+        Shapes differ, the mask is empty, the noise is negative, or the gate is not
+        ``min < max``.
+
+    Notes
+    -----
+    The depth is the median :math:`\\tilde Z` of the valid pixels' depths. Its one-sigma
+    uncertainty combines the disparity noise, treated as fully correlated over the target
+    (neighbouring SGBM disparities share block support and path costs, and calibration
+    errors are common to all pixels, so averaging does not reduce it), with the sampling
+    error of the median:
+
+    .. math::
+
+        \\sigma_Z = \\sqrt{\\left(\\frac{(\\tilde Z + \\Delta)^2 \\sigma_d}{f B}\\right)^2
+            + \\left(\\sqrt{\\pi/2}\\,\\frac{1.4826\\,\\mathrm{MAD}(Z)}{\\sqrt{n}}\\right)^2}
+
+    with f the focal length (px), B the baseline (m), :math:`\\Delta` the virtual-centre
+    shift, :math:`\\sigma_d` the disparity noise (px), n the number of valid pixels and
+    MAD the median absolute deviation of their depths. :math:`\\sqrt{\\pi/2}\\sigma/\\sqrt n`
+    is the asymptotic standard error of the median of normal samples.
+    """
+    disp, mask = _check_maps(disp_px, mask)
+    if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
+        raise InputError(f"expected disparity_noise_px >= 0 or NaN, got {disparity_noise_px}")
+    bbox = tuple(int(v) for v in cv2.boundingRect(mask.astype(np.uint8)))
+    rows, cols = np.nonzero(mask)
+    points = _points(cols.astype(np.float64), rows.astype(np.float64), disp[rows, cols], geometry)
+    points = points[_gate(points[:, 2], depth_gate_m)]
+    target_px, valid_px = int(rows.size), int(points.shape[0])
+    valid_fraction = valid_px / target_px
+    reason = _unreliable_reason(
+        valid_px, valid_fraction, disparity_noise_px, min_valid_px, min_valid_fraction
+    )
+    if valid_px == 0:
+        nan = math.nan
+        return TargetMeasurement(
+            nan, nan, nan, (nan, nan, nan), (nan, nan), nan, float(disparity_noise_px),
+            0.0, 0, target_px, bbox, False, reason,
+        )
+    centroid = np.median(points, axis=0)
+    depth = float(centroid[2])
+    ranges = np.linalg.norm(points, axis=1)
+    low, high = np.percentile(points[:, :2], [2.0, 98.0], axis=0)
+    mad = float(np.median(np.abs(points[:, 2] - depth)))
+    sampling = _MEDIAN_SE_FACTOR * _MAD_TO_SIGMA * mad / math.sqrt(valid_px)
+    noise = float(
+        depth_uncertainty_m(
+            depth, focal_px=geometry.focal_px, baseline_m=geometry.baseline_m,
+            disparity_noise_px=disparity_noise_px, centre_shift_m=geometry.centre_shift_m,
+        )
+    )
+    return TargetMeasurement(
+        depth_m=depth,
+        range_m=float(np.linalg.norm(centroid)),
+        nearest_m=float(np.percentile(ranges, 2.0)),
+        centroid_m=tuple(float(c) for c in centroid),
+        size_m=(float(high[0] - low[0]), float(high[1] - low[1])),
+        uncertainty_m=math.hypot(noise, sampling),
+        disparity_noise_px=float(disparity_noise_px),
+        valid_fraction=valid_fraction,
+        valid_px=valid_px,
+        target_px=target_px,
+        bbox=bbox,
+        reliable=not reason,
+        reason=reason,
+    )
+
+
+def range_point(
+    disp_px: np.ndarray,
+    u: float,
+    v: float,
+    geometry: RectifiedGeometry,
+    *,
+    radius_px: int = 2,
+    disparity_noise_px: float = math.nan,
+) -> PointMeasurement:
+    """Range one selected pixel from the median disparity of its neighbourhood.
+
+    Parameters
+    ----------
+    disp_px : numpy.ndarray
+        ``(H, W)`` disparity, px, NaN invalid.
+    u, v : float
+        Column and row in the rectified left image.
+    geometry : RectifiedGeometry
+        The rectified pair.
+    radius_px : int, optional
+        Half size of the square neighbourhood (``2 * radius_px + 1`` px wide).
+    disparity_noise_px : float, optional
+        Disparity noise for ``uncertainty_m``.
+
+    Returns
+    -------
+    PointMeasurement
+
+    Raises
+    ------
+    InputError
+        The map is not 2-D, ``(u, v)`` lies outside the image or ``radius_px < 0``.
+    NoTargetError
+        No valid disparity in the neighbourhood (textureless, occluded or not matched).
+    """
+    disp = np.asarray(disp_px, dtype=np.float64)
+    if disp.ndim != 2:
+        raise InputError(f"expected an (H, W) disparity map, got shape {disp.shape}")
+    height, width = disp.shape
+    if not (-0.5 <= u < width - 0.5 and -0.5 <= v < height - 0.5):
+        raise InputError(
+            f"expected a point inside the {width}x{height} rectified image, got (u, v) = "
+            f"({u}, {v})"
+        )
+    if radius_px < 0:
+        raise InputError(f"expected radius_px >= 0, got {radius_px}")
+    col, row = int(round(u)), int(round(v))
+    patch = disp[max(row - radius_px, 0): row + radius_px + 1,
+                 max(col - radius_px, 0): col + radius_px + 1]
+    values = patch[np.isfinite(patch) & (patch + geometry.doffs_px > 0)]
+    if values.size == 0:
+        raise NoTargetError(
+            f"expected a valid disparity within {radius_px} px of (u, v) = ({u}, {v}), got "
+            "none (textureless, occluded or outside the matched window); pick another point"
+        )
+    disparity = float(np.median(values))
+    point = _points(np.array([u], float), np.array([v], float), np.array([disparity]), geometry)[0]
+    uncertainty = float(
+        depth_uncertainty_m(
+            point[2], focal_px=geometry.focal_px, baseline_m=geometry.baseline_m,
+            disparity_noise_px=disparity_noise_px, centre_shift_m=geometry.centre_shift_m,
+        )
+    )
+    return PointMeasurement(
+        u=float(u), v=float(v), disparity_px=disparity, depth_m=float(point[2]),
+        range_m=float(np.linalg.norm(point)), point_m=tuple(float(c) for c in point),
+        uncertainty_m=uncertainty, valid_px=int(values.size),
+    )

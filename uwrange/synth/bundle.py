@@ -1,0 +1,195 @@
+"""Write rendered calibration sets and target scenes to disk, with their truth files.
+
+Layouts (read back by :mod:`uwrange.bench.datasets`):
+
+- calibration set ``<dir>/left_XX.jpg``, ``right_XX.jpg`` (grey JPEG, quality 95) and
+  ``truth.json`` (rig, medium, board, per-view board pose and exact projected corners);
+- scene ``<dir>/left.jpg``, ``right.jpg`` (BGR JPEG, quality 95), ``depth.png`` (uint16 truth
+  depth Z in units of 0.1 mm, 0 = no hit), ``ids.png`` (uint8 object ids), ``target_mask.png``
+  (0/255) and ``truth.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uwrange import __version__
+from uwrange.errors import InputError
+from uwrange.synth.calibset import (
+    BoardSpec,
+    board_corners_world,
+    board_scene,
+    sample_board_poses,
+)
+from uwrange.synth.render import render_stereo
+from uwrange.synth.rig import StereoRig, default_rig
+from uwrange.synth.scenes import PipeSceneSpec, pipe_scene
+
+__all__ = ["write_calibration_set", "write_scene", "build_calib_data", "BUNDLED_SCENES",
+           "DEPTH_UNIT_M", "WATER_INDEX", "TRUTH_FORMAT"]
+
+#: Depth PNG unit: 0.1 mm, so uint16 covers 0-6.55 m; beyond is stored as 0 (no truth).
+DEPTH_UNIT_M = 1e-4
+#: Water index of the bundled data (the paper's protocol: sea water, f_w/f_a ~ 1.34).
+WATER_INDEX = 1.34
+TRUTH_FORMAT = "uwrange-synth-truth/1"
+
+Progress = Callable[[str], None]
+
+#: name -> scene spec of the bundled ``calib_data/scenes`` (the paper's Tables 3 and 4, plus harder ones).
+BUNDLED_SCENES: dict[str, PipeSceneSpec] = {
+    **{f"water_{d:.2f}": PipeSceneSpec(d, "clear", seed=i) for i, d in enumerate((0.30, 0.55, 0.80, 0.90))},
+    **{f"air_{d:.2f}": PipeSceneSpec(d, "air", seed=10 + i) for i, d in enumerate((0.27, 0.87, 0.97, 1.12))},
+    "water_1.50": PipeSceneSpec(1.5, "clear", aim_px=(0.42, 0.5), seed=20),
+    "water_2.00": PipeSceneSpec(2.0, "clear", aim_px=(0.58, 0.5), seed=21),
+    "water_3.00": PipeSceneSpec(3.0, "clear", aim_px=(0.5, 0.45), seed=22),
+    "water_turbid_0.80": PipeSceneSpec(0.8, "turbid", aim_px=(0.45, 0.5), seed=23),
+    "water_corner_0.80": PipeSceneSpec(0.8, "clear", aim_px=(0.86, 0.2), length_m=0.3,
+                                       tilt_deg=35.0, seed=24),
+}
+
+
+def _header(rig: StereoRig, kind: str) -> dict:
+    return {"format": TRUTH_FORMAT, "made_by": f"uwrange {__version__} (uwrange.synth)",
+            "units": "metres; pixels (u right, v down, pixel centres at integers)", "kind": kind,
+            "rig": rig.to_dict(), "medium": "water" if rig.in_water else "air",
+            "water_index": float(rig.medium_index)}
+
+
+@contextmanager
+def _staged_dir(out_dir: Path) -> Iterator[Path]:
+    """A temporary sibling folder renamed onto ``out_dir`` only when complete: a failure (or
+    Ctrl-C) leaves nothing half-written and keeps any previous ``out_dir``."""
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        yield tmp
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.chmod(0o755)  # mkdtemp makes it private; the data set is meant to be shared
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
+    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if path.suffix == ".jpg" else []
+    if not cv2.imwrite(str(path), image, params):
+        raise InputError(f"expected a writable image path, could not write {path}")
+
+
+def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
+                          n_views: int = 23, seed: int = 0, supersample: int = 2,
+                          progress: Progress | None = None) -> Path:
+    """Render ``n_views`` stereo views of a checkerboard and write them with their truth.
+
+    Parameters
+    ----------
+    out_dir : path
+        Folder to (re)create.
+    rig : StereoRig
+        The rig, in the medium to render (``rig.medium_index`` 1.0 = air).
+    board : BoardSpec
+        Inner corners and square size.
+    n_views, seed, supersample : int
+        Number of views, pose seed, anti-aliasing samples per pixel axis.
+    progress : callable, optional
+        Called with a label after each view.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+    """
+    out_dir = Path(out_dir)
+    # In water the field of view is ~25 % narrower: the same board needs to be farther away.
+    distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
+    poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
+    water = "clear" if rig.in_water else "air"
+    with _staged_dir(out_dir) as tmp:
+        views = []
+        for k, pose in enumerate(poses, start=1):
+            pair = render_stereo(rig, board_scene(board, pose, water=water), supersample=supersample,
+                                 noise_sigma=1.2, seed=seed * 1000 + k)
+            names = (f"left_{k:02d}.jpg", f"right_{k:02d}.jpg")
+            for name, img in zip(names, (pair.left, pair.right)):
+                _imwrite(tmp / name, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+            corners = board_corners_world(board, pose)
+            views.append({"left": names[0], "right": names[1], "pose": pose.to_dict(),
+                          "corners_left_px": rig.project("left", corners).tolist(),
+                          "corners_right_px": rig.project("right", corners).tolist()})
+            if progress:
+                progress(f"view {k}/{n_views}")
+        truth = {**_header(rig, "calibration"),
+                 "board": {"inner_corners": [board.cols, board.rows], "square_m": board.square_m,
+                           "corner_order": "row-major from the board's first inner corner, x fastest"},
+                 "views": views}
+        (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
+    return out_dir
+
+
+def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, supersample: int = 2,
+                noise_sigma: float = 1.5) -> Path:
+    """Render a pipe scene and write the pair and its ground truth (see module docstring)."""
+    out_dir = Path(out_dir)
+    scene = pipe_scene(rig, spec)
+    pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma, seed=spec.seed)
+    with _staged_dir(out_dir) as tmp:
+        _imwrite(tmp / "left.jpg", pair.left)
+        _imwrite(tmp / "right.jpg", pair.right)
+        depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)
+        depth_units = np.where(depth_units > 65535, 0, depth_units).astype(np.uint16)
+        _imwrite(tmp / "depth.png", depth_units)
+        _imwrite(tmp / "ids.png", pair.ids)
+        _imwrite(tmp / "target_mask.png", pair.target_mask.astype(np.uint8) * 255)
+        z = pair.depth_m[pair.target_mask]
+        ys, xs = np.nonzero(pair.target_mask)
+        target = {
+            "id": 1, "name": "pipe",
+            "nominal_distance_m": spec.distance_m,
+            "median_depth_m": float(np.median(z)) if z.size else None,
+            "min_depth_m": float(np.min(z)) if z.size else None,
+            "area_fraction": float(pair.target_mask.mean()),
+            "bbox_left_px": [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1),
+                             int(ys.max() - ys.min() + 1)] if z.size else None,
+        }
+        truth = {**_header(rig, "scene"), "water_type": spec.water, "depth_png_unit_m": DEPTH_UNIT_M,
+                 "depth_definition": "Z along the optical axis of the physical (unrectified) left camera",
+                 "target": target, "scene": scene.describe()}
+        (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
+    return out_dir
+
+
+def build_calib_data(root: str | Path, *, n_views: int = 23, scenes: list[str] | None = None,
+                     calibration: bool = True, progress: Progress | None = None) -> Path:
+    """Regenerate the bundled ``calib_data`` deterministically (``make data``).
+
+    Writes ``air/`` and ``water/`` calibration sets of the same rig and ports (board 10x7 inner
+    corners, 22 mm squares, water index :data:`WATER_INDEX`) and ``scenes/<name>/`` for
+    :data:`BUNDLED_SCENES` (or the subset ``scenes``).
+    """
+    root = Path(root)
+    rig_air = default_rig()
+    rig_water = rig_air.in_medium(WATER_INDEX)
+    if calibration:
+        write_calibration_set(root / "air", rig_air, n_views=n_views, seed=1, progress=progress)
+        write_calibration_set(root / "water", rig_water, n_views=n_views, seed=2, progress=progress)
+    names = list(BUNDLED_SCENES) if scenes is None else scenes
+    for name in names:
+        if name not in BUNDLED_SCENES:
+            raise InputError(f"expected a bundled scene name in {sorted(BUNDLED_SCENES)}, got {name!r}")
+        spec = BUNDLED_SCENES[name]
+        write_scene(root / "scenes" / name, rig_air if spec.water == "air" else rig_water, spec)
+        if progress:
+            progress(f"scene {name}")
+    return root
