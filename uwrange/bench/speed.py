@@ -66,7 +66,7 @@ def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: RoiSourc
     for k in range(repeats + 1):  # the first run is the warm-up
         roi = p.measure_pair(left, right, source=source)
         full = p.measure_full_frame(left, right, roi.target_masks)
-        fraction = p.windows_fraction(roi)
+        fraction = roi.matched_area_fraction
         if k:
             roi_runs.append(dict(roi.timing_ms))
             full_runs.append(dict(full.timing_ms))

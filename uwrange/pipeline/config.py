@@ -30,10 +30,11 @@ from typing import Any
 
 import yaml
 
+from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
 from uwrange.errors import ConfigError
 
 __all__ = ["MatchOptions", "SegmentOptions", "RunConfig", "load_run_config", "find_run_config",
-           "RUN_CONFIG_NAME"]
+           "RUN_CONFIG_NAME", "resolve_calibration"]
 
 #: The run config looked for in the working directory when ``--config`` is not given.
 RUN_CONFIG_NAME = "uwrange.yaml"
@@ -187,3 +188,27 @@ def find_run_config(explicit: str | Path | None, working_dir: str | Path) -> Run
         return load_run_config(explicit)
     candidate = Path(working_dir) / RUN_CONFIG_NAME
     return load_run_config(candidate) if candidate.is_file() else RunConfig()
+
+
+def resolve_calibration(explicit: str | Path | None, config_value: str | Path | None,
+                        working_dir: str | Path) -> Path:
+    """The calibration file to use: the explicit one, the run config's, else the default file.
+
+    The search order is: ``explicit`` (given by the caller), ``config_value`` (the run
+    config's ``calibration:``), then ``uwrange_calib.yaml`` in ``working_dir``.
+
+    Raises
+    ------
+    ConfigError
+        None of them is given and the default file does not exist.
+    """
+    for candidate in (explicit, config_value):
+        if candidate is not None:
+            return Path(candidate)
+    default = Path(working_dir) / DEFAULT_CALIBRATION_FILE
+    if default.is_file():
+        return default
+    raise ConfigError(
+        f"expected a calibration: pass --calib FILE, set 'calibration:' in {RUN_CONFIG_NAME}, or run "
+        f"'uwrange calibrate DIR --corners 10x7 --square 22mm --medium water' here to write "
+        f"{DEFAULT_CALIBRATION_FILE}")

@@ -1,5 +1,7 @@
 """Presenting a measurement: the stable JSON document, the text summary, and the output files.
 
+Everything here is built from a :class:`~uwrange.pipeline.result.Measurement` alone.
+
 The JSON schema (``format: uwrange-measure/1``) is documented in ``docs/measure.md``; scripts
 depend on it, so keys are only ever added, never renamed.
 """
@@ -7,7 +9,7 @@ depend on it, so keys are only ever added, never renamed.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
+import time
 from pathlib import Path
 from typing import Any
 
@@ -15,12 +17,15 @@ import numpy as np
 
 from uwrange.io.formats import (
     provenance,
+    to_jsonable,
     write_depth_npy,
     write_depth_png_mm,
+    write_json,
     write_mask_png,
     write_ply,
 )
-from uwrange.pipeline.run import PairResult, Pipeline
+from uwrange.pipeline.result import Measurement
+from uwrange.pipeline.run import PairResult
 from uwrange.timing import format_timing_report
 from uwrange.viz.colormap import write_depth_colormap, write_disparity_colormap
 from uwrange.viz.overlay import write_overlay
@@ -36,44 +41,42 @@ def _target_dict(index: int, t) -> dict[str, Any]:
     return d
 
 
-def result_document(result: PairResult, pipeline: Pipeline, *, left: str, right: str,
-                    roi_source: str, variant: str, full_frame: bool,
-                    output_dir: str | None = None) -> dict[str, Any]:
+def result_document(m: Measurement) -> dict[str, Any]:
     """The JSON document of a measurement (see ``docs/measure.md`` for every key)."""
-    calib = pipeline.calibration
-    r = pipeline.rectification
+    result, calib, g, config = m.result, m.calibration, m.result.geometry, m.config
     doc: dict[str, Any] = {
         "format": MEASURE_FORMAT,
         "made_by": provenance(),
         "units": "metres, pixels of the rectified left image, milliseconds",
-        "left": left, "right": right,
+        "left": m.left, "right": m.right,
         "calibration": {
-            "path": str(pipeline.calibration_path) if pipeline.calibration_path else None,
+            "path": str(m.calibration_path) if m.calibration_path else None,
             "medium": calib.medium, "refraction_model": calib.refraction_model,
-            "water_index": calib.water_index, "focal_px": r.focal_px,
-            "baseline_m": abs(r.baseline_m), "centre_shift_m": r.centre_shift_m,
-            "doffs_px": r.doffs_px, "image_size": list(calib.image_size),
+            "water_index": calib.water_index, "focal_px": g.focal_px,
+            "baseline_m": g.baseline_m, "centre_shift_m": g.centre_shift_m,
+            "doffs_px": g.doffs_px, "image_size": list(calib.image_size),
         },
-        "model": ({"path": str(pipeline.model_path), "classes": list(pipeline.target_classes())}
-                  if roi_source == "model" else None),
-        "roi_source": roi_source,
-        "matching": "full-frame" if full_frame else "roi",
-        "variant": variant,
+        "model": ({"path": str(m.model_path), "classes": list(m.target_classes)}
+                  if m.source.kind == "model" else None),
+        "roi_source": m.source.kind,
+        "matching": "full-frame" if m.full_frame else "roi",
+        "variant": m.variant,
         "matcher": {"mode": result.matcher.mode, "block_size": result.matcher.block_size,
                     "min_disparity": result.matcher.min_disparity,
                     "num_disparities": result.matcher.num_disparities,
-                    "margin_px": pipeline.config.matcher.margin_px,
-                    "adaptive_range": pipeline.config.matcher.adaptive_range,
+                    "margin_px": config.matcher.margin_px,
+                    "adaptive_range": config.matcher.adaptive_range,
                     "lr_check": result.matcher.lr_check},
-        "working_range_m": [pipeline.config.min_distance_m, pipeline.config.max_distance_m],
+        "working_range_m": [config.min_distance_m, config.max_distance_m],
         "windows": [[w.x0, w.y0, w.x1, w.y1] for w in result.windows],
         "window_disparity_ranges": [list(r) for r in result.window_ranges],
-        "matched_area_fraction": pipeline.windows_fraction(result),
+        "matched_area_fraction": result.matched_area_fraction,
         "targets": [_target_dict(i + 1, t) for i, t in enumerate(result.targets)],
-        "point": None if result.point is None else _dataclass_dict(result.point),
-        "timing_ms": dict(result.timing_ms),
+        "point": None if result.point is None else to_jsonable(result.point),
+        "timing_ms": m.timing_ms,
         "warnings": list(result.warnings),
-        "output_dir": output_dir,
+        "output_dir": None if m.output_dir is None else str(m.output_dir),
+        "setup_ms": m.setup_ms,
     }
     if result.full_frame is not None:
         ff = result.full_frame
@@ -83,10 +86,6 @@ def result_document(result: PairResult, pipeline: Pipeline, *, left: str, right:
         doc["speedup"] = ff.timing_ms["total"] / result.compute_ms
         doc["agreement"] = _agreement(result, ff)
     return doc
-
-
-def _dataclass_dict(obj) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(obj).items()}
 
 
 def _agreement(roi: PairResult, full: PairResult) -> dict[str, Any]:
@@ -152,34 +151,39 @@ def format_summary(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_measure_outputs(result: PairResult, pipeline: Pipeline, out_dir: str | Path) -> list[Path]:
-    """Write overlay, colour maps, depth (16-bit mm PNG and .npy), PLY per target and mask.
+def write_measure_outputs(m: Measurement, out_dir: str | Path) -> Measurement:
+    """Write overlay, colour maps, depth (16-bit mm PNG and .npy), PLY per target, mask and
+    ``result.json`` (last: it records the writing time) into ``out_dir``.
 
-    ``result.json`` is written by the caller last (it includes the ``write`` timing).
+    Returns
+    -------
+    Measurement
+        ``m`` with its output folder and writing time recorded.
     """
+    t0 = time.perf_counter()
+    result = m.result
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = []
     depth = result.depth_m
     labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + ("" if t.reliable else " (unreliable)")
               if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
               for i, t in enumerate(result.targets)]
-    written.append(write_overlay(out / "overlay.png", result.rectified_left, result.target_masks,
-                                 labels, title="uwrange measure"))
-    written.append(write_disparity_colormap(out / "disparity.png", result.disparity_px))
-    written.append(write_depth_colormap(out / "depth_color.png", depth))
+    write_overlay(out / "overlay.png", result.rectified_left, result.target_masks, labels,
+                  title="uwrange measure")
+    write_disparity_colormap(out / "disparity.png", result.disparity_px)
+    write_depth_colormap(out / "depth_color.png", depth)
     write_depth_png_mm(out / "depth_mm.png", depth)
-    written.append(out / "depth_mm.png")
-    written.append(write_depth_npy(out / "depth.npy", depth))
-    written.append(write_mask_png(out / "mask.png", result.roi_mask))
-    points = pipeline.points_m(result)
+    write_depth_npy(out / "depth.npy", depth)
+    write_mask_png(out / "mask.png", result.roi_mask)
+    points = result.points_m()
     colours = result.rectified_left if result.rectified_left.ndim == 3 else None
+    lo, hi = m.config.min_distance_m, m.config.max_distance_m
     for i, mask in enumerate(result.target_masks, start=1):
         sel = mask & np.all(np.isfinite(points), axis=2)
-        lo, hi = pipeline.config.min_distance_m, pipeline.config.max_distance_m
         sel &= (points[..., 2] >= lo) & (points[..., 2] <= hi)
-        path = out / f"target_{i}.ply"
-        write_ply(path, points[sel], colors_bgr=None if colours is None else colours[sel],
-                  comments=(f"target {i}", "frame: rectified left camera, metres"))
-        written.append(path)
+        write_ply(out / f"target_{i}.ply", points[sel],
+                  colors_bgr=None if colours is None else colours[sel],
+                  comments=(f"target {i}", "frame: physical left camera (x_cam = R1^T x_rect), metres"))
+    written = m.written(out, 1000 * (time.perf_counter() - t0))
+    write_json(out / "result.json", result_document(written))
     return written

@@ -11,8 +11,10 @@ Use :class:`Pipeline` from Python to measure many pairs with one calibration and
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -30,7 +32,6 @@ from uwrange.errors import ImageError, InputError, ModelError
 from uwrange.io.images import read_image
 from uwrange.pipeline.config import RunConfig
 from uwrange.segment.masks import Target, clean_mask, split_targets
-from uwrange.segment.onnx import Segmenter
 from uwrange.stereo.matching import (
     MatcherConfig,
     StereoMatch,
@@ -50,6 +51,9 @@ from uwrange.stereo.ranging import (
 )
 from uwrange.stereo.roi import Window, area_fraction, crop_window, merge_windows
 from uwrange.timing import StageTimer
+
+if TYPE_CHECKING:  # onnxruntime is imported only when a model is used (not for --roi/--mask)
+    from uwrange.segment.onnx import Segmenter
 
 __all__ = ['Pipeline', 'RoiSource', 'PairResult', 'COMPUTE_STAGES', 'apply_variant', 'VARIANTS', 'measure']
 
@@ -105,6 +109,16 @@ class PairResult:
     def compute_ms(self) -> float:
         """Per-pair compute time: :data:`COMPUTE_STAGES` (loading and writing left out)."""
         return sum(v for k, v in self.timing_ms.items() if k in COMPUTE_STAGES)
+
+    @property
+    def matched_area_fraction(self) -> float:
+        """Fraction of the image area that was matched (0 when nothing was)."""
+        h, w = self.disparity_px.shape[:2]
+        return area_fraction(self.windows, (w, h)) if self.windows else 0.0
+
+    def points_m(self) -> np.ndarray:
+        """3D points (H, W, 3) in the physical left camera frame, metres (NaN invalid)."""
+        return points_from_disparity(self.disparity_px, self.geometry)
 
     @property
     def depth_m(self) -> np.ndarray:
@@ -174,6 +188,7 @@ class Pipeline:
 
     def __init__(self, calibration: StereoCalibration | str | Path, config: RunConfig, *,
                  segmenter: Segmenter | None = None) -> None:
+        t0 = time.perf_counter()
         self.calibration_path = None if isinstance(calibration, StereoCalibration) else Path(calibration)
         self.calibration = (calibration if isinstance(calibration, StereoCalibration)
                             else read_calibration(calibration))
@@ -196,6 +211,7 @@ class Pipeline:
                                      num_disparities=n, lr_check=m.lr_check)
         self._segmenter = segmenter
         self.model_path: Path | None = None if segmenter is None else segmenter.model_path
+        self._setup_ms = 1000 * (time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ set-up helpers
     @staticmethod
@@ -207,7 +223,9 @@ class Pipeline:
         ModelError
             The model file does not exist (or is not a valid ONNX model with a card).
         """
+        # Imported here, not at the top: runs with a mask or a box never load onnxruntime.
         from uwrange.models import DEFAULT_MODEL_PATH
+        from uwrange.segment.onnx import Segmenter
 
         path = Path(config.model or DEFAULT_MODEL_PATH)
         if not path.is_file():
@@ -220,9 +238,16 @@ class Pipeline:
     def segmenter(self) -> Segmenter:
         """The ONNX segmenter (built on first use)."""
         if self._segmenter is None:
+            t0 = time.perf_counter()
             self._segmenter = self.load_segmenter(self.config)
             self.model_path = self._segmenter.model_path
+            self._setup_ms += 1000 * (time.perf_counter() - t0)
         return self._segmenter
+
+    @property
+    def setup_ms(self) -> float:
+        """One-time set-up so far: calibration, rectification maps and (once built) the model."""
+        return self._setup_ms
 
     def target_classes(self) -> tuple[str, ...]:
         if self.config.target_classes:
@@ -430,14 +455,6 @@ class Pipeline:
         roi = np.any(masks, axis=0) if masks else np.zeros(gray_l.shape, bool)
         return PairResult(measured, list(masks), match.disparity_px, match.windows,
                           timer.timing_ms, rect_l, roi, self.matcher, self.geometry)
-
-    def points_m(self, result: PairResult) -> np.ndarray:
-        """3D points (H, W, 3) of a result in the physical left camera frame (m)."""
-        return points_from_disparity(result.disparity_px, self.geometry)
-
-    def windows_fraction(self, result: PairResult) -> float:
-        """Fraction of the image area that was matched."""
-        return area_fraction(result.windows, self.calibration.image_size) if result.windows else 0.0
 
 
 def measure(left_path: str | Path, right_path: str | Path, pipeline: Pipeline, *,

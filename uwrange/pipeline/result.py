@@ -1,0 +1,126 @@
+"""The self-describing measurement: a pair's result with everything needed to present it.
+
+:class:`Measurement` bundles the :class:`~uwrange.pipeline.run.PairResult` with its inputs, the
+run configuration, the calibration, the model and every timing (set-up, per-pair stages and
+writing), so that the JSON document, the text summary and the output files
+(:mod:`uwrange.pipeline.report`) are built from it alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from uwrange.calib.model import StereoCalibration
+from uwrange.errors import NoTargetError
+from uwrange.pipeline.config import RunConfig
+from uwrange.pipeline.run import PairResult, Pipeline, RoiSource
+from uwrange.pipeline.run import measure as measure_pair_files
+from uwrange.stereo.ranging import points_from_disparity
+from uwrange.stereo.roi import area_fraction
+
+__all__ = ["Measurement", "measure_files"]
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One measured pair and everything that describes it.
+
+    Attributes
+    ----------
+    result : PairResult
+        Targets, disparity, masks and per-stage timings (rectified left frame).
+    left, right : str
+        Where the images came from (paths as given).
+    source : RoiSource
+        Where the targets came from (model, mask, box or none).
+    variant : str
+        The paper's image variant matched.
+    full_frame : bool
+        Whether the whole frame was matched instead of the crop windows.
+    calibration : StereoCalibration
+    calibration_path : Path or None
+        The file it was read from (None when passed in memory).
+    config : RunConfig
+        Working range, matcher and segmentation options.
+    model_path : Path or None
+        The ONNX model, when ``source.kind == 'model'``.
+    target_classes : tuple of str
+        The classes asked for.
+    setup_ms : float
+        One-time set-up: calibration maps and model session (not per-pair work).
+    write_ms : float or None
+        Time spent writing the output folder, once written.
+    output_dir : Path or None
+        The output folder, once written.
+    """
+
+    result: PairResult
+    left: str
+    right: str
+    source: RoiSource
+    variant: str
+    full_frame: bool
+    calibration: StereoCalibration
+    calibration_path: Path | None
+    config: RunConfig
+    model_path: Path | None
+    target_classes: tuple[str, ...]
+    setup_ms: float
+    write_ms: float | None = None
+    output_dir: Path | None = None
+
+    @property
+    def timing_ms(self) -> dict[str, float]:
+        """Per-pair stages, plus ``write`` once written; ``total`` is their sum (set-up apart)."""
+        timing = dict(self.result.timing_ms)
+        if self.write_ms is not None:
+            timing["write"] = self.write_ms
+            timing["total"] = timing.get("total", 0.0) + self.write_ms
+        return timing
+
+    @property
+    def matched_area_fraction(self) -> float:
+        """Fraction of the image area that was matched (0 when nothing was)."""
+        windows = self.result.windows
+        return area_fraction(windows, self.calibration.image_size) if windows else 0.0
+
+    def points_m(self) -> np.ndarray:
+        """3D points (H, W, 3) in the physical left camera frame, metres (NaN invalid)."""
+        return points_from_disparity(self.result.disparity_px, self.result.geometry)
+
+    def no_target_error(self) -> NoTargetError | None:
+        """The error to report when nothing was found (None when there is a target or a point)."""
+        if self.result.targets or self.result.point is not None:
+            return None
+        if self.source.kind == "model":
+            return NoTargetError(f"no target of class {', '.join(self.target_classes)} found")
+        return NoTargetError(f"no target pixels in the --{self.source.kind} after rectification")
+
+    def written(self, output_dir: Path, write_ms: float) -> Measurement:
+        """This measurement, with its output folder and writing time recorded."""
+        return replace(self, output_dir=Path(output_dir), write_ms=write_ms)
+
+
+def measure_files(left: str | Path, right: str | Path, pipeline: Pipeline, *,
+                  source: RoiSource = RoiSource(), full_frame: bool = False,
+                  variant: str = "original", point_uv: tuple[float, float] | None = None,
+                  compare_full: bool = False) -> Measurement:
+    """Load a pair from files, measure it with ``pipeline`` and describe the result.
+
+    See :func:`uwrange.pipeline.run.measure` for the parameters; the model session (when the
+    source is the model) is built before the pair is timed, and its cost is in ``setup_ms``.
+    """
+    if source.kind == "model" or variant != "original":
+        _ = pipeline.segmenter  # set-up, not per-pair work
+    result = measure_pair_files(left, right, pipeline, source=source, full_frame=full_frame,
+                                variant=variant, point_uv=point_uv, compare_full=compare_full)
+    uses_model = source.kind == "model" or variant != "original"
+    return Measurement(
+        result=result, left=str(left), right=str(right), source=source, variant=variant,
+        full_frame=full_frame, calibration=pipeline.calibration,
+        calibration_path=pipeline.calibration_path, config=pipeline.config,
+        model_path=pipeline.model_path if uses_model else None,
+        target_classes=pipeline.target_classes(), setup_ms=pipeline.setup_ms)
