@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 from pathlib import Path
 
 import click
+
+from uwrange.cli.options import echo_json, json_option, name_list
 
 __all__ = ["bench"]
 
@@ -18,13 +19,13 @@ DEFAULT_ROOT = Path("calib_data")
 @click.argument("dataset_dir", required=False, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--repeats", type=click.IntRange(1, 100), default=3, show_default=True,
               help="Timed runs per configuration, after one warm-up.")
-@click.option("--modes", default="sgbm3way,sgbm,bm", show_default=True,
+@click.option("--modes", default="sgbm3way,sgbm,bm", show_default=True, callback=name_list,
               help="Matcher modes of the speed section (comma-separated; hh and hh4 are slow).")
 @click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets"]),
               help="Run only these sections (repeatable); default all.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Write bench.json, plots and the calibrations here.")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+@json_option("Print the report as JSON on stdout.")
 def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
     """Benchmark on DATASET_DIR (default: ./calib_data, the bundled data).
 
@@ -36,13 +37,13 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
     from uwrange.bench.options import BenchOptions
     from uwrange.bench.run import format_report, run_bench, write_plots
     from uwrange.errors import DatasetError
-    from uwrange.io.formats import to_jsonable, write_json
+    from uwrange.io.formats import write_json
 
     root = dataset_dir or DEFAULT_ROOT
     if not root.is_dir():
         raise DatasetError(f"expected a dataset folder, {root} does not exist (run from the repo "
                            "root for the bundled calib_data, or pass DATASET_DIR)")
-    options = BenchOptions(repeats=repeats, modes=tuple(m.strip() for m in modes.split(",") if m.strip()),
+    options = BenchOptions(repeats=repeats, modes=modes,
                            sections=tuple(sections) or BenchOptions().sections)
     work = Path(tempfile.mkdtemp(prefix="uwrange-bench-")) if out_dir is None else out_dir
     try:
@@ -54,4 +55,4 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
     finally:
         if out_dir is None:
             shutil.rmtree(work, ignore_errors=True)
-    click.echo(json.dumps(to_jsonable(doc)) if as_json else format_report(doc))
+    echo_json(doc) if as_json else click.echo(format_report(doc))

@@ -7,7 +7,6 @@ line and exit status 2 by :class:`uwrange.cli.UwrangeGroup`.
 from __future__ import annotations
 
 import contextlib
-import json
 import sys
 
 import click
@@ -23,6 +22,7 @@ from uwrange.calib.zhang import (
     DISTORTION_MODELS,
     compare_air_water,
 )
+from uwrange.cli.options import echo_json, json_option
 from uwrange.optics.water import WATER_PRESETS
 
 __all__ = ["calibrate", "refract", "calib_compare"]
@@ -52,7 +52,7 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.option("--report-dir", type=click.Path(file_okay=False), default=None,
               help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
 @click.option("--jobs", type=int, default=1, show_default=True, help="Corner detection threads.")
-@click.option("--json", "as_json", is_flag=True, help="Print the JSON summary on stdout.")
+@json_option("Print the JSON summary on stdout.")
 def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
               as_json):
@@ -75,7 +75,7 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
             min_views=min_views, water_index=water_index, report_dir=report_dir,
             progress=progress, workers=jobs)
     if as_json:
-        click.echo(json.dumps(result.summary(output), indent=2))
+        echo_json(result.summary(output), indent=2)
     else:
         click.echo(format_summary(result))
         click.echo(f"wrote {output}")
@@ -98,7 +98,7 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
 @click.option("--no-centre-shift", is_flag=True, help="Do not move the virtual centre by Delta.")
 @click.option("--medium", type=click.Choice(["water", "air"]), default="water", show_default=True,
               help="air: keep the rig in air and apply only the port's plate shift.")
-@click.option("--json", "as_json", is_flag=True)
+@json_option()
 def refract(air_calib, output, model, water_index, salinity, temperature, wavelength, preset,
             port_distance, glass_thickness, glass_index, no_centre_shift, medium, as_json):
     """Derive a water calibration from an in-air one (paraxial or radial flat-port model)."""
@@ -112,7 +112,7 @@ def refract(air_calib, output, model, water_index, salinity, temperature, wavele
             "water_index": water.water_index, "centre_shift_m": water.centre_shift_m,
             "rectified_focal_px": water.rectified_focal_px, "baseline_m": water.baseline_m}
     if as_json:
-        click.echo(json.dumps(info, indent=2))
+        echo_json(info, indent=2)
     else:
         n_text = "in air" if water.water_index is None else f"n_w {water.water_index:.5f}"
         click.echo(f"wrote {output}: model {water.refraction_model}, {n_text}, "
@@ -123,12 +123,12 @@ def refract(air_calib, output, model, water_index, salinity, temperature, wavele
 @click.command("calib-compare")
 @click.argument("air_calib", type=click.Path(dir_okay=False))
 @click.argument("water_calib", type=click.Path(dir_okay=False))
-@click.option("--json", "as_json", is_flag=True)
+@json_option()
 def calib_compare(air_calib, water_calib, as_json):
     """Compare an air and a water calibration of one rig (f_water/f_air, baseline change)."""
     cmp = compare_air_water(read_calibration(air_calib), read_calibration(water_calib))
     if as_json:
-        click.echo(json.dumps(cmp.as_dict(), indent=2))
+        echo_json(cmp.as_dict(), indent=2)
     else:
         click.echo(f"f_water/f_air: left {cmp.focal_ratio_left:.4f}, right {cmp.focal_ratio_right:.4f}"
                    f"; baseline {cmp.baseline_air_m * 1e3:.2f} -> {cmp.baseline_water_m * 1e3:.2f} mm"

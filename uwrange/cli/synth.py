@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from uwrange.cli.options import number_list
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
@@ -13,7 +14,6 @@ from uwrange.synth.bundle import (
     write_calibration_set,
     write_scene,
 )
-from uwrange.synth.calibset import BoardSpec
 from uwrange.synth.medium import WATER_TYPES
 from uwrange.synth.rig import default_rig
 from uwrange.synth.scenes import PipeSceneSpec
@@ -57,7 +57,7 @@ def synth() -> None:
 @_with_size_options
 def calib_cmd(out_dir, medium, views, corners, square, seed, width, height, water_index) -> None:
     """Render a checkerboard calibration set (stereo views + truth.json) into OUT_DIR."""
-    from uwrange.calib.board import parse_corners, parse_length
+    from uwrange.calib.board import BoardSpec, parse_corners, parse_length
 
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
@@ -73,20 +73,12 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, width, height, wate
 @click.option("--distance", "distance_m", type=float, required=True, help="Target distance in m.")
 @click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
               help="Water type, or 'air'.")
-@click.option("--aim", default="0.5,0.5", show_default=True,
+@click.option("--aim", "aim_px", default="0.5,0.5", show_default=True, callback=number_list(2),
               help="Where the pipe appears: fractions of width,height of the left image.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @_with_size_options
-def scene_cmd(out_dir, distance_m, water, aim, seed, width, height, water_index) -> None:
+def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_index) -> None:
     """Render a pipe target scene (pair + depth, ids, mask, truth.json) into OUT_DIR."""
-    from uwrange.errors import InputError
-
-    try:
-        aim_px = tuple(float(v) for v in aim.split(","))
-    except ValueError as exc:
-        raise InputError(f"expected --aim as two fractions 'u,v', got {aim!r}") from exc
-    if len(aim_px) != 2:
-        raise InputError(f"expected --aim as two fractions 'u,v', got {aim!r}")
     spec = PipeSceneSpec(distance_m, water, aim_px=aim_px, seed=seed)
     rig = _rig("air" if water == "air" else "water", water_index, width, height)
     write_scene(out_dir, rig, spec)
