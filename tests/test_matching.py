@@ -16,7 +16,6 @@ from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
     MatcherConfig,
     compute_disparity,
-    compute_disparity_in_windows,
     create_matcher,
     disparity_search_range,
     estimate_disparity_noise_px,
@@ -294,17 +293,17 @@ def test_match_input_errors(pair):
     with pytest.raises(InputError, match="wider"):
         compute_disparity(left[:, :50], right[:, :50], config)
     with pytest.raises(InputError, match="inside"):
-        compute_disparity_in_windows(left, right, [Window(0, 0, 400, 10)], config)
+        match_stereo(left, right, config, windows=[Window(0, 0, 400, 10)])
     with pytest.raises(InputError, match="inside"):
-        compute_disparity_in_windows(left, right, [(0, 0, 10, 10)], config)
+        match_stereo(left, right, config, windows=[(0, 0, 10, 10)])
 
 
 def test_window_narrower_than_search_range_gives_nan(pair):
     left, right, _ = pair
     # OpenCV crashes on images narrower than the search range; the window is skipped and, as
     # in the full frame, these columns x < num_disparities have no disparity.
-    out = compute_disparity_in_windows(left, right, [Window(0, 0, 40, 240)],
-                                       MatcherConfig(num_disparities=48))
+    out = match_stereo(left, right, MatcherConfig(num_disparities=48),
+                       windows=[Window(0, 0, 40, 240)]).disparity_px
     assert np.isnan(out).all()
 
 
@@ -332,8 +331,8 @@ def test_roi_bm_agrees_on_synthetic_pair(pair):
     full = compute_disparity(left, right, config)
     window = crop_window((120, 80, 100, 80), image_size_wh=(320, 240), min_disparity=0,
                          num_disparities=48)
-    same, max_diff = _agreement(full[mask], compute_disparity_in_windows(
-        left, right, [window], config)[mask])
+    same, max_diff = _agreement(full[mask], match_stereo(
+        left, right, config, windows=[window]).disparity_px[mask])
     # StereoBM: disparities equal where both are valid; measured 0.2 % of target pixels
     # change validity (BM's texture/uniqueness decisions near the crop), allow 1 %.
     assert max_diff == 0.0 and same >= 0.99
@@ -385,7 +384,7 @@ def _roi_vs_full(real_pair, config, margin_px):
     window = crop_window(box, image_size_wh=(width, height), min_disparity=config.min_disparity,
                          num_disparities=config.num_disparities, margin_px=margin_px)
     full = compute_disparity(left, right, config)[mask]
-    roi = compute_disparity_in_windows(left, right, [window], config)[mask]
+    roi = match_stereo(left, right, config, windows=[window]).disparity_px[mask]
     return full, roi
 
 

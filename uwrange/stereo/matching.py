@@ -41,7 +41,6 @@ __all__ = [
     "create_matcher",
     "match_stereo",
     "compute_disparity",
-    "compute_disparity_in_windows",
     "estimate_disparity_range",
     "left_right_difference",
     "estimate_disparity_noise_px",
@@ -586,21 +585,6 @@ def compute_disparity(
 ) -> np.ndarray:
     """Full-frame disparity ``(H, W)`` float32 px, NaN invalid (see :func:`match_stereo`)."""
     return match_stereo(left_gray, right_gray, config).disparity_px
-
-
-def compute_disparity_in_windows(
-    left_gray: np.ndarray,
-    right_gray: np.ndarray,
-    windows: Iterable[Window],
-    config: MatcherConfig,
-) -> np.ndarray:
-    """Disparity matched only inside ``windows``; ``(H, W)`` float32 px, NaN elsewhere.
-
-    Inside each target box that a window was made for (:func:`uwrange.stereo.roi.crop_window`) the
-    result equals :func:`compute_disparity`; in the window's margins it may differ.
-    See :func:`match_stereo` for parameters and errors.
-    """
-    return match_stereo(left_gray, right_gray, config, windows=windows).disparity_px
 
 
 def estimate_disparity_range(
