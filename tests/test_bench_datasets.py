@@ -13,10 +13,9 @@ from uwrange.bench.evaluate import (
     evaluate_dataset,
     harness_check,
     rectified_truth,
-    rig_from_truth,
     sample_raw_depth,
-    truth_calibration,
 )
+from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
 from uwrange.calib.file import write_calibration
 from uwrange.calib.rectification import build_rectification
 from uwrange.errors import DatasetError, InputError
@@ -87,7 +86,7 @@ def test_flat_wall_truth_in_water_through_the_port():
     # (caustic, < 0.5 mm) times the 0.3 deg tilt of R1: measured 1.5e-4 px.
     assert np.nanmax(np.abs(truth.model_disparity_px - expected)) < 1e-3
     # The true correspondence differs by the viewpoint's movement with field angle
-    # (refraction.md 1.4): measured median 0.012 px, max 0.082 px at 320x240 and 0.9 m.
+    # (docs/optics.md §1.4): measured median 0.012 px, max 0.082 px at 320x240 and 0.9 m.
     gap = truth.model_gap_px()
     assert 0.003 < gap["median"] < 0.03 and gap["max"] < 0.15
     assert gap["max_vertical"] < 0.1
@@ -170,7 +169,7 @@ def test_bench_sgbm_equals_direct_opencv_on_middlebury(folder):
         assert got.n_valid == ok.sum()
         assert got.median_abs_error_px == pytest.approx(np.median(err), abs=1e-12)
         assert got.bad_2px == pytest.approx(np.mean(err > 2.0), abs=1e-12)
-        # baselines.md: plain SGBM on these pairs, median 0.12-0.44 px, bad-2 5-9 %;
+        # docs/costs.md §8: plain SGBM on these pairs, median 0.12-0.44 px, bad-2 5-9 %;
         # measured 0.125-0.375 px and 3.9-5.0 %.
         assert 0.1 <= got.median_abs_error_px <= 0.45 and 0.03 < got.bad_2px < 0.09
     for check in harness_check(root):
@@ -329,6 +328,26 @@ def test_bad_options_and_truth(small_scene, tmp_path):
     pre = calib.replace(prerectified=True)
     with pytest.raises(InputError, match="prerectified"):
         rectified_truth(np.ones((240, 320)), rig, pre, build_rectification(pre))
+
+
+def test_read_truth_is_the_one_reader(tmp_path):
+    record = {"medium": "water", "target": {"median_depth_m": 0.8, "nominal_distance_m": 0.75}}
+    (tmp_path / "truth.json").write_text(json.dumps(record))
+    # A folder or the file itself; the dataset loader and the bench read the same record.
+    assert read_truth(tmp_path) == read_truth(tmp_path / "truth.json") == record
+    assert read_truth(tmp_path, require=("medium", "target.median_depth_m")) == record
+    with pytest.raises(DatasetError, match=r"key 'target\.depth_m' in .*truth\.json.*'depth_m'"):
+        read_truth(tmp_path, require=("target.depth_m",))
+    with pytest.raises(DatasetError, match=r"key 'medium\.x'"):
+        read_truth(tmp_path, require=("medium.x",))
+    (tmp_path / "truth.json").write_text("[1, 2]")
+    with pytest.raises(DatasetError, match="JSON object .* got a list"):
+        read_truth(tmp_path)
+    (tmp_path / "truth.json").write_text("{not json")
+    with pytest.raises(DatasetError, match=r"expected JSON in .*truth\.json"):
+        read_truth(tmp_path)
+    with pytest.raises(DatasetError, match=r"truth\.json at .*missing.*no such file"):
+        read_truth(tmp_path / "missing")
 
 
 def test_direct_opencv_sgbm_checks_its_input():

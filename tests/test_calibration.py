@@ -119,7 +119,7 @@ def test_compare_air_water_paraxial(opencv_result):
 
 def test_resolve_water_index():
     assert resolve_water_index(water_index=1.34) == 1.34
-    # refraction.md §3.1 table: S = 35, T = 20, 532 nm -> 1.34151.
+    # docs/optics.md §3.1 table: S = 35, T = 20, 532 nm -> 1.34151.
     assert resolve_water_index(salinity_psu=35, temperature_c=20, wavelength_nm=532) == \
         pytest.approx(1.34151, abs=1e-5)
     assert 1.33 < resolve_water_index(preset="fresh") < 1.34
@@ -200,10 +200,10 @@ def test_calib_data_water_focal_ratio(air_data, water_data):
     (air, _), (water, wrig) = air_data, water_data
     n_w = float(wrig.get("medium_index", 1.34))
     cmp = compare_air_water(air.calibration, water.calibration)
-    # Issue 3 target: f_water / f_air within 0.5 % of the water index (refraction.md §2c:
+    # Issue 3 target: f_water / f_air within 0.5 % of the water index (docs/optics.md §2c:
     # 1.3397-1.3426 for n = 1.34 with d = 0-20 mm).
     assert cmp.focal_ratio_left == pytest.approx(n_w, rel=5e-3)
     assert cmp.focal_ratio_right == pytest.approx(n_w, rel=5e-3)
     assert water.calibration.rms_px["stereo"] < 0.3
-    # Refraction leaves the baseline of a parallel rig unchanged (refraction.md §1.6).
+    # Refraction leaves the baseline of a parallel rig unchanged (docs/optics.md §1.6).
     assert abs(cmp.baseline_change) < 5e-3

@@ -11,7 +11,7 @@ from uwrange.optics.camera import (
 )
 
 K = np.array([[914.0, 0, 643.5], [0, 913.2, 478.0], [0, 0, 1]])
-# strong pincushion, like a flat port in water absorbed by the polynomial (refraction.md §2b)
+# strong pincushion, like a flat port in water absorbed by the polynomial (docs/optics.md §2b)
 D = np.array([0.39, 0.21, 0.001, -0.0005, 0.22])
 
 

@@ -151,7 +151,7 @@ def test_calibrate_refract_compare_end_to_end(tmp_path):
 
 
 def test_refract_medium_air_applies_the_plate_shift(tmp_path):
-    """A housed camera calibrated in air: only the port's plate shift changes (refraction.md §1.4)."""
+    """A housed camera calibrated in air: only the port's plate shift changes (docs/optics.md §1.4)."""
     from uwrange.calib.file import read_calibration, write_calibration
     from uwrange.synth.rig import default_rig
     from uwrange.synth.truth import truth_air_calibration

@@ -342,7 +342,7 @@ def test_shared_middlebury_layouts_are_detected():
 def test_shared_middlebury_truth_convention_with_plain_sgbm():
     """Plain OpenCV SGBM agrees with the truth as read, so sign, scale and row order are right.
 
-    baselines.md: plain SGBM gives a median |error| of 0.12-0.44 px and 5-9 % of pixels off by
+    docs/costs.md §8: plain SGBM gives a median |error| of 0.12-0.44 px and 5-9 % of pixels off by
     more than 2 px on these pairs; measured here 0.125-0.375 px and 4.6-6.0 % (3-way, block 5).
     A wrong scale (x3 at third size), a flipped sign or a flipped row order gives a median of
     several px, so median < 0.5 px and bad-2 < 10 % are tight enough to catch them.

@@ -47,7 +47,7 @@ def test_mask_roi_depth_matches_truth(scene, pipeline):
     res = _measure(scene, pipeline, compare_full=True)
     (t,) = res.targets
     # Truth calibration + exact directions: what is left is the radial model's viewpoint
-    # residual (< 0.2 % at 0.7 m, refraction.md 2c) and sub-pixel matching on a small image.
+    # residual (< 0.2 % at 0.7 m, docs/optics.md §2c) and sub-pixel matching on a small image.
     assert t.reliable and abs(t.depth_m / scene["truth_m"] - 1) < 0.01
     assert t.uncertainty_m > 0 and t.valid_fraction > 0.8
     # ROI contract: the target distance agrees with full-frame matching to 0.1 %.

@@ -61,7 +61,7 @@ def air():
 def test_radial_closed_form_matches_ray_tracing(air):
     # d = t = 0: the radial law is exact; the only error is the iterative undistortion
     # (converged to ~1e-12 px) and float64 rounding, so 1e-9 px is the acceptance bound
-    # (refraction.md §6.4, test 1).
+    # (docs/optics.md §6.4, test 1).
     port = FlatPort(0.0, 0.0)
     water = derive_water_calibration(air, model="radial", water_index=N_W, port=port)
     X = water_points()
@@ -95,7 +95,7 @@ def test_radial_remap_table_round_trip(air):
 
 def test_radial_with_centre_shift_depth(air):
     # d = 10 mm, t = 10 mm: radial + Delta leaves 0.00 % depth error at the centre at 1 m
-    # (refraction.md §2c); 0.05 % allows for the rig's 1 degree yaw and the test's off-axis point.
+    # (docs/optics.md §2c); 0.05 % allows for the rig's 1 degree yaw and the test's off-axis point.
     port = FlatPort(0.010, 0.010, 1.52)
     water = derive_water_calibration(air, model="radial", water_index=N_W, port=port)
     delta = (N_W - 1) * 0.010 + (N_W / 1.52 - 1) * 0.010
@@ -107,7 +107,7 @@ def test_radial_with_centre_shift_depth(air):
     rect = build_rectification(water)
     z = rect.focal_px * rect.baseline_m / (pl[:, 0] - pr[:, 0]) - rect.centre_shift_m
     np.testing.assert_allclose(z, (X @ water.R1.T)[:, 2], rtol=5e-4)
-    # Without the shift the same point is off by roughly +Delta/Z (refraction.md §2c: +0.21 %
+    # Without the shift the same point is off by roughly +Delta/Z (docs/optics.md §2c: +0.21 %
     # at 1 m for d = 10 mm); a factor-2 band, since the right camera sees it off axis.
     plain = derive_water_calibration(air, model="radial", water_index=N_W)
     pl0, pr0 = rectify_points(raw_l, plain, "left"), rectify_points(raw_r, plain, "right")
@@ -133,7 +133,7 @@ def test_paraxial_and_none_maps_match_opencv(air):
 
 
 def test_fit_virtual_distortion_matches_taylor(air):
-    # Ideal lens: the fitted k1 lands near the Taylor (n^2-1)/2 (refraction.md §2b: 0.3890 vs
+    # Ideal lens: the fitted k1 lands near the Taylor (n^2-1)/2 (docs/optics.md §2b: 0.3890 vs
     # 0.3884 at n = 1.333), and k1..k3 absorb the law to ~0.01 px on 800x600.
     K = air.K_left
     _, D_v, resid = fit_virtual_distortion(K, np.zeros(5), (320, 240), N_W)

@@ -1,4 +1,4 @@
-"""Flat-port refraction: vector Snell, forward projection, the radial law (refraction.md §1)."""
+"""Flat-port refraction: vector Snell, forward projection, the radial law (docs/optics.md §1)."""
 
 import numpy as np
 import pytest
@@ -86,7 +86,7 @@ def test_radial_directions_do_not_depend_on_port(air_rays):
     xy, a = air_rays
     _, w0 = trace_to_water(a, FlatPort(0.0, 0.0), 1.34)
     _, w1 = trace_to_water(a, FlatPort(0.02, 0.012, 1.77), 1.34)
-    assert np.abs(w0 - w1).max() < 1e-13  # refraction.md §0.2: only the origin moves
+    assert np.abs(w0 - w1).max() < 1e-13  # docs/optics.md §1.2: only the origin moves
 
 
 def test_radial_beyond_critical_angle_is_nan():
@@ -95,7 +95,7 @@ def test_radial_beyond_critical_angle_is_nan():
 
 
 def test_paraxial_virtual_centre_shift_matches_table():
-    # refraction.md §1.4 table: n_w 1.333, t 10 mm, d 10 mm -> Delta +2.100 mm; d 0 -> -1.230 mm
+    # docs/optics.md §1.4 table: n_w 1.333, t 10 mm, d 10 mm -> Delta +2.100 mm; d 0 -> -1.230 mm
     assert virtual_centre_shift_m(FlatPort(0.010, 0.010, 1.52), 1.333) == pytest.approx(0.002100, abs=2e-6)
     assert virtual_centre_shift_m(FlatPort(0.0, 0.010, 1.52), 1.333) == pytest.approx(-0.001230, abs=2e-6)
 
@@ -112,7 +112,7 @@ def test_paraxial_axis_crossing_equals_delta():
 
 def test_taylor_coefficients():
     k1, k2, k3 = radial_taylor_coefficients(1.333)
-    assert (k1, k2, k3) == pytest.approx((0.3884, 0.2263, 0.1465), abs=5e-5)  # refraction.md §1.5
+    assert (k1, k2, k3) == pytest.approx((0.3884, 0.2263, 0.1465), abs=5e-5)  # docs/optics.md §1.5
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -1,4 +1,4 @@
-"""Quan & Fry (1995) index of sea water against the table in refraction.md §3.1."""
+"""Quan & Fry (1995) index of sea water against the table in docs/optics.md §3.1."""
 
 import pytest
 

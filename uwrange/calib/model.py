@@ -11,7 +11,7 @@ from uwrange.errors import InputError
 
 __all__ = ['REFRACTION_MODELS', 'MEDIA', 'StereoCalibration']
 #: Refraction models: ``none`` (in air, or pass-through), ``watercal`` (calibrated in water),
-#: ``paraxial`` (f x n_w), ``radial`` (exact single-viewpoint law), see refraction.md §6.1.
+#: ``paraxial`` (f x n_w), ``radial`` (exact single-viewpoint law), see docs/optics.md §6.1.
 REFRACTION_MODELS = ("none", "watercal", "paraxial", "radial")
 MEDIA = ("air", "water")
 _MATRICES = {"K_left": (3, 3), "K_right": (3, 3), "R": (3, 3), "T": (3, 1),

@@ -2,7 +2,7 @@
 
 The in-air lens model (K, dist) and extrinsics (R, T) are kept; the file records the model,
 the water index and the port, and carries the rectification of the effective in-water
-cameras, so ``measure`` needs nothing else (refraction.md §1.5, §1.6, §6.1).
+cameras, so ``measure`` needs nothing else (docs/optics.md §1.5, §1.6, §6.1).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def resolve_water_index(*, water_index: float | None = None, salinity_psu: float
     water_index : float, optional
         n_w directly (1.30-1.40).
     salinity_psu, temperature_c, wavelength_nm : float, optional
-        Quan & Fry (1995) inputs; lambda defaults to 540 nm (refraction.md §3.2).
+        Quan & Fry (1995) inputs; lambda defaults to 540 nm (docs/optics.md §3.2).
     preset : str, optional
         A name of :data:`uwrange.optics.water.WATER_PRESETS` (``fresh``, ``sea``, ...).
 
@@ -123,7 +123,7 @@ def housed_air_calibration(air: StereoCalibration, port: FlatPort) -> StereoCali
     """An in-air calibration of a housed camera, with the port's plate shift applied.
 
     In air a plane-parallel port bends no ray but shifts them: the virtual centre sits
-    ``Delta_air = (1/n_g - 1) t`` from the lens (negative: in front; refraction.md §1.4 with
+    ``Delta_air = (1/n_g - 1) t`` from the lens (negative: in front; docs/optics.md §1.4 with
     n = 1). A calibration through the port cannot see this offset (it is degenerate with the
     board distance), so depth needs ``Z = f B / d - Delta_air``. Measured on the bundled air
     scenes: -1.2 % -> -0.2 % at 0.27 m (docs/benchmarks.md).

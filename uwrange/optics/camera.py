@@ -15,7 +15,7 @@ from uwrange.errors import InputError
 __all__ = ["UNDISTORT_CRITERIA", "pixels_to_normalised", "normalised_to_pixels", "normalised_to_rays"]
 
 #: Criteria for ``cv2.undistortPoints`` (OpenCV 5 takes them as ``criteria=``). OpenCV's default of 5 iterations stops 0.1-0.2 px
-#: short at the corners of strongly distorted (e.g. refracted) images (refraction.md §2b).
+#: short at the corners of strongly distorted (e.g. refracted) images (docs/optics.md §2b).
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
 
 

@@ -7,7 +7,7 @@ underwater use, or air (index 1) for a housing used in air, where the plate only
 
 References
 ----------
-refraction.md §1 (project note); T. Treibitz, Y. Schechner, C. Kunz, H. Singh, "Flat refractive
+docs/optics.md §1 (project note); T. Treibitz, Y. Schechner, C. Kunz, H. Singh, "Flat refractive
 geometry", IEEE TPAMI 34(1), 2012; A. Agrawal, S. Ramalingam, Y. Taguchi, V. Chari, "A theory of
 multi-layer flat refractive geometry", CVPR 2012.
 """
@@ -103,7 +103,7 @@ def refract(v: np.ndarray, normal: np.ndarray, n1: float, n2: float) -> np.ndarr
     -----
     ``w = eta v + (sqrt(1 - eta^2 (1 - c^2)) - eta c) n`` with ``eta = n1/n2`` and
     ``c = v . n``. Total internal reflection cannot occur for rays leaving air
-    (refraction.md §1.2); it is reported as an error if it ever does.
+    (docs/optics.md §1.2); it is reported as an error if it ever does.
     """
     eta = n1 / n2
     c = v @ normal
@@ -137,7 +137,7 @@ def trace_to_water(air_dirs: np.ndarray, port: FlatPort, outer_index: float
     Notes
     -----
     ``P1 = d / (a.n) a``, ``g = refract(a, n, 1, n_g)``, ``P2 = P1 + t / (g.n) g``,
-    ``w = refract(g, n, n_g, n_w)`` (refraction.md §1.2).
+    ``w = refract(g, n, n_g, n_w)`` (docs/optics.md §1.2).
     """
     a = np.asarray(air_dirs, dtype=np.float64)
     n = port.normal_vec
@@ -192,7 +192,7 @@ def project_to_air(points: np.ndarray, port: FlatPort, outer_index: float, *,
     Notes
     -----
     In the plane of the normal n and X, with ``z' = n.X``, ``rho = |X - z' n|`` and
-    ``q = sin(theta_w)``, solve (refraction.md §1.3)
+    ``q = sin(theta_w)``, solve (docs/optics.md §1.3)
 
     ``F(q) = d T(n_w, q) + t T(n_w/n_g, q) + (z' - d - t) T(1, q) - rho = 0``,
     ``T(a, q) = a q / sqrt(1 - a^2 q^2)``.
@@ -241,7 +241,7 @@ def virtual_centre_shift_m(port: FlatPort, outer_index: float) -> float:
 
     Notes
     -----
-    ``Delta = (n_w - 1) d + (n_w / n_g - 1) t`` (refraction.md §1.4). Positive means behind the
+    ``Delta = (n_w - 1) d + (n_w / n_g - 1) t`` (docs/optics.md §1.4). Positive means behind the
     camera; depth from the physical centre is then ``Z = Z_virtual - Delta``.
     """
     nw = float(outer_index)
@@ -273,7 +273,7 @@ def radial_virtual_from_air(xy_air: np.ndarray, water_index: float) -> np.ndarra
 
     Notes
     -----
-    From ``sin(theta_a) = n_w sin(theta_w)`` (refraction.md §1.2, §1.5):
+    From ``sin(theta_a) = n_w sin(theta_w)`` (docs/optics.md §1.2, §1.5):
     ``tan(theta_w) = tan(theta_a) / sqrt(n_w^2 + (n_w^2 - 1) tan^2(theta_a))``.
     Paraxially ``f_v tan(theta_w) = f tan(theta_a)``: the "x n_w" focal rule.
     """
@@ -300,7 +300,7 @@ def radial_air_from_virtual(xy_virtual: np.ndarray, water_index: float) -> np.nd
 
     Notes
     -----
-    ``x_a = n_w x_v / sqrt(1 - (n_w^2 - 1) |x_v|^2)`` (refraction.md §1.5, remap table).
+    ``x_a = n_w x_v / sqrt(1 - (n_w^2 - 1) |x_v|^2)`` (docs/optics.md §1.5, remap table).
     """
     nw = float(water_index)
     u = _as_xy(xy_virtual)
@@ -316,7 +316,7 @@ def radial_taylor_coefficients(water_index: float) -> tuple[float, float, float]
     Notes
     -----
     In normalised coordinates of the virtual camera, ``x_d = x_u (1 - (n^2-1) r^2)^(-1/2)``, so
-    ``k1 = (n^2-1)/2``, ``k2 = 3 (n^2-1)^2 / 8``, ``k3 = 5 (n^2-1)^3 / 16`` (refraction.md §1.5);
+    ``k1 = (n^2-1)/2``, ``k2 = 3 (n^2-1)^2 / 8``, ``k3 = 5 (n^2-1)^3 / 16`` (docs/optics.md §1.5);
     0.3884, 0.2263, 0.1465 for n = 1.333.
     """
     m = float(water_index) ** 2 - 1.0

@@ -19,7 +19,7 @@ __all__ = [
     "DEFAULT_WAVELENGTH_NM",
 ]
 
-#: Luminance / green wavelength used to choose one index for grey-level matching (refraction.md §3.2).
+#: Luminance / green wavelength used to choose one index for grey-level matching (docs/optics.md §3.2).
 DEFAULT_WAVELENGTH_NM = 540.0
 
 #: name -> (salinity_psu, temperature_c, wavelength_nm)
@@ -32,7 +32,7 @@ WATER_PRESETS: dict[str, tuple[float, float, float]] = {
 
 _N = (1.31405, 1.779e-4, -1.05e-6, 1.6e-8, -2.02e-6, 15.868, 0.01155, -0.00423, -4382.0, 1.1455e6)
 
-#: Approximate pressure coefficient, +1.5e-5 per bar (Waxler et al. 1964, via refraction.md §3.1).
+#: Approximate pressure coefficient, +1.5e-5 per bar (Waxler et al. 1964, via docs/optics.md §3.1).
 PRESSURE_COEFF_PER_BAR = 1.5e-5
 
 
@@ -101,7 +101,7 @@ def water_index_from_preset(name: str) -> float:
 def pressure_corrected_index(index: float, pressure_bar: float) -> float:
     """Add the approximate pressure term ``+1.5e-5 per bar`` (gauge pressure) to an index.
 
-    About +0.0015 per 1000 m of depth (+0.11 % depth scale); approximate, see refraction.md §3.1.
+    About +0.0015 per 1000 m of depth (+0.11 % depth scale); approximate, see docs/optics.md §3.1.
 
     Raises
     ------

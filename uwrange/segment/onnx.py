@@ -109,7 +109,7 @@ def image_to_tensor(image_bgr: np.ndarray, card: ModelCard) -> np.ndarray:
 
 
 def _session(model_path: Path, *, threads: int) -> ort.InferenceSession:
-    """onnxruntime CPU session: ``threads`` intra-op threads, spinning off (baselines.md)."""
+    """onnxruntime CPU session: ``threads`` intra-op threads, spinning off (docs/costs.md §4.1)."""
     if not model_path.is_file():
         raise ModelError(
             f"model file not found: expected an ONNX file at {model_path}; pass --model or "
@@ -120,7 +120,7 @@ def _session(model_path: Path, *, threads: int) -> ort.InferenceSession:
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    # Spinning threads steal the cores SGBM runs on right after inference (baselines.md).
+    # Spinning threads steal the cores SGBM runs on right after inference (docs/costs.md §4.1).
     so.add_session_config_entry("session.intra_op.allow_spinning", "0")
     so.add_session_config_entry("session.inter_op.allow_spinning", "0")
     so.log_severity_level = 3
