@@ -29,6 +29,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                       "Compare an air and a water calibration (the paper's f_water / f_air)."),
     "measure": ("uwrange.cli.measure", "measure",
                 "Range the target(s) of one stereo pair: rectify, segment, ROI SGBM, Z = fT/d."),
+    "segment": ("uwrange.cli.segment", "segment",
+                "Run the segmenter alone on images of any size: mask, overlay, blobs (JSON)."),
     "bench": ("uwrange.cli.bench", "bench",
               "Speed and accuracy against ground truth (the paper's tables)."),
     "synth": ("uwrange.cli.synth", "synth",

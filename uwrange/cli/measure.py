@@ -25,6 +25,8 @@ __all__ = ["measure"]
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help=f"YAML run config; default ./{RUN_CONFIG_NAME} if present.")
 @click.option("--model", type=click.Path(path_type=Path), help="ONNX segmentation model (card next to it).")
+@click.option("--card", type=click.Path(path_type=Path),
+              help="The model's card (YAML) when it is not next to the model.")
 @click.option("--mask", "mask_path", type=click.Path(path_type=Path),
               help="Target mask PNG in raw left-image pixels (non-zero = target).")
 @click.option("--roi", "roi_box", callback=number_list(4, integer=True),
@@ -45,7 +47,7 @@ __all__ = ["measure"]
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Write overlay, colour maps, depth PNG/npy, PLY, mask.png and result.json here.")
 @json_option("Print the result JSON on stdout.")
-def measure(left, right, calib, config_path, model, mask_path, roi_box, full_frame, targets,
+def measure(left, right, calib, config_path, model, card, mask_path, roi_box, full_frame, targets,
             min_distance, max_distance, matcher, block_size, variant, point, compare_full,
             out_dir, as_json) -> None:
     """Measure the distance, position and size of the target in a stereo pair LEFT RIGHT."""
@@ -64,7 +66,7 @@ def measure(left, right, calib, config_path, model, mask_path, roi_box, full_fra
               RoiSource("roi", box_xywh=roi_box) if roi_box is not None else RoiSource("model"))
     cwd = Path.cwd()
     config = find_run_config(config_path, cwd).with_overrides(
-        model=model, target_classes=tuple(targets) or None, min_distance_m=min_distance,
+        model=model, card=card, target_classes=tuple(targets) or None, min_distance_m=min_distance,
         max_distance_m=max_distance, matcher={"mode": matcher, "block_size": block_size})
     pipeline = Pipeline(resolve_calibration(calib, config.calibration, cwd), config)
     m = measure_files(left, right, pipeline, source=source, full_frame=full_frame, variant=variant,

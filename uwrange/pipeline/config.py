@@ -7,7 +7,8 @@ working directory itself; :func:`find_run_config` does it when the CLI asks.
 Example ``uwrange.yaml``::
 
     calibration: water_calib.yaml      # relative paths are relative to this file
-    model: models/my-deeplab.onnx      # its card is models/my-deeplab.yaml
+    model: models/my-deeplab.onnx      # its card is models/my-deeplab.yaml, unless:
+    card: cards/my-deeplab.yaml        # a card kept apart from the model (read-only model folder)
     target_classes: [target]
     min_distance_m: 0.3
     max_distance_m: 3.0
@@ -71,6 +72,8 @@ class RunConfig:
         Calibration file (``uwrange calibrate`` output, or a Middlebury ``calib.txt``).
     model : Path or None
         ONNX segmentation model (card next to it); None = the bundled model.
+    card : Path or None
+        The model's card when it is not next to the model; None = beside the model.
     target_classes : tuple of str
         Classes of the model that are targets; empty = the model's default target class.
     min_distance_m, max_distance_m : float
@@ -83,6 +86,7 @@ class RunConfig:
 
     calibration: Path | None = None
     model: Path | None = None
+    card: Path | None = None
     target_classes: tuple[str, ...] = ()
     min_distance_m: float = 0.25
     max_distance_m: float = 5.0
@@ -132,7 +136,7 @@ def _typed(section: str, data: dict, cls) -> Any:
 def load_run_config(path: str | Path) -> RunConfig:
     """Read and validate a YAML run config.
 
-    Relative ``calibration`` and ``model`` paths are resolved against the file's folder.
+    Relative ``calibration``, ``model`` and ``card`` paths are resolved against the file's folder.
 
     Raises
     ------
@@ -150,13 +154,13 @@ def load_run_config(path: str | Path) -> RunConfig:
     data = {} if data is None else data
     if not isinstance(data, dict):
         raise ConfigError(f"expected a mapping at the top of {path}, got {type(data).__name__}")
-    allowed = {"calibration", "model", "target_classes", "min_distance_m", "max_distance_m",
+    allowed = {"calibration", "model", "card", "target_classes", "min_distance_m", "max_distance_m",
                "matcher", "segmentation"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ConfigError(f"expected keys of {path.name} in {sorted(allowed)}, got unknown {unknown}")
     values: dict[str, Any] = {"source": str(path)}
-    for key in ("calibration", "model"):
+    for key in ("calibration", "model", "card"):
         if data.get(key) is not None:
             if not isinstance(data[key], str):
                 raise ConfigError(f"expected a path string for {key!r} in {path}, got {data[key]!r}")

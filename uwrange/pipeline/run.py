@@ -232,7 +232,7 @@ class Pipeline:
             raise ModelError(
                 f"expected a segmentation model, {path} does not exist: pass --model FILE.onnx "
                 "(with its card), or choose the target with --mask PNG or --roi x,y,w,h")
-        return Segmenter(path)
+        return Segmenter(path, config.card)
 
     @property
     def segmenter(self) -> Segmenter:

@@ -292,9 +292,24 @@ def _normalisation(
     return mean, std
 
 
-def card_path_for(model_path: str | Path) -> Path:
-    """Default card path of a model: the model path with suffix ``.yaml``."""
-    return Path(model_path).with_suffix(".yaml")
+def card_path_for(model_path: str | Path, card_path: str | Path | None = None) -> Path:
+    """The card of a model: ``card_path`` when given, else the model path with suffix ``.yaml``.
+
+    An explicit card lets a model live in a read-only folder (a package, a shared mount) while
+    its card, e.g. with a re-tuned ``min_blob_margin``, lives elsewhere (``--card``).
+
+    Parameters
+    ----------
+    model_path : str or Path
+        The ONNX model file.
+    card_path : str or Path, optional
+        An explicit card file (``--card``, the run config's ``card:``).
+
+    Returns
+    -------
+    Path
+    """
+    return Path(card_path) if card_path is not None else Path(model_path).with_suffix(".yaml")
 
 
 def load_model_card(path: str | Path) -> ModelCard:
@@ -318,7 +333,7 @@ def load_model_card(path: str | Path) -> ModelCard:
     if not path.is_file():
         raise ModelError(
             f"model card not found: expected a YAML file at {path} (next to the model, same "
-            f"name with .yaml); {_CARD_HELP}"
+            f"name with .yaml, or name it with --card); {_CARD_HELP}"
         )
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))

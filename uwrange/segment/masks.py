@@ -10,7 +10,7 @@ import numpy as np
 
 from uwrange.errors import InputError
 
-__all__ = ['SegmentTiming', 'Segmentation', 'TargetMask', 'Target', 'clean_mask', 'split_targets', 'drop_weak_blobs']
+__all__ = ['SegmentTiming', 'Segmentation', 'TargetMask', 'TargetScores', 'Target', 'clean_mask', 'split_targets', 'drop_weak_blobs']
 
 
 # --------------------------------------------------------------------------- results
@@ -47,6 +47,27 @@ class TargetMask:
     """A boolean target mask ``(H, W)`` at image size, the label values it covers, timing."""
 
     mask: np.ndarray
+    class_ids: tuple[int, ...]
+    timing: SegmentTiming
+
+
+@dataclass(frozen=True)
+class TargetScores:
+    """A target mask and the target probability of every pixel, both ``(H, W)`` at image size.
+
+    Attributes
+    ----------
+    mask : numpy.ndarray
+        ``(H, W)`` bool, the same mask :meth:`Segmenter.target_mask` returns.
+    probability : numpy.ndarray
+        ``(H, W)`` float32 in [0, 1]: the softmax probability of the target classes.
+    class_ids : tuple of int
+        The label values of the target classes.
+    timing : SegmentTiming
+    """
+
+    mask: np.ndarray
+    probability: np.ndarray
     class_ids: tuple[int, ...]
     timing: SegmentTiming
 

@@ -35,6 +35,7 @@ from uwrange.segment.masks import (
     Segmentation,
     SegmentTiming,
     TargetMask,
+    TargetScores,
     _resize_nearest,
     clean_mask,
     drop_weak_blobs,
@@ -146,7 +147,8 @@ class Segmenter:
     model_path : str or Path
         The ONNX model file.
     card : ModelCard, str or Path, optional
-        The card or its YAML path; default: ``model_path`` with suffix ``.yaml``.
+        The card or its YAML path (anywhere: the model's folder may be read-only); default:
+        ``model_path`` with suffix ``.yaml`` (:func:`~uwrange.segment.card.card_path_for`).
     upsample : {"bilinear", "nearest"}, optional
         How the model-resolution output is brought to image size: ``bilinear`` interpolates
         logits (smooth edges), ``nearest`` upsamples the label map (cheaper). Label-map models
@@ -182,9 +184,8 @@ class Segmenter:
         if not isinstance(threads, int) or threads < 1:
             raise InputError(f"expected threads >= 1, got {threads!r}")
         self.model_path = Path(model_path)
-        if card is None:
-            card = card_path_for(self.model_path)
-        self.card = card if isinstance(card, ModelCard) else load_model_card(card)
+        self.card = card if isinstance(card, ModelCard) else load_model_card(
+            card_path_for(self.model_path, card))
         self.upsample = upsample
         self._session = _session(self.model_path, threads=threads)
         self._output_name = self._check_graph()
@@ -390,6 +391,69 @@ class Segmenter:
             mask = self._mask_full(output, ids, (width, height))
             mask = clean_mask(mask, min_area_px=min_area_px, largest_only=largest_only)
         return TargetMask(mask=mask, class_ids=ids, timing=_timing(timer))
+
+    def target_scores(
+        self,
+        image_bgr: np.ndarray,
+        classes: str | Sequence[str],
+        *,
+        min_area_px: int = 0,
+        largest_only: bool = False,
+    ) -> TargetScores:
+        """The cleaned target mask of :meth:`target_mask` and the target probability per pixel.
+
+        Parameters
+        ----------
+        image_bgr : numpy.ndarray
+            ``(H, W, 3)`` uint8 BGR image (``(H, W)`` grey is accepted).
+        classes : str or sequence of str
+            Target class names (a comma-separated string is split).
+        min_area_px, largest_only
+            As :meth:`target_mask`.
+
+        Returns
+        -------
+        TargetScores
+            ``mask`` exactly as :meth:`target_mask` returns it, and ``probability`` ``(H, W)``
+            float32 in [0, 1].
+
+        Raises
+        ------
+        InputError
+            Unknown class name, invalid image or options.
+        ModelError
+            The model fails at run time.
+
+        Notes
+        -----
+        For a logits model the probability is the softmax mass of the target classes,
+        ``p_T = sum_{c in T} exp(z_c) / sum_c exp(z_c)``, computed at the model's resolution
+        and bilinearly upsampled (the mask itself is not derived from it, so that it stays
+        identical to :meth:`target_mask`). A label-map model has no scores: its probability
+        is 1 inside its target label and 0 elsewhere.
+        """
+        ids = self.card.class_ids(classes)
+        if min_area_px < 0:
+            raise InputError(f"expected min_area_px >= 0, got {min_area_px}")
+        timer = StageTimer()
+        with timer.stage("pre"):
+            tensor = self._preprocess(image_bgr)
+            height, width = np.asarray(image_bgr).shape[:2]
+        with timer.stage("infer"):
+            output = self._infer(tensor)
+        with timer.stage("post"):
+            mask = self._mask_full(output, ids, (width, height))
+            mask = clean_mask(mask, min_area_px=min_area_px, largest_only=largest_only)
+            if self.card.output_kind == "labels":
+                small = np.isin(self._labels_small(output), ids).astype(np.float32)
+                probability = _resize_nearest(small, (width, height))
+            else:
+                scores = self._logits_chw(output).astype(np.float32)
+                e = np.exp(scores - scores.max(axis=0, keepdims=True))  # stable softmax
+                small = e[list(ids)].sum(axis=0) / e.sum(axis=0)
+                probability = cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR)
+        return TargetScores(mask=mask, probability=np.clip(probability, 0.0, 1.0),
+                            class_ids=ids, timing=_timing(timer))
 
     def _mask_full(self, output: np.ndarray, ids: tuple[int, ...], size_wh: tuple[int, int]) -> np.ndarray:
         """Bool mask ``(H, W)`` of the classes ``ids`` at image size ``size_wh``."""
