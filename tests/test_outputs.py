@@ -13,8 +13,8 @@ import pytest
 
 from uwrange import __version__
 from uwrange.bench.datasets import read_depth_png
-from uwrange.errors import InputError
-from uwrange.io.atomic import atomic_write
+from uwrange.errors import ImageError, InputError
+from uwrange.io.atomic import atomic_folder, atomic_path, atomic_write
 from uwrange.io.formats import (
     provenance,
     to_jsonable,
@@ -333,3 +333,140 @@ def test_write_png_bad_image(tmp_path, image, match):
     with pytest.raises(InputError, match=match):
         write_png(tmp_path / "x.png", image)
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- atomic_path, atomic_folder
+
+
+def _hidden(folder: Path) -> list[str]:
+    """Temporary siblings of the atomic writers (``.<name>.<random>.tmp...`` / ``.old``)."""
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+def test_atomic_path_keeps_suffix_for_opencv_and_renames(tmp_path):
+    target = tmp_path / "sub" / "img.png"
+    with atomic_path(target) as tmp:
+        assert tmp.parent == target.parent and tmp.suffix == ".png" and tmp.name.startswith(".img.png.")
+        assert not tmp.exists()  # not created in advance
+        assert cv2.imwrite(str(tmp), np.full((3, 4), 9, np.uint8))
+    assert np.array_equal(cv2.imread(str(target), cv2.IMREAD_UNCHANGED), np.full((3, 4), 9, np.uint8))
+    assert target.stat().st_mode & 0o777 == 0o666 & ~_umask()
+    assert _hidden(target.parent) == []
+
+
+def test_atomic_path_failure_keeps_old_file_and_removes_temp(tmp_path):
+    target = tmp_path / "d.npy"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            np.save(tmp, np.zeros(3))
+            raise RuntimeError("failure after writing")
+    assert target.read_bytes() == b"old" and _hidden(tmp_path) == []
+
+
+def test_atomic_path_writer_that_wrote_nothing_is_an_error(tmp_path):
+    target = tmp_path / "x.png"
+    target.write_bytes(b"old")
+    with pytest.raises(InputError, match=r"expected the writer to create .*x\.png"):
+        with atomic_path(target):
+            pass  # e.g. cv2.imwrite returned False and the caller did not check
+    assert target.read_bytes() == b"old" and _hidden(tmp_path) == []
+
+
+def test_atomic_path_rename_failure_and_unwritable_parent(tmp_path):
+    (tmp_path / "c.yaml").mkdir()  # a folder where the file must go: os.replace fails
+    with pytest.raises(InputError, match="expected to write"):
+        with atomic_path(tmp_path / "c.yaml") as tmp:
+            tmp.write_text("x")
+    assert _hidden(tmp_path) == []
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="writable output folder"):
+        with atomic_path(tmp_path / "file" / "c.yaml"):
+            pass
+
+
+def test_atomic_writers_pass_uwrange_errors_through(tmp_path):
+    # An ImageError is also an OSError: it must not be re-worded as a write failure.
+    for manager in (atomic_write, atomic_path, atomic_folder):
+        with pytest.raises(ImageError, match="^inner$"):
+            with manager(tmp_path / "out"):
+                raise ImageError("inner")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_folder_appears_whole(tmp_path):
+    target = tmp_path / "parent" / "set"
+    with atomic_folder(target) as tmp:
+        assert tmp.parent == target.parent and tmp.is_dir() and not target.exists()
+        assert tmp.stat().st_mode & 0o777 == 0o777 & ~_umask()  # not mkdtemp's 0o700
+        (tmp / "a.txt").write_text("a")
+    assert [p.name for p in target.iterdir()] == ["a.txt"]
+    assert _hidden(target.parent) == []
+
+
+def test_atomic_folder_refuses_non_empty_unless_replace(tmp_path):
+    target = tmp_path / "set"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    with pytest.raises(InputError, match="empty or new folder"):
+        with atomic_folder(target):
+            raise AssertionError("the block must not run")
+    with atomic_folder(target, replace=True) as tmp:
+        (tmp / "new.txt").write_text("new")
+    assert [p.name for p in target.iterdir()] == ["new.txt"]
+    assert _hidden(tmp_path) == []
+    (tmp_path / "empty").mkdir()  # an empty folder is replaced without being told
+    with atomic_folder(tmp_path / "empty") as tmp:
+        (tmp / "b").write_text("b")
+    assert (tmp_path / "empty" / "b").read_text() == "b"
+
+
+def test_atomic_folder_failure_keeps_old_folder(tmp_path):
+    target = tmp_path / "set"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_folder(target, replace=True) as tmp:
+            (tmp / "half.txt").write_text("half")
+            raise KeyboardInterrupt
+    assert [p.name for p in target.iterdir()] == ["old.txt"] and _hidden(tmp_path) == []
+
+
+def test_atomic_folder_file_in_the_way(tmp_path):
+    (tmp_path / "set").write_text("x")
+    with pytest.raises(InputError, match="got a file"):
+        with atomic_folder(tmp_path / "set", replace=True):
+            pass
+    assert _hidden(tmp_path) == []
+
+
+def test_calibration_written_atomically_with_normal_permissions(tmp_path):
+    from uwrange.calib.file import read_calibration, write_calibration
+    from uwrange.calib.model import StereoCalibration
+
+    K = np.array([[400.0, 0, 160], [0, 400.0, 120], [0, 0, 1]])
+    P1 = np.hstack([K, np.zeros((3, 1))])
+    P2 = P1.copy()
+    P2[0, 3] = -400.0 * 0.1
+    calib = StereoCalibration(
+        K_left=K, dist_left=np.zeros(5), K_right=K, dist_right=np.zeros(5), R=np.eye(3),
+        T=np.array([-0.1, 0, 0]), R1=np.eye(3), R2=np.eye(3), P1=P1, P2=P2, Q=np.eye(4),
+        image_size=(320, 240), medium="air", refraction_model="none",
+        rms_px={"left": 0.1, "right": 0.1, "stereo": 0.2})
+    path = write_calibration(calib, tmp_path / "c.yaml")
+    assert read_calibration(path).baseline_m == pytest.approx(0.1, abs=1e-12)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~_umask()  # was mkstemp's 0o600
+    assert _hidden(tmp_path) == []
+
+
+def test_synth_imwrite_false_is_an_image_error(tmp_path):
+    from uwrange.synth.bundle import _imwrite
+
+    with pytest.raises(ImageError, match=r"cv2\.imwrite to write .*missing.*x\.png, got False"):
+        _imwrite(tmp_path / "missing" / "x.png", np.zeros((2, 2), np.uint8))

@@ -37,13 +37,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from uwrange.calib.foreign import read_middlebury_calib
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import CalibrationFileError, DatasetError, InputError
 from uwrange.io.formats import read_pfm
+from uwrange.io.images import read_image
 
 __all__ = ['LAYOUTS', 'StereoSample', 'Dataset', 'open_dataset', 'detect_layout', 'read_depth_png', 'read_kitti_disparity']
 
@@ -144,13 +144,8 @@ class Dataset:
 
 
 def _read_raw(path: Path, *, what: str) -> np.ndarray:
-    """cv2.imread with IMREAD_UNCHANGED; DatasetError naming the file when it fails."""
-    if not path.is_file():
-        raise DatasetError(f"expected {what} at {path}, got no such file")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise DatasetError(f"expected {what} at {path} readable by OpenCV, got an unreadable file")
-    return image
+    """The stored image as is (uint8/uint16/float32); DatasetError naming the file if it fails."""
+    return read_image(path, mode="unchanged", what=what, error=DatasetError)
 
 
 def _read_image(path: Path) -> np.ndarray:

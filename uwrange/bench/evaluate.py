@@ -44,6 +44,7 @@ from uwrange.calib.rectification import (
 )
 from uwrange.errors import DatasetError, InputError
 from uwrange.io.formats import to_jsonable
+from uwrange.io.images import to_gray
 from uwrange.stereo.matching import MatcherConfig, match_stereo
 from uwrange.stereo.ranging import depth_from_disparity
 from uwrange.synth.rig import StereoRig, rig_from_dict
@@ -402,7 +403,8 @@ def direct_opencv_sgbm(
     Parameters
     ----------
     left, right : ndarray, shape (H, W) or (H, W, 3), uint8
-        Rectified pair; colour is converted to grey with ``cv2.cvtColor``.
+        Rectified pair; colour is converted to grey with ``cv2.cvtColor``
+        (:func:`uwrange.io.images.to_gray`).
     num_disparities, min_disparity, block_size : int
         ``cv2.StereoSGBM`` parameters.
     mode : str, optional
@@ -440,7 +442,7 @@ def direct_opencv_sgbm(
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
             raise InputError(f"expected the {name} image as a uint8 array, got "
                              f"{getattr(image, 'dtype', type(image).__name__)}")
-        images.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image)
+        images.append(to_gray(image))
     if images[0].shape != images[1].shape:
         raise InputError(f"expected left and right of one shape, got {images[0].shape} and "
                          f"{images[1].shape}")
@@ -454,10 +456,6 @@ def direct_opencv_sgbm(
     out = raw.astype(np.float32) / np.float32(16.0)
     out[raw < 16 * min_disparity] = np.nan
     return out
-
-
-def _grey(image: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
 # --------------------------------------------------------------------------- results
@@ -729,7 +727,7 @@ def evaluate_sample(
         disparity_truth, ndisp=sample.meta.get("ndisp"), width=left.shape[1])
     config = replace(config, min_disparity=low, num_disparities=num)
     with timer.stage("match"):
-        estimate = match_stereo(_grey(left), _grey(right), config).disparity_px
+        estimate = match_stereo(to_gray(left), to_gray(right), config).disparity_px
     with timer.stage("score"):
         regions = _regions({"nonocc": sample.nonoccluded_mask if layout != "rendered" else None,
                             "target": target})
@@ -893,7 +891,7 @@ def harness_check(
             continue
         result = evaluate_sample(sample, matcher=config)
         m = result.matcher
-        bench = match_stereo(_grey(sample.left), _grey(sample.right), m).disparity_px
+        bench = match_stereo(to_gray(sample.left), to_gray(sample.right), m).disparity_px
         direct = direct_opencv_sgbm(
             sample.left, sample.right, num_disparities=m.num_disparities,
             min_disparity=m.min_disparity, block_size=m.block_size, mode=m.mode,

@@ -15,7 +15,7 @@ from uwrange.bench.options import BenchOptions, Progress
 from uwrange.bench.paper import _segmenter_or_none, _source
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import DatasetError
-from uwrange.io.images import read_image
+from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import Pipeline, RoiSource
 from uwrange.stereo.matching import match_stereo
@@ -82,7 +82,7 @@ def area_sweep(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, co
     """Match time of a centred target box of each area fraction (3-way SGBM), vs full frame."""
     p = Pipeline(calib, config)
     rl, rr = p.rectification.rectify_pair(left, right)
-    gl, gr = cv2.cvtColor(rl, cv2.COLOR_BGR2GRAY), cv2.cvtColor(rr, cv2.COLOR_BGR2GRAY)
+    gl, gr = to_gray(rl), to_gray(rr)
     w, h = calib.image_size
     rows = []
     for frac in fractions:

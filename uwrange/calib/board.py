@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from uwrange.errors import InputError
+from uwrange.io.images import to_gray  # re-exported: the one grey conversion
 
 __all__ = [
     "BoardSpec",
@@ -138,18 +139,6 @@ def parse_length(text: str) -> float:
     if value <= 0:
         raise InputError(f"expected a positive length, got {text!r}")
     return value * _LENGTH_UNITS_M[unit]
-
-
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """BGR/BGRA/gray ``uint8`` image (H, W[, C]) -> gray (H, W)."""
-    img = np.asarray(image)
-    if img.ndim == 2:
-        return img
-    if img.ndim == 3 and img.shape[2] == 3:
-        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if img.ndim == 3 and img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
-    raise InputError(f"expected a gray or BGR image of shape (H, W[, 3]), got {img.shape}")
 
 
 def _classic(gray: np.ndarray, pattern_size: tuple[int, int], *, fast: bool = False

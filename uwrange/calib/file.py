@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -23,6 +22,7 @@ import numpy as np
 from uwrange.calib.foreign import read_middlebury_calib
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import CalibrationFileError, InputError
+from uwrange.io.atomic import atomic_path
 
 __all__ = ['FORMAT_VERSION', 'DEFAULT_CALIBRATION_FILE', 'write_calibration', 'read_calibration']
 
@@ -43,7 +43,7 @@ def _from_opt(value: float) -> float | None:
 
 
 def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path:
-    """Write a calibration as OpenCV FileStorage YAML, atomically (temp file, then rename).
+    """Write a calibration as OpenCV FileStorage YAML, atomically (:func:`~uwrange.io.atomic.atomic_path`).
 
     Parameters
     ----------
@@ -60,16 +60,17 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
     Raises
     ------
     InputError
-        If the name does not end in .yaml/.yml.
+        If the name does not end in .yaml/.yml, or the file cannot be written.
     """
     out = Path(path)
     if out.suffix.lower() not in (".yaml", ".yml"):
         raise InputError(f"expected a calibration file name ending in .yaml or .yml, got {out.name!r}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".tmp.yaml", dir=out.parent)
-    os.close(fd)
-    try:
-        fs = cv2.FileStorage(tmp_name, cv2.FILE_STORAGE_WRITE)
+    # cv2.FileStorage writes by name and picks YAML from the suffix: atomic_path keeps it.
+    with atomic_path(out) as tmp:
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+        if not fs.isOpened():
+            raise InputError(f"expected a writable calibration file at {out}, got OpenCV unable "
+                             "to open it; check the folder's permissions")
         fs.writeComment("uwrange stereo calibration; units: metres and pixels; "
                         "x_right = R x_left + T; image_size = [width, height]")
         fs.write("format", _MAGIC)
@@ -110,10 +111,6 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
         fs.endWriteStruct()
         fs.write("end_of_calibration", 1)
         fs.release()
-        os.replace(tmp_name, out)
-    finally:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
     return out
 
 

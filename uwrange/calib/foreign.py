@@ -12,6 +12,7 @@ import yaml
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import CalibrationFileError
+from uwrange.io.atomic import atomic_write
 
 __all__ = ['read_middlebury_calib', 'write_ros_camera_info']
 
@@ -122,9 +123,8 @@ def write_ros_camera_info(calib: StereoCalibration, left_path: str | os.PathLike
             ("left", left_path, K_l, calib.dist_left, calib.R1, calib.P1),
             ("right", right_path, K_r, calib.dist_right, calib.R2, calib.P2)):
         target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.tmp")
-        tmp.write_text(yaml.safe_dump(_ros_info(name, calib, K, dist, Rr, P), sort_keys=False))
-        os.replace(tmp, target)
+        text = yaml.safe_dump(_ros_info(name, calib, K, dist, Rr, P), sort_keys=False)
+        with atomic_write(target) as handle:
+            handle.write(text.encode("utf-8"))
         out.append(target)
     return out[0], out[1]

@@ -41,6 +41,8 @@ from uwrange.calib.board import (
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.errors import BoardNotFoundError, CalibrationError, ImageError, InputError
+from uwrange.io.formats import to_jsonable
+from uwrange.io.images import read_image
 
 __all__ = [
     "DISTORTION_MODELS",
@@ -52,7 +54,6 @@ __all__ = [
     "CalibrationResult",
     "AirWaterComparison",
     "find_image_pairs",
-    "read_gray",
     "detect_views",
     "calibrate_views",
     "compare_air_water",
@@ -249,30 +250,16 @@ def find_image_pairs(folder: str | os.PathLike, *, left_glob: str = "left*",
     return [ImagePair(lp.stem, lp, rp) for lp, rp in zip(lefts, rights)]
 
 
-def read_gray(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as 8-bit gray (H, W).
-
-    Raises
-    ------
-    ImageError
-        If the file is missing or cannot be decoded.
-    """
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise ImageError(f"expected a readable image, got {str(path)!r} (missing, empty or not "
-                         "an image); remove it or fix the glob")
-    return img
-
-
 def _read_pair(pair: ImagePair) -> tuple[np.ndarray, np.ndarray]:
     if pair.side_by_side:
-        frame = read_gray(pair.left_path)
+        frame = read_image(pair.left_path, mode="gray", what="a side-by-side calibration frame")
         h, w = frame.shape
         if w % 2:
             raise ImageError(f"expected a side-by-side frame of even width, got {w} px in "
                              f"{pair.left_path.name}")
         return frame[:, : w // 2], frame[:, w // 2:]
-    left, right = read_gray(pair.left_path), read_gray(pair.right_path)
+    left, right = (read_image(p, mode="gray", what="a calibration image")
+                   for p in (pair.left_path, pair.right_path))
     if left.shape != right.shape:
         raise ImageError(f"expected left and right images of one size, got "
                          f"{left.shape[1]}x{left.shape[0]} ({pair.left_path.name}) and "
@@ -552,8 +539,8 @@ class AirWaterComparison:
     focal_baseline_ratio: float
 
     def as_dict(self) -> dict:
-        """Plain dict (JSON)."""
-        return dict(self.__dict__)
+        """Plain dict (JSON); a non-finite ratio becomes ``None``."""
+        return to_jsonable(self)
 
 
 def compare_air_water(air: StereoCalibration, water: StereoCalibration) -> AirWaterComparison:

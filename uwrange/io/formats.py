@@ -54,6 +54,11 @@ def provenance(*, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
 def to_jsonable(obj: Any, *, _where: str = "$") -> Any:
     """Convert ``obj`` to plain JSON types: NumPy values to Python, NaN and inf to ``None``.
 
+    The one dataclass/array -> plain-data conversion of uwrange: ``to_dict``/``as_dict``
+    methods meant for JSON or YAML call it instead of ``dataclasses.asdict`` plus fix-ups.
+    Dataclasses become dicts of their fields (recursively, unlike ``asdict`` no deep copy),
+    tuples and arrays become lists, ``Path`` becomes ``str``.
+
     Parameters
     ----------
     obj : any

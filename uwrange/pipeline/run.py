@@ -16,7 +16,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from uwrange.calib.file import read_calibration
@@ -29,7 +28,7 @@ from uwrange.calib.rectification import (
     rectify_points,
 )
 from uwrange.errors import ImageError, InputError, ModelError
-from uwrange.io.images import read_image
+from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
 from uwrange.segment.masks import Target, clean_mask, split_targets
 from uwrange.stereo.matching import (
@@ -132,11 +131,6 @@ class PairResult:
         return depth_from_disparity(self.disparity_px, focal_px=g.focal_px, baseline_m=g.baseline_m,
                                     doffs_px=g.doffs_px, centre_shift_m=g.centre_shift_m
                                     ).astype(np.float32)
-
-
-def _grey(image: np.ndarray) -> np.ndarray:
-    """Matching runs on grey images: colour costs up to 2x for 3-way SGBM (baselines.md)."""
-    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
 def apply_variant(image: np.ndarray, mask: np.ndarray, variant: str) -> np.ndarray:
@@ -278,10 +272,8 @@ class Pipeline:
             return tm.mask
         with timer.stage("segment"):
             if source.kind == "mask":
-                raw = cv2.imread(str(source.mask_path), cv2.IMREAD_GRAYSCALE)
-                if raw is None:
-                    raise ImageError(f"expected a mask image (PNG, non-zero = target), could not "
-                                     f"read {source.mask_path}")
+                raw = read_image(source.mask_path, mode="gray",
+                                 what="a mask image (PNG, non-zero = target)")
                 if raw.shape != (h, w):
                     raise ImageError(f"expected a mask of {w}x{h} px (raw left image size), got "
                                      f"{raw.shape[1]}x{raw.shape[0]}")
@@ -340,14 +332,14 @@ class Pipeline:
         mask = self._roi_mask(source, rect_l, timer)
         targets: list[Target] = split_targets(mask, min_area_px=max(1, self.config.segmentation.min_area_px)) \
             if mask.any() else []
-        gray_l, gray_r = _grey(rect_l), _grey(rect_r)
+        gray_l, gray_r = to_gray(rect_l), to_gray(rect_r)
         if variant != "original":
             with timer.stage("segment"):
                 right_mask = self.segmenter.target_mask(
                     rect_r, self.target_classes(),
                     min_area_px=self.config.segmentation.min_area_px).mask
-                gray_l = _grey(apply_variant(rect_l, mask, variant))
-                gray_r = _grey(apply_variant(rect_r, right_mask, variant))
+                gray_l = to_gray(apply_variant(rect_l, mask, variant))
+                gray_r = to_gray(apply_variant(rect_r, right_mask, variant))
         point_rect = None
         if point_uv is not None:
             point_rect = tuple(rectify_points(np.array([point_uv], float), self.calibration, "left")[0])
@@ -447,7 +439,7 @@ class Pipeline:
         timer = StageTimer()
         with timer.stage("rectify"):
             rect_l, rect_r = self.rectification.rectify_pair(left, right)
-            gray_l, gray_r = _grey(rect_l), _grey(rect_r)
+            gray_l, gray_r = to_gray(rect_l), to_gray(rect_r)
         with timer.stage("match"):
             match = match_stereo(gray_l, gray_r, self.matcher)
         with timer.stage("range"):

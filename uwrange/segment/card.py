@@ -12,6 +12,7 @@ import numpy as np
 import yaml
 
 from uwrange.errors import InputError, ModelError
+from uwrange.io.atomic import atomic_write
 
 __all__ = ['CARD_FORMAT', 'CARD_FORMAT_VERSION', 'ModelCard', 'load_model_card', 'write_model_card', 'card_path_for']
 
@@ -343,7 +344,7 @@ def load_model_card(path: str | Path) -> ModelCard:
 
 
 def write_model_card(card: ModelCard, path: str | Path) -> Path:
-    """Write a card as YAML atomically (temporary file, then rename).
+    """Write a card as UTF-8 YAML atomically (:func:`~uwrange.io.atomic.atomic_write`).
 
     Parameters
     ----------
@@ -356,10 +357,14 @@ def write_model_card(card: ModelCard, path: str | Path) -> Path:
     -------
     Path
         The written path.
+
+    Raises
+    ------
+    InputError
+        If the file cannot be written.
     """
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
     text = yaml.safe_dump(card.to_dict(), sort_keys=False, default_flow_style=None, width=100)
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    with atomic_write(path) as handle:
+        handle.write(text.encode("utf-8"))
     return path

@@ -12,18 +12,16 @@ Layouts (read back by :mod:`uwrange.bench.datasets`):
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from uwrange import __version__
-from uwrange.errors import InputError
+from uwrange.errors import ImageError, InputError
+from uwrange.io.atomic import atomic_folder
+from uwrange.io.images import to_gray
 from uwrange.synth.calibset import (
     BoardSpec,
     board_corners_world,
@@ -65,27 +63,11 @@ def _header(rig: StereoRig, kind: str) -> dict:
             "water_index": float(rig.medium_index)}
 
 
-@contextmanager
-def _staged_dir(out_dir: Path) -> Iterator[Path]:
-    """A temporary sibling folder renamed onto ``out_dir`` only when complete: a failure (or
-    Ctrl-C) leaves nothing half-written and keeps any previous ``out_dir``."""
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
-        yield tmp
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.chmod(0o755)  # mkdtemp makes it private; the data set is meant to be shared
-        os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
 def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
     params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if path.suffix == ".jpg" else []
     if not cv2.imwrite(str(path), image, params):
-        raise InputError(f"expected a writable image path, could not write {path}")
+        raise ImageError(f"expected cv2.imwrite to write {path}, got False (disk full, or no "
+                         "encoder for the suffix); check free space")
 
 
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
@@ -116,14 +98,16 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
     distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
     poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
     water = "clear" if rig.in_water else "air"
-    with _staged_dir(out_dir) as tmp:
+    # The whole folder appears at once, replacing an older render (make data regenerates it);
+    # a failure or Ctrl-C keeps the old one.
+    with atomic_folder(out_dir, replace=True) as tmp:
         views = []
         for k, pose in enumerate(poses, start=1):
             pair = render_stereo(rig, board_scene(board, pose, water=water), supersample=supersample,
                                  noise_sigma=1.2, seed=seed * 1000 + k)
             names = (f"left_{k:02d}.jpg", f"right_{k:02d}.jpg")
             for name, img in zip(names, (pair.left, pair.right)):
-                _imwrite(tmp / name, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+                _imwrite(tmp / name, to_gray(img))
             corners = board_corners_world(board, pose)
             views.append({"left": names[0], "right": names[1], "pose": pose.to_dict(),
                           "corners_left_px": rig.project("left", corners).tolist(),
@@ -144,7 +128,7 @@ def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, sup
     out_dir = Path(out_dir)
     scene = pipe_scene(rig, spec)
     pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma, seed=spec.seed)
-    with _staged_dir(out_dir) as tmp:
+    with atomic_folder(out_dir, replace=True) as tmp:
         _imwrite(tmp / "left.jpg", pair.left)
         _imwrite(tmp / "right.jpg", pair.right)
         depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)

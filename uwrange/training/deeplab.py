@@ -26,13 +26,14 @@ Linear Bottlenecks", CVPR 2018.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from uwrange.errors import InputError
+from uwrange.io.formats import to_jsonable
 
 __all__ = ["DeepLabConfig", "DeepLabV3Plus", "MobileNetV2Backbone", "make_divisible"]
 
@@ -101,9 +102,7 @@ class DeepLabConfig:
 
     def to_dict(self) -> dict:
         """Plain-types mapping (YAML/JSON-ready)."""
-        d = asdict(self)
-        d["atrous_rates"] = list(self.atrous_rates)
-        return d
+        return to_jsonable(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> DeepLabConfig:

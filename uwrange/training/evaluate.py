@@ -16,10 +16,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from uwrange.errors import DatasetError
+from uwrange.io.images import read_image
 from uwrange.segment.onnx import Segmenter
 
 __all__ = ["SceneScore", "iou", "score_scenes", "main"]
@@ -43,13 +43,6 @@ def iou(pred: np.ndarray, truth: np.ndarray) -> float:
     return 1.0 if union == 0 else float(np.logical_and(pred, truth).sum() / union)
 
 
-def _read(path: Path, flags: int) -> np.ndarray:
-    image = cv2.imread(str(path), flags)
-    if image is None:
-        raise DatasetError(f"expected a readable image at {path}, got none")
-    return image
-
-
 def score_scenes(scenes_root: str | Path, segmenter: Segmenter, *, target: str = "target"
                  ) -> list[SceneScore]:
     """Score ``segmenter`` on every scene folder under ``scenes_root`` (sorted by name).
@@ -67,8 +60,9 @@ def score_scenes(scenes_root: str | Path, segmenter: Segmenter, *, target: str =
     scores = []
     for folder in folders:
         left = folder / "left.png" if (folder / "left.png").is_file() else folder / "left.jpg"
-        image = _read(left, cv2.IMREAD_COLOR)
-        truth = _read(folder / "target_mask.png", cv2.IMREAD_GRAYSCALE) > 127
+        image = read_image(left, what="a readable image", error=DatasetError)
+        truth = read_image(folder / "target_mask.png", mode="gray", what="a readable image",
+                           error=DatasetError) > 127
         res = segmenter.target_mask(image, target)
         scores.append(SceneScore(folder.name, iou(res.mask, truth), float(truth.mean()),
                                  float(res.mask.mean()), res.timing.total_ms))

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from uwrange.errors import DatasetError, InputError
+from uwrange.io.atomic import atomic_write
 from uwrange.optics.water import water_index_from_preset
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_truth, render_view
@@ -332,11 +333,11 @@ def save_split(samples: list[Sample], path: str | Path) -> Path:
     if not samples:
         raise InputError("expected at least one sample to save, got none")
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, images=np.stack([s.image for s in samples]),
-                        labels=np.stack([s.labels for s in samples]),
-                        seeds=np.array([s.seed for s in samples], dtype=np.int64))
-    tmp.replace(path)
+    # To a handle, np.savez writes exactly this file (to a name it would append ".npz").
+    with atomic_write(path) as handle:
+        np.savez_compressed(handle, images=np.stack([s.image for s in samples]),
+                            labels=np.stack([s.labels for s in samples]),
+                            seeds=np.array([s.seed for s in samples], dtype=np.int64))
     return path
 
 
