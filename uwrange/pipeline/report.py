@@ -17,7 +17,6 @@ import numpy as np
 
 from uwrange.io.formats import (
     provenance,
-    to_jsonable,
     write_depth_npy,
     write_depth_png_mm,
     write_json,
@@ -72,7 +71,7 @@ def result_document(m: Measurement) -> dict[str, Any]:
         "window_disparity_ranges": [list(r) for r in result.window_ranges],
         "matched_area_fraction": result.matched_area_fraction,
         "targets": [_target_dict(i + 1, t) for i, t in enumerate(result.targets)],
-        "point": None if result.point is None else to_jsonable(result.point),
+        "point": None if result.point is None else result.point.to_dict(),
         "timing_ms": m.timing_ms,
         "warnings": list(result.warnings),
         "output_dir": None if m.output_dir is None else str(m.output_dir),
