@@ -30,6 +30,8 @@ _EXPORTS: dict[str, str] = {
     "Pipeline": "uwrange.pipeline.run",
     "RoiSource": "uwrange.pipeline.run",
     "measure": "uwrange.pipeline.run",
+    "measure_sequence": "uwrange.pipeline.sequence",
+    "open_source": "uwrange.io.sources",
     "FlatPort": "uwrange.optics.refraction",
     "Segmenter": "uwrange.segment.onnx",
     "quan_fry_index": "uwrange.optics.water",
@@ -71,5 +73,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; never executed
     from uwrange.optics.refraction import FlatPort  # noqa: F401
     from uwrange.optics.water import quan_fry_index  # noqa: F401
     from uwrange.pipeline.config import RunConfig, load_run_config  # noqa: F401
+    from uwrange.io.sources import open_source  # noqa: F401
     from uwrange.pipeline.run import Pipeline, RoiSource, measure  # noqa: F401
+    from uwrange.pipeline.sequence import measure_sequence  # noqa: F401
     from uwrange.segment.onnx import Segmenter  # noqa: F401

@@ -1,7 +1,16 @@
-"""``uwrange measure LEFT RIGHT``: range the target(s) of one stereo pair (parse -> call -> print)."""
+"""``uwrange measure LEFT RIGHT``: range the target(s) of a stereo pair or of a whole sequence.
+
+Parse -> call -> print. Two image files are one pair (the single-pair output, unchanged);
+folders, quoted globs, videos or ``--side-by-side`` streams are a sequence
+(:mod:`uwrange.io.sources`), measured by :func:`uwrange.pipeline.sequence.measure_sequence`
+with JSON Lines on stdout (``--json``), ``results.csv``/``results.jsonl``/``range.png`` in
+``--out`` and progress on stderr (``docs/sequences.md``).
+"""
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
 
 import click
@@ -18,7 +27,7 @@ __all__ = ["measure"]
 
 @click.command("measure")
 @click.argument("left", type=click.Path(path_type=Path))
-@click.argument("right", type=click.Path(path_type=Path))
+@click.argument("right", type=click.Path(path_type=Path), required=False)
 @click.option("--calib", "calib", type=click.Path(path_type=Path),
               help=f"Calibration file (or Middlebury calib.txt); default from the run config, "
                    f"else ./{DEFAULT_CALIBRATION_FILE}.")
@@ -46,11 +55,32 @@ __all__ = ["measure"]
 @click.option("--compare-full", is_flag=True, help="Also match the full frame; report speed-up and agreement.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Write overlay, colour maps, depth PNG/npy, PLY, mask.png and result.json here.")
-@json_option("Print the result JSON on stdout.")
+@json_option("Print the result JSON on stdout (a sequence: one JSON line per pair).")
+@click.option("--side-by-side", is_flag=True,
+              help="LEFT is one image, folder, glob or video whose frames hold left|right halves; no RIGHT.")
+@click.option("--every", type=int, default=1, show_default=True, help="Sequences: keep every N-th frame.")
+@click.option("--start", help="Sequences: first frame index, or time in seconds for videos (12.5s).")
+@click.option("--stop", help="Sequences: stop before this frame index or time (12.5s).")
+@click.option("--jobs", type=int, default=1, show_default=True,
+              help="Sequences: worker processes, each with its own pipeline and model.")
+@click.option("--scheduler", help="Sequences: Dask scheduler tcp://HOST:8786, or 'local' (needs uwrange[distributed]).")
+@click.option("--dask-workers", type=int, default=2, show_default=True,
+              help="Workers of --scheduler local.")
+@click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True,
+              help="Sequences: a pair that cannot be read or measured is skipped (reported) or stops the run.")
+@click.option("--save-frames", is_flag=True, help="Sequences: also write each pair's pictures under --out/frames.")
+@click.option("--smooth", is_flag=True,
+              help="Sequences: track each target's depth (gated Kalman filter); depth_smoothed_m beside the raw value.")
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def measure(left, right, calib, config_path, model, card, mask_path, roi_box, full_frame, targets,
             min_distance, max_distance, matcher, block_size, variant, point, compare_full,
-            out_dir, as_json) -> None:
-    """Measure the distance, position and size of the target in a stereo pair LEFT RIGHT."""
+            out_dir, as_json, side_by_side, every, start, stop, jobs, scheduler, dask_workers,
+            on_error, save_frames, smooth, quiet) -> None:
+    """Measure the distance, position and size of the target in a stereo pair LEFT RIGHT.
+
+    LEFT and RIGHT may each be an image, a folder (pairs matched by file name), a quoted glob
+    or a video (frames paired by index); with --side-by-side one LEFT holds both halves.
+    """
     from uwrange.pipeline.config import find_run_config, resolve_calibration
     from uwrange.pipeline.report import (
         format_summary,
@@ -68,6 +98,23 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, fu
     config = find_run_config(config_path, cwd).with_overrides(
         model=model, card=card, target_classes=tuple(targets) or None, min_distance_m=min_distance,
         max_distance_m=max_distance, matcher={"mode": matcher, "block_size": block_size})
+    from uwrange.io.sources import source_kind
+
+    single = not side_by_side and right is not None and source_kind(left) == "image" \
+        and source_kind(right) == "image"
+    if not single:
+        return _measure_sequence(
+            left, right, config, resolve_calibration(calib, config.calibration, cwd), source,
+            full_frame=full_frame, variant=variant, point=point, compare_full=compare_full,
+            out_dir=out_dir, as_json=as_json, side_by_side=side_by_side, every=every,
+            start=start, stop=stop, jobs=jobs, scheduler=scheduler, dask_workers=dask_workers,
+            on_error=on_error, save_frames=save_frames, smooth=smooth, quiet=quiet)
+    sequence_only = {"--every": every != 1, "--start": start is not None, "--stop": stop is not None,
+                     "--jobs": jobs != 1, "--scheduler": scheduler is not None,
+                     "--save-frames": save_frames, "--smooth": smooth}
+    if used := [k for k, v in sequence_only.items() if v]:
+        raise InputError(f"expected a sequence (folders, globs or videos) for {', '.join(used)}, "
+                         "got two image files; drop the option or pass folders")
     pipeline = Pipeline(resolve_calibration(calib, config.calibration, cwd), config)
     m = measure_files(left, right, pipeline, source=source, full_frame=full_frame, variant=variant,
                       point_uv=None if point is None else tuple(map(float, point)),
@@ -82,3 +129,92 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, fu
         click.echo(f"(set-up, once per calibration and model: {m.setup_ms:.0f} ms)", err=True)
     if (error := m.no_target_error()) is not None:
         raise error
+
+
+def _frame_line(r) -> str:
+    """One line per pair for people (millimetres)."""
+    when = f" t={r.time_s:.2f}s" if r.time_s is not None else ""
+    if r.error is not None:
+        return f"frame {r.frame}{when}: skipped ({r.error})"
+    parts = []
+    for t in r.targets:
+        if t["depth_m"] is None:
+            parts.append(f"target {t['id']}: no depth")
+            continue
+        s = f"target {t['id']}: {1000 * t['depth_m']:.1f} +- {1000 * t['uncertainty_m']:.1f} mm"
+        if t.get("depth_smoothed_m") is not None:
+            s += f" (smoothed {1000 * t['depth_smoothed_m']:.1f})"
+        parts.append(s + ("" if t["reliable"] else " UNRELIABLE"))
+    return f"frame {r.frame}{when}: " + ("; ".join(parts) if parts else "no target")
+
+
+def _measure_sequence(left, right, config, calibration, source, *, full_frame, variant, point,
+                      compare_full, out_dir, as_json, side_by_side, every, start, stop, jobs,
+                      scheduler, dask_workers, on_error, save_frames, smooth, quiet) -> None:
+    """Measure a sequence: stream results to stdout and ``--out`` as they come."""
+    import json
+
+    from uwrange.errors import NoTargetError
+    from uwrange.io.formats import to_jsonable
+    from uwrange.io.progress import Progress
+    from uwrange.io.sources import open_source
+    from uwrange.pipeline.run import Pipeline
+    from uwrange.pipeline.sequence import measure_sequence
+    from uwrange.pipeline.sequence_outputs import SequenceWriter, frame_document
+
+    if save_frames and out_dir is None:
+        raise InputError("expected --out DIR with --save-frames, got none")
+    frames = open_source(left, right, side_by_side=side_by_side, every=every, start=start, stop=stop)
+    pipeline = Pipeline(calibration, config)
+    if scheduler is not None:
+        import logging
+
+        # Dask logs connection retries on stderr; the error below says it in one line.
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    results = measure_sequence(
+        frames, pipeline, roi_source=source, full_frame=full_frame, variant=variant,
+        point_uv=None if point is None else tuple(map(float, point)), compare_full=compare_full,
+        on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
+        dask_workers=dask_workers,
+        frames_dir=None if not save_frames else Path(out_dir) / "frames")
+    writer = SequenceWriter(out_dir) if out_dir is not None else None
+    # On a terminal one line redrawn 4 times a second; in a log a line every 10 s.
+    progress = Progress("frames", len(frames) or None, unit="frames", force=not quiet,
+                        min_interval_s=0.25 if sys.stderr.isatty() else 10.0)
+    measured = with_target = skipped = 0
+    first_error = None
+    try:
+        for r in results:
+            if writer is not None:
+                writer.add(r)
+            if as_json:
+                click.echo(json.dumps(to_jsonable(frame_document(r))))
+                sys.stdout.flush()
+            else:
+                click.echo(_frame_line(r))
+            if r.error is not None:
+                skipped += 1
+                first_error = first_error or r.error
+                click.echo(f"uwrange: warning: {r.error}; skipped", err=True)
+            else:
+                measured += 1
+                with_target += bool(r.targets)
+            progress.update()
+    except KeyboardInterrupt:
+        progress.close()
+        where = f"; {out_dir}/results.csv and results.jsonl are complete up to it" if writer else ""
+        click.echo(f"uwrange: interrupted after {progress.done} frames{where}", err=True)
+        sys.exit(130)
+    finally:
+        results.close()
+        if writer is not None:
+            writer.close()
+    if not quiet:
+        progress.finish()
+        click.echo(f"measured {measured} of {progress.done} frames ({skipped} skipped, "
+                   f"{with_target} with a target)", err=True)
+    if measured == 0 and first_error is not None:
+        raise NoTargetError(f"no frame could be measured ({skipped} skipped; the first: "
+                            f"{first_error})")
+    if with_target == 0:
+        raise NoTargetError(f"no target found in any of the {measured} frames")

@@ -21,7 +21,7 @@ from uwrange.pipeline.run import measure as measure_pair_files
 from uwrange.stereo.ranging import points_from_disparity
 from uwrange.stereo.roi import area_fraction
 
-__all__ = ["Measurement", "measure_files"]
+__all__ = ["Measurement", "measure_files", "describe"]
 
 
 @dataclass(frozen=True)
@@ -117,6 +117,16 @@ def measure_files(left: str | Path, right: str | Path, pipeline: Pipeline, *,
         _ = pipeline.segmenter  # set-up, not per-pair work
     result = measure_pair_files(left, right, pipeline, source=source, full_frame=full_frame,
                                 variant=variant, point_uv=point_uv, compare_full=compare_full)
+    return describe(result, pipeline, left=left, right=right, source=source, variant=variant,
+                    full_frame=full_frame)
+
+
+def describe(result: PairResult, pipeline: Pipeline, *, left: str | Path, right: str | Path,
+             source: RoiSource = RoiSource(), variant: str = "original",
+             full_frame: bool = False) -> Measurement:
+    """The :class:`Measurement` of a pair measured with ``pipeline`` (e.g. by
+    :meth:`Pipeline.measure_pair` on arrays from a video): ``left``/``right`` say where the
+    images came from (paths, or the video files)."""
     uses_model = source.kind == "model" or variant != "original"
     return Measurement(
         result=result, left=str(left), right=str(right), source=source, variant=variant,

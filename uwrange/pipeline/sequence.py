@@ -1,0 +1,232 @@
+"""Measuring a sequence of stereo pairs: set up once, then stream.
+
+:func:`measure_sequence` takes a :class:`~uwrange.io.sources.FrameSource` (folders, globs,
+videos, side-by-side streams) and a :class:`~uwrange.pipeline.run.Pipeline` (calibration
+maps, matcher settings and, when used, the model session: built once) and yields one
+:class:`SequenceResult` per pair, in frame order, as soon as it is measured. Only a few pairs
+are in memory at any time (one per worker plus a short queue), however long the dive.
+
+Where the pairs are measured:
+
+- in this process (``jobs=1``, the default): each result also carries the full
+  :class:`~uwrange.pipeline.result.Measurement` (disparity, masks, rectified image);
+- in ``jobs`` worker processes (``jobs > 1``), each with its own pipeline and model session,
+  built once per process;
+- on a Dask cluster (``scheduler=``, :mod:`uwrange.pipeline.distributed`), each worker
+  building the pipeline once.
+
+Worker results carry the JSON document only (the arrays stay in the worker; per-frame
+pictures are written there with ``frames_dir``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from uwrange.errors import InputError, UwrangeError
+from uwrange.io.sources import Frame, FrameError, FrameSource
+from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.smoothing import DepthTracker, SmootherConfig
+from uwrange.pipeline.workers import (
+    MeasureOptions,
+    PipelineSpec,
+    SequenceResult,
+    measure_frame,
+    pipeline_for,
+)
+
+__all__ = [
+    "ON_ERROR",
+    "MeasureOptions",
+    "PipelineSpec",
+    "SequenceResult",
+    "measure_frame",
+    "measure_sequence",
+    "pipeline_for",
+]
+
+#: What to do with a frame that cannot be read or measured.
+ON_ERROR = ("skip", "stop")
+
+
+#: A worker process's set-up error (reported with each frame instead of breaking the pool).
+_SETUP_ERROR: list[UwrangeError] = []
+
+
+def _process_init(spec: PipelineSpec) -> None:
+    try:
+        pipeline_for(spec)  # set-up once per worker process, before the first frame
+    except UwrangeError as exc:
+        _SETUP_ERROR.append(exc)
+
+
+def _process_task(spec: PipelineSpec, options: MeasureOptions, frame: Frame) -> SequenceResult:
+    if _SETUP_ERROR:
+        return SequenceResult(frame.index, frame.time_s, frame.left_label, frame.right_label,
+                              error=_SETUP_ERROR[0])
+    return measure_frame(pipeline_for(spec), frame, options, keep_measurement=False)
+
+
+class _Done:
+    """A finished result in the shape of a future (``.result()``)."""
+
+    def __init__(self, value: SequenceResult) -> None:
+        self._value = value
+
+    def result(self) -> SequenceResult:
+        return self._value
+
+    def cancel(self) -> bool:
+        return False
+
+
+def _error_result(item: FrameError) -> SequenceResult:
+    return SequenceResult(item.index, item.time_s, item.left_label, item.right_label,
+                          error=item.error)
+
+
+def _ordered(items: Iterable[Frame | FrameError], submit: Callable[[Frame], Any],
+             window: int) -> Iterator[SequenceResult]:
+    """Submit frames, at most ``window`` in flight, and yield results in frame order."""
+    pending: deque = deque()
+    try:
+        for item in items:
+            pending.append(_Done(_error_result(item)) if isinstance(item, FrameError)
+                           else submit(item))
+            while len(pending) >= window:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+    finally:  # the caller stopped early (error, Ctrl-C): do not leave work queued
+        for f in pending:
+            f.cancel()
+
+
+def _smooth(doc: dict[str, Any], tracker: DepthTracker) -> None:
+    """Add the tracker's estimates beside the raw depths (never instead of them)."""
+    targets = doc["targets"]
+    per_target, tracks = tracker.update(
+        [t["depth_m"] if t["depth_m"] is not None and t["reliable"] else float("nan")
+         for t in targets],
+        [t["uncertainty_m"] if t["uncertainty_m"] is not None else float("nan") for t in targets],
+        time_s=doc.get("time_s"))
+    for t, est in zip(targets, per_target):
+        t["track"] = None if est is None else est.track
+        t["depth_smoothed_m"] = None if est is None else est.depth_m
+        t["depth_smoothed_sigma_m"] = None if est is None else est.sigma_m
+    doc["tracks"] = [{"track": e.track, "depth_m": e.depth_m, "sigma_m": e.sigma_m,
+                      "speed_mps": e.speed_mps, "updated": e.updated,
+                      "target": None if e.target is None else e.target + 1} for e in tracks]
+
+
+def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
+                     roi_source: RoiSource = RoiSource(), full_frame: bool = False,
+                     variant: str = "original", point_uv: tuple[float, float] | None = None,
+                     compare_full: bool = False, on_error: str = "skip",
+                     smoother: SmootherConfig | bool | None = None,
+                     frames_dir: str | Path | None = None, jobs: int = 1,
+                     scheduler: str | None = None, dask_workers: int = 2,
+                     dask_processes: bool = True
+                     ) -> Iterator[SequenceResult]:
+    """Measure every pair of ``source``, yielding results in frame order as they come.
+
+    Parameters
+    ----------
+    source : FrameSource
+        From :func:`uwrange.io.sources.open_source`.
+    pipeline : Pipeline
+        Calibration, configuration and (when used) model; workers rebuild it from its
+        calibration and configuration, once each.
+    roi_source, full_frame, variant, point_uv, compare_full
+        As for :func:`uwrange.pipeline.result.measure_files`, applied to every pair.
+    on_error : {"skip", "stop"}
+        A pair that cannot be read or measured: ``skip`` yields a result with ``error`` and
+        goes on; ``stop`` raises its error, after every earlier pair has been yielded.
+    smoother : SmootherConfig or bool, optional
+        Track each persistent target's depth (:mod:`uwrange.pipeline.smoothing`) and add
+        ``depth_smoothed_m`` beside the raw value; ``True`` uses the default settings.
+    frames_dir : path, optional
+        Write each pair's pictures and ``result.json`` to ``frames_dir/frame_NNNNNN``.
+    jobs : int
+        Worker processes on this machine (1: measure in this process).
+    scheduler : str, optional
+        A Dask scheduler address (``tcp://host:8786``) or ``"local"`` (a LocalCluster of
+        ``dask_workers`` workers, processes unless ``dask_processes`` is False); needs the
+        ``distributed`` extra.
+
+    Yields
+    ------
+    SequenceResult
+
+    Raises
+    ------
+    InputError
+        Bad ``on_error``/``jobs``, or both ``jobs > 1`` and ``scheduler``.
+    UwrangeError
+        With ``on_error="stop"``: the first pair's error.
+    """
+    if on_error not in ON_ERROR:
+        raise InputError(f"expected on_error in {ON_ERROR}, got {on_error!r}")
+    if jobs < 1:
+        raise InputError(f"expected --jobs >= 1, got {jobs}")
+    if jobs > 1 and scheduler is not None:
+        raise InputError("expected either --jobs or --scheduler, got both: --jobs runs "
+                         "processes on this machine, --scheduler on a Dask cluster")
+    # Checked now, run lazily: the workers (and a cluster) start on the first next().
+    return _stream(source, pipeline, MeasureOptions(
+        roi_source, full_frame, variant, point_uv, compare_full,
+        None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
+        jobs=jobs, scheduler=scheduler, dask_workers=dask_workers, dask_processes=dask_processes)
+
+
+def _stream(source: FrameSource, pipeline: Pipeline, options: MeasureOptions, *, on_error: str,
+            smoother: SmootherConfig | bool | None, jobs: int, scheduler: str | None,
+            dask_workers: int, dask_processes: bool) -> Iterator[SequenceResult]:
+    tracker = None
+    if smoother:
+        tracker = DepthTracker(smoother if isinstance(smoother, SmootherConfig) else SmootherConfig())
+    frames = source.frames(errors="yield")
+    if scheduler is not None:
+        from uwrange.pipeline.distributed import DaskExecutor
+
+        executor = DaskExecutor(scheduler, PipelineSpec.of(pipeline, needs_model=options.uses_model),
+                                n_workers=dask_workers, processes=dask_processes)
+        results = _ordered(frames, lambda f: executor.submit(options, f), 2 * executor.n_workers)
+        close: Callable[[], None] = executor.close
+    elif jobs > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        spec = PipelineSpec.of(pipeline, needs_model=options.uses_model)
+        # spawn, not fork: the parent holds OpenCV's (and maybe onnxruntime's) thread pools,
+        # which a forked child inherits in an undefined state.
+        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_process_init, initargs=(spec,))
+        results = _ordered(frames, lambda f: pool.submit(_process_task, spec, options, f), 2 * jobs)
+
+        def close() -> None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    else:
+        if options.uses_model:
+            _ = pipeline.segmenter  # set-up, not the first pair's work
+        results = _ordered(frames, lambda f: _Done(measure_frame(pipeline, f, options)), 1)
+
+        def close() -> None:
+            return None
+    try:
+        for r in results:
+            if r.error is not None:
+                if on_error == "stop":
+                    raise r.error
+                yield r
+                continue
+            if tracker is not None:
+                _smooth(r.document, tracker)
+            yield r
+    finally:
+        results.close()
+        close()
+
