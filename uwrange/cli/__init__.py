@@ -31,6 +31,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                 "Range the target(s) of one stereo pair: rectify, segment, ROI SGBM, Z = fT/d."),
     "segment": ("uwrange.cli.segment", "segment",
                 "Run the segmenter alone on images of any size: mask, overlay, blobs (JSON)."),
+    "train": ("uwrange.cli.train", "train",
+              "Fine-tune the segmenter on your labelled images (mask PNGs, COCO, LabelMe)."),
     "bench": ("uwrange.cli.bench", "bench",
               "Speed and accuracy against ground truth (the paper's tables)."),
     "synth": ("uwrange.cli.synth", "synth",
