@@ -91,9 +91,9 @@ def test_rational_model_and_report(opencv_views, opencv_result, tmp_path):
     assert rational.calibration.dist_left.size == 8
     assert rational.calibration.rms_px["stereo"] <= 0.35
     paths = write_report(opencv_result, tmp_path / "rep")
-    assert [p.name for p in paths] == ["summary.txt", "per_view_errors.png", "coverage_left.png",
-                                       "coverage_right.png"]
-    assert cv2.imread(str(paths[2])).shape == (480, 640, 3)
+    assert [p.name for p in paths][:4] == ["summary.txt", "per_view_errors.png",
+                                           "coverage_left.png", "coverage_right.png"]
+    assert cv2.imread(str(paths[2])).shape[1] == 900     # matplotlib chart (tests/test_report.py)
     text = format_summary(opencv_result)
     assert "views used: 13" in text and "epipolar" in text
     summary = opencv_result.summary("x.yaml")

@@ -130,7 +130,7 @@ def test_calibrate_refract_compare_end_to_end(tmp_path):
         assert summary["output"] == DEFAULT_CALIBRATION_FILE
         assert summary["medium"] == "air" and summary["refraction_model"] == "none"
         assert set(summary["left"]) == {"fx", "fy", "cx", "cy", "dist"}
-        assert "detecting corners" in r.stderr
+        assert "detecting corners" not in r.stderr    # progress is silent off a terminal
         calib = read_calibration(DEFAULT_CALIBRATION_FILE)
         assert calib.baseline_m == pytest.approx(summary["baseline_m"])
         assert Path("rep/per_view_errors.png").is_file()

@@ -11,10 +11,11 @@ import numpy as np
 import yaml
 
 from uwrange.calib.model import StereoCalibration
-from uwrange.errors import CalibrationFileError
+from uwrange.errors import CalibrationFileError, InputError
 from uwrange.io.atomic import atomic_write
 
-__all__ = ['read_middlebury_calib', 'write_ros_camera_info']
+__all__ = ['read_middlebury_calib', 'write_ros_camera_info', 'EXPORT_FORMATS',
+           'CALIBRATION_JSON_FORMAT', 'ros_camera_info_documents', 'export_calibration']
 
 
 def read_middlebury_calib(path: str | os.PathLike) -> StereoCalibration:
@@ -128,3 +129,218 @@ def write_ros_camera_info(calib: StereoCalibration, left_path: str | os.PathLike
             handle.write(text.encode("utf-8"))
         out.append(target)
     return out[0], out[1]
+
+
+# ------------------------------------------------------------------------------- export
+
+#: ``uwrange export --to`` formats.
+EXPORT_FORMATS = ("ros", "opencv", "middlebury", "json")
+#: Format tag of the JSON export.
+CALIBRATION_JSON_FORMAT = "uwrange-calibration-json/1"
+
+
+def _pinhole_lenses(calib: StereoCalibration, what: str) -> tuple[tuple[np.ndarray, np.ndarray],
+                                                                  tuple[np.ndarray, np.ndarray]]:
+    """The (K, dist) pair per camera that OpenCV's undistort/rectify applies, or a refusal.
+
+    ``none`` and ``watercal`` are stored as such; ``paraxial`` is ``K`` with the focal length
+    times ``n_w`` and the same distortion (what uwrange's remap does); ``radial`` remaps each
+    pixel through Snell's law, which no pinhole + polynomial model reproduces.
+    """
+    from uwrange.calib.rectification import paraxial_camera_matrix
+
+    if calib.refraction_model == "radial":
+        raise CalibrationFileError(
+            f"expected a pinhole lens model for {what} export, got refraction model 'radial' "
+            "(its remap follows Snell's law per pixel, not K + distortion); rectify with "
+            "uwrange and export --to middlebury, or export the in-air calibration")
+    if abs(calib.centre_shift_m) > 0.0:
+        raise CalibrationFileError(
+            f"expected no virtual-centre shift for {what} export, got Delta = "
+            f"{1e3 * calib.centre_shift_m:.3f} mm (depth Z = f B / d - Delta has no place in "
+            "that format); derive the calibration with --no-centre-shift or subtract Delta "
+            "from the depths yourself")
+    lenses = []
+    for K, D in ((calib.K_left, calib.dist_left), (calib.K_right, calib.dist_right)):
+        if calib.refraction_model == "paraxial":
+            K = paraxial_camera_matrix(K, calib.water_index)
+        lenses.append((np.asarray(K, np.float64), np.asarray(D, np.float64).reshape(-1)))
+    return lenses[0], lenses[1]
+
+
+def _ros_distortion(dist: np.ndarray) -> np.ndarray:
+    """``dist`` as plumb_bob (5) or rational_polynomial (8) coefficients, or a refusal."""
+    d = np.asarray(dist, np.float64).reshape(-1)
+    if d.size > 8 and np.any(d[8:] != 0.0):
+        raise CalibrationFileError(
+            f"expected at most 8 distortion coefficients for ROS (plumb_bob: k1 k2 p1 p2 k3, "
+            f"rational_polynomial: + k4 k5 k6), got {d.size} with non-zero thin-prism/tilt terms "
+            f"{[float(v) for v in d[8:]]}; recalibrate with --distortion standard or rational")
+    if d.size > 8:
+        return d[:8]
+    return np.pad(d, (0, 5 - d.size)) if d.size < 5 else d
+
+
+def _yaml_matrix(a) -> dict:
+    a = np.asarray(a, np.float64)
+    return {"rows": int(a.shape[0]), "cols": int(a.shape[1]), "data": [float(v) for v in a.ravel()]}
+
+
+def ros_camera_info_documents(calib: StereoCalibration) -> dict[str, dict]:
+    """The left and right ROS ``camera_info`` documents of a calibration.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+
+    Returns
+    -------
+    dict
+        ``{"left.yaml": {...}, "right.yaml": {...}}`` in the camera_calibration_parsers YAML
+        layout: ``image_width``, ``image_height``, ``camera_name``, ``camera_matrix`` (K,
+        3x3), ``distortion_model`` (``plumb_bob`` or ``rational_polynomial``),
+        ``distortion_coefficients`` (D, 1x5 or 1x8), ``rectification_matrix`` (R, 3x3),
+        ``projection_matrix`` (P, 3x4, the rectified camera: ``P_right[0, 3] = -f B``).
+
+    Raises
+    ------
+    CalibrationFileError
+        For a model ROS cannot express (``radial``, a centre shift Delta, more than 8
+        non-zero distortion coefficients), with the reason.
+
+    Notes
+    -----
+    ``stereo_image_proc`` computes depth as ``Z = -P_right[0, 3] / d = f B / d`` with the
+    disparity d of the pair rectified by ``(K, D, R, P)``; for a Middlebury-style
+    calibration (already rectified) K = P[:, :3], D = 0 and R = I.
+    """
+    (K1, D1), (K2, D2) = _pinhole_lenses(calib, "ROS")
+    out = {}
+    for name, K, D, R_rect, P in (("left", K1, D1, calib.R1, calib.P1),
+                                  ("right", K2, D2, calib.R2, calib.P2)):
+        d = _ros_distortion(D)
+        out[f"{name}.yaml"] = {
+            "image_width": int(calib.image_size[0]), "image_height": int(calib.image_size[1]),
+            "camera_name": name, "camera_matrix": _yaml_matrix(K),
+            "distortion_model": "rational_polynomial" if d.size == 8 else "plumb_bob",
+            "distortion_coefficients": _yaml_matrix(d.reshape(1, -1)),
+            "rectification_matrix": _yaml_matrix(R_rect), "projection_matrix": _yaml_matrix(P),
+        }
+    return out
+
+
+def _opencv_documents(calib: StereoCalibration) -> dict[str, bytes]:
+    import cv2
+
+    (K1, D1), (K2, D2) = _pinhole_lenses(calib, "OpenCV")
+    docs = {}
+    for name, items in (("intrinsics.yml", (("M1", K1), ("D1", D1.reshape(1, -1)), ("M2", K2),
+                                            ("D2", D2.reshape(1, -1)))),
+                        ("extrinsics.yml", (("R", calib.R), ("T", calib.T.reshape(3, 1)),
+                                            ("R1", calib.R1), ("R2", calib.R2), ("P1", calib.P1),
+                                            ("P2", calib.P2), ("Q", calib.Q)))):
+        fs = cv2.FileStorage(name, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+        fs.writeComment(f"uwrange export --to opencv ({calib.source or 'uwrange'}); "
+                        "units metres and pixels; x_right = R x_left + T")
+        for key, value in items:
+            fs.write(key, np.asarray(value, np.float64))
+        docs[name] = fs.releaseAndGetString().encode("utf-8")
+    return docs
+
+
+def _middlebury_text(calib: StereoCalibration) -> str:
+    if abs(calib.centre_shift_m) > 0.0:
+        raise CalibrationFileError(
+            f"expected no virtual-centre shift for Middlebury export, got Delta = "
+            f"{1e3 * calib.centre_shift_m:.3f} mm (Z = f B / (d + doffs) has no Delta); derive "
+            "the calibration with --no-centre-shift or subtract Delta from the depths yourself")
+    P1, P2 = calib.P1, calib.P2
+    baseline_m = float(-P2[0, 3] / P2[0, 0])
+
+    def cam(P):
+        v = [float(x) for x in (P[0, 0], P[0, 1], P[0, 2], P[1, 0], P[1, 1], P[1, 2])]
+        return f"[{v[0]!r} {v[1]!r} {v[2]!r}; {v[3]!r} {v[4]!r} {v[5]!r}; 0 0 1]"
+
+    return "\n".join([
+        f"cam0={cam(P1)}", f"cam1={cam(P2)}", f"doffs={float(P2[0, 2] - P1[0, 2])!r}",
+        f"baseline={1e3 * baseline_m!r}", f"width={calib.image_size[0]}",
+        f"height={calib.image_size[1]}", ""])
+
+
+def _json_document(calib: StereoCalibration) -> dict:
+    from dataclasses import fields
+
+    from uwrange.io.formats import provenance, to_jsonable
+
+    body = {f.name: getattr(calib, f.name) for f in fields(calib)}
+    body["image_size"] = list(calib.image_size)
+    return {"format": CALIBRATION_JSON_FORMAT, "made_by": provenance(),
+            "units": "metres, pixels; x_right = R x_left + T", "baseline_m": calib.baseline_m,
+            **to_jsonable(body)}
+
+
+def _check_output_dir(out_dir: Path) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"expected an output folder, got {out_dir} (a file); choose another -o")
+    for parent in out_dir.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"expected an output folder, got {out_dir} below the file "
+                                 f"{parent}; choose another -o")
+            break
+
+
+def export_calibration(calib: StereoCalibration, to: str, out_dir: str | os.PathLike
+                       ) -> list[Path]:
+    """Write a calibration in another tool's format; all files or none.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+    to : {"ros", "opencv", "middlebury", "json"}
+        ``ros``: ``left.yaml`` and ``right.yaml`` camera_info (see
+        :func:`ros_camera_info_documents`); ``opencv``: ``intrinsics.yml`` (M1 D1 M2 D2) and
+        ``extrinsics.yml`` (R T R1 R2 P1 P2 Q) as OpenCV's ``stereo_calib`` sample writes and
+        ``stereo_match`` reads them; ``middlebury``: ``calib.txt`` of the *rectified* pair
+        (images rectified by uwrange: ``cam0``/``cam1`` are P1/P2, ``baseline`` in mm,
+        ``doffs`` = cx1 - cx0); ``json``: ``calibration.json``, every field of the
+        calibration (any model) and ``format`` ``uwrange-calibration-json/1``.
+    out_dir : str or path-like
+        Folder (created).
+
+    Returns
+    -------
+    list of Path
+
+    Raises
+    ------
+    InputError
+        For an unknown format or an output folder that is a file or lies below one.
+    CalibrationFileError
+        For a model the format cannot express (see :func:`ros_camera_info_documents`;
+        ``opencv`` refuses the same; ``middlebury`` refuses only a centre shift).
+    """
+    from contextlib import ExitStack
+
+    from uwrange.io.atomic import atomic_write
+
+    if to not in EXPORT_FORMATS:
+        raise InputError(f"expected an export format in {EXPORT_FORMATS}, got {to!r}")
+    if to == "ros":
+        files = {k: yaml.safe_dump(v, sort_keys=False).encode("utf-8")
+                 for k, v in ros_camera_info_documents(calib).items()}
+    elif to == "opencv":
+        files = _opencv_documents(calib)
+    elif to == "middlebury":
+        files = {"calib.txt": _middlebury_text(calib).encode("utf-8")}
+    else:
+        import json
+
+        files = {"calibration.json": (json.dumps(_json_document(calib), indent=2) + "\n"
+                                      ).encode("utf-8")}
+    out = Path(out_dir)
+    _check_output_dir(out)
+    with ExitStack() as stack:
+        for name, data in files.items():
+            stack.enter_context(atomic_write(out / name)).write(data)
+    return [out / name for name in files]

@@ -72,5 +72,5 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
                                     f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
     write_calibration(result.calibration, output)
     if report_dir is not None:
-        write_report(result, report_dir)
+        write_report(result, report_dir, pairs=pairs)
     return result

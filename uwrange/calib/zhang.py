@@ -155,6 +155,12 @@ class CalibrationResult:
     coverage_left, coverage_right : Coverage
     epipolar_max_px : float
     distortion_model : str
+    board_rvecs, board_tvecs : tuple of ndarray, shape (3,)
+        Board pose of each used view in the left camera frame (``x_left = R(rvec) X + tvec``,
+        metres) from the final ``cv2.stereoCalibrate``: the report draws and reprojects them.
+    std_intrinsics_left, std_intrinsics_right : ndarray or None
+        Standard deviations of ``fx, fy, cx, cy`` and the distortion coefficients from the
+        per-camera ``cv2.calibrateCameraExtended`` on the used views (px and unitless).
     """
 
     calibration: StereoCalibration
@@ -166,6 +172,10 @@ class CalibrationResult:
     coverage_right: Coverage
     epipolar_max_px: float
     distortion_model: str
+    board_rvecs: tuple[np.ndarray, ...] = ()
+    board_tvecs: tuple[np.ndarray, ...] = ()
+    std_intrinsics_left: np.ndarray | None = None
+    std_intrinsics_right: np.ndarray | None = None
 
     def summary(self, output: str | os.PathLike | None = None) -> dict:
         """Machine-readable summary: the documented ``uwrange calibrate --json`` schema."""
@@ -374,17 +384,18 @@ def _pts(corners: tuple[np.ndarray, ...]) -> list[np.ndarray]:
 
 
 def _mono(views: StereoViews, corners, flags: int):
-    rms, K, D, _, _, _, _, per_view = cv2.calibrateCameraExtended(
+    rms, K, D, _, _, std, _, per_view = cv2.calibrateCameraExtended(
         _obj(views), _pts(corners), views.image_size, None, None, flags=flags, criteria=_CRITERIA)
-    return rms, K, D.ravel(), per_view.ravel()
+    return rms, K, D.ravel(), per_view.ravel(), std.ravel()
 
 
 def _stereo(views: StereoViews, K1, D1, K2, D2, flags: int):
     out = cv2.stereoCalibrateExtended(
         _obj(views), _pts(views.left_px), _pts(views.right_px), K1, D1, K2, D2, views.image_size,
         None, None, flags=flags, criteria=_CRITERIA)
-    rms, K1, D1, K2, D2, R, T, _, _, _, _, per_view = out
-    return rms, K1, D1.ravel(), K2, D2.ravel(), R, T.ravel(), per_view.reshape(-1, 2)
+    rms, K1, D1, K2, D2, R, T, _, _, rvecs, tvecs, per_view = out
+    return (rms, K1, D1.ravel(), K2, D2.ravel(), R, T.ravel(), per_view.reshape(-1, 2),
+            tuple(np.ravel(v).copy() for v in rvecs), tuple(np.ravel(v).copy() for v in tvecs))
 
 
 def _stereo_view_rms(per_view_lr: np.ndarray) -> np.ndarray:
@@ -457,10 +468,9 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
     pruned: dict[str, tuple[float, float, float]] = {}
     current = views
     while True:
-        _, K1, D1, e1 = _mono(current, current.left_px, mflags)
-        _, K2, D2, e2 = _mono(current, current.right_px, mflags)
-        _, _, _, _, _, _, _, pv = _stereo(current, K1, D1, K2, D2,
-                                          cv2.CALIB_FIX_INTRINSIC | mflags)
+        _, K1, D1, e1, std1 = _mono(current, current.left_px, mflags)
+        _, K2, D2, e2, std2 = _mono(current, current.right_px, mflags)
+        pv = _stereo(current, K1, D1, K2, D2, cv2.CALIB_FIX_INTRINSIC | mflags)[7]
         es = _stereo_view_rms(pv)
         if prune_k is None:
             break
@@ -483,8 +493,8 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
                 f"outlier: RMS left {e1[i]:.2f} / right {e2[i]:.2f} / stereo {es[i]:.2f} px > "
                 f"{prune_k:g} x median (stereo threshold {thr_s:.2f} px)"))
         current = current.subset([i for i in range(len(es)) if i not in drop])
-    rms_s, K1, D1, K2, D2, R, T, pv = _stereo(current, K1, D1, K2, D2,
-                                              cv2.CALIB_USE_INTRINSIC_GUESS | mflags)
+    rms_s, K1, D1, K2, D2, R, T, pv, rvecs, tvecs = _stereo(
+        current, K1, D1, K2, D2, cv2.CALIB_USE_INTRINSIC_GUESS | mflags)
     n_coef = 8 if mflags & cv2.CALIB_RATIONAL_MODEL else 5   # OpenCV pads to 14 coefficients
     D1, D2 = D1[:n_coef], D2[:n_coef]
     per_view = np.column_stack([pv, _stereo_view_rms(pv)])
@@ -511,7 +521,8 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
     if epi_rms >= 0.25:
         warnings.append(f"epipolar error {epi_rms:.2f} px is above the 0.25 px ROS threshold")
     return CalibrationResult(calib, current, tuple(rejected), pruned, tuple(warnings), cov_l, cov_r,
-                             epi_max, distortion_model)
+                             epi_max, distortion_model, rvecs, tvecs,
+                             std1[:4 + n_coef].copy(), std2[:4 + n_coef].copy())
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                 "Carry an in-air calibration into water with a flat-port refraction model."),
     "calib-compare": ("uwrange.cli.calibrate", "calib_compare",
                       "Compare an air and a water calibration (the paper's f_water / f_air)."),
+    "export": ("uwrange.cli.export", "export",
+               "Export a calibration for ROS (camera_info), OpenCV, Middlebury or as JSON."),
     "measure": ("uwrange.cli.measure", "measure",
                 "Range the target(s) of one stereo pair: rectify, segment, ROI SGBM, Z = fT/d."),
     "segment": ("uwrange.cli.segment", "segment",

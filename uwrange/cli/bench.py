@@ -8,11 +8,27 @@ from pathlib import Path
 
 import click
 
+from uwrange.io.progress import Progress
+
 from uwrange.cli.options import echo_json, json_option, name_list
 
 __all__ = ["bench"]
 
 DEFAULT_ROOT = Path("calib_data")
+
+
+def _expected_steps(root: Path, options) -> int:
+    """Progress messages run_bench will send: 2 calibrations, one per scene, one per matcher
+    mode, one for the dataset section (for the ETA; the count only has to be close)."""
+    bundled = all((root / d).is_dir() for d in ("air", "water", "scenes"))
+    n = 0
+    if bundled and {"paper", "speed"} & set(options.sections):
+        n += 2
+        if "paper" in options.sections:
+            n += sum(1 for p in (root / "scenes").iterdir() if (p / "truth.json").is_file())
+        if "speed" in options.sections:
+            n += len(options.modes)
+    return n + ("datasets" in options.sections)
 
 
 @click.command("bench")
@@ -46,13 +62,18 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
     options = BenchOptions(repeats=repeats, modes=modes,
                            sections=tuple(sections) or BenchOptions().sections)
     work = Path(tempfile.mkdtemp(prefix="uwrange-bench-")) if out_dir is None else out_dir
+    steps = Progress("bench", _expected_steps(root, options), unit="steps", min_interval_s=0)
     try:
+        # run_bench announces a step when it starts: the previous one is then done.
         doc = run_bench(root, work_dir=work, options=options,
-                        progress=lambda msg: click.echo(f"[bench] {msg}", err=True))
+                        progress=lambda msg: steps.update(1 if steps.message else 0, message=msg))
+        steps.update(1)
+        steps.finish()
         if out_dir is not None:
             write_json(out_dir / "bench.json", doc)
             write_plots(doc, out_dir)
     finally:
+        steps.close()
         if out_dir is None:
             shutil.rmtree(work, ignore_errors=True)
     echo_json(doc) if as_json else click.echo(format_report(doc))

@@ -6,9 +6,6 @@ line and exit status 2 by :class:`uwrange.cli.UwrangeGroup`.
 
 from __future__ import annotations
 
-import contextlib
-import sys
-
 import click
 
 from uwrange.calib.board import BoardSpec, parse_corners, parse_length
@@ -23,6 +20,7 @@ from uwrange.calib.zhang import (
     compare_air_water,
 )
 from uwrange.cli.options import echo_json, json_option
+from uwrange.io.progress import Progress
 from uwrange.optics.water import WATER_PRESETS
 
 __all__ = ["calibrate", "refract", "calib_compare"]
@@ -59,15 +57,7 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
     """Stereo-calibrate from chessboard image pairs in FOLDER."""
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
-    with contextlib.ExitStack() as stack:
-        bar = []
-
-        def progress(done: int, total: int) -> None:
-            if not bar:
-                bar.append(stack.enter_context(click.progressbar(
-                    length=total, label="detecting corners", file=sys.stderr)))
-            bar[0].update(1)
-
+    with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
             folder, board, output=output, medium=medium, left_glob=left_glob,
             right_glob=right_glob, side_by_side=side_by_side, frame_glob=frame_glob,

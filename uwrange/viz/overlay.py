@@ -13,7 +13,7 @@ import numpy as np
 from uwrange.errors import InputError
 from uwrange.io.formats import write_png
 
-__all__ = ['label_font', 'draw_overlay', 'write_overlay']
+__all__ = ['label_font', 'place_labels', 'draw_overlay', 'write_overlay']
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 #: Bright BGR colours for targets: black text on them stays legible.
@@ -41,12 +41,112 @@ def label_font(image_height: int) -> tuple[float, int]:
     return scale, max(1, int(round(2 * scale)))
 
 
+def _text_size(text: str, scale: float, thickness: int) -> tuple[int, int, int]:
+    """``(width, height, baseline)`` of ``text`` in px; ``±`` measures as ``+`` (drawn so)."""
+    (w, h), base = cv2.getTextSize(text.replace("±", "+"), _FONT, scale, thickness)
+    return w, h, base
+
+
+def _put_text(out: np.ndarray, text: str, org: tuple[int, int], scale: float,
+              thickness: int) -> None:
+    """``cv2.putText`` in black that also draws ``±`` (Hershey fonts are ASCII only)."""
+    x, y = org
+    for k, part in enumerate(text.split("±")):
+        if k:
+            w, h, _ = _text_size("+", scale, thickness)
+            cv2.putText(out, "+", (x, y), _FONT, scale, (0, 0, 0), thickness, cv2.LINE_AA)
+            cv2.line(out, (x + max(1, w // 6), y + max(1, thickness)),
+                     (x + w - max(1, w // 6), y + max(1, thickness)), (0, 0, 0), thickness,
+                     cv2.LINE_AA)
+            x += w
+        if part:
+            cv2.putText(out, part, (x, y), _FONT, scale, (0, 0, 0), thickness, cv2.LINE_AA)
+            x += _text_size(part, scale, thickness)[0]
+
+
+def _box_size(text: str, scale: float, thickness: int) -> tuple[int, int, int, int]:
+    w, h, base = _text_size(text, scale, thickness)
+    pad = max(2, h // 4)
+    return w + 2 * pad, h + base + 2 * pad + thickness, pad, h
+
+
+def _overlaps(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    return a[0] < b[0] + b[2] and b[0] < a[0] + a[2] and a[1] < b[1] + b[3] and b[1] < a[1] + a[3]
+
+
+def place_labels(image_size: tuple[int, int], anchors: Sequence[tuple[int, int, int, int]],
+                 box_sizes: Sequence[tuple[int, int]], *,
+                 reserved: Sequence[tuple[int, int, int, int]] = ()
+                 ) -> list[tuple[int, int, int, int]]:
+    """Choose where each label box goes: inside the image, clear of the others and the title.
+
+    Parameters
+    ----------
+    image_size : tuple of int
+        ``(width, height)``.
+    anchors : sequence of tuple of int
+        The target boxes ``(x, y, w, h)`` the labels belong to.
+    box_sizes : sequence of tuple of int
+        ``(w, h)`` of each label box (at most the image size).
+    reserved : sequence of tuple of int, optional
+        Rectangles ``(x, y, w, h)`` no label may cover (the title).
+
+    Returns
+    -------
+    list of tuple of int
+        ``(x, y, w, h)`` per label. Tried in order: just above the target's top-left corner,
+        just inside it, then the free place nearest to the target's top (flush under or
+        above the title and the labels already placed, or in steps of half a label): right
+        under the title for a target at the image's top-left. A label overlaps another only
+        when no free place exists.
+    """
+    width, height = image_size
+    taken = list(reserved)
+    placed = []
+    for (x, y, w, h), (bw, bh) in zip(anchors, box_sizes):
+        x0 = int(np.clip(x, 0, max(0, width - bw)))
+        step = max(1, bh // 2)
+        # Nearest first: flush against a rectangle already there, or in half-label steps.
+        near = [t[1] + t[3] for t in taken] + [t[1] - bh for t in taken]
+        near += [y + k * step for k in range(1, 2 * height // step + 2)]
+        near += [y - k * step for k in range(1, 2 * height // step + 2)]
+        ys = [y - bh, y] + sorted(near, key=lambda c: (abs(c - y), c))
+        choice = None
+        seen = set()
+        for cand in ys:
+            cy = int(np.clip(cand, 0, max(0, height - bh)))
+            if cy in seen:
+                continue
+            seen.add(cy)
+            rect = (x0, cy, bw, bh)
+            if not any(_overlaps(rect, t) for t in taken):
+                choice = rect
+                break
+        if choice is None:  # no free row at this x: keep it in the image, below the title
+            below = max((t[1] + t[3] for t in reserved), default=0)
+            choice = (x0, int(np.clip(below, 0, max(0, height - bh))), bw, bh)
+        taken.append(choice)
+        placed.append(choice)
+    return placed
+
+
+def _label_text(label: str, uncertainty_m: float | None, size_m) -> str:
+    text = str(label)
+    if uncertainty_m is not None and np.isfinite(uncertainty_m):
+        text += f" ±{1000 * uncertainty_m:.0f} mm"
+    if size_m is not None and len(size_m) >= 2 and all(np.isfinite(v) for v in size_m[:2]):
+        text += f", {1000 * size_m[0]:.0f} x {1000 * size_m[1]:.0f} mm"
+    return text
+
+
 def draw_overlay(
     image: np.ndarray,
     masks: Sequence[np.ndarray],
     labels: Sequence[str],
     *,
     title: str | None = None,
+    uncertainties_m: Sequence[float | None] | None = None,
+    sizes_m: Sequence[Sequence[float] | None] | None = None,
 ) -> np.ndarray:
     """Draw target contours and one label per target (e.g. its distance) on an image.
 
@@ -57,9 +157,14 @@ def draw_overlay(
     masks : sequence of ndarray, shape (H, W)
         One region per target; non-zero = inside.
     labels : sequence of str
-        One text per target, drawn at the top-left of its bounding box.
+        One text per target, drawn by the top-left of its bounding box (see
+        :func:`place_labels`: never over the title, another label or outside the image).
     title : str, optional
         A line drawn at the top-left of the image (e.g. calibration and model used).
+    uncertainties_m : sequence of float, optional
+        One-sigma depth uncertainty per target: appended as ``±12 mm`` (NaN/None: left out).
+    sizes_m : sequence of (float, float), optional
+        Target width and height per target: appended as ``, 340 x 120 mm``.
 
     Returns
     -------
@@ -71,7 +176,7 @@ def draw_overlay(
     ------
     InputError
         If the image is not uint8 (H, W[, 3]), a mask's shape differs, or the numbers of
-        masks and labels differ.
+        masks, labels, uncertainties and sizes differ.
     """
     picture = np.asarray(image)
     if picture.dtype != np.uint8 or picture.ndim not in (2, 3) or (
@@ -82,10 +187,21 @@ def draw_overlay(
     if len(masks) != len(labels):
         raise InputError(f"expected one label per mask, got {len(masks)} masks and "
                          f"{len(labels)} labels")
+    for name, extra in (("uncertainty", uncertainties_m), ("size", sizes_m)):
+        if extra is not None and len(extra) != len(masks):
+            raise InputError(f"expected one {name} per mask, got {len(extra)} for "
+                             f"{len(masks)} masks")
     out = cv2.cvtColor(picture, cv2.COLOR_GRAY2BGR) if picture.ndim == 2 else picture.copy()
     height, width = out.shape[:2]
     scale, thickness = label_font(height)
     line_px = max(2, int(round(height / 480)))
+    reserved = []
+    title_scale = scale * 0.8
+    if title:
+        title_scale = _fit_scale(title, title_scale, thickness, width)
+        bw, bh, _, _ = _box_size(title, title_scale, thickness)
+        reserved.append((0, 0, min(bw, width), min(bh, height)))
+    anchors, texts, colours, scales = [], [], [], []
     for k, (mask, text) in enumerate(zip(masks, labels)):
         region = np.asarray(mask)
         if region.shape != (height, width):
@@ -96,26 +212,36 @@ def draw_overlay(
         colour = _PALETTE_BGR[k % len(_PALETTE_BGR)]
         contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(out, contours, -1, colour, line_px, cv2.LINE_AA)
-        x, y, _, _ = cv2.boundingRect(binary)
-        _draw_label(out, str(text), (x, y), colour, scale, thickness)
+        full = _label_text(text, None if uncertainties_m is None else uncertainties_m[k],
+                           None if sizes_m is None else sizes_m[k])
+        anchors.append(cv2.boundingRect(binary))
+        texts.append(full)
+        colours.append(colour)
+        scales.append(_fit_scale(full, scale, thickness, width))
+    sizes = [_box_size(t, s, thickness)[:2] for t, s in zip(texts, scales)]
+    sizes = [(min(w, width), min(h, height)) for w, h in sizes]
+    for rect, text, colour, s in zip(place_labels((width, height), anchors, sizes,
+                                                  reserved=reserved), texts, colours, scales):
+        _draw_box(out, text, rect, colour, s, thickness)
     if title:
-        _draw_label(out, title, (0, 0), (255, 255, 255), scale * 0.8, thickness, above=False)
+        _draw_box(out, title, reserved[0], (255, 255, 255), title_scale, thickness)
     return out
 
 
-def _draw_label(out: np.ndarray, text: str, anchor_xy: tuple[int, int], colour: tuple[int, ...],
-                scale: float, thickness: int, *, above: bool = True) -> None:
-    """Draw ``text`` in black on a filled box of ``colour``, above ``anchor_xy`` if it fits."""
-    height, width = out.shape[:2]
-    (text_w, text_h), baseline = cv2.getTextSize(text, _FONT, scale, thickness)
-    pad = max(2, text_h // 4)
-    box_w, box_h = text_w + 2 * pad, text_h + baseline + 2 * pad
-    x0 = int(np.clip(anchor_xy[0], 0, max(0, width - box_w)))
-    y0 = anchor_xy[1] - box_h if above and anchor_xy[1] - box_h >= 0 else anchor_xy[1]
-    y0 = int(np.clip(y0, 0, max(0, height - box_h)))
-    cv2.rectangle(out, (x0, y0), (x0 + box_w - 1, y0 + box_h - 1), colour, cv2.FILLED)
-    cv2.putText(out, text, (x0 + pad, y0 + pad + text_h), _FONT, scale, (0, 0, 0), thickness,
-                cv2.LINE_AA)
+def _fit_scale(text: str, scale: float, thickness: int, width: int) -> float:
+    """``scale``, reduced until the label box fits the image width (down to 0.3)."""
+    while scale > 0.3 and _box_size(text, scale, thickness)[0] > width:
+        scale *= 0.9
+    return scale
+
+
+def _draw_box(out: np.ndarray, text: str, rect: tuple[int, int, int, int],
+              colour: tuple[int, ...], scale: float, thickness: int) -> None:
+    """Draw ``text`` in black on a filled box of ``colour`` at ``rect = (x, y, w, h)``."""
+    x0, y0, bw, bh = rect
+    _, _, pad, text_h = _box_size(text, scale, thickness)
+    cv2.rectangle(out, (x0, y0), (x0 + bw - 1, y0 + bh - 1), colour, cv2.FILLED)
+    _put_text(out, text, (x0 + pad, y0 + pad + text_h), scale, thickness)
 
 
 def write_overlay(
@@ -125,6 +251,8 @@ def write_overlay(
     labels: Sequence[str],
     *,
     title: str | None = None,
+    uncertainties_m: Sequence[float | None] | None = None,
+    sizes_m: Sequence[Sequence[float] | None] | None = None,
 ) -> Path:
     """Draw an overlay with :func:`draw_overlay` and write it as PNG, atomically.
 
@@ -132,7 +260,7 @@ def write_overlay(
     ----------
     path : str or path-like
         Output PNG.
-    image, masks, labels, title
+    image, masks, labels, title, uncertainties_m, sizes_m
         As in :func:`draw_overlay`.
 
     Returns
@@ -145,4 +273,5 @@ def write_overlay(
     InputError
         As :func:`draw_overlay`, or if the file cannot be written.
     """
-    return write_png(path, draw_overlay(image, masks, labels, title=title))
+    return write_png(path, draw_overlay(image, masks, labels, title=title,
+                                        uncertainties_m=uncertainties_m, sizes_m=sizes_m))
