@@ -13,10 +13,9 @@ from uwrange.bench.evaluate import (
     evaluate_dataset,
     harness_check,
     rectified_truth,
-    rig_from_truth,
     sample_raw_depth,
-    truth_calibration,
 )
+from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
 from uwrange.calib.file import write_calibration
 from uwrange.calib.rectification import build_rectification
 from uwrange.errors import DatasetError, InputError
@@ -329,6 +328,26 @@ def test_bad_options_and_truth(small_scene, tmp_path):
     pre = calib.replace(prerectified=True)
     with pytest.raises(InputError, match="prerectified"):
         rectified_truth(np.ones((240, 320)), rig, pre, build_rectification(pre))
+
+
+def test_read_truth_is_the_one_reader(tmp_path):
+    record = {"medium": "water", "target": {"median_depth_m": 0.8, "nominal_distance_m": 0.75}}
+    (tmp_path / "truth.json").write_text(json.dumps(record))
+    # A folder or the file itself; the dataset loader and the bench read the same record.
+    assert read_truth(tmp_path) == read_truth(tmp_path / "truth.json") == record
+    assert read_truth(tmp_path, require=("medium", "target.median_depth_m")) == record
+    with pytest.raises(DatasetError, match=r"key 'target\.depth_m' in .*truth\.json.*'depth_m'"):
+        read_truth(tmp_path, require=("target.depth_m",))
+    with pytest.raises(DatasetError, match=r"key 'medium\.x'"):
+        read_truth(tmp_path, require=("medium.x",))
+    (tmp_path / "truth.json").write_text("[1, 2]")
+    with pytest.raises(DatasetError, match="JSON object .* got a list"):
+        read_truth(tmp_path)
+    (tmp_path / "truth.json").write_text("{not json")
+    with pytest.raises(DatasetError, match=r"expected JSON in .*truth\.json"):
+        read_truth(tmp_path)
+    with pytest.raises(DatasetError, match=r"truth\.json at .*missing.*no such file"):
+        read_truth(tmp_path / "missing")
 
 
 def test_direct_opencv_sgbm_checks_its_input():

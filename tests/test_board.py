@@ -88,6 +88,39 @@ def test_board_spec_object_points_and_errors():
         BoardSpec(4, 3, -1.0)
 
 
+@pytest.mark.parametrize("args, needle", [
+    ((0, 7, 0.022), "2x2 inner corners"),
+    ((10, 1, 0.022), "2x2 inner corners"),
+    ((10.5, 7, 0.022), "whole number"),
+    ((10, 7, 0.0), "square size"),
+    ((10, 7, -0.022), "square size"),
+    ((10, 7, float("nan")), "square size"),
+    ((10, 7, 22.0), "square size"),          # millimetres given as metres
+])
+def test_board_spec_one_validation_for_calibration_and_synth(args, needle):
+    # uwrange calibrate and uwrange synth calib build the same class, so they reject the same
+    # boards: the union of what each used to check.
+    from uwrange.synth import calibset
+
+    assert calibset.BoardSpec is BoardSpec
+    with pytest.raises(InputError, match=needle):
+        BoardSpec(*args)
+
+
+def test_board_spec_defaults_and_renderer_corners():
+    from uwrange.synth.calibset import BoardPose, board_corners_world
+
+    spec = BoardSpec()
+    assert (spec.cols, spec.rows, spec.square_m) == (10, 7, 0.022)   # the bundled board
+    assert BoardSpec(9, 6, 1.0).square_m == 1.0        # OpenCV's sample: squares as the unit
+    # The renderer's truth corners are the calibration's object points, in float64.
+    corners = board_corners_world(spec, BoardPose(np.eye(3), np.zeros(3)))
+    assert corners.dtype == np.float64 and spec.object_points().dtype == np.float32
+    np.testing.assert_array_equal(corners[11], [0.022, 0.022, 0.0])   # row 1, column 1
+    np.testing.assert_array_equal(corners, spec.object_points(np.float64))
+    np.testing.assert_allclose(spec.object_points(), corners, atol=1e-8)
+
+
 def test_to_gray_rejects_bad_shape():
     with pytest.raises(InputError, match="gray or BGR"):
         to_gray(np.zeros((4, 4, 2), np.uint8))

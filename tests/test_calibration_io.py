@@ -174,3 +174,58 @@ def test_middlebury_calib(tmp_path):
         read_middlebury_calib(path)
     with pytest.raises(CalibrationFileError, match="no such file"):
         read_middlebury_calib(tmp_path / "missing.txt")
+
+
+def test_prerectified_calibration_is_one_construction(tmp_path):
+    # Middlebury's calib.txt, KITTI's P_rect rows and any other rectified pair are built by one
+    # function; Q is RectifiedGeometry.to_q of the same numbers, and build_rectification reads
+    # the geometry back unchanged.
+    from uwrange.calib.foreign import prerectified_calibration
+    from uwrange.calib.rectification import RectifiedGeometry, build_rectification
+
+    K0 = np.array([[3997.684, 0, 1176.728], [0, 3997.684, 1011.728], [0, 0, 1]])
+    K1 = np.array([[3997.684, 0, 1307.839], [0, 3997.684, 1011.728], [0, 0, 1]])
+    path = tmp_path / "calib.txt"
+    path.write_text(MIDDLEBURY)
+    mb = read_middlebury_calib(path)
+    made = prerectified_calibration(K0, K1, 0.193001, (2964, 1988), doffs_px=131.111)
+    for name in ("K_left", "K_right", "R", "T", "R1", "R2", "P1", "P2", "Q"):
+        np.testing.assert_array_equal(getattr(made, name), getattr(mb, name), err_msg=name)
+    # P2[0, 3] = -f B; Q[3] = (0, 0, 1/B, doffs/B) (OpenCV's convention, Middlebury's doffs).
+    assert made.P2[0, 3] == pytest.approx(-3997.684 * 0.193001, rel=1e-15)
+    np.testing.assert_allclose(made.Q[3], [0, 0, 1 / 0.193001, 131.111 / 0.193001], rtol=1e-15)
+    geometry = RectifiedGeometry(3997.684, 1176.728, 1011.728, 0.193001, 131.111)
+    np.testing.assert_array_equal(made.Q, geometry.to_q())
+    rect = build_rectification(made)
+    assert rect.geometry.baseline_m == pytest.approx(0.193001, rel=1e-15)
+    assert (rect.focal_px, rect.principal_point_px, rect.doffs_px) == (
+        3997.684, (1176.728, 1011.728), 131.111)
+    assert not rect.right_is_left
+    # Without doffs (KITTI) it is the principal point difference, 1307.839 - 1176.728.
+    assert prerectified_calibration(K0, K1, 0.193001, (2964, 1988)).doffs_px == pytest.approx(
+        131.111, abs=1e-9)
+    with pytest.raises(InputError, match="baseline_m > 0"):
+        prerectified_calibration(K0, K1, 0.0, (2964, 1988))
+    with pytest.raises(InputError, match="3x3"):
+        prerectified_calibration(K0[:2], K1, 0.1, (2964, 1988))
+    path.write_text(MIDDLEBURY.replace("baseline=193.001", "baseline=0"))
+    with pytest.raises(CalibrationFileError, match="usable rectified pair"):
+        read_middlebury_calib(path)
+
+
+def test_rectification_baseline_is_a_positive_length():
+    # A rig calibrated with left and right swapped has P2[0, 3] > 0: the geometry keeps the
+    # length (no caller takes abs()) and says which side is left.
+    from uwrange.calib.rectification import build_rectification
+
+    calib = make_calibration()
+    normal = build_rectification(calib)
+    assert normal.baseline_m == pytest.approx(-calib.P2[0, 3] / calib.P2[0, 0], rel=1e-15)
+    assert normal.baseline_m == pytest.approx(0.06, rel=0.01) and not normal.right_is_left
+    P2 = calib.P2.copy()
+    P2[0, 3] = -P2[0, 3]
+    swapped = build_rectification(calib.replace(P2=P2))
+    assert swapped.baseline_m == normal.baseline_m and swapped.right_is_left
+    # The geometry carries R1^T (rectified -> physical left camera frame).
+    np.testing.assert_allclose(np.reshape(normal.geometry.rectified_to_camera, (3, 3)), calib.R1.T,
+                               atol=1e-15)

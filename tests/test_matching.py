@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from uwrange.calib.rectification import RectifiedGeometry
 from uwrange.errors import ConfigError, InputError
 from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
@@ -24,7 +25,7 @@ from uwrange.stereo.matching import (
     left_right_difference,
     match_stereo,
 )
-from uwrange.stereo.ranging import RectifiedGeometry, measure_target
+from uwrange.stereo.ranging import measure_target
 from uwrange.stereo.roi import Window, crop_window
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"

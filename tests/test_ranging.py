@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
+from uwrange.calib.rectification import RectifiedGeometry
 from uwrange.errors import InputError, NoTargetError
 from uwrange.stereo.ranging import (
-    RectifiedGeometry,
     depth_from_disparity,
     depth_uncertainty_m,
     measure_target,

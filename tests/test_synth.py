@@ -8,9 +8,10 @@ import pytest
 from click.testing import CliRunner
 from conftest import CALIB_DATA, require
 
+from uwrange.calib.board import BoardSpec
 from uwrange.cli import main
 from uwrange.errors import InputError
-from uwrange.synth.calibset import BoardSpec, board_corners_world, sample_board_poses
+from uwrange.synth.calibset import board_corners_world, sample_board_poses
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_stereo
 from uwrange.synth.rig import default_rig

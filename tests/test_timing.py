@@ -162,3 +162,20 @@ def test_repeat_timed_warmup_and_count():
 def test_repeat_timed_bad_input(kwargs, match):
     with pytest.raises(InputError, match=match):
         repeat_timed(lambda: None, **kwargs)
+
+
+def test_summarize_timings_exclude_and_missing_stages():
+    runs = [{"load": 9.0, "segment": 4.0, "match": 3.0, "total": 8.0},
+            {"load": 9.0, "match": 1.0, "total": 2.0},
+            {"load": 9.0, "segment": 2.0, "match": 2.0, "total": 5.0}]
+    out = summarize_timings(runs, exclude=("load",), missing_ms=0.0)
+    assert list(out) == ["segment", "match", "total"]
+    # segment did not run in run 1: 4, 0, 2 -> median 2, min 0
+    assert (out["segment"].median, out["segment"].min, out["segment"].n) == (2.0, 0.0, 3)
+    assert out["total"].median == 5.0
+    with pytest.raises(InputError, match="missing_ms=0.0"):
+        summarize_timings(runs, exclude=("load",))
+    # The bench's JSON keys: no quartiles, same order as before.
+    assert list(out["match"].as_dict(quartiles=False)) == ["median", "iqr", "min", "max", "n"]
+    assert out["match"].as_dict(quartiles=False) == {"median": 2.0, "iqr": 1.0, "min": 1.0,
+                                                     "max": 3.0, "n": 3}

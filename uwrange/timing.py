@@ -204,9 +204,19 @@ class Spread:
     max: float
     n: int
 
-    def as_dict(self) -> dict[str, float | int]:
-        """Return the summary as a plain ``dict``."""
-        return asdict(self)
+    def as_dict(self, *, quartiles: bool = True) -> dict[str, float | int]:
+        """Return the summary as a plain ``dict``.
+
+        Parameters
+        ----------
+        quartiles : bool, optional
+            Keep ``q1`` and ``q3``; False gives ``median, iqr, min, max, n`` (the keys of the
+            bench's JSON).
+        """
+        out = asdict(self)
+        if not quartiles:
+            del out["q1"], out["q3"]
+        return out
 
 
 def median_and_spread(samples: Sequence[float] | np.ndarray) -> Spread:
@@ -248,33 +258,48 @@ def median_and_spread(samples: Sequence[float] | np.ndarray) -> Spread:
     )
 
 
-def summarize_timings(runs: Sequence[Mapping[str, float]]) -> dict[str, Spread]:
+def summarize_timings(
+    runs: Sequence[Mapping[str, float]],
+    *,
+    exclude: Sequence[str] = (),
+    missing_ms: float | None = None,
+) -> dict[str, Spread]:
     """Summarise the ``timing_ms`` dicts of repeated runs stage by stage.
 
     Parameters
     ----------
     runs : sequence of mapping of str to float
-        One ``timing_ms`` per run; every run must have the same keys.
+        One ``timing_ms`` per run.
+    exclude : sequence of str, optional
+        Stages left out (e.g. ``"load"``).
+    missing_ms : float, optional
+        None (default): every run must have the same stages. A number: a stage that some run
+        lacks counts as this many milliseconds there (0.0: the stage did not run).
 
     Returns
     -------
     dict of str to Spread
-        One entry per key, in the first run's key order.
+        One entry per stage, in the first run's key order (then stages first seen later).
 
     Raises
     ------
     InputError
-        If there are no runs or their keys differ.
+        If there are no runs, or their stages differ and ``missing_ms`` is None.
     """
     if len(runs) == 0:
         raise InputError("expected at least one run to summarise, got none")
-    keys = list(runs[0])
-    for i, run in enumerate(runs):
-        if set(run) != set(keys):
-            raise InputError(
-                f"expected every run to have stages {sorted(keys)}, got {sorted(run)} in run {i}"
-            )
-    return {key: median_and_spread([run[key] for run in runs]) for key in keys}
+    skip = set(exclude)
+    keys = [k for k in dict.fromkeys(k for run in runs for k in run) if k not in skip]
+    if missing_ms is None:
+        first = [k for k in runs[0] if k not in skip]
+        for i, run in enumerate(runs):
+            stages = [k for k in run if k not in skip]
+            if set(stages) != set(first):
+                raise InputError(
+                    f"expected every run to have stages {sorted(first)}, got {sorted(stages)} in "
+                    f"run {i}; pass missing_ms=0.0 if a stage may not run"
+                )
+    return {key: median_and_spread([run.get(key, missing_ms) for run in runs]) for key in keys}
 
 
 def repeat_timed(

@@ -29,7 +29,6 @@ Truth disparity is float32 px with NaN = unknown; truth depth float32 metres wit
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from collections.abc import Iterator
@@ -39,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from uwrange.calib.foreign import read_middlebury_calib
+from uwrange.bench.truth import TRUTH_FILE, read_truth
+from uwrange.calib.foreign import prerectified_calibration, read_middlebury_calib
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import CalibrationFileError, DatasetError, InputError
 from uwrange.io.formats import read_pfm
@@ -276,8 +276,8 @@ def _scan_rendered(folder: Path, prefix: str) -> list[_Entry]:
             raise DatasetError(f"expected {folder / (stem + '.png')} (or .jpg) in the rendered "
                                "layout, got no such file")
         files[stem] = found
-    _require(folder, ("depth.png", "truth.json"), "rendered")
-    files["depth"], files["truth"] = folder / "depth.png", folder / "truth.json"
+    _require(folder, ("depth.png", TRUTH_FILE), "rendered")
+    files["depth"], files["truth"] = folder / "depth.png", folder / TRUTH_FILE
     for role, name in (("target_mask", "target_mask.png"), ("ids", "ids.png")):
         if (folder / name).is_file():
             files[role] = folder / name
@@ -288,10 +288,7 @@ def _load_rendered(entry: _Entry) -> StereoSample:
     f = entry.files
     left, right = _read_image(f["left"]), _read_image(f["right"])
     depth = read_depth_png(f["depth"], metres_per_unit=RENDERED_DEPTH_M_PER_UNIT)
-    try:
-        truth = json.loads(f["truth"].read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DatasetError(f"expected JSON in {f['truth']}, got {exc}") from exc
+    truth = read_truth(f["truth"])
     target = None
     if "target_mask" in f:
         target = _single_channel(_read_raw(f["target_mask"], what="a target mask"),
@@ -429,22 +426,6 @@ def _scan_kitti(folder: Path, prefix: str) -> list[_Entry]:
     return entries
 
 
-def _prerectified_calibration(K_left: np.ndarray, K_right: np.ndarray, baseline_m: float,
-                              image_size: tuple[int, int], source: str) -> StereoCalibration:
-    """A calibration for an already rectified pair (same construction as Middlebury's)."""
-    f = K_left[0, 0]
-    doffs = K_right[0, 2] - K_left[0, 2]
-    P1 = np.hstack([K_left, np.zeros((3, 1))])
-    P2 = np.hstack([K_right, np.array([[-f * baseline_m], [0.0], [0.0]])])
-    Q = np.array([[1, 0, 0, -K_left[0, 2]], [0, 1, 0, -K_left[1, 2]], [0, 0, 0, f],
-                  [0, 0, 1 / baseline_m, doffs / baseline_m]], np.float64)
-    return StereoCalibration(
-        K_left=K_left, dist_left=np.zeros(5), K_right=K_right, dist_right=np.zeros(5),
-        R=np.eye(3), T=np.array([-baseline_m, 0.0, 0.0]), image_size=image_size, medium="air",
-        refraction_model="none", R1=np.eye(3), R2=np.eye(3), P1=P1, P2=P2, Q=Q,
-        calibrated_in="air", doffs_px=float(doffs), prerectified=True, source=source)
-
-
 def _read_kitti_calib(path: Path, image_size: tuple[int, int]) -> StereoCalibration:
     """KITTI ``P_rect_02``/``P_rect_03`` (2015) or ``P2``/``P3`` (2012) -> calibration."""
     rows: dict[str, np.ndarray] = {}
@@ -471,8 +452,8 @@ def _read_kitti_calib(path: Path, image_size: tuple[int, int]) -> StereoCalibrat
     if not (f > 0 and baseline_m > 0):
         raise DatasetError(f"expected a positive focal length and baseline from {path}, got "
                            f"f = {f} px, B = {baseline_m} m")
-    return _prerectified_calibration(P_left[:, :3].copy(), P_right[:, :3].copy(), baseline_m,
-                                     image_size, f"KITTI calib {path.name}")
+    return prerectified_calibration(P_left[:, :3].copy(), P_right[:, :3].copy(), baseline_m,
+                                    image_size, source=f"KITTI calib {path.name}")
 
 
 def _load_kitti(entry: _Entry) -> StereoSample:
@@ -513,7 +494,7 @@ def detect_layout(folder: str | os.PathLike) -> str | None:
     """
     p = Path(folder)
     names = {child.name for child in p.iterdir()} if p.is_dir() else set()
-    if names & {"truth.json", "depth.png", "target_mask.png", "ids.png"}:
+    if names & {TRUTH_FILE, "depth.png", "target_mask.png", "ids.png"}:
         return "rendered"
     if names & {"im0.png", "calib.txt", "disp0GT.pfm"}:
         return "middlebury"

@@ -34,6 +34,7 @@ from uwrange.bench.metrics import (
     depth_metrics,
     disparity_metrics,
 )
+from uwrange.bench.truth import TRUTH_FILE, rig_from_truth, truth_calibration
 from uwrange.calib.file import read_calibration
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import (
@@ -42,13 +43,12 @@ from uwrange.calib.rectification import (
     map_mask_to_rectified,
     rectify_points,
 )
-from uwrange.errors import DatasetError, InputError
+from uwrange.errors import InputError
 from uwrange.io.formats import to_jsonable
 from uwrange.io.images import to_gray
 from uwrange.stereo.matching import MatcherConfig, match_stereo
 from uwrange.stereo.ranging import depth_from_disparity
-from uwrange.synth.rig import StereoRig, rig_from_dict
-from uwrange.synth.truth import truth_air_calibration, truth_water_calibration
+from uwrange.synth.rig import StereoRig
 from uwrange.timing import StageTimer
 
 __all__ = [
@@ -58,8 +58,6 @@ __all__ = [
     "SampleResult",
     "DatasetReport",
     "HarnessRow",
-    "rig_from_truth",
-    "truth_calibration",
     "sample_raw_depth",
     "rectified_truth",
     "disparity_range_from_truth",
@@ -89,53 +87,6 @@ Progress = Callable[[int, int, str], None]
 
 
 # --------------------------------------------------------------------------- rendered truth
-
-
-def rig_from_truth(truth: dict[str, Any], *, source: str = "truth.json") -> StereoRig:
-    """Rebuild the renderer's :class:`~uwrange.synth.rig.StereoRig` from a ``truth.json``.
-
-    Parameters
-    ----------
-    truth : dict
-        Parsed ``truth.json`` of a rendered scene (``truth["rig"]`` as written by
-        :meth:`StereoRig.to_dict`).
-    source : str, optional
-        Where it came from, for the error message.
-
-    Returns
-    -------
-    StereoRig
-
-    Raises
-    ------
-    DatasetError
-        If the rig record is missing or malformed.
-    """
-    try:
-        return rig_from_dict(truth["rig"])
-    except (KeyError, TypeError, InputError) as exc:
-        raise DatasetError(f"expected a rig record (left, right, R, T, ports, medium_index) in "
-                           f"{source}, got an error at {exc!r}; re-render the scene with "
-                           "uwrange synth") from exc
-
-
-def truth_calibration(rig: StereoRig) -> StereoCalibration:
-    """The rig's true calibration: model ``none`` in air, the ``radial`` model in water.
-
-    Parameters
-    ----------
-    rig : StereoRig
-        The rendered rig (``rig.medium_index`` 1.0 = air).
-
-    Returns
-    -------
-    StereoCalibration
-        :func:`~uwrange.synth.truth.truth_air_calibration` in air,
-        :func:`~uwrange.synth.truth.truth_water_calibration` (radial, with the virtual-centre
-        shift Delta of the port) in water.
-    """
-    return truth_water_calibration(rig, model="radial") if rig.in_water \
-        else truth_air_calibration(rig)
 
 
 def sample_raw_depth(
@@ -268,7 +219,7 @@ def rectified_truth(
     depth_raw_m : ndarray, shape (H, W)
         Truth depth Z in the physical (unrectified) left camera frame, m, NaN = no hit.
     rig : StereoRig
-        The rig that rendered the pair (:func:`rig_from_truth`).
+        The rig that rendered the pair (:func:`~uwrange.bench.truth.rig_from_truth`).
     calibration : StereoCalibration
         The calibration used to rectify (the truth one or an estimated one).
     rectification : Rectification
@@ -683,7 +634,7 @@ def evaluate_sample(
     gap: dict[str, dict[str, float]] = {}
     if layout == "rendered":
         with timer.stage("rectify"):
-            truth_file = sample.meta.get("files", {}).get("truth", "truth.json")
+            truth_file = sample.meta.get("files", {}).get("truth", TRUTH_FILE)
             rig = rig_from_truth(sample.meta.get("truth", {}), source=str(truth_file))
             if calibration is not None:
                 calib, rect = cache.get(f"user:{id(calibration)}", lambda: calibration)
@@ -704,7 +655,7 @@ def evaluate_sample(
             gap["target"] = truth.model_gap_px(target)
         source = (f"depth.png traced through the rig of truth.json into the pair rectified "
                   f"with its {how}: correspondence disparity, rectified depth")
-        geometry = rect
+        geometry = rect.geometry
     else:
         if calibration is not None:
             raise InputError(f"expected a calibration only for raw (rendered) samples, got one "
@@ -716,7 +667,7 @@ def evaluate_sample(
         disparity_truth = sample.disparity_gt
         geometry = None
         if sample.calibration is not None:
-            geometry = build_rectification(sample.calibration)
+            geometry = build_rectification(sample.calibration).geometry
             if depth_truth is None:
                 depth_truth = depth_from_disparity(
                     disparity_truth, focal_px=geometry.focal_px, baseline_m=geometry.baseline_m,

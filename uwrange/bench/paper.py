@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from uwrange.bench.options import Progress
-from uwrange.bench.truth import _scene_truth, _truth
+from uwrange.bench.truth import TRUTH_FILE, read_truth, rig_from_truth, scene_truth
 from uwrange.calib.board import BoardSpec
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.run import run_calibration
@@ -20,7 +20,6 @@ from uwrange.io.images import read_image
 from uwrange.optics.refraction import FlatPort
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import Pipeline, RoiSource
-from uwrange.synth.rig import rig_from_dict
 from uwrange.synth.truth import truth_air_calibration, truth_water_calibration
 
 #: The paper's variants, in the column order of its Tables 3 and 4.
@@ -36,7 +35,7 @@ def prepare_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
     a user would know (here: the renderer's), not fitted.
     """
     board = BoardSpec(10, 7, 0.022)
-    water_truth = _truth(root / "water")
+    water_truth = read_truth(root / "water", require=("water_index", "rig.port_left"))
     n_w = float(water_truth["water_index"])
     p = water_truth["rig"]["port_left"]
     port = FlatPort(p["distance_m"], p["thickness_m"], p["glass_index"])
@@ -48,7 +47,7 @@ def prepare_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
                                           medium=medium, water_index=n_w if medium == "water" else None,
                                           workers=2)
     air, water = results["air"].calibration, results["water"].calibration
-    rig_water = rig_from_dict(water_truth["rig"])
+    rig_water = rig_from_truth(water_truth, source=str(root / "water" / TRUTH_FILE))
     # A housing used in air still has its plate: rays are shifted, not bent, and the virtual
     # centre sits Delta_air = (1/n_g - 1) t in front of the lens (refraction.md §1.4, n_w = 1).
     truth_air = truth_air_calibration(rig_water.in_medium(1.0))
@@ -115,7 +114,7 @@ def _row(scene: dict, model: str, variant: str, matching: str, result) -> dict[s
 def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunConfig, *,
                  progress: Progress | None = None) -> list[dict[str, Any]]:
     """Rows of the paper's Tables 3 (air) and 4 (water), plus ROI and refraction-model rows."""
-    scenes = sorted(p for p in (root / "scenes").iterdir() if (p / "truth.json").is_file())
+    scenes = sorted(p for p in (root / "scenes").iterdir() if (p / TRUTH_FILE).is_file())
     if not scenes:
         raise DatasetError(f"expected scene folders with truth.json in {root / 'scenes'}, got none")
     pipelines: dict[str, Pipeline] = {}
@@ -128,7 +127,7 @@ def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunCo
 
     rows = []
     for folder in scenes:
-        scene = _scene_truth(folder)
+        scene = scene_truth(folder)
         left, right = read_image(folder / "left.jpg"), read_image(folder / "right.jpg")
         if progress:
             progress(f"paper table: {scene['name']}")

@@ -36,6 +36,7 @@ from uwrange.bench.speed import speed
 from uwrange.bench.truth import _scene_truth_m
 from uwrange.pipeline.config import MatchOptions, RunConfig
 from uwrange.pipeline.run import COMPUTE_STAGES
+from uwrange.timing import median_and_spread
 
 __all__ = ['run_bench', 'environment', 'format_report', 'write_plots', 'BENCH_FORMAT']
 
@@ -141,11 +142,11 @@ def format_report(doc: dict[str, Any]) -> str:
         times = []
         for v in PAPER_VARIANTS:
             t = [r["time_ms"] for r in sel if r["variant"] == v]
-            times.append(f"{np.median(t):.0f} ms")
+            times.append(f"{median_and_spread(t).median:.0f} ms")
         roi_t = [r["time_ms"] for r in rows if r["medium"] == medium and r["matching"] == "roi"
                  and r["model"] == sel[0]["model"]]
         lines.append(f"{'median time':<28}" + "".join(f"{t:>20}" for t in times)
-                     + f"{(f'{np.median(roi_t):.0f} ms' if roi_t else ''):>20}")
+                     + f"{(f'{median_and_spread(roi_t).median:.0f} ms' if roi_t else ''):>20}")
         lines.append("(* = flagged unreliable by uwrange)")
     roi_rows = [r for r in rows if r["matching"] == "roi-truth-mask"]
     if roi_rows:

@@ -8,7 +8,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from uwrange.bench.options import BenchOptions, Progress
@@ -20,18 +19,14 @@ from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import Pipeline, RoiSource
 from uwrange.stereo.matching import match_stereo
 from uwrange.stereo.roi import area_fraction, crop_window, merge_windows
-from uwrange.timing import median_and_spread
+from uwrange.timing import median_and_spread, repeat_timed, summarize_timings
 
 # ---------------------------------------------------------------------------- speed
 
-def _spread_dict(samples: list[float]) -> dict[str, float]:
-    s = median_and_spread(samples)
-    return {"median": s.median, "iqr": s.iqr, "min": s.min, "max": s.max, "n": s.n}
-
-
 def _stage_medians(runs: list[dict[str, float]]) -> dict[str, dict[str, float]]:
-    keys = [k for k in runs[0] if k != "load"]
-    return {k: _spread_dict([r.get(k, 0.0) for r in runs]) for k in keys}
+    """``{stage: {median, iqr, min, max, n}}`` of repeated runs, ms; loading left out."""
+    summary = summarize_timings(runs, exclude=("load",), missing_ms=0.0)
+    return {stage: spread.as_dict(quartiles=False) for stage, spread in summary.items()}
 
 
 def speed(root: Path, calib: StereoCalibration, config: RunConfig, options: BenchOptions, *,
@@ -91,15 +86,11 @@ def area_sweep(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, co
         windows = None if frac >= 1.0 else merge_windows([crop_window(
             box, image_size_wh=(w, h), min_disparity=p.matcher.min_disparity,
             num_disparities=p.matcher.num_disparities, margin_px=config.matcher.margin_px)])
-        times = []
-        for k in range(repeats + 1):
-            t0 = cv2.getTickCount()
-            match_stereo(gl, gr, p.matcher, windows=windows)
-            if k:
-                times.append(1000.0 * (cv2.getTickCount() - t0) / cv2.getTickFrequency())
+        times = repeat_timed(lambda: match_stereo(gl, gr, p.matcher, windows=windows),
+                             repeats=repeats, warmup=1)
         rows.append({"target_area_fraction": frac,
                      "matched_area_fraction": 1.0 if windows is None else area_fraction(windows, (w, h)),
-                     "match_ms": _spread_dict(times)})
+                     "match_ms": median_and_spread(times).as_dict(quartiles=False)})
     full = rows[-1]["match_ms"]["median"]
     for r in rows:
         r["speedup"] = full / r["match_ms"]["median"]

@@ -18,6 +18,7 @@ from uwrange.errors import InputError
 from uwrange.io.images import to_gray  # re-exported: the one grey conversion
 
 __all__ = [
+    "MAX_SQUARE_M",
     "BoardSpec",
     "Detection",
     "parse_corners",
@@ -43,27 +44,49 @@ SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
 _LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 
 
+#: Largest accepted square side, m: a larger value is almost always millimetres given as metres
+#: (``22`` for 22 mm). 1.0 itself is allowed for boards measured in squares (OpenCV's samples).
+MAX_SQUARE_M = 1.0
+
+
 @dataclass(frozen=True)
 class BoardSpec:
-    """A planar chessboard.
+    """A planar chessboard (used by calibration and by the renderer of calibration sets).
 
     Parameters
     ----------
     cols, rows : int
-        Inner corners per row and per column (not squares).
+        Inner corners per row and per column (not squares), each at least 2; default 10 x 7
+        (the bundled board of 11 x 8 squares).
     square_m : float
-        Side of one square in metres.
+        Side of one square in metres, in ``(0, MAX_SQUARE_M]``; default 0.022.
+
+    Raises
+    ------
+    InputError
+        If a corner count is not a whole number >= 2, or the square size is not a finite
+        number in ``(0, MAX_SQUARE_M]`` m.
     """
 
-    cols: int
-    rows: int
-    square_m: float
+    cols: int = 10
+    rows: int = 7
+    square_m: float = 0.022
 
     def __post_init__(self) -> None:
+        for name in ("cols", "rows"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise InputError(f"expected a whole number of inner corners for {name}, got "
+                                 f"{value!r}")
+            object.__setattr__(self, name, int(value))
         if self.cols < 2 or self.rows < 2:
             raise InputError(f"expected at least 2x2 inner corners, got {self.cols}x{self.rows}")
-        if not np.isfinite(self.square_m) or self.square_m <= 0:
-            raise InputError(f"expected a positive square size in metres, got {self.square_m!r}")
+        size = self.square_m
+        if (isinstance(size, bool) or not isinstance(size, (int, float, np.number))
+                or not np.isfinite(size) or not 0 < size <= MAX_SQUARE_M):
+            raise InputError(f"expected a square size in (0, {MAX_SQUARE_M:g}] m (e.g. 0.022 for "
+                             f"22 mm), got {size!r}")
+        object.__setattr__(self, "square_m", float(size))
 
     @property
     def pattern_size(self) -> tuple[int, int]:
@@ -75,9 +98,14 @@ class BoardSpec:
         """Number of inner corners ``cols * rows``."""
         return self.cols * self.rows
 
-    def object_points(self) -> np.ndarray:
-        """Board corners in the board frame (m), shape (N, 3) float32, z = 0, row-major."""
-        grid = np.zeros((self.n_corners, 3), np.float32)
+    def object_points(self, dtype: type = np.float32) -> np.ndarray:
+        """Board corners in the board frame (m), shape (N, 3), z = 0, row-major (x fastest).
+
+        Corner ``(i, j)`` (column i, row j) is at ``(i * square_m, j * square_m, 0)``, computed
+        in float64 and stored as ``dtype``: float32 for OpenCV's calibration functions,
+        float64 for the renderer's exact truth.
+        """
+        grid = np.zeros((self.n_corners, 3), dtype)
         grid[:, :2] = np.mgrid[0:self.cols, 0:self.rows].T.reshape(-1, 2) * self.square_m
         return grid
 

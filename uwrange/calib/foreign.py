@@ -11,11 +11,13 @@ import numpy as np
 import yaml
 
 from uwrange.calib.model import StereoCalibration
+from uwrange.calib.rectification import RectifiedGeometry
 from uwrange.errors import CalibrationFileError, InputError
 from uwrange.io.atomic import atomic_write
 
-__all__ = ['read_middlebury_calib', 'write_ros_camera_info', 'EXPORT_FORMATS',
-           'CALIBRATION_JSON_FORMAT', 'ros_camera_info_documents', 'export_calibration']
+__all__ = ['read_middlebury_calib', 'prerectified_calibration', 'write_ros_camera_info',
+           'EXPORT_FORMATS', 'CALIBRATION_JSON_FORMAT', 'ros_camera_info_documents',
+           'export_calibration']
 
 
 def read_middlebury_calib(path: str | os.PathLike) -> StereoCalibration:
@@ -30,13 +32,14 @@ def read_middlebury_calib(path: str | os.PathLike) -> StereoCalibration:
     Returns
     -------
     StereoCalibration
-        ``prerectified=True``, ``doffs_px = cx1 - cx0`` as given, baseline in metres,
-        ``T = (-B, 0, 0)``, identity rotations; depth ``Z = f B / (d + doffs)``.
+        :func:`prerectified_calibration` of ``cam0``, ``cam1`` and the baseline in metres, with
+        ``doffs_px`` as the file gives it (``cx1 - cx0``); depth ``Z = f B / (d + doffs)``.
 
     Raises
     ------
     CalibrationFileError
-        If the file is missing or a key is missing or malformed.
+        If the file is missing, a key is missing or malformed, or f or the baseline is not
+        positive.
     """
     p = Path(path)
     if not p.is_file():
@@ -65,19 +68,58 @@ def read_middlebury_calib(path: str | os.PathLike) -> StereoCalibration:
         size = (int(float(need("width"))), int(float(need("height"))))
     except ValueError as exc:
         raise CalibrationFileError(f"expected numbers in Middlebury calib file {p}, got: {exc}") from exc
-    f = K0[0, 0]
-    P1 = np.hstack([K0, np.zeros((3, 1))])
-    P2 = np.hstack([K1, np.array([[-f * baseline_m], [0.0], [0.0]])])
-    # Q maps (u, v, d, 1) to (X, Y, Z, W) with Z/W = f B / (d + doffs) (OpenCV's Q convention).
-    Q = np.array([[1, 0, 0, -K0[0, 2]], [0, 1, 0, -K0[1, 2]], [0, 0, 0, f],
-                  [0, 0, 1 / baseline_m, doffs / baseline_m]], np.float64)
+    try:
+        return prerectified_calibration(K0, K1, baseline_m, size, doffs_px=doffs,
+                                        source=f"Middlebury calib.txt {p.name}")
+    except InputError as exc:
+        raise CalibrationFileError(f"expected a usable rectified pair in Middlebury calib file "
+                                   f"{p}, got: {exc}") from exc
+
+
+def prerectified_calibration(K_left: np.ndarray, K_right: np.ndarray, baseline_m: float,
+                             image_size: tuple[int, int], *, doffs_px: float | None = None,
+                             source: str = "") -> StereoCalibration:
+    """The calibration of an already rectified pair (Middlebury, KITTI): no remap is applied.
+
+    Parameters
+    ----------
+    K_left, K_right : ndarray, shape (3, 3)
+        Rectified camera matrices; ``K_left[0, 0]`` is the focal length f of both, px.
+    baseline_m : float
+        Baseline B, m, positive.
+    image_size : tuple of int
+        ``(width, height)``, px.
+    doffs_px : float, optional
+        Disparity offset as the dataset states it; default ``K_right[0, 2] - K_left[0, 2]``.
+    source : str, optional
+        What the calibration came from (for the record).
+
+    Returns
+    -------
+    StereoCalibration
+        ``prerectified=True``, ``P1 = [K_left | 0]``, ``P2 = [K_right | (-f B, 0, 0)]``,
+        ``T = (-B, 0, 0)``, identity rotations, ``Q`` from :meth:`RectifiedGeometry.to_q`;
+        depth ``Z = f B / (d + doffs)``.
+
+    Raises
+    ------
+    InputError
+        If f or B is not positive and finite, a matrix is not 3x3 or the size not positive.
+    """
+    K_left, K_right = np.asarray(K_left, np.float64), np.asarray(K_right, np.float64)
+    if K_left.shape != (3, 3) or K_right.shape != (3, 3):
+        raise InputError(f"expected 3x3 camera matrices, got {K_left.shape} and {K_right.shape}")
+    doffs = float(K_right[0, 2] - K_left[0, 2]) if doffs_px is None else float(doffs_px)
+    geometry = RectifiedGeometry(focal_px=float(K_left[0, 0]), cx=float(K_left[0, 2]),
+                                 cy=float(K_left[1, 2]), baseline_m=baseline_m, doffs_px=doffs)
+    f, b = geometry.focal_px, geometry.baseline_m
+    P1 = np.hstack([K_left, np.zeros((3, 1))])
+    P2 = np.hstack([K_right, np.array([[-f * b], [0.0], [0.0]])])
     return StereoCalibration(
-        K_left=K0, dist_left=np.zeros(5), K_right=K1, dist_right=np.zeros(5),
-        R=np.eye(3), T=np.array([-baseline_m, 0.0, 0.0]), image_size=size,
-        medium="air", refraction_model="none", R1=np.eye(3), R2=np.eye(3), P1=P1, P2=P2, Q=Q,
-        calibrated_in="air", doffs_px=doffs, prerectified=True,
-        source=f"Middlebury calib.txt {p.name}",
-    )
+        K_left=K_left, dist_left=np.zeros(5), K_right=K_right, dist_right=np.zeros(5),
+        R=np.eye(3), T=np.array([-b, 0.0, 0.0]), image_size=image_size, medium="air",
+        refraction_model="none", R1=np.eye(3), R2=np.eye(3), P1=P1, P2=P2, Q=geometry.to_q(),
+        calibrated_in="air", doffs_px=doffs, prerectified=True, source=source)
 
 
 def _ros_info(name: str, calib: StereoCalibration, K, dist, R_rect, P) -> dict:

@@ -15,6 +15,7 @@ pinhole pair in the working medium (``cv2.remap`` with ``INTER_LINEAR``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -179,6 +180,109 @@ def stereo_rectify(K_left: np.ndarray, dist_left: np.ndarray, K_right: np.ndarra
 
 
 @dataclass(frozen=True)
+class RectifiedGeometry:
+    """Geometry of a rectified stereo pair: the one type that ranging and rectification share.
+
+    Built once per calibration by :func:`build_rectification` (``Rectification.geometry``) or
+    by hand; :meth:`to_q` is the one builder of OpenCV's ``Q`` matrix.
+
+    Attributes
+    ----------
+    focal_px : float
+        Rectified focal length f, px (both axes).
+    cx, cy : float
+        Principal point of the rectified left camera, px.
+    baseline_m : float
+        Baseline B, m: a length, always positive (the sign of OpenCV's ``P2[0, 3]`` is
+        normalised where the geometry is built, see :class:`Rectification`).
+    doffs_px : float
+        Principal point x of the right camera minus that of the left, px (Middlebury
+        ``doffs``; 0 for pairs rectified with a common principal point).
+    centre_shift_m : float
+        Refraction virtual-centre shift Delta, m: the virtual camera centre lies Delta behind
+        the physical one, and depths are reported from the physical camera.
+    rectified_to_camera : tuple of float, optional
+        Row-major 3x3 rotation taking rectified-frame points to the physical left camera
+        frame, ``R1.T`` for ``R1`` of ``cv2.stereoRectify`` (``x_cam = R1^T x_rect``). None
+        (pre-rectified pairs, e.g. Middlebury) keeps the rectified frame.
+
+    Raises
+    ------
+    InputError
+        ``focal_px`` or ``baseline_m`` not finite and positive, a value not finite, or
+        ``rectified_to_camera`` not a rotation.
+    """
+
+    focal_px: float
+    cx: float
+    cy: float
+    baseline_m: float
+    doffs_px: float = 0.0
+    centre_shift_m: float = 0.0
+    rectified_to_camera: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.rectified_to_camera is not None:
+            rot = np.asarray(self.rectified_to_camera, dtype=np.float64)
+            if (rot.size != 9 or not np.all(np.isfinite(rot))
+                    or not np.allclose(rot.reshape(3, 3) @ rot.reshape(3, 3).T, np.eye(3), atol=1e-6)):
+                raise InputError(f"expected a 3x3 rotation for rectified_to_camera, got {rot.tolist()}")
+            object.__setattr__(self, "rectified_to_camera", tuple(float(v) for v in rot.ravel()))
+        for name in ("focal_px", "cx", "cy", "baseline_m", "doffs_px", "centre_shift_m"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
+                raise InputError(f"expected a finite number for {name}, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.focal_px <= 0 or self.baseline_m <= 0:
+            raise InputError(
+                f"expected focal_px > 0 and baseline_m > 0, got {self.focal_px} and "
+                f"{self.baseline_m}"
+            )
+
+    @classmethod
+    def from_q(cls, q: np.ndarray, *, centre_shift_m: float = 0.0) -> RectifiedGeometry:
+        """Build from the 4x4 reprojection matrix ``Q`` of ``cv2.stereoRectify``.
+
+        ``Q = [[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, f], [0, 0, -1/Tx, (cx - cx')/Tx]]``
+        with ``Tx = -B``, so ``B = 1 / Q[3, 2]`` and ``doffs = cx' - cx = Q[3, 3] / Q[3, 2]``.
+
+        Raises
+        ------
+        InputError
+            ``q`` is not a finite 4x4 matrix of that form.
+        """
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (4, 4) or not np.all(np.isfinite(q)) or q[3, 2] == 0:
+            raise InputError(
+                f"expected a finite 4x4 Q matrix from cv2.stereoRectify with Q[3, 2] != 0, "
+                f"got shape {q.shape}"
+            )
+        return cls(
+            focal_px=q[2, 3],
+            cx=-q[0, 3],
+            cy=-q[1, 3],
+            baseline_m=1.0 / q[3, 2],
+            doffs_px=q[3, 3] / q[3, 2],
+            centre_shift_m=centre_shift_m,
+        )
+
+    def to_q(self) -> np.ndarray:
+        """The 4x4 ``Q`` matrix (OpenCV convention) for ``cv2.reprojectImageTo3D``.
+
+        It reproduces this geometry only for ``centre_shift_m == 0``.
+        """
+        b = self.baseline_m
+        return np.array(
+            [
+                [1.0, 0.0, 0.0, -self.cx],
+                [0.0, 1.0, 0.0, -self.cy],
+                [0.0, 0.0, 0.0, self.focal_px],
+                [0.0, 0.0, 1.0 / b, self.doffs_px / b],
+            ]
+        )
+
+
+@dataclass(frozen=True)
 class Rectification:
     """Remap tables and rectified geometry of one calibration.
 
@@ -188,32 +292,56 @@ class Rectification:
         ``(map_x, map_y)`` float32 (H, W) for ``cv2.remap``; None for prerectified input.
     image_size : tuple of int
         ``(width, height)`` of raw and rectified images.
-    focal_px : float
-        Rectified focal length (in the working medium).
-    baseline_m : float
-        Rectified baseline ``-P2[0, 3] / P2[0, 0]``.
-    principal_point_px : tuple of float
-        ``(cx, cy)`` of the rectified left camera.
-    Q : ndarray, shape (4, 4)
-        Disparity-to-depth matrix (``cv2.reprojectImageTo3D``).
-    centre_shift_m : float
-        Delta: depth from the physical camera is ``Z = focal_px * baseline_m / d - Delta``.
-    doffs_px : float
-        Disparity offset (Middlebury): ``Z = f B / (d + doffs)``.
+    geometry : RectifiedGeometry
+        Focal length f (in the working medium), principal point, baseline ``B = |P2[0, 3] /
+        P2[0, 0]|``, ``doffs`` and Delta of the rectified pair, and the rotation ``R1^T`` back
+        to the physical left camera. Depth from the physical camera is
+        ``Z = f B / (d + doffs) - Delta``. ``focal_px``, ``baseline_m``,
+        ``principal_point_px``, ``doffs_px``, ``centre_shift_m`` and ``Q`` read it.
     refraction_model : str
         The model the tables implement.
+    right_is_left : bool
+        True when the calibration's right camera lies to the left of its left camera
+        (``P2[0, 3] > 0``: the images were swapped when calibrating). ``geometry.baseline_m``
+        is the length all the same; disparities of such a pair are negative.
     """
 
     map_left: tuple[np.ndarray, np.ndarray] | None
     map_right: tuple[np.ndarray, np.ndarray] | None
     image_size: tuple[int, int]
-    focal_px: float
-    baseline_m: float
-    principal_point_px: tuple[float, float]
-    Q: np.ndarray
-    centre_shift_m: float
-    doffs_px: float
+    geometry: RectifiedGeometry
     refraction_model: str
+    right_is_left: bool = False
+
+    @property
+    def focal_px(self) -> float:
+        """Rectified focal length f, px (``geometry.focal_px``)."""
+        return self.geometry.focal_px
+
+    @property
+    def baseline_m(self) -> float:
+        """Rectified baseline B, m, positive (``geometry.baseline_m``)."""
+        return self.geometry.baseline_m
+
+    @property
+    def principal_point_px(self) -> tuple[float, float]:
+        """``(cx, cy)`` of the rectified left camera, px."""
+        return (self.geometry.cx, self.geometry.cy)
+
+    @property
+    def doffs_px(self) -> float:
+        """Disparity offset (Middlebury): ``Z = f B / (d + doffs)``."""
+        return self.geometry.doffs_px
+
+    @property
+    def centre_shift_m(self) -> float:
+        """Delta: depth from the physical camera is ``Z = f B / d - Delta``."""
+        return self.geometry.centre_shift_m
+
+    @property
+    def Q(self) -> np.ndarray:
+        """Disparity-to-depth matrix for ``cv2.reprojectImageTo3D``: ``geometry.to_q()``."""
+        return self.geometry.to_q()
 
     def rectify_pair(self, left: np.ndarray, right: np.ndarray, *,
                      interpolation: int = cv2.INTER_LINEAR) -> tuple[np.ndarray, np.ndarray]:
@@ -262,6 +390,12 @@ def build_rectification(calib: StereoCalibration) -> Rectification:
     Returns
     -------
     Rectification
+
+    Raises
+    ------
+    InputError
+        If the rectified focal length or baseline is not positive and finite, or ``R1`` is
+        not a rotation.
     """
     size = calib.image_size
     P1, P2 = calib.P1, calib.P2
@@ -276,13 +410,15 @@ def build_rectification(calib: StereoCalibration) -> Rectification:
                                                calib.dist_right, size, model, calib.water_index)
         maps_l = cv2.initUndistortRectifyMap(K1, D1, calib.R1, P1, size, cv2.CV_32FC1)
         maps_r = cv2.initUndistortRectifyMap(K2, D2, calib.R2, P2, size, cv2.CV_32FC1)
-    return Rectification(
-        map_left=maps_l, map_right=maps_r, image_size=size, focal_px=float(P1[0, 0]),
-        baseline_m=float(-P2[0, 3] / P2[0, 0]),
-        principal_point_px=(float(P1[0, 2]), float(P1[1, 2])), Q=calib.Q.copy(),
-        centre_shift_m=float(calib.centre_shift_m), doffs_px=float(calib.doffs_px),
-        refraction_model=model,
-    )
+    # P2[0, 3] = f Tx with Tx = -B for a right camera on the right (OpenCV); the sign is
+    # normalised here, once, so that no caller takes abs() of the baseline.
+    tx_m = float(P2[0, 3] / P2[0, 0])
+    geometry = RectifiedGeometry(
+        focal_px=float(P1[0, 0]), cx=float(P1[0, 2]), cy=float(P1[1, 2]), baseline_m=abs(tx_m),
+        doffs_px=float(calib.doffs_px), centre_shift_m=float(calib.centre_shift_m),
+        rectified_to_camera=tuple(np.asarray(calib.R1, np.float64).T.ravel()))
+    return Rectification(map_left=maps_l, map_right=maps_r, image_size=size, geometry=geometry,
+                         refraction_model=model, right_is_left=tx_m > 0)
 
 
 def rectify_points(uv_px: np.ndarray, calib: StereoCalibration, side: str) -> np.ndarray:

@@ -19,10 +19,10 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+from uwrange.calib.rectification import RectifiedGeometry
 from uwrange.errors import InputError, NoTargetError
 
 __all__ = [
-    "RectifiedGeometry",
     "TargetMeasurement",
     "PointMeasurement",
     "depth_from_disparity",
@@ -36,105 +36,6 @@ __all__ = [
 _MEDIAN_SE_FACTOR = math.sqrt(math.pi / 2.0)
 # 1.4826 * MAD estimates the standard deviation of a normal distribution.
 _MAD_TO_SIGMA = 1.4826
-
-
-@dataclass(frozen=True)
-class RectifiedGeometry:
-    """Geometry of a rectified stereo pair, as needed for ranging.
-
-    Attributes
-    ----------
-    focal_px : float
-        Rectified focal length f, px (both axes).
-    cx, cy : float
-        Principal point of the rectified left camera, px.
-    baseline_m : float
-        Baseline B (magnitude), m.
-    doffs_px : float
-        Principal point x of the right camera minus that of the left, px (Middlebury
-        ``doffs``; 0 for pairs rectified with a common principal point).
-    centre_shift_m : float
-        Refraction virtual-centre shift Delta, m: the virtual camera centre lies Delta behind
-        the physical one, and depths are reported from the physical camera.
-    rectified_to_camera : tuple of float, optional
-        Row-major 3x3 rotation taking rectified-frame points to the physical left camera
-        frame, ``R1.T`` for ``R1`` of ``cv2.stereoRectify`` (``x_cam = R1^T x_rect``). None
-        (pre-rectified pairs, e.g. Middlebury) keeps the rectified frame.
-
-    Raises
-    ------
-    InputError
-        ``focal_px`` or ``baseline_m`` not finite and positive, a value not finite, or
-        ``rectified_to_camera`` not a rotation.
-    """
-
-    focal_px: float
-    cx: float
-    cy: float
-    baseline_m: float
-    doffs_px: float = 0.0
-    centre_shift_m: float = 0.0
-    rectified_to_camera: tuple[float, ...] | None = None
-
-    def __post_init__(self) -> None:
-        if self.rectified_to_camera is not None:
-            rot = np.asarray(self.rectified_to_camera, dtype=np.float64)
-            if (rot.size != 9 or not np.all(np.isfinite(rot))
-                    or not np.allclose(rot.reshape(3, 3) @ rot.reshape(3, 3).T, np.eye(3), atol=1e-6)):
-                raise InputError(f"expected a 3x3 rotation for rectified_to_camera, got {rot.tolist()}")
-            object.__setattr__(self, "rectified_to_camera", tuple(float(v) for v in rot.ravel()))
-        for name in ("focal_px", "cx", "cy", "baseline_m", "doffs_px", "centre_shift_m"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
-                raise InputError(f"expected a finite number for {name}, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if self.focal_px <= 0 or self.baseline_m <= 0:
-            raise InputError(
-                f"expected focal_px > 0 and baseline_m > 0, got {self.focal_px} and "
-                f"{self.baseline_m}"
-            )
-
-    @classmethod
-    def from_q(cls, q: np.ndarray, *, centre_shift_m: float = 0.0) -> RectifiedGeometry:
-        """Build from the 4x4 reprojection matrix ``Q`` of ``cv2.stereoRectify``.
-
-        ``Q = [[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, f], [0, 0, -1/Tx, (cx - cx')/Tx]]``
-        with ``Tx = -B``, so ``B = 1 / Q[3, 2]`` and ``doffs = cx' - cx = Q[3, 3] / Q[3, 2]``.
-
-        Raises
-        ------
-        InputError
-            ``q`` is not a finite 4x4 matrix of that form.
-        """
-        q = np.asarray(q, dtype=np.float64)
-        if q.shape != (4, 4) or not np.all(np.isfinite(q)) or q[3, 2] == 0:
-            raise InputError(
-                f"expected a finite 4x4 Q matrix from cv2.stereoRectify with Q[3, 2] != 0, "
-                f"got shape {q.shape}"
-            )
-        return cls(
-            focal_px=q[2, 3],
-            cx=-q[0, 3],
-            cy=-q[1, 3],
-            baseline_m=1.0 / q[3, 2],
-            doffs_px=q[3, 3] / q[3, 2],
-            centre_shift_m=centre_shift_m,
-        )
-
-    def to_q(self) -> np.ndarray:
-        """The 4x4 ``Q`` matrix (OpenCV convention) for ``cv2.reprojectImageTo3D``.
-
-        It reproduces this geometry only for ``centre_shift_m == 0``.
-        """
-        b = self.baseline_m
-        return np.array(
-            [
-                [1.0, 0.0, 0.0, -self.cx],
-                [0.0, 1.0, 0.0, -self.cy],
-                [0.0, 0.0, 0.0, self.focal_px],
-                [0.0, 0.0, 1.0 / b, self.doffs_px / b],
-            ]
-        )
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,11 @@ import cv2
 import numpy as np
 
 from uwrange import __version__
+from uwrange.calib.board import BoardSpec
 from uwrange.errors import ImageError, InputError
 from uwrange.io.atomic import atomic_folder
 from uwrange.io.images import to_gray
 from uwrange.synth.calibset import (
-    BoardSpec,
     board_corners_world,
     board_scene,
     sample_board_poses,

@@ -13,42 +13,27 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from uwrange.calib.board import BoardSpec
 from uwrange.errors import InputError
 from uwrange.synth.geometry import Plane
 from uwrange.synth.render import BoardTexture, Scene
 from uwrange.synth.rig import StereoRig
 
-__all__ = ["BoardSpec", "BoardPose", "board_scene", "board_corners_world", "sample_board_poses"]
+__all__ = ["BoardPose", "board_scene", "board_corners_world", "sample_board_poses"]
 
 
-@dataclass(frozen=True)
-class BoardSpec:
-    """Checkerboard: inner corners (cols, rows) and square size in metres."""
+#: White border around the printed squares, in squares.
+BORDER_SQUARES = 0.8
 
-    cols: int = 10
-    rows: int = 7
-    square_m: float = 0.022
 
-    def __post_init__(self) -> None:
-        if self.cols < 2 or self.rows < 2:
-            raise InputError(f"expected at least 2x2 inner corners, got {self.cols}x{self.rows}")
-        if not 0 < self.square_m < 1:
-            raise InputError(f"expected a square size in (0, 1) m, got {self.square_m!r}")
+def _border_m(spec: BoardSpec) -> float:
+    return BORDER_SQUARES * spec.square_m
 
-    @property
-    def border_m(self) -> float:
-        return 0.8 * self.square_m
 
-    @property
-    def half_size_m(self) -> tuple[float, float]:
-        """Half width and height of the printed board including its white border."""
-        return ((self.cols + 1) * self.square_m / 2 + self.border_m,
-                (self.rows + 1) * self.square_m / 2 + self.border_m)
-
-    def object_points(self) -> np.ndarray:
-        """Inner corners in the board frame, (cols*rows, 3), row-major (x fastest)."""
-        j, i = np.mgrid[0:self.rows, 0:self.cols]
-        return np.stack([i.ravel(), j.ravel(), np.zeros(i.size)], axis=1) * self.square_m
+def _half_size_m(spec: BoardSpec) -> tuple[float, float]:
+    """Half width and height of the printed board including its white border, m."""
+    return ((spec.cols + 1) * spec.square_m / 2 + _border_m(spec),
+            (spec.rows + 1) * spec.square_m / 2 + _border_m(spec))
 
 
 @dataclass(frozen=True)
@@ -64,11 +49,11 @@ class BoardPose:
 
 def board_corners_world(spec: BoardSpec, pose: BoardPose) -> np.ndarray:
     """World coordinates of the inner corners, (cols*rows, 3)."""
-    return spec.object_points() @ np.asarray(pose.R).T + np.asarray(pose.t)
+    return spec.object_points(np.float64) @ np.asarray(pose.R).T + np.asarray(pose.t)
 
 
 def _outline_world(spec: BoardSpec, pose: BoardPose) -> np.ndarray:
-    hw, hh = spec.half_size_m
+    hw, hh = _half_size_m(spec)
     cx, cy = (spec.cols - 1) * spec.square_m / 2, (spec.rows - 1) * spec.square_m / 2
     local = np.array([[cx - hw, cy - hh, 0], [cx + hw, cy - hh, 0], [cx + hw, cy + hh, 0],
                       [cx - hw, cy + hh, 0]])
@@ -80,9 +65,9 @@ def board_scene(spec: BoardSpec, pose: BoardPose, *, water: str) -> Scene:
     centre_local = np.array([(spec.cols - 1) * spec.square_m / 2, (spec.rows - 1) * spec.square_m / 2, 0])
     R = np.asarray(pose.R)
     board = Plane(1, "checker", point=R @ centre_local + pose.t, normal=R[:, 2], u_axis=R[:, 0],
-                  half_size=spec.half_size_m, is_target=True, name="board")
+                  half_size=_half_size_m(spec), is_target=True, name="board")
     return Scene([board], water=water, ambient=0.7, light_dir=(0.0, -0.3, -1.0),
-                 board=BoardTexture(spec.cols, spec.rows, spec.square_m, spec.border_m))
+                 board=BoardTexture(spec.cols, spec.rows, spec.square_m, _border_m(spec)))
 
 
 def _inside(uv: np.ndarray, size_wh: tuple[int, int], margin_px: float) -> bool:
