@@ -32,7 +32,7 @@ import numpy as np
 from uwrange import __version__
 from uwrange.bench.options import BenchOptions, Progress
 from uwrange.bench.paper import PAPER_VARIANTS, paper_tables, prepare_calibrations
-from uwrange.bench.speed import speed
+from uwrange.bench.speed import scene_speeds, speed
 from uwrange.bench.truth import _scene_truth_m
 from uwrange.pipeline.config import MatchOptions, RunConfig
 from uwrange.pipeline.run import COMPUTE_STAGES
@@ -92,6 +92,9 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
         if "speed" in options.sections:
             doc["speed"] = speed(root, calibs["in-water calibration (paper)"], config, options,
                                  progress=progress)
+            doc["speed"]["scenes"] = scene_speeds(
+                root, {"water": calibs["in-water calibration (paper)"], "air": calibs["air calibration"]},
+                config, options.repeats, progress=progress)
     if "datasets" in options.sections:
         from uwrange.bench.evaluate import evaluate_dataset
 
@@ -175,8 +178,21 @@ def format_report(doc: dict[str, Any]) -> str:
                     f"{m['full_frame']['total']['median']:11.1f}{m['full_frame']['match']['median']:8.1f}"
                     f"{m['speedup_total']:9.2f}x{m['speedup_match']:8.2f}x"
                     f"{100 * m['matched_area_fraction']:6.1f}%")
-        lines.append("(ROI total = rectify + segment + match + range; full = rectify + full-frame "
-                     "match + range, same matcher and working range)")
+        lines.append("(ROI total = rectify + segment + match + range; full = our rectify + full-frame "
+                     "match with the mirrored left-right pass + range, same matcher and working range;"
+                     " speed-up = against the plain OpenCV glue: rectify + one full-frame SGBM + "
+                     "median)")
+        if sp.get("scenes"):
+            lines.append("\nEvery bundled scene, bundled model, 3-way SGBM, compute ms (median): "
+                         "uwrange ROI vs the OpenCV glue")
+            lines.append(f"{'scene':<20}{'targets':>8}{'ROI':>9}{'glue':>9}{'speed-up':>10}"
+                         f"{'vs checked':>12}{'depth vs glue':>15}")
+            for r in sp["scenes"]:
+                diff = r["depth_rel_diff_vs_glue"]
+                lines.append(f"{r['scene']:<20}{r['targets']:>8}{r['roi']['total']['median']:9.1f}"
+                             f"{r['glue']['total']['median']:9.1f}{r['speedup_total']:9.2f}x"
+                             f"{r['speedup_vs_checked']:11.2f}x"
+                             f"{(_fmt_pct(diff[0]) if diff else '   n/a'):>15}")
         lines.append("area sweep (3-way): target area -> matched area, match ms, speed-up")
         for r in sp["area_sweep"]:
             lines.append(f"  {100 * r['target_area_fraction']:5.1f}% -> {100 * r['matched_area_fraction']:5.1f}%"

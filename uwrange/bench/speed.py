@@ -8,8 +8,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
+from uwrange.bench.evaluate import direct_opencv_sgbm
 from uwrange.bench.options import BenchOptions, Progress
 from uwrange.bench.paper import _segmenter_or_none, _source
 from uwrange.calib.model import StereoCalibration
@@ -19,7 +21,12 @@ from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import Pipeline, RoiSource
 from uwrange.stereo.matching import match_stereo
 from uwrange.stereo.roi import area_fraction, crop_window, merge_windows
-from uwrange.timing import median_and_spread, repeat_timed, summarize_timings
+from uwrange.timing import (
+    StageTimer,
+    median_and_spread,
+    repeat_timed,
+    summarize_timings,
+)
 
 # ---------------------------------------------------------------------------- speed
 
@@ -54,22 +61,96 @@ def speed(root: Path, calib: StereoCalibration, config: RunConfig, options: Benc
     return out
 
 
+def opencv_glue(left: np.ndarray, right: np.ndarray, p: Pipeline, masks: list[np.ndarray]
+                ) -> tuple[list[float], dict[str, float]]:
+    """What a user writes by hand: rectify both images, one full-frame SGBM, median Z = f B / d.
+
+    Plain OpenCV and numpy calls only (``cv2.remap`` with the calibration's tables,
+    ``cv2.cvtColor``, :func:`uwrange.bench.evaluate.direct_opencv_sgbm` with the pipeline's
+    working range and block size, no mirrored pass), so the baseline owes nothing to the
+    pipeline's own code paths.
+
+    Returns
+    -------
+    depths_m : list of float
+        Median depth of each mask, in the rectified frame (the glue does not rotate back).
+    timing_ms : dict
+        ``rectify``, ``match``, ``range`` and ``total``, ms.
+    """
+    rect, m, g = p.rectification, p.matcher, p.geometry
+    timer = StageTimer()
+    with timer.stage("rectify"):
+        if rect.map_left is None:
+            rl, rr = left, right
+        else:
+            rl = cv2.remap(left, *rect.map_left, cv2.INTER_LINEAR)
+            rr = cv2.remap(right, *rect.map_right, cv2.INTER_LINEAR)
+        gl = cv2.cvtColor(rl, cv2.COLOR_BGR2GRAY) if rl.ndim == 3 else rl
+        gr = cv2.cvtColor(rr, cv2.COLOR_BGR2GRAY) if rr.ndim == 3 else rr
+    with timer.stage("match"):
+        disp = direct_opencv_sgbm(gl, gr, num_disparities=m.num_disparities,
+                                  min_disparity=m.min_disparity, block_size=m.block_size,
+                                  mode=m.mode if m.mode != "bm" else "sgbm3way")
+    with timer.stage("range"):
+        depths = []
+        for mask in masks:
+            d = disp[mask]
+            d = d[np.isfinite(d) & (d + g.doffs_px > 0)]
+            depths.append(float(np.median(g.focal_px * g.baseline_m / (d + g.doffs_px)
+                                          - g.centre_shift_m)) if d.size else math.nan)
+    return depths, dict(timer.timing_ms)
+
+
 def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: RoiSource,
               repeats: int) -> dict[str, Any]:
-    """Median stage times of the ROI pipeline and of full-frame matching (same masks)."""
-    roi_runs, full_runs, fraction = [], [], math.nan
+    """Median compute times of the ROI pipeline, the OpenCV glue and our checked full frame.
+
+    Compute = rectify + segment + match + range (loading and writing are the same work in
+    every variant). The three are run interleaved, ``repeats`` times after a warm-up, so a
+    busy machine slows them alike; the speed-ups are ratios of medians from one run.
+    """
+    roi_runs, glue_runs, full_runs, fraction = [], [], [], math.nan
     for k in range(repeats + 1):  # the first run is the warm-up
         roi = p.measure_pair(left, right, source=source)
-        full = p.measure_full_frame(left, right, roi.target_masks)
+        glue_depths, glue_ms = opencv_glue(left, right, p, roi.target_masks)
+        full = p.measure_full_frame(left, right, roi.target_masks, checked=True)
         fraction = roi.matched_area_fraction
         if k:
-            roi_runs.append(dict(roi.timing_ms))
+            roi_runs.append({**roi.timing_ms, "total": roi.compute_ms})
+            glue_runs.append(glue_ms)
             full_runs.append(dict(full.timing_ms))
-    roi_med, full_med = _stage_medians(roi_runs), _stage_medians(full_runs)
-    return {"roi": roi_med, "full_frame": full_med, "matched_area_fraction": fraction,
-            "targets": len(roi.targets), "num_disparities": p.matcher.num_disparities,
-            "speedup_total": full_med["total"]["median"] / roi_med["total"]["median"],
-            "speedup_match": full_med["match"]["median"] / roi_med["match"]["median"]}
+    roi_med, glue_med, full_med = (_stage_medians(r) for r in (roi_runs, glue_runs, full_runs))
+    # The glue's depth is along the rectified axis; compare it with ours on the same axis.
+    roi_rect = [float(np.nanmedian(roi.depth_m[m])) if m.any() else math.nan
+                for m in roi.target_masks]
+    return {"roi": roi_med, "glue": glue_med, "full_frame": full_med,
+            "matched_area_fraction": fraction, "targets": len(roi.targets),
+            "num_disparities": p.matcher.num_disparities,
+            "speedup_total": glue_med["total"]["median"] / roi_med["total"]["median"],
+            "speedup_vs_checked": full_med["total"]["median"] / roi_med["total"]["median"],
+            "speedup_match": glue_med["match"]["median"] / roi_med["match"]["median"],
+            "depth_rel_diff_vs_glue": [(a - b) / b if b else math.nan
+                                       for a, b in zip(roi_rect, glue_depths)]}
+
+
+def scene_speeds(root: Path, calibs: dict[str, StereoCalibration], config: RunConfig,
+                 repeats: int, *, progress: Progress | None = None) -> list[dict[str, Any]]:
+    """:func:`_speed_of` with the bundled model on every bundled scene (3-way SGBM).
+
+    Water scenes use the water calibration, air scenes the air one.
+    """
+    segmenter = _segmenter_or_none(config)
+    rows = []
+    scenes = sorted(d for d in (root / "scenes").iterdir() if (d / "left.jpg").is_file())
+    for k, folder in enumerate(scenes, start=1):
+        if progress:
+            progress(f"speed: scene {folder.name} ({k}/{len(scenes)})")
+        medium = "air" if folder.name.startswith("air") else "water"
+        p = Pipeline(calibs[medium], config, segmenter=segmenter)
+        left, right = read_image(folder / "left.jpg"), read_image(folder / "right.jpg")
+        row = _speed_of(p, left, right, _source(folder, segmenter), repeats)
+        rows.append({"scene": folder.name, "medium": medium, **row})
+    return rows
 
 
 def area_sweep(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, config: RunConfig, *,

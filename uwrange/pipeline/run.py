@@ -12,43 +12,56 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from uwrange.calib.file import read_calibration
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import (
     Rectification,
+    RectifiedGeometry,
     build_rectification,
     check_valid_area,
     map_mask_to_rectified,
     rectify_points,
 )
+from uwrange.calib.remap import rectify_reduced, rectify_region, reduced_maps
 from uwrange.errors import ImageError, InputError, ModelError
 from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
 from uwrange.segment.masks import Target, clean_mask, split_targets
 from uwrange.stereo.matching import (
+    SUBPIXEL_FLOOR_PX,
     MatcherConfig,
     StereoMatch,
     disparity_search_range,
+    estimate_disparity_noise_from_roughness_px,
     estimate_disparity_noise_px,
     estimate_disparity_range,
+    estimate_disparity_range_reduced,
     match_stereo,
 )
 from uwrange.stereo.ranging import (
     PointMeasurement,
-    RectifiedGeometry,
     TargetMeasurement,
     depth_from_disparity,
     measure_target,
     points_from_disparity,
     range_point,
 )
-from uwrange.stereo.roi import Window, area_fraction, crop_window, merge_windows
+from uwrange.stereo.roi import (
+    Window,
+    area_fraction,
+    crop_window,
+    merge_ranged_windows,
+    merge_windows,
+)
 from uwrange.timing import StageTimer
 
 if TYPE_CHECKING:  # onnxruntime is imported only when a model is used (not for --roi/--mask)
@@ -59,6 +72,9 @@ __all__ = ['Pipeline', 'RoiSource', 'PairResult', 'COMPUTE_STAGES', 'apply_varia
 #: The stages that compare between ROI and full-frame runs (loading and writing are the same
 #: work either way).
 COMPUTE_STAGES = ("rectify", "segment", "match", "range")
+
+#: Reduction of the ROI path's coarse rectified pair (segmenter input, coarse disparity pass).
+COARSE_SCALE = 4
 
 #: The paper's image variants (Sci. Rep. 2024, Tables 3-4).
 VARIANTS = ("original", "target", "mixed", "generated")
@@ -95,7 +111,7 @@ class PairResult:
     disparity_px: np.ndarray
     windows: tuple[Window, ...]
     timing_ms: dict[str, float]
-    rectified_left: np.ndarray
+    left_image: np.ndarray | Callable[[], np.ndarray]
     roi_mask: np.ndarray
     matcher: MatcherConfig
     geometry: RectifiedGeometry
@@ -103,6 +119,12 @@ class PairResult:
     point: PointMeasurement | None = None
     warnings: list[str] = field(default_factory=list)
     full_frame: "PairResult | None" = None
+    full_frame_checked: "PairResult | None" = None
+
+    @cached_property
+    def rectified_left(self) -> np.ndarray:
+        """The rectified left image (H, W[, 3]); the ROI path rectifies it only when asked."""
+        return self.left_image() if callable(self.left_image) else self.left_image
 
     @property
     def compute_ms(self) -> float:
@@ -161,6 +183,56 @@ def apply_variant(image: np.ndarray, mask: np.ndarray, variant: str) -> np.ndarr
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
+def _sgbm_cost(window: Window, num_disparities: int) -> float:
+    """Relative SGBM cost of a crop: ``W H (36 + N)`` (docs/costs.md §2: 0.047 us per pixel
+    plus 0.0013 us per pixel and disparity on this machine)."""
+    return window.width * window.height * (36.0 + num_disparities)
+
+
+def _match_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
+                  windows: list[Window], ranges: list[tuple[int, int]]) -> StereoMatch:
+    """Match shifted crop windows, merging two overlapping ones only when that is cheaper.
+
+    :func:`uwrange.stereo.matching.match_stereo` merges overlapping windows into one with the
+    union range; for a large target beside a small one at another distance that can triple
+    the cost. Here windows are merged only when the merged crop costs no more than the two
+    apart (:func:`_sgbm_cost`); groups that still overlap are matched one after another, each
+    with its own range, and where two write the same pixel the group matched last wins. The
+    caller ranges each target inside its own window, which its group matched.
+    """
+    groups = [([w], [r]) for w, r in zip(windows, ranges)]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                a, b = groups[i], groups[j]
+                if not any(wa.overlaps(wb) for wa in a[0] for wb in b[0]):
+                    continue
+                union = merge_ranged_windows(a[0] + b[0], a[1] + b[1],
+                                             image_size_wh=(gray_l.shape[1], gray_l.shape[0]))
+                apart = sum(_sgbm_cost(w, n) for w, (_, n) in zip(a[0] + b[0], a[1] + b[1]))
+                if sum(_sgbm_cost(w, n) for w, (_, n) in union) <= apart:
+                    groups[i] = (a[0] + b[0], a[1] + b[1])
+                    del groups[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    # Largest group last: its (main) target's pixels are never overwritten by a small one.
+    groups.sort(key=lambda g: sum(w.width * w.height for w in g[0]))
+    disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
+    done_windows, done_ranges = [], []
+    for group_windows, group_ranges in groups:
+        m = match_stereo(gray_l, gray_r, matcher, windows=group_windows, window_ranges=group_ranges)
+        for w in m.windows:
+            block = m.disparity_px[w.slices]
+            disparity[w.slices] = np.where(np.isfinite(block), block, disparity[w.slices])
+        done_windows += m.windows
+        done_ranges += m.window_ranges
+    return StereoMatch(disparity, None, tuple(done_windows), tuple(done_ranges))
+
+
 class Pipeline:
     """A calibrated rig, a segmenter and matcher settings, ready to measure pairs.
 
@@ -191,20 +263,24 @@ class Pipeline:
         self.valid_area = (1.0, 1.0)
         if not self.calibration.prerectified:
             self.valid_area = check_valid_area(self.rectification)
-        r = self.rectification
-        # Targets are reported in the physical left camera frame (x_cam = R1^T x_rect): the
-        # rectification rotation moves Z by up to 0.6 % at the image corners (ranging.py).
-        self.geometry = RectifiedGeometry(r.focal_px, r.principal_point_px[0], r.principal_point_px[1],
-                                          abs(r.baseline_m), r.doffs_px, r.centre_shift_m,
-                                          tuple(np.asarray(self.calibration.R1, np.float64).T.ravel()))
-        lo, n = disparity_search_range(r.focal_px, abs(r.baseline_m), config.min_distance_m,
-                                       config.max_distance_m, doffs_px=r.doffs_px,
-                                       centre_shift_m=r.centre_shift_m)
+        # Targets are reported in the physical left camera frame (x_cam = R1^T x_rect, carried
+        # by the geometry): the rectification rotation moves Z by up to 0.6 % at the image
+        # corners (ranging.py).
+        self.geometry: RectifiedGeometry = self.rectification.geometry
+        g = self.geometry
+        lo, n = disparity_search_range(g.focal_px, g.baseline_m, config.min_distance_m,
+                                       config.max_distance_m, doffs_px=g.doffs_px,
+                                       centre_shift_m=g.centre_shift_m)
+        lo, n, self.setup_warnings = _clamp_to_image(lo, n, self.calibration.image_size[0], config)
         m = config.matcher
         self.matcher = MatcherConfig(mode=m.mode, block_size=m.block_size, min_disparity=lo,
                                      num_disparities=n, lr_check=m.lr_check)
         self._segmenter = segmenter
         self.model_path: Path | None = None if segmenter is None else segmenter.model_path
+        # The ROI path's reduced rectification (segmenter input and coarse pass).
+        r = self.rectification
+        self._maps_half = (reduced_maps(r.map_left, r.image_size, 2),
+                           reduced_maps(r.map_right, r.image_size, 2))
         self._setup_ms = 1000 * (time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ set-up helpers
@@ -326,6 +402,8 @@ class Pipeline:
         if variant != "original" and source.kind != "model":
             raise InputError(f"expected --variant original with --{source.kind}: the other "
                              "variants mask both images, which needs the segmentation model")
+        if not full_frame and variant == "original" and self.config.matcher.adaptive_range:
+            return self._measure_roi(left, right, source, point_uv, timer)
         warnings: list[str] = []
         with timer.stage("rectify"):
             rect_l, rect_r = self.rectification.rectify_pair(left, right)
@@ -340,13 +418,7 @@ class Pipeline:
                     min_area_px=self.config.segmentation.min_area_px).mask
                 gray_l = to_gray(apply_variant(rect_l, mask, variant))
                 gray_r = to_gray(apply_variant(rect_r, right_mask, variant))
-        point_rect = None
-        if point_uv is not None:
-            point_rect = tuple(rectify_points(np.array([point_uv], float), self.calibration, "left")[0])
-            w, h = self.calibration.image_size
-            if not (0 <= point_rect[0] < w and 0 <= point_rect[1] < h):
-                raise InputError(f"expected --point inside the rectified image, got raw {point_uv} "
-                                 f"-> rectified ({point_rect[0]:.1f}, {point_rect[1]:.1f})")
+        point_rect = self._point_rect(point_uv)
         skipped: set[int] = set()
         with timer.stage("match"):
             if full_frame:
@@ -372,9 +444,144 @@ class Pipeline:
         if self.valid_area[0] < 0.8:
             warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
                             "left image: check the calibration")
+        warnings.extend(self.setup_warnings)
         return PairResult(measured, [t.mask for t in targets], match.disparity_px, match.windows,
                           timer.timing_ms, rect_l, mask, self.matcher, self.geometry,
                           tuple(match.window_ranges), point, warnings)
+
+    def _measure_roi(self, left: np.ndarray, right: np.ndarray, source: RoiSource,
+                     point_uv: tuple[float, float] | None, timer: StageTimer) -> PairResult:
+        """The ROI path: nothing at full resolution outside the targets' crop windows.
+
+        1/4-size rectified pair -> segmenter (at its own resolution) and the coarse disparity
+        pass per target -> one shifted crop window per target, remapped at full resolution
+        from the same tables as a full-frame remap (identical pixels inside) -> SGBM in the
+        windows with OpenCV's internal left-right check (no mirrored pass) -> ranging on the
+        targets' pixels; the disparity noise comes from the disparities' roughness.
+        """
+        s = COARSE_SCALE
+        rect = self.rectification
+        with timer.stage("rectify"):
+            small_l = rectify_reduced(left, self._maps_half[0], s)
+            small_r = rectify_reduced(right, self._maps_half[1], s)
+            small_gl, small_gr = to_gray(small_l), to_gray(small_r)
+        targets, small_masks = self._roi_targets(source, small_l, timer)
+        point_rect = self._point_rect(point_uv)
+        w, h = rect.image_size
+        with timer.stage("match"):
+            boxes, skipped = [], set()
+            for k, (t, m_small) in enumerate(zip(targets, small_masks)):
+                rng = estimate_disparity_range_reduced(
+                    small_gl, small_gr, m_small, self.matcher, scale=s, margin_px=2 * s + 8,
+                    fallback_to_configured=False)
+                if rng is None:  # the coarse pass missed it: search the whole working range
+                    rng = (self.matcher.min_disparity, self.matcher.num_disparities)
+                boxes.append((t.bbox, rng))
+            if point_rect is not None:
+                u, v = int(round(point_rect[0])), int(round(point_rect[1]))
+                x0, y0 = max(u - 4, 0), max(v - 4, 0)
+                boxes.append(((x0, y0, min(9, w - x0), min(9, h - y0)),
+                              (self.matcher.min_disparity, self.matcher.num_disparities)))
+            windows = [crop_window(box, image_size_wh=(w, h), min_disparity=rng[0],
+                                   num_disparities=rng[1], margin_px=self.config.matcher.margin_px,
+                                   shifted=True) for box, rng in boxes]
+        matcher = replace(self.matcher, lr_check=False)
+        if windows:
+            gray_l, gray_r = self._rectify_windows(left, right, windows, [r for _, r in boxes],
+                                                   timer)
+        with timer.stage("match"):
+            match = _match_groups(gray_l, gray_r, matcher, windows, [r for _, r in boxes]) \
+                if windows else StereoMatch(np.full((h, w), np.nan, np.float32), None, ())
+        with timer.stage("range"):
+            masks = [t.mask for t in targets]
+            measured = self._range_masks(match, masks)
+            for k in skipped:
+                measured[k] = replace(measured[k], reliable=False, reason=(
+                    "no disparity found by the coarse pass (textureless, occluded or outside "
+                    "the working range): not matched"))
+            point = None
+            if point_rect is not None:
+                point = range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
+                                    disparity_noise_px=SUBPIXEL_FLOOR_PX)
+        roi = np.any(masks, axis=0) if masks else np.zeros((h, w), bool)
+        warnings = []
+        if self.valid_area[0] < 0.8:
+            warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
+                            "left image: check the calibration")
+        warnings.extend(self.setup_warnings)
+        return PairResult(measured, masks, match.disparity_px, match.windows, timer.timing_ms,
+                          lambda: rectify_region(left, rect.map_left, slice(None), slice(None)), roi, matcher, self.geometry,
+                          tuple(match.window_ranges), point, warnings)
+
+    def _roi_targets(self, source: RoiSource, small_left: np.ndarray, timer: StageTimer
+                     ) -> tuple[list[Target], list[np.ndarray]]:
+        """Targets (full-resolution masks) and their 1/4-size masks for the coarse pass.
+
+        The model segments the 1/4-size rectified image (its input is that size or smaller:
+        no full-resolution image is made); blobs are cleaned and split at that size, and
+        each is brought to full resolution by a bilinear upsampling of its mask.
+        """
+        s = COARSE_SCALE
+        w, h = self.calibration.image_size
+        seg = self.config.segmentation
+        if source.kind != "model":
+            mask = self._roi_mask(source, None, timer)
+            with timer.stage("segment"):
+                targets = split_targets(mask, min_area_px=max(1, seg.min_area_px)) if mask.any() else []
+                small = [cv2.resize(t.mask[: h // s * s, : w // s * s].astype(np.float32),
+                                    (w // s, h // s), interpolation=cv2.INTER_AREA) >= 0.5
+                         for t in targets]
+            return targets, small
+        with timer.stage("segment"):
+            tm = self.segmenter.target_mask(small_left, self.target_classes(),
+                                            min_area_px=math.ceil(seg.min_area_px / s**2),
+                                            largest_only=seg.largest_only)
+            blobs = split_targets(tm.mask, min_area_px=1) if tm.mask.any() else []
+            targets, small = [], []
+            for b in blobs:
+                full = cv2.resize(b.mask.astype(np.uint8) * 255, (w, h),
+                                  interpolation=cv2.INTER_LINEAR) >= 128
+                if not full.any():
+                    continue
+                x, y, bw, bh = cv2.boundingRect(full.astype(np.uint8))
+                targets.append(Target(len(targets) + 1, full, (x, y, bw, bh), int(full.sum())))
+                small.append(b.mask)
+        return targets, small
+
+    def _rectify_windows(self, left: np.ndarray, right: np.ndarray, windows: list[Window],
+                         ranges: list[tuple[int, int]], timer: StageTimer
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Grey rectified pair, remapped at full resolution only where SGBM will read it."""
+        rect = self.rectification
+        w, h = rect.image_size
+        y0, y1 = min(v.y0 for v in windows), max(v.y1 for v in windows)
+        x0, x1 = min(v.x0 for v in windows), max(v.x1 for v in windows)
+        reach = max(d0 + n for d0, n in ranges)  # the right crop lies up to this far left
+        with timer.stage("rectify"):
+            gray_l = rectify_region(to_gray(left), rect.map_left, slice(y0, y1), slice(x0, x1),
+                                    out=np.zeros((h, w), np.uint8))
+            gray_r = rectify_region(to_gray(right), rect.map_right, slice(y0, y1),
+                                    slice(max(0, x0 - reach), x1), out=np.zeros((h, w), np.uint8))
+        return gray_l, gray_r
+
+    def _point_rect(self, point_uv: tuple[float, float] | None) -> tuple[float, float] | None:
+        """A raw left pixel in the rectified left frame (None when no point is asked)."""
+        if point_uv is None:
+            return None
+        point_rect = tuple(rectify_points(np.array([point_uv], float), self.calibration, "left")[0])
+        w, h = self.calibration.image_size
+        if not (0 <= point_rect[0] < w and 0 <= point_rect[1] < h):
+            raise InputError(f"expected --point inside the rectified image, got raw {point_uv} "
+                             f"-> rectified ({point_rect[0]:.1f}, {point_rect[1]:.1f})")
+        return point_rect
+
+    def _range_masks(self, match: StereoMatch, masks: list[np.ndarray]) -> list[TargetMeasurement]:
+        """Range each target from a match without a mirrored pass (noise from roughness)."""
+        gate = (self.config.min_distance_m, self.config.max_distance_m)
+        return [measure_target(match.disparity_px, m, self.geometry, depth_gate_m=gate,
+                               disparity_noise_px=estimate_disparity_noise_from_roughness_px(
+                                   match.disparity_px, m, lag_px=self.matcher.block_size))
+                for m in masks]
 
     def _windows(self, gray_l: np.ndarray, gray_r: np.ndarray, targets: list[Target], point_rect
                  ) -> tuple[list[Window], list[tuple[int, int] | None], set[int]]:
@@ -396,9 +603,8 @@ class Pipeline:
             if opts.adaptive_range:
                 rng = estimate_disparity_range(gray_l, gray_r, t.mask, self.matcher,
                                                fallback_to_configured=False)
-                if rng is None:  # nothing matchable at 1/4 size: do not search 336 px for it
-                    skipped.add(k)
-                    continue
+                if rng is None:  # the coarse pass missed it: search the whole working range
+                    rng = (self.matcher.min_disparity, self.matcher.num_disparities)
             boxes.append((t.bbox, rng))
         if point_rect is not None:
             u, v = int(round(point_rect[0])), int(round(point_rect[1]))
@@ -429,24 +635,49 @@ class Pipeline:
                 for m in masks]
 
     def measure_full_frame(self, left: np.ndarray, right: np.ndarray,
-                           masks: list[np.ndarray]) -> PairResult:
+                           masks: list[np.ndarray], *, checked: bool = False) -> PairResult:
         """The reference a user would write: rectify, match the full frame, range ``masks``.
 
-        Same matcher and disparity range as :meth:`measure_pair`; no segmentation (the masks
-        are given), so its timing is rectify + match + range.
+        ``checked=False`` (the honest baseline, "the glue"): rectify both images, one
+        full-frame SGBM over the same working range and block size with OpenCV's own
+        left-right check, the median depth over each mask. ``checked=True``: the same with
+        our mirrored right-to-left pass (two full-frame SGBMs) and its noise estimate. No
+        segmentation (the masks are given), so the timing is rectify + match + range.
         """
         self._check_pair(left, right)
+        matcher = replace(self.matcher, lr_check=checked)
         timer = StageTimer()
         with timer.stage("rectify"):
             rect_l, rect_r = self.rectification.rectify_pair(left, right)
             gray_l, gray_r = to_gray(rect_l), to_gray(rect_r)
         with timer.stage("match"):
-            match = match_stereo(gray_l, gray_r, self.matcher)
+            match = match_stereo(gray_l, gray_r, matcher)
         with timer.stage("range"):
-            measured = self.range_targets(match, masks)
+            measured = self.range_targets(match, masks) if checked else self._range_masks(match, masks)
         roi = np.any(masks, axis=0) if masks else np.zeros(gray_l.shape, bool)
         return PairResult(measured, list(masks), match.disparity_px, match.windows,
-                          timer.timing_ms, rect_l, roi, self.matcher, self.geometry)
+                          timer.timing_ms, rect_l, roi, matcher, self.geometry)
+
+
+def _clamp_to_image(lo: int, n: int, width_px: int, config: RunConfig
+                    ) -> tuple[int, int, list[str]]:
+    """The disparity search range cut to what the image can hold, and the warning saying so.
+
+    A disparity d is a shift of d px between the two images: SGBM allocates
+    ``width x height x num_disparities`` costs (a ``--min-distance 0.0001`` asks for 800000
+    disparities) and leaves the left ``min_disparity + num_disparities`` columns without a
+    match, so a search wider than half the image would leave most of it unmeasurable. The
+    search is cut to ``min_disparity + num_disparities <= width / 2`` (at least 16, a
+    multiple of 16 as SGBM requires).
+    """
+    top = max(16, (width_px // 2 - max(lo, 0)) // 16 * 16)
+    if n <= top:
+        return lo, n, []
+    return lo, top, [
+        f"the working range {config.min_distance_m:g}-{config.max_distance_m:g} m needs "
+        f"disparities {lo}..{lo + n - 1} px, more than half the {width_px} px wide image; "
+        f"searching {lo}..{lo + top - 1} px only (targets nearer than that are not measured): "
+        "set --min-distance to the nearest distance you need"]
 
 
 def measure(left_path: str | Path, right_path: str | Path, pipeline: Pipeline, *,
@@ -456,7 +687,8 @@ def measure(left_path: str | Path, right_path: str | Path, pipeline: Pipeline, *
 
     With ``compare_full`` the same rectified pair is also matched on the full frame with the
     same matcher and range (its timing: rectify + match + range; no segmentation) and ranged
-    with the same target masks; the result is in ``result.full_frame``.
+    with the same target masks: ``result.full_frame`` is the plain OpenCV glue (one SGBM, the
+    honest baseline), ``result.full_frame_checked`` the same with the mirrored pass.
     """
     timer = StageTimer()
     with timer.stage("load"):
@@ -465,4 +697,6 @@ def measure(left_path: str | Path, right_path: str | Path, pipeline: Pipeline, *
                                    variant=variant, point_uv=point_uv, timer=timer)
     if compare_full:
         result.full_frame = pipeline.measure_full_frame(left, right, result.target_masks)
+        result.full_frame_checked = pipeline.measure_full_frame(left, right, result.target_masks,
+                                                                checked=True)
     return result

@@ -42,8 +42,11 @@ __all__ = [
     "match_stereo",
     "compute_disparity",
     "estimate_disparity_range",
+    "estimate_disparity_range_reduced",
     "left_right_difference",
     "estimate_disparity_noise_px",
+    "estimate_disparity_noise_from_roughness_px",
+    "ROUGHNESS_ERROR_SCALE",
 ]
 
 #: Matcher modes: StereoSGBM 3-way, 5-direction SGBM, full 8-direction HH, HH4, StereoBM.
@@ -688,6 +691,37 @@ def estimate_disparity_range(
     small_mask = cover >= 0.5
     if not small_mask.any():
         small_mask = cover > 0
+    return estimate_disparity_range_reduced(
+        small[0], small[1], small_mask, config, scale=scale, margin_px=margin_px,
+        low_percentile=low_percentile, high_percentile=high_percentile,
+        min_valid_px=min_valid_px, fallback_to_configured=fallback_to_configured)
+
+
+def estimate_disparity_range_reduced(
+    left_small: np.ndarray,
+    right_small: np.ndarray,
+    mask_small: np.ndarray,
+    config: MatcherConfig,
+    *,
+    scale: int,
+    margin_px: int,
+    low_percentile: float = 2.0,
+    high_percentile: float = 98.0,
+    min_valid_px: int = 20,
+    fallback_to_configured: bool = True,
+) -> tuple[int, int] | None:
+    """:func:`estimate_disparity_range` on a pair already reduced by ``scale``.
+
+    ``left_small``, ``right_small`` and ``mask_small`` are the ``1/scale``-size rectified
+    images and target mask (e.g. :func:`uwrange.calib.remap.rectify_reduced`); the other
+    parameters, the result and the method are those of :func:`estimate_disparity_range`.
+    The coarse match keeps ``config.lr_check``: at 1/16 of the pixels the mirrored pass is
+    cheap, and it is what rejects a textureless blob (a false positive of open water) instead
+    of sending it to a full-resolution match.
+    """
+    configured = (config.min_disparity, config.num_disparities) if fallback_to_configured else None
+    small_mask = np.asarray(mask_small, dtype=bool)
+    size = (left_small.shape[1], left_small.shape[0])
     if not small_mask.any():
         return configured
     low = math.floor(config.min_disparity / scale)
@@ -702,7 +736,7 @@ def estimate_disparity_range(
                              margin_px=math.ceil(DEFAULT_MARGIN_PX / scale), shifted=True)
     except InputError:
         return configured  # the target lies where no right pixel can match it
-    match = match_stereo(*small, coarse, windows=[window], window_ranges=[None])
+    match = match_stereo(left_small, right_small, coarse, windows=[window], window_ranges=[None])
     values = match.disparity_px[small_mask]
     # Values at the ends of the coarse range are no measurement: OpenCV refines none there,
     # and a target outside the range or a flat region (all costs 0) lands there.
@@ -789,3 +823,89 @@ def estimate_disparity_noise_px(
     if values.size < min_samples:
         return math.nan
     return max(scale * math.sqrt(float(np.mean(values**2)) / 2.0), floor_px)
+
+
+#: True disparity error / second-difference roughness, measured on the bundled truth (see
+#: :func:`estimate_disparity_noise_from_roughness_px`).
+ROUGHNESS_ERROR_SCALE = 1.0
+_ROUGHNESS_SAMPLES = 20000
+
+
+def estimate_disparity_noise_from_roughness_px(
+    disparity_px: np.ndarray,
+    mask: np.ndarray,
+    *,
+    lag_px: int = 5,
+    max_abs_px: float = 2.0,
+    floor_px: float = SUBPIXEL_FLOOR_PX,
+    scale: float = ROUGHNESS_ERROR_SCALE,
+    min_samples: int = 20,
+) -> float:
+    """Disparity noise (standard deviation, px) from the roughness of the target's disparities.
+
+    A cheap stand-in for :func:`estimate_disparity_noise_px` that needs no mirrored
+    (right-to-left) SGBM pass.
+
+    Parameters
+    ----------
+    disparity_px : numpy.ndarray
+        ``(H, W)`` disparity, px, NaN invalid.
+    mask : numpy.ndarray
+        ``(H, W)`` bool, the target's pixels.
+    lag_px : int, optional
+        Pixel step :math:`\\ell` of the second differences; about the block size, so that
+        the three disparities come from (mostly) different blocks.
+    max_abs_px : float, optional
+        Larger second differences are mismatches or edges, not noise.
+    floor_px : float, optional
+        Lower bound (:data:`SUBPIXEL_FLOOR_PX`).
+    scale : float, optional
+        True error / roughness ratio :math:`k` (:data:`ROUGHNESS_ERROR_SCALE`).
+    min_samples : int, optional
+        Fewer usable differences give NaN (no estimate).
+
+    Returns
+    -------
+    float
+        :math:`\\sigma_d = \\max(k\\, 1.4826\\, \\mathrm{MAD}(e) / \\sqrt 6,\\ \\sigma_{floor})`,
+        or NaN.
+
+    Raises
+    ------
+    InputError
+        Shapes differ, the maps are not 2-D, or ``lag_px < 1``.
+
+    Notes
+    -----
+    Along rows and columns, the second difference
+    :math:`e = d(x + \\ell) - 2 d(x) + d(x - \\ell)` of three target pixels removes the
+    surface's own slope (a plane or a gently curved pipe); for independent errors of
+    standard deviation :math:`\\sigma_d` it has variance :math:`6 \\sigma_d^2`. The median
+    absolute deviation makes it robust to edges and mismatches.
+    """
+    disp = np.asarray(disparity_px, dtype=np.float32)
+    target = np.asarray(mask, dtype=bool)
+    if disp.ndim != 2 or target.shape != disp.shape:
+        raise InputError(f"expected an (H, W) disparity map and a mask of the same shape, got "
+                         f"{disp.shape} and {target.shape}")
+    if lag_px < 1:
+        raise InputError(f"expected lag_px >= 1, got {lag_px}")
+    x, y, w, h = cv2.boundingRect(target.astype(np.uint8))
+    if w == 0:
+        return math.nan
+    d = np.where(target[y:y + h, x:x + w], disp[y:y + h, x:x + w], np.nan)
+    parts = []
+    if w > 2 * lag_px:
+        parts.append((d[:, 2 * lag_px:] - 2 * d[:, lag_px:-lag_px] + d[:, :-2 * lag_px]).ravel())
+    if h > 2 * lag_px:
+        parts.append((d[2 * lag_px:] - 2 * d[lag_px:-lag_px] + d[:-2 * lag_px]).ravel())
+    if not parts:
+        return math.nan
+    e = np.concatenate(parts)
+    e = e[np.isfinite(e) & (np.abs(e) <= max_abs_px)]
+    if e.size > _ROUGHNESS_SAMPLES:  # a robust spread needs no more; keeps the cost flat
+        e = e[:: e.size // _ROUGHNESS_SAMPLES]
+    if e.size < min_samples:
+        return math.nan
+    mad = float(np.median(np.abs(e - np.median(e))))
+    return max(scale * 1.4826 * mad / math.sqrt(6.0), floor_px)

@@ -38,6 +38,11 @@ _MEDIAN_SE_FACTOR = math.sqrt(math.pi / 2.0)
 _MAD_TO_SIGMA = 1.4826
 
 
+def _plain_dict(obj) -> dict:
+    """A frozen dataclass as a dict of plain values (tuples as lists; NaN kept for the caller)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(obj).items()}
+
+
 @dataclass(frozen=True)
 class TargetMeasurement:
     """Ranging statistics of one target (physical left camera frame, metres; see the module).
@@ -85,8 +90,8 @@ class TargetMeasurement:
     reason: str
 
     def to_dict(self) -> dict:
-        """Plain Python types (lists for tuples), e.g. for JSON."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """Plain Python types (lists for tuples, NaN kept), e.g. for JSON."""
+        return _plain_dict(self)
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,10 @@ class PointMeasurement:
     point_m: tuple[float, float, float]
     uncertainty_m: float
     valid_px: int
+
+    def to_dict(self) -> dict:
+        """Plain Python types (lists for tuples, NaN kept), e.g. for JSON."""
+        return _plain_dict(self)
 
 
 def depth_from_disparity(
@@ -152,7 +161,7 @@ def depth_from_disparity(
     -----
     :math:`Z = f B / (d + d_o) - \\Delta` (``docs/conventions.md``): the triangulated depth of
     the virtual pinhole pair, moved to the physical camera centre, which lies
-    :math:`\\Delta` in front of the virtual one (``refraction.md`` section 1.4).
+    :math:`\\Delta` in front of the virtual one (``docs/optics.md`` §1.4).
     """
     d = np.asarray(disp_px, dtype=np.float64) + doffs_px
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -181,10 +190,10 @@ def depth_uncertainty_m(
     return virtual**2 * disparity_noise_px / (focal_px * baseline_m)
 
 
-def _points(
+def _point_components(
     u: np.ndarray, v: np.ndarray, disp_px: np.ndarray, geometry: RectifiedGeometry
-) -> np.ndarray:
-    """``(N, 3)`` points for pixels ``(u, v)`` with disparities ``disp_px`` (1-D arrays)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(X, Y, Z)`` arrays for pixels ``(u, v)`` with disparities ``disp_px`` (same shapes)."""
     g = geometry
     depth = depth_from_disparity(
         disp_px, focal_px=g.focal_px, baseline_m=g.baseline_m, doffs_px=g.doffs_px,
@@ -192,11 +201,21 @@ def _points(
     )
     # Rays leave the virtual centre, which lies Delta behind the physical one.
     scale = (depth + g.centre_shift_m) / g.focal_px
-    points = np.stack([(u - g.cx) * scale, (v - g.cy) * scale, depth], axis=-1)
+    x, y, z = (u - g.cx) * scale, (v - g.cy) * scale, depth
     if g.rectified_to_camera is None:
-        return points
-    # x_cam = R x_rect for each point (row vectors: x_rect @ R^T).
-    return points @ np.asarray(g.rectified_to_camera).reshape(3, 3).T
+        return x, y, z
+    # x_cam = R x_rect for each point, written out per component: ``points @ R.T`` sends an
+    # (N, 3) x (3, 3) product to multi-threaded BLAS, which costs ~60 ms for 150k points on
+    # 2 busy cores against ~2 ms here (docs/costs.md).
+    r = np.asarray(g.rectified_to_camera, dtype=np.float64).reshape(3, 3)
+    return tuple(r[i, 0] * x + r[i, 1] * y + r[i, 2] * z for i in range(3))
+
+
+def _points(
+    u: np.ndarray, v: np.ndarray, disp_px: np.ndarray, geometry: RectifiedGeometry
+) -> np.ndarray:
+    """``(..., 3)`` points for pixels ``(u, v)`` with disparities ``disp_px``."""
+    return np.stack(_point_components(u, v, disp_px, geometry), axis=-1)
 
 
 def points_from_disparity(disp_px: np.ndarray, geometry: RectifiedGeometry) -> np.ndarray:
@@ -283,7 +302,7 @@ def measure_target(
     geometry: RectifiedGeometry,
     *,
     disparity_noise_px: float,
-    min_valid_fraction: float = 0.3,
+    min_valid_fraction: float = 0.6,
     min_valid_px: int = 50,
     depth_gate_m: tuple[float, float] | None = None,
 ) -> TargetMeasurement:
@@ -302,7 +321,10 @@ def measure_target(
         :func:`uwrange.stereo.matching.estimate_disparity_noise_px`; NaN = unknown (the result is
         then marked unreliable and ``uncertainty_m`` is NaN).
     min_valid_fraction : float, optional
-        Smallest valid / target pixel fraction for a reliable result.
+        Smallest valid / target pixel fraction for a reliable result. 0.6: the pixels that
+        fail to match are not random but a band (the part of the target with no partner in
+        the right image, a textureless patch), so below ~60 % the median describes a biased
+        part of the target (a blob matched at 50-76 % was 11 % off its own plane, issue 16).
     min_valid_px : int, optional
         Smallest number of valid pixels for a reliable result.
     depth_gate_m : tuple of float, optional
@@ -343,10 +365,15 @@ def measure_target(
     if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
         raise InputError(f"expected disparity_noise_px >= 0 or NaN, got {disparity_noise_px}")
     bbox = tuple(int(v) for v in cv2.boundingRect(mask.astype(np.uint8)))
-    rows, cols = np.nonzero(mask)
-    points = _points(cols.astype(np.float64), rows.astype(np.float64), disp[rows, cols], geometry)
-    points = points[_gate(points[:, 2], depth_gate_m)]
-    target_px, valid_px = int(rows.size), int(points.shape[0])
+    # Work inside the target's box only: the mask is usually a small part of the image.
+    x0, y0, bw, bh = bbox
+    rows, cols = np.nonzero(mask[y0:y0 + bh, x0:x0 + bw])
+    target_d = disp[y0:y0 + bh, x0:x0 + bw][rows, cols]
+    x, y, z = _point_components((cols + x0).astype(np.float64), (rows + y0).astype(np.float64),
+                                target_d, geometry)
+    keep = _gate(z, depth_gate_m)
+    x, y, z = x[keep], y[keep], z[keep]
+    target_px, valid_px = int(rows.size), int(z.size)
     valid_fraction = valid_px / target_px
     reason = _unreliable_reason(
         valid_px, valid_fraction, disparity_noise_px, min_valid_px, min_valid_fraction
@@ -357,11 +384,13 @@ def measure_target(
             nan, nan, nan, (nan, nan, nan), (nan, nan), nan, float(disparity_noise_px),
             0.0, 0, target_px, bbox, False, reason,
         )
-    centroid = np.median(points, axis=0)
+    # Per coordinate: a partition per statistic, no (N, 3) sorts.
+    centroid = np.array([np.median(x), np.median(y), np.median(z)])
     depth = float(centroid[2])
-    ranges = np.linalg.norm(points, axis=1)
-    low, high = np.percentile(points[:, :2], [2.0, 98.0], axis=0)
-    mad = float(np.median(np.abs(points[:, 2] - depth)))
+    ranges = np.sqrt(x * x + y * y + z * z)
+    low, high = np.percentile(x, [2.0, 98.0]), np.percentile(y, [2.0, 98.0])
+    low, high = np.array([low[0], high[0]]), np.array([low[1], high[1]])
+    mad = float(np.median(np.abs(z - depth)))
     sampling = _MEDIAN_SE_FACTOR * _MAD_TO_SIGMA * mad / math.sqrt(valid_px)
     noise = float(
         depth_uncertainty_m(
