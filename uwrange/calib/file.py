@@ -22,6 +22,7 @@ import numpy as np
 from uwrange.calib.foreign import read_middlebury_calib
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import CalibrationFileError, InputError
+from uwrange.optics.refraction import FlatPort
 from uwrange.io.atomic import atomic_path
 
 __all__ = ['FORMAT_VERSION', 'DEFAULT_CALIBRATION_FILE', 'write_calibration', 'read_calibration']
@@ -86,6 +87,7 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
         fs.write("port_distance_m", _opt(calib.port_distance_m))
         fs.write("port_thickness_m", _opt(calib.port_thickness_m))
         fs.write("port_glass_index", _opt(calib.port_glass_index))
+        _write_ports_and_covariance(fs, calib)
         fs.write("centre_shift_m", float(calib.centre_shift_m))
         fs.write("doffs_px", float(calib.doffs_px))
         fs.write("prerectified", int(calib.prerectified))
@@ -111,6 +113,38 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
         fs.endWriteStruct()
         fs.write("end_of_calibration", 1)
         fs.release()
+    return out
+
+
+def _write_ports_and_covariance(fs: cv2.FileStorage, calib: StereoCalibration) -> None:
+    # Optional keys (raytrace model): files without them read as before.
+    for side, port in (("left", calib.port_left), ("right", calib.port_right)):
+        if port is not None:
+            fs.writeComment(f"{side} port: distance d, thickness t (m), glass index, normal nx ny nz")
+            fs.write(f"port_{side}", np.array([[port.distance_m, port.thickness_m,
+                                                port.glass_index, *port.normal]]))
+    if calib.parameter_names:
+        fs.writeComment("covariance of the estimated parameters (SI units, angles in rad)")
+        fs.startWriteStruct("parameter_names", cv2.FileNode_SEQ)
+        for name in calib.parameter_names:
+            fs.write("", name)
+        fs.endWriteStruct()
+        fs.write("parameter_covariance", calib.parameter_covariance)
+
+
+def _read_ports_and_covariance(fs: cv2.FileStorage) -> dict:
+    out = {}
+    for side in ("left", "right"):
+        mat = fs.getNode(f"port_{side}").mat()
+        if mat is not None:
+            v = mat.ravel()
+            out[f"port_{side}"] = FlatPort(float(v[0]), float(v[1]), float(v[2]),
+                                           tuple(float(x) for x in v[3:6]))
+    names = fs.getNode("parameter_names")
+    if not names.empty():
+        out["parameter_names"] = tuple(names.at(i).string() for i in range(names.size()))
+        cov = fs.getNode("parameter_covariance").mat()
+        out["parameter_covariance"] = np.zeros((0, 0)) if cov is None else cov
     return out
 
 
@@ -198,6 +232,7 @@ def read_calibration(path: str | os.PathLike) -> StereoCalibration:
                 view_names=names,
                 epipolar_error_px=_node(fs, "epipolar_error_px", p).real(),
                 source=fs.getNode("source").string(),
+                **_read_ports_and_covariance(fs),
             )
         except InputError as exc:
             raise CalibrationFileError(f"expected consistent calibration values in {p}, got: {exc}"

@@ -8,11 +8,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from uwrange.errors import InputError
+from uwrange.optics.refraction import FlatPort
 
 __all__ = ['REFRACTION_MODELS', 'MEDIA', 'StereoCalibration']
 #: Refraction models: ``none`` (in air, or pass-through), ``watercal`` (calibrated in water),
-#: ``paraxial`` (f x n_w), ``radial`` (exact single-viewpoint law), see docs/optics.md §6.1.
-REFRACTION_MODELS = ("none", "watercal", "paraxial", "radial")
+#: ``paraxial`` (f x n_w), ``radial`` (exact single-viewpoint law), ``raytrace`` (each camera's
+#: own flat port, tilt included, rays traced through it: calib/refractive.py), docs/optics.md §6.1.
+REFRACTION_MODELS = ("none", "watercal", "paraxial", "radial", "raytrace")
 MEDIA = ("air", "water")
 _MATRICES = {"K_left": (3, 3), "K_right": (3, 3), "R": (3, 3), "T": (3, 1),
              "R1": (3, 3), "R2": (3, 3), "P1": (3, 4), "P2": (3, 4), "Q": (4, 4)}
@@ -64,6 +66,15 @@ class StereoCalibration:
         True when the images are already rectified (Middlebury): no remap is applied.
     source : str
         What made this calibration (for the record).
+    port_left, port_right : FlatPort or None
+        Each camera's own port (distance, thickness, glass index, tilted normal), required by
+        ``raytrace``; None otherwise.
+    parameter_names : tuple of str
+        Names of the estimated parameters whose covariance is stored (``raytrace`` from the
+        refractive bundle adjustment: ``n_w``, ``d_left``, ``tilt_x_left``, ...; SI units,
+        angles in rad).
+    parameter_covariance : ndarray, shape (P, P)
+        Their covariance, ``s^2 (J^T J)^-1`` (empty when unknown).
     """
 
     K_left: np.ndarray
@@ -94,6 +105,10 @@ class StereoCalibration:
     doffs_px: float = 0.0
     prerectified: bool = False
     source: str = ""
+    port_left: FlatPort | None = None
+    port_right: FlatPort | None = None
+    parameter_names: tuple[str, ...] = ()
+    parameter_covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def __post_init__(self) -> None:
         for name, shape in _MATRICES.items():
@@ -119,8 +134,18 @@ class StereoCalibration:
         if self.refraction_model not in REFRACTION_MODELS:
             raise InputError(f"expected a refraction model in {REFRACTION_MODELS}, "
                              f"got {self.refraction_model!r}")
-        if self.refraction_model in ("paraxial", "radial") and not self.water_index:
+        if self.refraction_model in ("paraxial", "radial", "raytrace") and not self.water_index:
             raise InputError(f"expected a water index for the {self.refraction_model} model, got none")
+        if self.refraction_model == "raytrace" and (self.port_left is None or self.port_right is None):
+            raise InputError("expected a port for each camera with the raytrace model, got none; "
+                             "run uwrange calibrate --refractive")
+        names = tuple(str(v) for v in self.parameter_names)
+        cov = np.asarray(self.parameter_covariance, np.float64)
+        if cov.shape != (len(names), len(names)):
+            raise InputError(f"expected a {len(names)}x{len(names)} parameter covariance, got "
+                             f"shape {cov.shape}")
+        object.__setattr__(self, "parameter_names", names)
+        object.__setattr__(self, "parameter_covariance", cov)
         object.__setattr__(self, "per_view_rms_px",
                            np.asarray(self.per_view_rms_px, np.float64).reshape(-1, 3))
         object.__setattr__(self, "view_names", tuple(str(v) for v in self.view_names))

@@ -24,7 +24,12 @@ import numpy as np
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import CalibrationError, InputError
 from uwrange.optics.camera import normalised_to_pixels, pixels_to_normalised
-from uwrange.optics.refraction import radial_air_from_virtual, radial_virtual_from_air
+from uwrange.optics.refraction import (
+    air_from_water_dirs,
+    radial_air_from_virtual,
+    radial_virtual_from_air,
+    trace_to_water,
+)
 
 __all__ = [
     "Rectification",
@@ -122,7 +127,9 @@ def _effective_models(K_left, dist_left, K_right, dist_right, image_size, refrac
     if refraction_model == "paraxial":
         return ((paraxial_camera_matrix(K_left, water_index), dist_left),
                 (paraxial_camera_matrix(K_right, water_index), dist_right))
-    if refraction_model == "radial":
+    if refraction_model in ("radial", "raytrace"):
+        # raytrace: the aligned-port virtual camera only chooses the rectified field of view;
+        # its remap tables follow each port's tilted normal (_raytrace_maps).
         left = fit_virtual_distortion(K_left, dist_left, image_size, water_index)[:2]
         right = fit_virtual_distortion(K_right, dist_right, image_size, water_index)[:2]
         return left, right
@@ -379,6 +386,22 @@ def _radial_maps(K_air, dist_air, water_index, R_rect, P_rect, image_size):
     return maps[..., 0].copy(), maps[..., 1].copy()
 
 
+def _raytrace_maps(K_air, dist_air, port, water_index, R_rect, P_rect, image_size):
+    # The radial law about each port's own (tilted) normal: the water direction of a rectified
+    # pixel, vector Snell back into air (directions do not depend on d, t; docs/optics.md §1.2).
+    w, h = image_size
+    uv = _pixel_grid(image_size)
+    rays = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1) @ np.linalg.inv(P_rect[:, :3]).T
+    rays = rays @ np.asarray(R_rect)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    a = air_from_water_dirs(rays, port.normal_vec, water_index)
+    ok = np.all(np.isfinite(a), axis=1) & (a[:, 2] > 0)
+    raw = np.full((uv.shape[0], 2), -1.0e6)
+    raw[ok] = normalised_to_pixels(a[ok, :2] / a[ok, 2:3], K_air, dist_air)
+    maps = raw.astype(np.float32).reshape(h, w, 2)
+    return maps[..., 0].copy(), maps[..., 1].copy()
+
+
 def build_rectification(calib: StereoCalibration) -> Rectification:
     """Compute the remap tables of a calibration (once; reuse the result for every pair).
 
@@ -405,6 +428,11 @@ def build_rectification(calib: StereoCalibration) -> Rectification:
     elif model == "radial":
         maps_l = _radial_maps(calib.K_left, calib.dist_left, calib.water_index, calib.R1, P1, size)
         maps_r = _radial_maps(calib.K_right, calib.dist_right, calib.water_index, calib.R2, P2, size)
+    elif model == "raytrace":
+        maps_l = _raytrace_maps(calib.K_left, calib.dist_left, calib.port_left, calib.water_index,
+                                calib.R1, P1, size)
+        maps_r = _raytrace_maps(calib.K_right, calib.dist_right, calib.port_right,
+                                calib.water_index, calib.R2, P2, size)
     else:
         (K1, D1), (K2, D2) = _effective_models(calib.K_left, calib.dist_left, calib.K_right,
                                                calib.dist_right, size, model, calib.water_index)
@@ -450,6 +478,12 @@ def rectify_points(uv_px: np.ndarray, calib: StereoCalibration, side: str) -> np
         x = pixels_to_normalised(uv, paraxial_camera_matrix(K, calib.water_index), D)
     elif model == "radial":
         x = radial_virtual_from_air(pixels_to_normalised(uv, K, D), calib.water_index)
+    elif model == "raytrace":
+        port = calib.port_left if side == "left" else calib.port_right
+        xa = pixels_to_normalised(uv, K, D)
+        a = np.concatenate([xa, np.ones((xa.shape[0], 1))], axis=1)
+        w = trace_to_water(a / np.linalg.norm(a, axis=1, keepdims=True), port, calib.water_index)[1]
+        x = w[:, :2] / w[:, 2:3]
     else:
         x = pixels_to_normalised(uv, K, D)
     rays = np.concatenate([x, np.ones((x.shape[0], 1))], axis=1) @ R_rect.T

@@ -50,13 +50,31 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.option("--report-dir", type=click.Path(file_okay=False), default=None,
               help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
 @click.option("--jobs", type=int, default=1, show_default=True, help="Corner detection threads.")
+@click.option("--refractive", is_flag=True,
+              help="With --medium water: estimate the flat ports (distance, tilt), the water "
+                   "index and the extrinsics by refractive bundle adjustment (model raytrace).")
+@click.option("--air-calib", type=click.Path(dir_okay=False), default=None,
+              help="--refractive: in-air calibration of the rig (its lens models are kept).")
+@click.option("--air-views", type=click.Path(file_okay=False), default=None,
+              help="--refractive: folder of in-air board pairs through the same ports "
+                   "(adjusted jointly; lens models estimated).")
+@click.option("--glass-thickness", default=None,
+              help="--refractive: port thickness, e.g. 8mm (estimated when not given).")
+@click.option("--glass-index", type=float, default=1.52, show_default=True,
+              help="--refractive: port glass index.")
+@click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
 def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
-              as_json):
+              refractive, air_calib, air_views, glass_thickness, glass_index, no_tilt, as_json):
     """Stereo-calibrate from chessboard image pairs in FOLDER."""
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
+    if refractive or air_calib or air_views or glass_thickness or no_tilt:
+        _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
+                              frame_glob, output, water_index, jobs, refractive, air_calib,
+                              air_views, glass_thickness, glass_index, no_tilt, as_json)
+        return
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
             folder, board, output=output, medium=medium, left_glob=left_glob,
@@ -68,6 +86,32 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
         echo_json(result.summary(output), indent=2)
     else:
         click.echo(format_summary(result))
+        click.echo(f"wrote {output}")
+
+
+def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
+                          frame_glob, output, water_index, jobs, refractive, air_calib,
+                          air_views, glass_thickness, glass_index, no_tilt, as_json):
+    # Imported here: scipy loads only for a refractive calibration.
+    from uwrange.calib.refractive import format_refractive_summary, run_refractive_calibration
+    from uwrange.errors import InputError
+
+    if not refractive or medium != "water":
+        raise InputError("expected --refractive with --medium water for --air-calib, "
+                         "--air-views, --glass-thickness or --no-tilt, got "
+                         f"{'--refractive' if refractive else 'no --refractive'} and --medium {medium}")
+    with Progress("detecting corners", unit="pairs") as progress:
+        result = run_refractive_calibration(
+            folder, board, output=output, air_calib=air_calib, air_views=air_views,
+            water_index=water_index,
+            glass_thickness_m=None if glass_thickness is None else parse_length(glass_thickness),
+            glass_index=glass_index, left_glob=left_glob, right_glob=right_glob,
+            side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
+            progress=progress, workers=jobs)
+    if as_json:
+        echo_json(result.summary(output), indent=2)
+    else:
+        click.echo(format_refractive_summary(result))
         click.echo(f"wrote {output}")
 
 

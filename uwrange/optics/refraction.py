@@ -25,6 +25,10 @@ __all__ = [
     "refract",
     "trace_to_water",
     "project_to_air",
+    "project_through_port",
+    "port_normal_from_tilt",
+    "tilt_from_port_normal",
+    "air_from_water_dirs",
     "virtual_centre_shift_m",
     "radial_virtual_from_air",
     "radial_air_from_virtual",
@@ -76,10 +80,8 @@ class FlatPort:
     def tilted(cls, distance_m: float, thickness_m: float, glass_index: float = 1.52, *,
                tilt_x_rad: float = 0.0, tilt_y_rad: float = 0.0) -> "FlatPort":
         """Port whose normal is rotated by ``tilt_x_rad`` about x, then ``tilt_y_rad`` about y."""
-        cx, sx = np.cos(tilt_x_rad), np.sin(tilt_x_rad)
-        cy, sy = np.cos(tilt_y_rad), np.sin(tilt_y_rad)
-        n = np.array([sy * cx, -sx, cy * cx])
-        return cls(distance_m, thickness_m, glass_index, tuple(n))
+        return cls(distance_m, thickness_m, glass_index,
+                   tuple(port_normal_from_tilt(tilt_x_rad, tilt_y_rad)))
 
 
 def refract(v: np.ndarray, normal: np.ndarray, n1: float, n2: float) -> np.ndarray:
@@ -204,27 +206,65 @@ def project_to_air(points: np.ndarray, port: FlatPort, outer_index: float, *,
     X = np.asarray(points, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3:
         raise InputError(f"expected points of shape (N, 3), got {X.shape}")
-    n = port.normal_vec
-    d, t, ng, nw = port.distance_m, port.thickness_m, port.glass_index, float(outer_index)
-    zp = X @ n
-    if np.any(zp <= d + t):
+    if np.any(X @ port.normal_vec <= port.distance_m + port.thickness_m):
         raise InputError("expected points beyond the port's outer surface, got a point inside "
                          "the housing (too close to the camera)")
+    return project_through_port(X, port.normal_vec, port.distance_m, port.thickness_m,
+                                port.glass_index, outer_index, iterations=iterations, tol=tol)
+
+
+def project_through_port(points: np.ndarray, normal: np.ndarray, distance_m: float,
+                         thickness_m: float, glass_index: float, outer_index: float, *,
+                         iterations: int = 50, tol: float = 1e-13) -> np.ndarray:
+    """:func:`project_to_air` on raw port parameters, without :class:`FlatPort` validation.
+
+    For optimisers (the refractive bundle adjustment, ``uwrange.calib.refractive``) that step
+    through any parameter value, e.g. a port distance just below 0 or an unnormalised normal.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Points in the camera frame (m).
+    normal : ndarray, shape (3,)
+        Port normal (normalised here).
+    distance_m, thickness_m, glass_index, outer_index : float
+        d, t, n_g and n_w as in :class:`FlatPort` and :func:`project_to_air`.
+    iterations, tol
+        Newton settings, as in :func:`project_to_air`.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Unit air directions; NaN rows for points inside the housing (``n . X <= d + t``).
+
+    Notes
+    -----
+    Same equation and Newton iteration as :func:`project_to_air` (docs/optics.md §1.3).
+    """
+    X = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    d, t, ng, nw = float(distance_m), float(thickness_m), float(glass_index), float(outer_index)
+    zp = X @ n
+    water = zp - d - t
+    inside = water <= 0
     lateral = X - zp[:, None] * n[None, :]
     rho = np.linalg.norm(lateral, axis=1)
-    delta = virtual_centre_shift_m(port, nw)
+    delta = (nw - 1.0) * d + (nw / ng - 1.0) * t
     q = np.sin(np.arctan2(rho, np.maximum(zp + delta, 1e-12)))
     q_hi = np.full_like(q, (1.0 - 1e-15) / max(nw, nw / ng, 1.0))
     q_lo = np.zeros_like(q)
     q = np.clip(q, q_lo, q_hi)
-    water = zp - d - t
+    water = np.where(inside, 1.0, water)
     for _ in range(iterations):
         f = d * _tan_from_sin(nw, q) + t * _tan_from_sin(nw / ng, q) + water * _tan_from_sin(1.0, q) - rho
         fp = d * _dtan_dq(nw, q) + t * _dtan_dq(nw / ng, q) + water * _dtan_dq(1.0, q)
         q_lo = np.where(f < 0, q, q_lo)
         q_hi = np.where(f > 0, q, q_hi)
         q_new = q - f / fp
-        outside = (q_new <= q_lo) | (q_new >= q_hi)
+        # Strict: a converged q equals its own bracket end (f rounds to +-0); bisecting then
+        # would throw it away and fall back to slow bisection.
+        outside = (q_new < q_lo) | (q_new > q_hi)
         q_new = np.where(outside, 0.5 * (q_lo + q_hi), q_new)
         step = np.max(np.abs(q_new - q)) if q.size else 0.0
         q = q_new
@@ -233,7 +273,66 @@ def project_to_air(points: np.ndarray, port: FlatPort, outer_index: float, *,
     with np.errstate(invalid="ignore", divide="ignore"):
         e = np.where(rho[:, None] > 0, lateral / rho[:, None], 0.0)
     sin_a = nw * q
-    return np.sqrt(1.0 - sin_a * sin_a)[:, None] * n[None, :] + sin_a[:, None] * e
+    a = np.sqrt(1.0 - sin_a * sin_a)[:, None] * n[None, :] + sin_a[:, None] * e
+    a[inside] = np.nan
+    return a
+
+
+def port_normal_from_tilt(tilt_x_rad: float, tilt_y_rad: float) -> np.ndarray:
+    """Unit port normal rotated by ``tilt_x_rad`` about x, then ``tilt_y_rad`` about y.
+
+    ``n = (sin ty cos tx, -sin tx, cos ty cos tx)``, as :meth:`FlatPort.tilted`; the inverse is
+    :func:`tilt_from_port_normal`.
+    """
+    cx, sx = np.cos(tilt_x_rad), np.sin(tilt_x_rad)
+    cy, sy = np.cos(tilt_y_rad), np.sin(tilt_y_rad)
+    return np.array([sy * cx, -sx, cy * cx])
+
+
+def tilt_from_port_normal(normal: np.ndarray) -> tuple[float, float]:
+    """``(tilt_x_rad, tilt_y_rad)`` of a port normal: ``tx = -asin(ny)``, ``ty = atan2(nx, nz)``."""
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    return float(-np.arcsin(np.clip(n[1], -1.0, 1.0))), float(np.arctan2(n[0], n[2]))
+
+
+def air_from_water_dirs(water_dirs: np.ndarray, normal: np.ndarray,
+                        outer_index: float) -> np.ndarray:
+    """Inverse of the direction part of :func:`trace_to_water`: water direction -> air direction.
+
+    Parameters
+    ----------
+    water_dirs : ndarray, shape (N, 3)
+        Unit directions in the outer medium (camera frame), ``w . normal > 0``.
+    normal : ndarray, shape (3,)
+        Unit port normal.
+    outer_index : float
+        n_w.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Unit air directions; NaN where no air ray leads there (beyond the critical angle
+        ``sin theta_w >= 1/n_w`` about the normal, or pointing backwards).
+
+    Notes
+    -----
+    Parallel layers: ``sin theta_a = n_w sin theta_w`` about the normal whatever the glass
+    (docs/optics.md §1.2), so the air direction is ``refract(w, n, n_w, 1)``. For an aligned
+    port this is the radial law of :func:`radial_air_from_virtual`; with a tilted normal it is
+    the same law about the tilted axis.
+    """
+    w = np.asarray(water_dirs, dtype=np.float64)
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    eta = float(outer_index)
+    c = w @ n
+    k = 1.0 - eta * eta * (1.0 - c * c)
+    bad = (k < 0) | (c <= 0) | ~np.isfinite(c)
+    with np.errstate(invalid="ignore"):
+        a = eta * w + (np.sqrt(np.where(bad, 0.0, k)) - eta * c)[:, None] * n[None, :]
+    a[bad] = np.nan
+    return a
 
 
 def virtual_centre_shift_m(port: FlatPort, outer_index: float) -> float:

@@ -1,0 +1,331 @@
+"""Refractive calibration in water (calib/refractive.py) and its optics (optics/refraction.py).
+
+Known answers: the renderer's rig (calib_data/water/truth.json: d = 5 mm, t = 8 mm,
+n_g = 1.52, n_w = 1.34, aligned ports) and rigs with tilted ports rendered here.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from uwrange.calib.board import BoardSpec
+from uwrange.calib.file import read_calibration, write_calibration
+from uwrange.calib.rectification import build_rectification, rectify_points
+from uwrange.calib.refractive import calibrate_refractive, format_refractive_summary
+from uwrange.calib.zhang import StereoViews, detect_views, find_image_pairs
+from uwrange.cli import main
+from uwrange.errors import CalibrationFileError, InputError
+from uwrange.optics.camera import normalised_to_rays, pixels_to_normalised
+from uwrange.optics.refraction import (
+    FlatPort,
+    air_from_water_dirs,
+    project_through_port,
+    project_to_air,
+    tilt_from_port_normal,
+    trace_to_water,
+)
+from uwrange.synth.rig import rig_from_dict
+from uwrange.synth.truth import truth_air_calibration
+
+from conftest import CALIB_DATA, require
+
+BOARD = BoardSpec(10, 7, 0.022)
+
+
+def _truth(kind="water"):
+    return json.loads((require(CALIB_DATA / kind / "truth.json")).read_text())
+
+
+def _exact_views(truth, noise_px=0.0, seed=0) -> StereoViews:
+    rng = np.random.default_rng(seed)
+    left, right = [], []
+    for view in truth["views"]:
+        for out, key in ((left, "corners_left_px"), (right, "corners_right_px")):
+            c = np.array(view[key], np.float64)
+            out.append(c + rng.normal(0.0, noise_px, c.shape))
+    n = len(left)
+    return StereoViews(tuple(f"v{i:02d}" for i in range(n)), tuple(left), tuple(right),
+                       ("exact",) * n, tuple(truth["rig"]["left"]["image_size"]), BOARD)
+
+
+# ---------------------------------------------------------------- optics additions
+
+
+def test_project_through_port_equals_project_to_air_and_marks_housing_points():
+    port = FlatPort.tilted(0.006, 0.008, 1.49, tilt_x_rad=0.01, tilt_y_rad=-0.02)
+    rng = np.random.default_rng(3)
+    X = np.column_stack([rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.3, 0.3, 50),
+                         rng.uniform(0.3, 2.0, 50)])
+    a = project_to_air(X, port, 1.337)
+    b = project_through_port(np.vstack([X, [[0, 0, 0.01]]]), 2.0 * port.normal_vec,
+                             port.distance_m, port.thickness_m, port.glass_index, 1.337)
+    np.testing.assert_allclose(b[:-1], a, atol=1e-14)
+    assert np.all(np.isnan(b[-1]))          # 10 mm: inside the 14 mm housing
+
+
+def test_air_from_water_dirs_inverts_trace_to_water_with_tilt():
+    port = FlatPort.tilted(0.005, 0.008, 1.52, tilt_x_rad=0.02, tilt_y_rad=0.015)
+    xy = np.random.default_rng(1).uniform(-0.7, 0.7, (200, 2))
+    a = normalised_to_rays(xy)
+    _, w = trace_to_water(a, port, 1.34)
+    np.testing.assert_allclose(air_from_water_dirs(w, port.normal_vec, 1.34), a, atol=1e-13)
+    # Beyond the critical angle about the normal no air ray exists: NaN, not an error.
+    assert np.all(np.isnan(air_from_water_dirs(np.array([[0.8, 0.0, 0.6]]), port.normal_vec, 1.34)))
+
+
+def test_tilt_from_port_normal_inverts_tilted():
+    port = FlatPort.tilted(0.0, 0.0, tilt_x_rad=-0.03, tilt_y_rad=0.05)
+    np.testing.assert_allclose(tilt_from_port_normal(port.normal_vec), (-0.03, 0.05), atol=1e-15)
+
+
+# ---------------------------------------------------------------- the bundle adjustment
+
+
+def test_exact_corners_give_the_renderers_port_and_water_exactly():
+    """Noise-free projections of the renderer's geometry: the model is the renderer's."""
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    res = calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008)
+    est = res.estimates
+    assert res.rms_px["stereo"] < 1e-4
+    assert abs(est["n_w"][0] - 1.34) < 1e-6
+    for side in ("left", "right"):
+        assert abs(est[f"d_{side}"][0] - 0.005) < 1e-6
+        assert abs(est[f"tilt_x_{side}"][0]) < 1e-6 and abs(est[f"tilt_y_{side}"][0]) < 1e-6
+        assert est[f"t_{side}"] == (0.008, None)              # fixed: no std
+    c = res.calibration
+    assert c.refraction_model == "raytrace" and c.calibrated_in == "water"
+    np.testing.assert_allclose(c.T, truth["rig"]["T"], atol=1e-7)
+    assert "n_w" in c.parameter_names and c.parameter_covariance.shape == (
+        len(c.parameter_names),) * 2
+    assert "glass thickness fixed at 8.00 mm" in " ".join(res.notes)
+
+
+def test_noisy_corners_std_matches_the_actual_error():
+    """0.1 px of corner noise: the errors are within 3 of the reported standard deviations."""
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    res = calibrate_refractive(_exact_views(truth, 0.1, seed=5), air=air,
+                               glass_thickness_m=0.008)
+    est = res.estimates
+    msg = format_refractive_summary(res)
+    assert 0.13 < res.rms_px["stereo"] < 0.15, msg             # 0.1 px per axis = 0.141 px
+    assert abs(est["n_w"][0] - 1.34) < 3 * est["n_w"][1], msg
+    assert 1e-4 < est["n_w"][1] < 2e-3, msg
+    for side in ("left", "right"):
+        d, sd = est[f"d_{side}"]
+        assert abs(d - 0.005) < 3 * sd and 2e-4 < sd < 1.5e-3, msg
+
+
+@pytest.mark.slow
+def test_calib_data_water_detected_corners_recover_port_and_water_index():
+    """The bundled in-water set, corners detected as `uwrange calibrate` does (about 2 min).
+
+    The air lens is the renderer's: an air calibration of calib_data/air, made through the
+    ports, carries the plate's +0.17 % focal bias and moves d by +1.0 / +1.6 mm
+    (docs/refractive-calibration.md).
+    """
+    truth = _truth()
+    views = detect_views(find_image_pairs(CALIB_DATA / "water"), BOARD, workers=2)
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    res = calibrate_refractive(views, air=air, glass_thickness_m=0.008)
+    est = res.estimates
+    msg = format_refractive_summary(res)
+    assert abs(est["n_w"][0] - 1.34) < 0.005, msg
+    for side in ("left", "right"):
+        assert abs(est[f"d_{side}"][0] - 0.005) < 0.001, msg
+    assert res.rms_px["stereo"] < 0.2, msg
+
+
+@pytest.mark.slow
+def test_tilted_ports_rendered_by_synth_are_recovered(tmp_path):
+    """12 rendered views at 640x480, left port tilted 0.6 deg about x, right 0.4 deg about y.
+
+    Tolerance: 3 reported standard deviations, which must themselves be under 0.15 deg. This
+    small set (12 views, 0.15-0.2 px corner RMS, extrinsics estimated as well) gives about
+    0.1 deg; the bundled 23-view 1280x960 set gives 0.02 deg. The 0.6 deg tilt is 6 sigma,
+    and ignoring it must show in the RMS.
+    """
+    from uwrange.synth.bundle import write_calibration_set
+    from uwrange.synth.rig import default_rig
+
+    base = default_rig((640, 480), medium_index=1.34)
+    tilts = {"left": (np.radians(0.6), 0.0), "right": (0.0, np.radians(-0.4))}
+    rig = dataclasses.replace(
+        base, port_left=FlatPort.tilted(0.005, 0.008, 1.52, tilt_x_rad=tilts["left"][0],
+                                        tilt_y_rad=tilts["left"][1]),
+        port_right=FlatPort.tilted(0.005, 0.008, 1.52, tilt_x_rad=tilts["right"][0],
+                                   tilt_y_rad=tilts["right"][1]))
+    folder = write_calibration_set(tmp_path / "tilted", rig, board=BOARD, n_views=12, seed=7)
+    views = detect_views(find_image_pairs(folder), BOARD, workers=2)
+    res = calibrate_refractive(views, air=truth_air_calibration(rig), glass_thickness_m=0.008)
+    msg = format_refractive_summary(res)
+    for side in ("left", "right"):
+        for k, axis in enumerate(("x", "y")):
+            value, std = res.estimates[f"tilt_{axis}_{side}"]
+            assert abs(value - tilts[side][k]) < 3 * std, msg
+            assert std < np.radians(0.15), msg
+    # Ignoring the tilt leaves a model error the RMS shows (docs/optics.md §6.3, step 5).
+    flat = calibrate_refractive(views, air=truth_air_calibration(rig), glass_thickness_m=0.008,
+                                estimate_tilt=False)
+    assert flat.rms_px["stereo"] > 1.5 * res.rms_px["stereo"], format_refractive_summary(flat)
+
+
+def test_water_index_is_required_without_air_lens_model():
+    truth = _truth()
+    with pytest.raises(InputError, match="water-index"):
+        calibrate_refractive(_exact_views(truth))
+
+
+def test_air_calibration_must_be_an_air_one():
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    with pytest.raises(InputError, match="in-air calibration"):
+        calibrate_refractive(_exact_views(truth), air=air.replace(calibrated_in="water"))
+
+
+def test_fixed_extrinsics_need_an_air_calibration():
+    with pytest.raises(InputError, match="air-calib"):
+        calibrate_refractive(_exact_views(_truth()), water_index=1.34, estimate_extrinsics=False)
+
+
+def test_too_few_views_and_bad_values_are_refused():
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    views = _exact_views(truth)
+    with pytest.raises(Exception, match="at least 3"):
+        calibrate_refractive(views.subset([0, 1]), air=air)
+    with pytest.raises(InputError, match="water index in 1.30-1.40"):
+        calibrate_refractive(views, air=air, water_index=1.5)
+    with pytest.raises(InputError, match="glass thickness"):
+        calibrate_refractive(views, air=air, glass_thickness_m=0.5)
+
+
+# ---------------------------------------------------------------- file and rectification
+
+
+def test_raytrace_file_round_trip_and_tilted_rectification(tmp_path):
+    truth = _truth()
+    rig = rig_from_dict(truth["rig"])
+    res = calibrate_refractive(_exact_views(truth), air=truth_air_calibration(rig),
+                               glass_thickness_m=0.008)
+    calib = res.calibration.replace(port_left=FlatPort.tilted(0.005, 0.008, tilt_x_rad=0.01))
+    path = write_calibration(calib, tmp_path / "rt.yaml")
+    back = read_calibration(path)
+    assert back.refraction_model == "raytrace"
+    assert back.port_left == calib.port_left and back.port_right == calib.port_right
+    assert back.parameter_names == calib.parameter_names
+    np.testing.assert_allclose(back.parameter_covariance, calib.parameter_covariance, rtol=1e-12)
+    # The remap tables follow the tilted normal: a rectified pixel maps to a raw pixel whose
+    # forward rectification (rectify_points, vector Snell) lands on it again.
+    rect = build_rectification(back)
+    v, u = 300, 500
+    raw = np.array([[rect.map_left[0][v, u], rect.map_left[1][v, u]]], np.float64)
+    np.testing.assert_allclose(rectify_points(raw, back, "left"), [[u, v]], atol=2e-3)
+
+
+def test_raytrace_without_ports_is_refused_in_memory_and_on_read(tmp_path):
+    truth = _truth()
+    rig = rig_from_dict(truth["rig"])
+    calib = calibrate_refractive(_exact_views(truth), air=truth_air_calibration(rig),
+                                 glass_thickness_m=0.008).calibration
+    with pytest.raises(InputError, match="port for each camera"):
+        calib.replace(port_right=None)
+    path = write_calibration(calib, tmp_path / "rt.yaml")
+    text = path.read_text()
+    start = text.index("port_right:")
+    end = text.index("parameter_names")
+    # Drop the right port's block (and its comment line) from the file.
+    comment = text.rfind("#", 0, start)
+    path.write_text(text[:comment] + text[end:])
+    with pytest.raises(CalibrationFileError, match="port for each camera"):
+        read_calibration(path)
+
+
+def test_old_files_without_port_keys_read_as_before(tmp_path):
+    air = truth_air_calibration(rig_from_dict(_truth()["rig"]))
+    back = read_calibration(write_calibration(air, tmp_path / "air.yaml"))
+    assert back.port_left is None and back.parameter_names == ()
+    assert "port_left" not in (tmp_path / "air.yaml").read_text()
+
+
+def test_cli_refractive_flags_need_refractive_and_water(tmp_path):
+    result = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--corners", "10x7",
+                                       "--square", "22mm", "--air-calib", "x.yaml"])
+    assert result.exit_code == 2
+    assert "expected --refractive with --medium water" in result.output
+
+
+# ---------------------------------------------------------------- raytrace triangulation
+
+
+def _raytrace_truth_calibration(rig):
+    from uwrange.calib.rectification import stereo_rectify
+    from uwrange.optics.refraction import virtual_centre_shift_m
+
+    air = truth_air_calibration(rig)
+    delta = virtual_centre_shift_m(rig.port_left, rig.medium_index)
+    R1, R2, P1, P2, Q = stereo_rectify(air.K_left, air.dist_left, air.K_right, air.dist_right,
+                                       air.R, air.T, air.image_size, refraction_model="raytrace",
+                                       water_index=rig.medium_index, centre_shift_m=delta)
+    return air.replace(medium="water", calibrated_in="water", refraction_model="raytrace",
+                       water_index=rig.medium_index, port_left=rig.port_left,
+                       port_right=rig.port_right, centre_shift_m=delta, R1=R1, R2=R2, P1=P1,
+                       P2=P2, Q=Q)
+
+
+def test_raytrace_triangulation_is_exact_for_tilted_ports_where_radial_is_not():
+    from uwrange.stereo.ranging import points_from_disparity  # noqa: F401  (same frame)
+    from uwrange.stereo.triangulate import RaytraceTriangulator
+    from uwrange.synth.rig import default_rig
+
+    base = default_rig(medium_index=1.34)
+    rig = dataclasses.replace(
+        base, port_left=FlatPort.tilted(0.010, 0.008, tilt_x_rad=np.radians(0.5)),
+        port_right=FlatPort.tilted(0.012, 0.008, tilt_y_rad=np.radians(-0.3)))
+    calib = _raytrace_truth_calibration(rig)
+    rng = np.random.default_rng(2)
+    uv = np.column_stack([rng.uniform(100, 1180, 200), rng.uniform(80, 880, 200)])
+    depth = rng.uniform(0.3, 3.0, 200)
+    o, w, _ = rig.world_rays("left", uv)
+    X = o + w * ((depth - o[:, 2]) / w[:, 2])[:, None]
+    right_raw = rig.project("right", X)
+    keep = np.all(np.isfinite(right_raw), axis=1) & (right_raw[:, 0] > 0) & (right_raw[:, 0] < 1279)
+    X, left_raw, right_raw = X[keep], uv[keep], right_raw[keep]
+    rl = rectify_points(left_raw, calib, "left")
+    rr = rectify_points(right_raw, calib, "right")
+    tri = RaytraceTriangulator(calib)
+    pts, gap = tri.points_and_gap(rl[:, 0], rl[:, 1], rl[:, 0] - rr[:, 0])
+    # With the match's own right row the rays meet: the model is exact.
+    exact, gap_exact = tri.points_and_gap(rl[:, 0], rl[:, 1], rl[:, 0] - rr[:, 0], rr[:, 1])
+    np.testing.assert_allclose(exact, X, atol=1e-9)
+    assert np.max(gap_exact) < 1e-9
+    # A row-wise matcher gives the right ray the left row: the residual vertical disparity of
+    # the rectification (tenths of a px at 0.3 m, docs/optics.md §1.6) shows as a gap.
+    rel = (pts[:, 2] - X[:, 2]) / X[:, 2]
+    assert np.median(np.abs(rel)) < 1e-4 and np.max(np.abs(rel)) < 1.5e-3, np.max(np.abs(rel))
+    assert np.median(gap) < 2e-4
+    # The single-viewpoint depth of the same disparities (Z = f B / d - Delta) is much worse
+    # here: a 0.8 deg relative tilt is invisible to it.
+    rect = build_rectification(calib)
+    g = rect.geometry
+    z_svp = g.focal_px * g.baseline_m / (rl[:, 0] - rr[:, 0]) - g.centre_shift_m
+    assert np.median(np.abs(z_svp - X[:, 2]) / X[:, 2]) > 20 * np.median(np.abs(rel))
+
+
+def test_raytrace_triangulator_refuses_other_models_and_marks_invalid_disparities():
+    from uwrange.stereo.triangulate import RaytraceTriangulator
+
+    air = truth_air_calibration(rig_from_dict(_truth()["rig"]))
+    with pytest.raises(InputError, match="raytrace or radial"):
+        RaytraceTriangulator(air)
+    from uwrange.synth.rig import default_rig
+
+    tri = RaytraceTriangulator(_raytrace_truth_calibration(default_rig(medium_index=1.34)))
+    pts = tri.points(np.array([600.0, 600.0]), np.array([400.0, 400.0]), np.array([np.nan, -3.0]))
+    assert np.all(np.isnan(pts))
+    with pytest.raises(InputError, match="one length"):
+        tri.points(np.zeros(2), np.zeros(3), np.zeros(2))

@@ -1,0 +1,646 @@
+"""Refractive stereo calibration in water: flat-port bundle adjustment (Pinax / Calibmar style).
+
+From in-water board views and the in-air lens models (or, with a known water index, lens
+models estimated jointly), estimate each camera's flat port (distance d, the normal's two tilt
+angles, the glass thickness t when it is not given), the water index n_w when it is not
+given, the stereo extrinsics and every board pose, by minimising the reprojection error of
+the board corners through the *exact* flat-port projection
+(:func:`uwrange.optics.refraction.project_through_port`, docs/optics.md §1.3):
+
+``u = K distort(a(X; n, d, t, n_g, n_w))``,  ``X = R_cam (R_board x_board + t_board) + T_cam``.
+
+``scipy.optimize.least_squares`` (trust region reflective, bounds on d, t, n_w and the tilts)
+with a sparse Jacobian structure: a corner depends on its own board pose and on the global
+parameters of its camera only. Standard deviations come from ``s^2 (J^T J)^-1`` with
+``s^2 = |r|^2 / (m - p)``.
+
+What the data can and cannot tell (docs/optics.md §1.4, §1.5, §6.3):
+
+* **d and t trade off.** Paraxially only ``Delta = (n_w - 1) d + (n_w/n_g - 1) t`` is seen,
+  and Delta itself is degenerate with the board distance; d and t are told apart only by the
+  caustic (second order in the field angle). Give t (datasheet) and d is estimated; with t
+  free as well, expect their correlation near -1 and large standard deviations.
+* **n_w and the air focal length trade off** (``f_water = n_w f_air`` exactly on axis, and
+  the lens polynomial absorbs most of the off-axis law): with intrinsics estimated in water,
+  n_w must be given.
+* **Port tilt and principal point** trade off when the intrinsics are free (a tilt moves the
+  image by about ``n_w f (1 - 1/n_w) alpha``); with the air intrinsics fixed the tilt is seen
+  through the asymmetric distortion it adds.
+* The glass index n_g is not estimated (its effect is ``dDelta/dn_g``, far below the noise).
+
+References
+----------
+T. Łuczyński, M. Pfingsthorn, A. Birk, "The Pinax-model for accurate and efficient refraction
+correction of underwater cameras in flat-pane housings", Ocean Eng. 133, 2017; A. Jordt,
+K. Köser, R. Koch, "Refractive 3D reconstruction on underwater images", Methods in
+Oceanography 15-16, 2016.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uwrange.calib.file import read_calibration, write_calibration
+from uwrange.calib.model import StereoCalibration
+from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
+from uwrange.calib.zhang import StereoViews, calibrate_views, detect_views, find_image_pairs
+from uwrange.errors import CalibrationError, InputError
+from uwrange.optics.camera import normalised_to_pixels, pixels_to_normalised
+from uwrange.optics.refraction import (
+    FlatPort,
+    port_normal_from_tilt,
+    project_through_port,
+    radial_taylor_coefficients,
+    radial_virtual_from_air,
+    virtual_centre_shift_m,
+)
+
+__all__ = ["RefractiveCalibrationResult", "calibrate_refractive", "run_refractive_calibration",
+           "format_refractive_summary", "GLOBAL_PARAMETERS"]
+
+_SIDES = ("left", "right")
+_INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+#: Names of the global (non-pose) parameters, in the order of the full parameter vector.
+GLOBAL_PARAMETERS = (
+    ("n_w",)
+    + tuple(f"{p}_{s}" for s in _SIDES for p in ("d", "t", "tilt_x", "tilt_y"))
+    + ("rx", "ry", "rz", "Tx", "Ty", "Tz")
+    + tuple(f"{p}_{s}" for s in _SIDES for p in _INTRINSICS)
+)
+_G = {name: i for i, name in enumerate(GLOBAL_PARAMETERS)}
+_NG = len(GLOBAL_PARAMETERS)
+#: Physical ranges (metres, rad), checked on the solution: outside them the views did not
+#: constrain the parameter.
+_BOUNDS = {"n_w": (1.30, 1.40), "d": (0.0, 0.2), "t": (0.0, 0.1), "tilt_x": (-0.35, 0.35),
+           "tilt_y": (-0.35, 0.35)}
+#: Correlations above this are reported as a trade-off the views cannot resolve.
+CORRELATION_WARN = 0.95
+
+
+def _rodrigues(rvecs: np.ndarray) -> np.ndarray:
+    """Rotation matrices (V, 3, 3) of rotation vectors (V, 3), vectorised Rodrigues formula."""
+    theta = np.linalg.norm(rvecs, axis=1)
+    small = theta < 1e-12
+    k = rvecs / np.where(small, 1.0, theta)[:, None]
+    K = np.zeros((len(rvecs), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    return np.eye(3)[None] + s * K + (1.0 - c) * (K @ K)
+
+
+def _camera_matrix(g: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+    fx, fy, cx, cy, *dist = (g[_G[f"{p}_{side}"]] for p in _INTRINSICS)
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), np.array(dist)
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """The bundle adjustment's data and its fixed/free parameter split."""
+
+    obj: np.ndarray                 # (N, 3) board corners, board frame
+    obs: tuple[np.ndarray, ...]     # per side (V, N, 2) observed corners
+    glass_index: float
+    free: np.ndarray                # bool mask over the full vector
+    base: np.ndarray                # full vector (globals then 6 per view)
+    in_water: np.ndarray            # (V,) bool: board seen in water (else in air, same ports)
+
+    @property
+    def n_views(self) -> int:
+        return int(self.in_water.size)
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        out = self.base.copy()
+        out[self.free] = x
+        return out
+
+    def project(self, full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted corners (V, N, 2) of the left and right cameras."""
+        g = full[:_NG]
+        poses = full[_NG:].reshape(self.n_views, 6)
+        Rb = _rodrigues(poses[:, :3])
+        X = np.einsum("vij,nj->vni", Rb, self.obj) + poses[:, None, 3:]
+        X = X.reshape(-1, 3)
+        R = _rodrigues(g[[_G["rx"], _G["ry"], _G["rz"]]][None])[0]
+        T = g[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+        wet = np.repeat(self.in_water, self.obj.shape[0])
+        out = []
+        for side, Xc in (("left", X), ("right", X @ R.T + T)):
+            normal = port_normal_from_tilt(g[_G[f"tilt_x_{side}"]], g[_G[f"tilt_y_{side}"]])
+            a = np.empty_like(Xc)
+            # Views in air see the same ports with an outer index of 1 (the plate only
+            # shifts rays there, and d drops out).
+            for rows, outer in ((wet, g[_G["n_w"]]), (~wet, 1.0)):
+                if rows.any():
+                    a[rows] = project_through_port(Xc[rows], normal, g[_G[f"d_{side}"]],
+                                                   g[_G[f"t_{side}"]], self.glass_index, outer)
+            K, D = _camera_matrix(g, side)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                xy = a[:, :2] / a[:, 2:3]
+            bad = ~np.all(np.isfinite(xy), axis=1)
+            # A corner behind the port's outer surface has no image: push it far off so that
+            # the optimiser backs away, but keep the residual finite.
+            xy[bad] = 10.0
+            out.append(normalised_to_pixels(xy, K, D).reshape(self.n_views, -1, 2))
+        return out[0], out[1]
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        pl, pr = self.project(self.full(x))
+        return np.concatenate([(pl - self.obs[0]).ravel(), (pr - self.obs[1]).ravel()])
+
+    def sparsity(self):
+        from scipy.sparse import lil_matrix
+
+        n_pts = self.obj.shape[0]
+        per_view = 2 * n_pts
+        m = 2 * self.n_views * per_view
+        cols = np.flatnonzero(self.free)
+        col_of = {int(c): i for i, c in enumerate(cols)}
+        S = lil_matrix((m, len(cols)), dtype=np.int8)
+        for k, side in enumerate(_SIDES):
+            uses = ["n_w"] + [f"{p}_{side}" for p in ("d", "t", "tilt_x", "tilt_y")]
+            uses += [f"{p}_{side}" for p in _INTRINSICS]
+            if side == "right":
+                uses += ["rx", "ry", "rz", "Tx", "Ty", "Tz"]
+            for v in range(self.n_views):
+                r0 = (k * self.n_views + v) * per_view
+                rows = slice(r0, r0 + per_view)
+                for u in uses:
+                    if _G[u] in col_of and (self.in_water[v] or u != "n_w"):
+                        S[rows, col_of[_G[u]]] = 1
+                for j in range(6):
+                    c = _NG + 6 * v + j
+                    if c in col_of:
+                        S[rows, col_of[c]] = 1
+        return S.tocsr()
+
+
+@dataclass(frozen=True)
+class RefractiveCalibrationResult:
+    """A refractive calibration: the calibration file's content and its statistics.
+
+    Attributes
+    ----------
+    calibration : StereoCalibration
+        Model ``raytrace`` with each camera's port, the water index, the estimated (or fixed)
+        lens models and extrinsics, the rectification of the effective cameras and the
+        covariance of the global parameters (``parameter_names``, ``parameter_covariance``).
+    estimates : dict
+        ``{name: (value, std)}`` of every global parameter, ``std`` None when it was fixed
+        (SI units; tilts in rad).
+    correlations : dict
+        ``{(a, b): rho}`` of free global parameter pairs with ``|rho| >= 0.95``.
+    rms_px : dict
+        Reprojection RMS, ``left``, ``right`` and ``stereo`` (both cameras), px.
+    per_view_rms_px : ndarray, shape (V, 3)
+    views : StereoViews
+    board_rvecs, board_tvecs : ndarray, shape (V, 3)
+        Board poses in the left camera frame (``x_left = R(rvec) X + tvec``).
+    notes : tuple of str
+        What was fixed and why, and which parameters the views cannot tell apart.
+    iterations : int
+        Function evaluations of the optimiser.
+    """
+
+    calibration: StereoCalibration
+    estimates: dict
+    correlations: dict
+    rms_px: dict
+    per_view_rms_px: np.ndarray
+    views: StereoViews
+    board_rvecs: np.ndarray
+    board_tvecs: np.ndarray
+    notes: tuple[str, ...] = ()
+    iterations: int = 0
+    warnings: tuple[str, ...] = field(default=())
+
+    def summary(self, output: str | os.PathLike | None = None) -> dict:
+        """JSON-ready summary: the ``calibrate --refractive --json`` document."""
+        c = self.calibration
+
+        def est(name):
+            value, std = self.estimates[name]
+            return {"value": float(value), "std": None if std is None else float(std)}
+
+        ports = {}
+        for side in _SIDES:
+            ports[side] = {k: est(f"{k}_{side}") for k in ("d", "t", "tilt_x", "tilt_y")}
+            for k in ("tilt_x", "tilt_y"):
+                v = ports[side][k]
+                ports[side][k + "_deg"] = {"value": float(np.degrees(v["value"])),
+                                           "std": None if v["std"] is None else float(np.degrees(v["std"]))}
+        return {
+            "refraction_model": c.refraction_model,
+            "views_used": len(self.views.names),
+            "views_rejected": [{"view": r.name, "reason": r.reason} for r in self.views.rejected],
+            "rms_px": {k: float(v) for k, v in self.rms_px.items()},
+            "water_index": est("n_w"),
+            "ports": ports,
+            "glass_index": c.port_glass_index,
+            "baseline_m": c.baseline_m,
+            "left": {k: est(f"{k}_left") for k in _INTRINSICS},
+            "right": {k: est(f"{k}_right") for k in _INTRINSICS},
+            "epipolar_error_px": float(c.epipolar_error_px),
+            "correlations": [{"a": a, "b": b, "rho": float(r)} for (a, b), r in
+                             self.correlations.items()],
+            "notes": list(self.notes),
+            "warnings": list(self.warnings),
+            "image_size": list(c.image_size),
+            "output": None if output is None else str(output),
+        }
+
+
+def _lens_globals(calib: StereoCalibration) -> np.ndarray:
+    """Global vector holding a calibration's lens models (first 5 coefficients) and R, T."""
+    g = np.zeros(_NG)
+    for side, (K, D) in (("left", (calib.K_left, calib.dist_left)),
+                         ("right", (calib.K_right, calib.dist_right))):
+        d = np.zeros(5)
+        d[:min(5, D.size)] = D[:5]
+        for name, v in zip(_INTRINSICS, [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d]):
+            g[_G[f"{name}_{side}"]] = v
+    g[[_G["rx"], _G["ry"], _G["rz"]]] = cv2.Rodrigues(calib.R)[0].ravel()
+    g[[_G["Tx"], _G["Ty"], _G["Tz"]]] = calib.T
+    return g
+
+
+def _pnp_poses(views: StereoViews, g: np.ndarray, outer_index: float, port0: FlatPort
+               ) -> np.ndarray:
+    # PnP on the left corners mapped to the aligned-port virtual camera (the radial law),
+    # then moved forward by Delta from the virtual to the physical centre.
+    K, D = _camera_matrix(g, "left")
+    obj = views.board.object_points(np.float64)
+    delta = virtual_centre_shift_m(port0, outer_index)
+    poses = []
+    for uv in views.left_px:
+        xv = radial_virtual_from_air(pixels_to_normalised(uv, K, D), outer_index)
+        ok, rvec, tvec = cv2.solvePnP(obj, xv.reshape(-1, 1, 2), np.eye(3), None,
+                                      flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            raise CalibrationError("expected a board pose for every view, got a failed PnP; "
+                                   "check the corner detection")
+        poses.append(np.concatenate([rvec.ravel(), tvec.ravel() - [0.0, 0.0, delta]]))
+    return np.concatenate(poses)
+
+
+def _init_from_water_zhang(views: StereoViews, n_w: float, port0: FlatPort
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    # An in-water pinhole calibration gives K_w ~ n_w K_air and a distortion that holds the
+    # refraction pincushion; divide both out (Taylor terms of the radial law, air radius
+    # r_a = n_w r_v) for a starting air model.
+    res = calibrate_views(views, medium="water", prune_k=None, min_views=3)
+    c = res.calibration
+    kr = radial_taylor_coefficients(n_w)
+    g = np.zeros(_NG)
+    for side, (K, D) in (("left", (c.K_left, c.dist_left)), ("right", (c.K_right, c.dist_right))):
+        k1 = (D[0] - kr[0]) / n_w ** 2
+        k2 = (D[1] - kr[1]) / n_w ** 4
+        k3 = (D[4] - kr[2]) / n_w ** 6
+        vals = [K[0, 0] / n_w, K[1, 1] / n_w, K[0, 2], K[1, 2], k1, k2, D[2] / n_w, D[3] / n_w, k3]
+        for name, v in zip(_INTRINSICS, vals):
+            g[_G[f"{name}_{side}"]] = v
+    g[[_G["rx"], _G["ry"], _G["rz"]]] = cv2.Rodrigues(c.R)[0].ravel()
+    g[[_G["Tx"], _G["Ty"], _G["Tz"]]] = c.T
+    delta = virtual_centre_shift_m(port0, n_w)
+    poses = [np.concatenate([r, t - [0.0, 0.0, delta]]) for r, t in zip(res.board_rvecs,
+                                                                         res.board_tvecs)]
+    return g, np.concatenate(poses)
+
+
+def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = None,
+                         air_views: StereoViews | None = None, water_index: float | None = None, glass_thickness_m: float | None = None,
+                         glass_index: float = 1.52, estimate_tilt: bool = True,
+                         estimate_extrinsics: bool = True, initial_distance_m: float = 0.010,
+                         initial_thickness_m: float = 0.010, initial_water_index: float = 1.337,
+                         loss: str = "linear", loss_scale_px: float = 0.3,
+                         alpha: float = 0.0, source: str = "uwrange calibrate --refractive"
+                         ) -> RefractiveCalibrationResult:
+    """Estimate the flat ports (and n_w) of a stereo rig from in-water board views.
+
+    Parameters
+    ----------
+    views : StereoViews
+        In-water views (:func:`~uwrange.calib.zhang.detect_views`), board in both images.
+    air : StereoCalibration, optional
+        In-air calibration (model ``none``) of the same rig: its lens models are held fixed and
+        its extrinsics start the search (unless ``air_views`` are given). Without either, the
+        lens models are estimated jointly from the water views, started from an in-water
+        Zhang calibration, and ``water_index`` is required.
+    air_views : StereoViews, optional
+        Board views of the same rig in air, *through the same ports* (the usual housed-camera
+        air calibration), same board. Adjusted jointly with the water views, with the lens
+        models free: the air views fix the focal lengths and the port's plate shift, so n_w
+        and the lens are told apart and an air calibration's plate bias (an air calibration
+        through the port is not single-viewpoint, docs/optics.md §2j) does not enter.
+    water_index : float, optional
+        n_w; estimated when None (needs ``air``).
+    glass_thickness_m : float, optional
+        Port thickness t (both cameras); estimated when None (then d and t trade off: see the
+        module notes).
+    glass_index : float, optional
+        n_g (fixed).
+    estimate_tilt : bool, optional
+        Estimate each port normal's two tilt angles (else aligned ports).
+    estimate_extrinsics : bool, optional
+        Refine R, T in water (else keep the air calibration's; needs ``air``).
+    initial_distance_m, initial_thickness_m, initial_water_index : float, optional
+        Starting values of d (both cameras), t (when estimated) and n_w (when estimated).
+    alpha : float, optional
+        Rectification free scaling.
+    source : str, optional
+        Recorded in the calibration.
+
+    Returns
+    -------
+    RefractiveCalibrationResult
+
+    Raises
+    ------
+    InputError
+        Water index missing without an air calibration, an air calibration that is not one,
+        fixed extrinsics without one, or a value out of range.
+    CalibrationError
+        Fewer than 3 views, or the optimiser failed.
+    """
+    from scipy.optimize import least_squares
+
+    if air is not None and (air.calibrated_in != "air" or air.refraction_model != "none"
+                            or air.prerectified):
+        raise InputError(f"expected an in-air calibration (model none) for --air-calib, got one "
+                         f"calibrated in {air.calibrated_in} with model {air.refraction_model!r}")
+    if air is None and air_views is None and water_index is None:
+        raise InputError("expected --water-index when neither --air-calib nor --air-views is "
+                         "given: without the air lens model the water index and the focal "
+                         "length are degenerate (f_water = n_w f_air)")
+    if air_views is not None and (air_views.board.n_corners != views.board.n_corners
+                                  or tuple(air_views.image_size) != tuple(views.image_size)):
+        raise InputError(f"expected air views of the same board and image size, got "
+                         f"{air_views.board.cols}x{air_views.board.rows} at {air_views.image_size} "
+                         f"vs {views.board.cols}x{views.board.rows} at {views.image_size}")
+    if air is None and not estimate_extrinsics:
+        raise InputError("expected --air-calib to keep the air extrinsics fixed, got none")
+    if water_index is not None and not 1.30 <= water_index <= 1.40:
+        raise InputError(f"expected a water index in 1.30-1.40, got {water_index}")
+    if glass_thickness_m is not None and not 0.0 <= glass_thickness_m <= 0.1:
+        raise InputError(f"expected a glass thickness in 0-100 mm, got {glass_thickness_m} m")
+    if len(views.names) < 3:
+        raise CalibrationError(f"expected at least 3 in-water views with the board in both "
+                               f"images, got {len(views.names)}; take more views")
+    if air is not None and tuple(air.image_size) != tuple(views.image_size):
+        raise InputError(f"expected the air calibration's image size {air.image_size}, got "
+                         f"views of {views.image_size}")
+    n_w0 = initial_water_index if water_index is None else float(water_index)
+    t0 = initial_thickness_m if glass_thickness_m is None else float(glass_thickness_m)
+    port0 = FlatPort(initial_distance_m, t0, glass_index)
+    if air is None and air_views is not None:
+        air = calibrate_views(air_views, medium="air", prune_k=None, min_views=3).calibration
+        air_from_views = True
+    else:
+        air_from_views = False
+    if air is not None:
+        g = _lens_globals(air)
+        poses = _pnp_poses(views, g, n_w0, port0)
+    else:
+        g, poses = _init_from_water_zhang(views, n_w0, port0)
+    in_water = np.ones(len(views.names), bool)
+    all_left, all_right = list(views.left_px), list(views.right_px)
+    if air_views is not None:
+        poses = np.concatenate([poses, _pnp_poses(air_views, g, 1.0, port0)])
+        in_water = np.concatenate([in_water, np.zeros(len(air_views.names), bool)])
+        all_left += list(air_views.left_px)
+        all_right += list(air_views.right_px)
+    lenses_free = air is None or air_views is not None
+    g[_G["n_w"]] = n_w0
+    for side in _SIDES:
+        g[_G[f"d_{side}"]] = initial_distance_m
+        g[_G[f"t_{side}"]] = t0
+    base = np.concatenate([g, poses])
+    free = np.ones(base.size, bool)
+    fixed = set()
+    if water_index is not None:
+        fixed.add("n_w")
+    for side in _SIDES:
+        if glass_thickness_m is not None:
+            fixed.add(f"t_{side}")
+        if not estimate_tilt:
+            fixed.update({f"tilt_x_{side}", f"tilt_y_{side}"})
+        if not lenses_free:
+            fixed.update(f"{p}_{side}" for p in _INTRINSICS)
+    if not estimate_extrinsics:
+        fixed.update({"rx", "ry", "rz", "Tx", "Ty", "Tz"})
+    for name in fixed:
+        free[_G[name]] = False
+    obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
+                for corners in (all_left, all_right))
+    problem = _Problem(views.board.object_points(np.float64), obs, float(glass_index), free, base,
+                       in_water)
+    # Unbounded: d is nearly degenerate with the board distances, and trf's bound scaling or
+    # lsmr's default (inexact, regularised) steps creep for hundreds of iterations on it;
+    # tight lsmr tolerances give Gauss-Newton steps that converge in a handful. The
+    # physical ranges are checked afterwards.
+    sol = least_squares(problem.residuals, base[free], jac_sparsity=problem.sparsity(),
+                        method="trf", x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                        loss=loss, f_scale=loss_scale_px,
+                        max_nfev=100, tr_options={"atol": 1e-14, "btol": 1e-14,
+                                                  "maxiter": 5000, "regularize": False})
+    if not np.all(np.isfinite(sol.fun)):
+        raise CalibrationError("expected the refractive bundle adjustment to converge, got "
+                               "non-finite residuals; check the views and the air calibration")
+    full = problem.full(sol.x)
+    m, p = sol.fun.size, sol.x.size
+    s2 = float(sol.fun @ sol.fun) / max(m - p, 1)
+    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
+    cov = np.linalg.pinv(J.T @ J) * s2
+    free_idx = np.flatnonzero(free)
+    gfree = [i for i in free_idx if i < _NG]
+    pos = {int(i): k for k, i in enumerate(free_idx)}
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    estimates = {name: (float(full[i]), float(std[pos[i]]) if i in pos else None)
+                 for name, i in _G.items()}
+    gpos = [pos[i] for i in gfree]
+    gcov = cov[np.ix_(gpos, gpos)]
+    gnames = tuple(GLOBAL_PARAMETERS[i] for i in gfree)
+    gstd = np.sqrt(np.maximum(np.diag(gcov), 1e-300))
+    corr = gcov / np.outer(gstd, gstd)
+    correlations = {}
+    for a in range(len(gnames)):
+        for b in range(a + 1, len(gnames)):
+            if abs(corr[a, b]) >= CORRELATION_WARN:
+                correlations[(gnames[a], gnames[b])] = float(corr[a, b])
+    lo = np.full(base.size, -np.inf)
+    hi = np.full(base.size, np.inf)
+    for name, i in _G.items():
+        key = name if name in _BOUNDS else name.rsplit("_", 1)[0]
+        if key in _BOUNDS:
+            lo[i], hi[i] = _BOUNDS[key]
+    outside = [GLOBAL_PARAMETERS[i] for i in np.flatnonzero(free[:_NG])
+               if not lo[i] <= full[i] <= hi[i]]
+    if outside:
+        raise CalibrationError(
+            f"expected physical port and water values, got {', '.join(outside)} outside "
+            f"{ {k: _BOUNDS[k] for k in _BOUNDS} }; the views may not constrain them: give "
+            "--glass-thickness / --water-index, or add tilted views near the image corners")
+    notes = _notes(None if air_from_views else air, air_views, water_index, glass_thickness_m,
+                   estimate_tilt, estimate_extrinsics, correlations)
+    # Residuals and the calibration.
+    res_all = sol.fun.reshape(2, in_water.size, -1, 2)
+    res = res_all[:, in_water]
+    per_cam = np.sqrt(np.mean(np.sum(res ** 2, axis=3), axis=2)).T          # (V, 2)
+    per_view = np.column_stack([per_cam, np.sqrt(0.5 * (per_cam[:, 0] ** 2 + per_cam[:, 1] ** 2))])
+    rms = {"left": float(np.sqrt(np.mean(np.sum(res[0] ** 2, axis=2)))),
+           "right": float(np.sqrt(np.mean(np.sum(res[1] ** 2, axis=2)))),
+           "stereo": float(np.sqrt(np.mean(np.sum(res ** 2, axis=3))))}
+    if air_views is not None:
+        rms["air_stereo"] = float(np.sqrt(np.mean(np.sum(res_all[:, ~in_water] ** 2, axis=3))))
+    gfull = full[:_NG]
+    ports = {side: FlatPort(float(gfull[_G[f"d_{side}"]]), float(gfull[_G[f"t_{side}"]]),
+                            glass_index,
+                            tuple(port_normal_from_tilt(gfull[_G[f"tilt_x_{side}"]],
+                                                        gfull[_G[f"tilt_y_{side}"]])))
+             for side in _SIDES}
+    n_w = float(gfull[_G["n_w"]])
+    mean_port = FlatPort(0.5 * (ports["left"].distance_m + ports["right"].distance_m),
+                         0.5 * (ports["left"].thickness_m + ports["right"].thickness_m), glass_index)
+    delta = virtual_centre_shift_m(mean_port, n_w)
+    (K1, D1), (K2, D2) = _camera_matrix(gfull, "left"), _camera_matrix(gfull, "right")
+    if not lenses_free:
+        # Keep the air file's own coefficient count (e.g. rational) when the lenses were fixed.
+        D1, D2 = air.dist_left.copy(), air.dist_right.copy()
+    R = cv2.Rodrigues(gfull[[_G["rx"], _G["ry"], _G["rz"]]].reshape(3, 1))[0]
+    T = gfull[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+    R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, views.image_size,
+                                       refraction_model="raytrace", water_index=n_w,
+                                       centre_shift_m=delta, alpha=alpha)
+    calib = StereoCalibration(
+        K_left=K1, dist_left=D1, K_right=K2, dist_right=D2, R=R, T=T,
+        image_size=views.image_size, medium="water", refraction_model="raytrace",
+        R1=R1, R2=R2, P1=P1, P2=P2, Q=Q, calibrated_in="water", water_index=n_w,
+        port_distance_m=mean_port.distance_m, port_thickness_m=mean_port.thickness_m,
+        port_glass_index=glass_index, centre_shift_m=delta, rms_px=rms,
+        per_view_rms_px=per_view, view_names=views.names, source=source,
+        port_left=ports["left"], port_right=ports["right"], parameter_names=gnames,
+        parameter_covariance=gcov)
+    epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
+    calib = calib.replace(epipolar_error_px=epi)
+    warnings = list(views.warnings)
+    if rms["stereo"] > 1.0:
+        warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
+                        "a term is missing (tilt not estimated?) or some corners are wrong")
+    pose_arr = full[_NG:].reshape(-1, 6)[in_water]
+    return RefractiveCalibrationResult(calib, estimates, correlations, rms, per_view, views,
+                                       pose_arr[:, :3].copy(), pose_arr[:, 3:].copy(),
+                                       tuple(notes), int(sol.nfev), tuple(warnings))
+
+
+def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extrinsics,
+           correlations) -> list[str]:
+    notes = []
+    if air_views is not None:
+        notes.append(f"lens models estimated jointly with {len(air_views.names)} air views "
+                     "through the same ports")
+    elif air is not None:
+        notes.append("lens models (K, dist) fixed from the air calibration")
+    else:
+        notes.append("lens models estimated in water with n_w fixed (n_w and f_air are "
+                     "degenerate: f_water = n_w f_air)")
+    if water_index is not None:
+        notes.append(f"water index fixed at {water_index:.5f}")
+    if thickness is not None:
+        notes.append(f"glass thickness fixed at {thickness * 1e3:.2f} mm (d and t trade off "
+                     "through Delta = (n_w-1) d + (n_w/n_g-1) t; only the caustic separates them)")
+    else:
+        notes.append("glass thickness estimated: d and t are told apart only by the caustic, "
+                     "expect a strong d-t correlation; give --glass-thickness when known")
+    if not estimate_tilt:
+        notes.append("ports assumed aligned (tilt not estimated)")
+    if not estimate_extrinsics:
+        notes.append("extrinsics R, T fixed from the air calibration")
+    notes.append("glass index fixed (not observable)")
+    for (a, b), rho in correlations.items():
+        notes.append(f"{a} and {b} are strongly correlated (rho {rho:+.3f}): the views do not "
+                     "separate them")
+    return notes
+
+
+def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str | os.PathLike,
+                               air_calib: str | os.PathLike | None = None,
+                               air_views: str | os.PathLike | None = None,
+                               water_index: float | None = None,
+                               glass_thickness_m: float | None = None, glass_index: float = 1.52,
+                               left_glob: str = "left*", right_glob: str = "right*",
+                               side_by_side: bool = False, frame_glob: str = "*",
+                               estimate_tilt: bool = True,
+                               progress: Callable[[int, int], None] | None = None,
+                               workers: int = 1) -> RefractiveCalibrationResult:
+    """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
+
+    Everything is computed before the file is written (atomically).
+
+    Parameters
+    ----------
+    folder, board, left_glob, right_glob, side_by_side, frame_glob, progress, workers
+        As :func:`uwrange.calib.run.run_calibration`.
+    output : str or path-like
+        Calibration file to write.
+    air_calib : str or path-like, optional
+        In-air calibration file of the rig (lens models held fixed).
+    air_views : str or path-like, optional
+        Folder of in-air board pairs through the same ports, same board and file patterns
+        (adjusted jointly, lens models estimated; see :func:`calibrate_refractive`).
+    water_index, glass_thickness_m, glass_index, estimate_tilt
+        See :func:`calibrate_refractive`.
+
+    Returns
+    -------
+    RefractiveCalibrationResult
+    """
+    air = None if air_calib is None else read_calibration(air_calib)
+    pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
+                             side_by_side=side_by_side, frame_glob=frame_glob)
+    views = detect_views(pairs, board, progress=progress, workers=workers)
+    dry = None
+    if air_views is not None:
+        dry = detect_views(find_image_pairs(air_views, left_glob=left_glob, right_glob=right_glob,
+                                            side_by_side=side_by_side, frame_glob=frame_glob),
+                           board, progress=progress, workers=workers)
+    result = calibrate_refractive(
+        views, air=air, air_views=dry, water_index=water_index, glass_thickness_m=glass_thickness_m,
+        glass_index=glass_index, estimate_tilt=estimate_tilt,
+        source=f"uwrange calibrate {Path(folder).name} --refractive "
+               f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
+    write_calibration(result.calibration, output)
+    return result
+
+
+def format_refractive_summary(result: RefractiveCalibrationResult) -> str:
+    """Human-readable report: the estimates with their standard deviations, RMS and notes."""
+    def pm(name, scale=1.0, unit="", fmt=".3f"):
+        value, std = result.estimates[name]
+        text = f"{value * scale:{fmt}}{unit}"
+        return text + (" (fixed)" if std is None else f" +- {std * scale:{fmt}}{unit}")
+
+    c = result.calibration
+    lines = [f"refractive calibration: {len(result.views.names)} water views, model "
+             f"{c.refraction_model}",
+             f"reprojection RMS: left {result.rms_px['left']:.3f} / right "
+             f"{result.rms_px['right']:.3f} / both {result.rms_px['stereo']:.3f} px"
+             + (f"; air views {result.rms_px['air_stereo']:.3f} px"
+                if "air_stereo" in result.rms_px else ""),
+             f"water index n_w: {pm('n_w', fmt='.5f')}"]
+    for side in _SIDES:
+        lines.append(f"{side} port: d {pm(f'd_{side}', 1e3, ' mm', '.2f')}, t "
+                     f"{pm(f't_{side}', 1e3, ' mm', '.2f')}, tilt x "
+                     f"{pm(f'tilt_x_{side}', 180 / np.pi, ' deg')}, tilt y "
+                     f"{pm(f'tilt_y_{side}', 180 / np.pi, ' deg')}")
+    lines.append(f"baseline: {c.baseline_m * 1e3:.2f} mm (T = "
+                 f"{', '.join(f'{v * 1e3:.2f}' for v in c.T)} mm)   glass index "
+                 f"{c.port_glass_index:g} (fixed)   epipolar error {c.epipolar_error_px:.3f} px")
+    lines += [f"note: {n}" for n in result.notes]
+    lines += [f"warning: {w}" for w in result.warnings]
+    return "\n".join(lines)

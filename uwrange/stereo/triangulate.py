@@ -1,0 +1,171 @@
+"""Exact ray triangulation through each camera's flat port (the ``raytrace`` model).
+
+Disparity still comes from the rectified images (the remap tables of
+:mod:`uwrange.calib.rectification`, approximately epipolar); each matched pair of rectified
+pixels is then mapped back to its in-air ray in both cameras, traced through its own port
+into the water (origin on the outer glass surface, direction by vector Snell) and the two
+rays are intersected (closest point, midpoint). Nothing is single-viewpoint here: the
+virtual-centre shift and the caustic (docs/optics.md §1.4, §6.2) do not enter, and any port
+distance, thickness and tilt is exact. Vectorised over the pixels given (a target's pixels).
+
+A rectified pixel ``p`` of camera c corresponds to the water direction
+``w = normalise(R_c^T K_rect^-1 p)`` (the remap tables are built from it) and so to the air
+direction ``a = refract(w, n_c, n_w, 1)`` (:func:`~uwrange.optics.refraction.air_from_water_dirs`);
+mapping to the raw pixel ``K distort(a)`` and back would return the same ``a``, so the raw
+pixel is skipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uwrange.calib.model import StereoCalibration
+from uwrange.errors import InputError
+from uwrange.optics.refraction import FlatPort, air_from_water_dirs, trace_to_water
+
+__all__ = ["RaytraceTriangulator", "closest_points_of_rays"]
+
+
+def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint of the shortest segment between rays ``o1 + s d1`` and ``o2 + t d2``.
+
+    Parameters
+    ----------
+    o1, d1, o2, d2 : ndarray, shape (N, 3)
+        Origins and unit directions.
+
+    Returns
+    -------
+    points : ndarray, shape (N, 3)
+        Midpoints; NaN for parallel rays.
+    gap_m : ndarray, shape (N,)
+        Length of the shortest segment (0 when the rays meet).
+
+    Notes
+    -----
+    With ``w = o1 - o2``, ``b = d1.d2``, ``p = d1.w``, ``q = d2.w``:
+    ``s = (b q - p) / (1 - b^2)``, ``t = (q - b p) / (1 - b^2)``.
+    """
+    w = o1 - o2
+    b = np.einsum("ij,ij->i", d1, d2)
+    p = np.einsum("ij,ij->i", d1, w)
+    q = np.einsum("ij,ij->i", d2, w)
+    den = 1.0 - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(den > 1e-15, (b * q - p) / den, np.nan)
+        t = np.where(den > 1e-15, (q - b * p) / den, np.nan)
+    x1 = o1 + s[:, None] * d1
+    x2 = o2 + t[:, None] * d2
+    return 0.5 * (x1 + x2), np.linalg.norm(x1 - x2, axis=1)
+
+
+@dataclass(frozen=True)
+class RaytraceTriangulator:
+    """Triangulate rectified matches through both ports; build once per calibration.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+        Model ``raytrace`` (each camera's port) or ``radial`` (the shared aligned port of
+        ``port_distance_m``, ``port_thickness_m``, ``port_glass_index``; d = t = 0 when the
+        file has none).
+
+    Raises
+    ------
+    InputError
+        For another refraction model or a prerectified calibration.
+
+    Examples
+    --------
+    Points for a target's pixels ``(u, v)`` of the rectified left image with disparities
+    ``d``: ``RaytraceTriangulator(calib).points(u, v, d)`` (N, 3), in the physical left
+    camera frame, as :func:`uwrange.stereo.ranging.points_from_disparity` returns them.
+    """
+
+    calib: StereoCalibration
+
+    def __post_init__(self) -> None:
+        c = self.calib
+        if c.prerectified or c.refraction_model not in ("raytrace", "radial"):
+            raise InputError(f"expected a raytrace or radial calibration for ray triangulation, "
+                             f"got model {c.refraction_model!r}"
+                             + (" (prerectified)" if c.prerectified else ""))
+
+    def _ports(self) -> tuple[FlatPort, FlatPort]:
+        c = self.calib
+        if c.refraction_model == "raytrace":
+            return c.port_left, c.port_right
+        port = FlatPort(c.port_distance_m or 0.0, c.port_thickness_m or 0.0,
+                        c.port_glass_index or 1.52)
+        return port, port
+
+    def _rays(self, uv: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+        c = self.calib
+        R_rect, P = (c.R1, c.P1) if side == "left" else (c.R2, c.P2)
+        port = self._ports()[0 if side == "left" else 1]
+        h = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1) @ np.linalg.inv(P[:, :3]).T
+        w = h @ R_rect                                          # R_rect^T on row vectors
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        a = air_from_water_dirs(w, port.normal_vec, c.water_index)
+        ok = np.all(np.isfinite(a), axis=1)
+        o = np.full_like(a, np.nan)
+        d = np.full_like(a, np.nan)
+        if ok.any():
+            o[ok], d[ok] = trace_to_water(a[ok], port, c.water_index)
+        return o, d
+
+    def points_and_gap(self, u_px: np.ndarray, v_px: np.ndarray, disparity_px: np.ndarray,
+                       v_right_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """3D points (N, 3) in the physical left camera frame, and the rays' gap (N,), m.
+
+        Parameters
+        ----------
+        u_px, v_px : ndarray, shape (N,)
+            Pixels of the rectified left image.
+        disparity_px : ndarray, shape (N,)
+            Their disparities ``u_left - u_right`` (rectified), NaN invalid.
+        v_right_px : ndarray, shape (N,), optional
+            Rows of the matches in the rectified right image; the left rows by default (what
+            a row-wise matcher assumes).
+
+        Returns
+        -------
+        points : ndarray, shape (N, 3)
+            NaN where the disparity is invalid or not positive, or a ray has no air ray.
+        gap_m : ndarray, shape (N,)
+            Shortest distance between the two water rays: the matching's vertical error and
+            the rectification's single-viewpoint approximation show here (0 for an exact
+            match).
+        """
+        u = np.asarray(u_px, np.float64).ravel()
+        v = np.asarray(v_px, np.float64).ravel()
+        disp = np.asarray(disparity_px, np.float64).ravel()
+        vr = v if v_right_px is None else np.asarray(v_right_px, np.float64).ravel()
+        if not u.shape == v.shape == disp.shape == vr.shape:
+            raise InputError(f"expected u, v and disparity of one length, got {u.shape}, "
+                             f"{v.shape}, {disp.shape}")
+        c = self.calib
+        sign = -1.0 if c.P2[0, 3] > 0 else 1.0      # right camera left of the left one
+        good = np.isfinite(disp) & (sign * disp > 0)
+        pts = np.full((u.size, 3), np.nan)
+        gap = np.full(u.size, np.nan)
+        if not good.any():
+            return pts, gap
+        uv_l = np.column_stack([u[good], v[good]])
+        uv_r = np.column_stack([u[good] - disp[good] - c.doffs_px, vr[good]])
+        o1, d1 = self._rays(uv_l, "left")
+        o2, d2 = self._rays(uv_r, "right")
+        # Right camera frame -> left: x_left = R^T (x_right - T).
+        o2 = (o2 - c.T[None, :]) @ c.R
+        d2 = d2 @ c.R
+        p, g = closest_points_of_rays(o1, d1, o2, d2)
+        pts[good], gap[good] = p, g
+        return pts, gap
+
+    def points(self, u_px: np.ndarray, v_px: np.ndarray, disparity_px: np.ndarray
+               ) -> np.ndarray:
+        """:meth:`points_and_gap` without the gap: (N, 3) points, physical left camera frame."""
+        return self.points_and_gap(u_px, v_px, disparity_px)[0]
