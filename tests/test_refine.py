@@ -1,0 +1,171 @@
+"""Target masks checked by geometry (uwrange.pipeline.refine): known answers on synthetic
+disparities, and calib_data scenes whose true mask is damaged (split, leaked onto the floor,
+cut to a third) and refined back from the coarse 1/4-size disparity."""
+
+import math
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+from conftest import CALIB_DATA, require
+
+from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
+from uwrange.calib.rectification import map_mask_to_rectified
+from uwrange.errors import InputError
+from uwrange.io.images import to_gray
+from uwrange.pipeline.config import RunConfig
+from uwrange.pipeline.refine import refine_mask
+from uwrange.pipeline.run import Pipeline
+from uwrange.stereo.matching import match_stereo
+from uwrange.training.evaluate import iou
+
+SCENES = CALIB_DATA / "scenes"
+
+
+# ------------------------------------------------------------------ synthetic known answers
+
+def _bar_scene(h=60, w=80):
+    """A vertical bar (columns 30-39) at disparity 20 + 0.02 v before a floor d = 5 + 0.1 v."""
+    vv, uu = np.mgrid[0:h, 0:w].astype(float)
+    disp = 5 + 0.1 * vv
+    bar = (uu >= 30) & (uu < 40)
+    disp[bar] = 20 + 0.02 * vv[bar]
+    return disp, bar
+
+
+def test_split_bar_is_merged_and_joined():
+    disp, bar = _bar_scene()
+    mask = bar.copy()
+    mask[25:32] = False
+    res = refine_mask(mask, disp)  # same resolution (s = 1)
+    assert np.array_equal(res.mask, bar)
+    r = res.record
+    assert (r.blobs_in, r.blobs_out, r.pixels_added, r.pixels_removed) == (2, 1, 70, 0)
+    assert r.groups[0].blobs_merged == 2
+
+
+def test_leak_onto_floor_is_removed_and_cut_bar_grows():
+    disp, bar = _bar_scene()
+    leak = bar.copy()
+    leak[40:55, 40:60] = True  # floor beside the bar: disparity 9-10.4, the bar's ~21
+    res = refine_mask(leak, disp)
+    assert np.array_equal(res.mask, bar) and res.record.pixels_removed == 300
+    third = np.zeros_like(bar)
+    third[20:40] = bar[20:40]
+    grown = refine_mask(third, disp)
+    assert np.array_equal(grown.mask, bar) and grown.record.pixels_added == 400
+
+
+def test_two_targets_on_different_surfaces_stay_apart_and_nan_is_left_alone():
+    disp, bar = _bar_scene()
+    vv, uu = np.mgrid[0:60, 0:80]
+    second = (uu >= 60) & (uu < 66)
+    disp[second] = 30.0
+    res = refine_mask(bar | second, disp)
+    assert np.array_equal(res.mask, bar | second) and res.record.blobs_out == 2
+    assert all(g.blobs_merged == 1 for g in res.record.groups)
+    unknown = np.full_like(disp, np.nan)
+    res = refine_mask(bar, unknown)
+    assert np.array_equal(res.mask, bar) and res.record.skipped_blobs == 1
+
+
+def test_full_resolution_changes_come_in_coarse_blocks():
+    disp, bar = _bar_scene()
+    full = np.repeat(np.repeat(bar, 4, 0), 4, 1)
+    cut = full.copy()
+    cut[100:140] = False
+    res = refine_mask(cut, disp)
+    assert np.array_equal(res.mask, full) and res.record.pixels_added == 40 * 40
+
+
+def test_refine_errors():
+    disp, bar = _bar_scene()
+    with pytest.raises(InputError, match="integer multiple"):
+        refine_mask(np.zeros((61, 80), bool), disp)
+    with pytest.raises(InputError, match="2-D"):
+        refine_mask(bar[None], disp)
+    with pytest.raises(InputError, match="tau_px"):
+        refine_mask(bar, disp, tau_px=0)
+
+
+# ------------------------------------------------------------------ calib_data scenes
+
+_CACHE: dict = {}
+
+
+def _scene(name):
+    """Rectified truth mask, coarse (1/4) disparity, the pipeline and the grey pair of a scene."""
+    if name in _CACHE:
+        return _CACHE[name]
+    d = require(SCENES / name)
+    p = Pipeline(truth_calibration(rig_from_truth(read_truth(d))), RunConfig())
+    rect_l, rect_r = p.rectification.rectify_pair(cv2.imread(str(d / "left.jpg")),
+                                                  cv2.imread(str(d / "right.jpg")))
+    truth = map_mask_to_rectified(cv2.imread(str(d / "target_mask.png"), 0) > 127,
+                                  p.rectification).astype(bool)
+    gl, gr = to_gray(rect_l), to_gray(rect_r)
+    h, w = gl.shape
+    small = [cv2.resize(g, (w // 4, h // 4), interpolation=cv2.INTER_AREA) for g in (gl, gr)]
+    m = p.matcher
+    lo = math.floor(m.min_disparity / 4)
+    n = 16 * math.ceil((math.ceil((m.min_disparity + m.num_disparities) / 4) - lo) / 16)
+    coarse = match_stereo(*small, replace(m, min_disparity=lo, num_disparities=n)).disparity_px
+    _CACHE[name] = (truth, coarse, p, gl, gr)
+    return _CACHE[name]
+
+
+def _damage(mask, kind):
+    ys = np.nonzero(mask)[0]
+    y0, y1 = ys.min(), ys.max()
+    out = mask.copy()
+    if kind == "split":  # a band across the pipe: two blobs
+        out[y0 + int(0.45 * (y1 - y0)):y0 + int(0.58 * (y1 - y0))] = False
+    elif kind == "third":  # only the middle third
+        out[:] = False
+        a, b = y0 + int(0.33 * (y1 - y0)), y0 + int(0.66 * (y1 - y0))
+        out[a:b] = mask[a:b]
+    else:  # leak: a square of floor, 30 % of the pipe's area, beside its lower part
+        a = y0 + int(0.7 * (y1 - y0))
+        x1 = np.nonzero(mask[a])[0].max()
+        side = int(np.sqrt(0.3 * mask.sum()))
+        out[a:a + side, x1:x1 + side] = True
+    return out
+
+
+@pytest.mark.parametrize("kind, scene", [
+    ("split", "water_0.80"), ("split", "water_1.50"), ("split", "air_0.97"),
+    ("leak", "water_0.80"), ("leak", "water_0.55"), ("leak", "air_0.87"),
+    ("third", "water_1.50"), ("third", "air_0.87"),
+])
+def test_damaged_truth_mask_recovers(kind, scene):
+    truth, coarse, *_ = _scene(scene)
+    damaged = _damage(truth, kind)
+    res = refine_mask(damaged, coarse)
+    # The undamaged mask scores 1 against itself; the issue asks for the refined one to be
+    # within 0.05 of that. (All 13 scenes, including where it is not: docs/segmentation.md.)
+    assert iou(damaged, truth) < 0.88
+    assert iou(res.mask, truth) >= 0.95
+    r = res.record
+    if kind == "split":
+        assert (r.blobs_in, r.blobs_out, r.groups[0].blobs_merged) == (2, 1, 2)
+    elif kind == "leak":
+        assert r.pixels_removed >= 0.8 * (damaged & ~truth).sum()
+    else:
+        assert r.pixels_added >= 0.8 * (truth & ~damaged).sum()
+
+
+def test_undamaged_mask_is_left_almost_alone():
+    truth, coarse, *_ = _scene("water_0.80")
+    res = refine_mask(truth, coarse)
+    assert iou(res.mask, truth) > 0.995 and res.record.blobs_out == 1
+
+
+def test_distance_of_the_refined_mask_matches_the_undamaged_one():
+    truth, coarse, p, gl, gr = _scene("water_0.80")
+    match = match_stereo(gl, gr, p.matcher)
+    depth = {name: p.range_targets(match, [m])[0].depth_m for name, m in (
+        ("truth", truth), ("leak", _damage(truth, "leak")),
+        ("refined", refine_mask(_damage(truth, "leak"), coarse).mask))}
+    assert abs(depth["refined"] / depth["truth"] - 1) < 1e-3  # the issue's 0.1 %
+    assert abs(depth["leak"] / depth["truth"] - 1) > 1e-3  # the leak did move it
