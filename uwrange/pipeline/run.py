@@ -32,6 +32,7 @@ from uwrange.calib.rectification import (
     rectify_points,
 )
 from uwrange.calib.remap import rectify_reduced, rectify_region, reduced_maps
+from uwrange.calib.uncertainty import error_model_for
 from uwrange.errors import ImageError, InputError, ModelError
 from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
@@ -272,6 +273,8 @@ class Pipeline:
                                        config.max_distance_m, doffs_px=g.doffs_px,
                                        centre_shift_m=g.centre_shift_m)
         lo, n, self.setup_warnings = _clamp_to_image(lo, n, self.calibration.image_size[0], config)
+        #: The calibration's systematic depth errors, for an honest 95 % interval.
+        self.error_model = error_model_for(self.calibration)
         m = config.matcher
         self.matcher = MatcherConfig(mode=m.mode, block_size=m.block_size, min_disparity=lo,
                                      num_disparities=n, lr_check=m.lr_check)
@@ -580,7 +583,8 @@ class Pipeline:
         gate = (self.config.min_distance_m, self.config.max_distance_m)
         return [measure_target(match.disparity_px, m, self.geometry, depth_gate_m=gate,
                                disparity_noise_px=estimate_disparity_noise_from_roughness_px(
-                                   match.disparity_px, m, lag_px=self.matcher.block_size))
+                                   match.disparity_px, m, lag_px=self.matcher.block_size),
+                               error_model=self.error_model)
                 for m in masks]
 
     def _windows(self, gray_l: np.ndarray, gray_r: np.ndarray, targets: list[Target], point_rect
@@ -631,7 +635,8 @@ class Pipeline:
         working range, disparity noise from the left-right disagreement inside the target."""
         gate = (self.config.min_distance_m, self.config.max_distance_m)
         return [measure_target(match.disparity_px, m, self.geometry,
-                               disparity_noise_px=self._noise(match, m), depth_gate_m=gate)
+                               disparity_noise_px=self._noise(match, m), depth_gate_m=gate,
+                               error_model=self.error_model)
                 for m in masks]
 
     def measure_full_frame(self, left: np.ndarray, right: np.ndarray,

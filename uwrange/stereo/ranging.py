@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from uwrange.calib.rectification import RectifiedGeometry
+from uwrange.calib.uncertainty import DepthErrorModel
 from uwrange.errors import InputError, NoTargetError
 
 __all__ = [
@@ -37,6 +38,9 @@ _MEDIAN_SE_FACTOR = math.sqrt(math.pi / 2.0)
 # 1.4826 * MAD estimates the standard deviation of a normal distribution.
 _MAD_TO_SIGMA = 1.4826
 
+
+#: Confidence of a one-sigma interval of a normal error.
+ONE_SIGMA = 0.6827
 
 #: Pixels sampled for a target's position, size and spread (its depth uses every pixel).
 _STATS_SAMPLES = 40000
@@ -64,9 +68,11 @@ class TargetMeasurement:
     size_m : tuple of float
         Robust width and height ``(w, h)``: 2nd to 98th percentile of X and of Y.
     uncertainty_m : float
-        One-sigma uncertainty of ``depth_m`` (see :func:`measure_target`).
+        Half-width of the interval around ``depth_m`` at ``uncertainty_confidence`` (0.95
+        with an error model, the pipeline's case; one sigma of ``disparity_noise_m``
+        without), see :func:`measure_target`.
     disparity_noise_px : float
-        Disparity noise used for ``uncertainty_m``.
+        Disparity noise measured in the target.
     valid_fraction : float
         Valid pixels / target pixels.
     valid_px, target_px : int
@@ -77,6 +83,10 @@ class TargetMeasurement:
         Enough valid pixels and a finite noise estimate.
     reason : str
         Why the measurement is unreliable; empty when reliable.
+    disparity_noise_m : float
+        One sigma of the depth from the disparity noise and the median's sampling alone.
+    uncertainty_confidence : float
+        Confidence level of ``uncertainty_m`` (0.6827: one sigma; 0.95).
     """
 
     depth_m: float
@@ -92,6 +102,8 @@ class TargetMeasurement:
     bbox: tuple[int, int, int, int]
     reliable: bool
     reason: str
+    disparity_noise_m: float = math.nan
+    uncertainty_confidence: float = ONE_SIGMA
 
     def to_dict(self) -> dict:
         """Plain Python types (lists for tuples, NaN kept), e.g. for JSON."""
@@ -309,6 +321,7 @@ def measure_target(
     min_valid_fraction: float = 0.6,
     min_valid_px: int = 50,
     depth_gate_m: tuple[float, float] | None = None,
+    error_model: DepthErrorModel | None = None,
 ) -> TargetMeasurement:
     """Robust depth, range, position, size and uncertainty of one target.
 
@@ -335,6 +348,10 @@ def measure_target(
         ``(min, max)`` depth Z, m; pixels outside (background seen through the mask, gross
         mismatches) are not used. Usually the working range. Depths, centroid and size are
         in the frame of :func:`points_from_disparity`.
+    error_model : DepthErrorModel, optional
+        The calibration's systematic errors (:func:`uwrange.calib.uncertainty.error_model_for`):
+        ``uncertainty_m`` is then the 95 % half-width of the whole error budget; without it,
+        one sigma of the disparity noise and sampling alone.
 
     Returns
     -------
@@ -363,7 +380,10 @@ def measure_target(
     with f the focal length (px), B the baseline (m), :math:`\\Delta` the virtual-centre
     shift, :math:`\\sigma_d` the disparity noise (px), n the number of valid pixels and
     MAD the median absolute deviation of their depths. :math:`\\sqrt{\\pi/2}\\sigma/\\sqrt n`
-    is the asymptotic standard error of the median of normal samples.
+    is the asymptotic standard error of the median of normal samples. That is
+    ``disparity_noise_m``; with an ``error_model`` the systematic terms of
+    :mod:`uwrange.calib.uncertainty` are added in quadrature and ``uncertainty_m`` is
+    1.96 times the total (95 %).
     """
     disp, mask = _check_maps(disp_px, mask)
     if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
@@ -407,13 +427,24 @@ def measure_target(
             disparity_noise_px=disparity_noise_px, centre_shift_m=geometry.centre_shift_m,
         )
     )
+    noise_m = math.hypot(noise, sampling)
+    if error_model is None:
+        uncertainty, confidence = noise_m, ONE_SIGMA
+    else:
+        e = error_model
+        bias = float(depth_uncertainty_m(depth, focal_px=geometry.focal_px,
+                                         baseline_m=geometry.baseline_m,
+                                         disparity_noise_px=e.disparity_bias_px,
+                                         centre_shift_m=geometry.centre_shift_m))
+        sigma = math.sqrt(noise_m ** 2 + bias ** 2 + (depth * e.scale_rel) ** 2 + e.offset_m ** 2)
+        uncertainty, confidence = e.quantile * sigma, e.confidence
     return TargetMeasurement(
         depth_m=depth,
         range_m=float(np.linalg.norm(centroid)),
         nearest_m=float(np.percentile(ranges, 2.0)),
         centroid_m=tuple(float(c) for c in centroid),
         size_m=(float(high[0] - low[0]), float(high[1] - low[1])),
-        uncertainty_m=math.hypot(noise, sampling),
+        uncertainty_m=uncertainty,
         disparity_noise_px=float(disparity_noise_px),
         valid_fraction=valid_fraction,
         valid_px=valid_px,
@@ -421,6 +452,8 @@ def measure_target(
         bbox=bbox,
         reliable=not reason,
         reason=reason,
+        disparity_noise_m=noise_m,
+        uncertainty_confidence=confidence,
     )
 
 

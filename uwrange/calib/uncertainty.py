@@ -1,0 +1,115 @@
+"""What a depth error is made of beyond the measured disparity noise: the error model of a calibration.
+
+A target's reported ``uncertainty_m`` is a 95 % interval half-width built from four
+independent one-sigma terms (``docs/measure.md``, "The uncertainty"):
+
+.. math::
+
+    \\sigma_Z^2 = \\sigma_{noise}^2
+        + \\left(\\frac{(Z + \\Delta)^2}{f B}\\,\\sigma_{bias}\\right)^2
+        + (Z\\,\\sigma_{scale})^2 + \\sigma_{offset}^2,
+    \\qquad u_{95} = 1.96\\,\\sigma_Z
+
+* :math:`\\sigma_{noise}`: the disparity noise measured in the target and the sampling error
+  of its median (``disparity_noise_m``, what ``uncertainty_m`` was before).
+* :math:`\\sigma_{bias}`: disparity errors common to the whole target that no measurement in
+  one pair can see: SGBM's sub-pixel "pixel locking" (0.1 px, measured on a synthetic pair:
+  :data:`uwrange.stereo.matching.SUBPIXEL_FLOOR_PX`) and the
+  rectification's residual, taken as the calibration's stereo reprojection RMS.
+* :math:`\\sigma_{scale}`: the calibration's scale error (focal length and baseline):
+  0.06-0.1 % measured from the calibration's covariance on the bundled and OpenCV sets
+  (``docs/calibration.md``), 0.1 % here; the paraxial model's own error (up to 2 % at the
+  image centre, docs/optics.md §2c) where that model is used.
+* :math:`\\sigma_{offset}`: what the refraction model leaves out, an offset along the axis:
+  the flat port's virtual-centre shift that a pinhole calibrated in water cannot absorb
+  (1.8 mm at 0.3 m for a 10 mm + 8 mm port, issue 15: 1.5 mm), the plate shift of a housed
+  camera calibrated in air without its port (-1.7 to -3.4 mm for 5-10 mm of glass,
+  docs/optics.md §1.4: 2 mm), and 0.5 mm where the port is modelled.
+
+The values were checked against the bundled rendered scenes (``docs/benchmarks.md``): the
+truth lies inside the interval on every one of the 13, and the median half-width is about
+twice the median error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from uwrange.calib.model import StereoCalibration
+from uwrange.errors import InputError
+
+__all__ = ["DepthErrorModel", "error_model_for", "CONFIDENCE_95_Z"]
+
+#: Two-sided 95 % quantile of the normal distribution.
+CONFIDENCE_95_Z = 1.959964
+
+#: SGBM's sub-pixel bias, px (as uwrange.stereo.matching.SUBPIXEL_FLOOR_PX, measured there).
+_PIXEL_LOCKING_PX = 0.1
+
+
+@dataclass(frozen=True)
+class DepthErrorModel:
+    """The systematic, one-sigma parts of a depth error (see the module).
+
+    Attributes
+    ----------
+    disparity_bias_px : float
+        Disparity error common to the target, px.
+    scale_rel : float
+        Relative scale error of depth (calibration, refraction model).
+    offset_m : float
+        Depth offset the model leaves out, m.
+    confidence : float
+        Level of the reported interval (0.95).
+    """
+
+    disparity_bias_px: float = _PIXEL_LOCKING_PX
+    scale_rel: float = 0.001
+    offset_m: float = 0.0
+    confidence: float = 0.95
+
+    def __post_init__(self) -> None:
+        for name in ("disparity_bias_px", "scale_rel", "offset_m"):
+            value = getattr(self, name)
+            if not (value >= 0 and value < float("inf")):
+                raise InputError(f"expected {name} >= 0 and finite, got {value}")
+        if self.confidence != 0.95:
+            raise InputError(f"expected confidence 0.95 (the only level implemented), got "
+                             f"{self.confidence}")
+
+    @property
+    def quantile(self) -> float:
+        """Factor from one sigma to the interval's half-width."""
+        return CONFIDENCE_95_Z
+
+
+def error_model_for(calibration: StereoCalibration) -> DepthErrorModel:
+    """The error model of a calibration, from its medium, refraction model and residuals.
+
+    Parameters
+    ----------
+    calibration : StereoCalibration
+
+    Returns
+    -------
+    DepthErrorModel
+    """
+    stereo_rms = float(calibration.rms_px.get("stereo", 0.0) or 0.0)
+    if not stereo_rms >= 0:  # NaN: not known (e.g. a foreign file)
+        stereo_rms = 0.0
+    bias_px = (_PIXEL_LOCKING_PX ** 2 + stereo_rms ** 2) ** 0.5
+    model = calibration.refraction_model
+    scale_rel = 0.001
+    if calibration.prerectified:
+        offset_m = 0.0
+    elif model == "watercal":
+        offset_m = 0.0015
+    elif model == "paraxial":
+        offset_m, scale_rel = 0.0015, 0.02
+    elif model in ("radial", "raytrace"):
+        offset_m = 0.0005
+    elif calibration.medium == "air" and calibration.centre_shift_m == 0.0:
+        offset_m = 0.002  # a housed camera's plate shift, unknown to a plain air calibration
+    else:
+        offset_m = 0.0005
+    return DepthErrorModel(disparity_bias_px=bias_px, scale_rel=scale_rel, offset_m=offset_m)
