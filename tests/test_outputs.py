@@ -468,5 +468,7 @@ def test_calibration_written_atomically_with_normal_permissions(tmp_path):
 def test_synth_imwrite_false_is_an_image_error(tmp_path):
     from uwrange.synth.bundle import _imwrite
 
-    with pytest.raises(ImageError, match=r"cv2\.imwrite to write .*missing.*x\.png, got False"):
+    with pytest.raises(ImageError, match=r"cv2\.imencode to encode .*x\.nope, got False"):
+        _imwrite(tmp_path / "x.nope", np.zeros((2, 2), np.uint8))
+    with pytest.raises(InputError, match=r"expected to write .*missing.*x\.png"):
         _imwrite(tmp_path / "missing" / "x.png", np.zeros((2, 2), np.uint8))

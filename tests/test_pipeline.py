@@ -207,7 +207,8 @@ def test_cli_bad_input(scene, tmp_path, monkeypatch, case, needle):
 
 def test_textureless_blob_is_not_matched(scene, pipeline, tmp_path):
     """A blob of open water (a typical segmentation false positive) finds no disparity in the
-    coarse pass: it is reported unreliable and not matched over the whole working range."""
+    coarse pass: it is matched over the whole working range instead (never given up silently,
+    issue 16), finds no valid disparity there either and is reported unreliable."""
     blob = np.zeros((SIZE[1], SIZE[0]), np.uint8)
     blob[10:60, 10:80] = 255  # top-left: open water, backscatter only
     cv2.imwrite(str(tmp_path / "blob.png"), blob)
@@ -215,8 +216,8 @@ def test_textureless_blob_is_not_matched(scene, pipeline, tmp_path):
     res = measure(d / "left.jpg", d / "right.jpg", pipeline,
                   source=RoiSource("mask", mask_path=tmp_path / "blob.png"))
     (t,) = res.targets
-    assert not t.reliable and "coarse pass" in t.reason
-    assert res.windows == ()
+    assert not t.reliable and t.valid_px == 0 and "valid target pixels" in t.reason
+    assert len(res.windows) == 1
 
 
 def test_cli_no_options_uses_working_directory_files(scene, tmp_path, monkeypatch):

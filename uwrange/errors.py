@@ -6,9 +6,17 @@ in exactly one place (:mod:`uwrange.cli`). Each subclass also derives from the m
 built-in (``ValueError`` or ``OSError``) so Python callers can catch what they expect.
 
 Messages follow the pattern "expected X, got Y" and, where possible, say what to do.
+
+Exit statuses (``docs/errors.md``): 0 done, 1 ran but found nothing (:class:`NoTargetError`),
+2 bad input (every other :class:`UwrangeError`, click usage errors), 3 the environment failed
+(:class:`EnvironmentFault`: disk full, read-only file system, no permission, out of memory,
+standard output closed) or an internal error, 130 interrupted.
 """
 
 from __future__ import annotations
+
+import errno as _errno
+import os as _os
 
 __all__ = [
     "UwrangeError",
@@ -21,6 +29,8 @@ __all__ = [
     "NoTargetError",
     "DatasetError",
     "ConfigError",
+    "EnvironmentFault",
+    "os_error",
 ]
 
 
@@ -66,3 +76,57 @@ class NoTargetError(UwrangeError):
 
 class DatasetError(UwrangeError, ValueError):
     """A dataset folder has missing files or an unknown layout."""
+
+
+class EnvironmentFault(UwrangeError, OSError):
+    """The machine, not the input, stopped the run: disk full, read-only file system, no
+    permission, out of memory, standard output closed (exit status 3)."""
+
+    exit_code = 3
+
+
+#: errno values that name a bad *choice of path* by the user (exit 2), not a fault of the
+#: machine (exit 3).
+_PATH_ERRNOS = frozenset(getattr(_errno, n) for n in
+                         ("ENOTDIR", "EISDIR", "ENAMETOOLONG", "EEXIST", "ENOENT", "ELOOP")
+                         if hasattr(_errno, n))
+_ADVICE = {
+    "ENOSPC": "free some space or write elsewhere",
+    "EDQUOT": "free some space (disk quota) or write elsewhere",
+    "EROFS": "the file system is read-only: write elsewhere",
+    "EACCES": "check the permissions or write elsewhere",
+    "EPERM": "check the permissions or write elsewhere",
+    "EMFILE": "too many open files: raise the limit (ulimit -n)",
+}
+
+
+def os_error(exc: OSError, doing: str, path: str | _os.PathLike | None = None) -> UwrangeError:
+    """The uwrange error for an :class:`OSError` met while ``doing`` something with ``path``.
+
+    Parameters
+    ----------
+    exc : OSError
+        What the OS said.
+    doing : str
+        A verb phrase: ``"writing"``, ``"reading"``, ``"creating the folder"``.
+    path : str or path-like, optional
+        The file concerned (any bytes; printed with :func:`os.fsdecode`).
+
+    Returns
+    -------
+    UwrangeError
+        :class:`InputError` when the path itself is wrong (not a folder, a folder, too
+        long, missing), else :class:`EnvironmentFault`: one line, e.g. ``"no space left on
+        device writing out/depth.png; free some space or write elsewhere"``.
+    """
+    what = (exc.strerror or type(exc).__name__).rstrip(".")
+    what = what[:1].lower() + what[1:]
+    where = f" {_os.fsdecode(path)}" if path is not None else ""
+    name = _errno.errorcode.get(exc.errno or -1, "")
+    if exc.errno in _PATH_ERRNOS:
+        if exc.errno == _errno.EEXIST:
+            what = "a file is in the way"
+        return InputError(f"expected to write{where}, got {what}: not a writable output path; "
+                          "choose another path")
+    return EnvironmentFault(f"{what} {doing}{where}; "
+                            f"{_ADVICE.get(name, 'check the disk and the path')}")

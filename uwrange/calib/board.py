@@ -47,6 +47,9 @@ _LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 #: Largest accepted square side, m: a larger value is almost always millimetres given as metres
 #: (``22`` for 22 mm). 1.0 itself is allowed for boards measured in squares (OpenCV's samples).
 MAX_SQUARE_M = 1.0
+#: Smallest square side, m: 0.1 mm (smaller boards cannot be printed or seen by a camera;
+#: 1e-300 mm is a typo that would make every 3D point underflow to 0).
+MIN_SQUARE_M = 1e-4
 
 
 @dataclass(frozen=True)
@@ -83,9 +86,10 @@ class BoardSpec:
             raise InputError(f"expected at least 2x2 inner corners, got {self.cols}x{self.rows}")
         size = self.square_m
         if (isinstance(size, bool) or not isinstance(size, (int, float, np.number))
-                or not np.isfinite(size) or not 0 < size <= MAX_SQUARE_M):
-            raise InputError(f"expected a square size in (0, {MAX_SQUARE_M:g}] m (e.g. 0.022 for "
-                             f"22 mm), got {size!r}")
+                or not np.isfinite(size) or not MIN_SQUARE_M <= size <= MAX_SQUARE_M):
+            raise InputError(f"expected a square size in [{MIN_SQUARE_M:g}, {MAX_SQUARE_M:g}] m "
+                             f"(0.1 mm to {1000 * MAX_SQUARE_M:g} mm; e.g. 0.022 for 22 mm), got "
+                             f"{size!r}")
         object.__setattr__(self, "square_m", float(size))
 
     @property

@@ -39,6 +39,12 @@ def _opt(value: float | None) -> float:
     return float("nan") if value is None else float(value)
 
 
+def _text(value: str) -> str:
+    """``value`` as valid UTF-8 text: undecodable file-name bytes (lone surrogates, PEP 383)
+    become ``\\udcXX`` (OpenCV's FileStorage crashes on them)."""
+    return str(value).encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def _from_opt(value: float) -> float | None:
     return None if not np.isfinite(value) else float(value)
 
@@ -68,7 +74,9 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
         raise InputError(f"expected a calibration file name ending in .yaml or .yml, got {out.name!r}")
     # cv2.FileStorage writes by name and picks YAML from the suffix: atomic_path keeps it.
     with atomic_path(out) as tmp:
-        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+        # Built in memory and written by Python: OpenCV never sees the file name, so any
+        # name the OS accepts works (bytes that are not UTF-8 included).
+        fs = cv2.FileStorage(".yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
         if not fs.isOpened():
             raise InputError(f"expected a writable calibration file at {out}, got OpenCV unable "
                              "to open it; check the folder's permissions")
@@ -77,7 +85,7 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
         fs.write("format", _MAGIC)
         fs.write("format_version", FORMAT_VERSION)
         fs.write("units", "metres")
-        fs.write("source", calib.source)
+        fs.write("source", _text(calib.source))
         fs.write("image_width", calib.image_size[0])
         fs.write("image_height", calib.image_size[1])
         fs.write("medium", calib.medium)
@@ -109,10 +117,10 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
                  else np.zeros((0, 3)))
         fs.startWriteStruct("view_names", cv2.FileNode_SEQ)
         for name in calib.view_names:
-            fs.write("", name)
+            fs.write("", _text(name))
         fs.endWriteStruct()
         fs.write("end_of_calibration", 1)
-        fs.release()
+        tmp.write_bytes(fs.releaseAndGetString().encode("utf-8"))
     return out
 
 
@@ -182,13 +190,19 @@ def read_calibration(path: str | os.PathLike) -> StereoCalibration:
     if re.search(r"^\s*cam0\s*=", head, re.M):
         return read_middlebury_calib(p)
     try:
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        # Parsed from memory: OpenCV never sees the name (bytes that are not UTF-8 work).
+        fs = cv2.FileStorage(p.read_bytes().decode("utf-8", "replace"),
+                             cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
     except (cv2.error, SystemError) as exc:  # the parser's cv2.error may surface as SystemError
         raise CalibrationFileError(f"expected a readable OpenCV YAML calibration file, got a "
                                    f"parse error in {p} (truncated or edited?)") from exc
     try:
         if not fs.isOpened():
             raise CalibrationFileError(f"expected an OpenCV YAML calibration file, could not open {p}")
+        if not fs.root().isMap():  # getNode on a list or a scalar is an OpenCV assertion
+            raise CalibrationFileError(f"expected a mapping of keys (format, K_left, ...) at the "
+                                       f"top of calibration file {p}, got a list or a single "
+                                       "value; re-run uwrange calibrate to rewrite it")
         fmt = fs.getNode("format")
         if fmt.empty() or fmt.string() != _MAGIC:
             raise CalibrationFileError(f"expected a uwrange calibration file ({_MAGIC}), got "

@@ -282,7 +282,8 @@ def _opencv_documents(calib: StereoCalibration) -> dict[str, bytes]:
                                             ("R1", calib.R1), ("R2", calib.R2), ("P1", calib.P1),
                                             ("P2", calib.P2), ("Q", calib.Q)))):
         fs = cv2.FileStorage(name, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
-        fs.writeComment(f"uwrange export --to opencv ({calib.source or 'uwrange'}); "
+        source = (calib.source or "uwrange").encode("utf-8", "backslashreplace").decode()
+        fs.writeComment(f"uwrange export --to opencv ({source}); "
                         "units metres and pixels; x_right = R x_left + T")
         for key, value in items:
             fs.write(key, np.asarray(value, np.float64))

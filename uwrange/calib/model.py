@@ -149,6 +149,7 @@ class StereoCalibration:
         object.__setattr__(self, "per_view_rms_px",
                            np.asarray(self.per_view_rms_px, np.float64).reshape(-1, 3))
         object.__setattr__(self, "view_names", tuple(str(v) for v in self.view_names))
+        _check_physical(self)
 
     @property
     def baseline_m(self) -> float:
@@ -163,3 +164,58 @@ class StereoCalibration:
     def replace(self, **changes) -> "StereoCalibration":
         """A copy with some fields changed (``dataclasses.replace``)."""
         return replace(self, **changes)
+
+
+#: Largest image side a calibration may describe, px (the largest camera sensors are ~14000 px
+#: wide); a larger value is a corrupt file, and remap tables for it would not fit in memory.
+MAX_IMAGE_SIDE_PX = 20000
+#: Tolerance of ``|R^T R - I|`` (largest element) for a rotation read from a file: the files
+#: store 16 significant digits, cv2.Rodrigues gives 1e-15; an edited matrix is off by far more.
+ROTATION_TOL = 1e-6
+#: Physical range of a water refractive index: 1.0 (vacuum / air) to 1.6 (no natural water,
+#: fresh 1.33 - sea 1.34; docs/refraction.md); 13.4 is a typo for 1.34.
+WATER_INDEX_RANGE = (1.0, 1.6)
+
+
+def _check_physical(c: "StereoCalibration") -> None:
+    """The values of a calibration are physical: finite, focal lengths positive, rotations
+    orthonormal with det +1, a baseline, a bounded image size and water index.
+
+    Raises
+    ------
+    InputError
+        The first value that is not; the message names it and what it should be.
+    """
+    redo = "re-run uwrange calibrate (the file was edited or is corrupt)"
+    for name in (*_MATRICES, "dist_left", "dist_right"):
+        arr = getattr(c, name)
+        if not np.all(np.isfinite(arr)):
+            raise InputError(f"expected finite numbers in {name}, got {arr.ravel().tolist()}; "
+                             f"{redo}")
+    w, h = c.image_size
+    if max(w, h) > MAX_IMAGE_SIDE_PX:
+        raise InputError(f"expected an image size of at most {MAX_IMAGE_SIDE_PX} px a side, got "
+                         f"{w}x{h}; {redo}")
+    for name in ("K_left", "K_right"):
+        K = getattr(c, name)
+        if not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise InputError(f"expected positive focal lengths fx, fy in {name}, got "
+                             f"{K[0, 0]:g}, {K[1, 1]:g}; {redo}")
+    if not c.P1[0, 0] > 0:
+        raise InputError(f"expected a positive rectified focal length P1[0, 0], got "
+                         f"{c.P1[0, 0]:g}; {redo}")
+    for name in ("R", "R1", "R2"):
+        M = getattr(c, name)
+        off = float(np.max(np.abs(M.T @ M - np.eye(3))))
+        det = float(np.linalg.det(M))
+        if off > ROTATION_TOL or det < 0:
+            raise InputError(f"expected {name} to be a rotation (R^T R = I within "
+                             f"{ROTATION_TOL:g}, det = +1), got max |R^T R - I| = {off:.3g} and "
+                             f"det = {det:.3g}; {redo}")
+    if not float(np.linalg.norm(c.T)) > 0:
+        raise InputError(f"expected a non-zero baseline (T), got {c.T.tolist()}; {redo}")
+    lo, hi = WATER_INDEX_RANGE
+    if c.water_index is not None and not (lo <= c.water_index <= hi):
+        raise InputError(f"expected a water index between {lo} and {hi} (fresh water 1.333, sea "
+                         f"water about 1.34), got {c.water_index:g}; check the value (a missing "
+                         "decimal point?)")

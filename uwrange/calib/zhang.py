@@ -498,6 +498,7 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
     n_coef = 8 if mflags & cv2.CALIB_RATIONAL_MODEL else 5   # OpenCV pads to 14 coefficients
     D1, D2 = D1[:n_coef], D2[:n_coef]
     per_view = np.column_stack([pv, _stereo_view_rms(pv)])
+    _check_left_is_left(R, T)
     R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, current.image_size,
                                        refraction_model="none", alpha=alpha)
     model = "none" if medium == "air" else "watercal"
@@ -576,3 +577,25 @@ def compare_air_water(air: StereoCalibration, water: StereoCalibration) -> AirWa
     return AirWaterComparison(rl, rr, air.baseline_m, water.baseline_m,
                               water.baseline_m / air.baseline_m - 1.0,
                               rl * water.baseline_m / air.baseline_m)
+
+
+def _check_left_is_left(R: np.ndarray, T: np.ndarray) -> None:
+    """Refuse a horizontal rig whose "left" camera sits to the right of the "right" one.
+
+    With ``x_right = R x_left + T`` the right camera's centre in the left camera's frame is
+    ``C = -R^T T``; for a side-by-side rig with the left camera on the left, ``C_x > 0``
+    (``T_x < 0``). Swapped images calibrate just as well (same RMS) but every disparity
+    changes sign: measured depths are then wrong, not missing (0.601 m for 0.809 m, issue 16).
+    Vertical rigs (``|C_y| > |C_x|``) are not checked.
+
+    Raises
+    ------
+    CalibrationError
+        ``C_x < 0`` on a horizontal rig.
+    """
+    C = -np.asarray(R, np.float64).T @ np.asarray(T, np.float64).reshape(3)
+    if abs(C[0]) > abs(C[1]) and C[0] < 0:
+        raise CalibrationError(
+            f"expected the right camera to the right of the left one (x of its centre > 0), got "
+            f"{1000 * C[0]:.1f} mm: left and right look swapped; swap --left-glob and "
+            "--right-glob (or the halves of --side-by-side frames)")

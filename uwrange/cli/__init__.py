@@ -10,11 +10,16 @@ turned into a one-line message and the error's exit status in exactly one place,
 from __future__ import annotations
 
 import importlib
+import io
+import os
+import signal
 import sys
+import threading
+import traceback
 
 import click
 
-from uwrange.errors import UwrangeError
+from uwrange.errors import UwrangeError, os_error
 
 __all__ = ["main", "UwrangeGroup", "COMMANDS"]
 
@@ -69,29 +74,167 @@ class UwrangeGroup(click.Group):
             formatter.write_dl(rows)
 
     def main(self, args=None, prog_name=None, **extra):
-        try:
-            return super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
-        except click.UsageError as exc:
-            hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
-            click.echo(f"uwrange: error: {exc.format_message()}{hint}", err=True)
-            sys.exit(exc.exit_code)
-        except click.exceptions.Exit as exc:
-            sys.exit(exc.exit_code)
-        except click.exceptions.Abort:
-            click.echo("uwrange: aborted", err=True)
-            sys.exit(1)
-        except click.ClickException as exc:
-            click.echo(f"uwrange: error: {exc.format_message()}", err=True)
-            sys.exit(exc.exit_code)
+        """Run the command line; every exception ends here as one line and an exit status.
 
-    def invoke(self, ctx: click.Context):
+        0 done; 1 ran but found nothing (:class:`~uwrange.errors.NoTargetError`); 2 bad input
+        (:class:`~uwrange.errors.UwrangeError`, click usage); 3 the environment failed
+        (:class:`~uwrange.errors.EnvironmentFault`, any other :class:`OSError`,
+        :class:`MemoryError`, standard output full or closed) or an internal error (any other
+        exception: a bug, reported with its type); 130 interrupted (Ctrl-C or SIGTERM).
+        ``uwrange --debug CMD`` prints the traceback before the line. ``docs/errors.md``.
+        """
+        argv = list(sys.argv[1:] if args is None else args)
+        debug = _wants_debug(argv)
+        _tolerant_streams()
+        restore = _sigterm_as_interrupt()
         try:
-            return super().invoke(ctx)
-        except UwrangeError as exc:
-            if ctx.obj and ctx.obj.get("debug"):
+            rv = super().main(args=argv, prog_name=prog_name, standalone_mode=False, **extra)
+            code = rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
+            try:  # a full or closed stdout must fail here, not at interpreter exit
+                sys.stdout.flush()
+            except OSError as exc:
+                raise _StdoutFault(exc) from exc
+        except SystemExit:
+            # click turns a broken pipe on stdout into a silent exit 1 and wraps stdout
+            if type(sys.stdout).__name__ == "_PacifyFlushWrapper":
+                click.echo("uwrange: error: could not write to standard output (broken pipe); "
+                           "read all of it, or redirect it to a file", err=True)
+                sys.exit(3)
+            _flush_quietly()
+            raise
+        except BaseException as exc:  # the one boundary: every failure becomes one line
+            if isinstance(exc, OSError) and _raised_writing_stdout(exc):
+                exc = _StdoutFault(exc)
+            code, message = _describe(exc)
+            if message is None:
                 raise
-            click.echo(f"uwrange: error: {exc}", err=True)
-            sys.exit(exc.exit_code)
+            if debug:
+                traceback.print_exc()
+            _flush_quietly()
+            click.echo(f"uwrange: {message}", err=True)
+        finally:
+            restore()
+        sys.exit(code)
+
+
+def _wants_debug(argv: list[str]) -> bool:
+    """``--debug`` among the group's options (before the command name)."""
+    for token in argv:
+        if token == "--debug":
+            return True
+        if not token.startswith("-"):
+            return False
+    return False
+
+
+def _tolerant_streams() -> None:
+    """Let text with undecodable file-name bytes reach the terminal instead of raising.
+
+    Paths given as bytes that are not UTF-8 arrive as lone surrogates (PEP 383); with
+    ``surrogateescape`` a UTF-8 stdout writes the original bytes back, exactly as the shell
+    showed the name (``ls`` does the same); other encodings get a visible ``\\udcXX``.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is None:
+            continue
+        utf8 = (getattr(stream, "encoding", "") or "").lower().replace("-", "") == "utf8"
+        try:
+            reconfigure(errors="surrogateescape" if utf8 and stream is sys.stdout
+                        else "backslashreplace")
+        except (ValueError, OSError):  # a closed or detached stream: nothing to protect
+            pass
+
+
+def _sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt (atomic writers clean up, exit 130); returns the undo."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except (ValueError, OSError):
+        return lambda: None
+    return lambda: signal.signal(signal.SIGTERM, previous)
+
+
+def _stdout_broken() -> OSError | None:
+    """The error that flushing stdout gives, if it gives one (full device, closed pipe)."""
+    try:
+        sys.stdout.flush()
+    except OSError as exc:
+        return exc
+    except ValueError:  # closed
+        return None
+    return None
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail again."""
+    try:
+        fd = sys.stdout.fileno()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, fd)
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        pass
+
+
+def _flush_quietly() -> None:
+    if _stdout_broken() is not None:
+        _silence_stdout()
+
+
+class _StdoutFault(Exception):
+    """Writing standard output failed (full device, closed pipe)."""
+
+    def __init__(self, cause: OSError) -> None:
+        super().__init__(cause.strerror or type(cause).__name__)
+
+
+def _raised_writing_stdout(exc: OSError) -> bool:
+    """True if ``exc`` came from a write of ``click.echo`` to stdout (not to a file)."""
+    tb = exc.__traceback__
+    while tb is not None:
+        frame = tb.tb_frame
+        if frame.f_code.co_name == "echo" and frame.f_locals.get("file") in (
+                sys.stdout, sys.__stdout__) and frame.f_locals.get("err") is not True:
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _describe(exc: BaseException) -> tuple[int, str | None]:
+    """Exit status and the message (without ``uwrange: ``) of an exception; None re-raises."""
+    if isinstance(exc, click.UsageError):
+        hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+        return exc.exit_code, f"error: {exc.format_message()}{hint}"
+    if isinstance(exc, (click.exceptions.Abort, KeyboardInterrupt)):
+        return 130, "interrupted; no output was left half-written"
+    if isinstance(exc, click.ClickException):
+        return exc.exit_code, f"error: {exc.format_message()}"
+    if isinstance(exc, UwrangeError):
+        return exc.exit_code, f"error: {exc}"
+    if isinstance(exc, _StdoutFault):
+        _silence_stdout()
+        return 3, (f"error: could not write to standard output ({str(exc).lower()}); "
+                   "redirect it to a file with free space, or read all of it")
+    if isinstance(exc, OSError):
+        return 3, f"error: {os_error(exc, 'at', exc.filename)}"
+    if isinstance(exc, MemoryError):
+        return 3, ("error: out of memory; use smaller images, a smaller --max-distance/"
+                   "--min-distance range, or a machine with more memory")
+    if isinstance(exc, Exception):
+        return 3, (f"error: internal error: {type(exc).__name__}: {_one_line(exc)} "
+                   "(run with --debug for the traceback, and please report it)")
+    return 0, None  # SystemExit and GeneratorExit: not failures of ours
 
 
 def _version() -> str:

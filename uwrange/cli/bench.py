@@ -10,7 +10,7 @@ import click
 
 from uwrange.io.progress import Progress
 
-from uwrange.cli.options import echo_json, json_option, name_list
+from uwrange.cli.options import echo_json, json_option, name_list, output_folder
 
 __all__ = ["bench"]
 
@@ -40,7 +40,7 @@ def _expected_steps(root: Path, options) -> int:
 @click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets"]),
               help="Run only these sections (repeatable); default all.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Write bench.json, plots and the calibrations here.")
+              callback=output_folder, help="Write bench.json, plots and the calibrations here.")
 @json_option("Print the report as JSON on stdout.")
 def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
     """Benchmark on DATASET_DIR (default: ./calib_data, the bundled data).

@@ -19,7 +19,7 @@ from uwrange.calib.zhang import (
     DISTORTION_MODELS,
     compare_air_water,
 )
-from uwrange.cli.options import echo_json, json_option
+from uwrange.cli.options import echo_json, json_option, output_file, output_folder, water_index
 from uwrange.io.progress import Progress
 from uwrange.optics.water import WATER_PRESETS
 
@@ -38,16 +38,16 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="Each frame holds left|right halves of one sensor (split down the middle).")
 @click.option("--frame-glob", default="*", show_default=True, help="Frames for --side-by-side.")
 @click.option("-o", "--output", default=DEFAULT_CALIBRATION_FILE, show_default=True,
-              type=click.Path(dir_okay=False), help="Calibration file to write.")
+              type=click.Path(dir_okay=False), callback=output_file, help="Calibration file to write.")
 @click.option("--distortion", type=click.Choice(sorted(DISTORTION_MODELS)), default="standard",
               show_default=True, help="standard: k1 k2 p1 p2 k3; rational: + k4 k5 k6.")
 @click.option("--prune-k", type=float, default=DEFAULT_PRUNE_K, show_default=True,
               help="Drop views whose error exceeds K x the median error.")
 @click.option("--no-prune", is_flag=True, help="Keep every view.")
 @click.option("--min-views", type=int, default=DEFAULT_MIN_VIEWS, show_default=True)
-@click.option("--water-index", type=float, default=None,
+@click.option("--water-index", type=float, default=None, callback=water_index,
               help="Water index to record with a --medium water calibration.")
-@click.option("--report-dir", type=click.Path(file_okay=False), default=None,
+@click.option("--report-dir", type=click.Path(file_okay=False), default=None, callback=output_folder,
               help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
 @click.option("--jobs", type=int, default=1, show_default=True, help="Corner detection threads.")
 @click.option("--refractive", is_flag=True,
@@ -118,9 +118,10 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
 @click.command()
 @click.argument("air_calib", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="Water calibration file to write.")
+              callback=output_file, help="Water calibration file to write.")
 @click.option("--model", type=click.Choice(WATER_MODELS), default="radial", show_default=True)
-@click.option("--water-index", type=float, default=None, help="n_w directly.")
+@click.option("--water-index", type=float, default=None, callback=water_index,
+              help="n_w directly.")
 @click.option("--salinity", type=float, default=None, help="PSU (Quan & Fry).")
 @click.option("--temperature", type=float, default=None, help="degC (Quan & Fry).")
 @click.option("--wavelength", type=float, default=None, help="nm (default 540).")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from uwrange.calib.foreign import EXPORT_FORMATS
+from uwrange.cli.options import output_folder
 
 __all__ = ["export"]
 
@@ -16,7 +17,8 @@ __all__ = ["export"]
                    "extrinsics.yml (stereo_calib layout); middlebury: calib.txt of the "
                    "rectified pair; json: calibration.json (every field).")
 @click.option("-o", "--output-dir", default=".", show_default=True,
-              type=click.Path(file_okay=False), help="Folder to write into (created).")
+              type=click.Path(file_okay=False), callback=output_folder,
+              help="Folder to write into (created).")
 def export(calib, to, output_dir):
     """Export the calibration file CALIB in another tool's format."""
     from uwrange.calib.file import read_calibration

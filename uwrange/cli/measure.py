@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
-from uwrange.cli.options import echo_json, json_option, number_list
+from uwrange.cli.options import distance_m, echo_json, json_option, number_list, output_folder
 from uwrange.errors import InputError
 from uwrange.pipeline.config import RUN_CONFIG_NAME, RunConfig
 from uwrange.pipeline.run import VARIANTS
@@ -42,9 +42,9 @@ __all__ = ["measure"]
               help="Target box x,y,w,h in raw left-image pixels.")
 @click.option("--full-frame", is_flag=True, help="Match the whole frame (no ROI crop): the paper's baseline.")
 @click.option("--target", "targets", multiple=True, help="Target class of the model (repeatable).")
-@click.option("--min-distance", type=float,
+@click.option("--min-distance", type=float, callback=distance_m,
               help=f"Nearest working distance, m (default {RunConfig.min_distance_m:g}).")
-@click.option("--max-distance", type=float,
+@click.option("--max-distance", type=float, callback=distance_m,
               help=f"Farthest working distance, m (default {RunConfig.max_distance_m:g}).")
 @click.option("--matcher", type=click.Choice(MATCHER_MODES), help="Stereo matcher (default sgbm3way).")
 @click.option("--block-size", type=int, help="Matcher block size, px (odd).")
@@ -54,7 +54,7 @@ __all__ = ["measure"]
               help="Also range one raw left pixel u,v.")
 @click.option("--compare-full", is_flag=True, help="Also match the full frame; report speed-up and agreement.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Write overlay, colour maps, depth PNG/npy, PLY, mask.png and result.json here.")
+              callback=output_folder, help="Write overlay, colour maps, depth PNG/npy, PLY, mask.png and result.json here.")
 @json_option("Print the result JSON on stdout (a sequence: one JSON line per pair).")
 @click.option("--side-by-side", is_flag=True,
               help="LEFT is one image, folder, glob or video whose frames hold left|right halves; no RIGHT.")

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import click
 
-__all__ = ["json_option", "echo_json", "number_list", "parse_numbers", "name_list"]
+__all__ = ["json_option", "echo_json", "number_list", "parse_numbers", "name_list",
+           "check_output_path", "output_folder", "output_file", "water_index", "distance_m"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -54,7 +57,8 @@ def number_list(count: int, *, integer: bool = False) -> Callable:
     def callback(ctx: click.Context, param: click.Parameter, value: str | None):
         if value is None:
             return None
-        return parse_numbers(value, count, "--" + param.name.replace("_", "-"), integer=integer)
+        name = max(param.opts, key=len) if param.opts else "--" + param.name.replace("_", "-")
+        return parse_numbers(value, count, name, integer=integer)
 
     return callback
 
@@ -64,3 +68,91 @@ def name_list(ctx: click.Context, param: click.Parameter, value: str | None) -> 
     if value is None:
         return None
     return tuple(v.strip() for v in value.split(",") if v.strip())
+
+
+def check_output_path(path: str | os.PathLike, *, folder: bool, option: str) -> Path:
+    """Refuse an output path that cannot be written, before any work is done.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Where a command will write (any bytes; printed with :func:`os.fsdecode`).
+    folder : bool
+        True for an output folder (``--out``, ``--report-dir``), False for a file (``-o``).
+    option : str
+        The option's name, for the message.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    click.BadParameter
+        The path is a file where a folder is expected (or the reverse), lies below a regular
+        file, or its nearest existing folder is not writable (permissions, read-only file
+        system: :func:`os.access` asks the kernel, so ``EROFS`` is seen too).
+
+    Notes
+    -----
+    A check, not a guarantee (the disk can still fill up or change between now and the
+    write, which the atomic writers report); it turns the common mistakes into an error
+    before a calibration or a measurement has been computed for nothing.
+    """
+    p = Path(path)
+    shown = os.fsdecode(p)
+    if p.exists():
+        if folder and not p.is_dir():
+            raise click.BadParameter(f"expected a folder (or a new name) for {option}, got the "
+                                     f"file {shown}; remove it or choose another folder")
+        if not folder and p.is_dir():
+            raise click.BadParameter(f"expected a file name for {option}, got the folder "
+                                     f"{shown}; name a file inside it")
+    anchor = p if folder and p.is_dir() else p.parent
+    while not anchor.exists() and anchor != anchor.parent:
+        anchor = anchor.parent
+    if anchor.exists() and not anchor.is_dir():
+        raise click.BadParameter(f"expected {option} below a folder, got {shown} below the file "
+                                 f"{os.fsdecode(anchor)}; choose another path")
+    if anchor.is_dir() and not os.access(anchor, os.W_OK | os.X_OK):
+        raise click.BadParameter(f"expected a writable place for {option}, got {shown} in "
+                                 f"{os.fsdecode(anchor)}, which is not writable (permissions or "
+                                 "a read-only file system); choose another path")
+    return p
+
+
+def _output_callback(folder: bool) -> Callable:
+    def callback(ctx: click.Context, param: click.Parameter, value):
+        if value is None:
+            return None
+        name = max(param.opts, key=len) if isinstance(param, click.Option) else \
+            param.human_readable_name
+        checked = check_output_path(value, folder=folder, option=name)
+        return checked if isinstance(value, Path) else value
+
+    return callback
+
+
+#: click callback: an output *folder* that can be created and written (see :func:`check_output_path`).
+output_folder = _output_callback(True)
+#: click callback: an output *file* that can be created and written (see :func:`check_output_path`).
+output_file = _output_callback(False)
+
+
+def water_index(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """A click callback: a refractive index of water in the physical range [1.0, 1.6]."""
+    from uwrange.calib.model import WATER_INDEX_RANGE
+
+    lo, hi = WATER_INDEX_RANGE
+    if value is not None and not (math.isfinite(value) and lo <= value <= hi):
+        raise click.BadParameter(f"expected a water index between {lo} and {hi} (fresh water "
+                                 f"1.333, sea water about 1.34), got {value:g}; a missing "
+                                 "decimal point?")
+    return value
+
+
+def distance_m(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """A click callback: a finite, positive working distance in metres."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"expected a positive distance in metres, got {value:g}")
+    return value

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option
+from uwrange.cli.options import echo_json, json_option, output_folder
 from uwrange.pipeline.config import SegmentOptions
 
 __all__ = ["segment"]
@@ -22,7 +22,7 @@ __all__ = ["segment"]
               help="Target class of the model (repeatable); default: the bundled model's 'target'.")
 @click.option("--min-area", type=int, default=SegmentOptions.min_area_px, show_default=True,
               help="Drop blobs smaller than this many pixels (at the image's size), as measure does.")
-@click.option("--out", "out_dir", type=click.Path(path_type=Path),
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), callback=output_folder,
               help="Write <name>_mask.png (0/255) and <name>_overlay.jpg per image here.")
 @json_option("Print one JSON line per image (image, width, height, target_fraction, blobs).")
 def segment(inputs, model, card, targets, min_area, out_dir, as_json) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import number_list
+from uwrange.cli.options import number_list, output_folder
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
@@ -48,7 +48,7 @@ def synth() -> None:
 
 
 @synth.command("calib")
-@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--medium", type=click.Choice(["air", "water"]), default="water", show_default=True)
 @click.option("--views", type=click.IntRange(1, 500), default=23, show_default=True)
 @click.option("--corners", default="10x7", show_default=True, help="Inner corners COLSxROWS.")
@@ -69,7 +69,7 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, width, height, wate
 
 
 @synth.command("scene")
-@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--distance", "distance_m", type=float, required=True, help="Target distance in m.")
 @click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
               help="Water type, or 'air'.")

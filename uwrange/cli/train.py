@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option
+from uwrange.cli.options import echo_json, json_option, output_file
 
 __all__ = ["train"]
 
@@ -22,6 +22,7 @@ _FORMATS = ("auto", "png", "coco", "labelme")
 @click.argument("images", type=click.Path(path_type=Path))
 @click.argument("masks", type=click.Path(path_type=Path))
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(path_type=Path),
+              callback=output_file,
               help="The fine-tuned model (.onnx); its card is written beside it (.yaml).")
 @click.option("--init", default="bundled", show_default=True,
               help="Start from 'bundled', a uwrange .onnx export or a .pt training checkpoint.")

@@ -7,7 +7,9 @@ The one place in uwrange that does temp-and-rename. Three shapes of writer:
   (``cv2.FileStorage``, ``cv2.imwrite``), with the target's suffix, since those pick the
   format from it;
 - :func:`atomic_folder` yields a temporary folder that is renamed into place whole (a
-  rendered data set of many files).
+  rendered data set of many files);
+- :func:`atomic_update` yields a temporary folder whose files join an output folder together
+  (``measure --out``): other files already there are kept, a lock keeps a second run out.
 
 All three put the temporary next to the target (same file system, so :func:`os.replace` is
 atomic), remove it on any failure (Ctrl-C included) and leave an existing target untouched.
@@ -18,14 +20,17 @@ from __future__ import annotations
 import os
 import secrets
 import shutil
+import signal
+import socket
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
-from uwrange.errors import InputError, UwrangeError
+from uwrange.errors import InputError, UwrangeError, os_error
 
-__all__ = ['atomic_write', 'atomic_path', 'atomic_folder']
+__all__ = ['atomic_write', 'atomic_path', 'atomic_folder', 'atomic_update']
 
 
 @contextmanager
@@ -46,8 +51,10 @@ def atomic_write(path: str | os.PathLike) -> Iterator[IO[bytes]]:
     Raises
     ------
     InputError
-        If the folder cannot be created or the file cannot be written (permissions, a file
-        where a folder is expected, disk full).
+        If the path is wrong (a file where a folder is expected, a name too long).
+    EnvironmentFault
+        If the machine refuses the write (disk full, read-only file system, permissions):
+        ``"no space left on device writing out/x.png; ..."`` (exit status 3).
 
     Notes
     -----
@@ -61,10 +68,7 @@ def atomic_write(path: str | os.PathLike) -> Iterator[IO[bytes]]:
         # 0o666 minus the umask, like open(); mkstemp would make the file private (0o600).
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
     except OSError as exc:
-        raise InputError(
-            f"expected a writable output path, got {target} ({exc.strerror}); choose another "
-            "output folder"
-        ) from exc
+        raise os_error(exc, "creating", target) from exc
     try:
         with os.fdopen(fd, "wb") as handle:
             yield handle
@@ -76,10 +80,7 @@ def atomic_write(path: str | os.PathLike) -> Iterator[IO[bytes]]:
         raise
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise InputError(
-            f"expected to write {target}, got an OS error ({exc.strerror}); check free space "
-            "and permissions"
-        ) from exc
+        raise os_error(exc, "writing", target) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -94,10 +95,12 @@ def _make_parent(target: Path) -> None:
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(
-            f"expected a writable output folder for {target}, got {exc.strerror}; choose another "
-            "output folder"
-        ) from exc
+        err = os_error(exc, "creating the folder", target.parent)
+        if isinstance(err, InputError):  # a file in the way, a name too long: the user's path
+            err = InputError(f"expected a writable output folder for {os.fsdecode(target)}, got "
+                             f"{(exc.strerror or 'an error').lower()} creating "
+                             f"{os.fsdecode(target.parent)}; choose another output folder")
+        raise err from exc
 
 
 @contextmanager
@@ -121,8 +124,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     Raises
     ------
     InputError
-        If the folder cannot be created, the block ends without having created the
-        temporary file (a writer that failed silently), or the rename fails.
+        If the path is wrong, or the block ends without having created the temporary file (a
+        writer that failed silently).
+    EnvironmentFault
+        If the machine refuses the write or the rename (disk full, read-only, permissions).
 
     Notes
     -----
@@ -152,10 +157,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise InputError(
-            f"expected to write {target}, got an OS error ({exc.strerror}); check free space "
-            "and permissions"
-        ) from exc
+        raise os_error(exc, "writing", target) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -211,10 +213,7 @@ def atomic_folder(path: str | os.PathLike, *, replace: bool = False) -> Iterator
     try:
         os.mkdir(tmp, 0o777)
     except OSError as exc:
-        raise InputError(
-            f"expected a writable output folder for {target}, got {exc.strerror}; choose another "
-            "output folder"
-        ) from exc
+        raise os_error(exc, "creating a folder next to", target) from exc
     try:
         yield tmp
         if check_target():
@@ -233,10 +232,157 @@ def atomic_folder(path: str | os.PathLike, *, replace: bool = False) -> Iterator
         raise
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise InputError(
-            f"expected to write the folder {target}, got an OS error ({exc.strerror}); check "
-            "free space and permissions"
-        ) from exc
+        raise os_error(exc, "writing the folder", target) from exc
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # someone else's process, or cannot tell: alive
+        return True
+    return True
+
+
+def _take_lock(lock: Path, target: Path) -> None:
+    """Create ``lock`` exclusively (``O_EXCL``), taking over one left by a dead process."""
+    me = f"{socket.gethostname()} {os.getpid()}\n".encode()
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                host, pid = lock.read_text(errors="replace").split()
+                stale = host == socket.gethostname() and not _pid_alive(int(pid))
+            except (OSError, ValueError):
+                stale = False
+            if not stale:
+                raise InputError(
+                    f"expected no other run writing into {os.fsdecode(target)}, got its lock "
+                    f"{os.fsdecode(lock)}; wait for that run to finish, choose another --out "
+                    "folder, or remove the lock if no uwrange run is active") from None
+            lock.unlink(missing_ok=True)  # its process is gone (killed): take the folder over
+            continue
+        except OSError as exc:
+            raise os_error(exc, "creating the lock", lock) from exc
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(me)
+        return
+    raise InputError(f"expected to lock {os.fsdecode(target)}, got {os.fsdecode(lock)} "
+                     "re-created by another run; try again")
+
+
+class _SignalsHeld:
+    """Hold SIGINT and SIGTERM while a few renames run, so that a set is never half moved.
+
+    The signals are delivered (and act) as soon as the block ends. Only the main thread of a
+    POSIX process can do this; elsewhere the renames run unprotected (they take microseconds).
+    """
+
+    def __enter__(self):
+        self._held = (hasattr(signal, "pthread_sigmask")
+                      and threading.current_thread() is threading.main_thread())
+        if self._held:
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        return self
+
+    def __exit__(self, *exc):
+        if self._held:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+        return False
+
+
+def _move_into(src: Path, dst: Path, last: tuple[str, ...]) -> None:
+    """Move every entry of ``src`` into the existing folder ``dst``; names in ``last`` last."""
+    entries = sorted(src.iterdir(), key=lambda e: (e.name in last, last.index(e.name)
+                                                   if e.name in last else 0, e.name))
+    for entry in entries:
+        dest = dst / entry.name
+        if entry.is_dir() and not entry.is_symlink() and dest.is_dir():
+            _move_into(entry, dest, last)
+            continue
+        if dest.is_dir() and not dest.is_symlink():
+            raise InputError(f"expected to write the file {os.fsdecode(dest)}, got a folder of "
+                             "that name; remove it or choose another output folder")
+        os.replace(entry, dest)
+
+
+@contextmanager
+def atomic_update(path: str | os.PathLike, *, last: tuple[str, ...] = ("result.json",)
+                  ) -> Iterator[Path]:
+    """Yield a temporary folder whose files join the folder ``path`` together, or not at all.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The output folder (created if missing). Files already in it that the block does not
+        write are kept: the user asked for these outputs, not for the folder to be emptied.
+    last : tuple of str, optional
+        Names moved in after all others (``result.json``: its presence means the set is
+        complete).
+
+    Yields
+    ------
+    Path
+        An empty ``.<name>.<random>.tmp`` folder next to ``path`` to write every file into.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a file, or another run holds its lock ``.<name>.lock`` (next to it).
+    EnvironmentFault
+        The disk is full, the file system read-only, ... (through the writers, or moving).
+
+    Notes
+    -----
+    A new or empty folder is replaced by the temporary one in one :func:`os.rename`. Into a
+    folder with files, each file is moved with :func:`os.replace` (atomic per file) while
+    SIGINT and SIGTERM are held, ``last`` at the end. The lock is made with ``O_EXCL`` and
+    records host and pid, so that one left by a killed run (SIGKILL, power loss) is taken
+    over instead of blocking the folder forever. On any failure (Ctrl-C included) the
+    temporary folder is removed and ``path`` is as it was.
+    """
+    target = Path(path)
+    if not target.name:  # "." or "/": name the lock and the temporary after the real folder
+        target = Path(os.path.abspath(target))
+    if target.exists() and not target.is_dir():
+        raise InputError(f"expected a folder (or nothing) at {os.fsdecode(target)}, got a file; "
+                         "remove it or choose another output folder")
+    _make_parent(target)
+    lock = target.with_name(f".{target.name}.lock")
+    _take_lock(lock, target)
+    try:
+        tmp = _sibling(target, "tmp")
+        try:
+            os.mkdir(tmp, 0o777)
+        except OSError as exc:
+            raise os_error(exc, "creating a folder next to", target) from exc
+        try:
+            yield tmp
+            with _SignalsHeld():
+                if not target.exists():
+                    os.rename(tmp, target)
+                elif not any(target.iterdir()):
+                    os.rename(tmp, target)  # POSIX renames a folder onto an empty one
+                else:
+                    _move_into(tmp, target, tuple(last))
+                    os.rmdir(tmp)
+        except UwrangeError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            # messages name the final file, not the temporary folder the user never sees
+            text = str(exc).replace(os.fsdecode(tmp), os.fsdecode(target))
+            raise type(exc)(text) from exc
+        except OSError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            where = os.fsdecode(exc.filename or target).replace(os.fsdecode(tmp),
+                                                                 os.fsdecode(target))
+            raise os_error(exc, "writing", where) from exc
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    finally:
+        lock.unlink(missing_ok=True)

@@ -127,7 +127,10 @@ def write_json(path: str | os.PathLike, obj: Any, *, indent: int = 2) -> Path:
     """
     text = json.dumps(to_jsonable(obj), indent=indent, allow_nan=False, ensure_ascii=False)
     with atomic_write(path) as handle:
-        handle.write((text + "\n").encode("utf-8"))
+        # A file name with bytes that are not UTF-8 holds lone surrogates (PEP 383):
+        # backslashreplace writes them as the JSON escape \udcXX, so the file stays valid
+        # UTF-8 JSON and json.load + os.fsencode give the original bytes back.
+        handle.write((text + "\n").encode("utf-8", "backslashreplace"))
     return Path(path)
 
 

@@ -14,14 +14,86 @@ import numpy as np
 
 from uwrange.errors import ImageError, InputError, UwrangeError
 
-__all__ = ['read_image', 'to_gray', 'IMAGE_MODES']
+__all__ = ['read_image', 'to_gray', 'image_header_size', 'IMAGE_MODES', 'MAX_IMAGE_SIDE_PX',
+           'MAX_IMAGE_PIXELS']
 
-#: ``mode`` of :func:`read_image` -> OpenCV decode flag.
+#: ``mode`` of :func:`read_image` -> OpenCV decode flag. EXIF orientation is ignored: the
+#: calibration describes the sensor's pixels, and a rotated image would no longer fit it
+#: (``IMREAD_UNCHANGED`` ignores it already).
 IMAGE_MODES: dict[str, int] = {
-    "color": cv2.IMREAD_COLOR,
-    "gray": cv2.IMREAD_GRAYSCALE,
+    "color": cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION,
+    "gray": cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION,
     "unchanged": cv2.IMREAD_UNCHANGED,
 }
+
+#: Largest image side accepted, px (the largest camera sensors are ~14000 px wide).
+MAX_IMAGE_SIDE_PX = 20000
+#: Largest image accepted, pixels: 2**27 = 134 Mpx (a 100 Mpx frame fits; decoded as BGR it
+#: is 400 MB). Checked on the PNG/JPEG/BMP header *before* decoding, so a small file that
+#: claims a huge size costs nothing; other formats are bounded by OpenCV's own check
+#: (``OPENCV_IO_MAX_IMAGE_PIXELS``, default 2**30), which uwrange leaves to the user's
+#: environment rather than setting it for the whole process at import.
+MAX_IMAGE_PIXELS = 2 ** 27
+
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: JPEG start-of-frame markers that carry the size (C4 DHT, C8 JPG, CC DAC are not frames).
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def _jpeg_header(data: bytes) -> tuple[tuple[int, int] | None, int | None]:
+    """``((width, height) or None, offset of the first SOS or None)`` of JPEG bytes."""
+    pos, size, n = 2, None, len(data)
+    while pos + 4 <= n:
+        if data[pos] != 0xFF:
+            return size, None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            pos += 2
+            continue
+        if marker == 0xDA:
+            return size, pos
+        if marker == 0xD9:
+            return size, None
+        length = int.from_bytes(data[pos + 2:pos + 4], "big")
+        if marker in _JPEG_SOF and pos + 9 <= n:
+            size = (int.from_bytes(data[pos + 7:pos + 9], "big"),
+                    int.from_bytes(data[pos + 5:pos + 7], "big"))
+        pos += 2 + length
+    return size, None
+
+
+def image_header_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` that a PNG, JPEG or BMP file's header declares, without decoding.
+
+    Parameters
+    ----------
+    data : bytes
+        The file's bytes (the first few kB are enough for PNG and BMP).
+
+    Returns
+    -------
+    tuple of int or None
+        The declared size, or None for another format or an unreadable header (OpenCV
+        then decides).
+
+    Notes
+    -----
+    PNG: the IHDR chunk, bytes 16-24 (big-endian width, height; ISO/IEC 15948 §11.2.2).
+    JPEG: the first start-of-frame segment (SOFn: precision, height, width; ITU-T T.81
+    §B.2.2), found by walking the marker segments. BMP: BITMAPINFOHEADER width and height
+    at bytes 18-26 (little-endian, height negative for top-down).
+    """
+    if data[:8] == _PNG_MAGIC and data[12:16] == b"IHDR" and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] == b"\xff\xd8":
+        return _jpeg_header(data)[0]
+    if data[:2] == b"BM" and len(data) >= 26:
+        return (abs(int.from_bytes(data[18:22], "little", signed=True)),
+                abs(int.from_bytes(data[22:26], "little", signed=True)))
+    return None
 
 
 def read_image(path: str | os.PathLike, *, mode: str = "color", what: str = "an image",
@@ -59,14 +131,18 @@ def read_image(path: str | os.PathLike, *, mode: str = "color", what: str = "an 
     -----
     ``cv2.imread`` would take the name as UTF-8 text and fail (return ``None``) on other
     names on some platforms; ``cv2.imdecode`` on the bytes behaves the same for every name and
-    applies the same flags, EXIF orientation included.
+    applies the same flags. EXIF orientation is ignored (the calibration describes sensor
+    pixels). The size a PNG, JPEG or BMP header declares is checked against
+    :data:`MAX_IMAGE_SIDE_PX` and :data:`MAX_IMAGE_PIXELS` before anything is decoded. A
+    JPEG without its end-of-image marker (truncated: libjpeg would only warn and return grey
+    rows) is refused.
     """
     if mode not in IMAGE_MODES:
         raise InputError(f"expected an image mode in {sorted(IMAGE_MODES)}, got {mode!r}")
     p = Path(path)
     if p.is_dir():
-        raise error(f"expected {what} at {p}, got a folder; could not read it, name an image "
-                    "file instead")
+        raise error(f"expected {what} at {p}, got a folder (it is a folder, expected an image "
+                    "file); name an image file inside it instead")
     try:
         data = p.read_bytes()
     except FileNotFoundError:
@@ -75,12 +151,32 @@ def read_image(path: str | os.PathLike, *, mode: str = "color", what: str = "an 
     except OSError as exc:
         raise error(f"expected {what} at {p}, got {exc.strerror}; could not read it, check its "
                     "permissions") from exc
+    _check_header(data, p, what, error)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), IMAGE_MODES[mode]) if data else None
     if image is None:
         raise error(f"expected {what} at {p} readable by OpenCV, got {len(data)} bytes it "
                     "cannot decode: not a readable image (empty, truncated or another format); "
                     "could not read it, re-save it as PNG or JPEG")
     return image
+
+
+def _check_header(data: bytes, p: Path, what: str, error: type[UwrangeError]) -> None:
+    """Refuse, before decoding, an image too large to decode or a truncated JPEG."""
+    size = image_header_size(data)
+    if size is not None:
+        w, h = size
+        if w <= 0 or h <= 0 or max(w, h) > MAX_IMAGE_SIDE_PX or w * h > MAX_IMAGE_PIXELS:
+            raise error(f"expected {what} at {p} of at most {MAX_IMAGE_SIDE_PX} px a side and "
+                        f"{MAX_IMAGE_PIXELS / 1e6:.0f} Mpx, got a header declaring {w}x{h} px; "
+                        "not decoded: downscale the image, or check that it is not corrupt")
+    if data[:2] == b"\xff\xd8":
+        _, sos = _jpeg_header(data)
+        # Inside entropy-coded data 0xFF is always followed by 0x00 or a restart marker, so
+        # FF D9 after the first scan is the real end of image (trailers after it are fine).
+        if sos is not None and data.find(b"\xff\xd9", sos) < 0:
+            raise error(f"expected {what} at {p} as a complete JPEG, got {len(data)} bytes "
+                        "without an end-of-image marker (truncated: copied or downloaded only "
+                        "in part); copy it again")
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

@@ -225,12 +225,31 @@ def _pair_files(left: list[Path], right: list[Path], left_arg: str, right_arg: s
     return [(lk[k], rk[k]) for k in sorted(lk, key=lambda k: lk[k].name)]
 
 
+def _video_capture(cv2, path: Path):
+    """``cv2.VideoCapture`` of ``path``, also for names that are not UTF-8.
+
+    OpenCV takes the name as UTF-8 text and may crash on other bytes; such a file is opened
+    through a temporary symbolic link with an ASCII name (removed once open: the decoder holds
+    the file, not the name).
+    """
+    try:
+        os.fsdecode(path).encode("utf-8")
+    except UnicodeEncodeError:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="uwrange-video-") as tmp:
+            link = Path(tmp) / f"video{path.suffix.encode('ascii', 'ignore').decode()}"
+            os.symlink(os.path.abspath(path), link)
+            return cv2.VideoCapture(str(link))
+    return cv2.VideoCapture(str(path))
+
+
 def _open_video(path: str):
     import cv2
 
     if not Path(path).is_file():
         raise ImageError(f"expected a video file at {path}, got no such file; check the name")
-    cap = cv2.VideoCapture(str(path))
+    cap = _video_capture(cv2, Path(path))
     if not cap.isOpened():
         cap.release()
         raise ImageError(f"expected a video OpenCV can open at {path}, got one it cannot (codec "

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from uwrange.io.atomic import atomic_update
 from uwrange.io.formats import (
     provenance,
     write_depth_npy,
@@ -37,6 +38,9 @@ MEASURE_FORMAT = "uwrange-measure/1"
 def _target_dict(index: int, t) -> dict[str, Any]:
     d = t.to_dict()
     d["id"] = index
+    # The name users look for: the fraction of the target's pixels that were matched (valid
+    # and within the working range); below 0.6 the target is marked unreliable (ranging.py).
+    d["matched_fraction"] = d["valid_fraction"]
     return d
 
 
@@ -84,6 +88,12 @@ def result_document(m: Measurement) -> dict[str, Any]:
         # Compute only: loading and writing are the same work with or without ROI.
         doc["speedup"] = ff.timing_ms["total"] / result.compute_ms
         doc["agreement"] = _agreement(result, ff)
+    if result.full_frame_checked is not None:
+        fc = result.full_frame_checked
+        doc["full_frame_checked"] = {
+            "timing_ms": dict(fc.timing_ms),
+            "targets": [_target_dict(i + 1, t) for i, t in enumerate(fc.targets)]}
+        doc["speedup_vs_checked"] = fc.timing_ms["total"] / result.compute_ms
     return doc
 
 
@@ -128,7 +138,8 @@ def format_summary(doc: dict[str, Any]) -> str:
     for t in doc["targets"]:
         flag = "" if t["reliable"] else f"  UNRELIABLE: {t['reason']}"
         lines.append(
-            f"target {t['id']}: depth {1000 * t['depth_m']:.1f} +- {1000 * t['uncertainty_m']:.1f} mm, "
+            f"target {t['id']}: depth {1000 * t['depth_m']:.1f} +- {1000 * t['uncertainty_m']:.1f} mm "
+            f"({100 * t['uncertainty_confidence']:.0f} %), "
             f"range {1000 * t['range_m']:.1f} mm, size {1000 * t['size_m'][0]:.0f} x "
             f"{1000 * t['size_m'][1]:.0f} mm, valid {100 * t['valid_fraction']:.0f} % "
             f"of {t['target_px']} px{flag}" if t["valid_px"] else
@@ -142,7 +153,11 @@ def format_summary(doc: dict[str, Any]) -> str:
     ref = doc.get("full_frame", {}).get("timing_ms") if doc.get("full_frame") else None
     lines.append(format_timing_report(doc["timing_ms"], reference_ms=ref))
     if ref:
-        lines.append(f"speed-up vs full frame: {doc['speedup']:.2f}x")
+        lines.append(f"speed-up vs the plain OpenCV glue (rectify + one full-frame SGBM): "
+                     f"{doc['speedup']:.2f}x")
+        if doc.get("speedup_vs_checked"):
+            lines.append(f"speed-up vs full frame with the mirrored left-right pass: "
+                         f"{doc['speedup_vs_checked']:.2f}x")
         for i, a in enumerate(doc["agreement"]["targets"], start=1):
             lines.append(f"  target {i}: depth differs by {100 * a['depth_rel_diff']:+.3f} %, "
                          f"{100 * a['identical_fraction']:.1f} % of disparities identical "
@@ -152,17 +167,37 @@ def format_summary(doc: dict[str, Any]) -> str:
 
 def write_measure_outputs(m: Measurement, out_dir: str | Path) -> Measurement:
     """Write overlay, colour maps, depth (16-bit mm PNG and .npy), PLY per target, mask and
-    ``result.json`` (last: it records the writing time) into ``out_dir``.
+    ``result.json`` (last: it records the writing time) into ``out_dir``, as one set.
+
+    The files are written into a temporary sibling folder and join ``out_dir`` together
+    (:func:`~uwrange.io.atomic.atomic_update`): an interrupted or failed run (Ctrl-C,
+    SIGTERM, full disk) leaves ``out_dir`` as it was; other files already in it are kept;
+    a second run writing into the same folder at the same time is refused (its lock).
 
     Returns
     -------
     Measurement
         ``m`` with its output folder and writing time recorded.
+
+    Raises
+    ------
+    InputError
+        ``out_dir`` is a file, or another run is writing into it.
+    EnvironmentFault
+        The disk is full or the folder not writable (nothing is left half-written).
     """
     t0 = time.perf_counter()
-    result = m.result
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic_update(out, last=("result.json",)) as tmp:
+        _write_measure_files(m, tmp)
+        written = m.written(out, 1000 * (time.perf_counter() - t0))
+        write_json(tmp / "result.json", result_document(written))
+    return written
+
+
+def _write_measure_files(m: Measurement, out: Path) -> None:
+    """Every output file but ``result.json``, into the folder ``out``."""
+    result = m.result
     depth = result.depth_m
     labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + ("" if t.reliable else " (unreliable)")
               if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
@@ -183,6 +218,3 @@ def write_measure_outputs(m: Measurement, out_dir: str | Path) -> Measurement:
         write_ply(out / f"target_{i}.ply", points[sel],
                   colors_bgr=None if colours is None else colours[sel],
                   comments=(f"target {i}", "frame: physical left camera (x_cam = R1^T x_rect), metres"))
-    written = m.written(out, 1000 * (time.perf_counter() - t0))
-    write_json(out / "result.json", result_document(written))
-    return written

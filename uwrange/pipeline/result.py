@@ -8,6 +8,8 @@ writing), so that the JSON document, the text summary and the output files
 
 from __future__ import annotations
 
+import os
+
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -93,11 +95,31 @@ class Measurement:
 
     def no_target_error(self) -> NoTargetError | None:
         """The error to report when nothing was found (None when there is a target or a point)."""
-        if self.result.targets or self.result.point is not None:
+        if self.result.point is not None:
             return None
+        targets = self.result.targets
+        if targets:
+            if any(t.valid_px for t in targets):
+                return None
+            lo, hi = self.config.min_distance_m, self.config.max_distance_m
+            reasons = "; ".join(dict.fromkeys(t.reason for t in targets if t.reason))
+            return NoTargetError(
+                f"no target could be measured: {len(targets)} found, none with a valid "
+                f"disparity ({reasons}); if they are nearer than {lo:g} m or farther than "
+                f"{hi:g} m, set --min-distance/--max-distance to their distance, else check "
+                "that the images are a left-right pair of this calibration")
         if self.source.kind == "model":
             return NoTargetError(f"no target of class {', '.join(self.target_classes)} found")
-        return NoTargetError(f"no target pixels in the --{self.source.kind} after rectification")
+        min_area = self.config.segmentation.min_area_px
+        if self.source.kind == "roi" and self.source.box_xywh is not None:
+            _, _, bw, bh = self.source.box_xywh
+            if bw * bh < min_area:
+                return NoTargetError(
+                    f"expected an --roi of at least {min_area} px (segmentation.min_area_px), "
+                    f"got {bw}x{bh} = {bw * bh} px; draw a larger box")
+        return NoTargetError(f"no target pixels in the --{self.source.kind} after rectification "
+                             f"(none left in the rectified image, or every blob under "
+                             f"{min_area} px)")
 
     def written(self, output_dir: Path, write_ms: float) -> Measurement:
         """This measurement, with its output folder and writing time recorded."""
@@ -117,8 +139,23 @@ def measure_files(left: str | Path, right: str | Path, pipeline: Pipeline, *,
         _ = pipeline.segmenter  # set-up, not per-pair work
     result = measure_pair_files(left, right, pipeline, source=source, full_frame=full_frame,
                                 variant=variant, point_uv=point_uv, compare_full=compare_full)
+    if _same_file(left, right):
+        result.warnings.append(f"left and right are the same image ({left}): every disparity is "
+                               "0, so no depth can be right; pass the right camera's image")
     return describe(result, pipeline, left=left, right=right, source=source, variant=variant,
                     full_frame=full_frame)
+
+
+def _same_file(left: str | Path, right: str | Path) -> bool:
+    """True if both names are one file, or two files of identical bytes."""
+    try:
+        if os.path.samefile(left, right):
+            return True
+        if os.path.getsize(left) != os.path.getsize(right):
+            return False
+        return Path(left).read_bytes() == Path(right).read_bytes()
+    except OSError:
+        return False
 
 
 def describe(result: PairResult, pipeline: Pipeline, *, left: str | Path, right: str | Path,

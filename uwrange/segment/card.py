@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +31,10 @@ _CARD_HELP = "see docs/segmentation.md for the model card format"
 
 # --------------------------------------------------------------------------- model card
 
+
+#: Largest model input side, px: a network input is a few hundred px; 8192 px a side as float32
+#: RGB is already 800 MB (a card asking for 100000 px would allocate 120 GB).
+MAX_INPUT_SIDE_PX = 8192
 
 @dataclass(frozen=True)
 class ModelCard:
@@ -116,11 +122,11 @@ class ModelCard:
         if (
             not isinstance(size, Sequence)
             or len(size) != 2
-            or not all(isinstance(v, int) and v > 0 for v in size)
+            or not all(isinstance(v, int) and 0 < v <= MAX_INPUT_SIDE_PX for v in size)
         ):
             raise ModelError(
-                f"model card {source}: expected input.size [width, height] of positive "
-                f"integers, got {size!r}"
+                f"model card {source}: expected input.size [width, height] of integers in 1.."
+                f"{MAX_INPUT_SIDE_PX}, got {size!r}"
             )
         dtype = str(inp.get("dtype", "float32"))
         _choice(dtype, tuple(_DTYPES), "input.dtype", source)
@@ -273,11 +279,15 @@ def _normalisation(
                 f"3 numbers, got {value!r}"
             )
         try:
-            return tuple(float(v) for v in values)  # type: ignore[return-value]
+            out = tuple(float(v) for v in values)
         except (TypeError, ValueError) as exc:
             raise ModelError(
                 f"model card {source}: expected numbers in input.normalization.{name}, got {value!r}"
             ) from exc
+        if not all(math.isfinite(v) for v in out):
+            raise ModelError(f"model card {source}: expected finite numbers in "
+                             f"input.normalization.{name}, got {value!r}")
+        return out  # type: ignore[return-value]
 
     if "mean" in norm or "std" in norm:
         mean, std = triple("mean"), triple("std")

@@ -267,10 +267,19 @@ class Segmenter:
 
     def _infer(self, tensor: np.ndarray) -> np.ndarray:
         try:
-            return self._session.run([self._output_name], {self.card.input_name: tensor})[0]
+            out = self._session.run([self._output_name], {self.card.input_name: tensor})[0]
         except _ORT_ERRORS as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ModelError(f"model {self.model_path} failed to run: {first}") from exc
+        n, axis = len(self.card.classes), 1 if self.card.layout == "NCHW" else 3
+        # A dynamic class axis is only known now: a mismatch would index the wrong class.
+        if self.card.output_kind == "logits" and (out.ndim != 4 or out.shape[axis] != n):
+            raise ModelError(
+                f"model {self.model_path}: expected logits with {n} classes "
+                f"({', '.join(self.card.classes)}) on axis {axis} ({self.card.layout}), got an "
+                f"output of shape {tuple(out.shape)}; the card does not describe this model: fix "
+                "its classes or pass the model's own card with --card")
+        return out
 
     def _logits_hwc(self, output: np.ndarray) -> np.ndarray:
         """Logits as contiguous ``(h, w, C)`` float32."""
@@ -291,6 +300,12 @@ class Segmenter:
             out = out[0, 0] if out.shape[1] == 1 else out[0, :, :, 0]
         elif out.ndim == 3:
             out = out[0]
+        n = len(self.card.classes)
+        if out.size and (out.min() < 0 or out.max() >= n):
+            raise ModelError(f"model {self.model_path}: expected labels 0..{n - 1} "
+                             f"({', '.join(self.card.classes)}), got {int(out.min())}.."
+                             f"{int(out.max())}; the card does not describe this model: fix its "
+                             "classes or pass the model's own card with --card")
         return out.astype(np.int32)
 
     def segment(self, image_bgr: np.ndarray) -> Segmentation:

@@ -20,7 +20,7 @@ import numpy as np
 
 from uwrange import __version__
 from uwrange.calib.board import BoardSpec
-from uwrange.errors import ImageError, InputError
+from uwrange.errors import ImageError, InputError, os_error
 from uwrange.io.atomic import atomic_folder
 from uwrange.io.images import to_gray
 from uwrange.synth.calibset import (
@@ -65,9 +65,18 @@ def _header(rig: StereoRig, kind: str) -> dict:
 
 def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
     params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if path.suffix == ".jpg" else []
-    if not cv2.imwrite(str(path), image, params):
-        raise ImageError(f"expected cv2.imwrite to write {path}, got False (disk full, or no "
-                         "encoder for the suffix); check free space")
+    # Encoded in memory and written by Python: OpenCV never sees the name (any bytes work).
+    try:
+        ok, data = cv2.imencode(path.suffix, image, params)
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise ImageError(f"expected cv2.imencode to encode {path}, got False (no encoder for "
+                         "the suffix)")
+    try:
+        path.write_bytes(data.tobytes())
+    except OSError as exc:
+        raise os_error(exc, "writing", path) from exc
 
 
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
