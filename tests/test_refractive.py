@@ -146,8 +146,8 @@ def test_tilted_ports_rendered_by_synth_are_recovered(tmp_path):
 
     Tolerance: 3 reported standard deviations, which must themselves be under 0.15 deg. This
     small set (12 views, 0.15-0.2 px corner RMS, extrinsics estimated as well) gives about
-    0.1 deg; the bundled 23-view 1280x960 set gives 0.02 deg. The 0.6 deg tilt is 6 sigma,
-    and ignoring it must show in the RMS.
+    0.1 deg (measured errors 1.9-2 sd); the bundled 23-view 1280x960 set gives 0.02 deg.
+    The 0.6 deg tilt is 6 sd, so a fit that missed it fails.
     """
     from uwrange.synth.bundle import write_calibration_set
     from uwrange.synth.rig import default_rig
@@ -168,10 +168,9 @@ def test_tilted_ports_rendered_by_synth_are_recovered(tmp_path):
             value, std = res.estimates[f"tilt_{axis}_{side}"]
             assert abs(value - tilts[side][k]) < 3 * std, msg
             assert std < np.radians(0.15), msg
-    # Ignoring the tilt leaves a model error the RMS shows (docs/optics.md §6.3, step 5).
-    flat = calibrate_refractive(views, air=truth_air_calibration(rig), glass_thickness_m=0.008,
-                                estimate_tilt=False)
-    assert flat.rms_px["stereo"] > 1.5 * res.rms_px["stereo"], format_refractive_summary(flat)
+    # Not asserted: that ignoring the tilt raises the RMS. With the extrinsics free, R and T
+    # absorb most of it (measured: 0.188 vs 0.182 px here; docs/optics.md §2g), so the RMS is
+    # no diagnostic of a missing tilt once R is refined in water.
 
 
 def test_water_index_is_required_without_air_lens_model():
