@@ -33,7 +33,7 @@ def test_depth_hand_values():
 
 
 def test_uncertainty_hand_values():
-    # baselines.md: f = 1200 px, T = 60 mm, 0.25 px -> 0.35 % at 1 m and 1 % at 3 m.
+    # docs/costs.md §8: f = 1200 px, T = 60 mm, 0.25 px -> 0.35 % at 1 m and 1 % at 3 m.
     sigma = depth_uncertainty_m(np.array([1.0, 3.0]), focal_px=1200, baseline_m=0.06,
                                 disparity_noise_px=0.25)
     np.testing.assert_allclose(sigma, [0.25 / 72, 9 * 0.25 / 72])

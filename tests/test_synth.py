@@ -237,7 +237,7 @@ def test_plain_opencv_recovers_air_focal_and_water_ratio(plain_opencv_calibratio
     air, water = plain_opencv_calibrations["air"], plain_opencv_calibrations["water"]
     K_true = np.array(air["truth"]["rig"]["left"]["K"])
     # the issue: air fx, fy within 0.3 % of truth (the plate in front of the lens shifts rays a
-    # little: refraction.md 2j)
+    # little: docs/optics.md §2j)
     assert abs(air["K1"][0, 0] / K_true[0, 0] - 1) < 0.003
     assert abs(air["K1"][1, 1] / K_true[1, 1] - 1) < 0.003
     # f_water / f_air within 0.5 % of the water index used to render (1.34)

@@ -255,7 +255,7 @@ def rectified_truth(
 
     Both are exact up to the depth sampling of step 1. They differ by what the calibration's
     model cannot represent (for a flat port with ``d, t > 0`` the viewpoint moves with the
-    field angle, refraction.md section 1.4; a wrong calibration adds its own error):
+    field angle, docs/optics.md §1.4; a wrong calibration adds its own error):
     :meth:`RectifiedTruth.model_gap_px` measures it. Disparity metrics use the
     correspondence (the matcher's error alone); depth metrics then contain the model error.
     """

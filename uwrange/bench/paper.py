@@ -49,7 +49,7 @@ def prepare_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
     air, water = results["air"].calibration, results["water"].calibration
     rig_water = rig_from_truth(water_truth, source=str(root / "water" / TRUTH_FILE))
     # A housing used in air still has its plate: rays are shifted, not bent, and the virtual
-    # centre sits Delta_air = (1/n_g - 1) t in front of the lens (refraction.md §1.4, n_w = 1).
+    # centre sits Delta_air = (1/n_g - 1) t in front of the lens (docs/optics.md §1.4, n_w = 1).
     truth_air = truth_air_calibration(rig_water.in_medium(1.0))
     calibs = {
         "air calibration": air,

@@ -5,8 +5,8 @@ computes, once per calibration, the remap tables that turn a raw image pair into
 pinhole pair in the working medium (``cv2.remap`` with ``INTER_LINEAR``):
 
 * ``none`` / ``watercal``: plain ``cv2.initUndistortRectifyMap`` with the stored K, dist;
-* ``paraxial``: the same with ``fx, fy`` multiplied by ``n_w`` (refraction.md §6.1);
-* ``radial``: the exact single-viewpoint law (refraction.md §1.5, "Remap table"): for each
+* ``paraxial``: the same with ``fx, fy`` multiplied by ``n_w`` (docs/optics.md §6.1);
+* ``radial``: the exact single-viewpoint law (docs/optics.md §1.5, "Remap table"): for each
   rectified pixel ``p``, ``x = R_rect^T K_rect^-1 p`` (renormalised to z = 1) is a virtual
   normalised coordinate, ``x_a = n_w x / sqrt(1 - (n_w^2 - 1)|x|^2)`` the in-air one, and
   ``K_air distort_air(x_a)`` the raw pixel. An optional virtual-centre shift ``Delta`` moves
@@ -32,6 +32,7 @@ from uwrange.optics.refraction import (
 )
 
 __all__ = [
+    "RectifiedGeometry",
     "Rectification",
     "paraxial_camera_matrix",
     "fit_virtual_distortion",
@@ -51,7 +52,7 @@ def paraxial_camera_matrix(K: np.ndarray, water_index: float) -> np.ndarray:
     Notes
     -----
     Through a flat port parallel to the sensor the paraxial focal length in water is exactly
-    ``n_w f_air`` whatever the port distance and thickness (refraction.md §1.5).
+    ``n_w f_air`` whatever the port distance and thickness (docs/optics.md §1.5).
     """
     K_w = np.array(K, np.float64, copy=True)
     K_w[0, 0] *= water_index
@@ -96,7 +97,7 @@ def fit_virtual_distortion(K_air: np.ndarray, dist_air: np.ndarray,
     k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2)`` (and the same for y), with ``x_u`` the virtual
     normalised coordinate of a raw pixel and ``x_d = K_v^-1 p`` its raw position in virtual
     units. For an ideal lens the fit reproduces the Taylor terms k1 = (n^2-1)/2, ...
-    (refraction.md §1.5, §2b: residual about 0.01 px on 800x600). Used to choose the
+    (docs/optics.md §1.5, §2b: residual about 0.01 px on 800x600). Used to choose the
     rectified field of view, and to export a plain OpenCV model; the remap tables use the
     exact law.
     """

@@ -528,7 +528,7 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
 
 @dataclass(frozen=True)
 class AirWaterComparison:
-    """An air and a water calibration of the same rig (refraction.md §2k).
+    """An air and a water calibration of the same rig (docs/optics.md §2k).
 
     Attributes
     ----------
