@@ -48,6 +48,8 @@ _MOBILENETV2_STAGES = (
     (6, 320, 1, 1),
 )
 _LOW_LEVEL_STAGE = 1
+#: Encoders of :class:`DeepLabConfig` ``backbone``.
+BACKBONES = ("mobilenetv2", "efficientnet-lite0")
 
 
 def make_divisible(value: float, divisor: int = 8) -> int:
@@ -80,6 +82,11 @@ class DeepLabConfig:
         Channels of the projected low-level features.
     decoder_channels : int
         Channels of the decoder's two 3x3 convolutions.
+    backbone : {"mobilenetv2", "efficientnet-lite0"}
+        The encoder: MobileNetV2 with ``width`` (trained from scratch), or EfficientNet-Lite0
+        (:mod:`uwrange.training.efficientnet`, ImageNet weights; ``width`` is not used).
+    encoder_last_block : int
+        EfficientNet-Lite0 only: the last MBConv block kept (10 = 112 channels at stride 16).
     """
 
     num_classes: int = 2
@@ -88,8 +95,12 @@ class DeepLabConfig:
     aspp_channels: int = 128
     low_level_channels: int = 32
     decoder_channels: int = 128
+    backbone: str = "mobilenetv2"
+    encoder_last_block: int = 10
 
     def __post_init__(self) -> None:
+        if self.backbone not in BACKBONES:
+            raise InputError(f"expected backbone one of {', '.join(BACKBONES)}, got {self.backbone!r}")
         if self.num_classes < 2:
             raise InputError(f"expected num_classes >= 2, got {self.num_classes}")
         if not 0.1 <= self.width <= 2.0:
@@ -244,7 +255,12 @@ class DeepLabV3Plus(nn.Module):
         super().__init__()
         self.config = config or DeepLabConfig()
         c = self.config
-        self.backbone = MobileNetV2Backbone(c.width)
+        if c.backbone == "efficientnet-lite0":
+            from uwrange.training.efficientnet import EfficientNetLite0Encoder
+
+            self.backbone = EfficientNetLite0Encoder(c.encoder_last_block)
+        else:
+            self.backbone = MobileNetV2Backbone(c.width)
         self.aspp = _ASPP(self.backbone.high_channels, c.aspp_channels, c.atrous_rates)
         self.low_project = _conv_bn_relu(self.backbone.low_channels, c.low_level_channels, 1)
         self.decoder = nn.Sequential(

@@ -234,8 +234,9 @@ def export_model(model: DeepLabV3Plus, out_path: str | Path, *, input_size_wh: t
     full = dict(info or {})
     full.update({
         "architecture": {
-            "name": "DeepLabv3+ (Chen et al. 2018), MobileNetV2 backbone, output stride 16, "
-                    "depthwise-separable ASPP and decoder",
+            "name": f"DeepLabv3+ (Chen et al. 2018), "
+                    f"{'EfficientNet-Lite0' if model.config.backbone == 'efficientnet-lite0' else 'MobileNetV2'} "
+                    "backbone, output stride 16, depthwise-separable ASPP and decoder",
             **model.config.to_dict(),
         },
         "onnx_opset": ONNX_OPSET,
