@@ -123,7 +123,6 @@ def _card_info(data, res, record, start_card, *, images, val_fraction, seed, bat
             "batch_norm": "frozen (running statistics of the start model)",
             "seconds_per_epoch": round(res.seconds_per_epoch, 1),
             "train_minutes": round(res.minutes, 2), "history": res.history,
-            "command": "uwrange train " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "uwrange train",
         },
         "fine_tuned_from": {**record, "architecture": start_card.info.get("architecture")},
         "validation_iou": {
