@@ -503,7 +503,7 @@ def test_same_inputs_same_outputs(scene, tmp_path):
     names = sorted(p.name for p in outs[0].iterdir())
     assert names == sorted(p.name for p in outs[1].iterdir())
     for name in names:
-        if name != "result.json":
+        if name not in ("result.json", "report.html"):  # both record the run's timings
             # the PLY header records its writing time ("made by ... at ..."): left aside
             one, two = ((o / name).read_bytes() for o in outs)
             if name.endswith(".ply"):

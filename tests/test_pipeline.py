@@ -130,8 +130,10 @@ def test_cli_json_and_outputs(scene, tmp_path):
     assert {"full_frame", "speedup", "agreement"} <= set(doc)
     assert t["range_m"] >= t["depth_m"] > 0
     for name in ("overlay.png", "disparity.png", "depth_color.png", "depth_mm.png", "depth.npy",
-                 "mask.png", "target_1.ply", "result.json"):
+                 "mask.png", "target_1.ply", "result.json", "report.html"):
         assert (out / name).is_file(), name
+    page = (out / "report.html").read_text(encoding="utf-8")
+    assert f"{1000 * t['depth_m']:.1f}" in page and page.count("data:image/png;base64,") >= 3
     depth_mm = cv2.imread(str(out / "depth_mm.png"), cv2.IMREAD_UNCHANGED)
     depth = np.load(out / "depth.npy")
     ok = np.isfinite(depth) & (depth_mm > 0)

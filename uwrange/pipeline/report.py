@@ -28,6 +28,7 @@ from uwrange.pipeline.result import Measurement
 from uwrange.pipeline.run import PairResult
 from uwrange.timing import format_timing_report
 from uwrange.viz.colormap import write_depth_colormap, write_disparity_colormap
+from uwrange.viz.html import measurement_page, write_page
 from uwrange.viz.overlay import write_overlay
 
 __all__ = ["MEASURE_FORMAT", "result_document", "format_summary", "write_measure_outputs"]
@@ -191,7 +192,12 @@ def write_measure_outputs(m: Measurement, out_dir: str | Path) -> Measurement:
     with atomic_update(out, last=("result.json",)) as tmp:
         _write_measure_files(m, tmp)
         written = m.written(out, 1000 * (time.perf_counter() - t0))
-        write_json(tmp / "result.json", result_document(written))
+        doc = result_document(written)
+        # One self-contained page to look at (images inline), beside the files it shows.
+        write_page(tmp / "report.html", measurement_page(doc, images={
+            "overlay": tmp / "overlay.png", "depth (colour map)": tmp / "depth_color.png",
+            "disparity (colour map)": tmp / "disparity.png"}))
+        write_json(tmp / "result.json", doc)
     return written
 
 
@@ -203,7 +209,11 @@ def _write_measure_files(m: Measurement, out: Path) -> None:
               if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
               for i, t in enumerate(result.targets)]
     write_overlay(out / "overlay.png", result.rectified_left, result.target_masks, labels,
-                  title="uwrange measure")
+                  title="uwrange measure",
+                  uncertainties_m=[t.uncertainty_m if math.isfinite(t.uncertainty_m) else None
+                                   for t in result.targets],
+                  sizes_m=[t.size_m if all(map(math.isfinite, t.size_m)) else None
+                           for t in result.targets])
     write_disparity_colormap(out / "disparity.png", result.disparity_px)
     write_depth_colormap(out / "depth_color.png", depth)
     write_depth_png_mm(out / "depth_mm.png", depth)

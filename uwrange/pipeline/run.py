@@ -481,9 +481,7 @@ class Pipeline:
                     rng = (self.matcher.min_disparity, self.matcher.num_disparities)
                 boxes.append((t.bbox, rng))
             if point_rect is not None:
-                u, v = int(round(point_rect[0])), int(round(point_rect[1]))
-                x0, y0 = max(u - 4, 0), max(v - 4, 0)
-                boxes.append(((x0, y0, min(9, w - x0), min(9, h - y0)),
+                boxes.append((self._point_box(point_rect),
                               (self.matcher.min_disparity, self.matcher.num_disparities)))
             windows = [crop_window(box, image_size_wh=(w, h), min_disparity=rng[0],
                                    num_disparities=rng[1], margin_px=self.config.matcher.margin_px,
@@ -567,6 +565,13 @@ class Pipeline:
                                     slice(max(0, x0 - reach), x1), out=np.zeros((h, w), np.uint8))
         return gray_l, gray_r
 
+    def _point_box(self, point_rect: tuple[float, float]) -> tuple[int, int, int, int]:
+        """The 9x9 box ``(x, y, w, h)`` around a rectified point (clipped to the image)."""
+        w, h = self.calibration.image_size
+        u, v = int(round(point_rect[0])), int(round(point_rect[1]))
+        x0, y0 = max(u - 4, 0), max(v - 4, 0)
+        return (x0, y0, min(9, w - x0), min(9, h - y0))
+
     def _point_rect(self, point_uv: tuple[float, float] | None) -> tuple[float, float] | None:
         """A raw left pixel in the rectified left frame (None when no point is asked)."""
         if point_uv is None:
@@ -611,9 +616,7 @@ class Pipeline:
                     rng = (self.matcher.min_disparity, self.matcher.num_disparities)
             boxes.append((t.bbox, rng))
         if point_rect is not None:
-            u, v = int(round(point_rect[0])), int(round(point_rect[1]))
-            x0, y0 = max(u - 4, 0), max(v - 4, 0)
-            boxes.append(((x0, y0, min(9, size[0] - x0), min(9, size[1] - y0)), None))
+            boxes.append((self._point_box(point_rect), None))
         windows, ranges = [], []
         for box, rng in boxes:
             lo, n = rng if rng is not None else (self.matcher.min_disparity, self.matcher.num_disparities)

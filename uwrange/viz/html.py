@@ -165,7 +165,9 @@ def write_page(path: str | os.PathLike, page: str) -> Path:
         If the file cannot be written.
     """
     with atomic_write(path) as handle:
-        handle.write(page.encode("utf-8"))
+        # File names with bytes that are not UTF-8 hold lone surrogates (PEP 383): written
+        # as \udcXX escapes, as in the JSON files, so the page stays valid UTF-8.
+        handle.write(page.encode("utf-8", "backslashreplace"))
     return Path(path)
 
 
@@ -232,7 +234,7 @@ def measurement_page(doc: Mapping[str, Any], *, images: Mapping[str, str | os.Pa
                      _mm(t.get("range_m")), f"{_mm(size[0])} x {_mm(size[1])}",
                      100 * float(t.get("valid_fraction", math.nan)), t.get("valid_px"),
                      "yes" if t.get("reliable") else "no", t.get("reason") or ""))
-    targets = Table(("target", "depth (mm)", "+- (mm, 1 sigma)", "range (mm)", "size (mm)",
+    targets = Table(("target", "depth (mm)", "+- (mm, 95 %)", "range (mm)", "size (mm)",
                      "valid (%)", "valid px", "reliable", "reason"), tuple(rows))
     timing = {k: float(v) for k, v in doc["timing_ms"].items()}
     stages = [k for k in timing if k != "total"]
