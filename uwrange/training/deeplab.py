@@ -13,7 +13,7 @@ Architecture (Chen et al. 2018), output stride 16:
 
 The ASPP and decoder 3x3 convolutions are depthwise-separable (depthwise 3x3 + pointwise
 1x1), as in the paper's "Xception" variant: about 5x faster than regular convolutions on
-this CPU (``baselines.md``).
+this CPU (``docs/costs.md`` §4.2).
 
 References
 ----------
@@ -248,7 +248,7 @@ class DeepLabV3Plus(nn.Module):
     Input ``(N, 3, H, W)`` float (normalised image), output ``(N, C, H, W)`` logits at the
     input resolution. ``H`` and ``W`` should be multiples of 16 (the output stride) so that
     the decoder's x4 upsampling lands exactly on the low-level grid; multiples of 32 are also
-    the fastest in onnxruntime (``baselines.md``).
+    the fastest in onnxruntime (``docs/costs.md`` §4.2).
     """
 
     def __init__(self, config: DeepLabConfig | None = None) -> None:
