@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test data model venv clean
+.PHONY: demo test test-slow data model venv clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -27,8 +27,12 @@ demo: $(STAMP)
 	@echo "truth: $$(python3 -c 'import json;t=json.load(open("$(DEMO_SCENE)/truth.json"))["target"];print("median depth %.1f mm" % (1000*t["median_depth_m"]))')"
 	@echo "pictures and result.json in $(DEMO_OUT)/measure, calibration report in $(DEMO_OUT)/calib_report"
 
+# The fast suite (minutes on 2 cores); `make test-slow` runs the tests marked slow (CI runs both).
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not slow"
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow
 
 data: $(STAMP)
 	$(BIN)/uwrange synth dataset calib_data

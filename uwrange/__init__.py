@@ -13,7 +13,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 #: Public name -> module that defines it. Imported on first access (PEP 562), so that
 #: ``import uwrange`` (and the CLI's start-up) loads neither OpenCV nor onnxruntime.
