@@ -422,12 +422,11 @@ class Pipeline:
                 gray_l = to_gray(apply_variant(rect_l, mask, variant))
                 gray_r = to_gray(apply_variant(rect_r, right_mask, variant))
         point_rect = self._point_rect(point_uv)
-        skipped: set[int] = set()
         with timer.stage("match"):
             if full_frame:
                 match = match_stereo(gray_l, gray_r, self.matcher)
             else:
-                windows, ranges, skipped = self._windows(gray_l, gray_r, targets, point_rect)
+                windows, ranges = self._windows(gray_l, gray_r, targets, point_rect)
                 if not windows:
                     match = StereoMatch(np.full(gray_l.shape, np.nan, np.float32), None, ())
                 else:
@@ -435,10 +434,6 @@ class Pipeline:
                                          window_ranges=ranges)
         with timer.stage("range"):
             measured = self.range_targets(match, [t.mask for t in targets])
-            for k in skipped:
-                measured[k] = replace(measured[k], reliable=False, reason=(
-                    "no disparity found by the coarse pass (textureless, occluded or outside "
-                    "the working range): not matched"))
             point = None
             if point_rect is not None:
                 noise = self._noise(match, None)
@@ -472,7 +467,7 @@ class Pipeline:
         point_rect = self._point_rect(point_uv)
         w, h = rect.image_size
         with timer.stage("match"):
-            boxes, skipped = [], set()
+            boxes = []
             for k, (t, m_small) in enumerate(zip(targets, small_masks)):
                 rng = estimate_disparity_range_reduced(
                     small_gl, small_gr, m_small, self.matcher, scale=s, margin_px=2 * s + 8,
@@ -496,10 +491,6 @@ class Pipeline:
         with timer.stage("range"):
             masks = [t.mask for t in targets]
             measured = self._range_masks(match, masks)
-            for k in skipped:
-                measured[k] = replace(measured[k], reliable=False, reason=(
-                    "no disparity found by the coarse pass (textureless, occluded or outside "
-                    "the working range): not matched"))
             point = None
             if point_rect is not None:
                 point = range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
@@ -593,21 +584,19 @@ class Pipeline:
                 for m in masks]
 
     def _windows(self, gray_l: np.ndarray, gray_r: np.ndarray, targets: list[Target], point_rect
-                 ) -> tuple[list[Window], list[tuple[int, int] | None], set[int]]:
+                 ) -> tuple[list[Window], list[tuple[int, int] | None]]:
         """One crop window per target (and the point), with its disparity range.
 
         With ``adaptive_range`` each target's range comes from a coarse match of the pair at
         1/4 size (:func:`uwrange.stereo.matching.estimate_disparity_range`) and the window is a
         shifted crop that extends left only by that range; otherwise every window searches
-        the working range (the crop then extends left by its largest disparity). Targets
-        where the coarse pass finds nothing (textureless, e.g. a false-positive blob of open
-        water) are not matched; their indices are returned as the third item.
+        the working range (the crop then extends left by its largest disparity). A target
+        where the coarse pass finds nothing is searched over the whole working range.
         """
         size = self.calibration.image_size
         opts = self.config.matcher
         boxes: list[tuple[tuple[int, int, int, int], tuple[int, int] | None]] = []
-        skipped: set[int] = set()
-        for k, t in enumerate(targets):
+        for t in targets:
             rng = None
             if opts.adaptive_range:
                 rng = estimate_disparity_range(gray_l, gray_r, t.mask, self.matcher,
@@ -625,8 +614,8 @@ class Pipeline:
             ranges.append(rng)
         if not opts.adaptive_range:
             merged = list(merge_windows(windows))
-            return merged, [None] * len(merged), skipped
-        return windows, ranges, skipped
+            return merged, [None] * len(merged)
+        return windows, ranges
 
     def _noise(self, match: StereoMatch, mask: np.ndarray | None) -> float:
         if match.lr_difference_px is None:

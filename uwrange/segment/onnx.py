@@ -393,6 +393,15 @@ class Segmenter:
         For a two-class model this equals upsampling the logits and taking the argmax
         (interpolation is linear); with more classes it is a close, much cheaper stand-in.
         """
+        ids, output, mask, timer = self._segment(image_bgr, classes, min_area_px, largest_only)
+        return TargetMask(mask=mask, class_ids=ids, timing=_timing(timer))
+
+    def _segment(self, image_bgr: np.ndarray, classes: str | Sequence[str], min_area_px: int,
+                 largest_only: bool) -> tuple[tuple[int, ...], np.ndarray, np.ndarray, StageTimer]:
+        """Run the model and clean its mask: class ids, raw output, mask, the running timer.
+
+        A caller with more post-processing times it under ``post`` again: stages add up.
+        """
         ids = self.card.class_ids(classes)
         if min_area_px < 0:
             raise InputError(f"expected min_area_px >= 0, got {min_area_px}")
@@ -405,7 +414,7 @@ class Segmenter:
         with timer.stage("post"):
             mask = self._mask_full(output, ids, (width, height))
             mask = clean_mask(mask, min_area_px=min_area_px, largest_only=largest_only)
-        return TargetMask(mask=mask, class_ids=ids, timing=_timing(timer))
+        return ids, output, mask, timer
 
     def target_scores(
         self,
@@ -447,18 +456,9 @@ class Segmenter:
         identical to :meth:`target_mask`). A label-map model has no scores: its probability
         is 1 inside its target label and 0 elsewhere.
         """
-        ids = self.card.class_ids(classes)
-        if min_area_px < 0:
-            raise InputError(f"expected min_area_px >= 0, got {min_area_px}")
-        timer = StageTimer()
-        with timer.stage("pre"):
-            tensor = self._preprocess(image_bgr)
-            height, width = np.asarray(image_bgr).shape[:2]
-        with timer.stage("infer"):
-            output = self._infer(tensor)
+        ids, output, mask, timer = self._segment(image_bgr, classes, min_area_px, largest_only)
+        height, width = mask.shape
         with timer.stage("post"):
-            mask = self._mask_full(output, ids, (width, height))
-            mask = clean_mask(mask, min_area_px=min_area_px, largest_only=largest_only)
             if self.card.output_kind == "labels":
                 small = np.isin(self._labels_small(output), ids).astype(np.float32)
                 probability = _resize_nearest(small, (width, height))
