@@ -10,7 +10,7 @@ from uwrange.bench.options import BenchOptions
 from uwrange.bench.run import environment, format_report, run_bench, write_plots
 from uwrange.bench.speed import area_sweep
 from uwrange.cli import main
-from uwrange.errors import DatasetError
+from uwrange.errors import DatasetError, InputError
 from uwrange.io.images import read_image
 from uwrange.pipeline.config import RunConfig
 from uwrange.synth.bundle import write_scene
@@ -18,6 +18,7 @@ from uwrange.synth.rig import default_rig
 from uwrange.synth.scenes import PipeSceneSpec
 from uwrange.synth.truth import truth_water_calibration
 from uwrange.viz.charts import bar_chart, line_chart
+from uwrange.viz.html import bench_page
 
 
 @pytest.fixture(scope="module")
@@ -81,6 +82,15 @@ def test_report_and_plots_from_a_document(tmp_path):
     written = write_plots(doc, tmp_path)
     assert {p.name for p in written} == {"error_vs_distance_water.png", "time_per_stage.png",
                                          "area_vs_time.png"}
+    # the scene table (speed against the OpenCV glue) in the text report and the HTML page
+    doc["speed"]["scenes"] = [{"scene": "water_0.30", "targets": 1, "roi": {"total": stage},
+                               "glue": {"total": dict(stage, median=47.0)}, "speedup_total": 4.7,
+                               "speedup_vs_checked": 9.1, "depth_rel_diff_vs_glue": [0.0002]}]
+    assert "4.70x" in format_report(doc)
+    page = bench_page(doc, plots=written)
+    assert "4.70x" in page and "+0.020 %" in page and page.count("data:image/png;base64,") == 3
+    with pytest.raises(InputError, match="bench document"):
+        bench_page({})
 
 
 def test_charts_draw_something():

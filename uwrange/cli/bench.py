@@ -8,9 +8,8 @@ from pathlib import Path
 
 import click
 
-from uwrange.io.progress import Progress
-
 from uwrange.cli.options import echo_json, json_option, name_list, output_folder
+from uwrange.io.progress import Progress
 
 __all__ = ["bench"]
 
@@ -54,6 +53,7 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
     from uwrange.bench.run import format_report, run_bench, write_plots
     from uwrange.errors import DatasetError
     from uwrange.io.formats import write_json
+    from uwrange.viz.html import bench_page, write_page
 
     root = dataset_dir or DEFAULT_ROOT
     if not root.is_dir():
@@ -71,7 +71,8 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
         steps.finish()
         if out_dir is not None:
             write_json(out_dir / "bench.json", doc)
-            write_plots(doc, out_dir)
+            plots = write_plots(doc, out_dir)
+            write_page(out_dir / "report.html", bench_page(doc, plots=plots))
     finally:
         steps.close()
         if out_dir is None:

@@ -23,7 +23,7 @@ import numpy as np
 from uwrange.errors import InputError
 from uwrange.io.atomic import atomic_write
 
-__all__ = ["Table", "Image", "Section", "png_bytes", "build_page", "write_page",
+__all__ = ["Table", "Image", "Section", "png_bytes", "build_page", "write_page", "bench_page",
            "measurement_page"]
 
 _CSS = """
@@ -252,3 +252,46 @@ def measurement_page(doc: Mapping[str, Any], *, images: Mapping[str, str | os.Pa
     subtitle = f"{made.get('software', 'uwrange')} {made.get('version', '')} " \
                f"{made.get('created_utc', '')}".strip()
     return build_page(title, [s for s in sections if s is not None], subtitle=subtitle)
+
+
+def bench_page(doc: Mapping[str, Any], *, plots: Sequence[str | os.PathLike] = ()) -> str:
+    """The HTML page of a ``uwrange bench`` run: environment, speed per scene, plots.
+
+    Parameters
+    ----------
+    doc : mapping
+        The bench document (``uwrange-bench/1``, ``bench.json``).
+    plots : sequence of path
+        PNG files to inline (:func:`uwrange.bench.run.write_plots`).
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputError
+        If ``doc`` has no ``environment`` or a plot is missing or not a PNG.
+    """
+    env = doc.get("environment")
+    if not isinstance(env, Mapping):
+        raise InputError("expected a uwrange bench document (with 'environment'), got none")
+    sections = [Section("Environment", tables=(Table(("key", "value"),
+                                                     tuple((k, v) for k, v in env.items())),))]
+    scenes = (doc.get("speed") or {}).get("scenes") or []
+    if scenes:
+        rows = tuple((r["scene"], r["targets"], f"{r['roi']['total']['median']:.0f}",
+                      f"{r['glue']['total']['median']:.0f}", f"{r['speedup_total']:.2f}x",
+                      f"{r['speedup_vs_checked']:.2f}x",
+                      " ".join(f"{100 * d:+.3f} %" for d in r["depth_rel_diff_vs_glue"]))
+                     for r in scenes)
+        sections.append(Section(
+            "Speed against the plain OpenCV glue",
+            paragraphs=("Compute ms (rectify + segment + match + range), median of the repeats; "
+                        "glue: rectify both images, one full-frame SGBM, median depth.",),
+            tables=(Table(("scene", "targets", "uwrange ms", "glue ms", "speed-up",
+                           "vs checked full frame", "depth vs glue"), rows),)))
+    if plots:
+        sections.append(Section("Plots", images=tuple(
+            Image(_read_png(p, Path(p).stem), caption=Path(p).stem) for p in plots)))
+    return build_page("uwrange bench", sections, subtitle=str(doc.get("root", "")))
