@@ -154,8 +154,8 @@ def format_summary(doc: dict[str, Any]) -> str:
     ref = doc.get("full_frame", {}).get("timing_ms") if doc.get("full_frame") else None
     lines.append(format_timing_report(doc["timing_ms"], reference_ms=ref))
     if ref:
-        lines.append(f"speed-up vs the plain OpenCV glue (rectify + one full-frame SGBM): "
-                     f"{doc['speedup']:.2f}x")
+        lines.append(f"speed-up vs rectify + one full-frame SGBM (the glue's matching; same "
+                     f"ranging): {doc['speedup']:.2f}x")
         if doc.get("speedup_vs_checked"):
             lines.append(f"speed-up vs full frame with the mirrored left-right pass: "
                          f"{doc['speedup_vs_checked']:.2f}x")
