@@ -14,7 +14,7 @@ uncertainty model are explained in ``docs/matching.md``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import cv2
 import numpy as np
@@ -393,10 +393,15 @@ def measure_target(
     x0, y0, bw, bh = bbox
     rows, cols = np.nonzero(mask[y0:y0 + bh, x0:x0 + bw])
     target_d = disp[y0:y0 + bh, x0:x0 + bw][rows, cols]
-    x, y, z = _point_components((cols + x0).astype(np.float64), (rows + y0).astype(np.float64),
-                                target_d, geometry)
-    keep = _gate(z, depth_gate_m)
-    x, y, z = x[keep], y[keep], z[keep]
+    # Rectified-frame coordinates of every target pixel, but the rotation to the camera frame
+    # only where it is needed: Z for every pixel (gate, median), X and Y for the sample below.
+    xr, yr, zr = _point_components((cols + x0).astype(np.float64), (rows + y0).astype(np.float64),
+                                   target_d, replace(geometry, rectified_to_camera=None))
+    r = None if geometry.rectified_to_camera is None else \
+        np.asarray(geometry.rectified_to_camera, dtype=np.float64).reshape(3, 3)
+    z = zr if r is None else r[2, 0] * xr + r[2, 1] * yr + r[2, 2] * zr
+    keep = np.flatnonzero(_gate(z, depth_gate_m))
+    z = z[keep]
     target_px, valid_px = int(rows.size), int(z.size)
     valid_fraction = valid_px / target_px
     reason = _unreliable_reason(
@@ -414,7 +419,10 @@ def measure_target(
     # costs no more than a small one. A partition per statistic, no (N, 3) sorts.
     depth = float(np.median(z))
     step = max(1, z.size // _STATS_SAMPLES)
-    xs, ys, zs = x[::step], y[::step], z[::step]
+    sample = keep[::step]
+    zs = z[::step]
+    xs, ys = (xr[sample], yr[sample]) if r is None else \
+        (r[i, 0] * xr[sample] + r[i, 1] * yr[sample] + r[i, 2] * zr[sample] for i in range(2))
     centroid = np.array([np.median(xs), np.median(ys), depth])
     ranges = np.sqrt(xs * xs + ys * ys + zs * zs)
     low, high = np.percentile(xs, [2.0, 98.0]), np.percentile(ys, [2.0, 98.0])
