@@ -66,3 +66,20 @@ def test_measure_target_interval_is_the_95_percent_budget():
     assert m.uncertainty_m == pytest.approx(expected, rel=1e-9)
     assert m.uncertainty_confidence == 0.95 and m.disparity_noise_m == plain.disparity_noise_m
     assert replace(model, offset_m=0.0).offset_m == 0.0
+
+
+def test_calibration_budget_grows_with_distance_as_the_formula():
+    from uwrange.calib.uncertainty import calibration_budget_m
+
+    calib = _calib()  # f = 1200 px (P1), B = 72 / 1200 = 0.06 m, watercal: offset 1.5 mm
+    e = error_model_for(calib)
+    half = calibration_budget_m(calib, (0.5, 2.0))
+    for z, u in zip((0.5, 2.0), half):
+        sigma = math.sqrt((z * z / 72.0 * e.disparity_bias_px) ** 2 + (0.001 * z) ** 2 + 0.0015 ** 2)
+        assert u == pytest.approx(CONFIDENCE_95_Z * sigma, rel=1e-9)
+    assert half[1] > half[0]
+    with pytest.raises(InputError, match="positive distances"):
+        calibration_budget_m(calib, (0.0,))
+    flat = _calib(P2=np.hstack([np.eye(3) * 1200.0, np.zeros((3, 1))]))
+    with pytest.raises(InputError, match="baseline"):
+        calibration_budget_m(flat)

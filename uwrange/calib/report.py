@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from uwrange.calib.uncertainty import BUDGET_DISTANCES_M, calibration_budget_m
 from uwrange.errors import InputError
 from uwrange.io.atomic import atomic_write
 
@@ -109,6 +110,9 @@ def format_summary(result: "CalibrationResult") -> str:
         lines.append(f"{side:5s}: fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f}"
                      f"  dist [{', '.join(f'{v:+.4f}' for v in D)}]  coverage {cov.grid_fraction:.0%}"
                      f" (edges {cov.edge_fraction:.0%})")
+    budget = calibration_budget_m(c)
+    lines.append("depth error from the calibration alone (95 %, no matching noise): " + ", ".join(
+        f"{z:g} m +- {1000 * u:.1f} mm" for z, u in zip(BUDGET_DISTANCES_M, budget)))
     for r in result.rejected:
         lines.append(f"rejected {r.name}: {r.reason}")
     for w in _all_warnings(result):

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
 
-__all__ = ["DepthErrorModel", "error_model_for", "CONFIDENCE_95_Z"]
+__all__ = ["DepthErrorModel", "error_model_for", "CONFIDENCE_95_Z", "calibration_budget_m",
+           "BUDGET_DISTANCES_M"]
 
 #: Two-sided 95 % quantile of the normal distribution.
 CONFIDENCE_95_Z = 1.959964
@@ -113,3 +114,36 @@ def error_model_for(calibration: StereoCalibration) -> DepthErrorModel:
     else:
         offset_m = 0.0005
     return DepthErrorModel(disparity_bias_px=bias_px, scale_rel=scale_rel, offset_m=offset_m)
+
+
+#: Distances of the depth-error budget that ``uwrange calibrate`` prints, m.
+BUDGET_DISTANCES_M = (0.5, 1.0, 2.0, 3.0)
+
+
+def calibration_budget_m(calibration: StereoCalibration,
+                         distances_m: tuple[float, ...] = BUDGET_DISTANCES_M) -> list[float]:
+    """What the calibration alone costs in depth: the 95 % half-width at each distance, m.
+
+    The systematic terms of :func:`error_model_for` (disparity bias, scale, offset) at depth
+    :math:`Z`, with :math:`f` and :math:`B` of the rectified pair (``P1``, ``P2``) and no
+    measurement noise: a lower bound of what ``measure`` reports there (mrcal's projection
+    uncertainty plays this role for a pinhole).
+
+    Raises
+    ------
+    InputError
+        A distance that is not positive, or a calibration without a baseline.
+    """
+    e = error_model_for(calibration)
+    focal = float(calibration.P1[0, 0])
+    baseline = abs(float(calibration.P2[0, 3]) / float(calibration.P2[0, 0])) if calibration.P2[0, 0] else 0.0
+    if not (focal > 0 and baseline > 0):
+        raise InputError(f"expected a rectified pair with f > 0 and a baseline, got f = {focal}, "
+                         f"B = {baseline}")
+    out = []
+    for z in distances_m:
+        if not z > 0:
+            raise InputError(f"expected positive distances, got {z}")
+        bias = (z + calibration.centre_shift_m) ** 2 / (focal * baseline) * e.disparity_bias_px
+        out.append(e.quantile * (bias ** 2 + (z * e.scale_rel) ** 2 + e.offset_m ** 2) ** 0.5)
+    return out
