@@ -238,9 +238,25 @@ def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
             groups, series, ylabel="ms",
             title=f"Time per stage, median ms ({sp['scene']}, "
                   f"{'truth mask' if sp.get('modes_truth_mask') else sp.get('roi_source', 'model')})")))
+        if sp.get("scenes"):
+            written.append(write_png(out / "time_per_stage_scenes.png", scene_stage_chart(sp["scenes"])))
         sweep = sp["area_sweep"]
         written.append(write_png(out / "area_vs_time.png", line_chart(
             {"match (3-way)": ([100 * r["target_area_fraction"] for r in sweep],
                                [r["match_ms"]["median"] for r in sweep])},
             title="Match time vs target area", xlabel="target area (% of image)", ylabel="ms")))
     return written
+
+
+def scene_stage_chart(rows: list[dict[str, Any]]):
+    """Stacked stage medians per bundled scene: uwrange's ROI path beside the OpenCV glue."""
+    from uwrange.viz.charts import bar_chart
+
+    groups, series = [], {s: [] for s in COMPUTE_STAGES}
+    for r in rows:
+        for kind, label in (("roi", "uwrange"), ("glue", "glue")):
+            groups.append(f"{r['scene']} {label}")
+            for s in COMPUTE_STAGES:
+                series[s].append(r[kind].get(s, {}).get("median", 0.0))
+    return bar_chart(groups, series, ylabel="ms", size_wh=(1400, 560),
+                     title="Compute time per stage, median ms: uwrange ROI vs the OpenCV glue")
