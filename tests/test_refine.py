@@ -169,3 +169,89 @@ def test_distance_of_the_refined_mask_matches_the_undamaged_one():
         ("refined", refine_mask(_damage(truth, "leak"), coarse).mask))}
     assert abs(depth["refined"] / depth["truth"] - 1) < 1e-3  # the issue's 0.1 %
     assert abs(depth["leak"] / depth["truth"] - 1) > 1e-3  # the leak did move it
+
+
+# ------------------------------------------------------------------ uwrange measure --refine-mask
+
+@pytest.fixture(scope="module")
+def split_case(tmp_path_factory):
+    """water_0.80 (1280x960): its truth calibration, and its true raw mask split in two by a
+    band across the pipe (rows 45-58 % of its height), both as PNGs."""
+    from uwrange.calib.file import write_calibration
+
+    d = require(SCENES / "water_0.80")
+    root = tmp_path_factory.mktemp("refine")
+    calib = write_calibration(truth_calibration(rig_from_truth(read_truth(d))), root / "calib.yaml")
+    raw = cv2.imread(str(d / "target_mask.png"), 0) > 127
+    split = _damage(raw, "split")
+    cv2.imwrite(str(root / "split.png"), split.astype(np.uint8) * 255)
+    return {"dir": d, "calib": calib, "truth_png": d / "target_mask.png",
+            "split_png": root / "split.png"}
+
+
+def _measure_json(case, *args):
+    import json
+
+    from click.testing import CliRunner
+
+    from uwrange.cli import main
+
+    d = case["dir"]
+    res = CliRunner().invoke(main, ["measure", str(d / "left.jpg"), str(d / "right.jpg"),
+                                    "--calib", str(case["calib"]), "--json", *map(str, args)])
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)
+
+
+def test_measure_refine_mask_joins_a_split_user_mask(split_case):
+    undamaged = _measure_json(split_case, "--mask", split_case["truth_png"])
+    split = _measure_json(split_case, "--mask", split_case["split_png"])
+    refined = _measure_json(split_case, "--mask", split_case["split_png"], "--refine-mask")
+    # Without the check the split mask is two targets (measured 0.790 and 0.830 m, one each
+    # side of the pipe's 0.808 m) and the JSON says nothing of a refinement.
+    assert len(undamaged["targets"]) == 1 and len(split["targets"]) == 2
+    assert "refinement" not in split and "refinement" not in undamaged
+    (t,) = refined["targets"]
+    truth_depth = undamaged["targets"][0]["depth_m"]
+    assert abs(t["depth_m"] / truth_depth - 1) < 1e-3  # the issue's 0.1 % (measured 0.04 %)
+    r = refined["refinement"]
+    assert (r["blobs_in"], r["blobs_out"], r["pixels_removed"]) == (2, 1, 0)
+    assert r["targets"][0]["blobs_merged"] == 2
+    # The band removed 13 % of the pipe's rows (18 120 raw px); the join fills it in 4x4
+    # blocks across the corridor, one coarse pixel wider than the pipe each side (measured
+    # 25 248 px added, 1.39 times the cut).
+    cut = int((cv2.imread(str(split_case["truth_png"]), 0) > 127).sum()
+              - (cv2.imread(str(split_case["split_png"]), 0) > 127).sum())
+    assert 0.9 * cut <= r["pixels_added"] <= 1.5 * cut
+
+
+def test_refine_mask_config_leaves_a_user_mask_alone(split_case):
+    """``segmentation.refine_mask`` is for the model's masks: a --mask is refined only when
+    the run asks for it itself (RoiSource.refine, the CLI's --refine-mask)."""
+    from uwrange.pipeline.config import SegmentOptions
+    from uwrange.pipeline.run import RoiSource, measure
+
+    d = split_case["dir"]
+    config = RunConfig(segmentation=SegmentOptions(refine_mask=True))
+    p = Pipeline(split_case["calib"], config)
+    kept = measure(d / "left.jpg", d / "right.jpg", p,
+                   source=RoiSource("mask", mask_path=split_case["split_png"]))
+    assert len(kept.targets) == 2 and kept.refinement is None
+    asked = measure(d / "left.jpg", d / "right.jpg", p,
+                    source=RoiSource("mask", mask_path=split_case["split_png"], refine=True),
+                    full_frame=True)
+    # The full-frame path has no coarse pass to check by: not applied, and said so.
+    assert len(asked.targets) == 2 and asked.refinement is None
+    assert any("ROI path only" in w for w in asked.warnings)
+
+
+def test_refine_mask_in_the_run_config(tmp_path):
+    from uwrange.errors import ConfigError
+    from uwrange.pipeline.config import load_run_config
+
+    (tmp_path / "run.yaml").write_text("segmentation:\n  refine_mask: true\n")
+    assert load_run_config(tmp_path / "run.yaml").segmentation.refine_mask is True
+    assert RunConfig().segmentation.refine_mask is False
+    (tmp_path / "bad.yaml").write_text("segmentation:\n  refine_mask: 1\n")
+    with pytest.raises(ConfigError, match="true/false"):
+        load_run_config(tmp_path / "bad.yaml")

@@ -40,6 +40,9 @@ __all__ = ["measure"]
               help="Target mask PNG in raw left-image pixels (non-zero = target).")
 @click.option("--roi", "roi_box", callback=number_list(4, integer=True),
               help="Target box x,y,w,h in raw left-image pixels.")
+@click.option("--refine-mask", is_flag=True,
+              help="Check the target mask by the coarse disparity: merge blobs on one surface, "
+                   "drop leaks, grow partial masks (the model's masks; with --mask/--roi theirs).")
 @click.option("--full-frame", is_flag=True, help="Match the whole frame (no ROI crop): the paper's baseline.")
 @click.option("--target", "targets", multiple=True, help="Target class of the model (repeatable).")
 @click.option("--min-distance", type=float, callback=distance_m,
@@ -72,7 +75,8 @@ __all__ = ["measure"]
 @click.option("--smooth", is_flag=True,
               help="Sequences: track each target's depth (gated Kalman filter); depth_smoothed_m beside the raw value.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
-def measure(left, right, calib, config_path, model, card, mask_path, roi_box, full_frame, targets,
+def measure(left, right, calib, config_path, model, card, mask_path, roi_box, refine_mask,
+            full_frame, targets,
             min_distance, max_distance, matcher, block_size, variant, point, compare_full,
             out_dir, as_json, side_by_side, every, start, stop, jobs, scheduler, dask_workers,
             on_error, save_frames, smooth, quiet) -> None:
@@ -92,12 +96,16 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, fu
 
     if sum(x is not None for x in (model, mask_path, roi_box)) > 1:
         raise InputError("expected at most one of --model, --mask and --roi, got several")
-    source = (RoiSource("mask", mask_path=mask_path) if mask_path is not None else
-              RoiSource("roi", box_xywh=roi_box) if roi_box is not None else RoiSource("model"))
+    # --refine-mask with --mask/--roi refines the user's own mask too (asked for explicitly);
+    # the run config's segmentation.refine_mask applies to the model's masks only.
+    source = (RoiSource("mask", mask_path=mask_path, refine=refine_mask) if mask_path is not None
+              else RoiSource("roi", box_xywh=roi_box, refine=refine_mask) if roi_box is not None
+              else RoiSource("model"))
     cwd = Path.cwd()
     config = find_run_config(config_path, cwd).with_overrides(
         model=model, card=card, target_classes=tuple(targets) or None, min_distance_m=min_distance,
-        max_distance_m=max_distance, matcher={"mode": matcher, "block_size": block_size})
+        max_distance_m=max_distance, matcher={"mode": matcher, "block_size": block_size},
+        segmentation={"refine_mask": True if refine_mask else None})
     from uwrange.io.sources import source_kind
 
     single = not side_by_side and right is not None and source_kind(left) == "image" \

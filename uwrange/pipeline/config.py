@@ -21,6 +21,7 @@ Example ``uwrange.yaml``::
     segmentation:
       min_area_px: 400
       largest_only: false
+      refine_mask: false               # check the model's masks by the coarse disparity
 """
 
 from __future__ import annotations
@@ -56,10 +57,17 @@ class MatchOptions:
 
 @dataclass(frozen=True)
 class SegmentOptions:
-    """Mask post-processing: drop components under ``min_area_px``; optionally keep the largest."""
+    """Mask post-processing: drop components under ``min_area_px``; optionally keep the largest.
+
+    ``refine_mask``: check the model's masks against the coarse disparity
+    (:func:`uwrange.pipeline.refine.refine_mask`: merge blobs on one surface, drop leaks, grow
+    partial masks). A user's ``--mask``/``--roi`` is refined only when the run asks for it
+    itself (:attr:`uwrange.pipeline.run.RoiSource.refine`).
+    """
 
     min_area_px: int = 400
     largest_only: bool = False
+    refine_mask: bool = False
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,8 @@ def result_document(m: Measurement) -> dict[str, Any]:
         "output_dir": None if m.output_dir is None else str(m.output_dir),
         "setup_ms": m.setup_ms,
     }
+    if result.refinement is not None:  # only when the mask check by geometry ran
+        doc["refinement"] = result.refinement
     if result.full_frame is not None:
         ff = result.full_frame
         doc["full_frame"] = {"timing_ms": dict(ff.timing_ms),

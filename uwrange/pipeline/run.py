@@ -36,11 +36,13 @@ from uwrange.calib.uncertainty import error_model_for
 from uwrange.errors import ImageError, InputError, ModelError
 from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
+from uwrange.pipeline.refine import refine_mask
 from uwrange.segment.masks import Target, clean_mask, split_targets
 from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
     MatcherConfig,
     StereoMatch,
+    coarse_config,
     disparity_search_range,
     estimate_disparity_noise_from_roughness_px,
     estimate_disparity_noise_px,
@@ -57,6 +59,7 @@ from uwrange.stereo.ranging import (
     range_point,
 )
 from uwrange.stereo.roi import (
+    DEFAULT_MARGIN_PX,
     Window,
     area_fraction,
     crop_window,
@@ -88,11 +91,14 @@ class RoiSource:
 
     kind : 'model' (segment the rectified left image), 'mask' (a raw-left-frame mask image),
     'roi' (a box ``(x, y, w, h)`` in raw left pixels), or 'none' (no target: ``--point`` only).
+    refine : check a 'mask' or 'roi' target by the coarse disparity too (``--refine-mask``
+    given with ``--mask``/``--roi``); the model's masks follow ``segmentation.refine_mask``.
     """
 
     kind: str = "model"
     mask_path: Path | None = None
     box_xywh: tuple[int, int, int, int] | None = None
+    refine: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in ("model", "mask", "roi", "none"):
@@ -121,6 +127,9 @@ class PairResult:
     warnings: list[str] = field(default_factory=list)
     full_frame: "PairResult | None" = None
     full_frame_checked: "PairResult | None" = None
+    #: What the geometric mask check did (:meth:`uwrange.pipeline.refine.RefineRecord.to_dict`);
+    #: None when it did not run.
+    refinement: dict | None = None
 
     @cached_property
     def rectified_left(self) -> np.ndarray:
@@ -439,6 +448,10 @@ class Pipeline:
                 noise = self._noise(match, None)
                 point = range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
                                     disparity_noise_px=noise)
+        if targets and self._refines(source):
+            warnings.append("the mask check by geometry (refine_mask) runs on the ROI path only "
+                            "(it needs its coarse pass): not applied with --full-frame, a variant "
+                            "or adaptive_range: false")
         if self.valid_area[0] < 0.8:
             warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
                             "left image: check the calibration")
@@ -464,6 +477,10 @@ class Pipeline:
             small_r = rectify_reduced(right, self._maps_half[1], s)
             small_gl, small_gr = to_gray(small_l), to_gray(small_r)
         targets, small_masks = self._roi_targets(source, small_l, timer)
+        refinement = None
+        if targets and self._refines(source):
+            targets, small_masks, refinement = self._refine_targets(targets, small_masks,
+                                                                    small_gl, small_gr, timer)
         point_rect = self._point_rect(point_uv)
         w, h = rect.image_size
         with timer.stage("match"):
@@ -503,7 +520,57 @@ class Pipeline:
         warnings.extend(self.setup_warnings)
         return PairResult(measured, masks, match.disparity_px, match.windows, timer.timing_ms,
                           lambda: rectify_region(left, rect.map_left, slice(None), slice(None)), roi, matcher, self.geometry,
-                          tuple(match.window_ranges), point, warnings)
+                          tuple(match.window_ranges), point, warnings, refinement=refinement)
+
+    def _refines(self, source: RoiSource) -> bool:
+        """Is the geometric mask check asked for this source? The model's masks: by the
+        config; a user's mask or box only when the run asked for it too (issue 12: "keep
+        --mask/--roi untouched unless asked")."""
+        if source.kind == "model":
+            return self.config.segmentation.refine_mask
+        return source.kind in ("mask", "roi") and source.refine
+
+    def _refine_targets(self, targets: list[Target], small_masks: list[np.ndarray],
+                        small_gl: np.ndarray, small_gr: np.ndarray, timer: StageTimer
+                        ) -> tuple[list[Target], list[np.ndarray], dict]:
+        """The targets checked by the coarse disparity (:func:`uwrange.pipeline.refine.refine_mask`).
+
+        One coarse match of the 1/4-size pair (the matcher of the per-target coarse pass,
+        :func:`uwrange.stereo.matching.coarse_config`) in one shifted window around the union
+        of the targets' boxes; the whole target mask is refined, re-split into targets and
+        their 1/4-size masks. Coarse disparities at the ends of the coarse range are no
+        measurement (as in :func:`~uwrange.stereo.matching.estimate_disparity_range_reduced`)
+        and count as invalid. Growth reaches as far as that window (the boxes plus
+        ``DEFAULT_MARGIN_PX`` full-size px).
+        """
+        s = COARSE_SCALE
+        hs, ws = small_gl.shape[:2]
+        seg = self.config.segmentation
+        coarse = coarse_config(self.matcher, s)
+        with timer.stage("match"):
+            box = cv2.boundingRect(np.any(small_masks, axis=0).astype(np.uint8))
+            try:
+                window = crop_window(box, image_size_wh=(ws, hs), min_disparity=coarse.min_disparity,
+                                     num_disparities=coarse.num_disparities,
+                                     margin_px=math.ceil(DEFAULT_MARGIN_PX / s), shifted=True)
+            except InputError:  # no right pixel can match the targets: nothing to check by
+                return targets, small_masks, None
+            d = match_stereo(small_gl, small_gr, coarse, windows=[window],
+                             window_ranges=[None]).disparity_px
+            d = np.where((d > coarse.min_disparity) & (d < coarse.max_disparity), d, np.nan)
+        with timer.stage("segment"):
+            full = np.any([t.mask for t in targets], axis=0)
+            refined = full.copy()
+            # refine_mask needs the mask s times the coarse size; rows and columns past the
+            # last whole coarse pixel keep the mask as it was.
+            res = refine_mask(full[: hs * s, : ws * s], d)
+            refined[: hs * s, : ws * s] = res.mask
+            new = split_targets(refined, min_area_px=max(1, seg.min_area_px)) if refined.any() else []
+            if seg.largest_only:
+                new = new[:1]
+            small = [cv2.resize(t.mask[: hs * s, : ws * s].astype(np.float32), (ws, hs),
+                                interpolation=cv2.INTER_AREA) >= 0.5 for t in new]
+        return new, small, res.record.to_dict()
 
     def _roi_targets(self, source: RoiSource, small_left: np.ndarray, timer: StageTimer
                      ) -> tuple[list[Target], list[np.ndarray]]:

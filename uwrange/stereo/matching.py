@@ -43,6 +43,7 @@ __all__ = [
     "compute_disparity",
     "estimate_disparity_range",
     "estimate_disparity_range_reduced",
+    "coarse_config",
     "left_right_difference",
     "estimate_disparity_noise_px",
     "estimate_disparity_noise_from_roughness_px",
@@ -697,6 +698,18 @@ def estimate_disparity_range(
         min_valid_px=min_valid_px, fallback_to_configured=fallback_to_configured)
 
 
+def coarse_config(config: MatcherConfig, scale: int) -> MatcherConfig:
+    """The matcher of a pair reduced by ``scale``: the same options over the range
+    :math:`[\\lfloor d_0 / s \\rfloor, \\lceil (d_0 + N) / s \\rceil)` (widened to a multiple
+    of 16), the speckle window shrunk by :math:`s^2` (it counts pixels), no exact-3-way crop.
+    """
+    low = math.floor(config.min_disparity / scale)
+    span = math.ceil((config.min_disparity + config.num_disparities) / scale) - low
+    return replace(config, min_disparity=low, num_disparities=16 * math.ceil(span / 16),
+                   speckle_window_size=config.speckle_window_size // scale**2,
+                   exact_3way_roi=False)
+
+
 def estimate_disparity_range_reduced(
     left_small: np.ndarray,
     right_small: np.ndarray,
@@ -724,11 +737,7 @@ def estimate_disparity_range_reduced(
     size = (left_small.shape[1], left_small.shape[0])
     if not small_mask.any():
         return configured
-    low = math.floor(config.min_disparity / scale)
-    span = math.ceil((config.min_disparity + config.num_disparities) / scale) - low
-    coarse = replace(config, min_disparity=low, num_disparities=16 * math.ceil(span / 16),
-                     speckle_window_size=config.speckle_window_size // scale**2,
-                     exact_3way_roi=False)
+    coarse = coarse_config(config, scale)
     box = cv2.boundingRect(small_mask.astype(np.uint8))
     try:
         window = crop_window(box, image_size_wh=size, min_disparity=coarse.min_disparity,
