@@ -38,6 +38,7 @@ from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.refine import refine_mask
 from uwrange.segment.masks import Target, clean_mask, split_targets
+from uwrange.stereo.ambiguity import ambiguous_fraction
 from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
     MatcherConfig,
@@ -79,6 +80,11 @@ COMPUTE_STAGES = ("rectify", "segment", "match", "range")
 
 #: Reduction of the ROI path's coarse rectified pair (segmenter input, coarse disparity pass).
 COARSE_SCALE = 4
+
+#: Targets where more of the sampled pixels than this have a second cost minimum as deep as
+#: the first are marked unreliable (periodic texture). The bundled scenes give 0.005-0.067,
+#: stripes of a period inside the range 0.52 (tests/test_ambiguity.py).
+AMBIGUOUS_FRACTION = 0.25
 
 #: The paper's image variants (Sci. Rep. 2024, Tables 3-4).
 VARIANTS = ("original", "target", "mixed", "generated")
@@ -484,8 +490,13 @@ class Pipeline:
         point_rect = self._point_rect(point_uv)
         w, h = rect.image_size
         with timer.stage("match"):
-            boxes = []
+            boxes, ambiguous = [], {}
+            coarse = coarse_config(self.matcher, s)
             for k, (t, m_small) in enumerate(zip(targets, small_masks)):
+                fraction = ambiguous_fraction(small_gl, small_gr, m_small, coarse.min_disparity,
+                                              coarse.num_disparities)
+                if fraction > AMBIGUOUS_FRACTION:
+                    ambiguous[k] = fraction
                 rng = estimate_disparity_range_reduced(
                     small_gl, small_gr, m_small, self.matcher, scale=s, margin_px=2 * s + 8,
                     fallback_to_configured=False)
@@ -508,6 +519,11 @@ class Pipeline:
         with timer.stage("range"):
             masks = [t.mask for t in targets]
             measured = self._range_masks(match, masks)
+            for k, fraction in ambiguous.items():
+                measured[k] = replace(measured[k], reliable=False, reason=(
+                    f"periodic texture: {100 * fraction:.0f} % of the target's pixels match as "
+                    "well at a second disparity, so the depth may be a period off (narrow "
+                    "--min-distance/--max-distance around the expected range)"))
             point = None
             if point_rect is not None:
                 point = range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
