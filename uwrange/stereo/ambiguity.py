@@ -10,6 +10,7 @@ second-best separated minimum is nearly as good as the best.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from uwrange.errors import InputError
@@ -87,14 +88,18 @@ def ambiguous_fraction(left_gray: np.ndarray, right_gray: np.ndarray, mask: np.n
         return float("nan")
     step = max(1, rows.size // max_samples)
     rows, cols = rows[::step], cols[::step]
-    offsets = np.arange(-half, half + 1)
-    dv, du = np.meshgrid(offsets, offsets, indexing="ij")
-    lv, lu = rows[:, None] + dv.ravel(), cols[:, None] + du.ravel()         # (n, b^2)
-    lpatch = left[lv, lu].astype(np.int32)
-    disparities = np.arange(min_disparity, d_max + 1)
-    ru = lu[:, None, :] - disparities[None, :, None]                       # (n, D, b^2)
-    rpatch = right[np.broadcast_to(lv[:, None, :], ru.shape), ru].astype(np.int32)
-    cost = np.abs(rpatch - lpatch[:, None, :]).sum(axis=2).astype(np.float64)  # (n, D)
+    # One SAD image per disparity over the samples' box (OpenCV box filter), read at the
+    # samples: D small image operations instead of a (samples x D x block) gather.
+    y0, y1 = int(rows.min()) - half, int(rows.max()) + half + 1
+    x0, x1 = int(cols.min()) - half, int(cols.max()) + half + 1
+    lbox = left[y0:y1, x0:x1]
+    r_rows, r_cols = rows - y0, cols - x0
+    cost = np.empty((rows.size, num_disparities), np.float64)
+    for j, d in enumerate(range(min_disparity, d_max + 1)):
+        diff = cv2.absdiff(lbox, right[y0:y1, x0 - d:x1 - d])
+        sad = cv2.boxFilter(diff, cv2.CV_32F, (block_px, block_px), normalize=False,
+                            borderType=cv2.BORDER_REPLICATE)
+        cost[:, j] = sad[r_rows, r_cols]
     best = np.argmin(cost, axis=1)
     best_cost = cost[np.arange(cost.shape[0]), best]
     far = np.abs(np.arange(cost.shape[1])[None, :] - best[:, None]) >= min_separation_px
