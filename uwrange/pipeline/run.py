@@ -82,7 +82,7 @@ COMPUTE_STAGES = ("rectify", "segment", "match", "range")
 COARSE_SCALE = 4
 
 #: Targets where more of the sampled pixels than this have a second cost minimum as deep as
-#: the first are marked unreliable (periodic texture). The bundled scenes give 0.005-0.067,
+#: the first are marked unreliable (periodic texture). The bundled scenes give 0.000-0.050,
 #: stripes of a period inside the range 0.52 (tests/test_ambiguity.py).
 AMBIGUOUS_FRACTION = 0.25
 

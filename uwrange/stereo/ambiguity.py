@@ -17,6 +17,9 @@ from uwrange.errors import InputError
 
 __all__ = ["ambiguous_fraction"]
 
+#: Rows of the band the samples are drawn from (1/4-size pixels).
+_BAND_ROWS = 48
+
 
 def ambiguous_fraction(left_gray: np.ndarray, right_gray: np.ndarray, mask: np.ndarray,
                        min_disparity: int, num_disparities: int, *, block_px: int = 5,
@@ -86,6 +89,11 @@ def ambiguous_fraction(left_gray: np.ndarray, right_gray: np.ndarray, mask: np.n
     rows, cols = rows[ok], cols[ok]
     if rows.size == 0:
         return float("nan")
+    # A band of at most _BAND_ROWS rows through the middle of the target keeps the cost images
+    # small (their cost grows with the band's area times the number of disparities).
+    middle = int(np.median(rows))
+    band = np.abs(rows - middle) <= _BAND_ROWS // 2
+    rows, cols = rows[band], cols[band]
     step = max(1, rows.size // max_samples)
     rows, cols = rows[::step], cols[::step]
     # One SAD image per disparity over the samples' box (OpenCV box filter), read at the
