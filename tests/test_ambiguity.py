@@ -32,7 +32,7 @@ def test_random_texture_is_not_ambiguous(mask):
     rng = np.random.default_rng(0)
     texture = cv2.GaussianBlur(rng.integers(0, 256, (H, W + 60)).astype(np.uint8), (3, 3), 0)
     left, right = _pair(texture.astype(float), rng)
-    # measured 0.00; the bundled scenes at 1/4 size give 0.005-0.067
+    # measured 0.00; the bundled scenes at 1/4 size give 0.000-0.050
     assert ambiguous_fraction(left, right, mask, 0, 32) < 0.1
 
 
