@@ -35,7 +35,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "export": ("uwrange.cli.export", "export",
                "Export a calibration for ROS (camera_info), OpenCV, Middlebury or as JSON."),
     "measure": ("uwrange.cli.measure", "measure",
-                "Range the target(s) of one stereo pair: rectify, segment, ROI SGBM, Z = fT/d."),
+                "Range the targets of a stereo pair or a sequence: rectify, segment, ROI SGBM, Z = fT/d."),
     "segment": ("uwrange.cli.segment", "segment",
                 "Run the segmenter alone on images of any size: mask, overlay, blobs (JSON)."),
     "train": ("uwrange.cli.train", "train",
