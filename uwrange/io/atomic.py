@@ -69,21 +69,29 @@ def atomic_write(path: str | os.PathLike) -> Iterator[IO[bytes]]:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
     except OSError as exc:
         raise os_error(exc, "creating", target) from exc
-    try:
+    with _removed_on_failure(tmp, target, "writing"):
         with os.fdopen(fd, "wb") as handle:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, target)
-    except UwrangeError:  # already a clean error (an ImageError is also an OSError)
-        tmp.unlink(missing_ok=True)
-        raise
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise os_error(exc, "writing", target) from exc
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+
+
+
+@contextmanager
+def _removed_on_failure(tmp: Path, target: Path, doing: str) -> Iterator[None]:
+    """Remove the temporary file or folder ``tmp`` when the block fails, and turn an OS error
+    into one clean error about ``target`` (:func:`uwrange.errors.os_error`)."""
+    try:
+        yield
+    except BaseException as exc:
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and not isinstance(exc, UwrangeError):
+            raise os_error(exc, doing, target) from exc
+        raise  # already a clean error (an ImageError is also an OSError), or not an OS error
 
 
 def _sibling(target: Path, kind: str, suffix: str = "") -> Path:
@@ -139,7 +147,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     target = Path(path)
     _make_parent(target)
     tmp = _sibling(target, "tmp", target.suffix)
-    try:
+    with _removed_on_failure(tmp, target, "writing"):
         yield tmp
         if not tmp.is_file():
             raise InputError(
@@ -152,15 +160,6 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         finally:
             os.close(fd)
         os.replace(tmp, target)
-    except UwrangeError:  # already a clean error (an ImageError is also an OSError)
-        tmp.unlink(missing_ok=True)
-        raise
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise os_error(exc, "writing", target) from exc
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 @contextmanager
@@ -214,7 +213,7 @@ def atomic_folder(path: str | os.PathLike, *, replace: bool = False) -> Iterator
         os.mkdir(tmp, 0o777)
     except OSError as exc:
         raise os_error(exc, "creating a folder next to", target) from exc
-    try:
+    with _removed_on_failure(tmp, target, "writing the folder"):
         yield tmp
         if check_target():
             old = _sibling(target, "old")
@@ -227,15 +226,6 @@ def atomic_folder(path: str | os.PathLike, *, replace: bool = False) -> Iterator
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, target)
-    except UwrangeError:  # already a clean error (an ImageError is also an OSError)
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise os_error(exc, "writing the folder", target) from exc
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def _pid_alive(pid: int) -> bool:
