@@ -234,3 +234,21 @@ def test_range_point_errors():
     disp[:20, :20] = np.nan
     with pytest.raises(NoTargetError, match="valid disparity"):
         range_point(disp, 5, 5, GEOMETRY)
+
+
+def test_target_points_are_the_full_map_at_the_mask():
+    from uwrange.stereo.ranging import target_points_m
+
+    g = RectifiedGeometry(800.0, 160.0, 120.0, 0.06, centre_shift_m=0.002,
+                          rectified_to_camera=(0.9998, 0.0, 0.02, 0.0, 1.0, 0.0, -0.02, 0.0, 0.9998))
+    rng = np.random.default_rng(3)
+    disp = rng.uniform(20, 60, (240, 320)).astype(np.float32)
+    disp[5, 7] = np.nan
+    mask = rng.random((240, 320)) < 0.1
+    mask[5, 7] = True
+    pts, (rows, cols) = target_points_m(disp, mask, g)
+    full = points_from_disparity(disp, g)
+    np.testing.assert_array_equal(pts, full[mask])
+    np.testing.assert_array_equal(mask[rows, cols], True)
+    with pytest.raises(InputError, match="same shape"):
+        target_points_m(disp, mask[:-1], g)

@@ -26,6 +26,7 @@ from uwrange.io.formats import (
 )
 from uwrange.pipeline.result import Measurement
 from uwrange.pipeline.run import PairResult
+from uwrange.stereo.ranging import target_points_m
 from uwrange.timing import format_timing_report
 from uwrange.viz.colormap import write_depth_colormap, write_disparity_colormap
 from uwrange.viz.html import measurement_page, write_page
@@ -221,12 +222,13 @@ def _write_measure_files(m: Measurement, out: Path) -> None:
     write_depth_png_mm(out / "depth_mm.png", depth)
     write_depth_npy(out / "depth.npy", depth)
     write_mask_png(out / "mask.png", result.roi_mask)
-    points = result.points_m()
     colours = result.rectified_left if result.rectified_left.ndim == 3 else None
     lo, hi = m.config.min_distance_m, m.config.max_distance_m
     for i, mask in enumerate(result.target_masks, start=1):
-        sel = mask & np.all(np.isfinite(points), axis=2)
-        sel &= (points[..., 2] >= lo) & (points[..., 2] <= hi)
+        # The target's pixels only: no full-frame point cloud is made.
+        points, (rows, cols) = target_points_m(result.disparity_px, mask, result.geometry)
+        with np.errstate(invalid="ignore"):
+            sel = np.all(np.isfinite(points), axis=1) & (points[:, 2] >= lo) & (points[:, 2] <= hi)
         write_ply(out / f"target_{i}.ply", points[sel],
-                  colors_bgr=None if colours is None else colours[sel],
+                  colors_bgr=None if colours is None else colours[rows[sel], cols[sel]],
                   comments=(f"target {i}", "frame: physical left camera (x_cam = R1^T x_rect), metres"))

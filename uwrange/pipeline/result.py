@@ -9,19 +9,14 @@ writing), so that the JSON document, the text summary and the output files
 from __future__ import annotations
 
 import os
-
 from dataclasses import dataclass, replace
 from pathlib import Path
-
-import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import NoTargetError
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import PairResult, Pipeline, RoiSource
 from uwrange.pipeline.run import measure as measure_pair_files
-from uwrange.stereo.ranging import points_from_disparity
-from uwrange.stereo.roi import area_fraction
 
 __all__ = ["Measurement", "measure_files", "describe"]
 
@@ -82,16 +77,6 @@ class Measurement:
             timing["write"] = self.write_ms
             timing["total"] = timing.get("total", 0.0) + self.write_ms
         return timing
-
-    @property
-    def matched_area_fraction(self) -> float:
-        """Fraction of the image area that was matched (0 when nothing was)."""
-        windows = self.result.windows
-        return area_fraction(windows, self.calibration.image_size) if windows else 0.0
-
-    def points_m(self) -> np.ndarray:
-        """3D points (H, W, 3) in the physical left camera frame, metres (NaN invalid)."""
-        return points_from_disparity(self.result.disparity_px, self.result.geometry)
 
     def no_target_error(self) -> NoTargetError | None:
         """The error to report when nothing was found (None when there is a target or a point)."""

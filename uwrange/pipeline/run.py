@@ -56,7 +56,6 @@ from uwrange.stereo.ranging import (
     TargetMeasurement,
     depth_from_disparity,
     measure_target,
-    points_from_disparity,
     range_point,
 )
 from uwrange.stereo.roi import (
@@ -153,9 +152,6 @@ class PairResult:
         h, w = self.disparity_px.shape[:2]
         return area_fraction(self.windows, (w, h)) if self.windows else 0.0
 
-    def points_m(self) -> np.ndarray:
-        """3D points (H, W, 3) in the physical left camera frame, metres (NaN invalid)."""
-        return points_from_disparity(self.disparity_px, self.geometry)
 
     @property
     def depth_m(self) -> np.ndarray:

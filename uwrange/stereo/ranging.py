@@ -29,6 +29,7 @@ __all__ = [
     "depth_from_disparity",
     "depth_uncertainty_m",
     "points_from_disparity",
+    "target_points_m",
     "measure_target",
     "range_point",
 ]
@@ -268,6 +269,32 @@ def points_from_disparity(disp_px: np.ndarray, geometry: RectifiedGeometry) -> n
         raise InputError(f"expected an (H, W) disparity map, got shape {disp.shape}")
     v, u = np.indices(disp.shape, dtype=np.float64)
     return _points(u, v, disp, geometry)
+
+
+def target_points_m(disp_px: np.ndarray, mask: np.ndarray, geometry: RectifiedGeometry
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """3D points of the pixels of ``mask`` only (the frame of :func:`points_from_disparity`).
+
+    Returns
+    -------
+    points : numpy.ndarray
+        ``(N, 3)`` float64, m, in row-major pixel order; NaN where the disparity is invalid.
+    pixels : tuple of numpy.ndarray
+        ``(rows, cols)`` of the N pixels (to pick their colours).
+
+    Raises
+    ------
+    InputError
+        Shapes differ or the map is not 2-D.
+    """
+    disp = np.asarray(disp_px, dtype=np.float64)
+    target = np.asarray(mask, dtype=bool)
+    if disp.ndim != 2 or target.shape != disp.shape:
+        raise InputError(f"expected an (H, W) disparity map and a mask of the same shape, got "
+                         f"{disp.shape} and {target.shape}")
+    rows, cols = np.nonzero(target)
+    points = _points(cols.astype(np.float64), rows.astype(np.float64), disp[rows, cols], geometry)
+    return points, (rows, cols)
 
 
 def _check_maps(disp_px: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
