@@ -24,6 +24,7 @@ LAYERS = {
     "synth": 7,
     "bench": 8, "training": 8,
     "cli": 9,
+    "__main__": 10,  # ``python -m uwrange``: the command line, above everything
 }
 
 
