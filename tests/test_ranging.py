@@ -173,7 +173,8 @@ def test_measure_target_uncertainty_combines_sampling_error():
     mad = np.median(np.abs(z - np.median(z)))
     sampling = math.sqrt(math.pi / 2) * 1.4826 * mad / math.sqrt(mask.sum())
     noise = m.depth_m**2 * 0.2 / 80
-    assert m.uncertainty_m == pytest.approx(math.hypot(noise, sampling), rel=1e-9)
+    # float32 depths (1e-7 relative) inside measure_target: the formula holds to 1e-6
+    assert m.uncertainty_m == pytest.approx(math.hypot(noise, sampling), rel=1e-6)
     # 1.4826 MAD estimates the 10 mm spread to a few % with 8000 samples.
     assert 1.4826 * mad == pytest.approx(0.01, rel=0.05)
 

@@ -903,17 +903,21 @@ def estimate_disparity_noise_from_roughness_px(
     if w == 0:
         return math.nan
     d = np.where(target[y:y + h, x:x + w], disp[y:y + h, x:x + w], np.nan)
+    # Differences along every k-th row and every k-th column only: about _ROUGHNESS_SAMPLES
+    # of them (a robust spread needs no more), so a large near target costs what a small
+    # one does.
+    k = max(1, (2 * w * h) // (2 * _ROUGHNESS_SAMPLES))
     parts = []
     if w > 2 * lag_px:
-        parts.append((d[:, 2 * lag_px:] - 2 * d[:, lag_px:-lag_px] + d[:, :-2 * lag_px]).ravel())
+        rows = d[k // 2::k]
+        parts.append((rows[:, 2 * lag_px:] - 2 * rows[:, lag_px:-lag_px] + rows[:, :-2 * lag_px]).ravel())
     if h > 2 * lag_px:
-        parts.append((d[2 * lag_px:] - 2 * d[lag_px:-lag_px] + d[:-2 * lag_px]).ravel())
+        cols = d[:, k // 2::k]
+        parts.append((cols[2 * lag_px:] - 2 * cols[lag_px:-lag_px] + cols[:-2 * lag_px]).ravel())
     if not parts:
         return math.nan
     e = np.concatenate(parts)
     e = e[np.isfinite(e) & (np.abs(e) <= max_abs_px)]
-    if e.size > _ROUGHNESS_SAMPLES:  # a robust spread needs no more; keeps the cost flat
-        e = e[:: e.size // _ROUGHNESS_SAMPLES]
     if e.size < min_samples:
         return math.nan
     mad = float(np.median(np.abs(e - np.median(e))))

@@ -297,18 +297,45 @@ def target_points_m(disp_px: np.ndarray, mask: np.ndarray, geometry: RectifiedGe
     return points, (rows, cols)
 
 
-def _check_maps(disp_px: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    disp = np.asarray(disp_px, dtype=np.float64)
+def _check_mask(disp_px: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The target mask as a C-contiguous bool array, checked against the disparity map."""
+    shape = np.shape(disp_px)
     mask = np.asarray(mask)
-    if disp.ndim != 2 or mask.shape != disp.shape:
+    if len(shape) != 2 or mask.shape != shape:
         raise InputError(
             f"expected an (H, W) disparity map and a mask of the same shape, got "
-            f"{disp.shape} and {mask.shape}"
+            f"{shape} and {mask.shape}"
         )
-    mask = mask.astype(bool)
+    mask = np.ascontiguousarray(mask, dtype=bool)
     if not mask.any():
         raise InputError("expected a non-empty target mask, got no target pixels")
-    return disp, mask
+    return mask
+
+
+def _camera_depth_on_grid(disp_px: np.ndarray, x0: int, y0: int, geometry: RectifiedGeometry
+                          ) -> np.ndarray:
+    """Camera-frame depth Z (float32, m; NaN invalid) of every pixel of a block of the map.
+
+    With :math:`Z_v = f B / (d + d_o)` and the rectified point
+    :math:`Z_v ((u - c_x)/f, (v - c_y)/f, 1) - (0, 0, \\Delta)`, the camera frame's depth
+    is :math:`Z = Z_v A(u, v) - r_{22} \\Delta` with
+    :math:`A = r_{20} (u - c_x)/f + r_{21} (v - c_y)/f + r_{22}` (:math:`r` the rectified ->
+    camera rotation): an affine function of the pixel, so the block costs a few float32
+    array operations and no per-pixel coordinates (float32: 1e-7 relative, far below the
+    matching's 1e-4).
+    """
+    g = geometry
+    h, w = disp_px.shape
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shifted = np.asarray(disp_px, dtype=np.float32) + np.float32(g.doffs_px)
+        zv = np.float32(g.focal_px * g.baseline_m) / np.where(shifted > 0, shifted, np.nan)
+    if g.rectified_to_camera is None:
+        return zv - np.float32(g.centre_shift_m)
+    r = np.asarray(g.rectified_to_camera, dtype=np.float64).reshape(3, 3)
+    cols = (r[2, 0] / g.focal_px) * (np.arange(x0, x0 + w) - g.cx)
+    rows = (r[2, 1] / g.focal_px) * (np.arange(y0, y0 + h) - g.cy) + r[2, 2]
+    scale = (rows[:, None] + cols[None, :]).astype(np.float32)
+    return zv * scale - np.float32(r[2, 2] * g.centre_shift_m)
 
 
 def _gate(
@@ -412,24 +439,18 @@ def measure_target(
     :mod:`uwrange.calib.uncertainty` are added in quadrature and ``uncertainty_m`` is
     1.96 times the total (95 %).
     """
-    disp, mask = _check_maps(disp_px, mask)
+    mask = _check_mask(disp_px, mask)
     if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
         raise InputError(f"expected disparity_noise_px >= 0 or NaN, got {disparity_noise_px}")
-    bbox = tuple(int(v) for v in cv2.boundingRect(mask.astype(np.uint8)))
+    bbox = tuple(int(v) for v in cv2.boundingRect(mask.view(np.uint8)))
     # Work inside the target's box only: the mask is usually a small part of the image.
     x0, y0, bw, bh = bbox
-    rows, cols = np.nonzero(mask[y0:y0 + bh, x0:x0 + bw])
-    target_d = disp[y0:y0 + bh, x0:x0 + bw][rows, cols]
-    # Rectified-frame coordinates of every target pixel, but the rotation to the camera frame
-    # only where it is needed: Z for every pixel (gate, median), X and Y for the sample below.
-    xr, yr, zr = _point_components((cols + x0).astype(np.float64), (rows + y0).astype(np.float64),
-                                   target_d, replace(geometry, rectified_to_camera=None))
-    r = None if geometry.rectified_to_camera is None else \
-        np.asarray(geometry.rectified_to_camera, dtype=np.float64).reshape(3, 3)
-    z = zr if r is None else r[2, 0] * xr + r[2, 1] * yr + r[2, 2] * zr
-    keep = np.flatnonzero(_gate(z, depth_gate_m))
-    z = z[keep]
-    target_px, valid_px = int(rows.size), int(z.size)
+    box = (slice(y0, y0 + bh), slice(x0, x0 + bw))
+    in_target = mask[box]
+    z_box = _camera_depth_on_grid(np.asarray(disp_px)[box], x0, y0, geometry)
+    valid = in_target & _gate(z_box, depth_gate_m)
+    z = z_box[valid]
+    target_px, valid_px = int(np.count_nonzero(in_target)), int(z.size)
     valid_fraction = valid_px / target_px
     reason = _unreliable_reason(
         valid_px, valid_fraction, disparity_noise_px, min_valid_px, min_valid_fraction
@@ -441,15 +462,18 @@ def measure_target(
             0.0, 0, target_px, bbox, False, reason,
         )
     # The depth is the median of every valid pixel. The other statistics (position, size,
-    # nearest point, spread) come from at most _STATS_SAMPLES evenly strided pixels: their
+    # nearest point, spread) come from about _STATS_SAMPLES evenly spread pixels: their
     # sampling error is then below 0.1 % of the target's extent, and a large near target
     # costs no more than a small one. A partition per statistic, no (N, 3) sorts.
     depth = float(np.median(z))
-    step = max(1, z.size // _STATS_SAMPLES)
-    sample = keep[::step]
-    zs = z[::step]
-    xs, ys = (xr[sample], yr[sample]) if r is None else \
-        (r[i, 0] * xr[sample] + r[i, 1] * yr[sample] + r[i, 2] * zr[sample] for i in range(2))
+    # A regular sub-grid of the box: evenly spread pixels, and no index array of every pixel.
+    step = max(1, math.ceil(math.sqrt(valid_px / _STATS_SAMPLES)))
+    first = step // 2  # the sub-grid centred in each step x step cell: no half-step shift
+    rows, cols = np.nonzero(valid[first::step, first::step])
+    rows, cols = rows * step + first, cols * step + first
+    xs, ys, zs = _point_components((cols + x0).astype(np.float64), (rows + y0).astype(np.float64),
+                                   np.asarray(disp_px)[rows + y0, cols + x0].astype(np.float64),
+                                   geometry)
     centroid = np.array([np.median(xs), np.median(ys), depth])
     ranges = np.sqrt(xs * xs + ys * ys + zs * zs)
     low, high = np.percentile(xs, [2.0, 98.0]), np.percentile(ys, [2.0, 98.0])
