@@ -488,13 +488,19 @@ class Pipeline:
         with timer.stage("match"):
             boxes, ambiguous = [], {}
             coarse = coarse_config(self.matcher, s)
+            # OpenCV's own left-right check (disp12MaxDiff) only: a mirrored coarse pass would
+            # double the coarse cost and changed no range on the bundled scenes (docs/measure.md).
+            coarse_matcher = replace(self.matcher, lr_check=False)
             for k, (t, m_small) in enumerate(zip(targets, small_masks)):
                 fraction = ambiguous_fraction(small_gl, small_gr, m_small, coarse.min_disparity,
                                               coarse.num_disparities)
                 if fraction > AMBIGUOUS_FRACTION:
                     ambiguous[k] = fraction
+                # Margin 2s + 4 (12 px): a coarse disparity is good to about one coarse pixel
+                # (s px); the 4 px keep the true values off the range's ends. 2s + 8 gave the
+                # same depths to 0.004 % on the bundled scenes at 16 more disparities.
                 rng = estimate_disparity_range_reduced(
-                    small_gl, small_gr, m_small, self.matcher, scale=s, margin_px=2 * s + 8,
+                    small_gl, small_gr, m_small, coarse_matcher, scale=s, margin_px=2 * s + 4,
                     fallback_to_configured=False)
                 if rng is None:  # the coarse pass missed it: search the whole working range
                     rng = (self.matcher.min_disparity, self.matcher.num_disparities)
