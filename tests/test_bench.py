@@ -118,3 +118,51 @@ def test_missing_scenes_raise(tmp_path):
         paper_tables(tmp_path, {}, RunConfig())
     with pytest.raises(DatasetError, match="speed scene"):
         speed(tmp_path, None, RunConfig(), BenchOptions())
+
+
+def _calibration_file(rig, path):
+    from uwrange.calib.file import write_calibration
+
+    write_calibration(truth_water_calibration(rig), path)
+    return path
+
+
+def test_bench_calib_times_scene_folders_against_the_glue(tiny_scenes, tmp_path):
+    root, rig = tiny_scenes
+    calib = _calibration_file(rig, tmp_path / "rig.yaml")
+    res = CliRunner().invoke(main, ["bench", str(root), "--calib", str(calib), "--masks",
+                                    "--repeats", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output[res.output.index("{"):])
+    (row,) = doc["speed"]["scenes"]
+    assert row["scene"] == "water_0.60" and row["image_size"] == [320, 240]
+    assert doc["speed"]["scenes_source"] == "target_mask.png" and "paper_tables" not in doc
+    # Same matcher, range and mask: the ROI median depth is the glue's (docs/benchmarks.md:
+    # within 0.05 % on the bundled scenes); speed-ups are ratios of medians, only positive here.
+    assert abs(row["depth_rel_diff_vs_glue"][0]) < 5e-4
+    assert row["speedup_total"] > 0 and math.isfinite(row["speedup_total"])
+    assert "uwrange ROI vs the OpenCV glue" in format_report(doc)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--masks"], "expected --masks with --calib"),
+    (["--calib", "CAL", "--section", "speed"], "expected --calib without --section"),
+])
+def test_bench_calib_option_errors(tiny_scenes, tmp_path, args, words):
+    root, rig = tiny_scenes
+    calib = _calibration_file(rig, tmp_path / "rig.yaml")
+    res = CliRunner().invoke(main, ["bench", str(root)] + [str(calib) if a == "CAL" else a for a in args])
+    assert res.exit_code == 2 and words in res.output and "Traceback" not in res.output
+
+
+def test_bench_calib_needs_scene_folders_and_their_masks(tiny_scenes, tmp_path):
+    root, rig = tiny_scenes
+    calib = _calibration_file(rig, tmp_path / "rig.yaml")
+    res = CliRunner().invoke(main, ["bench", str(root.parent), "--calib", str(calib)])
+    assert res.exit_code == 2 and "expected scene folders" in res.output
+    bare = tmp_path / "bare" / "pair"
+    bare.mkdir(parents=True)
+    for side in ("left", "right"):
+        (bare / f"{side}.jpg").write_bytes((root / "water_0.60" / f"{side}.jpg").read_bytes())
+    res = CliRunner().invoke(main, ["bench", str(bare.parent), "--calib", str(calib), "--masks"])
+    assert res.exit_code == 2 and "expected target_mask.png in every scene folder" in res.output

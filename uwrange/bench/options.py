@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 __all__ = ['BenchOptions']
 Progress = Callable[[str], None]
@@ -18,6 +19,10 @@ class BenchOptions:
     modes : matcher modes of the speed section.
     speed_scene : scene of the speed section (1280x960).
     sections : subset of ('paper', 'speed', 'datasets').
+    scenes_calibration : a calibration file: time every scene folder of the dataset folder
+        with it against the OpenCV glue (``bench --calib``), and nothing else.
+    use_masks : with ``scenes_calibration``, the folders' ``target_mask.png`` as targets
+        instead of the model's.
     """
 
     repeats: int = 3
@@ -26,3 +31,5 @@ class BenchOptions:
     min_distance_m: float = 0.25
     max_distance_m: float = 5.0
     sections: tuple[str, ...] = ("paper", "speed", "datasets")
+    scenes_calibration: Path | None = None
+    use_masks: bool = False

@@ -32,7 +32,7 @@ import numpy as np
 from uwrange import __version__
 from uwrange.bench.options import BenchOptions, Progress
 from uwrange.bench.paper import PAPER_VARIANTS, paper_tables, prepare_calibrations
-from uwrange.bench.speed import scene_speeds, speed
+from uwrange.bench.speed import folder_speeds, scene_speeds, speed
 from uwrange.bench.truth import _scene_truth_m
 from uwrange.pipeline.config import MatchOptions, RunConfig
 from uwrange.pipeline.run import COMPUTE_STAGES
@@ -82,6 +82,8 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
                            "options": {"repeats": options.repeats, "modes": list(options.modes),
                                        "working_range_m": [options.min_distance_m, options.max_distance_m]}}
     bundled = all((root / d).is_dir() for d in ("air", "water", "scenes"))
+    if options.scenes_calibration is not None:
+        return _folder_bench(root, options, doc, progress)
     config = RunConfig(min_distance_m=options.min_distance_m, max_distance_m=options.max_distance_m,
                        matcher=MatchOptions())
     if bundled and ({"paper", "speed"} & set(options.sections)):
@@ -104,6 +106,22 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
         report = evaluate_dataset(target)
         doc["datasets"] = report.to_dict()
         doc["datasets_table"] = report.format_table()
+    return doc
+
+
+def _folder_bench(root: Path, options: BenchOptions, doc: dict[str, Any],
+                  progress: Progress | None) -> dict[str, Any]:
+    """``bench DIR --calib FILE``: every scene folder of DIR timed against the OpenCV glue."""
+    from uwrange.calib.file import read_calibration
+
+    config = RunConfig(min_distance_m=options.min_distance_m, max_distance_m=options.max_distance_m,
+                       matcher=MatchOptions())
+    calib = read_calibration(options.scenes_calibration)
+    doc["options"]["calibration"] = str(options.scenes_calibration)
+    doc["speed"] = {"scenes_root": str(root),
+                    "scenes_source": "target_mask.png" if options.use_masks else "bundled model",
+                    "scenes": folder_speeds(root, calib, config, options.repeats,
+                                            use_masks=options.use_masks, progress=progress)}
     return doc
 
 
@@ -164,7 +182,7 @@ def format_report(doc: dict[str, Any]) -> str:
                 cells.append("" if r is None else _fmt_pct(r["rel_error"]))
             lines.append(f"{scene:<20}" + "".join(f"{c:>24}" for c in cells))
     sp = doc.get("speed")
-    if sp:
+    if sp and sp.get("modes"):
         lines.append(f"\nSpeed on {sp['scene']} ({sp['image_size'][0]}x{sp['image_size'][1]}), "
                      f"median of {sp['repeats']} after a warm-up (ms)")
         lines.append(f"{'mode':<10}{'targets':<14}{'ROI total':>10}{'match':>8}{'segment':>9}"
@@ -182,21 +200,22 @@ def format_report(doc: dict[str, Any]) -> str:
                      "match with the mirrored left-right pass + range, same matcher and working range;"
                      " speed-up = against the plain OpenCV glue: rectify + one full-frame SGBM + "
                      "median)")
-        if sp.get("scenes"):
-            lines.append("\nEvery bundled scene, bundled model, 3-way SGBM, compute ms (median): "
-                         "uwrange ROI vs the OpenCV glue")
-            lines.append(f"{'scene':<20}{'targets':>8}{'ROI':>9}{'glue':>9}{'speed-up':>10}"
-                         f"{'vs checked':>12}{'depth vs glue':>15}")
-            for r in sp["scenes"]:
-                diff = r["depth_rel_diff_vs_glue"]
-                lines.append(f"{r['scene']:<20}{r['targets']:>8}{r['roi']['total']['median']:9.1f}"
-                             f"{r['glue']['total']['median']:9.1f}{r['speedup_total']:9.2f}x"
-                             f"{r['speedup_vs_checked']:11.2f}x"
-                             f"{(_fmt_pct(diff[0]) if diff else '   n/a'):>15}")
         lines.append("area sweep (3-way): target area -> matched area, match ms, speed-up")
         for r in sp["area_sweep"]:
             lines.append(f"  {100 * r['target_area_fraction']:5.1f}% -> {100 * r['matched_area_fraction']:5.1f}%"
                          f"  {r['match_ms']['median']:8.1f} ms  {r['speedup']:5.2f}x")
+    if sp and sp.get("scenes"):
+        lines.append(f"\nEvery scene of {sp.get('scenes_root', 'calib_data/scenes')}, "
+                     f"{sp.get('scenes_source', 'bundled model')}, 3-way SGBM, compute ms (median): "
+                     "uwrange ROI vs the OpenCV glue")
+        lines.append(f"{'scene':<20}{'targets':>8}{'ROI':>9}{'glue':>9}{'speed-up':>10}"
+                     f"{'vs checked':>12}{'depth vs glue':>15}")
+        for r in sp["scenes"]:
+            diff = r["depth_rel_diff_vs_glue"]
+            lines.append(f"{r['scene']:<20}{r['targets']:>8}{r['roi']['total']['median']:9.1f}"
+                         f"{r['glue']['total']['median']:9.1f}{r['speedup_total']:9.2f}x"
+                         f"{r['speedup_vs_checked']:11.2f}x"
+                         f"{(_fmt_pct(diff[0]) if diff else '   n/a'):>15}")
     if doc.get("datasets_table"):
         lines.append("\nDataset accuracy (full-frame SGBM 3-way, truth calibration for rendered scenes)")
         lines.append(doc["datasets_table"])

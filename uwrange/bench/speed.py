@@ -139,17 +139,68 @@ def scene_speeds(root: Path, calibs: dict[str, StereoCalibration], config: RunCo
 
     Water scenes use the water calibration, air scenes the air one.
     """
-    segmenter = _segmenter_or_none(config)
-    rows = []
     scenes = sorted(d for d in (root / "scenes").iterdir() if (d / "left.jpg").is_file())
+    return _timed_scenes(scenes, lambda d: ("air" if d.name.startswith("air") else "water"),
+                         calibs, config, repeats, progress)
+
+
+def folder_speeds(root: Path, calib: StereoCalibration, config: RunConfig, repeats: int, *,
+                  use_masks: bool = False, progress: Progress | None = None
+                  ) -> list[dict[str, Any]]:
+    """:func:`_speed_of` on every scene folder under ``root`` with one calibration.
+
+    A scene folder holds ``left.jpg`` and ``right.jpg`` (or ``.png``) of the calibrated size.
+    The targets are the bundled (or configured) model's; ``use_masks`` takes each folder's
+    ``target_mask.png`` instead (raw left frame, non-zero = target; ``uwrange synth scene``
+    writes one) for targets the model does not know. For timing one's own rig, or the
+    rendered HD scene of docs/benchmarks.md, against the OpenCV glue.
+
+    Raises
+    ------
+    DatasetError
+        No scene folder under ``root``, or ``use_masks`` and a folder without its mask.
+    """
+    scenes = sorted(d for d in root.iterdir() if d.is_dir() and _pair(d) is not None) \
+        if root.is_dir() else []
+    if not scenes:
+        raise DatasetError(f"expected scene folders with left.jpg and right.jpg (or .png) under "
+                           f"{root}, found none: pass the folder that holds the scene folders")
+    if use_masks:
+        missing = [d.name for d in scenes if not (d / "target_mask.png").is_file()]
+        if missing:
+            raise DatasetError(f"expected target_mask.png in every scene folder, missing in "
+                               f"{', '.join(missing[:3])}: add the masks or leave out --masks")
+    return _timed_scenes(scenes, lambda d: "calibration", {"calibration": calib}, config,
+                         repeats, progress, use_masks=use_masks)
+
+
+def _pair(folder: Path) -> tuple[Path, Path] | None:
+    """The scene's ``left``/``right`` images (JPEG or PNG), or None."""
+    for ext in (".jpg", ".png"):
+        left, right = folder / f"left{ext}", folder / f"right{ext}"
+        if left.is_file() and right.is_file():
+            return left, right
+    return None
+
+
+def _timed_scenes(scenes: list[Path], medium_of, calibs: dict[str, StereoCalibration],
+                  config: RunConfig, repeats: int, progress: Progress | None, *,
+                  use_masks: bool = False) -> list[dict[str, Any]]:
+    """One :func:`_speed_of` row per scene folder, with the calibration ``calibs[medium_of(d)]``."""
+    segmenter = None if use_masks else _segmenter_or_none(config)
+    pipelines: dict[str, Pipeline] = {}
+    rows = []
     for k, folder in enumerate(scenes, start=1):
         if progress:
             progress(f"speed: scene {folder.name} ({k}/{len(scenes)})")
-        medium = "air" if folder.name.startswith("air") else "water"
-        p = Pipeline(calibs[medium], config, segmenter=segmenter)
-        left, right = read_image(folder / "left.jpg"), read_image(folder / "right.jpg")
-        row = _speed_of(p, left, right, _source(folder, segmenter), repeats)
-        rows.append({"scene": folder.name, "medium": medium, **row})
+        medium = medium_of(folder)
+        if medium not in pipelines:
+            pipelines[medium] = Pipeline(calibs[medium], config, segmenter=segmenter)
+        left_path, right_path = _pair(folder)
+        left, right = read_image(left_path), read_image(right_path)
+        row = _speed_of(pipelines[medium], left, right, _source(folder, segmenter), repeats)
+        rows.append({"scene": folder.name, "medium": medium,
+                     "image_size": [int(left.shape[1]), int(left.shape[0])], **row})
     return rows
 
 

@@ -18,7 +18,10 @@ DEFAULT_ROOT = Path("calib_data")
 
 def _expected_steps(root: Path, options) -> int:
     """Progress messages run_bench will send: 2 calibrations, one per scene, one per matcher
-    mode, one for the dataset section (for the ETA; the count only has to be close)."""
+    mode, one for the dataset section; with --calib one per folder (for the ETA; the count
+    only has to be close)."""
+    if options.scenes_calibration is not None:
+        return sum(1 for p in root.iterdir() if p.is_dir())
     bundled = all((root / d).is_dir() for d in ("air", "water", "scenes"))
     n = 0
     if bundled and {"paper", "speed"} & set(options.sections):
@@ -40,18 +43,24 @@ def _expected_steps(root: Path, options) -> int:
               help="Run only these sections (repeatable); default all.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               callback=output_folder, help="Write bench.json, plots and the calibrations here.")
+@click.option("--calib", "calib_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Time every scene folder of DATASET_DIR (left.jpg + right.jpg) with this "
+                   "calibration against the plain OpenCV glue, and nothing else.")
+@click.option("--masks", "use_masks", is_flag=True,
+              help="With --calib: each folder's target_mask.png as the target, not the model's.")
 @json_option("Print the report as JSON on stdout.")
-def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
+def bench(dataset_dir, repeats, modes, sections, out_dir, calib_path, use_masks, as_json) -> None:
     """Benchmark on DATASET_DIR (default: ./calib_data, the bundled data).
 
     On a calib_data-like folder (air/, water/, scenes/) it calibrates, reproduces the paper's
     Tables 3-4 with our refraction models as extra rows, times ROI vs full-frame matching and
     evaluates disparity/depth metrics; on any other folder (Middlebury, KITTI or rendered
-    layout) it evaluates the metrics only.
+    layout) it evaluates the metrics only. With --calib it times your own scenes (one folder
+    per pair) against the OpenCV glue.
     """
     from uwrange.bench.options import BenchOptions
     from uwrange.bench.run import format_report, run_bench, write_plots
-    from uwrange.errors import DatasetError
+    from uwrange.errors import DatasetError, InputError
     from uwrange.io.formats import write_json
     from uwrange.viz.html import bench_page, write_page
 
@@ -59,8 +68,15 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, as_json) -> None:
     if not root.is_dir():
         raise DatasetError(f"expected a dataset folder, {root} does not exist (run from the repo "
                            "root for the bundled calib_data, or pass DATASET_DIR)")
+    if use_masks and calib_path is None:
+        raise InputError("expected --masks with --calib FILE (it times scene folders with that "
+                         "calibration), got --masks alone")
+    if calib_path is not None and sections:
+        raise InputError("expected --calib without --section: --calib times the scene folders "
+                         "and runs no other section")
     options = BenchOptions(repeats=repeats, modes=modes,
-                           sections=tuple(sections) or BenchOptions().sections)
+                           sections=tuple(sections) or BenchOptions().sections,
+                           scenes_calibration=calib_path, use_masks=use_masks)
     work = Path(tempfile.mkdtemp(prefix="uwrange-bench-")) if out_dir is None else out_dir
     steps = Progress("bench", _expected_steps(root, options), unit="steps", min_interval_s=0)
     try:
