@@ -83,6 +83,11 @@ def result_document(m: Measurement) -> dict[str, Any]:
         "output_dir": None if m.output_dir is None else str(m.output_dir),
         "setup_ms": m.setup_ms,
     }
+    if result.vertical_residual is not None:  # the rectified rows line up? (stereo/epipolar.py)
+        vr = result.vertical_residual
+        doc["rectification_vertical_error_px"] = vr.offset_px
+        doc["rectification_vertical_spread_px"] = vr.spread_px
+        doc["rectification_vertical_matches"] = vr.matches
     if result.refinement is not None:  # only when the mask check by geometry ran
         doc["refinement"] = result.refinement
     if result.full_frame is not None:

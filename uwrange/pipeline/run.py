@@ -39,6 +39,7 @@ from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.refine import refine_mask
 from uwrange.segment.masks import Target, clean_mask, split_targets
 from uwrange.stereo.ambiguity import ambiguous_fraction
+from uwrange.stereo.epipolar import VerticalResidual, check_rectification, vertical_residual
 from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
     MatcherConfig,
@@ -135,6 +136,9 @@ class PairResult:
     #: What the geometric mask check did (:meth:`uwrange.pipeline.refine.RefineRecord.to_dict`);
     #: None when it did not run.
     refinement: dict | None = None
+    #: Vertical offset of the rectified pair (:func:`uwrange.stereo.epipolar.vertical_residual`);
+    #: None when not checked (the full-frame comparison runs).
+    vertical_residual: VerticalResidual | None = None
 
     @cached_property
     def rectified_left(self) -> np.ndarray:
@@ -425,6 +429,11 @@ class Pipeline:
         targets: list[Target] = split_targets(mask, min_area_px=max(1, self.config.segmentation.min_area_px)) \
             if mask.any() else []
         gray_l, gray_r = to_gray(rect_l), to_gray(rect_r)
+        with timer.stage("match"):  # does the calibration still fit the rig? (at 1/4 size)
+            hs, ws = gray_l.shape[0] // COARSE_SCALE, gray_l.shape[1] // COARSE_SCALE
+            small = [cv2.resize(g[: hs * COARSE_SCALE, : ws * COARSE_SCALE], (ws, hs),
+                                interpolation=cv2.INTER_AREA) for g in (gray_l, gray_r)]
+            residual = self._vertical_residual(*small)
         if variant != "original":
             with timer.stage("segment"):
                 right_mask = self.segmenter.target_mask(
@@ -458,9 +467,12 @@ class Pipeline:
             warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
                             "left image: check the calibration")
         warnings.extend(self.setup_warnings)
+        measured, residual_warnings = check_rectification(residual, measured)
+        warnings.extend(residual_warnings)
         return PairResult(measured, [t.mask for t in targets], match.disparity_px, match.windows,
                           timer.timing_ms, rect_l, mask, self.matcher, self.geometry,
-                          tuple(match.window_ranges), point, warnings)
+                          tuple(match.window_ranges), point, warnings,
+                          vertical_residual=residual)
 
     def _measure_roi(self, left: np.ndarray, right: np.ndarray, source: RoiSource,
                      point_uv: tuple[float, float] | None, timer: StageTimer) -> PairResult:
@@ -478,6 +490,8 @@ class Pipeline:
             small_l = rectify_reduced(left, self._maps_half[0], s)
             small_r = rectify_reduced(right, self._maps_half[1], s)
             small_gl, small_gr = to_gray(small_l), to_gray(small_r)
+        with timer.stage("match"):  # does the calibration still fit the rig?
+            residual = self._vertical_residual(small_gl, small_gr)
         targets, small_masks = self._roi_targets(source, small_l, timer)
         refinement = None
         if targets and self._refines(source):
@@ -525,14 +539,23 @@ class Pipeline:
                 point = range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
                                     disparity_noise_px=SUBPIXEL_FLOOR_PX)
         roi = np.any(masks, axis=0) if masks else np.zeros((h, w), bool)
-        warnings = []
+        measured, warnings = check_rectification(residual, measured)
         if self.valid_area[0] < 0.8:
             warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
                             "left image: check the calibration")
         warnings.extend(self.setup_warnings)
         return PairResult(measured, masks, match.disparity_px, match.windows, timer.timing_ms,
                           lambda: rectify_region(left, rect.map_left, slice(None), slice(None)), roi, matcher, self.geometry,
-                          tuple(match.window_ranges), point, warnings, refinement=refinement)
+                          tuple(match.window_ranges), point, warnings, refinement=refinement,
+                          vertical_residual=residual)
+
+    def _vertical_residual(self, gray_l: np.ndarray, gray_r: np.ndarray) -> VerticalResidual:
+        """Do the rectified rows line up? Checked on the 1/4-size grey pair over the working
+        range (:func:`uwrange.stereo.epipolar.vertical_residual`)."""
+        s, m = COARSE_SCALE, self.matcher
+        lo = math.floor(m.min_disparity / s)
+        hi = max(math.ceil((m.min_disparity + m.num_disparities - 1) / s), lo + 6)
+        return vertical_residual(gray_l, gray_r, scale=s, min_disparity=lo, max_disparity=hi)
 
     def _refines(self, source: RoiSource) -> bool:
         """Is the geometric mask check asked for this source? The model's masks: by the
