@@ -454,6 +454,51 @@ def test_swapped_cameras_refused_at_calibration(tmp_path):
         _check_left_is_left(np.eye(3), np.array([0.06, 0.0, 0.0]))
 
 
+def test_swapped_cameras_refused_by_the_refractive_calibration():
+    """Both routes of calibrate_refractive: with an air calibration (checked from the views'
+    board poses before the adjustment, 0.2 s) and without (the in-water Zhang start)."""
+    from uwrange.calib.board import BoardSpec
+    from uwrange.calib.refractive import calibrate_refractive
+    from uwrange.calib.zhang import StereoViews
+    from uwrange.synth.rig import rig_from_dict
+    from uwrange.synth.truth import truth_air_calibration
+
+    truth = json.loads(require(ROOT / "calib_data" / "water" / "truth.json").read_text())
+    rng = np.random.default_rng(0)
+    left, right = ([np.array(v[k], float) + rng.normal(0, 0.1, (70, 2)) for v in truth["views"]]
+                   for k in ("corners_left_px", "corners_right_px"))
+    n = len(left)
+    swapped = StereoViews(tuple(f"v{i}" for i in range(n)), tuple(right), tuple(left),
+                          ("exact",) * n, tuple(truth["rig"]["left"]["image_size"]),
+                          BoardSpec(10, 7, 0.022))
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    for kw in (dict(air=air, glass_thickness_m=0.008), dict(water_index=1.34)):
+        with pytest.raises(CalibrationError, match="left and right look swapped; swap --left-glob"):
+            calibrate_refractive(swapped, **kw)
+
+
+@pytest.mark.slow
+def test_swapped_cameras_refused_by_calibrate_refractive_cli(tmp_path):
+    """calibrate --refractive with the globs swapped, on 8 of calib_data/water's pairs."""
+    from uwrange.synth.rig import rig_from_dict
+    from uwrange.synth.truth import truth_air_calibration
+
+    water = require(ROOT / "calib_data" / "water")
+    folder = tmp_path / "water"
+    folder.mkdir()
+    for k in range(1, 9):
+        for side in ("left", "right"):
+            (folder / f"{side}_{k:02d}.jpg").symlink_to(water / f"{side}_{k:02d}.jpg")
+    rig = rig_from_dict(json.loads((water / "truth.json").read_text())["rig"])
+    air = write_calibration(truth_air_calibration(rig), tmp_path / "air.yaml")
+    common = ["calibrate", folder, "--corners", "10x7", "--square", "22mm", "--medium", "water",
+              "--refractive", "--left-glob", "right*", "--right-glob", "left*"]
+    for extra in (["--air-calib", air, "--glass-thickness", "8mm"], ["--water-index", "1.34"]):
+        res = _cli(*common, *extra, "-o", tmp_path / "c.yaml")
+        _one_line(res, 2, "left and right look swapped")
+        assert not (tmp_path / "c.yaml").exists()
+
+
 def test_middlebury_default_range_is_clamped_and_measured(tmp_path):
     pair = require(SHARED_DATA / "middlebury2006" / "Aloe")
     left = cv2.imread(str(pair / "left.png"))

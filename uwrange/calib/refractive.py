@@ -49,7 +49,13 @@ import numpy as np
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
-from uwrange.calib.zhang import StereoViews, calibrate_views, detect_views, find_image_pairs
+from uwrange.calib.zhang import (
+    StereoViews,
+    _check_left_is_left,
+    calibrate_views,
+    detect_views,
+    find_image_pairs,
+)
 from uwrange.errors import CalibrationError, InputError
 from uwrange.optics.camera import normalised_to_pixels, pixels_to_normalised
 from uwrange.optics.refraction import (
@@ -289,6 +295,35 @@ def _pnp_poses(views: StereoViews, g: np.ndarray, outer_index: float, port0: Fla
     return np.concatenate(poses)
 
 
+def _check_views_left_is_left(views: StereoViews, g: np.ndarray, outer_index: float,
+                              port0: FlatPort) -> None:
+    """Refuse swapped views before the adjustment (which would fit them as well, slowly).
+
+    Each view's board pose in each camera (PnP through the aligned-port radial law, as
+    :func:`_pnp_poses`) gives the right camera's centre in the left frame,
+    ``C = t_l - R_l R_r^T t_r``, taken as the median over the views and checked as the plain
+    calibration checks its ``R, T`` (:func:`uwrange.calib.zhang._check_left_is_left`).
+    """
+    obj = views.board.object_points(np.float64)
+    centres = []
+    for corners in zip(views.left_px, views.right_px):
+        poses = []
+        for side, uv in zip(_SIDES, corners):
+            K, D = _camera_matrix(g, side)
+            xv = radial_virtual_from_air(pixels_to_normalised(uv, K, D), outer_index)
+            ok, rvec, tvec = cv2.solvePnP(obj, xv.reshape(-1, 1, 2), np.eye(3), None,
+                                          flags=cv2.SOLVEPNP_ITERATIVE)
+            if not ok:
+                break
+            poses.append((cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
+        if len(poses) == 2:
+            (R_l, t_l), (R_r, t_r) = poses
+            # x_l = R_l X + t_l, x_r = R_r X + t_r: the right centre (x_r = 0) in the left frame.
+            centres.append(t_l - R_l @ R_r.T @ t_r)
+    if centres:
+        _check_left_is_left(np.eye(3), -np.median(centres, axis=0))
+
+
 def _init_from_water_zhang(views: StereoViews, n_w: float, port0: FlatPort
                            ) -> tuple[np.ndarray, np.ndarray]:
     # An in-water pinhole calibration gives K_w ~ n_w K_air and a distortion that holds the
@@ -366,7 +401,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         Water index missing without an air calibration, an air calibration that is not one,
         fixed extrinsics without one, or a value out of range.
     CalibrationError
-        Fewer than 3 views, or the optimiser failed.
+        Fewer than 3 views, the optimiser failed, or left and right look swapped (the right
+        camera's centre left of the left one's).
     """
     from scipy.optimize import least_squares
 
@@ -405,6 +441,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         air_from_views = False
     if air is not None:
         g = _lens_globals(air)
+        _check_views_left_is_left(views, g, n_w0, port0)
         poses = _pnp_poses(views, g, n_w0, port0)
     else:
         g, poses = _init_from_water_zhang(views, n_w0, port0)
@@ -514,6 +551,11 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         D1, D2 = air.dist_left.copy(), air.dist_right.copy()
     R = cv2.Rodrigues(gfull[[_G["rx"], _G["ry"], _G["rz"]]].reshape(3, 1))[0]
     T = gfull[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+    # Which camera is left, as the plain calibration checks (zhang.py): swapped images fit as
+    # well and every depth is then wrong (issue 16). Without an air calibration the in-water
+    # Zhang start has already checked it; with --air-calib the adjustment starts from the air
+    # extrinsics and this is the check.
+    _check_left_is_left(R, T)
     R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, views.image_size,
                                        refraction_model="raytrace", water_index=n_w,
                                        centre_shift_m=delta, alpha=alpha)
