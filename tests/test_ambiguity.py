@@ -88,3 +88,44 @@ def test_measure_marks_a_striped_target_unreliable():
     noise = cv2.GaussianBlur(rng.integers(0, 256, (480, 900)).astype(np.uint8), (5, 5), 0)
     (t,) = pipe.measure_pair(*_pipeline_pair(noise.astype(float), 60, rng), source=source).targets
     assert t.reliable and t.depth_m == pytest.approx(1.0, rel=0.01)
+
+
+def test_real_chessboards_no_reliable_target_is_a_period_off():
+    """OpenCV's 13 real chessboard pairs (a periodic texture) with their published calibration:
+    the board's box measured with ``--roi``, its distance known from solvePnP of its corners
+    (same calibration; lengths in squares)."""
+    from test_epipolar import OPENCV_PAIRS, OPENCV_SET, opencv_calibration
+
+    from uwrange.pipeline.config import RunConfig
+    from uwrange.pipeline.run import Pipeline, RoiSource
+
+    calib = opencv_calibration()
+    pipe = Pipeline(calib, RunConfig(min_distance_m=5, max_distance_m=100))  # squares
+    board = np.zeros((54, 3))
+    board[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2)
+    rows = []
+    for k in OPENCV_PAIRS:
+        left = cv2.imread(str(OPENCV_SET / f"left{k:02d}.jpg"), cv2.IMREAD_GRAYSCALE)
+        right = cv2.imread(str(OPENCV_SET / f"right{k:02d}.jpg"), cv2.IMREAD_GRAYSCALE)
+        found, corners = cv2.findChessboardCorners(left, (9, 6))
+        assert found, k
+        corners = cv2.cornerSubPix(left, corners, (11, 11), (-1, -1),
+                                   (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        _, rvec, tvec = cv2.solvePnP(board, corners, calib.K_left, calib.dist_left)
+        z_true = float(np.median((cv2.Rodrigues(rvec)[0] @ board.T + tvec)[2]))
+        (x0, y0), (x1, y1) = corners.reshape(-1, 2).min(axis=0), corners.reshape(-1, 2).max(axis=0)
+        res = pipe.measure_pair(left, right, source=RoiSource(
+            "roi", box_xywh=(int(x0), int(y0), int(x1 - x0), int(y1 - y0))))
+        (t,) = res.targets
+        rows.append((k, t.depth_m / z_true - 1, res.ambiguous_fractions[0], t))
+    wrong = [r for r in rows if abs(r[1]) > 0.3]
+    # measured: pair 4 one period off (+120 %, ambiguous fraction 0.32), flagged; the other 12
+    # within -0.4..-4.3 % (a tilted board's box against its corners), ambiguous 0.06-0.36: two
+    # of them flagged as well (0.30, 0.36), where SGBM took the right one of equal minima
+    assert [r[0] for r in wrong] == [4]
+    for k, rel, fraction, t in rows:
+        if t.reliable:
+            assert abs(rel) < 0.07 and fraction <= 0.25, (k, rel, fraction)
+        else:
+            assert fraction > 0.25 and "periodic texture" in t.reason, (k, t.reason)
+    assert sum(t.reliable for *_, t in rows) >= 9

@@ -83,6 +83,8 @@ def result_document(m: Measurement) -> dict[str, Any]:
         "output_dir": None if m.output_dir is None else str(m.output_dir),
         "setup_ms": m.setup_ms,
     }
+    for d, fraction in zip(doc["targets"], result.ambiguous_fractions):  # the ROI path only
+        d["ambiguous_fraction"] = fraction  # periodic texture (stereo/ambiguity.py)
     if result.vertical_residual is not None:  # the rectified rows line up? (stereo/epipolar.py)
         vr = result.vertical_residual
         doc["rectification_vertical_error_px"] = vr.offset_px

@@ -83,7 +83,9 @@ COARSE_SCALE = 4
 
 #: Targets where more of the sampled pixels than this have a second cost minimum as deep as
 #: the first are marked unreliable (periodic texture). The bundled scenes give 0.000-0.050,
-#: stripes of a period inside the range 0.52 (tests/test_ambiguity.py).
+#: stripes of a period inside the range 0.52; OpenCV's 13 real chessboard pairs 0.06-0.36, the
+#: one measured a period off 0.32 (tests/test_ambiguity.py): on a real board a right and a
+#: wrong answer can be equally ambiguous, so the flag also fires on 2 of 12 right ones.
 AMBIGUOUS_FRACTION = 0.25
 
 #: The paper's image variants (Sci. Rep. 2024, Tables 3-4).
@@ -139,6 +141,9 @@ class PairResult:
     #: Vertical offset of the rectified pair (:func:`uwrange.stereo.epipolar.vertical_residual`);
     #: None when not checked (the full-frame comparison runs).
     vertical_residual: VerticalResidual | None = None
+    #: Per target, the share of sampled pixels with a second cost minimum as deep as the first
+    #: (:func:`uwrange.stereo.ambiguity.ambiguous_fraction`; the ROI path only, else empty).
+    ambiguous_fractions: tuple[float, ...] = ()
 
     @cached_property
     def rectified_left(self) -> np.ndarray:
@@ -500,11 +505,12 @@ class Pipeline:
         point_rect = self._point_rect(point_uv)
         w, h = rect.image_size
         with timer.stage("match"):
-            boxes, ambiguous = [], {}
+            boxes, ambiguous, fractions = [], {}, []
             coarse = coarse_config(self.matcher, s)
             for k, (t, m_small) in enumerate(zip(targets, small_masks)):
                 fraction = ambiguous_fraction(small_gl, small_gr, m_small, coarse.min_disparity,
                                               coarse.num_disparities)
+                fractions.append(fraction)
                 if fraction > AMBIGUOUS_FRACTION:
                     ambiguous[k] = fraction
                 rng = estimate_disparity_range_reduced(
@@ -547,7 +553,7 @@ class Pipeline:
         return PairResult(measured, masks, match.disparity_px, match.windows, timer.timing_ms,
                           lambda: rectify_region(left, rect.map_left, slice(None), slice(None)), roi, matcher, self.geometry,
                           tuple(match.window_ranges), point, warnings, refinement=refinement,
-                          vertical_residual=residual)
+                          vertical_residual=residual, ambiguous_fractions=tuple(fractions))
 
     def _vertical_residual(self, gray_l: np.ndarray, gray_r: np.ndarray) -> VerticalResidual:
         """Do the rectified rows line up? Checked on the 1/4-size grey pair over the working
