@@ -40,7 +40,7 @@ from uwrange.errors import (
 from uwrange.io.atomic import atomic_update
 from uwrange.io.images import MAX_IMAGE_PIXELS, image_header_size, read_image
 from uwrange.pipeline.config import RunConfig, load_run_config
-from uwrange.pipeline.run import Pipeline
+from uwrange.pipeline.run import Pipeline, RoiSource
 from uwrange.segment.card import ModelCard
 from uwrange.synth.bundle import write_scene
 from uwrange.synth.rig import default_rig
@@ -518,9 +518,14 @@ def test_middlebury_default_range_is_clamped_and_measured(tmp_path):
     doc = json.loads(res.stdout)
     assert any("more than half" in w_ for w_ in doc["warnings"])  # 0.25 m = 798 px > w / 2
     (t,) = doc["targets"]
-    # The fraction matched decides reliability (0.6); the ROI path matches less of this target
-    # than the full frame does with a range this wide (23 % vs 78 %, left to the matcher).
-    assert t["reliable"] == (t["matched_fraction"] >= 0.6) and t["matched_fraction"] > 0.1
+    # The ROI path matches as much of the target as the full frame (79 % and 78 %). The range
+    # starts at -163 px: a crop shifted by that hid the right image's columns the target's
+    # positive disparities need, and matched 23 % (stereo/roi.py shifts by max(d0, 0) now).
+    assert t["reliable"] and t["matched_fraction"] > 0.7
+    pipe = Pipeline(tmp_path / "calib.txt", RunConfig())
+    full = pipe.measure_pair(left, cv2.imread(str(pair / "right.png")), full_frame=True,
+                             source=RoiSource("roi", box_xywh=box)).targets[0]
+    assert abs(t["matched_fraction"] - full.valid_fraction) < 0.05
     x, y, bw, bh = box
     depth = np.load(tmp_path / "o" / "depth.npy")[y:y + bh, x:x + bw]
     d = f * 0.160 / depth - doffs  # prerectified: the depth grid is the image grid

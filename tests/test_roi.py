@@ -118,9 +118,11 @@ def test_crop_window_shifted_hand_values():
     w = crop_window((300, 200, 100, 60), image_size_wh=(640, 480), min_disparity=16,
                     num_disparities=64, margin_px=32, shifted=True)
     assert w == Window(300 - 64 - 32, 200 - 32, 400 + 32, 260 + 32)
+    # d0 < 0 is not shifted (shift max(d0, 0)): the unshifted window, left by d0 + N = 24,
+    # right by -d0 = 8 (issue 16: a shift by d0 < 0 hid right columns at the left border).
     w = crop_window((100, 50, 20, 20), image_size_wh=(640, 480), min_disparity=-8,
                     num_disparities=32, margin_px=0, shifted=True)
-    assert w == Window(68, 50, 120, 70)
+    assert w == Window(76, 50, 128, 70)
 
 
 def test_crop_window_shifted_clips_to_existing_right_crop():
@@ -128,10 +130,10 @@ def test_crop_window_shifted_clips_to_existing_right_crop():
     w = crop_window((150, 0, 100, 10), image_size_wh=(640, 480), min_disparity=200,
                     num_disparities=32, margin_px=8, shifted=True)
     assert w == Window(200, 0, 258, 18)
-    # d0 = -20: the right crop [x0 + 20, x1 + 20) must end inside the 640 px image.
+    # d0 = -20 (not shifted): left by max(d0 + N, 0) + m = 8, right by -d0 + m, clipped at 640.
     w = crop_window((600, 0, 40, 10), image_size_wh=(640, 480), min_disparity=-20,
                     num_disparities=16, margin_px=8, shifted=True)
-    assert w == Window(576, 0, 620, 18)
+    assert w == Window(592, 0, 640, 18)
     with pytest.raises(InputError, match="no right pixel"):
         crop_window((10, 0, 50, 10), image_size_wh=(640, 480), min_disparity=100,
                     num_disparities=16, margin_px=0, shifted=True)

@@ -656,7 +656,9 @@ class Pipeline:
         w, h = rect.image_size
         y0, y1 = min(v.y0 for v in windows), max(v.y1 for v in windows)
         x0, x1 = min(v.x0 for v in windows), max(v.x1 for v in windows)
-        reach = max(d0 + n for d0, n in ranges)  # the right crop lies up to this far left
+        # The right crop lies up to this far left (a negative range is matched unshifted, in
+        # the window itself: stereo/roi.py).
+        reach = max(0, max(d0 + n for d0, n in ranges))
         with timer.stage("rectify"):
             gray_l = rectify_region(to_gray(left), rect.map_left, slice(y0, y1), slice(x0, x1),
                                     out=np.zeros((h, w), np.uint8))

@@ -557,7 +557,8 @@ def match_stereo(
         ranges = [(config.min_disparity, config.num_disparities) if r is None else r
                   for r in window_ranges]
         merged = merge_ranged_windows(windows, ranges, image_size_wh=(width, height))
-        jobs = [(w, r, r[0]) for w, r in merged]
+        # Shifted by max(d0, 0): a negative range is matched unshifted (stereo/roi.py).
+        jobs = [(w, r, max(r[0], 0)) for w, r in merged]
     matchers: dict[tuple[int, int], tuple[cv2.StereoMatcher, MatcherConfig]] = {}
     disparity = np.full((height, width), np.nan, dtype=np.float32)
     difference = np.full((height, width), np.nan, dtype=np.float32) if config.lr_check else None

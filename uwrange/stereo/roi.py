@@ -157,8 +157,8 @@ def crop_window(
     Window
         The crop window, clipped to the image. Unshifted: cut the same window out of both
         rectified images; disparities computed on the crop need no correction. Shifted: the
-        left crop; also clipped to ``x0 >= max(d_0, 0)`` and ``x1 <= W + min(d_0, 0)`` so that
-        the right crop ``[x0 - d_0, x1 - d_0)`` lies inside the image (:func:`shifted_bounds`).
+        left crop; also clipped to ``x0 >= d_0`` so that the right crop ``[x0 - d_0, x1 - d_0)``
+        lies inside the image (:func:`shifted_bounds`); for ``d_0 < 0`` the unshifted window.
 
     Raises
     ------
@@ -191,7 +191,10 @@ def crop_window(
         [x_a - N - m,\\; x_b + m) \\times [y_a - m,\\; y_b + m)
 
     clipped to the image and to the columns whose right crop exists. With the
-    window's own (narrow) range this saves :math:`d_0` columns of the left extension.
+    window's own (narrow) range this saves :math:`d_0` columns of the left extension. The
+    shift is :math:`\\max(d_0, 0)`: for :math:`d_0 < 0` the window is the unshifted one (the
+    matcher searches :math:`[d_0, d_0 + N)` in it), which reaches the columns
+    :math:`[d_0 + N, N)` at the left border that a crop shifted by :math:`d_0` cannot.
     """
     width, height = _check_size(image_size_wh)
     try:
@@ -209,7 +212,11 @@ def crop_window(
         raise InputError(
             f"expected num_disparities a positive multiple of 16, got {num_disparities}"
         )
-    if shifted:
+    # A negative min_disparity is not shifted (the shift is max(d_0, 0)): moving the right crop
+    # |d_0| columns right would hide the right columns [x_0, x_0 + |d_0|) that the target's
+    # positive disparities need, at the left border where the left crop cannot extend (issue
+    # 16: Middlebury Aloe, d_0 = -163, matched 23 % of a target in place of the full frame's 78 %).
+    if shifted and min_disparity >= 0:
         x0, x1 = shifted_bounds(x - num_disparities - margin_px, x + w + margin_px,
                                 min_disparity=min_disparity, image_width=width)
         if x1 <= x0:
@@ -252,7 +259,8 @@ def shifted_bounds(x0: int, x1: int, *, min_disparity: int, image_width: int) ->
     shifted crop's first evaluated column :math:`x_0 + N` then coincides with the full
     frame's. For :math:`d_0 < 0` the full frame also reaches columns
     :math:`[d_0 + N, N)` at the left image border that a shifted crop cannot (it would need
-    left pixels left of the image).
+    left pixels left of the image): :func:`crop_window` and :func:`merge_ranged_windows`
+    therefore shift by :math:`\\max(d_0, 0)` and pass 0 here for a negative range.
     """
     return max(int(x0), int(min_disparity), 0), min(int(x1), image_width,
                                                    image_width + int(min_disparity))
@@ -319,7 +327,8 @@ def merge_ranged_windows(
     merged = _merge_until_disjoint(pending, lambda a, b: a[0].overlaps(b[0]), _merge_two)
     clipped = []
     for window, (d0, n) in merged:
-        x0, x1 = shifted_bounds(window.x0, window.x1, min_disparity=d0, image_width=width)
+        # The shift is max(d0, 0) (crop_window): an unshifted window only needs the image.
+        x0, x1 = shifted_bounds(window.x0, window.x1, min_disparity=max(d0, 0), image_width=width)
         if x1 > x0:
             clipped.append((Window(x0, window.y0, x1, window.y1), (d0, n)))
     return tuple(sorted(clipped, key=lambda item: (item[0].y0, item[0].x0, item[0].y1,
@@ -347,8 +356,15 @@ def _merge_two(a: tuple[Window, tuple[int, int]],
     (wa, (da, na)), (wb, (db, nb)) = a, b
     d0, n = _union_range([(da, na), (db, nb)])
     union = wa.union(wb)
-    x0 = max(min(wa.x0 + na, wb.x0 + nb) - n, 0)
-    return Window(min(x0, union.x0), union.y0, union.x1, union.y1), (d0, n)
+
+    # A window shifted by max(d, 0) evaluates its columns [x0 + max(min(d, 0) + N, 0),
+    # x1 + min(d, 0)) (OpenCV drops the last -d columns of a negative range); the merged
+    # window keeps both windows' evaluated columns (for d >= 0: from min(x0 + N) - N_u on).
+    def reach(d, count):
+        return max(min(d, 0) + count, 0)
+    x0 = max(min(wa.x0 + reach(da, na), wb.x0 + reach(db, nb)) - reach(d0, n), 0)
+    x1 = max(wa.x1 + min(da, 0), wb.x1 + min(db, 0)) - min(d0, 0)
+    return Window(min(x0, union.x0), union.y0, max(x1, union.x1), union.y1), (d0, n)
 
 
 def merge_windows(windows: Iterable[Window]) -> tuple[Window, ...]:
