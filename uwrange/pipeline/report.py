@@ -141,6 +141,11 @@ def format_summary(doc: dict[str, Any]) -> str:
                  f"{m['min_disparity'] + m['num_disparities'] - 1} px for "
                  f"{doc['working_range_m'][0]:g}-{doc['working_range_m'][1]:g} m; "
                  f"{100 * doc['matched_area_fraction']:.1f} % of the image matched)")
+    if "rectification_vertical_error_px" in doc:  # stereo/epipolar.py
+        v, n = doc["rectification_vertical_error_px"], doc["rectification_vertical_matches"]
+        lines.append(f"rectification check: right rows {v:+.2f} px from the left ones (median of "
+                     f"{n} corners)" if v is not None else
+                     f"rectification check: not measurable ({n} distinct corners matched)")
     for w, r in zip(doc["windows"], doc["window_disparity_ranges"]):
         lines.append(f"  window x {w[0]}..{w[2] - 1}, y {w[1]}..{w[3] - 1}: disparities "
                      f"{r[0]}..{r[0] + r[1] - 1} px")

@@ -55,8 +55,8 @@ class VerticalResidual:
     Attributes
     ----------
     offset_px : float or None
-        Median of ``v_right - v_left`` over the tracked corners, full-resolution px; None when
-        the images gave fewer than ``MIN_MATCHES`` corners (textureless, dark, blurred).
+        Median of ``v_right - v_left`` over the matched corners, full-resolution px; None when
+        fewer than ``MIN_MATCHES`` corners matched (textureless, dark, blurred, repeated).
     spread_px : float or None
         Robust standard deviation of the offsets (1.4826 x their median absolute deviation),
         full-resolution px.
@@ -67,9 +67,6 @@ class VerticalResidual:
     offset_px: float | None
     spread_px: float | None
     matches: int
-
-    def to_dict(self) -> dict:
-        return {"offset_px": self.offset_px, "spread_px": self.spread_px, "matches": self.matches}
 
 
 def vertical_residual(left_gray: np.ndarray, right_gray: np.ndarray, *, scale: int = 1,
@@ -106,12 +103,12 @@ def vertical_residual(left_gray: np.ndarray, right_gray: np.ndarray, *, scale: i
     1. Corners of the left image: :func:`cv2.goodFeaturesToTrack` (minimum eigenvalue of the
        structure tensor, Shi and Tomasi, CVPR 1994), quality 0.01, 5 px apart.
     2. Each corner's 7x7 patch is compared, by normalised cross-correlation, with the right
-       image at every disparity of the range and at vertical shifts of -1, 0 and 1 px (with
-       step 3, offsets up to about +-8 full px at 1/4 size); when fewer than ``min_matches``
-       of at least twice as many corners match, again at shifts of -4..4 px. A match is kept when its correlation is at least ``0.85`` and no shift
-       3 px or more away in disparity comes within ``0.05`` of it: a repeated texture (a
-       checkerboard, whose corners a tracker locks one period off) is left out rather than
-       guessed.
+       image at every disparity of the range and at vertical shifts of -1, 0 and 1 px; when
+       fewer than ``min_matches`` of at least twice as many corners match, again at shifts
+       of -4..4 px (with step 3, offsets up to about 8 and 18 full px at 1/4 size are
+       measured). A match is kept when its correlation is at least 0.85 and no shift 3 px or
+       more away in disparity comes within 0.05 of it: a repeated texture (a checkerboard,
+       whose corners a tracker locks one period off) is left out rather than guessed.
     3. Each kept match is refined to sub-pixel by Lucas-Kanade from the integer match
        (:func:`cv2.calcOpticalFlowPyrLK`, 9x9 window, one level), kept when it moves less
        than 1.5 px.
