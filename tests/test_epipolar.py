@@ -5,6 +5,11 @@ true calibration (offset 0) and with that calibration's right rectified camera m
 number of rows (``P2[1, 2]``: the rectified right image moves by exactly that) or its right
 camera turned about x (offset f tan(theta)); OpenCV's real chessboard pairs with their published
 calibration (offset about 0) and the same perturbations.
+
+Cost (no wall-clock assert here): ``Pipeline._vertical_residual`` on the 1/4-size pair of
+``calib_data/scenes/water_0.80`` with the ``make demo`` calibration, best of 60 calls, against
+``PairResult.compute_ms`` of ``measure_pair`` with the scene's mask, best of 8, with the check
+and with it replaced by a constant: 7.7 ms against 457-490 ms on 2 shared cores under load 5.
 """
 
 from __future__ import annotations

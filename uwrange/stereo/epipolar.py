@@ -11,8 +11,11 @@ The check matches sparse corners of the rectified left image in the rectified ri
 over the working range and a few rows up and down (normalised cross-correlation; a corner that
 matches as well at a second disparity, as on a checkerboard, is left out rather than guessed),
 refines each match to sub-pixel (Lucas-Kanade) and takes a robust median of the vertical
-offsets. It runs on the 1/4-size pair ``measure`` already has: 3-5 ms of the ROI path's
-compute on the bundled 1280x960 scene (``tests/test_epipolar.py`` says how it was measured).
+offsets. It runs on the 1/4-size pair ``measure`` already has. Cost on the bundled 1280x960
+scene (320x240 at 1/4, disparities 1..85): 7.7 ms (best of 60 calls) on the 2 shared cores
+this was written on, under a load of about 5, where the ROI path's whole compute (rectify,
+segment, match, range) of the same pair took 457-490 ms (best of 8): about 1.6 %; the
+full-frame path adds a 1/4 reduction of the rectified pair (``tests/test_epipolar.py``).
 """
 
 from __future__ import annotations
