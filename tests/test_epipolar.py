@@ -121,17 +121,18 @@ def _moved_rows(calib: StereoCalibration, dy_px: float) -> StereoCalibration:
 def test_bundled_scene_true_calibration_and_moved_rows(bundled):
     res = _measure(bundled, bundled["calib"])
     (t,) = res.targets
-    # measured -0.06 px over 30-40 corners (all water scenes with the calibrated file: <= 0.11)
+    # measured -0.07 px over 33 corners (all water scenes with the calibrated file: <= 0.11)
     assert abs(res.vertical_residual.offset_px) < 0.2 and res.vertical_residual.matches >= 20
     assert t.reliable and not any("vertically" in w for w in res.warnings)
     for dy in (2.0, -3.0):
         res = _measure(bundled, _moved_rows(bundled["calib"], dy))
-        # measured within 0.05 px of dy (0.5-4 px, every water scene: within 0.22 px)
+        # measured 1.92 and -2.98 px (shifts of 1-2.8 px on every water scene with the
+        # calibrated file: within 0.16 px)
         assert res.vertical_residual.offset_px == pytest.approx(dy, abs=0.3)
         (t,) = res.targets
         assert not t.reliable and "recalibrate" in t.reason and "vertically" in t.reason
         assert any("apart vertically" in w for w in res.warnings)
-    # the full-frame path checks too
+    # the full-frame path checks too (measured 1.95 px)
     res = _measure(bundled, _moved_rows(bundled["calib"], 2.0), full_frame=True)
     assert res.vertical_residual.offset_px == pytest.approx(2.0, abs=0.3)
     assert not res.targets[0].reliable
