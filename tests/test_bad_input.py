@@ -472,7 +472,7 @@ def test_swapped_cameras_refused_by_the_refractive_calibration():
                           ("exact",) * n, tuple(truth["rig"]["left"]["image_size"]),
                           BoardSpec(10, 7, 0.022))
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    for kw in (dict(air=air, glass_thickness_m=0.008), dict(water_index=1.34)):
+    for kw in ({"air": air, "glass_thickness_m": 0.008}, {"water_index": 1.34}):
         with pytest.raises(CalibrationError, match="left and right look swapped; swap --left-glob"):
             calibrate_refractive(swapped, **kw)
 

@@ -31,7 +31,11 @@ from uwrange.cli import main
 from uwrange.errors import InputError
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import Pipeline, RoiSource
-from uwrange.stereo.epipolar import MAX_VERTICAL_ERROR_PX, VerticalResidual, vertical_residual
+from uwrange.stereo.epipolar import (
+    MAX_VERTICAL_ERROR_PX,
+    VerticalResidual,
+    vertical_residual,
+)
 from uwrange.synth.rig import rig_from_dict
 from uwrange.synth.truth import truth_air_calibration, truth_water_calibration
 

@@ -39,7 +39,11 @@ from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.refine import refine_mask
 from uwrange.segment.masks import Target, clean_mask, split_targets
 from uwrange.stereo.ambiguity import ambiguous_fraction
-from uwrange.stereo.epipolar import VerticalResidual, check_rectification, vertical_residual
+from uwrange.stereo.epipolar import (
+    VerticalResidual,
+    check_rectification,
+    vertical_residual,
+)
 from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
     MatcherConfig,

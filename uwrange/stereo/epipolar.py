@@ -28,8 +28,8 @@ import numpy as np
 from uwrange.errors import InputError
 from uwrange.stereo.ranging import TargetMeasurement
 
-__all__ = ["VerticalResidual", "vertical_residual", "check_rectification", "MAX_VERTICAL_ERROR_PX",
-           "MIN_MATCHES"]
+__all__ = ["MAX_VERTICAL_ERROR_PX", "MIN_MATCHES", "VerticalResidual", "check_rectification",
+           "vertical_residual"]
 
 #: Above this |vertical offset| (full-resolution px) targets are marked unreliable. Measured
 #: (tests/test_epipolar.py): a calibration that fits gives |offset| <= 0.11 px on the bundled
@@ -248,10 +248,10 @@ def check_rectification(residual: VerticalResidual, targets: list[TargetMeasurem
         One warning when the offset is too large, one note when it could not be measured.
     """
     if residual.offset_px is None:
-        return targets, [
-            f"the vertical alignment of the rectified images could not be checked (only "
-            f"{residual.matches} distinct corners matched, at least {MIN_MATCHES} needed: a "
-            "textureless or repeated scene); depths rely on the calibration alone"]
+        note = (f"the vertical alignment of the rectified images could not be checked (only "
+                f"{residual.matches} distinct corners matched, at least {MIN_MATCHES} needed: a "
+                "textureless or repeated scene); depths rely on the calibration alone")
+        return targets, [note]
     off = residual.offset_px
     if abs(off) <= max_error_px:
         return targets, []
@@ -260,6 +260,7 @@ def check_rectification(residual: VerticalResidual, targets: list[TargetMeasurem
               "that the calibration belongs to this rig and resolution")
     marked = [replace(t, reliable=False, reason=f"{t.reason}; {reason}" if t.reason else reason)
               for t in targets]
-    return marked, [f"{reason} (median of {residual.matches} matched corners, spread "
-                    f"{residual.spread_px:.1f} px); depths can be wrong by far more than their "
-                    "uncertainty"]
+    warning = (f"{reason} (median of {residual.matches} matched corners, spread "
+               f"{residual.spread_px:.1f} px); depths can be wrong by far more than their "
+               "uncertainty")
+    return marked, [warning]
