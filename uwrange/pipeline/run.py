@@ -39,6 +39,11 @@ from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.refine import refine_mask
 from uwrange.segment.masks import Target, clean_mask, split_targets
 from uwrange.stereo.ambiguity import ambiguous_fraction
+from uwrange.stereo.epipolar import (
+    VerticalResidual,
+    check_rectification,
+    vertical_residual,
+)
 from uwrange.stereo.matching import (
     SUBPIXEL_FLOOR_PX,
     MatcherConfig,
@@ -82,7 +87,9 @@ COARSE_SCALE = 4
 
 #: Targets where more of the sampled pixels than this have a second cost minimum as deep as
 #: the first are marked unreliable (periodic texture). The bundled scenes give 0.000-0.050,
-#: stripes of a period inside the range 0.52 (tests/test_ambiguity.py).
+#: stripes of a period inside the range 0.52; OpenCV's 13 real chessboard pairs 0.06-0.36, the
+#: one measured a period off 0.32 (tests/test_ambiguity.py): on a real board a right and a
+#: wrong answer can be equally ambiguous, so the flag also fires on 2 of 12 right ones.
 AMBIGUOUS_FRACTION = 0.25
 
 #: The paper's image variants (Sci. Rep. 2024, Tables 3-4).
@@ -135,6 +142,12 @@ class PairResult:
     #: What the geometric mask check did (:meth:`uwrange.pipeline.refine.RefineRecord.to_dict`);
     #: None when it did not run.
     refinement: dict | None = None
+    #: Vertical offset of the rectified pair (:func:`uwrange.stereo.epipolar.vertical_residual`);
+    #: None when not checked (the full-frame comparison runs).
+    vertical_residual: VerticalResidual | None = None
+    #: Per target, the share of sampled pixels with a second cost minimum as deep as the first
+    #: (:func:`uwrange.stereo.ambiguity.ambiguous_fraction`; the ROI path only, else empty).
+    ambiguous_fractions: tuple[float, ...] = ()
 
     @cached_property
     def rectified_left(self) -> np.ndarray:
@@ -425,6 +438,11 @@ class Pipeline:
         targets: list[Target] = split_targets(mask, min_area_px=max(1, self.config.segmentation.min_area_px)) \
             if mask.any() else []
         gray_l, gray_r = to_gray(rect_l), to_gray(rect_r)
+        with timer.stage("match"):  # does the calibration still fit the rig? (at 1/4 size)
+            hs, ws = gray_l.shape[0] // COARSE_SCALE, gray_l.shape[1] // COARSE_SCALE
+            small = [cv2.resize(g[: hs * COARSE_SCALE, : ws * COARSE_SCALE], (ws, hs),
+                                interpolation=cv2.INTER_AREA) for g in (gray_l, gray_r)]
+            residual = self._vertical_residual(*small)
         if variant != "original":
             with timer.stage("segment"):
                 right_mask = self.segmenter.target_mask(
@@ -458,9 +476,12 @@ class Pipeline:
             warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
                             "left image: check the calibration")
         warnings.extend(self.setup_warnings)
+        measured, residual_warnings = check_rectification(residual, measured)
+        warnings.extend(residual_warnings)
         return PairResult(measured, [t.mask for t in targets], match.disparity_px, match.windows,
                           timer.timing_ms, rect_l, mask, self.matcher, self.geometry,
-                          tuple(match.window_ranges), point, warnings)
+                          tuple(match.window_ranges), point, warnings,
+                          vertical_residual=residual)
 
     def _measure_roi(self, left: np.ndarray, right: np.ndarray, source: RoiSource,
                      point_uv: tuple[float, float] | None, timer: StageTimer) -> PairResult:
@@ -478,6 +499,8 @@ class Pipeline:
             small_l = rectify_reduced(left, self._maps_half[0], s)
             small_r = rectify_reduced(right, self._maps_half[1], s)
             small_gl, small_gr = to_gray(small_l), to_gray(small_r)
+        with timer.stage("match"):  # does the calibration still fit the rig?
+            residual = self._vertical_residual(small_gl, small_gr)
         targets, small_masks = self._roi_targets(source, small_l, timer)
         refinement = None
         if targets and self._refines(source):
@@ -486,7 +509,7 @@ class Pipeline:
         point_rect = self._point_rect(point_uv)
         w, h = rect.image_size
         with timer.stage("match"):
-            boxes, ambiguous = [], {}
+            boxes, ambiguous, fractions = [], {}, []
             coarse = coarse_config(self.matcher, s)
             # OpenCV's own left-right check (disp12MaxDiff) only: a mirrored coarse pass would
             # double the coarse cost and changed no range on the bundled scenes (docs/measure.md).
@@ -494,6 +517,7 @@ class Pipeline:
             for k, (t, m_small) in enumerate(zip(targets, small_masks)):
                 fraction = ambiguous_fraction(small_gl, small_gr, m_small, coarse.min_disparity,
                                               coarse.num_disparities)
+                fractions.append(fraction)
                 if fraction > AMBIGUOUS_FRACTION:
                     ambiguous[k] = fraction
                 # Margin 2s + 4 (12 px): a coarse disparity is good to about one coarse pixel
@@ -531,14 +555,23 @@ class Pipeline:
                 point = range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
                                     disparity_noise_px=SUBPIXEL_FLOOR_PX)
         roi = np.any(masks, axis=0) if masks else np.zeros((h, w), bool)
-        warnings = []
+        measured, warnings = check_rectification(residual, measured)
         if self.valid_area[0] < 0.8:
             warnings.append(f"rectification keeps only {100 * self.valid_area[0]:.0f} % of the "
                             "left image: check the calibration")
         warnings.extend(self.setup_warnings)
         return PairResult(measured, masks, match.disparity_px, match.windows, timer.timing_ms,
                           lambda: rectify_region(left, rect.map_left, slice(None), slice(None)), roi, matcher, self.geometry,
-                          tuple(match.window_ranges), point, warnings, refinement=refinement)
+                          tuple(match.window_ranges), point, warnings, refinement=refinement,
+                          vertical_residual=residual, ambiguous_fractions=tuple(fractions))
+
+    def _vertical_residual(self, gray_l: np.ndarray, gray_r: np.ndarray) -> VerticalResidual:
+        """Do the rectified rows line up? Checked on the 1/4-size grey pair over the working
+        range (:func:`uwrange.stereo.epipolar.vertical_residual`)."""
+        s, m = COARSE_SCALE, self.matcher
+        lo = math.floor(m.min_disparity / s)
+        hi = max(math.ceil((m.min_disparity + m.num_disparities - 1) / s), lo + 6)
+        return vertical_residual(gray_l, gray_r, scale=s, min_disparity=lo, max_disparity=hi)
 
     def _refines(self, source: RoiSource) -> bool:
         """Is the geometric mask check asked for this source? The model's masks: by the
@@ -633,7 +666,9 @@ class Pipeline:
         w, h = rect.image_size
         y0, y1 = min(v.y0 for v in windows), max(v.y1 for v in windows)
         x0, x1 = min(v.x0 for v in windows), max(v.x1 for v in windows)
-        reach = max(d0 + n for d0, n in ranges)  # the right crop lies up to this far left
+        # The right crop lies up to this far left (a negative range is matched unshifted, in
+        # the window itself: stereo/roi.py).
+        reach = max(0, max(d0 + n for d0, n in ranges))
         with timer.stage("rectify"):
             gray_l = rectify_region(to_gray(left), rect.map_left, slice(y0, y1), slice(x0, x1),
                                     out=np.zeros((h, w), np.uint8))
