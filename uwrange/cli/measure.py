@@ -40,6 +40,9 @@ __all__ = ["measure"]
               help="Target mask PNG in raw left-image pixels (non-zero = target).")
 @click.option("--roi", "roi_box", callback=number_list(4, integer=True),
               help="Target box x,y,w,h in raw left-image pixels.")
+@click.option("--target-at", "target_at", callback=number_list(2),
+              help="The object under raw left pixel u,v: the model's blob there, else the "
+                   "region of continuous disparity around it (targets no model knows).")
 @click.option("--refine-mask", is_flag=True,
               help="Check the target mask by the coarse disparity: merge blobs on one surface, "
                    "drop leaks, grow partial masks (the model's masks; with --mask/--roi theirs).")
@@ -75,7 +78,7 @@ __all__ = ["measure"]
 @click.option("--smooth", is_flag=True,
               help="Sequences: track each target's depth (gated Kalman filter); depth_smoothed_m beside the raw value.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
-def measure(left, right, calib, config_path, model, card, mask_path, roi_box, refine_mask,
+def measure(left, right, calib, config_path, model, card, mask_path, roi_box, target_at, refine_mask,
             full_frame, targets,
             min_distance, max_distance, matcher, block_size, variant, point, compare_full,
             out_dir, as_json, side_by_side, every, start, stop, jobs, scheduler, dask_workers,
@@ -96,10 +99,14 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, re
 
     if sum(x is not None for x in (model, mask_path, roi_box)) > 1:
         raise InputError("expected at most one of --model, --mask and --roi, got several")
+    if target_at is not None and (mask_path is not None or roi_box is not None):
+        raise InputError("expected --target-at or --mask/--roi (each chooses the target), got both")
     # --refine-mask with --mask/--roi refines the user's own mask too (asked for explicitly);
     # the run config's segmentation.refine_mask applies to the model's masks only.
     source = (RoiSource("mask", mask_path=mask_path, refine=refine_mask) if mask_path is not None
               else RoiSource("roi", box_xywh=roi_box, refine=refine_mask) if roi_box is not None
+              else RoiSource("target-at", seed_uv=target_at, refine=refine_mask)
+              if target_at is not None
               else RoiSource("model"))
     cwd = Path.cwd()
     config = find_run_config(config_path, cwd).with_overrides(

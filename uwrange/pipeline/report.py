@@ -85,6 +85,8 @@ def result_document(m: Measurement) -> dict[str, Any]:
     }
     if result.refinement is not None:  # only when the mask check by geometry ran
         doc["refinement"] = result.refinement
+    if result.target_at is not None:  # --target-at: the seed and the route taken
+        doc["target_at"] = result.target_at
     if result.full_frame is not None:
         ff = result.full_frame
         doc["full_frame"] = {"timing_ms": dict(ff.timing_ms),

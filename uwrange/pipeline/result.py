@@ -120,7 +120,7 @@ def measure_files(left: str | Path, right: str | Path, pipeline: Pipeline, *,
     See :func:`uwrange.pipeline.run.measure` for the parameters; the model session (when the
     source is the model) is built before the pair is timed, and its cost is in ``setup_ms``.
     """
-    if source.kind == "model" or variant != "original":
+    if source.kind in ("model", "target-at") or variant != "original":
         _ = pipeline.segmenter  # set-up, not per-pair work
     result = measure_pair_files(left, right, pipeline, source=source, full_frame=full_frame,
                                 variant=variant, point_uv=point_uv, compare_full=compare_full)

@@ -95,19 +95,26 @@ class RoiSource:
     """Where the targets come from.
 
     kind : 'model' (segment the rectified left image), 'mask' (a raw-left-frame mask image),
-    'roi' (a box ``(x, y, w, h)`` in raw left pixels), or 'none' (no target: ``--point`` only).
-    refine : check a 'mask' or 'roi' target by the coarse disparity too (``--refine-mask``
-    given with ``--mask``/``--roi``); the model's masks follow ``segmentation.refine_mask``.
+    'roi' (a box ``(x, y, w, h)`` in raw left pixels), 'target-at' (the object under the raw
+    left pixel ``seed_uv``: the model's blob there, else the region of continuous coarse
+    disparity around it, :mod:`uwrange.pipeline.seed`) or 'none' (no target: ``--point`` only).
+    refine : check a 'mask', 'roi' or 'target-at' target by the coarse disparity too
+    (``--refine-mask`` given with them); the model's masks follow ``segmentation.refine_mask``.
     """
 
     kind: str = "model"
     mask_path: Path | None = None
     box_xywh: tuple[int, int, int, int] | None = None
     refine: bool = False
+    seed_uv: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in ("model", "mask", "roi", "none"):
-            raise InputError(f"expected an ROI source model|mask|roi|none, got {self.kind!r}")
+        if self.kind not in ("model", "mask", "roi", "target-at", "none"):
+            raise InputError(f"expected an ROI source model|mask|roi|target-at|none, got {self.kind!r}")
+        if self.kind == "target-at" and (self.seed_uv is None or len(self.seed_uv) != 2
+                                         or not all(math.isfinite(x) for x in self.seed_uv)):
+            raise InputError(f"expected a finite pixel (u, v) for ROI source 'target-at', got "
+                             f"{self.seed_uv!r}")
         if self.kind == "mask" and self.mask_path is None:
             raise InputError("expected a mask path for ROI source 'mask'")
         if self.kind == "roi" and self.box_xywh is None:
@@ -135,6 +142,8 @@ class PairResult:
     #: What the geometric mask check did (:meth:`uwrange.pipeline.refine.RefineRecord.to_dict`);
     #: None when it did not run.
     refinement: dict | None = None
+    #: With ``--target-at``: the seed and the route taken (``Pipeline._seed_targets``).
+    target_at: dict | None = None
 
     @cached_property
     def rectified_left(self) -> np.ndarray:
@@ -418,6 +427,10 @@ class Pipeline:
                              "variants mask both images, which needs the segmentation model")
         if not full_frame and variant == "original" and self.config.matcher.adaptive_range:
             return self._measure_roi(left, right, source, point_uv, timer)
+        if source.kind == "target-at":
+            raise InputError("expected --target-at on the ROI path (its coarse pass finds the "
+                             "object), got --full-frame or matcher adaptive_range: false; drop "
+                             "--full-frame, or give --roi/--mask")
         warnings: list[str] = []
         with timer.stage("rectify"):
             rect_l, rect_r = self.rectification.rectify_pair(left, right)
@@ -478,7 +491,12 @@ class Pipeline:
             small_l = rectify_reduced(left, self._maps_half[0], s)
             small_r = rectify_reduced(right, self._maps_half[1], s)
             small_gl, small_gr = to_gray(small_l), to_gray(small_r)
-        targets, small_masks = self._roi_targets(source, small_l, timer)
+        target_at = None
+        if source.kind == "target-at":
+            targets, small_masks, target_at = self._seed_targets(source, small_l, small_gl,
+                                                                 small_gr, timer)
+        else:
+            targets, small_masks = self._roi_targets(source, small_l, timer)
         refinement = None
         if targets and self._refines(source):
             targets, small_masks, refinement = self._refine_targets(targets, small_masks,
@@ -532,7 +550,8 @@ class Pipeline:
         warnings.extend(self.setup_warnings)
         return PairResult(measured, masks, match.disparity_px, match.windows, timer.timing_ms,
                           lambda: rectify_region(left, rect.map_left, slice(None), slice(None)), roi, matcher, self.geometry,
-                          tuple(match.window_ranges), point, warnings, refinement=refinement)
+                          tuple(match.window_ranges), point, warnings, refinement=refinement,
+                          target_at=target_at)
 
     def _refines(self, source: RoiSource) -> bool:
         """Is the geometric mask check asked for this source? The model's masks: by the
@@ -540,7 +559,7 @@ class Pipeline:
         --mask/--roi untouched unless asked")."""
         if source.kind == "model":
             return self.config.segmentation.refine_mask
-        return source.kind in ("mask", "roi") and source.refine
+        return source.kind in ("mask", "roi", "target-at") and source.refine
 
     def _refine_targets(self, targets: list[Target], small_masks: list[np.ndarray],
                         small_gl: np.ndarray, small_gr: np.ndarray, timer: StageTimer
@@ -619,6 +638,65 @@ class Pipeline:
                 small.append(b.mask)
         return targets, small
 
+    def _seed_targets(self, source: RoiSource, small_left: np.ndarray, small_gl: np.ndarray,
+                      small_gr: np.ndarray, timer: StageTimer
+                      ) -> tuple[list[Target], list[np.ndarray], dict]:
+        """The one target under ``source.seed_uv`` (``--target-at``), its 1/4-size mask and
+        the record of how it was found.
+
+        The model's blob that contains the seed, or lies within
+        :data:`~uwrange.pipeline.seed.BLOB_RADIUS_PX` coarse px of it (route ``model blob``);
+        else the region of continuous disparity around it
+        (:func:`uwrange.pipeline.seed.disparity_region`, route ``disparity region``) on one
+        coarse match of the whole 1/4-size pair, brought to full size as the model's blobs are.
+
+        Raises
+        ------
+        InputError
+            The seed is outside the raw or rectified image.
+        NoTargetError
+            No model blob there and no measurable region of continuous disparity.
+        """
+        from uwrange.pipeline.seed import blob_at, disparity_region
+
+        s = COARSE_SCALE
+        w, h = self.calibration.image_size
+        u, v = source.seed_uv
+        if not (0 <= u < w and 0 <= v < h):
+            raise InputError(f"expected --target-at u,v inside the {w}x{h} left image, got "
+                             f"{u:g},{v:g}")
+        ur, vr = self._point_rect((u, v), option="--target-at")
+        hs, ws = small_gl.shape[:2]
+        # Coarse pixel k covers full pixels s k .. s k + s - 1 (its centre at s k + (s - 1) / 2).
+        seed = (min(ws - 1, max(0, round((ur - (s - 1) / 2) / s))),
+                min(hs - 1, max(0, round((vr - (s - 1) / 2) / s))))
+        record = {"seed_uv": [float(u), float(v)], "seed_rectified": [float(ur), float(vr)]}
+        targets, small = self._roi_targets(RoiSource("model"), small_left, timer)
+        k = blob_at(small, seed)
+        if k is not None:
+            t = targets[k]
+            record.update(route="model blob", model=str(self.model_path),
+                          classes=list(self.target_classes()))
+            return [Target(1, t.mask, t.bbox, t.area_px)], [small[k]], record
+        coarse = coarse_config(self.matcher, s)
+        with timer.stage("match"):
+            window = crop_window((0, 0, ws, hs), image_size_wh=(ws, hs),
+                                 min_disparity=coarse.min_disparity,
+                                 num_disparities=coarse.num_disparities, margin_px=0, shifted=True)
+            d = match_stereo(small_gl, small_gr, coarse, windows=[window],
+                             window_ranges=[None]).disparity_px
+            # The ends of the coarse range are no measurement (_refine_targets).
+            d = np.where((d > coarse.min_disparity) & (d < coarse.max_disparity), d, np.nan)
+        with timer.stage("segment"):
+            region = disparity_region(d, small_gl, seed, block_px=coarse.block_size)
+            full = cv2.resize(region.mask.astype(np.uint8) * 255, (w, h),
+                              interpolation=cv2.INTER_LINEAR) >= 128
+            bbox = cv2.boundingRect(full.astype(np.uint8))
+        record.update(route="disparity region", region_coarse_px=int(region.mask.sum()),
+                      coarse_seed_px=list(region.seed_px),
+                      coarse_disparity_px=round(region.disparity_px, 3))
+        return [Target(1, full, bbox, int(full.sum()))], [region.mask], record
+
     def _rectify_windows(self, left: np.ndarray, right: np.ndarray, windows: list[Window],
                          ranges: list[tuple[int, int]], timer: StageTimer
                          ) -> tuple[np.ndarray, np.ndarray]:
@@ -642,14 +720,15 @@ class Pipeline:
         x0, y0 = max(u - 4, 0), max(v - 4, 0)
         return (x0, y0, min(9, w - x0), min(9, h - y0))
 
-    def _point_rect(self, point_uv: tuple[float, float] | None) -> tuple[float, float] | None:
+    def _point_rect(self, point_uv: tuple[float, float] | None, option: str = "--point"
+                    ) -> tuple[float, float] | None:
         """A raw left pixel in the rectified left frame (None when no point is asked)."""
         if point_uv is None:
             return None
         point_rect = tuple(rectify_points(np.array([point_uv], float), self.calibration, "left")[0])
         w, h = self.calibration.image_size
         if not (0 <= point_rect[0] < w and 0 <= point_rect[1] < h):
-            raise InputError(f"expected --point inside the rectified image, got raw {point_uv} "
+            raise InputError(f"expected {option} inside the rectified image, got raw {point_uv} "
                              f"-> rectified ({point_rect[0]:.1f}, {point_rect[1]:.1f})")
         return point_rect
 
