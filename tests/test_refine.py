@@ -70,6 +70,29 @@ def test_two_targets_on_different_surfaces_stay_apart_and_nan_is_left_alone():
     assert np.array_equal(res.mask, bar) and res.record.skipped_blobs == 1
 
 
+def test_too_few_valid_disparities_leave_the_target_alone():
+    """Under min_valid_fraction (0.5) of a target's coarse pixels valid, refine_mask does not
+    act and says why; at 0.6 valid the same leak is still removed where it is measured."""
+    disp, bar = _bar_scene()
+    leak = bar.copy()
+    leak[40:55, 40:60] = True
+    vv, uu = np.mgrid[0:60, 0:80]
+    holes = (uu % 5 < 3) & (vv % 5 < 3)  # 9 of 25 invalid: 64 % valid
+    sparse = np.where(holes, np.nan, disp)
+    worse = np.where(holes | ((uu % 5 < 4) & (vv % 5 == 4)), np.nan, disp)  # 13 of 25: 48 %
+    acted = refine_mask(leak, sparse)
+    (g,) = acted.record.groups
+    assert g.skipped is None and g.valid_fraction == pytest.approx(0.64, abs=0.02)
+    assert g.pixels_removed > 0.5 * 300 and "skipped" not in g.to_dict()
+    res = refine_mask(leak, worse)
+    (g,) = res.record.groups
+    assert np.array_equal(res.mask, leak) and g.valid_fraction == pytest.approx(0.48, abs=0.02)
+    assert (g.pixels_added, g.pixels_removed) == (0, 0)
+    assert "too few to decide" in g.skipped and g.to_dict()["skipped"] == g.skipped
+    # The threshold is the caller's: at 0.4 the same mask is refined.
+    assert refine_mask(leak, worse, min_valid_fraction=0.4).record.groups[0].skipped is None
+
+
 def test_full_resolution_changes_come_in_coarse_blocks():
     disp, bar = _bar_scene()
     full = np.repeat(np.repeat(bar, 4, 0), 4, 1)
@@ -87,6 +110,8 @@ def test_refine_errors():
         refine_mask(bar[None], disp)
     with pytest.raises(InputError, match="tau_px"):
         refine_mask(bar, disp, tau_px=0)
+    with pytest.raises(InputError, match="min_valid_fraction"):
+        refine_mask(bar, disp, min_valid_fraction=1.5)
 
 
 # ------------------------------------------------------------------ calib_data scenes

@@ -26,7 +26,9 @@ tells these cases apart, cheaply, at coarse resolution:
    happens to be at the pipe's depth), for a compact one within half its size.
 
 Pixels without a valid disparity (NaN: textureless water, occlusions) are never removed and
-never grown into, except in the gap between two merged blobs of one elongated target.
+never grown into, except in the gap between two merged blobs of one elongated target. A target
+is left as it is (and its record says why) when under ``min_valid_fraction`` of its coarse
+pixels have a valid disparity (:func:`refine_mask` states the measurement).
 Changes are made at coarse size and applied to the full-size mask (each coarse pixel covers
 ``s x s`` pixels): unchanged pixels keep their full-resolution edges.
 
@@ -60,6 +62,11 @@ class GroupRecord:
         ``"axis"`` (elongated: line along the principal axis) or ``"plane"``.
     inlier_fraction : float
         Share of the group's valid coarse disparities within ``tau`` of the model.
+    valid_fraction : float
+        Share of the group's coarse pixels with a valid disparity.
+    skipped : str or None
+        Why the group was left as it was (too few valid disparities to decide); None when it
+        was refined.
     """
 
     blobs_merged: int
@@ -67,11 +74,17 @@ class GroupRecord:
     pixels_removed: int
     model: str
     inlier_fraction: float
+    valid_fraction: float = 1.0
+    skipped: str | None = None
 
     def to_dict(self) -> dict:
-        return {"blobs_merged": self.blobs_merged, "pixels_added": self.pixels_added,
-                "pixels_removed": self.pixels_removed, "model": self.model,
-                "inlier_fraction": round(self.inlier_fraction, 3)}
+        d = {"blobs_merged": self.blobs_merged, "pixels_added": self.pixels_added,
+             "pixels_removed": self.pixels_removed, "model": self.model,
+             "inlier_fraction": round(self.inlier_fraction, 3),
+             "valid_fraction": round(self.valid_fraction, 3)}
+        if self.skipped is not None:
+            d["skipped"] = self.skipped
+        return d
 
 
 @dataclass(frozen=True)
@@ -219,7 +232,8 @@ def _coarse_mask(mask: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
 
 
 def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float = 0.75,
-                min_valid_px: int = 30, elongation: float = 0.35, seed: int = 0) -> RefineResult:
+                min_valid_px: int = 30, elongation: float = 0.35, seed: int = 0,
+                min_valid_fraction: float = 0.5) -> RefineResult:
     """Merge, clean and grow a target mask by the continuity of the coarse disparity.
 
     Parameters
@@ -238,6 +252,14 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
         Minor / major axis ratio below which a blob is treated as elongated (module docstring).
     seed : int, optional
         Seeds RANSAC (the result is deterministic).
+    min_valid_fraction : float, optional
+        A target (group of blobs) with a smaller share of valid coarse disparities is left as
+        it is (``GroupRecord.skipped`` says why). Measured on ``water_0.80`` and
+        ``water_1.50`` with random 4x4-block holes punched in the coarse disparity: with half
+        of it valid the refinement still never made a damaged mask worse, but won back only
+        45 % of a leak's and 43 % of a cut's IoU loss (all of it with the disparity whole);
+        below that a decision rests on a minority of the target's pixels. (It does not catch
+        the two nearest scenes, ``air_0.27`` and ``water_0.30``: 95-97 % valid there.)
 
     Returns
     -------
@@ -262,6 +284,8 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
                          f"({w}x{h}), got {W}x{H}")
     if not tau_px > 0 or min_valid_px < 3:
         raise InputError(f"expected tau_px > 0 and min_valid_px >= 3, got {tau_px} and {min_valid_px}")
+    if not 0 <= min_valid_fraction <= 1:
+        raise InputError(f"expected min_valid_fraction in [0, 1], got {min_valid_fraction}")
     valid = np.isfinite(disp)
     small = _coarse_mask(mask, (w, h)) if s > 1 else mask.copy()
     n_blobs, labels = cv2.connectedComponents(small.astype(np.uint8), connectivity=8)
@@ -296,8 +320,6 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
     groups: dict[int, list[int]] = {}
     for b in keys:
         groups.setdefault(root(b), []).append(b)
-    add_small = np.zeros((h, w), bool)
-    remove_small = np.zeros((h, w), bool)
     records = []
     for members in groups.values():
         region = np.isin(labels, members)
@@ -307,6 +329,14 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
                                  seed=seed)
         resid = np.abs(model.predict(uu, vv) - disp)
         fits = valid & (resid < tau)
+        # Refine only what the coarse disparity can decide.
+        valid_fraction = float(sel.sum() / max(1, region.sum()))
+        if valid_fraction < min_valid_fraction:
+            none = np.zeros((h, w), bool)
+            records.append((members, model.kind, float(inl.mean()), none, none, valid_fraction,
+                            f"{100 * valid_fraction:.0f} % of its coarse pixels have a valid "
+                            f"disparity, under {100 * min_valid_fraction:.0f} %: too few to decide"))
+            continue
         # Inside the target's typical width a pixel goes when it leaves the surface by 2 tau;
         # beyond that width (where leaks are) already when it leaves it by tau.
         wide = np.abs(model.across(uu, vv)) > model.half_width
@@ -344,21 +374,23 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
         # a partly covered seam pixel would otherwise leave a gap of a few rows between the
         # original piece and what grew from it (two blobs where there is one target).
         added |= kept & cv2.dilate(added.astype(np.uint8), kernel).astype(bool)
-        remove_small |= leak
-        add_small |= added
-        records.append((members, model.kind, float(inl.mean()), added, leak))
+        records.append((members, model.kind, float(inl.mean()), added, leak, valid_fraction,
+                        None))
     # Apply the coarse changes to the full-resolution mask.
     def up(a: np.ndarray) -> np.ndarray:
         return np.repeat(np.repeat(a, s, axis=0), s, axis=1) if s > 1 else a
 
+    remove_small = np.any([r[4] for r in records], axis=0) if records else np.zeros((h, w), bool)
+    add_small = np.any([r[3] for r in records], axis=0) if records else np.zeros((h, w), bool)
     out = (mask & ~up(remove_small)) | up(add_small)
     groups_out = []
-    for members, kind, inlier_frac, added, removed in records:
+    for members, kind, inlier_frac, added, removed, valid_frac, skip in records:
         groups_out.append(GroupRecord(
             blobs_merged=len(members),
             pixels_added=int((up(added) & ~mask).sum()),
             pixels_removed=int((up(removed) & mask).sum()),
-            model=kind, inlier_fraction=inlier_frac))
+            model=kind, inlier_fraction=inlier_frac, valid_fraction=valid_frac,
+            skipped=skip))
     groups_out.sort(key=lambda g: -(g.pixels_added + g.pixels_removed))
     n_out = cv2.connectedComponents(out.astype(np.uint8), connectivity=8)[0] - 1
     n_in = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0] - 1
