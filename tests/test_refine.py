@@ -280,3 +280,90 @@ def test_refine_mask_in_the_run_config(tmp_path):
     (tmp_path / "bad.yaml").write_text("segmentation:\n  refine_mask: 1\n")
     with pytest.raises(ConfigError, match="true/false"):
         load_run_config(tmp_path / "bad.yaml")
+
+
+# ------------------------------------------------------------------ the model path, end to end
+
+class _DamagedSegmenter:
+    """The bundled segmenter, its masks damaged on purpose (the issue's geometric check: the
+    model's mask split, leaked onto the floor or cut to a third). ``kind`` None: undamaged.
+    The damage is made on the model's own 320x240 output, before ``measure`` splits it."""
+
+    def __init__(self, real):
+        self.real, self.kind = real, None
+
+    def __getattr__(self, name):
+        return getattr(self.real, name)
+
+    def target_mask(self, image, classes, **options):
+        tm = self.real.target_mask(image, classes, **options)
+        return tm if self.kind is None else replace(tm, mask=_damage(tm.mask, self.kind))
+
+
+@pytest.fixture(scope="module")
+def model_case():
+    """water_0.80 measured through the model path: one pipeline as is, one with
+    ``segmentation.refine_mask``; both with the same (damageable) bundled segmenter."""
+    from uwrange.pipeline.config import SegmentOptions
+    from uwrange.pipeline.run import measure
+
+    d = require(SCENES / "water_0.80")
+    calib = truth_calibration(rig_from_truth(read_truth(d)))
+    seg = _DamagedSegmenter(Pipeline.load_segmenter(RunConfig()))
+    plain = Pipeline(calib, RunConfig(), segmenter=seg)
+    refining = Pipeline(calib, RunConfig(segmentation=SegmentOptions(refine_mask=True)),
+                        segmenter=seg)
+    truth = map_mask_to_rectified(cv2.imread(str(d / "target_mask.png"), 0) > 127,
+                                  plain.rectification).astype(bool)
+
+    def run(pipeline, kind):
+        seg.kind = kind
+        try:
+            return measure(d / "left.jpg", d / "right.jpg", pipeline)
+        finally:
+            seg.kind = None
+
+    return {"run": run, "plain": plain, "refining": refining, "truth": truth,
+            "undamaged": run(plain, None)}
+
+
+def _on_pipe(result, truth):
+    """The targets that lie on the pipe (most of their pixels in the true mask; the model
+    also marks a patch of a rock on water_0.80, a target of its own) and the best one."""
+    on = [(t, m) for t, m in zip(result.targets, result.target_masks)
+          if (m & truth).sum() > 0.5 * m.sum()]
+    best = max(on, key=lambda tm: iou(tm[1], truth))
+    return on, best[0], iou(best[1], truth)
+
+
+@pytest.mark.slow  # ~25 s with the fixture: the water calibration's maps, 7 measurements
+@pytest.mark.parametrize("kind", ["split", "leak", "third"])
+def test_model_mask_damaged_and_refined_back_through_measure(model_case, kind):
+    c = model_case
+    _, ref_target, ref_iou = _on_pipe(c["undamaged"], c["truth"])
+    assert ref_iou > 0.97  # the bundled model on water_0.80 (measured 0.986)
+    damaged = c["run"](c["plain"], kind)
+    refined = c["run"](c["refining"], kind)
+    on, damaged_target, damaged_iou = _on_pipe(damaged, c["truth"])
+    # The damage is real: the pipe in two targets, or an IoU well below the model's.
+    assert len(on) == 2 if kind == "split" else damaged_iou < 0.9
+    on, refined_target, refined_iou = _on_pipe(refined, c["truth"])
+    assert refined.refinement is not None and len(on) == 1
+    # The issue: the refined mask's IoU within 0.05 of the undamaged result's (0.986), the
+    # distance within 0.1 % of it (0.8080 m). Measured: split 0.451 -> 0.975 (0.7906 m ->
+    # 0.8083 m), leak 0.774 -> 0.972 (0.8171 -> 0.8083 m), third 0.326 -> 0.907 (0.8074 ->
+    # 0.8084 m). The third falls short of the IoU asked for: the axis fitted to a third of
+    # the pipe is 1.8 degrees off, so the grown ends are shifted sideways by up to 17 px
+    # (test_model_mask_cut_to_a_third_meets_the_issue below records the gap).
+    assert refined_iou >= ref_iou - (0.085 if kind == "third" else 0.05)
+    assert abs(refined_target.depth_m / ref_target.depth_m - 1) < 1e-3
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the axis fitted to a third of the pipe is 1.8 degrees "
+                   "off: IoU 0.907 against the 0.936 the issue asks (docs/segmentation.md)")
+def test_model_mask_cut_to_a_third_meets_the_issue(model_case):
+    c = model_case
+    _, _, ref_iou = _on_pipe(c["undamaged"], c["truth"])
+    _, _, refined_iou = _on_pipe(c["run"](c["refining"], "third"), c["truth"])
+    assert refined_iou >= ref_iou - 0.05

@@ -567,19 +567,21 @@ class Pipeline:
         """The targets checked by the coarse disparity (:func:`uwrange.pipeline.refine.refine_mask`).
 
         One coarse match of the 1/4-size pair (the matcher of the per-target coarse pass,
-        :func:`uwrange.stereo.matching.coarse_config`) in one shifted window around the union
-        of the targets' boxes; the whole target mask is refined, re-split into targets and
+        :func:`uwrange.stereo.matching.coarse_config`) in one shifted window; the whole target mask is refined, re-split into targets and
         their 1/4-size masks. Coarse disparities at the ends of the coarse range are no
         measurement (as in :func:`~uwrange.stereo.matching.estimate_disparity_range_reduced`)
-        and count as invalid. Growth reaches as far as that window (the boxes plus
-        ``DEFAULT_MARGIN_PX`` full-size px).
+        and count as invalid. The window is the whole 1/4-size frame, so that growth can reach
+        a target's ends.
         """
         s = COARSE_SCALE
         hs, ws = small_gl.shape[:2]
         seg = self.config.segmentation
         coarse = coarse_config(self.matcher, s)
         with timer.stage("match"):
-            box = cv2.boundingRect(np.any(small_masks, axis=0).astype(np.uint8))
+            # The whole 1/4-size frame (1/16 of the pixels): a mask that covers a third of a
+            # pipe must be able to grow to its ends (issue 12's "cut to a third"), which a
+            # window around the mask's box would cut off.
+            box = (0, 0, ws, hs)
             try:
                 window = crop_window(box, image_size_wh=(ws, hs), min_disparity=coarse.min_disparity,
                                      num_disparities=coarse.num_disparities,
