@@ -161,7 +161,7 @@ def _damage(mask, kind):
 @pytest.mark.parametrize("kind, scene", [
     ("split", "water_0.80"), ("split", "water_1.50"), ("split", "air_0.97"),
     ("leak", "water_0.80"), ("leak", "water_0.55"), ("leak", "air_0.87"),
-    ("third", "water_1.50"), ("third", "air_0.87"),
+    ("third", "water_0.80"), ("third", "water_1.50"), ("third", "air_0.87"),
 ])
 def test_damaged_truth_mask_recovers(kind, scene):
     truth, coarse, *_ = _scene(scene)
@@ -350,20 +350,8 @@ def test_model_mask_damaged_and_refined_back_through_measure(model_case, kind):
     on, refined_target, refined_iou = _on_pipe(refined, c["truth"])
     assert refined.refinement is not None and len(on) == 1
     # The issue: the refined mask's IoU within 0.05 of the undamaged result's (0.986), the
-    # distance within 0.1 % of it (0.8080 m). Measured: split 0.451 -> 0.975 (0.7906 m ->
-    # 0.8083 m), leak 0.774 -> 0.972 (0.8171 -> 0.8083 m), third 0.326 -> 0.907 (0.8074 ->
-    # 0.8084 m). The third falls short of the IoU asked for: the axis fitted to a third of
-    # the pipe is 1.8 degrees off, so the grown ends are shifted sideways by up to 17 px
-    # (test_model_mask_cut_to_a_third_meets_the_issue below records the gap).
-    assert refined_iou >= ref_iou - (0.085 if kind == "third" else 0.05)
-    assert abs(refined_target.depth_m / ref_target.depth_m - 1) < 1e-3
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the axis fitted to a third of the pipe is 1.8 degrees "
-                   "off: IoU 0.907 against the 0.936 the issue asks (docs/segmentation.md)")
-def test_model_mask_cut_to_a_third_meets_the_issue(model_case):
-    c = model_case
-    _, _, ref_iou = _on_pipe(c["undamaged"], c["truth"])
-    _, _, refined_iou = _on_pipe(c["run"](c["refining"], "third"), c["truth"])
+    # distance within 0.1 % of it (0.8080 m). Measured: split 0.451 -> 0.975 (0.7906 ->
+    # 0.8083 m), leak 0.774 -> 0.972 (0.8171 -> 0.8083 m), third 0.326 -> 0.954 (0.8074 ->
+    # 0.8085 m, +0.05 %).
     assert refined_iou >= ref_iou - 0.05
+    assert abs(refined_target.depth_m / ref_target.depth_m - 1) < 1e-3

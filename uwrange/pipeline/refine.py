@@ -168,7 +168,12 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
     inl = np.ones(n, bool) if best is None else np.abs(A @ best - d) < tau
     if inl.sum() < 3:
         inl = np.ones(n, bool)
-    coef = np.linalg.lstsq(A[inl], d[inl], rcond=None)[0]
+    # The least-squares fits below use at most 3000 points (a few coefficients are fixed as
+    # well by them; lstsq on 20 000 was most of refine_mask's time on a loaded machine).
+    fit = np.ones(n, bool)
+    if n > 3000:
+        fit = np.zeros(n, bool)
+        fit[rng.choice(n, 3000, replace=False)] = True
     cu, cv = float(u[inl].mean()), float(v[inl].mean())
     cov = np.cov(np.vstack([u[inl] - cu, v[inl] - cv])) if inl.sum() > 2 else np.eye(2)
     evals, evecs = np.linalg.eigh(cov)
@@ -183,7 +188,10 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
         bins -= bins.min()
         count = np.bincount(bins)
         centre = np.bincount(bins, weights=s[inl]) / np.maximum(count, 1)
-        good = count >= 0.6 * np.median(count[count > 0])
+        # Only slices at least 90 % as long as the median: a slice crossing the cut end of a
+        # piece is truncated on one side, and at 60 % (as before) those biased the axis of
+        # a third of the water_0.80 pipe by 1.5 degrees (IoU of the grown mask 0.935 -> 0.970).
+        good = count >= 0.9 * np.median(count[count > 0])
         if good.sum() < 3:
             break
         slope, offset = np.polyfit(np.flatnonzero(good) + np.floor(t[inl]).min(), centre[good], 1)
@@ -200,7 +208,8 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
         B = np.column_stack([np.ones_like(t), t, s, s * s])
         sel = inl
         for _ in range(3):
-            coef4 = np.linalg.lstsq(B[sel], d[sel], rcond=None)[0]
+            use = sel & fit if (sel & fit).sum() >= 4 else sel
+            coef4 = np.linalg.lstsq(B[use], d[use], rcond=None)[0]
             new = np.abs(B @ coef4 - d) < 2 * tau
             if new.sum() < 4 or np.array_equal(new, sel):
                 break
@@ -209,6 +218,7 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
                        (float(major[0]), float(major[1])), _half_width(t[sel], s[sel]),
                        (float(t[sel].min()), float(t[sel].max())))
     else:
+        coef = np.linalg.lstsq(A[inl & fit], d[inl & fit], rcond=None)[0]
         model = _Model("plane", tuple(float(x) for x in coef), (cu, cv),
                        (float(major[0]), float(major[1])),
                        0.5 * float(max(np.ptp(u[inl]), np.ptp(v[inl]))) + 1.0,
@@ -224,11 +234,6 @@ def _half_width(t: np.ndarray, s: np.ndarray) -> float:
     widest = np.zeros(int(bins.max()) + 1)
     np.maximum.at(widest, bins, np.abs(s))
     return float(np.median(widest[widest > 0])) + 1.0 if (widest > 0).any() else 1.0
-
-
-def _coarse_mask(mask: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
-    """Share of target pixels per coarse pixel > 1/2."""
-    return cv2.resize(mask.astype(np.float32), size_wh, interpolation=cv2.INTER_AREA) > 0.5
 
 
 def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float = 0.75,
@@ -287,7 +292,10 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
     if not 0 <= min_valid_fraction <= 1:
         raise InputError(f"expected min_valid_fraction in [0, 1], got {min_valid_fraction}")
     valid = np.isfinite(disp)
-    small = _coarse_mask(mask, (w, h)) if s > 1 else mask.copy()
+    # Full-resolution mask pixels per coarse pixel (INTER_AREA averages whole s x s blocks).
+    in_block = np.rint(cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+                       * (s * s)).astype(np.int64) if s > 1 else mask.astype(np.int64)
+    small = in_block * 2 > s * s
     n_blobs, labels = cv2.connectedComponents(small.astype(np.uint8), connectivity=8)
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     models: dict[int, _Model] = {}
@@ -362,13 +370,8 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
             if len(members) > 1:
                 t_in = t[kept]
                 joined = corridor & (t >= t_in.min()) & (t <= t_in.max()) & ~covered & (~valid | fits)
-        grown = kept | joined
+        grown = _reconstruct(kept | joined, allowed)
         kernel = np.ones((3, 3), np.uint8)
-        while True:
-            ring = cv2.dilate(grown.astype(np.uint8), kernel).astype(bool) & ~grown & allowed
-            if not ring.any():
-                break
-            grown |= ring
         added = grown & ~region
         # Coarse pixels of the mask that touch an addition are filled whole at full size:
         # a partly covered seam pixel would otherwise leave a gap of a few rows between the
@@ -376,29 +379,41 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
         added |= kept & cv2.dilate(added.astype(np.uint8), kernel).astype(bool)
         records.append((members, model.kind, float(inl.mean()), added, leak, valid_fraction,
                         None))
-    # Apply the coarse changes to the full-resolution mask.
-    def up(a: np.ndarray) -> np.ndarray:
-        return np.repeat(np.repeat(a, s, axis=0), s, axis=1) if s > 1 else a
-
+    # Apply the coarse changes to the full-resolution mask: one code per coarse pixel (0 keep,
+    # 1 remove, 2 add: an addition wins), brought up once. The pixel counts come from the
+    # mask's pixels per coarse block (each coarse pixel covers s x s full ones).
     remove_small = np.any([r[4] for r in records], axis=0) if records else np.zeros((h, w), bool)
     add_small = np.any([r[3] for r in records], axis=0) if records else np.zeros((h, w), bool)
-    out = (mask & ~up(remove_small)) | up(add_small)
+    code = np.where(add_small, 2, remove_small.astype(np.uint8)).astype(np.uint8)
+    code_full = cv2.resize(code, (W, H), interpolation=cv2.INTER_NEAREST) if s > 1 else code
+    out = np.where(code_full == 0, mask, code_full == 2)
+    empty = s * s - in_block  # full pixels of each coarse block outside the mask
     groups_out = []
     for members, kind, inlier_frac, added, removed, valid_frac, skip in records:
         groups_out.append(GroupRecord(
             blobs_merged=len(members),
-            pixels_added=int((up(added) & ~mask).sum()),
-            pixels_removed=int((up(removed) & mask).sum()),
+            pixels_added=int(empty[added].sum()),
+            pixels_removed=int(in_block[removed].sum()),
             model=kind, inlier_fraction=inlier_frac, valid_fraction=valid_frac,
             skipped=skip))
     groups_out.sort(key=lambda g: -(g.pixels_added + g.pixels_removed))
-    n_out = cv2.connectedComponents(out.astype(np.uint8), connectivity=8)[0] - 1
+    n_out = cv2.connectedComponents(out.view(np.uint8), connectivity=8)[0] - 1
     n_in = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0] - 1
     record = RefineRecord(blobs_in=n_in, blobs_out=n_out,
-                          pixels_added=int((out & ~mask).sum()),
-                          pixels_removed=int((mask & ~out).sum()),
+                          pixels_added=int(empty[add_small].sum()),
+                          pixels_removed=int(in_block[remove_small & ~add_small].sum()),
                           groups=tuple(groups_out), skipped_blobs=skipped)
     return RefineResult(mask=out, record=record)
+
+
+def _reconstruct(seed: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """``seed`` grown over the ``allowed`` pixels 8-connected to it (repeated 3x3 dilation
+    inside ``allowed`` until nothing changes, in one labelling)."""
+    n, labels = cv2.connectedComponents((seed | allowed).astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[seed])] = True
+    keep[0] = False
+    return keep[labels] | seed
 
 
 def _band(d: np.ndarray, tau_px: float) -> float:
