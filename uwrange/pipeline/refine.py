@@ -299,14 +299,16 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
     n_blobs, labels = cv2.connectedComponents(small.astype(np.uint8), connectivity=8)
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     models: dict[int, _Model] = {}
+    inliers: dict[int, np.ndarray] = {}
     skipped = 0
     for b in range(1, n_blobs):
         sel = (labels == b) & valid
         if sel.sum() < min_valid_px:
             skipped += 1
             continue
-        models[b], _ = fit_surface(uu[sel], vv[sel], disp[sel], tau=_band(disp[sel], tau_px),
-                                   elongation=elongation, seed=seed)
+        models[b], inliers[b] = fit_surface(uu[sel], vv[sel], disp[sel],
+                                            tau=_band(disp[sel], tau_px), elongation=elongation,
+                                            seed=seed)
     # Group blobs on one surface (union-find over pairwise agreement).
     parent = {b: b for b in models}
 
@@ -333,8 +335,11 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
         region = np.isin(labels, members)
         sel = region & valid
         tau = _band(disp[sel], tau_px)
-        model, inl = fit_surface(uu[sel], vv[sel], disp[sel], tau=tau, elongation=elongation,
-                                 seed=seed)
+        if len(members) == 1:  # the same pixels, band and seed as the blob's own fit
+            model, inl = models[members[0]], inliers[members[0]]
+        else:
+            model, inl = fit_surface(uu[sel], vv[sel], disp[sel], tau=tau, elongation=elongation,
+                                     seed=seed)
         resid = np.abs(model.predict(uu, vv) - disp)
         fits = valid & (resid < tau)
         # Refine only what the coarse disparity can decide.
