@@ -8,11 +8,12 @@ from the seed pixel over that disparity, all at coarse size:
 
 1. **Measurable pixels only.** A coarse pixel takes part when its disparity is valid and its
    matching block is textured: the standard deviation of the horizontal grey gradient
-   (Sobel) over the matcher's block exceeds ``min_texture`` grey levels per px. Textureless
-   water gets disparities from SGBM's smoothness term alone - on ``water_0.80`` 62 % of the
-   open water has a "valid" disparity, at the pipe's 25 px - which would let the region run
-   into the whole background; its gradient spread is 0.3-1.8 (1st-95th percentile), the
-   rusted pipe's 8.7-62, the sand's 0.9-16.
+   (3x3 Sobel / 8) over the matcher's block exceeds ``min_texture`` grey levels per px.
+   Textureless water gets disparities from SGBM's smoothness term alone - on ``water_0.80``
+   62 % of the open water has a "valid" disparity, at the pipe's 25 px - which would let the
+   region run into the whole background; there the spread is 0.04-0.23 grey levels per px
+   (1st-95th percentile of the coarse pixels), on the rusted pipe 1.1-7.8, on the sand
+   0.11-2.0; the threshold is 0.375.
 2. **Continuity.** A flood fill with a floating range: a pixel joins when its disparity is
    within ``step_px`` of a 4-neighbour already in the region.
 3. **One smooth surface.** The flood fill alone crosses the contact line of an object with the
@@ -139,11 +140,12 @@ def disparity_region(disparity: np.ndarray, gray: np.ndarray, seed_px: tuple[int
     block_px : int, optional
         The coarse matcher's block size (the texture test's window).
     min_texture : float, optional
-        Least horizontal-gradient standard deviation of a block, grey levels per px (0.375 =
-        3 in Sobel units, between open water's <= 1.8 and the targets' >= 7 Sobel units).
+        Least horizontal-gradient standard deviation of a block, grey levels per px (above
+        open water's 95th percentile, 0.23, below the pipe's 1st, 1.1: module docstring).
     step_px : float, optional
         Largest disparity step between 4-neighbours inside the region, coarse px (0.25 = 1 px
-        at full size, about twice the coarse matcher's 1/16-px steps times its noise).
+        at full size; with 0.5 the flood fill alone ran from the pipe of ``air_0.87`` into the
+        floor and wall, IoU 0.84 -> 0.25, and changed nothing on ``water_0.80``).
     band_px : float, optional
         Largest distance of a region pixel from the fitted surface, coarse px.
     iterations : int, optional
