@@ -292,9 +292,17 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
     if not 0 <= min_valid_fraction <= 1:
         raise InputError(f"expected min_valid_fraction in [0, 1], got {min_valid_fraction}")
     valid = np.isfinite(disp)
-    # Full-resolution mask pixels per coarse pixel (INTER_AREA averages whole s x s blocks).
-    in_block = np.rint(cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
-                       * (s * s)).astype(np.int64) if s > 1 else mask.astype(np.int64)
+    # Full-resolution mask pixels per coarse pixel: INTER_AREA averages whole s x s blocks, so
+    # of a mask worth s^2 per pixel it gives the count exactly (in uint8 while s^2 <= 255).
+    mask8 = np.ascontiguousarray(mask).view(np.uint8)
+    if s == 1:
+        in_block = mask.astype(np.int64)
+    elif s * s <= 255:
+        in_block = cv2.resize(mask8 * np.uint8(s * s), (w, h),
+                              interpolation=cv2.INTER_AREA).astype(np.int64)
+    else:
+        in_block = np.rint(cv2.resize(mask.astype(np.float32), (w, h),
+                                      interpolation=cv2.INTER_AREA) * (s * s)).astype(np.int64)
     small = in_block * 2 > s * s
     n_blobs, labels = cv2.connectedComponents(small.astype(np.uint8), connectivity=8)
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -403,7 +411,7 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
             skipped=skip))
     groups_out.sort(key=lambda g: -(g.pixels_added + g.pixels_removed))
     n_out = cv2.connectedComponents(out.view(np.uint8), connectivity=8)[0] - 1
-    n_in = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0] - 1
+    n_in = cv2.connectedComponents(mask8, connectivity=8)[0] - 1
     record = RefineRecord(blobs_in=n_in, blobs_out=n_out,
                           pixels_added=int(empty[add_small].sum()),
                           pixels_removed=int(in_block[remove_small & ~add_small].sum()),
