@@ -70,6 +70,29 @@ def test_two_targets_on_different_surfaces_stay_apart_and_nan_is_left_alone():
     assert np.array_equal(res.mask, bar) and res.record.skipped_blobs == 1
 
 
+def test_too_few_valid_disparities_leave_the_target_alone():
+    """Under min_valid_fraction (0.5) of a target's coarse pixels valid, refine_mask does not
+    act and says why; at 0.6 valid the same leak is still removed where it is measured."""
+    disp, bar = _bar_scene()
+    leak = bar.copy()
+    leak[40:55, 40:60] = True
+    vv, uu = np.mgrid[0:60, 0:80]
+    holes = (uu % 5 < 3) & (vv % 5 < 3)  # 9 of 25 invalid: 64 % valid
+    sparse = np.where(holes, np.nan, disp)
+    worse = np.where(holes | ((uu % 5 < 4) & (vv % 5 == 4)), np.nan, disp)  # 13 of 25: 48 %
+    acted = refine_mask(leak, sparse)
+    (g,) = acted.record.groups
+    assert g.skipped is None and g.valid_fraction == pytest.approx(0.64, abs=0.02)
+    assert g.pixels_removed > 0.5 * 300 and "skipped" not in g.to_dict()
+    res = refine_mask(leak, worse)
+    (g,) = res.record.groups
+    assert np.array_equal(res.mask, leak) and g.valid_fraction == pytest.approx(0.48, abs=0.02)
+    assert (g.pixels_added, g.pixels_removed) == (0, 0)
+    assert "too few to decide" in g.skipped and g.to_dict()["skipped"] == g.skipped
+    # The threshold is the caller's: at 0.4 the same mask is refined.
+    assert refine_mask(leak, worse, min_valid_fraction=0.4).record.groups[0].skipped is None
+
+
 def test_full_resolution_changes_come_in_coarse_blocks():
     disp, bar = _bar_scene()
     full = np.repeat(np.repeat(bar, 4, 0), 4, 1)
@@ -87,6 +110,8 @@ def test_refine_errors():
         refine_mask(bar[None], disp)
     with pytest.raises(InputError, match="tau_px"):
         refine_mask(bar, disp, tau_px=0)
+    with pytest.raises(InputError, match="min_valid_fraction"):
+        refine_mask(bar, disp, min_valid_fraction=1.5)
 
 
 # ------------------------------------------------------------------ calib_data scenes
@@ -136,7 +161,7 @@ def _damage(mask, kind):
 @pytest.mark.parametrize("kind, scene", [
     ("split", "water_0.80"), ("split", "water_1.50"), ("split", "air_0.97"),
     ("leak", "water_0.80"), ("leak", "water_0.55"), ("leak", "air_0.87"),
-    ("third", "water_1.50"), ("third", "air_0.87"),
+    ("third", "water_0.80"), ("third", "water_1.50"), ("third", "air_0.87"),
 ])
 def test_damaged_truth_mask_recovers(kind, scene):
     truth, coarse, *_ = _scene(scene)
@@ -255,3 +280,78 @@ def test_refine_mask_in_the_run_config(tmp_path):
     (tmp_path / "bad.yaml").write_text("segmentation:\n  refine_mask: 1\n")
     with pytest.raises(ConfigError, match="true/false"):
         load_run_config(tmp_path / "bad.yaml")
+
+
+# ------------------------------------------------------------------ the model path, end to end
+
+class _DamagedSegmenter:
+    """The bundled segmenter, its masks damaged on purpose (the issue's geometric check: the
+    model's mask split, leaked onto the floor or cut to a third). ``kind`` None: undamaged.
+    The damage is made on the model's own 320x240 output, before ``measure`` splits it."""
+
+    def __init__(self, real):
+        self.real, self.kind = real, None
+
+    def __getattr__(self, name):
+        return getattr(self.real, name)
+
+    def target_mask(self, image, classes, **options):
+        tm = self.real.target_mask(image, classes, **options)
+        return tm if self.kind is None else replace(tm, mask=_damage(tm.mask, self.kind))
+
+
+@pytest.fixture(scope="module")
+def model_case():
+    """water_0.80 measured through the model path: one pipeline as is, one with
+    ``segmentation.refine_mask``; both with the same (damageable) bundled segmenter."""
+    from uwrange.pipeline.config import SegmentOptions
+    from uwrange.pipeline.run import measure
+
+    d = require(SCENES / "water_0.80")
+    calib = truth_calibration(rig_from_truth(read_truth(d)))
+    seg = _DamagedSegmenter(Pipeline.load_segmenter(RunConfig()))
+    plain = Pipeline(calib, RunConfig(), segmenter=seg)
+    refining = Pipeline(calib, RunConfig(segmentation=SegmentOptions(refine_mask=True)),
+                        segmenter=seg)
+    truth = map_mask_to_rectified(cv2.imread(str(d / "target_mask.png"), 0) > 127,
+                                  plain.rectification).astype(bool)
+
+    def run(pipeline, kind):
+        seg.kind = kind
+        try:
+            return measure(d / "left.jpg", d / "right.jpg", pipeline)
+        finally:
+            seg.kind = None
+
+    return {"run": run, "plain": plain, "refining": refining, "truth": truth,
+            "undamaged": run(plain, None)}
+
+
+def _on_pipe(result, truth):
+    """The targets that lie on the pipe (most of their pixels in the true mask; the model
+    also marks a patch of a rock on water_0.80, a target of its own) and the best one."""
+    on = [(t, m) for t, m in zip(result.targets, result.target_masks)
+          if (m & truth).sum() > 0.5 * m.sum()]
+    best = max(on, key=lambda tm: iou(tm[1], truth))
+    return on, best[0], iou(best[1], truth)
+
+
+@pytest.mark.slow  # ~25 s with the fixture: the water calibration's maps, 7 measurements
+@pytest.mark.parametrize("kind", ["split", "leak", "third"])
+def test_model_mask_damaged_and_refined_back_through_measure(model_case, kind):
+    c = model_case
+    _, ref_target, ref_iou = _on_pipe(c["undamaged"], c["truth"])
+    assert ref_iou > 0.97  # the bundled model on water_0.80 (measured 0.986)
+    damaged = c["run"](c["plain"], kind)
+    refined = c["run"](c["refining"], kind)
+    on, damaged_target, damaged_iou = _on_pipe(damaged, c["truth"])
+    # The damage is real: the pipe in two targets, or an IoU well below the model's.
+    assert len(on) == 2 if kind == "split" else damaged_iou < 0.9
+    on, refined_target, refined_iou = _on_pipe(refined, c["truth"])
+    assert refined.refinement is not None and len(on) == 1
+    # The issue: the refined mask's IoU within 0.05 of the undamaged result's (0.986), the
+    # distance within 0.1 % of it (0.8080 m). Measured: split 0.451 -> 0.975 (0.7906 ->
+    # 0.8083 m), leak 0.774 -> 0.972 (0.8171 -> 0.8083 m), third 0.326 -> 0.954 (0.8074 ->
+    # 0.8085 m, +0.05 %).
+    assert refined_iou >= ref_iou - 0.05
+    assert abs(refined_target.depth_m / ref_target.depth_m - 1) < 1e-3

@@ -26,7 +26,9 @@ tells these cases apart, cheaply, at coarse resolution:
    happens to be at the pipe's depth), for a compact one within half its size.
 
 Pixels without a valid disparity (NaN: textureless water, occlusions) are never removed and
-never grown into, except in the gap between two merged blobs of one elongated target.
+never grown into, except in the gap between two merged blobs of one elongated target. A target
+is left as it is (and its record says why) when under ``min_valid_fraction`` of its coarse
+pixels have a valid disparity (:func:`refine_mask` states the measurement).
 Changes are made at coarse size and applied to the full-size mask (each coarse pixel covers
 ``s x s`` pixels): unchanged pixels keep their full-resolution edges.
 
@@ -60,6 +62,11 @@ class GroupRecord:
         ``"axis"`` (elongated: line along the principal axis) or ``"plane"``.
     inlier_fraction : float
         Share of the group's valid coarse disparities within ``tau`` of the model.
+    valid_fraction : float
+        Share of the group's coarse pixels with a valid disparity.
+    skipped : str or None
+        Why the group was left as it was (too few valid disparities to decide); None when it
+        was refined.
     """
 
     blobs_merged: int
@@ -67,11 +74,17 @@ class GroupRecord:
     pixels_removed: int
     model: str
     inlier_fraction: float
+    valid_fraction: float = 1.0
+    skipped: str | None = None
 
     def to_dict(self) -> dict:
-        return {"blobs_merged": self.blobs_merged, "pixels_added": self.pixels_added,
-                "pixels_removed": self.pixels_removed, "model": self.model,
-                "inlier_fraction": round(self.inlier_fraction, 3)}
+        d = {"blobs_merged": self.blobs_merged, "pixels_added": self.pixels_added,
+             "pixels_removed": self.pixels_removed, "model": self.model,
+             "inlier_fraction": round(self.inlier_fraction, 3),
+             "valid_fraction": round(self.valid_fraction, 3)}
+        if self.skipped is not None:
+            d["skipped"] = self.skipped
+        return d
 
 
 @dataclass(frozen=True)
@@ -155,7 +168,12 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
     inl = np.ones(n, bool) if best is None else np.abs(A @ best - d) < tau
     if inl.sum() < 3:
         inl = np.ones(n, bool)
-    coef = np.linalg.lstsq(A[inl], d[inl], rcond=None)[0]
+    # The least-squares fits below use at most 3000 points (a few coefficients are fixed as
+    # well by them; lstsq on 20 000 was most of refine_mask's time on a loaded machine).
+    fit = np.ones(n, bool)
+    if n > 3000:
+        fit = np.zeros(n, bool)
+        fit[rng.choice(n, 3000, replace=False)] = True
     cu, cv = float(u[inl].mean()), float(v[inl].mean())
     cov = np.cov(np.vstack([u[inl] - cu, v[inl] - cv])) if inl.sum() > 2 else np.eye(2)
     evals, evecs = np.linalg.eigh(cov)
@@ -170,7 +188,10 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
         bins -= bins.min()
         count = np.bincount(bins)
         centre = np.bincount(bins, weights=s[inl]) / np.maximum(count, 1)
-        good = count >= 0.6 * np.median(count[count > 0])
+        # Only slices at least 90 % as long as the median: a slice crossing the cut end of a
+        # piece is truncated on one side, and at 60 % (as before) those biased the axis of
+        # a third of the water_0.80 pipe by 1.5 degrees (IoU of the grown mask 0.935 -> 0.970).
+        good = count >= 0.9 * np.median(count[count > 0])
         if good.sum() < 3:
             break
         slope, offset = np.polyfit(np.flatnonzero(good) + np.floor(t[inl]).min(), centre[good], 1)
@@ -187,7 +208,8 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
         B = np.column_stack([np.ones_like(t), t, s, s * s])
         sel = inl
         for _ in range(3):
-            coef4 = np.linalg.lstsq(B[sel], d[sel], rcond=None)[0]
+            use = sel & fit if (sel & fit).sum() >= 4 else sel
+            coef4 = np.linalg.lstsq(B[use], d[use], rcond=None)[0]
             new = np.abs(B @ coef4 - d) < 2 * tau
             if new.sum() < 4 or np.array_equal(new, sel):
                 break
@@ -196,6 +218,7 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
                        (float(major[0]), float(major[1])), _half_width(t[sel], s[sel]),
                        (float(t[sel].min()), float(t[sel].max())))
     else:
+        coef = np.linalg.lstsq(A[inl & fit], d[inl & fit], rcond=None)[0]
         model = _Model("plane", tuple(float(x) for x in coef), (cu, cv),
                        (float(major[0]), float(major[1])),
                        0.5 * float(max(np.ptp(u[inl]), np.ptp(v[inl]))) + 1.0,
@@ -213,13 +236,9 @@ def _half_width(t: np.ndarray, s: np.ndarray) -> float:
     return float(np.median(widest[widest > 0])) + 1.0 if (widest > 0).any() else 1.0
 
 
-def _coarse_mask(mask: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
-    """Share of target pixels per coarse pixel > 1/2."""
-    return cv2.resize(mask.astype(np.float32), size_wh, interpolation=cv2.INTER_AREA) > 0.5
-
-
 def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float = 0.75,
-                min_valid_px: int = 30, elongation: float = 0.35, seed: int = 0) -> RefineResult:
+                min_valid_px: int = 30, elongation: float = 0.35, seed: int = 0,
+                min_valid_fraction: float = 0.5) -> RefineResult:
     """Merge, clean and grow a target mask by the continuity of the coarse disparity.
 
     Parameters
@@ -238,6 +257,14 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
         Minor / major axis ratio below which a blob is treated as elongated (module docstring).
     seed : int, optional
         Seeds RANSAC (the result is deterministic).
+    min_valid_fraction : float, optional
+        A target (group of blobs) with a smaller share of valid coarse disparities is left as
+        it is (``GroupRecord.skipped`` says why). Measured on ``water_0.80`` and
+        ``water_1.50`` with random 4x4-block holes punched in the coarse disparity: with half
+        of it valid the refinement still never made a damaged mask worse, but won back only
+        45 % of a leak's and 43 % of a cut's IoU loss (all of it with the disparity whole);
+        below that a decision rests on a minority of the target's pixels. (It does not catch
+        the two nearest scenes, ``air_0.27`` and ``water_0.30``: 95-97 % valid there.)
 
     Returns
     -------
@@ -262,19 +289,34 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
                          f"({w}x{h}), got {W}x{H}")
     if not tau_px > 0 or min_valid_px < 3:
         raise InputError(f"expected tau_px > 0 and min_valid_px >= 3, got {tau_px} and {min_valid_px}")
+    if not 0 <= min_valid_fraction <= 1:
+        raise InputError(f"expected min_valid_fraction in [0, 1], got {min_valid_fraction}")
     valid = np.isfinite(disp)
-    small = _coarse_mask(mask, (w, h)) if s > 1 else mask.copy()
+    # Full-resolution mask pixels per coarse pixel: INTER_AREA averages whole s x s blocks, so
+    # of a mask worth s^2 per pixel it gives the count exactly (in uint8 while s^2 <= 255).
+    mask8 = np.ascontiguousarray(mask).view(np.uint8)
+    if s == 1:
+        in_block = mask.astype(np.int64)
+    elif s * s <= 255:
+        in_block = cv2.resize(mask8 * np.uint8(s * s), (w, h),
+                              interpolation=cv2.INTER_AREA).astype(np.int64)
+    else:
+        in_block = np.rint(cv2.resize(mask.astype(np.float32), (w, h),
+                                      interpolation=cv2.INTER_AREA) * (s * s)).astype(np.int64)
+    small = in_block * 2 > s * s
     n_blobs, labels = cv2.connectedComponents(small.astype(np.uint8), connectivity=8)
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     models: dict[int, _Model] = {}
+    inliers: dict[int, np.ndarray] = {}
     skipped = 0
     for b in range(1, n_blobs):
         sel = (labels == b) & valid
         if sel.sum() < min_valid_px:
             skipped += 1
             continue
-        models[b], _ = fit_surface(uu[sel], vv[sel], disp[sel], tau=_band(disp[sel], tau_px),
-                                   elongation=elongation, seed=seed)
+        models[b], inliers[b] = fit_surface(uu[sel], vv[sel], disp[sel],
+                                            tau=_band(disp[sel], tau_px), elongation=elongation,
+                                            seed=seed)
     # Group blobs on one surface (union-find over pairwise agreement).
     parent = {b: b for b in models}
 
@@ -296,17 +338,26 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
     groups: dict[int, list[int]] = {}
     for b in keys:
         groups.setdefault(root(b), []).append(b)
-    add_small = np.zeros((h, w), bool)
-    remove_small = np.zeros((h, w), bool)
     records = []
     for members in groups.values():
         region = np.isin(labels, members)
         sel = region & valid
         tau = _band(disp[sel], tau_px)
-        model, inl = fit_surface(uu[sel], vv[sel], disp[sel], tau=tau, elongation=elongation,
-                                 seed=seed)
+        if len(members) == 1:  # the same pixels, band and seed as the blob's own fit
+            model, inl = models[members[0]], inliers[members[0]]
+        else:
+            model, inl = fit_surface(uu[sel], vv[sel], disp[sel], tau=tau, elongation=elongation,
+                                     seed=seed)
         resid = np.abs(model.predict(uu, vv) - disp)
         fits = valid & (resid < tau)
+        # Refine only what the coarse disparity can decide.
+        valid_fraction = float(sel.sum() / max(1, region.sum()))
+        if valid_fraction < min_valid_fraction:
+            none = np.zeros((h, w), bool)
+            records.append((members, model.kind, float(inl.mean()), none, none, valid_fraction,
+                            f"{100 * valid_fraction:.0f} % of its coarse pixels have a valid "
+                            f"disparity, under {100 * min_valid_fraction:.0f} %: too few to decide"))
+            continue
         # Inside the target's typical width a pixel goes when it leaves the surface by 2 tau;
         # beyond that width (where leaks are) already when it leaves it by tau.
         wide = np.abs(model.across(uu, vv)) > model.half_width
@@ -332,41 +383,50 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
             if len(members) > 1:
                 t_in = t[kept]
                 joined = corridor & (t >= t_in.min()) & (t <= t_in.max()) & ~covered & (~valid | fits)
-        grown = kept | joined
+        grown = _reconstruct(kept | joined, allowed)
         kernel = np.ones((3, 3), np.uint8)
-        while True:
-            ring = cv2.dilate(grown.astype(np.uint8), kernel).astype(bool) & ~grown & allowed
-            if not ring.any():
-                break
-            grown |= ring
         added = grown & ~region
         # Coarse pixels of the mask that touch an addition are filled whole at full size:
         # a partly covered seam pixel would otherwise leave a gap of a few rows between the
         # original piece and what grew from it (two blobs where there is one target).
         added |= kept & cv2.dilate(added.astype(np.uint8), kernel).astype(bool)
-        remove_small |= leak
-        add_small |= added
-        records.append((members, model.kind, float(inl.mean()), added, leak))
-    # Apply the coarse changes to the full-resolution mask.
-    def up(a: np.ndarray) -> np.ndarray:
-        return np.repeat(np.repeat(a, s, axis=0), s, axis=1) if s > 1 else a
-
-    out = (mask & ~up(remove_small)) | up(add_small)
+        records.append((members, model.kind, float(inl.mean()), added, leak, valid_fraction,
+                        None))
+    # Apply the coarse changes to the full-resolution mask: one code per coarse pixel (0 keep,
+    # 1 remove, 2 add: an addition wins), brought up once. The pixel counts come from the
+    # mask's pixels per coarse block (each coarse pixel covers s x s full ones).
+    remove_small = np.any([r[4] for r in records], axis=0) if records else np.zeros((h, w), bool)
+    add_small = np.any([r[3] for r in records], axis=0) if records else np.zeros((h, w), bool)
+    code = np.where(add_small, 2, remove_small.astype(np.uint8)).astype(np.uint8)
+    code_full = cv2.resize(code, (W, H), interpolation=cv2.INTER_NEAREST) if s > 1 else code
+    out = np.where(code_full == 0, mask, code_full == 2)
+    empty = s * s - in_block  # full pixels of each coarse block outside the mask
     groups_out = []
-    for members, kind, inlier_frac, added, removed in records:
+    for members, kind, inlier_frac, added, removed, valid_frac, skip in records:
         groups_out.append(GroupRecord(
             blobs_merged=len(members),
-            pixels_added=int((up(added) & ~mask).sum()),
-            pixels_removed=int((up(removed) & mask).sum()),
-            model=kind, inlier_fraction=inlier_frac))
+            pixels_added=int(empty[added].sum()),
+            pixels_removed=int(in_block[removed].sum()),
+            model=kind, inlier_fraction=inlier_frac, valid_fraction=valid_frac,
+            skipped=skip))
     groups_out.sort(key=lambda g: -(g.pixels_added + g.pixels_removed))
-    n_out = cv2.connectedComponents(out.astype(np.uint8), connectivity=8)[0] - 1
-    n_in = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0] - 1
+    n_out = cv2.connectedComponents(out.view(np.uint8), connectivity=8)[0] - 1
+    n_in = cv2.connectedComponents(mask8, connectivity=8)[0] - 1
     record = RefineRecord(blobs_in=n_in, blobs_out=n_out,
-                          pixels_added=int((out & ~mask).sum()),
-                          pixels_removed=int((mask & ~out).sum()),
+                          pixels_added=int(empty[add_small].sum()),
+                          pixels_removed=int(in_block[remove_small & ~add_small].sum()),
                           groups=tuple(groups_out), skipped_blobs=skipped)
     return RefineResult(mask=out, record=record)
+
+
+def _reconstruct(seed: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """``seed`` grown over the ``allowed`` pixels 8-connected to it (repeated 3x3 dilation
+    inside ``allowed`` until nothing changes, in one labelling)."""
+    n, labels = cv2.connectedComponents((seed | allowed).astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[seed])] = True
+    keep[0] = False
+    return keep[labels] | seed
 
 
 def _band(d: np.ndarray, tau_px: float) -> float:
