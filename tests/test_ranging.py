@@ -252,3 +252,73 @@ def test_target_points_are_the_full_map_at_the_mask():
     np.testing.assert_array_equal(mask[rows, cols], True)
     with pytest.raises(InputError, match="same shape"):
         target_points_m(disp, mask[:-1], g)
+
+
+def _raytrace_scene(tilt_deg: float = 0.0):
+    """A slanted plane seen by the bundled rig through its ports: exact rectified disparities.
+
+    Every rectified left pixel of a box is cut with the plane Z = 0.30 + 0.25 (u - 640) / 640
+    (0.05-0.55 m over the box) along its exact water ray, the point is projected into the raw
+    right image through the right port (Newton on the flat-port equation) and rectified:
+    the disparity a perfect row-wise matcher would report. Returns the calibration
+    (``raytrace``), the disparity map, the mask and the true depths.
+    """
+    import dataclasses
+
+    from uwrange.calib.rectification import rectify_points, stereo_rectify
+    from uwrange.optics.refraction import FlatPort, virtual_centre_shift_m
+    from uwrange.stereo.triangulate import RaytraceTriangulator
+    from uwrange.synth.rig import default_rig
+    from uwrange.synth.truth import truth_air_calibration
+
+    rig = default_rig(medium_index=1.34)
+    if tilt_deg:
+        rig = dataclasses.replace(rig, port_right=FlatPort.tilted(
+            0.005, 0.008, tilt_y_rad=np.radians(tilt_deg)))
+    air = truth_air_calibration(rig)
+    delta = virtual_centre_shift_m(rig.port_left, rig.medium_index)
+    R1, R2, P1, P2, Q = stereo_rectify(air.K_left, air.dist_left, air.K_right, air.dist_right,
+                                       air.R, air.T, air.image_size, refraction_model="raytrace",
+                                       water_index=rig.medium_index, centre_shift_m=delta)
+    calib = air.replace(medium="water", calibrated_in="water", refraction_model="raytrace",
+                        water_index=rig.medium_index, port_left=rig.port_left,
+                        port_right=rig.port_right, centre_shift_m=delta, R1=R1, R2=R2, P1=P1,
+                        P2=P2, Q=Q)
+    tri = RaytraceTriangulator(calib)
+    v, u = np.mgrid[300:660:2, 400:880:2].astype(np.float64)
+    (ox, oy, oz), (dx, dy, dz) = tri._rays(u.ravel(), v.ravel(), "left")
+    # Plane z = a + b x in the physical left frame, cut along o + s w.
+    a_m, b = 0.45, 0.6
+    s = (a_m + b * ox - oz) / (dz - b * dx)
+    X = np.column_stack([ox + s * dx, oy + s * dy, oz + s * dz])
+    right_raw = rig.project("right", X)
+    rr = rectify_points(right_raw, calib, "right")
+    disp = np.full((960, 1280), np.nan)
+    mask = np.zeros((960, 1280), bool)
+    rows, cols = v.ravel().astype(int), u.ravel().astype(int)
+    disp[rows, cols] = u.ravel() - rr[:, 0]
+    mask[rows, cols] = True
+    return calib, tri, disp, mask, X[:, 2]
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 1.0])
+def test_measure_target_with_raytrace_is_the_median_of_tracing_every_pixel(tilt_deg):
+    """The band trick (RAYTRACE_BAND) gives exactly the median of tracing all pixels, and the
+    exact model's median depth is within 0.02 % of the plane's true median (measured
+    +0.0001 %: the rows of a row-wise matcher leave a small vertical gap), better than
+    Z = f B / d - Delta of the same disparities (+0.013 % aligned, +0.040 % with the right
+    port tilted by 1 deg: the rectification follows the tilt, the single viewpoint not)."""
+    from uwrange.calib.rectification import build_rectification
+
+    calib, tri, disp, mask, true_z = _raytrace_scene(tilt_deg)
+    geometry = build_rectification(calib).geometry
+    m = measure_target(disp, mask, geometry, disparity_noise_px=0.1, triangulator=tri)
+    rows, cols = np.nonzero(mask)
+    every = tri.points(cols.astype(float), rows.astype(float), disp[rows, cols])[:, 2]
+    assert m.depth_m == pytest.approx(float(np.median(every)), rel=1e-12)
+    truth = float(np.median(true_z))
+    assert abs(m.depth_m / truth - 1) < 2e-4
+    svp = measure_target(disp, mask, geometry, disparity_noise_px=0.1)
+    assert abs(svp.depth_m / truth - 1) > 2 * abs(m.depth_m / truth - 1)
+    # Position and size from the traced sample: the plane's centre and its 2-98 % width.
+    assert m.centroid_m[2] == m.depth_m and m.reliable

@@ -39,13 +39,18 @@ from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
 
 __all__ = ["DepthErrorModel", "error_model_for", "CONFIDENCE_95_Z", "calibration_budget_m",
-           "BUDGET_DISTANCES_M"]
+           "BUDGET_DISTANCES_M", "SUBPIXEL_RESIDUAL_PX"]
 
 #: Two-sided 95 % quantile of the normal distribution.
 CONFIDENCE_95_Z = 1.959964
 
 #: SGBM's sub-pixel bias, px (as uwrange.stereo.matching.SUBPIXEL_FLOOR_PX, measured there).
 _PIXEL_LOCKING_PX = 0.1
+
+#: What is left of it after the Lucas-Kanade re-fit of :mod:`uwrange.stereo.subpixel`, px:
+#: the median disparity of the bundled targets is then within 0.05 px of the truth's on the
+#: same pixels (0.15-0.17 px before; docs/measure.md, "Sub-pixel refinement").
+SUBPIXEL_RESIDUAL_PX = 0.05
 
 
 @dataclass(frozen=True)
@@ -84,12 +89,15 @@ class DepthErrorModel:
         return CONFIDENCE_95_Z
 
 
-def error_model_for(calibration: StereoCalibration) -> DepthErrorModel:
+def error_model_for(calibration: StereoCalibration, *, subpixel: bool = False) -> DepthErrorModel:
     """The error model of a calibration, from its medium, refraction model and residuals.
 
     Parameters
     ----------
     calibration : StereoCalibration
+    subpixel : bool, optional
+        The disparities are re-fitted (:mod:`uwrange.stereo.subpixel`): the pixel-locking
+        term is :data:`SUBPIXEL_RESIDUAL_PX` instead of 0.1 px.
 
     Returns
     -------
@@ -98,7 +106,8 @@ def error_model_for(calibration: StereoCalibration) -> DepthErrorModel:
     stereo_rms = float(calibration.rms_px.get("stereo", 0.0) or 0.0)
     if not stereo_rms >= 0:  # NaN: not known (e.g. a foreign file)
         stereo_rms = 0.0
-    bias_px = (_PIXEL_LOCKING_PX ** 2 + stereo_rms ** 2) ** 0.5
+    locking = SUBPIXEL_RESIDUAL_PX if subpixel else _PIXEL_LOCKING_PX
+    bias_px = (locking ** 2 + stereo_rms ** 2) ** 0.5
     model = calibration.refraction_model
     scale_rel = 0.001
     if calibration.prerectified:

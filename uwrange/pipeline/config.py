@@ -12,12 +12,14 @@ Example ``uwrange.yaml``::
     target_classes: [target]
     min_distance_m: 0.3
     max_distance_m: 3.0
+    raytrace: true                     # triangulate through the ports when the calibration has them
     matcher:
       mode: sgbm3way                   # sgbm3way | sgbm | hh | hh4 | bm
       block_size: 5
       margin_px: 64
       lr_check: true
       adaptive_range: true             # coarse per-target disparity range (faster)
+      subpixel: true                   # re-fit the target's disparities (no pixel locking)
     segmentation:
       min_area_px: 400
       largest_only: false
@@ -53,6 +55,10 @@ class MatchOptions:
     #: Per-target disparity range from a coarse 1/4-size match, and shifted crops
     #: (docs/matching.md §2b): 3.6-6.7x faster matching at identical median disparity.
     adaptive_range: bool = True
+    #: Re-fit the disparities that set each target's median by a full-resolution 1-D
+    #: Lucas-Kanade warp (:func:`uwrange.stereo.subpixel.refine_target`): removes SGBM's
+    #: pixel locking (docs/measure.md, "Sub-pixel refinement").
+    subpixel: bool = True
 
 
 @dataclass(frozen=True)
@@ -86,6 +92,10 @@ class RunConfig:
         Classes of the model that are targets; empty = the model's default target class.
     min_distance_m, max_distance_m : float
         Working range: sets the disparity search range and the depth gate.
+    raytrace : bool
+        Triangulate the targets by exact ray tracing through each port when the calibration
+        has them (:func:`uwrange.stereo.triangulate.has_ports`); off: ``Z = f B / d - Delta``
+        of the rectified pair.
     matcher : MatchOptions
     segmentation : SegmentOptions
     source : str
@@ -98,6 +108,7 @@ class RunConfig:
     target_classes: tuple[str, ...] = ()
     min_distance_m: float = 0.25
     max_distance_m: float = 5.0
+    raytrace: bool = True
     matcher: MatchOptions = field(default_factory=MatchOptions)
     segmentation: SegmentOptions = field(default_factory=SegmentOptions)
     source: str = "defaults"
@@ -163,7 +174,7 @@ def load_run_config(path: str | Path) -> RunConfig:
     if not isinstance(data, dict):
         raise ConfigError(f"expected a mapping at the top of {path}, got {type(data).__name__}")
     allowed = {"calibration", "model", "card", "target_classes", "min_distance_m", "max_distance_m",
-               "matcher", "segmentation"}
+               "raytrace", "matcher", "segmentation"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ConfigError(f"expected keys of {path.name} in {sorted(allowed)}, got unknown {unknown}")
@@ -186,6 +197,10 @@ def load_run_config(path: str | Path) -> RunConfig:
             if isinstance(data[key], bool) or not isinstance(data[key], (int, float)):
                 raise ConfigError(f"expected a number in metres for {key!r}, got {data[key]!r}")
             values[key] = float(data[key])
+    if "raytrace" in data:
+        if not isinstance(data["raytrace"], bool):
+            raise ConfigError(f"expected true/false for 'raytrace', got {data['raytrace']!r}")
+        values["raytrace"] = data["raytrace"]
     for key, cls in (("matcher", MatchOptions), ("segmentation", SegmentOptions)):
         if key in data:
             if not isinstance(data[key], dict):

@@ -58,6 +58,8 @@ from uwrange.stereo.ranging import (
     measure_target,
     range_point,
 )
+from uwrange.stereo.subpixel import refine_target
+from uwrange.stereo.triangulate import RaytraceTriangulator, has_ports
 from uwrange.stereo.roi import (
     DEFAULT_MARGIN_PX,
     Window,
@@ -284,8 +286,12 @@ class Pipeline:
                                        config.max_distance_m, doffs_px=g.doffs_px,
                                        centre_shift_m=g.centre_shift_m)
         lo, n, self.setup_warnings = _clamp_to_image(lo, n, self.calibration.image_size[0], config)
+        #: Exact ray triangulation of the targets when the calibration has its ports
+        #: (``raytrace``, or ``radial`` with a port), unless the run config says no.
+        self.triangulator = RaytraceTriangulator(self.calibration) \
+            if config.raytrace and has_ports(self.calibration) else None
         #: The calibration's systematic depth errors, for an honest 95 % interval.
-        self.error_model = error_model_for(self.calibration)
+        self.error_model = error_model_for(self.calibration, subpixel=config.matcher.subpixel)
         m = config.matcher
         self.matcher = MatcherConfig(mode=m.mode, block_size=m.block_size, min_disparity=lo,
                                      num_disparities=n, lr_check=m.lr_check)
@@ -443,6 +449,7 @@ class Pipeline:
                 else:
                     match = match_stereo(gray_l, gray_r, self.matcher, windows=windows,
                                          window_ranges=ranges)
+            self._refine_subpixel(match, [t.mask for t in targets], gray_l, gray_r)
         with timer.stage("range"):
             measured = self.range_targets(match, [t.mask for t in targets])
             point = None
@@ -509,11 +516,13 @@ class Pipeline:
         if windows:
             gray_l, gray_r = self._rectify_windows(left, right, windows, [r for _, r in boxes],
                                                    timer)
+        masks = [t.mask for t in targets]
         with timer.stage("match"):
             match = _match_groups(gray_l, gray_r, matcher, windows, [r for _, r in boxes]) \
                 if windows else StereoMatch(np.full((h, w), np.nan, np.float32), None, ())
+            if windows:
+                self._refine_subpixel(match, masks, gray_l, gray_r)
         with timer.stage("range"):
-            masks = [t.mask for t in targets]
             measured = self._range_masks(match, masks)
             for k, fraction in ambiguous.items():
                 measured[k] = replace(measured[k], reliable=False, reason=(
@@ -653,13 +662,22 @@ class Pipeline:
                              f"-> rectified ({point_rect[0]:.1f}, {point_rect[1]:.1f})")
         return point_rect
 
+    def _refine_subpixel(self, match: StereoMatch, masks: list[np.ndarray], gray_l: np.ndarray,
+                         gray_r: np.ndarray) -> None:
+        """Re-fit, in ``match.disparity_px``, the disparities that set each target's median
+        (``matcher.subpixel``; :func:`uwrange.stereo.subpixel.refine_target`)."""
+        if not self.config.matcher.subpixel:
+            return
+        for m in masks:
+            refine_target(gray_l, gray_r, match.disparity_px, m)
+
     def _range_masks(self, match: StereoMatch, masks: list[np.ndarray]) -> list[TargetMeasurement]:
         """Range each target from a match without a mirrored pass (noise from roughness)."""
         gate = (self.config.min_distance_m, self.config.max_distance_m)
         return [measure_target(match.disparity_px, m, self.geometry, depth_gate_m=gate,
                                disparity_noise_px=estimate_disparity_noise_from_roughness_px(
                                    match.disparity_px, m, lag_px=self.matcher.block_size),
-                               error_model=self.error_model)
+                               error_model=self.error_model, triangulator=self.triangulator)
                 for m in masks]
 
     def _windows(self, gray_l: np.ndarray, gray_r: np.ndarray, targets: list[Target], point_rect
@@ -707,7 +725,7 @@ class Pipeline:
         gate = (self.config.min_distance_m, self.config.max_distance_m)
         return [measure_target(match.disparity_px, m, self.geometry,
                                disparity_noise_px=self._noise(match, m), depth_gate_m=gate,
-                               error_model=self.error_model)
+                               error_model=self.error_model, triangulator=self.triangulator)
                 for m in masks]
 
     def measure_full_frame(self, left: np.ndarray, right: np.ndarray,

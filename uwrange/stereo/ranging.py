@@ -349,6 +349,7 @@ def measure_target(
     min_valid_px: int = 50,
     depth_gate_m: tuple[float, float] | None = None,
     error_model: DepthErrorModel | None = None,
+    triangulator=None,
 ) -> TargetMeasurement:
     """Robust depth, range, position, size and uncertainty of one target.
 
@@ -379,6 +380,10 @@ def measure_target(
         The calibration's systematic errors (:func:`uwrange.calib.uncertainty.error_model_for`):
         ``uncertainty_m`` is then the 95 % half-width of the whole error budget; without it,
         one sigma of the disparity noise and sampling alone.
+    triangulator : RaytraceTriangulator, optional
+        Exact ray triangulation through the ports (:mod:`uwrange.stereo.triangulate`):
+        the pixels that set the median depth and the statistics' sample are triangulated
+        by it instead of :math:`Z = f B / (d + d_o) - \\Delta` (see Notes).
 
     Returns
     -------
@@ -411,6 +416,15 @@ def measure_target(
     ``disparity_noise_m``; with an ``error_model`` the systematic terms of
     :mod:`uwrange.calib.uncertainty` are added in quadrature and ``uncertainty_m`` is
     1.96 times the total (95 %).
+
+    With a ``triangulator``, the single-viewpoint depths still gate the pixels and order
+    them; the pixels within :data:`RAYTRACE_BAND` (1 %) of their median depth, and a
+    sample of 4000 for position and size, are then triangulated exactly. A pixel farther
+    from the median than the band stays on its side as long as the two models differ by
+    less than half the band (0.01-0.04 % on a slanted plane seen through the bundled rig's
+    ports, up to ~0.6 % at a corner at 0.3 m, docs/optics.md §4), so the median is that of
+    triangulating every pixel, at a fraction of the cost; where the traced pixels show a
+    larger difference, every pixel is traced.
     """
     disp, mask = _check_maps(disp_px, mask)
     if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
@@ -444,12 +458,16 @@ def measure_target(
     # nearest point, spread) come from at most _STATS_SAMPLES evenly strided pixels: their
     # sampling error is then below 0.1 % of the target's extent, and a large near target
     # costs no more than a small one. A partition per statistic, no (N, 3) sorts.
-    depth = float(np.median(z))
     step = max(1, z.size // _STATS_SAMPLES)
     sample = keep[::step]
-    zs = z[::step]
-    xs, ys = (xr[sample], yr[sample]) if r is None else \
-        (r[i, 0] * xr[sample] + r[i, 1] * yr[sample] + r[i, 2] * zr[sample] for i in range(2))
+    if triangulator is None:
+        depth = float(np.median(z))
+        zs = z[::step]
+        xs, ys = (xr[sample], yr[sample]) if r is None else \
+            (r[i, 0] * xr[sample] + r[i, 1] * yr[sample] + r[i, 2] * zr[sample] for i in range(2))
+    else:
+        depth, (xs, ys, zs) = _triangulated_depth(triangulator, z, keep, rows + y0, cols + x0,
+                                                  target_d)
     centroid = np.array([np.median(xs), np.median(ys), depth])
     ranges = np.sqrt(xs * xs + ys * ys + zs * zs)
     low, high = np.percentile(xs, [2.0, 98.0]), np.percentile(ys, [2.0, 98.0])
@@ -490,6 +508,46 @@ def measure_target(
         disparity_noise_m=noise_m,
         uncertainty_confidence=confidence,
     )
+
+
+#: Relative depth band around the median that :func:`measure_target` triangulates exactly.
+RAYTRACE_BAND = 0.01
+
+#: Pixels traced for a target's position, size and spread with a triangulator: the 2nd-98th
+#: percentiles of 4000 samples are within about 0.3 % of the target's extent.
+_RAYTRACE_SAMPLES = 4000
+
+
+def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.ndarray,
+                        cols: np.ndarray, target_d: np.ndarray):
+    """Median depth and the sample's ``(X, Y, Z)`` with the band and sample ray-traced.
+
+    ``z``: single-viewpoint depths of the kept pixels (``keep``: their indices into
+    ``rows``, ``cols``, ``target_d``).
+    """
+    centre = float(np.median(z))
+    band = np.flatnonzero(np.abs(z - centre) <= RAYTRACE_BAND * abs(centre))
+    picked = np.arange(0, z.size, max(1, z.size // _RAYTRACE_SAMPLES))
+    need = np.union1d(band, picked)
+    src = keep[need]
+    pts = triangulator.points(cols[src].astype(np.float64), rows[src].astype(np.float64),
+                              target_d[src])
+    exact = z.copy()
+    # A pixel whose rays have no air ray (NaN) keeps its single-viewpoint depth.
+    exact[need] = np.where(np.isfinite(pts[:, 2]), pts[:, 2], z[need])
+    # The band is exact only while the two models differ by less than half of it (a strong
+    # relative port tilt can exceed that): then every pixel is traced.
+    gap = np.abs(exact[need] - z[need])
+    if gap.size and float(gap.max()) > 0.5 * RAYTRACE_BAND * abs(centre):
+        rest = np.setdiff1d(np.arange(z.size), need, assume_unique=True)
+        more = triangulator.points(cols[keep[rest]].astype(np.float64),
+                                   rows[keep[rest]].astype(np.float64), target_d[keep[rest]])
+        exact[rest] = np.where(np.isfinite(more[:, 2]), more[:, 2], z[rest])
+    at = np.searchsorted(need, picked)
+    sample_pts = pts[at]
+    finite = np.all(np.isfinite(sample_pts), axis=1)
+    sample_pts = sample_pts[finite] if finite.any() else sample_pts
+    return float(np.median(exact)), (sample_pts[:, 0], sample_pts[:, 1], sample_pts[:, 2])
 
 
 def range_point(

@@ -23,9 +23,9 @@ import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
-from uwrange.optics.refraction import FlatPort, air_from_water_dirs, trace_to_water
+from uwrange.optics.refraction import FlatPort
 
-__all__ = ["RaytraceTriangulator", "closest_points_of_rays"]
+__all__ = ["RaytraceTriangulator", "closest_points_of_rays", "has_ports"]
 
 
 def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray
@@ -60,6 +60,36 @@ def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: n
     x1 = o1 + s[:, None] * d1
     x2 = o2 + t[:, None] * d2
     return 0.5 * (x1 + x2), np.linalg.norm(x1 - x2, axis=1)
+
+
+def has_ports(calib: StereoCalibration) -> bool:
+    """Does the calibration carry flat-port geometry to triangulate through?
+
+    ``raytrace`` (each camera's port, from the refractive calibration) or ``radial`` with a
+    port (``uwrange refract --model radial --port-distance ...``); not prerectified.
+    """
+    if calib.prerectified:
+        return False
+    if calib.refraction_model == "raytrace":
+        return calib.port_left is not None and calib.port_right is not None
+    return calib.refraction_model == "radial" and calib.port_distance_m is not None
+
+
+def _closest_points_components(o1, d1, o2, d2):
+    """:func:`closest_points_of_rays` on ``(x, y, z)`` component tuples: midpoints, gaps."""
+    w = [a - b for a, b in zip(o1, o2)]
+    b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+    p = d1[0] * w[0] + d1[1] * w[1] + d1[2] * w[2]
+    q = d2[0] * w[0] + d2[1] * w[1] + d2[2] * w[2]
+    den = 1.0 - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = den > 1e-15
+        s = np.where(ok, (b * q - p) / np.where(ok, den, 1.0), np.nan)
+        t = np.where(ok, (q - b * p) / np.where(ok, den, 1.0), np.nan)
+    x1 = [o + s * d for o, d in zip(o1, d1)]
+    x2 = [o + t * d for o, d in zip(o2, d2)]
+    gap = np.sqrt(sum((a - c) ** 2 for a, c in zip(x1, x2)))
+    return tuple(0.5 * (a + c) for a, c in zip(x1, x2)), gap
 
 
 @dataclass(frozen=True)
@@ -102,20 +132,43 @@ class RaytraceTriangulator:
                         c.port_glass_index or 1.52)
         return port, port
 
-    def _rays(self, uv: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+    def _rays(self, u: np.ndarray, v: np.ndarray, side: str) -> tuple[tuple, tuple]:
+        """Water rays of rectified pixels ``(u, v)`` of one camera, in that camera's frame.
+
+        Component arrays throughout (``(x, y, z)`` tuples of (N,) arrays), no (N, 3) matrix
+        products: those go to multi-threaded BLAS, ~60 ms per 150k points on 2 busy cores
+        (docs/costs.md), against a few ms here. The water direction is the rectified ray
+        itself (parallel layers: the port moves the origin only, docs/optics.md §1.2); the
+        origin is where the in-air ray ``a = refract(w, n, n_w, 1)`` leaves the glass:
+        ``P2 = (d / a.n) a + (t / g.n) g`` with ``g = refract(a, n, 1, n_g)``. NaN where no
+        air ray leads there.
+        """
         c = self.calib
         R_rect, P = (c.R1, c.P1) if side == "left" else (c.R2, c.P2)
         port = self._ports()[0 if side == "left" else 1]
-        h = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1) @ np.linalg.inv(P[:, :3]).T
-        w = h @ R_rect                                          # R_rect^T on row vectors
-        w /= np.linalg.norm(w, axis=1, keepdims=True)
-        a = air_from_water_dirs(w, port.normal_vec, c.water_index)
-        ok = np.all(np.isfinite(a), axis=1)
-        o = np.full_like(a, np.nan)
-        d = np.full_like(a, np.nan)
-        if ok.any():
-            o[ok], d[ok] = trace_to_water(a[ok], port, c.water_index)
-        return o, d
+        m = np.linalg.inv(np.asarray(P, np.float64)[:, :3])
+        h = [m[i, 0] * u + m[i, 1] * v + m[i, 2] for i in range(3)]
+        R = np.asarray(R_rect, np.float64)
+        w = [R[0, i] * h[0] + R[1, i] * h[1] + R[2, i] * h[2] for i in range(3)]  # R^T h
+        norm = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        w = [x / norm for x in w]
+        n = port.normal_vec
+        eta = float(c.water_index)
+        cos_w = n[0] * w[0] + n[1] * w[1] + n[2] * w[2]
+        k = 1.0 - eta * eta * (1.0 - cos_w * cos_w)
+        with np.errstate(invalid="ignore"):
+            bad = ~(k >= 0) | ~(cos_w > 0)
+            lam = np.sqrt(np.where(bad, 0.0, k)) - eta * cos_w
+            a = [eta * w[i] + lam * n[i] for i in range(3)]
+            cos_a = n[0] * a[0] + n[1] * a[1] + n[2] * a[2]
+            eg = 1.0 / port.glass_index
+            lam_g = np.sqrt(1.0 - eg * eg * (1.0 - cos_a * cos_a)) - eg * cos_a
+            g = [eg * a[i] + lam_g * n[i] for i in range(3)]
+            cos_g = n[0] * g[0] + n[1] * g[1] + n[2] * g[2]
+            s_a, s_g = port.distance_m / cos_a, port.thickness_m / cos_g
+            origin = [np.where(bad, np.nan, s_a * a[i] + s_g * g[i]) for i in range(3)]
+        direction = [np.where(bad, np.nan, x) for x in w]
+        return tuple(origin), tuple(direction)
 
     def points_and_gap(self, u_px: np.ndarray, v_px: np.ndarray, disparity_px: np.ndarray,
                        v_right_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -154,15 +207,16 @@ class RaytraceTriangulator:
         gap = np.full(u.size, np.nan)
         if not good.any():
             return pts, gap
-        uv_l = np.column_stack([u[good], v[good]])
-        uv_r = np.column_stack([u[good] - disp[good] - c.doffs_px, vr[good]])
-        o1, d1 = self._rays(uv_l, "left")
-        o2, d2 = self._rays(uv_r, "right")
+        ol, dl = self._rays(u[good], v[good], "left")
+        orr, dr = self._rays(u[good] - disp[good] - c.doffs_px, vr[good], "right")
         # Right camera frame -> left: x_left = R^T (x_right - T).
-        o2 = (o2 - c.T[None, :]) @ c.R
-        d2 = d2 @ c.R
-        p, g = closest_points_of_rays(o1, d1, o2, d2)
-        pts[good], gap[good] = p, g
+        R, T = np.asarray(c.R, np.float64), np.asarray(c.T, np.float64).ravel()
+        orr = [x - T[i] for i, x in enumerate(orr)]
+        o2 = [R[0, i] * orr[0] + R[1, i] * orr[1] + R[2, i] * orr[2] for i in range(3)]
+        d2 = [R[0, i] * dr[0] + R[1, i] * dr[1] + R[2, i] * dr[2] for i in range(3)]
+        p, g = _closest_points_components(ol, dl, o2, d2)
+        pts[good] = np.column_stack(p)
+        gap[good] = g
         return pts, gap
 
     def points(self, u_px: np.ndarray, v_px: np.ndarray, disparity_px: np.ndarray
