@@ -83,3 +83,14 @@ def test_calibration_budget_grows_with_distance_as_the_formula():
     flat = _calib(P2=np.hstack([np.eye(3) * 1200.0, np.zeros((3, 1))]))
     with pytest.raises(InputError, match="baseline"):
         calibration_budget_m(flat)
+
+
+def test_subpixel_refinement_lowers_the_pixel_locking_term():
+    """With the Lucas-Kanade re-fit the locking term is SUBPIXEL_RESIDUAL_PX (0.05 px) instead
+    of 0.1 px; the stereo RMS stays in quadrature."""
+    from uwrange.calib.uncertainty import SUBPIXEL_RESIDUAL_PX
+
+    refined = error_model_for(_calib(), subpixel=True)
+    assert SUBPIXEL_RESIDUAL_PX == 0.05
+    assert refined.disparity_bias_px == pytest.approx(math.hypot(0.05, 0.12))
+    assert refined.disparity_bias_px < error_model_for(_calib()).disparity_bias_px

@@ -418,13 +418,14 @@ def measure_target(
     1.96 times the total (95 %).
 
     With a ``triangulator``, the single-viewpoint depths still gate the pixels and order
-    them; the pixels within :data:`RAYTRACE_BAND` (1 %) of their median depth, and a
-    sample of 4000 for position and size, are then triangulated exactly. A pixel farther
-    from the median than the band stays on its side as long as the two models differ by
-    less than half the band (0.01-0.04 % on a slanted plane seen through the bundled rig's
-    ports, up to ~0.6 % at a corner at 0.3 m, docs/optics.md §4), so the median is that of
-    triangulating every pixel, at a fraction of the cost; where the traced pixels show a
-    larger difference, every pixel is traced.
+    them. A sample of 4000 pixels (position, size) is triangulated exactly first; its
+    largest relative difference g between the two models sets a band of
+    :math:`\\pm\\max(1\\,\\%, 2.5 g + 0.1\\,\\%)` around the median depth, whose pixels are
+    triangulated too. A pixel farther from the median than the band stays on its side as
+    long as the models differ by less than half the band (g: 0.01-0.04 % on a slanted plane
+    seen through the bundled rig's ports, 0.5 % at 0.3 m with a refractive calibration's
+    tilted ports), so the median is that of triangulating every pixel, at a fraction of the
+    cost; where the band's pixels show a larger difference, every pixel is traced.
     """
     disp, mask = _check_maps(disp_px, mask)
     if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
@@ -523,28 +524,35 @@ def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.
     """Median depth and the sample's ``(X, Y, Z)`` with the band and sample ray-traced.
 
     ``z``: single-viewpoint depths of the kept pixels (``keep``: their indices into
-    ``rows``, ``cols``, ``target_d``).
+    ``rows``, ``cols``, ``target_d``). The sample is traced first; its largest relative
+    difference between the two models, g, sets the band's half-width
+    ``max(RAYTRACE_BAND, 2.5 g + 0.001)``.
     """
+
+    def trace(idx):
+        src = keep[idx]
+        pts = triangulator.points(cols[src].astype(np.float64), rows[src].astype(np.float64),
+                                  target_d[src])
+        # A pixel whose rays have no air ray (NaN) keeps its single-viewpoint depth.
+        return pts, np.where(np.isfinite(pts[:, 2]), pts[:, 2], z[idx])
+
     centre = float(np.median(z))
-    band = np.flatnonzero(np.abs(z - centre) <= RAYTRACE_BAND * abs(centre))
     picked = np.arange(0, z.size, max(1, z.size // _RAYTRACE_SAMPLES))
-    need = np.union1d(band, picked)
-    src = keep[need]
-    pts = triangulator.points(cols[src].astype(np.float64), rows[src].astype(np.float64),
-                              target_d[src])
+    sample_pts, sample_z = trace(picked)
     exact = z.copy()
-    # A pixel whose rays have no air ray (NaN) keeps its single-viewpoint depth.
-    exact[need] = np.where(np.isfinite(pts[:, 2]), pts[:, 2], z[need])
-    # The band is exact only while the two models differ by less than half of it (a strong
-    # relative port tilt can exceed that): then every pixel is traced.
-    gap = np.abs(exact[need] - z[need])
-    if gap.size and float(gap.max()) > 0.5 * RAYTRACE_BAND * abs(centre):
-        rest = np.setdiff1d(np.arange(z.size), need, assume_unique=True)
-        more = triangulator.points(cols[keep[rest]].astype(np.float64),
-                                   rows[keep[rest]].astype(np.float64), target_d[keep[rest]])
-        exact[rest] = np.where(np.isfinite(more[:, 2]), more[:, 2], z[rest])
-    at = np.searchsorted(need, picked)
-    sample_pts = pts[at]
+    exact[picked] = sample_z
+    gap = float(np.max(np.abs(sample_z - z[picked]) / np.abs(z[picked])))
+    half = max(RAYTRACE_BAND, 2.5 * gap + 0.001)
+    band = np.setdiff1d(np.flatnonzero(np.abs(z - centre) <= half * abs(centre)), picked,
+                        assume_unique=True)
+    if band.size:
+        _, exact[band] = trace(band)
+        # The sample's gap is only an estimate: a band that shows a larger one is widened to
+        # the whole target.
+        if float(np.max(np.abs(exact[band] - z[band]) / np.abs(z[band]))) > 0.5 * half:
+            rest = np.setdiff1d(np.arange(z.size), np.union1d(band, picked), assume_unique=True)
+            if rest.size:
+                _, exact[rest] = trace(rest)
     finite = np.all(np.isfinite(sample_pts), axis=1)
     sample_pts = sample_pts[finite] if finite.any() else sample_pts
     return float(np.median(exact)), (sample_pts[:, 0], sample_pts[:, 1], sample_pts[:, 2])

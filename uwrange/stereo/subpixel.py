@@ -268,16 +268,18 @@ def _refine_tile(left_box, gray_r, d_box, valid, used, out_box, conv_box, wx0, t
     y0, y1 = max(0, ty0 - r), min(height, ty1 + r)
     x0, x1 = max(0, cx0 - r), min(width, cx1 + r)
     win = (slice(y0, y1), slice(x0, x1))
-    w_mask = used[win]
-    w = w_mask.astype(np.float32)
-    d_init = np.where(w_mask, d_box[win], np.float32(0))
+    # Float masks and arithmetic blends, not boolean indexing: on small tiles numpy's masked
+    # selection costs 10-20x an elementwise product (measured: 0.5-1 ms vs 46 us, 9k px).
+    w = used[win].astype(np.float32)
+    d_init = np.nan_to_num(d_box[win], nan=0.0) * w
     refine = np.zeros(w.shape, bool)
     refine[ty0 - y0:ty1 - y0] = valid[ty0:ty1, x0:x1]
-    present = d_init[w_mask]
     # Right columns the tile reaches: x - d, +- the clamp and the cubic's 2-px support.
+    d_max = float(np.max(d_init - 1e9 * (1.0 - w)))
+    d_min = float(np.min(d_init + 1e9 * (1.0 - w)))
     ax0, ax1 = wx0 + x0, wx0 + x1
-    rx0 = max(0, int(math.floor(ax0 - float(present.max()) - max_update_px)) - 3)
-    rx1 = min(gray_r.shape[1], int(math.ceil(ax1 - float(present.min()) + max_update_px)) + 3)
+    rx0 = max(0, int(math.floor(ax0 - d_max - max_update_px)) - 3)
+    rx1 = min(gray_r.shape[1], int(math.ceil(ax1 - d_min + max_update_px)) + 3)
     if rx1 - rx0 < 4:
         return
     left = left_box[win].astype(np.float32)
@@ -291,20 +293,19 @@ def _refine_tile(left_box, gray_r, d_box, valid, used, out_box, conv_box, wx0, t
     textured = refine & (a > min_texture * cv2.boxFilter(w, **box_args))
     if not textured.any():
         return
-    inv_a = np.zeros_like(a)
-    inv_a[textured] = 1.0 / a[textured]
+    fit = textured.astype(np.float32)
+    inv_a = fit / np.maximum(a, np.float32(1e-12))
     col = np.arange(ax0 - rx0, ax1 - rx0, dtype=np.float32)[None, :]
     map_y = np.broadcast_to(np.arange(y1 - y0, dtype=np.float32)[:, None], w.shape).copy()
-    lo, hi = d_init - max_update_px, d_init + max_update_px
-    d = d_init.copy()
-    keep = ~textured
+    lo, hi = d_init - np.float32(max_update_px), d_init + np.float32(max_update_px)
+    d = d_init
     moved = np.zeros_like(d)
     for _ in range(iterations):
         warped = cv2.remap(right, col - d, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-        new = np.clip(cv2.boxFilter(wg * (warped - left + g * d), **box_args) * inv_a, lo, hi)
-        new[keep] = d[keep]
-        moved = new - d
-        d = new
+        new = np.minimum(np.maximum(cv2.boxFilter(wg * (warped - left + g * d), **box_args)
+                                    * inv_a, lo), hi)
+        moved = fit * (new - d)
+        d = d + moved
     out_rows = slice(y0, y1)
     sub_out = out_box[out_rows, x0:x1]
     sub_out[textured] = d[textured]
