@@ -328,3 +328,19 @@ def test_raytrace_triangulator_refuses_other_models_and_marks_invalid_disparitie
     assert np.all(np.isnan(pts))
     with pytest.raises(InputError, match="one length"):
         tri.points(np.zeros(2), np.zeros(3), np.zeros(2))
+
+
+def test_air_views_and_air_calibration_of_another_size_or_board_are_refused():
+    """Both checks run before any optimisation: the in-air data must describe the same
+    camera (image size) and board as the in-water views."""
+    truth = _truth()
+    views = _exact_views(truth)
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    other_size = dataclasses.replace(views, image_size=(640, 480))
+    with pytest.raises(InputError, match="air views of the same board and image size"):
+        calibrate_refractive(views, air_views=other_size)
+    other_board = dataclasses.replace(views, board=BoardSpec(9, 6, 0.022))
+    with pytest.raises(InputError, match="air views of the same board and image size"):
+        calibrate_refractive(views, air_views=other_board)
+    with pytest.raises(InputError, match="air calibration's image size"):
+        calibrate_refractive(other_size, air=air)

@@ -146,3 +146,74 @@ def test_bad_arguments_are_refused():
         upsample_disparity(np.zeros((5, 5)), 2, (9, 10))
     with pytest.raises(InputError, match="one shape"):
         median_band(d0, mask[:-1])
+
+
+def test_run_config_options_of_the_refinement_and_the_triangulation(tmp_path):
+    """``matcher.subpixel`` (true/false/auto) and ``raytrace`` are read from the run config,
+    typed; auto re-fits exactly when the calibration has its ports."""
+    from uwrange.calib.water_models import derive_water_calibration
+    from uwrange.errors import ConfigError
+    from uwrange.optics.refraction import FlatPort
+    from uwrange.pipeline.config import RunConfig, load_run_config
+    from uwrange.pipeline.run import Pipeline
+    from uwrange.synth.rig import default_rig
+    from uwrange.synth.truth import truth_air_calibration
+
+    assert RunConfig().matcher.subpixel is None and RunConfig().raytrace is True
+    path = tmp_path / "uwrange.yaml"
+    path.write_text("raytrace: false\nmatcher:\n  subpixel: true\n")
+    config = load_run_config(path)
+    assert config.raytrace is False and config.matcher.subpixel is True
+    path.write_text("matcher:\n  subpixel: auto\n")
+    assert load_run_config(path).matcher.subpixel is None
+    path.write_text("raytrace: 1\n")
+    with pytest.raises(ConfigError, match="true/false for 'raytrace'"):
+        load_run_config(path)
+    path.write_text("matcher:\n  subpixel: yes please\n")
+    with pytest.raises(ConfigError, match="true/false/auto for matcher.subpixel"):
+        load_run_config(path)
+    air = truth_air_calibration(default_rig(medium_index=1.0))
+    ported = derive_water_calibration(air, model="radial", water_index=1.34,
+                                      port=FlatPort(0.005, 0.008, 1.52))
+    plain = Pipeline(air, RunConfig())
+    assert plain.triangulator is None and plain.subpixel is False
+    exact = Pipeline(ported, RunConfig())
+    assert exact.triangulator is not None and exact.subpixel is True
+    assert exact.error_model.disparity_bias_px < plain.error_model.disparity_bias_px + 1e-12
+    off = Pipeline(ported, RunConfig(raytrace=False))
+    assert off.triangulator is None and off.subpixel is False
+
+
+@pytest.mark.slow
+def test_pipeline_refit_removes_the_pixel_locking_of_a_far_bundled_target():
+    """water_3.00 (27.7 px), truth mask, the renderer's calibration: SGBM's median disparity
+    is 0.17 px off the truth correspondence's on the same pixels (0.6 % of depth); with
+    ``matcher.subpixel`` it is within 0.05 px (measured 0.033 px)."""
+    from pathlib import Path
+
+    from uwrange.bench.evaluate import rectified_truth
+    from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
+    from uwrange.io.images import read_image
+    from uwrange.pipeline.config import MatchOptions, RunConfig
+    from uwrange.pipeline.run import Pipeline, RoiSource
+
+    from conftest import CALIB_DATA, require
+
+    folder = require(CALIB_DATA / "scenes" / "water_3.00")
+    truth = read_truth(folder)
+    rig = rig_from_truth(truth)
+    calib = truth_calibration(rig)
+    depth = cv2.imread(str(Path(folder) / "depth.png"), cv2.IMREAD_UNCHANGED) * 1e-4
+    depth[depth == 0] = np.nan
+    ids = cv2.imread(str(Path(folder) / "ids.png"), cv2.IMREAD_UNCHANGED)
+    left, right = read_image(folder / "left.jpg"), read_image(folder / "right.jpg")
+    source = RoiSource(kind="mask", mask_path=folder / "target_mask.png")
+    errors = {}
+    for on in (False, True):
+        pipe = Pipeline(calib, RunConfig(matcher=MatchOptions(subpixel=on)))
+        res = pipe.measure_pair(left, right, source=source)
+        true_d = rectified_truth(depth, rig, calib, pipe.rectification, object_ids=ids).disparity_px
+        m = res.target_masks[0] & np.isfinite(res.disparity_px) & np.isfinite(true_d)
+        errors[on] = float(np.median(res.disparity_px[m]) - np.median(true_d[m]))
+    assert abs(errors[False]) > 0.1
+    assert abs(errors[True]) < 0.05

@@ -14,7 +14,8 @@ independent one-sigma terms (``docs/measure.md``, "The uncertainty"):
   of its median (``disparity_noise_m``, what ``uncertainty_m`` was before).
 * :math:`\\sigma_{bias}`: disparity errors common to the whole target that no measurement in
   one pair can see: SGBM's sub-pixel "pixel locking" (0.1 px, measured on a synthetic pair:
-  :data:`uwrange.stereo.matching.SUBPIXEL_FLOOR_PX`) and the
+  :data:`uwrange.stereo.matching.SUBPIXEL_FLOOR_PX`; 0.05 px after the re-fit of
+  :mod:`uwrange.stereo.subpixel`) and the
   rectification's residual, taken as the calibration's stereo reprojection RMS.
 * :math:`\\sigma_{scale}`: the calibration's scale error (focal length and baseline):
   0.06-0.1 % measured from the calibration's covariance on the bundled and OpenCV sets
@@ -26,9 +27,10 @@ independent one-sigma terms (``docs/measure.md``, "The uncertainty"):
   camera calibrated in air without its port (-1.7 to -3.4 mm for 5-10 mm of glass,
   docs/optics.md §1.4: 2 mm), and 0.5 mm where the port is modelled.
 
-The values were checked against the bundled rendered scenes (``docs/benchmarks.md``): the
-truth lies inside the interval on every one of the 13, and the median half-width is about
-twice the median error.
+The values were checked against the bundled rendered scenes and 12 rendered with new seeds
+(``docs/benchmarks.md``): the truth lies inside the interval in 48 of 50 cases (96 %; the
+misses: one turbid scene at 1.8 m), and the median half-width is 2.9 times the median error.
+With the sub-pixel re-fit (``subpixel=True``) the locking term is 0.05 px (49 of 50, 3.05x).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ Example ``uwrange.yaml``::
       margin_px: 64
       lr_check: true
       adaptive_range: true             # coarse per-target disparity range (faster)
-      subpixel: true                   # re-fit the target's disparities (no pixel locking)
+      subpixel: auto                   # true/false; auto = with a calibration that has its ports
     segmentation:
       min_area_px: 400
       largest_only: false
@@ -57,8 +57,11 @@ class MatchOptions:
     adaptive_range: bool = True
     #: Re-fit the disparities that set each target's median by a full-resolution 1-D
     #: Lucas-Kanade warp (:func:`uwrange.stereo.subpixel.refine_target`): removes SGBM's
-    #: pixel locking (docs/measure.md, "Sub-pixel refinement").
-    subpixel: bool = True
+    #: pixel locking (docs/measure.md, "Sub-pixel refinement"). None (``auto`` in YAML): on
+    #: when the calibration has its ports (the exact-model path, where it was better on
+    #: bundled and held-out scenes), off otherwise (with an in-water pinhole calibration it
+    #: was not better end to end; docs/benchmarks.md).
+    subpixel: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,10 @@ class RunConfig:
         return out
 
 
+#: Options that are true, false or ``auto`` (None: decided from the calibration).
+_AUTO_BOOL = {"subpixel"}
+
+
 def _typed(section: str, data: dict, cls) -> Any:
     known = {f.name: f for f in fields(cls)}
     unknown = sorted(set(data) - set(known))
@@ -140,7 +147,12 @@ def _typed(section: str, data: dict, cls) -> Any:
     out = {}
     for name, value in data.items():
         default = getattr(cls(), name)
-        if isinstance(default, bool):
+        if name in _AUTO_BOOL:
+            if value == "auto":
+                value = None
+            elif not isinstance(value, bool):
+                raise ConfigError(f"expected true/false/auto for {section}.{name}, got {value!r}")
+        elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise ConfigError(f"expected true/false for {section}.{name}, got {value!r}")
         elif isinstance(default, int):

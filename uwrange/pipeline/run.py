@@ -290,8 +290,11 @@ class Pipeline:
         #: (``raytrace``, or ``radial`` with a port), unless the run config says no.
         self.triangulator = RaytraceTriangulator(self.calibration) \
             if config.raytrace and has_ports(self.calibration) else None
+        #: Re-fit the targets' disparities (``matcher.subpixel``; auto: with the ports).
+        self.subpixel = config.matcher.subpixel if config.matcher.subpixel is not None \
+            else self.triangulator is not None
         #: The calibration's systematic depth errors, for an honest 95 % interval.
-        self.error_model = error_model_for(self.calibration, subpixel=config.matcher.subpixel)
+        self.error_model = error_model_for(self.calibration, subpixel=self.subpixel)
         m = config.matcher
         self.matcher = MatcherConfig(mode=m.mode, block_size=m.block_size, min_disparity=lo,
                                      num_disparities=n, lr_check=m.lr_check)
@@ -666,7 +669,7 @@ class Pipeline:
                          gray_r: np.ndarray) -> None:
         """Re-fit, in ``match.disparity_px``, the disparities that set each target's median
         (``matcher.subpixel``; :func:`uwrange.stereo.subpixel.refine_target`)."""
-        if not self.config.matcher.subpixel:
+        if not self.subpixel:
             return
         for m in masks:
             refine_target(gray_l, gray_r, match.disparity_px, m)

@@ -1,9 +1,10 @@
 """Sub-pixel refinement of a disparity at a target's pixels: an unbiased re-fit at full resolution.
 
 SGBM's sub-pixel step fits a parabola through the costs at the best integer disparity and its
-two neighbours. The fit "pixel-locks": its estimate is pulled towards integers (docs/matching.md
-§5), by up to ~0.1 px on the bundled scenes, and the pull does not average out over a target
-whose disparities span only a few pixels. :func:`refine_disparity` replaces that step, at the
+two neighbours. The fit "pixel-locks": its estimate is pulled towards integers
+(docs/measure.md, "Sub-pixel refinement": -0.04 to +0.11 px by true fraction on the bundled
+scenes), and the pull does not average out over a target whose disparities span only a few
+pixels. :func:`refine_disparity` replaces that step, at the
 pixels of one target only, by a 1-D Lucas-Kanade fit of the image warp (Lucas & Kanade 1981;
 Baker & Matthews 2004, "Lucas-Kanade 20 years on"):
 
@@ -12,21 +13,12 @@ Baker & Matthews 2004, "Lucas-Kanade 20 years on"):
     \\hat d(p) = \\arg\\min_{d} \\sum_{q \\in B(p)} w(q)\\,\\bigl(I_R(q - d(q)\\,e_x) - I_L(q)\\bigr)^2
 
 over a square block :math:`B(p)`, with the right image sampled at fractional positions by
-bicubic interpolation (``cv2.remap``) and :math:`w` the target's valid pixels. Gauss-Newton
-from the initial disparity :math:`d_0` gives per iteration
-
-.. math::
-
-    \\delta(p) = \\frac{\\sum_B w\\,g\\,e}{\\sum_B w\\,g^2},\\quad
-    e = I_R(q - d) - I_L(q),\\quad g = \\tfrac12\\,(\\partial_x I_L + \\partial_x I_R(q - d)),
-
-with :math:`d \\leftarrow d + \\delta` (with the true disparity :math:`d + \\epsilon`,
-:math:`I_R(x - d) = I_L(x + \\epsilon) \\approx I_L(x) + \\epsilon\\,\\partial_x I`), the block sums as box filters (``cv2.boxFilter``).
-The symmetric gradient :math:`g` (Malis 2004, ESM) makes the step second-order accurate, so 2-3
-iterations converge. The warp uses each pixel's own current disparity, so a slanted surface is
-followed inside the block. A pixel keeps its initial disparity where the block's texture
-:math:`\\sum_B w g^2` is too low for a well-conditioned step, and the total change is clamped to
-``max_update_px``.
+bicubic interpolation (``cv2.remap``; bilinear interpolation biases the fit by 0.04 px at a
+quarter pixel, measured) and :math:`w` the target's valid pixels. Gauss-Newton from the
+initial disparity, with the block sums as box filters (``cv2.boxFilter``), is given in
+:func:`refine_disparity`'s Notes. A pixel keeps its initial disparity where the block's
+texture :math:`\\sum_B w g^2` is too low for a well-conditioned step, and the total change is
+clamped to ``max_update_px``.
 
 The initial disparity may come from a match at reduced resolution (:func:`upsample_disparity`:
 a half-resolution SGBM, values doubled): the refinement works at full resolution either way.
@@ -54,8 +46,9 @@ DEFAULT_BLOCK_SIZE_PX = 7
 DEFAULT_ITERATIONS = 3
 
 #: Smallest mean squared gradient in the block, (DN / px)^2, for a step: below it the fit is
-#: ill-conditioned (sensor noise of ~1.5 DN then moves the estimate by more than SGBM's bias).
-MIN_TEXTURE = 4.0
+#: ill-conditioned. 0.25: measured on the bundled truth, 4 left most of the near (magnified,
+#: smooth) pipe unrefined (mean g^2 1.9 there), 0.25 refines 98 % of it with a better median.
+MIN_TEXTURE = 0.25
 
 #: A pixel has converged when its last step was below this, px.
 _CONVERGED_STEP_PX = 0.05
