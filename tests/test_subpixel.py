@@ -191,13 +191,13 @@ def test_pipeline_refit_removes_the_pixel_locking_of_a_far_bundled_target():
     ``matcher.subpixel`` it is within 0.05 px (measured 0.033 px)."""
     from pathlib import Path
 
+    from conftest import CALIB_DATA, require
+
     from uwrange.bench.evaluate import rectified_truth
     from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
     from uwrange.io.images import read_image
     from uwrange.pipeline.config import MatchOptions, RunConfig
     from uwrange.pipeline.run import Pipeline, RoiSource
-
-    from conftest import CALIB_DATA, require
 
     folder = require(CALIB_DATA / "scenes" / "water_3.00")
     truth = read_truth(folder)

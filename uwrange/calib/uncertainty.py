@@ -50,8 +50,9 @@ CONFIDENCE_95_Z = 1.959964
 _PIXEL_LOCKING_PX = 0.1
 
 #: What is left of it after the Lucas-Kanade re-fit of :mod:`uwrange.stereo.subpixel`, px:
-#: the median disparity of the bundled targets is then within 0.05 px of the truth's on the
-#: same pixels (0.15-0.17 px before; docs/measure.md, "Sub-pixel refinement").
+#: the median disparity of the bundled targets is then -0.055 to +0.036 px off the truth's on
+#: the same pixels, RMS 0.04 px over 8 scenes (0.10-0.17 px before; docs/measure.md,
+#: "Sub-pixel refinement").
 SUBPIXEL_RESIDUAL_PX = 0.05
 
 

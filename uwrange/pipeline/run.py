@@ -58,8 +58,6 @@ from uwrange.stereo.ranging import (
     measure_target,
     range_point,
 )
-from uwrange.stereo.subpixel import refine_target
-from uwrange.stereo.triangulate import RaytraceTriangulator, has_ports
 from uwrange.stereo.roi import (
     DEFAULT_MARGIN_PX,
     Window,
@@ -68,6 +66,8 @@ from uwrange.stereo.roi import (
     merge_ranged_windows,
     merge_windows,
 )
+from uwrange.stereo.subpixel import refine_target
+from uwrange.stereo.triangulate import RaytraceTriangulator, has_ports
 from uwrange.timing import StageTimer
 
 if TYPE_CHECKING:  # onnxruntime is imported only when a model is used (not for --roi/--mask)

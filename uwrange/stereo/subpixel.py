@@ -35,9 +35,8 @@ import numpy as np
 
 from uwrange.errors import InputError
 
-__all__ = ["RefinedDisparity", "refine_disparity", "upsample_disparity", "median_band",
-           "refine_target",
-           "DEFAULT_BLOCK_SIZE_PX", "DEFAULT_ITERATIONS", "MIN_TEXTURE"]
+__all__ = ["DEFAULT_BLOCK_SIZE_PX", "DEFAULT_ITERATIONS", "MIN_TEXTURE", "RefinedDisparity",
+           "median_band", "refine_disparity", "refine_target", "upsample_disparity"]
 
 #: Block of the least-squares fit, px (odd).
 DEFAULT_BLOCK_SIZE_PX = 7
@@ -271,16 +270,16 @@ def _refine_tile(left_box, gray_r, d_box, valid, used, out_box, conv_box, wx0, t
     d_max = float(np.max(d_init - 1e9 * (1.0 - w)))
     d_min = float(np.min(d_init + 1e9 * (1.0 - w)))
     ax0, ax1 = wx0 + x0, wx0 + x1
-    rx0 = max(0, int(math.floor(ax0 - d_max - max_update_px)) - 3)
-    rx1 = min(gray_r.shape[1], int(math.ceil(ax1 - d_min + max_update_px)) + 3)
+    rx0 = max(0, math.floor(ax0 - d_max - max_update_px) - 3)
+    rx1 = min(gray_r.shape[1], math.ceil(ax1 - d_min + max_update_px) + 3)
     if rx1 - rx0 < 4:
         return
     left = left_box[win].astype(np.float32)
     right = gray_r[wy0 + y0:wy0 + y1, rx0:rx1].astype(np.float32)
     g = _gradient_x(left)
     wg = w * g
-    box_args = dict(ddepth=-1, ksize=(2 * r + 1, 2 * r + 1), normalize=True,
-                    borderType=cv2.BORDER_CONSTANT)
+    box_args = {"ddepth": -1, "ksize": (2 * r + 1, 2 * r + 1), "normalize": True,
+                "borderType": cv2.BORDER_CONSTANT}
     a = cv2.boxFilter(wg * g, **box_args)
     # Blocks at the support's edge hold fewer pixels: compare the mean over those present.
     textured = refine & (a > min_texture * cv2.boxFilter(w, **box_args))
