@@ -121,9 +121,13 @@ def test_missing_scenes_raise(tmp_path):
 
 
 def _calibration_file(rig, path):
+    """The rig's truth calibration without its port: Z = f B / d as in the glue (with the port,
+    measure ray-traces and re-fits the target, which the glue does not)."""
+    from dataclasses import replace
+
     from uwrange.calib.file import write_calibration
 
-    write_calibration(truth_water_calibration(rig), path)
+    write_calibration(replace(truth_water_calibration(rig), port_distance_m=None), path)
     return path
 
 

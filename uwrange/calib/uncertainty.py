@@ -14,7 +14,8 @@ independent one-sigma terms (``docs/measure.md``, "The uncertainty"):
   of its median (``disparity_noise_m``, what ``uncertainty_m`` was before).
 * :math:`\\sigma_{bias}`: disparity errors common to the whole target that no measurement in
   one pair can see: SGBM's sub-pixel "pixel locking" (0.1 px, measured on a synthetic pair:
-  :data:`uwrange.stereo.matching.SUBPIXEL_FLOOR_PX`) and the
+  :data:`uwrange.stereo.matching.SUBPIXEL_FLOOR_PX`; 0.05 px after the re-fit of
+  :mod:`uwrange.stereo.subpixel`) and the
   rectification's residual, taken as the calibration's stereo reprojection RMS.
 * :math:`\\sigma_{scale}`: the calibration's scale error (focal length and baseline):
   0.06-0.1 % measured from the calibration's covariance on the bundled and OpenCV sets
@@ -26,9 +27,10 @@ independent one-sigma terms (``docs/measure.md``, "The uncertainty"):
   camera calibrated in air without its port (-1.7 to -3.4 mm for 5-10 mm of glass,
   docs/optics.md §1.4: 2 mm), and 0.5 mm where the port is modelled.
 
-The values were checked against the bundled rendered scenes (``docs/benchmarks.md``): the
-truth lies inside the interval on every one of the 13, and the median half-width is about
-twice the median error.
+The values were checked against the bundled rendered scenes and 12 rendered with new seeds
+(``docs/benchmarks.md``): the truth lies inside the interval in 48 of 50 cases (96 %; the
+misses: one turbid scene at 1.8 m), and the median half-width is 2.9 times the median error.
+With the sub-pixel re-fit (``subpixel=True``) the locking term is 0.05 px (49 of 50, 3.05x).
 """
 
 from __future__ import annotations
@@ -39,13 +41,19 @@ from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
 
 __all__ = ["DepthErrorModel", "error_model_for", "CONFIDENCE_95_Z", "calibration_budget_m",
-           "BUDGET_DISTANCES_M"]
+           "BUDGET_DISTANCES_M", "SUBPIXEL_RESIDUAL_PX"]
 
 #: Two-sided 95 % quantile of the normal distribution.
 CONFIDENCE_95_Z = 1.959964
 
 #: SGBM's sub-pixel bias, px (as uwrange.stereo.matching.SUBPIXEL_FLOOR_PX, measured there).
 _PIXEL_LOCKING_PX = 0.1
+
+#: What is left of it after the Lucas-Kanade re-fit of :mod:`uwrange.stereo.subpixel`, px:
+#: the median disparity of the bundled targets is then -0.055 to +0.036 px off the truth's on
+#: the same pixels, RMS 0.04 px over 8 scenes (0.10-0.17 px before; docs/measure.md,
+#: "Sub-pixel refinement").
+SUBPIXEL_RESIDUAL_PX = 0.05
 
 
 @dataclass(frozen=True)
@@ -84,12 +92,15 @@ class DepthErrorModel:
         return CONFIDENCE_95_Z
 
 
-def error_model_for(calibration: StereoCalibration) -> DepthErrorModel:
+def error_model_for(calibration: StereoCalibration, *, subpixel: bool = False) -> DepthErrorModel:
     """The error model of a calibration, from its medium, refraction model and residuals.
 
     Parameters
     ----------
     calibration : StereoCalibration
+    subpixel : bool, optional
+        The disparities are re-fitted (:mod:`uwrange.stereo.subpixel`): the pixel-locking
+        term is :data:`SUBPIXEL_RESIDUAL_PX` instead of 0.1 px.
 
     Returns
     -------
@@ -98,7 +109,8 @@ def error_model_for(calibration: StereoCalibration) -> DepthErrorModel:
     stereo_rms = float(calibration.rms_px.get("stereo", 0.0) or 0.0)
     if not stereo_rms >= 0:  # NaN: not known (e.g. a foreign file)
         stereo_rms = 0.0
-    bias_px = (_PIXEL_LOCKING_PX ** 2 + stereo_rms ** 2) ** 0.5
+    locking = SUBPIXEL_RESIDUAL_PX if subpixel else _PIXEL_LOCKING_PX
+    bias_px = (locking ** 2 + stereo_rms ** 2) ** 0.5
     model = calibration.refraction_model
     scale_rel = 0.001
     if calibration.prerectified:

@@ -376,6 +376,7 @@ def measure_target(
     min_valid_px: int = 50,
     depth_gate_m: tuple[float, float] | None = None,
     error_model: DepthErrorModel | None = None,
+    triangulator=None,
 ) -> TargetMeasurement:
     """Robust depth, range, position, size and uncertainty of one target.
 
@@ -406,6 +407,10 @@ def measure_target(
         The calibration's systematic errors (:func:`uwrange.calib.uncertainty.error_model_for`):
         ``uncertainty_m`` is then the 95 % half-width of the whole error budget; without it,
         one sigma of the disparity noise and sampling alone.
+    triangulator : RaytraceTriangulator, optional
+        Exact ray triangulation through the ports (:mod:`uwrange.stereo.triangulate`):
+        the pixels that set the median depth and the statistics' sample are triangulated
+        by it instead of :math:`Z = f B / (d + d_o) - \\Delta` (see Notes).
 
     Returns
     -------
@@ -438,6 +443,16 @@ def measure_target(
     ``disparity_noise_m``; with an ``error_model`` the systematic terms of
     :mod:`uwrange.calib.uncertainty` are added in quadrature and ``uncertainty_m`` is
     1.96 times the total (95 %).
+
+    With a ``triangulator``, the single-viewpoint depths still gate the pixels and order
+    them. A sample of 4000 pixels (position, size) is triangulated exactly first; its
+    largest relative difference g between the two models sets a band of
+    :math:`\\pm\\max(1\\,\\%, 2.5 g + 0.1\\,\\%)` around the median depth, whose pixels are
+    triangulated too. A pixel farther from the median than the band stays on its side as
+    long as the models differ by less than half the band (g: 0.01-0.04 % on a slanted plane
+    seen through the bundled rig's ports, 0.5 % at 0.3 m with a refractive calibration's
+    tilted ports), so the median is that of triangulating every pixel, at a fraction of the
+    cost; where the band's pixels show a larger difference, every pixel is traced.
     """
     mask = _check_mask(disp_px, mask)
     if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
@@ -465,15 +480,28 @@ def measure_target(
     # nearest point, spread) come from about _STATS_SAMPLES evenly spread pixels: their
     # sampling error is then below 0.1 % of the target's extent, and a large near target
     # costs no more than a small one. A partition per statistic, no (N, 3) sorts.
-    depth = float(np.median(z))
-    # A regular sub-grid of the box: evenly spread pixels, and no index array of every pixel.
-    step = max(1, math.ceil(math.sqrt(valid_px / _STATS_SAMPLES)))
-    first = step // 2  # the sub-grid centred in each step x step cell: no half-step shift
-    rows, cols = np.nonzero(valid[first::step, first::step])
-    rows, cols = rows * step + first, cols * step + first
-    xs, ys, zs = _point_components((cols + x0).astype(np.float64), (rows + y0).astype(np.float64),
-                                   np.asarray(disp_px)[rows + y0, cols + x0].astype(np.float64),
-                                   geometry)
+    if triangulator is None:
+        depth = float(np.median(z))
+        # A regular sub-grid of the box: evenly spread pixels, and no index array of every
+        # pixel.
+        step = max(1, math.ceil(math.sqrt(valid_px / _STATS_SAMPLES)))
+        first = step // 2  # the sub-grid centred in each step x step cell: no half-step shift
+        rows, cols = np.nonzero(valid[first::step, first::step])
+        rows, cols = rows * step + first, cols * step + first
+        if rows.size < min(valid_px, _STATS_SAMPLES // 4):
+            # A sparse or striped mask the grid misses: every k-th valid pixel instead.
+            rows, cols = np.nonzero(valid)
+            k = max(1, rows.size // _STATS_SAMPLES)
+            rows, cols = rows[::k], cols[::k]
+        xs, ys, zs = _point_components(
+            (cols + x0).astype(np.float64), (rows + y0).astype(np.float64),
+            np.asarray(disp_px)[rows + y0, cols + x0].astype(np.float64), geometry)
+    else:
+        rows, cols = np.nonzero(valid)
+        target_d = np.asarray(disp_px)[box][rows, cols].astype(np.float64)
+        depth, (xs, ys, zs) = _triangulated_depth(triangulator, z.astype(np.float64),
+                                                  np.arange(z.size), rows + y0, cols + x0,
+                                                  target_d)
     centroid = np.array([np.median(xs), np.median(ys), depth])
     ranges = np.sqrt(xs * xs + ys * ys + zs * zs)
     low, high = np.percentile(xs, [2.0, 98.0]), np.percentile(ys, [2.0, 98.0])
@@ -514,6 +542,53 @@ def measure_target(
         disparity_noise_m=noise_m,
         uncertainty_confidence=confidence,
     )
+
+
+#: Relative depth band around the median that :func:`measure_target` triangulates exactly.
+RAYTRACE_BAND = 0.01
+
+#: Pixels traced for a target's position, size and spread with a triangulator: the 2nd-98th
+#: percentiles of 4000 samples are within about 0.3 % of the target's extent.
+_RAYTRACE_SAMPLES = 4000
+
+
+def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.ndarray,
+                        cols: np.ndarray, target_d: np.ndarray):
+    """Median depth and the sample's ``(X, Y, Z)`` with the band and sample ray-traced.
+
+    ``z``: single-viewpoint depths of the kept pixels (``keep``: their indices into
+    ``rows``, ``cols``, ``target_d``). The sample is traced first; its largest relative
+    difference between the two models, g, sets the band's half-width
+    ``max(RAYTRACE_BAND, 2.5 g + 0.001)``.
+    """
+
+    def trace(idx):
+        src = keep[idx]
+        pts = triangulator.points(cols[src].astype(np.float64), rows[src].astype(np.float64),
+                                  target_d[src])
+        # A pixel whose rays have no air ray (NaN) keeps its single-viewpoint depth.
+        return pts, np.where(np.isfinite(pts[:, 2]), pts[:, 2], z[idx])
+
+    centre = float(np.median(z))
+    picked = np.arange(0, z.size, max(1, z.size // _RAYTRACE_SAMPLES))
+    sample_pts, sample_z = trace(picked)
+    exact = z.copy()
+    exact[picked] = sample_z
+    gap = float(np.max(np.abs(sample_z - z[picked]) / np.abs(z[picked])))
+    half = max(RAYTRACE_BAND, 2.5 * gap + 0.001)
+    band = np.setdiff1d(np.flatnonzero(np.abs(z - centre) <= half * abs(centre)), picked,
+                        assume_unique=True)
+    if band.size:
+        _, exact[band] = trace(band)
+        # The sample's gap is only an estimate: a band that shows a larger one is widened to
+        # the whole target.
+        if float(np.max(np.abs(exact[band] - z[band]) / np.abs(z[band]))) > 0.5 * half:
+            rest = np.setdiff1d(np.arange(z.size), np.union1d(band, picked), assume_unique=True)
+            if rest.size:
+                _, exact[rest] = trace(rest)
+    finite = np.all(np.isfinite(sample_pts), axis=1)
+    sample_pts = sample_pts[finite] if finite.any() else sample_pts
+    return float(np.median(exact)), (sample_pts[:, 0], sample_pts[:, 1], sample_pts[:, 2])
 
 
 def range_point(
