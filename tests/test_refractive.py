@@ -18,7 +18,7 @@ from uwrange.calib.refractive import calibrate_refractive, format_refractive_sum
 from uwrange.calib.zhang import StereoViews, detect_views, find_image_pairs
 from uwrange.cli import main
 from uwrange.errors import CalibrationFileError, InputError
-from uwrange.optics.camera import normalised_to_rays, pixels_to_normalised
+from uwrange.optics.camera import normalised_to_rays
 from uwrange.optics.refraction import (
     FlatPort,
     air_from_water_dirs,

@@ -10,7 +10,6 @@ with JSON Lines on stdout (``--json``), ``results.csv``/``results.jsonl``/``rang
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import click

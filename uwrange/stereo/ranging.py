@@ -14,7 +14,7 @@ uncertainty model are explained in ``docs/matching.md``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
