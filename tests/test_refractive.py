@@ -344,3 +344,22 @@ def test_air_views_and_air_calibration_of_another_size_or_board_are_refused():
         calibrate_refractive(views, air_views=other_board)
     with pytest.raises(InputError, match="air calibration's image size"):
         calibrate_refractive(other_size, air=air)
+
+
+@pytest.mark.parametrize("corrupt, words", [
+    (lambda c: np.full_like(c, np.nan), "non-finite corners in the left image of view v03"),
+    (lambda c: np.full_like(c, 100.0), "corners collapsed to one point in the left image of view v03"),
+])
+def test_corrupted_corners_are_refused_before_the_adjustment(corrupt, words):
+    """Before this check a NaN corner ended in scipy's ValueError and a collapsed view in an
+    OpenCV assertion (both tracebacks); now one CalibrationError naming the view."""
+    from uwrange.errors import CalibrationError
+
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    views = _exact_views(truth)
+    left = list(views.left_px)
+    left[3] = corrupt(left[3])
+    with pytest.raises(CalibrationError, match=words):
+        calibrate_refractive(dataclasses.replace(views, left_px=tuple(left)), air=air,
+                             glass_thickness_m=0.008)

@@ -276,6 +276,31 @@ def _lens_globals(calib: StereoCalibration) -> np.ndarray:
     return g
 
 
+#: Smallest spread (standard deviation) of a view's corners, px: a board seen as a point is
+#: no view (and makes solvePnP and the adjustment fail without saying why).
+_MIN_CORNER_SPREAD_PX = 1.0
+
+
+def _check_corners(views: StereoViews) -> None:
+    """Refuse corners the adjustment cannot use: non-finite, or collapsed to a point.
+
+    Corner detection never gives either; a corrupted or hand-made view set does, and would
+    end in scipy's "residuals are not finite" or an OpenCV assertion instead of a message.
+    """
+    for name, left, right in zip(views.names, views.left_px, views.right_px):
+        for side, corners in (("left", left), ("right", right)):
+            c = np.asarray(corners, np.float64).reshape(-1, 2)
+            if not np.all(np.isfinite(c)):
+                problem = "non-finite corners"
+            elif float(np.max(np.std(c, axis=0))) < _MIN_CORNER_SPREAD_PX:
+                problem = "corners collapsed to one point"
+            else:
+                continue
+            raise CalibrationError(f"expected finite board corners spread over the board in "
+                                   f"every view, got {problem} in the {side} image of view "
+                                   f"{name}: detect the corners again or leave that view out")
+
+
 def _pnp_poses(views: StereoViews, g: np.ndarray, outer_index: float, port0: FlatPort
                ) -> np.ndarray:
     # PnP on the left corners mapped to the aligned-port virtual camera (the radial law),
@@ -431,6 +456,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     if air is not None and tuple(air.image_size) != tuple(views.image_size):
         raise InputError(f"expected the air calibration's image size {air.image_size}, got "
                          f"views of {views.image_size}")
+    for set_views in (views,) if air_views is None else (views, air_views):
+        _check_corners(set_views)
     n_w0 = initial_water_index if water_index is None else float(water_index)
     t0 = initial_thickness_m if glass_thickness_m is None else float(glass_thickness_m)
     port0 = FlatPort(initial_distance_m, t0, glass_index)
