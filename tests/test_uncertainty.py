@@ -94,3 +94,21 @@ def test_subpixel_refinement_lowers_the_pixel_locking_term():
     assert SUBPIXEL_RESIDUAL_PX == 0.05
     assert refined.disparity_bias_px == pytest.approx(math.hypot(0.05, 0.12))
     assert refined.disparity_bias_px < error_model_for(_calib()).disparity_bias_px
+
+
+def test_calibration_budget_follows_measures_default_refit():
+    """A calibration with its ports is re-fitted by default in measure (matcher.subpixel:
+    auto), so its budget uses the 0.05 px locking term; the same without the port 0.1 px."""
+    from uwrange.calib.uncertainty import calibration_budget_m
+
+    calib = _calib()
+    with_port = calib.replace(refraction_model="radial", port_distance_m=0.005)
+    assert with_port.has_ports and not calib.has_ports
+    for expected, c in ((error_model_for(calib), calib),
+                        (error_model_for(with_port, subpixel=True), with_port)):
+        (u,) = calibration_budget_m(c, (2.0,))
+        bias = (2.0 + c.centre_shift_m) ** 2 / 72.0 * expected.disparity_bias_px
+        want = CONFIDENCE_95_Z * math.sqrt(bias ** 2 + (2.0 * expected.scale_rel) ** 2 + expected.offset_m ** 2)
+        assert u == pytest.approx(want, rel=1e-9)
+    assert error_model_for(with_port, subpixel=True).disparity_bias_px < \
+        error_model_for(with_port).disparity_bias_px

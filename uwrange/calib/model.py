@@ -157,6 +157,20 @@ class StereoCalibration:
         return float(np.linalg.norm(self.T))
 
     @property
+    def has_ports(self) -> bool:
+        """Does the calibration carry flat-port geometry to triangulate through?
+
+        ``raytrace`` (each camera's port, from the refractive calibration) or ``radial`` with a
+        port (``uwrange refract --model radial --port-distance ...``); not prerectified.
+        ``measure`` then ray-traces its targets and re-fits their disparities by default.
+        """
+        if self.prerectified:
+            return False
+        if self.refraction_model == "raytrace":
+            return self.port_left is not None and self.port_right is not None
+        return self.refraction_model == "radial" and self.port_distance_m is not None
+
+    @property
     def rectified_focal_px(self) -> float:
         """Focal length of the rectified (effective) cameras, ``P1[0, 0]`` in px."""
         return float(self.P1[0, 0])

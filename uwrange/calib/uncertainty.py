@@ -138,15 +138,17 @@ def calibration_budget_m(calibration: StereoCalibration,
 
     The systematic terms of :func:`error_model_for` (disparity bias, scale, offset) at depth
     :math:`Z`, with :math:`f` and :math:`B` of the rectified pair (``P1``, ``P2``) and no
-    measurement noise: a lower bound of what ``measure`` reports there (mrcal's projection
-    uncertainty plays this role for a pinhole).
+    measurement noise: a lower bound of what ``measure`` reports there with its defaults
+    (mrcal's projection uncertainty plays this role for a pinhole). The pixel-locking part
+    of the bias is that of ``measure``'s default: re-fitted (0.05 px) when the calibration
+    has its ports (:attr:`~uwrange.calib.model.StereoCalibration.has_ports`), else 0.1 px.
 
     Raises
     ------
     InputError
         A distance that is not positive, or a calibration without a baseline.
     """
-    e = error_model_for(calibration)
+    e = error_model_for(calibration, subpixel=calibration.has_ports)
     focal = float(calibration.P1[0, 0])
     baseline = abs(float(calibration.P2[0, 3]) / float(calibration.P2[0, 0])) if calibration.P2[0, 0] else 0.0
     if not (focal > 0 and baseline > 0):

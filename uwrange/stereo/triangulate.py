@@ -63,16 +63,8 @@ def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: n
 
 
 def has_ports(calib: StereoCalibration) -> bool:
-    """Does the calibration carry flat-port geometry to triangulate through?
-
-    ``raytrace`` (each camera's port, from the refractive calibration) or ``radial`` with a
-    port (``uwrange refract --model radial --port-distance ...``); not prerectified.
-    """
-    if calib.prerectified:
-        return False
-    if calib.refraction_model == "raytrace":
-        return calib.port_left is not None and calib.port_right is not None
-    return calib.refraction_model == "radial" and calib.port_distance_m is not None
+    """:attr:`uwrange.calib.model.StereoCalibration.has_ports` (kept for callers of this module)."""
+    return calib.has_ports
 
 
 def _closest_points_components(o1, d1, o2, d2):
