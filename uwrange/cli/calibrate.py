@@ -82,11 +82,7 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
             distortion_model=distortion, prune_k=None if no_prune else prune_k,
             min_views=min_views, water_index=water_index, report_dir=report_dir,
             progress=progress, workers=jobs)
-    if as_json:
-        echo_json(result.summary(output), indent=2)
-    else:
-        click.echo(format_summary(result))
-        click.echo(f"wrote {output}")
+    _print_result(result, output, as_json, format_summary)
 
 
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
@@ -108,11 +104,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
             glass_index=glass_index, left_glob=left_glob, right_glob=right_glob,
             side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
             progress=progress, workers=jobs)
-    if as_json:
-        echo_json(result.summary(output), indent=2)
-    else:
-        click.echo(format_refractive_summary(result))
-        click.echo(f"wrote {output}")
+    _print_result(result, output, as_json, format_refractive_summary)
 
 
 @click.command()
@@ -169,3 +161,12 @@ def calib_compare(air_calib, water_calib, as_json):
                    f"; baseline {cmp.baseline_air_m * 1e3:.2f} -> {cmp.baseline_water_m * 1e3:.2f} mm"
                    f" ({cmp.baseline_change:+.2%}); (f B)_water/(f B)_air "
                    f"{cmp.focal_baseline_ratio:.4f}")
+
+
+def _print_result(result, output, as_json: bool, format_text) -> None:
+    """The calibration's JSON summary, or its text summary and where it was written."""
+    if as_json:
+        echo_json(result.summary(output), indent=2)
+    else:
+        click.echo(format_text(result))
+        click.echo(f"wrote {output}")

@@ -100,7 +100,7 @@ class RunConfig:
         Working range: sets the disparity search range and the depth gate.
     raytrace : bool
         Triangulate the targets by exact ray tracing through each port when the calibration
-        has them (:func:`uwrange.stereo.triangulate.has_ports`); off: ``Z = f B / d - Delta``
+        has them (:attr:`uwrange.calib.model.StereoCalibration.has_ports`); off: ``Z = f B / d - Delta``
         of the rectified pair.
     matcher : MatchOptions
     segmentation : SegmentOptions

@@ -72,7 +72,7 @@ from uwrange.stereo.roi import (
     merge_windows,
 )
 from uwrange.stereo.subpixel import refine_target
-from uwrange.stereo.triangulate import RaytraceTriangulator, has_ports
+from uwrange.stereo.triangulate import RaytraceTriangulator
 from uwrange.timing import StageTimer
 
 if TYPE_CHECKING:  # onnxruntime is imported only when a model is used (not for --roi/--mask)
@@ -311,7 +311,7 @@ class Pipeline:
         #: Exact ray triangulation of the targets when the calibration has its ports
         #: (``raytrace``, or ``radial`` with a port), unless the run config says no.
         self.triangulator = RaytraceTriangulator(self.calibration) \
-            if config.raytrace and has_ports(self.calibration) else None
+            if config.raytrace and self.calibration.has_ports else None
         #: Re-fit the targets' disparities (``matcher.subpixel``; auto: with the ports).
         self.subpixel = config.matcher.subpixel if config.matcher.subpixel is not None \
             else self.triangulator is not None

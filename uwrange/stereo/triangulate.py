@@ -25,7 +25,7 @@ from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
 from uwrange.optics.refraction import FlatPort
 
-__all__ = ["RaytraceTriangulator", "closest_points_of_rays", "has_ports"]
+__all__ = ["RaytraceTriangulator", "closest_points_of_rays"]
 
 
 def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray
@@ -60,11 +60,6 @@ def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: n
     x1 = o1 + s[:, None] * d1
     x2 = o2 + t[:, None] * d2
     return 0.5 * (x1 + x2), np.linalg.norm(x1 - x2, axis=1)
-
-
-def has_ports(calib: StereoCalibration) -> bool:
-    """:attr:`uwrange.calib.model.StereoCalibration.has_ports` (kept for callers of this module)."""
-    return calib.has_ports
 
 
 def _closest_points_components(o1, d1, o2, d2):
