@@ -10,6 +10,7 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import CALIB_DATA, require
 
 from uwrange.calib.board import BoardSpec
 from uwrange.calib.file import read_calibration, write_calibration
@@ -29,8 +30,6 @@ from uwrange.optics.refraction import (
 )
 from uwrange.synth.rig import rig_from_dict
 from uwrange.synth.truth import truth_air_calibration
-
-from conftest import CALIB_DATA, require
 
 BOARD = BoardSpec(10, 7, 0.022)
 
@@ -363,3 +362,58 @@ def test_corrupted_corners_are_refused_before_the_adjustment(corrupt, words):
     with pytest.raises(CalibrationError, match=words):
         calibrate_refractive(dataclasses.replace(views, left_px=tuple(left)), air=air,
                              glass_thickness_m=0.008)
+
+
+def test_a_wrong_given_water_index_ends_in_one_error_naming_the_values():
+    """Exact corners of the n_w = 1.34 rig fitted with the index fixed at 1.30: the port
+    distance must go negative to absorb it, which is refused with the values, not returned."""
+    from uwrange.errors import CalibrationError
+
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    with pytest.raises(CalibrationError, match=r"got d_left = -[0-9.]+ mm \(range 0\.0 mm to "
+                                               r"200\.0 mm\).*--water-index .* may be wrong"):
+        calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008,
+                             water_index=1.30)
+
+
+def test_a_failed_board_pose_is_refused(monkeypatch):
+    """solvePnP reporting failure (degenerate corners it cannot place) stops before the
+    adjustment with the corner detection named, instead of fitting from a garbage pose."""
+    from uwrange.calib import refractive
+    from uwrange.errors import CalibrationError
+
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    views = _exact_views(truth)
+
+    def failing_pnp(obj, img, K, D, flags=None):
+        return False, np.zeros((3, 1)), np.zeros((3, 1))
+
+    # Only after the swap check (which uses the same PnP and would raise first).
+    monkeypatch.setattr(refractive, "_check_views_left_is_left", lambda *a: None)
+    monkeypatch.setattr(refractive.cv2, "solvePnP", failing_pnp)
+    with pytest.raises(CalibrationError, match="failed PnP; check the corner detection"):
+        calibrate_refractive(views, air=air, glass_thickness_m=0.008)
+
+
+def test_non_finite_adjustment_residuals_are_refused(monkeypatch):
+    """An optimiser that ends on non-finite residuals (a ray beyond the critical angle at the
+    solution) is an error with what to check, not a calibration holding NaNs."""
+    import types
+
+    import scipy.optimize
+
+    from uwrange.errors import CalibrationError
+
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    real = scipy.optimize.least_squares
+
+    def nan_ending(fun, x0, **kw):
+        sol = real(fun, x0, **{**kw, "max_nfev": 1})
+        return types.SimpleNamespace(**{**vars(sol), "fun": np.full_like(sol.fun, np.nan)})
+
+    monkeypatch.setattr(scipy.optimize, "least_squares", nan_ending)
+    with pytest.raises(CalibrationError, match="non-finite residuals; check the views"):
+        calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008)

@@ -89,6 +89,15 @@ _BOUNDS = {"n_w": (1.30, 1.40), "d": (0.0, 0.2), "t": (0.0, 0.1), "tilt_x": (-0.
 CORRELATION_WARN = 0.95
 
 
+def _physical(name: str, value: float) -> str:
+    """A parameter value for a message: lengths in mm, angles in degrees, the index bare."""
+    if name.startswith(("d_", "t_")):
+        return f"{1000 * value:.1f} mm"
+    if name.startswith("tilt_"):
+        return f"{np.degrees(value):.1f} deg"
+    return f"{value:.3f}"
+
+
 def _rodrigues(rvecs: np.ndarray) -> np.ndarray:
     """Rotation matrices (V, 3, 3) of rotation vectors (V, 3), vectorised Rodrigues formula."""
     theta = np.linalg.norm(rvecs, axis=1)
@@ -543,13 +552,15 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         key = name if name in _BOUNDS else name.rsplit("_", 1)[0]
         if key in _BOUNDS:
             lo[i], hi[i] = _BOUNDS[key]
-    outside = [GLOBAL_PARAMETERS[i] for i in np.flatnonzero(free[:_NG])
-               if not lo[i] <= full[i] <= hi[i]]
+    outside = [i for i in np.flatnonzero(free[:_NG]) if not lo[i] <= full[i] <= hi[i]]
     if outside:
+        got = ", ".join(f"{GLOBAL_PARAMETERS[i]} = {_physical(GLOBAL_PARAMETERS[i], full[i])} "
+                        f"(range {_physical(GLOBAL_PARAMETERS[i], lo[i])} to "
+                        f"{_physical(GLOBAL_PARAMETERS[i], hi[i])})" for i in outside)
         raise CalibrationError(
-            f"expected physical port and water values, got {', '.join(outside)} outside "
-            f"{ {k: _BOUNDS[k] for k in _BOUNDS} }; the views may not constrain them: give "
-            "--glass-thickness / --water-index, or add tilted views near the image corners")
+            f"expected physical port and water values, got {got}: a given --water-index or "
+            "--glass-thickness may be wrong (leave it out to estimate it), or the views do not "
+            "constrain the port: add tilted views near the image corners")
     notes = _notes(None if air_from_views else air, air_views, water_index, glass_thickness_m,
                    estimate_tilt, estimate_extrinsics, correlations)
     # Residuals and the calibration.

@@ -30,15 +30,23 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from uwrange.errors import InputError
-from uwrange.training.composite import find_backgrounds, make_composites, split_backgrounds
+from uwrange.training.composite import (
+    find_backgrounds,
+    make_composites,
+    split_backgrounds,
+)
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 from uwrange.training.efficientnet import load_lite0_weights
 from uwrange.training.export import export_model
-from uwrange.training.samples import CLASSES
-from uwrange.training.train import to_tensors, train_model
+from uwrange.training.samples import CLASSES, LAB_VALIDATION_SEED_OFFSET
+from uwrange.training.samples import (
+    VALIDATION_SEED_OFFSET as RENDERED_VALIDATION_SEED_OFFSET,
+)
+from uwrange.training.train import rendered_split, to_tensors, train_model
 
 __all__ = ["VALIDATION_SEED_OFFSET", "build_pretrained", "main"]
 
@@ -79,6 +87,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--max-minutes", type=float, default=35.0)
     p.add_argument("--last-block", type=int, default=10, help="last EfficientNet-Lite0 block kept")
+    p.add_argument("--rendered-images", type=int, default=0,
+                   help="rendered random scenes added to the training composites (seeds 0 .. N-1)")
+    p.add_argument("--lab-images", type=int, default=0,
+                   help="rendered lab scenes added (seeds following the random ones)")
+    p.add_argument("--rendered-val-images", type=int, default=0,
+                   help="held-out rendered random scenes validated on as well")
+    p.add_argument("--lab-val-images", type=int, default=0, help="held-out lab scenes validated on")
+    p.add_argument("--workers", type=int, default=2, help="rendering processes")
+    p.add_argument("--cache", type=Path, default=Path("build/train-cache"),
+                   help="folder for rendered splits (shared with uwrange.training.train)")
     p.add_argument("--export-checkpoint", type=Path, default=None,
                    help="only export this best-so-far checkpoint of an interrupted run (its "
                         "history is in it; the data record is rebuilt from the same arguments)")
@@ -111,9 +129,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     v_images, v_labels = make_composites(val_bg, range(VALIDATION_SEED_OFFSET,
                                                        VALIDATION_SEED_OFFSET + args.val_images),
                                          size_wh=size)
+    n_composites = len(images)
+    rendered, extra_val = _rendered_splits(args, size)
+    for r_images, r_labels in rendered:
+        images, labels = np.concatenate([images, r_images]), np.concatenate([labels, r_labels])
     make_min = (time.perf_counter() - t0) / 60
-    print(f"made {len(images)} + {len(v_images)} composites in {make_min:.1f} min "
-          f"({len(train_bg)} / {len(val_bg)} backgrounds)", flush=True)
+    print(f"made {n_composites} + {len(v_images)} composites ({len(train_bg)} / {len(val_bg)} "
+          f"backgrounds) and {len(images) - n_composites} rendered training scenes in "
+          f"{make_min:.1f} min", flush=True)
     config = DeepLabConfig(num_classes=len(CLASSES), backbone="efficientnet-lite0",
                            encoder_last_block=args.last_block, aspp_channels=96, decoder_channels=64)
     model, record = build_pretrained(config)
@@ -123,13 +146,38 @@ def main(argv: Sequence[str] | None = None) -> None:
     net, history = train_model(x, y, xv, yv, config=config, epochs=args.epochs, batch=args.batch,
                                lr=args.lr, seed=args.seed, max_minutes=args.max_minutes,
                                checkpoint=args.out.with_suffix(".pt"), init_state=model.state_dict(),
-                               checkpoint_meta={"input_size": list(size), "classes": list(CLASSES)})
-    info = _info(args, argv, record, root, train_bg, val_bg, len(images), len(v_images),
+                               checkpoint_meta={"input_size": list(size), "classes": list(CLASSES)},
+                               extra_val={k: to_tensors(*v, size) for k, v in extra_val.items()})
+    info = _info(args, argv, record, root, train_bg, val_bg, n_composites, len(v_images),
                  make_min, history, size)
     best = history["epochs"][history["best_epoch"] - 1]
     card = export_model(net, args.out, input_size_wh=size, classes=CLASSES, info=info)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB); validation IoU "
           f"{best['val_iou']}; speed at 1280x960 {card.info['speed_ms']}", flush=True)
+
+
+def _rendered_splits(args, size: tuple[int, int]) -> tuple[list, dict]:
+    """The rendered training splits and the named rendered validation splits asked for.
+
+    Seeds as in :mod:`uwrange.training.train`: random scenes ``0 .. n-1``, lab scenes
+    following them, validation splits from their own offsets (never trained on).
+    """
+    rendered, extra_val = [], {}
+    n, n_lab = args.rendered_images, args.lab_images
+    if n:
+        rendered.append(rendered_split(args.cache, "train", range(n), size, args.workers))
+    if n_lab:
+        rendered.append(rendered_split(args.cache, "train", range(n, n + n_lab), size, args.workers,
+                               family="lab"))
+    if args.rendered_val_images:
+        extra_val["rendered"] = rendered_split(args.cache, "val", range(
+            RENDERED_VALIDATION_SEED_OFFSET, RENDERED_VALIDATION_SEED_OFFSET
+            + args.rendered_val_images), size, args.workers)
+    if args.lab_val_images:
+        extra_val["lab"] = rendered_split(args.cache, "val", range(
+            LAB_VALIDATION_SEED_OFFSET, LAB_VALIDATION_SEED_OFFSET + args.lab_val_images), size,
+            args.workers, family="lab")
+    return rendered, extra_val
 
 
 def _info(args, argv, record, root, train_bg, val_bg, n_train, n_val, make_min, history, size
@@ -139,7 +187,7 @@ def _info(args, argv, record, root, train_bg, val_bg, n_train, n_val, make_min, 
     steps = -(-n_train // args.batch)
     return {
         "description": "uwrange segmenter with ImageNet EfficientNet-Lite0 features, trained on "
-                       "targets composited onto real underwater photographs (a short run)",
+                       "targets composited onto real underwater photographs and rendered scenes",
         "pretrained_encoder": {k: v for k, v in record.items() if k != "dropped"}
                               | {"dropped_tensors": len(record["dropped"]),
                                  "kept_blocks": f"stem + MBConv 0-{args.last_block}"},
@@ -152,6 +200,13 @@ def _info(args, argv, record, root, train_bg, val_bg, n_train, n_val, make_min, 
             "train_images": n_train, "train_seeds": [0, n_train - 1],
             "val_images": n_val,
             "val_seeds": [VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET + n_val - 1],
+            "rendered_images": args.rendered_images, "rendered_seeds": [0, args.rendered_images - 1],
+            "lab_images": args.lab_images,
+            "lab_seeds": [args.rendered_images, args.rendered_images + args.lab_images - 1],
+            "rendered_val_images": args.rendered_val_images,
+            "lab_val_images": args.lab_val_images,
+            "rendered_source": "uwrange.training.samples random_scene / lab_scene (same seeds and "
+                               "held-out offsets as uwrange.training.train)",
             "image_size": list(size), "make_minutes": None if make_min is None else round(make_min, 1),
         },
         "training": {"epochs_run": len(history["epochs"]), "best_epoch": history["best_epoch"],

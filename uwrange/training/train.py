@@ -27,7 +27,7 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -51,7 +51,7 @@ from uwrange.training.samples import (
     save_split,
 )
 
-__all__ = ["to_tensors", "train_model", "predict", "evaluate", "main"]
+__all__ = ["to_tensors", "rendered_split", "train_model", "predict", "evaluate", "main"]
 
 
 def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int, int]
@@ -80,8 +80,8 @@ def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: st
     return samples
 
 
-def _split(cache: Path | None, name: str, seeds: Sequence[int], size, workers,
-           air_fraction: float | None = None, family: str = "random"):
+def rendered_split(cache: Path | None, name: str, seeds: Sequence[int], size, workers,
+                   air_fraction: float | None = None, family: str = "random"):
     """Images and labels of ``seeds`` from the cache, or rendered (and cached)."""
     mix = "" if air_fraction is None else f"-air{air_fraction:g}"
     kind = "" if family == "random" else f"-{family}"
@@ -168,7 +168,7 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
                 config: DeepLabConfig, epochs: int, batch: int, lr: float, seed: int,
                 max_minutes: float, checkpoint: Path | None = None,
                 init_state: dict | None = None, checkpoint_meta: dict | None = None,
-                lab_val: tuple[torch.Tensor, torch.Tensor] | None = None
+                extra_val: Mapping[str, tuple[torch.Tensor, torch.Tensor]] | None = None
                 ) -> tuple[DeepLabV3Plus, dict]:
     """Train with AdamW and a one-cycle schedule; keep the best validation epoch.
 
@@ -196,9 +196,10 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
     checkpoint_meta : dict, optional
         Extra entries of ``checkpoint`` (``input_size``, ``classes``), so that
         ``python -m uwrange.training.export`` can export it.
-    lab_val : tuple of torch.Tensor, optional
-        A second validation split (the lab scenes); the best epoch is then chosen on the IoU
-        of both splits together, and each split's IoU is recorded.
+    extra_val : mapping of str to tuple of torch.Tensor, optional
+        Further validation splits by name (``"lab"``: the lab scenes, ``"composite"``: targets
+        on held-out real photographs); the best epoch is then chosen on the IoU of all splits
+        together (``all_val_iou``), and each split's IoU is recorded as ``<name>_val_iou``.
 
     Returns
     -------
@@ -221,8 +222,9 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
     best_state = None
     # Truth masks of the validation splits, once (they do not change between epochs).
     val_truth = yv.numpy() == 1
-    lab_truth = None if lab_val is None else lab_val[1].numpy() == 1
-    all_truth = None if lab_val is None else np.concatenate([val_truth, lab_truth])
+    extra_val = dict(extra_val or {})
+    extra_truth = {name: yy.numpy() == 1 for name, (_, yy) in extra_val.items()}
+    all_truth = np.concatenate([val_truth, *extra_truth.values()]) if extra_val else None
     t0 = time.perf_counter()
     for epoch in range(1, epochs + 1):
         model.train()
@@ -241,12 +243,15 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
         val_iou = iou(pred, val_truth)
         entry = {"epoch": epoch, "loss": round(float(np.mean(losses)), 4), "val_iou": round(val_iou, 4)}
         text = f"val IoU(target) {val_iou:.4f}"
-        if lab_val is not None:
-            lab_pred = predict(model, lab_val[0])
-            entry["lab_val_iou"] = round(iou(lab_pred, lab_truth), 4)
-            val_iou = iou(np.concatenate([pred, lab_pred]), all_truth)
+        if extra_val:
+            preds = [pred]
+            for name, (xx, _) in extra_val.items():
+                preds.append(predict(model, xx))
+                entry[f"{name}_val_iou"] = round(iou(preds[-1], extra_truth[name]), 4)
+                text += f"  {name} {entry[f'{name}_val_iou']:.4f}"
+            val_iou = iou(np.concatenate(preds), all_truth)
             entry["all_val_iou"] = round(val_iou, 4)
-            text += f"  lab {entry['lab_val_iou']:.4f}  both {val_iou:.4f}"
+            text += f"  all {val_iou:.4f}"
         elapsed = (time.perf_counter() - t0) / 60
         entry["minutes"] = round(elapsed, 2)
         history["epochs"].append(entry)
@@ -323,16 +328,16 @@ def main(argv: Sequence[str] | None = None) -> None:
                                aspp_channels=args.aspp_channels, decoder_channels=args.decoder_channels)
     t_start = time.perf_counter()
     mix = None if args.air_fraction == AIR_FRACTION else args.air_fraction
-    images, labels = _split(args.cache, "train", range(args.train_images), size, args.workers, mix)
+    images, labels = rendered_split(args.cache, "train", range(args.train_images), size, args.workers, mix)
     if args.lab_images:  # lab seeds follow the random seeds (their streams differ anyway)
-        lab_images, lab_labels = _split(args.cache, "train", range(args.train_images, args.train_images
+        lab_images, lab_labels = rendered_split(args.cache, "train", range(args.train_images, args.train_images
                                         + args.lab_images), size, args.workers, family="lab")
         images, labels = np.concatenate([images, lab_images]), np.concatenate([labels, lab_labels])
-    v_images, v_labels = _split(args.cache, "val", range(VALIDATION_SEED_OFFSET,
+    v_images, v_labels = rendered_split(args.cache, "val", range(VALIDATION_SEED_OFFSET,
                                 VALIDATION_SEED_OFFSET + args.val_images), size, args.workers)
     lab_val = None
     if args.lab_val_images:
-        lab_val = to_tensors(*_split(args.cache, "val", range(LAB_VALIDATION_SEED_OFFSET, LAB_VALIDATION_SEED_OFFSET
+        lab_val = to_tensors(*rendered_split(args.cache, "val", range(LAB_VALIDATION_SEED_OFFSET, LAB_VALIDATION_SEED_OFFSET
                                      + args.lab_val_images), size, args.workers, family="lab"), size)
     render_min = (time.perf_counter() - t_start) / 60
     x, y = to_tensors(images, labels, size)
@@ -342,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                                  lr=args.lr, seed=args.seed, max_minutes=args.max_minutes,
                                  checkpoint=Path(args.cache) / "best-so-far.pt", init_state=init_state,
                                  checkpoint_meta={"input_size": list(size), "classes": list(CLASSES)},
-                                 lab_val=lab_val)
+                                 extra_val=None if lab_val is None else {"lab": lab_val})
     out = Path(args.out)
     best = history["epochs"][history["best_epoch"] - 1]
     info = {
