@@ -41,7 +41,7 @@ from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_truth, render_view
 from uwrange.synth.rig import default_rig
 
-__all__ = ["CLASSES", "FAMILIES", "Sample", "random_scene", "lab_scene", "render_sample", "save_split",
+__all__ = ["CLASSES", "FAMILIES", "Sample", "random_scene", "lab_scene", "render_sample", "scene_tags", "save_split",
            "load_split"]
 
 CLASSES = ("background", "target")
@@ -78,6 +78,8 @@ class Sample:
     image: np.ndarray
     labels: np.ndarray
     seed: int
+    #: Subsets the scene belongs to (:func:`scene_tags`), for held-out reports; not saved.
+    tags: tuple[str, ...] = ()
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -325,7 +327,39 @@ def render_sample(seed: int, image_size_wh: tuple[int, int], air_fraction: float
     noise = float(np.random.default_rng(seed + 17).uniform(0.5, 3.0))
     image = render_view(rig, scene, "left", supersample=1, noise_sigma=noise,
                         rng=np.random.default_rng(seed))
-    return Sample(image=image, labels=target.astype(np.uint8), seed=seed)
+    return Sample(image=image, labels=target.astype(np.uint8), seed=seed, tags=scene_tags(scene))
+
+
+#: Targets at least this far (m) make a scene ``far`` (the issue's thin/far subset).
+FAR_M = 2.5
+
+
+def _image_angle_deg(target: Cylinder) -> float:
+    """Angle (0-90 deg) between a cylinder's image and the image's x axis, at its centre."""
+    a, c = np.asarray(target.axis, float), np.asarray(target.centre, float)
+    dx, dy = a[0] - a[2] * c[0] / c[2], a[1] - a[2] * c[1] / c[2]
+    return float(np.degrees(np.arctan2(abs(dy), abs(dx))))
+
+
+def scene_tags(scene: Scene) -> tuple[str, ...]:
+    """The held-out subsets a scene belongs to.
+
+    ``air`` / ``turbid`` (its water), ``far`` (a target centre at ``z >= FAR_M``),
+    ``horizontal`` (a target whose image is within 30 deg of the image's x axis: pipes
+    across the view), ``lab`` (a lab scene). The image direction of an axis ``a`` at the
+    centre ``c`` is the derivative of the projection, ``(a_x - a_z c_x / c_z, a_y - a_z c_y / c_z)``.
+    """
+    targets = [o for o in scene.objects if o.is_target]
+    tags = []
+    if scene.water in ("air", "turbid"):
+        tags.append(scene.water)
+    if any(float(t.centre[2]) >= FAR_M for t in targets):
+        tags.append("far")
+    if any(_image_angle_deg(t) <= 30.0 for t in targets):
+        tags.append("horizontal")
+    if scene.meta.get("background") == "lab":
+        tags.append("lab")
+    return tuple(tags)
 
 
 def save_split(samples: list[Sample], path: str | Path) -> Path:

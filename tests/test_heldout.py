@@ -1,0 +1,67 @@
+"""The held-out report's pieces (training/heldout.py, samples.scene_tags): known answers.
+
+The report itself runs a model on hundreds of renders (minutes); these tests check what it
+is built from on scenes and masks whose answer is known by construction.
+"""
+
+import numpy as np
+
+from uwrange.synth.geometry import Cylinder
+from uwrange.synth.render import Scene
+from uwrange.training.heldout import (
+    LAB_TEST_SEED_OFFSET,
+    TEST_SEED_OFFSET,
+    _dataset_iou,
+    suim_class_mask,
+)
+from uwrange.training.samples import LAB_VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET, scene_tags
+
+
+def _pipe(axis, centre, object_id=1):
+    return Cylinder(object_id, "rust", centre=np.array(centre, float), axis=np.array(axis, float),
+                    radius=0.05, length=1.0, is_target=True)
+
+
+def test_scene_tags_from_known_geometry():
+    # A pipe across the view at 3 m in turbid water: far, horizontal, turbid.
+    assert scene_tags(Scene([_pipe([1, 0, 0], [0, 0, 3.0])], water="turbid")) == (
+        "turbid", "far", "horizontal")
+    # A vertical pile at 1 m in air: only air.
+    assert scene_tags(Scene([_pipe([0, 1, 0], [0, 0, 1.0])], water="air")) == ("air",)
+    # A pipe running away from the camera: its image points at the vanishing point (the
+    # image centre), so at x = 0.5 z it runs along the image's x axis (image direction
+    # (-0.5, 0)) and at y = 0.5 z along its y axis (0, -0.5).
+    assert "horizontal" in scene_tags(Scene([_pipe([0, 0, 1], [0.5, 0, 1.0])], water="clear"))
+    assert "horizontal" not in scene_tags(Scene([_pipe([0, 0, 1], [0, 0.5, 1.0])], water="clear"))
+    # 30 deg in the image is the limit: 25 deg in, 35 deg out.
+    for deg, inside in ((25, True), (35, False)):
+        a = [np.cos(np.radians(deg)), np.sin(np.radians(deg)), 0]
+        assert ("horizontal" in scene_tags(Scene([_pipe(a, [0, 0, 1.0])]))) is inside
+
+
+def test_test_seeds_are_apart_from_training_and_validation_seeds():
+    # Training seeds start at 0 (at most 1e6 by train.py's check), validation at 1e6 and
+    # 1.5e6 with a few hundred each: the test offsets lie beyond all of them.
+    assert TEST_SEED_OFFSET > LAB_VALIDATION_SEED_OFFSET + 100_000 > VALIDATION_SEED_OFFSET
+    assert LAB_TEST_SEED_OFFSET - TEST_SEED_OFFSET >= 100_000
+
+
+def test_suim_class_mask_reads_the_colour_code():
+    mask = np.zeros((2, 3, 3), np.uint8)  # BGR
+    mask[0, 0] = (0, 0, 255)       # RGB 100: robot
+    mask[0, 1] = (255, 255, 0)     # RGB 011: wreck
+    mask[0, 2] = (255, 0, 0)       # RGB 001: diver
+    mask[1, 0] = (0, 0, 130)       # robot, above the 128 threshold
+    np.testing.assert_array_equal(suim_class_mask(mask, (1, 0, 0)), [[1, 0, 0], [1, 0, 0]])
+    np.testing.assert_array_equal(suim_class_mask(mask, (0, 1, 1)), [[0, 1, 0], [0, 0, 0]])
+
+
+def test_dataset_iou_weighs_pixels_not_images():
+    big_t = np.ones((10, 10), bool)
+    big_p = big_t.copy()
+    big_p[:, 0] = False                      # 90 / 100
+    small_t = np.zeros((10, 10), bool)
+    small_t[0, 0] = True
+    small_p = np.zeros((10, 10), bool)       # 0 / 1
+    assert abs(_dataset_iou([big_p, small_p], [big_t, small_t]) - 90 / 101) < 1e-12
+    assert _dataset_iou([small_t & False], [small_t & False]) == 1.0

@@ -1,0 +1,177 @@
+"""Held-out report of a segmenter: every number issue 12 asks a model to show, in one run.
+
+::
+
+    python -m uwrange.training.heldout --model build/pre1/uwrange-pipe-deeplabv3p.onnx \\
+        --real ../shared/data/real-underwater --suim ../shared/data/suim-samples
+
+1. **Rendered test split** (:data:`TEST_SEED_OFFSET`, :data:`LAB_TEST_SEED_OFFSET`): seeds no
+   training or validation split uses (training ``0 ..``, validation 1 000 000 and 1 500 000),
+   so no model ever chose an epoch on them. IoU is dataset-level (sum of intersections over
+   sum of unions, so a tiny target does not weigh as much as a large one) over the whole split
+   and over each subset of :func:`uwrange.training.samples.scene_tags` (``far``,
+   ``horizontal``, ``air``, ``turbid``, ``lab``), at the model's 320x240 input.
+2. **calib_data scenes**: per-scene IoU at full resolution
+   (:func:`uwrange.training.evaluate.score_scenes`).
+3. **Real photographs**: on the held-out background photographs of
+   :func:`uwrange.training.composite.split_backgrounds` (no pipe, pile, cable or ROV in any:
+   every marked pixel is a false positive) the mean share marked and the count of photographs
+   with more than 1 % marked; on SUIM (never trained on) the IoU of the man-made classes
+   robots/instruments (RO, colour code 100) and wrecks (WR, 011) wherever present.
+
+The report is printed as Markdown and, with ``--json``, written as one JSON document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from uwrange.errors import DatasetError
+from uwrange.io.atomic import atomic_write
+from uwrange.io.images import read_image
+from uwrange.segment.onnx import Segmenter
+from uwrange.training.composite import find_backgrounds, split_backgrounds
+from uwrange.training.evaluate import score_scenes
+from uwrange.training.samples import render_sample
+
+__all__ = ["LAB_TEST_SEED_OFFSET", "SUIM_CLASSES", "TEST_SEED_OFFSET", "heldout_report",
+           "real_photo_scores", "rendered_test_scores", "suim_class_mask"]
+
+#: First seed of the random-scene test split (never trained or validated on).
+TEST_SEED_OFFSET = 3_000_000
+#: First seed of the lab-scene test split.
+LAB_TEST_SEED_OFFSET = 3_500_000
+#: SUIM man-made classes scored: name -> (R, G, B) bits of the SUIM colour code.
+SUIM_CLASSES = {"robot": (1, 0, 0), "wreck": (0, 1, 1)}
+#: A real photograph with more than this share marked counts as a false detection.
+FALSE_POSITIVE_SHARE = 0.01
+
+
+def _dataset_iou(preds: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> float:
+    inter = sum(int(np.logical_and(p, t).sum()) for p, t in zip(preds, truths))
+    union = sum(int(np.logical_or(p, t).sum()) for p, t in zip(preds, truths))
+    return 1.0 if union == 0 else inter / union
+
+
+def rendered_test_scores(segmenter: Segmenter, n_random: int, n_lab: int, *, workers: int = 2
+                         ) -> dict:
+    """IoU on the rendered test split, overall and per subset (see the module docstring)."""
+    args = ([(TEST_SEED_OFFSET + i, (320, 240), None, "random") for i in range(n_random)]
+            + [(LAB_TEST_SEED_OFFSET + i, (320, 240), None, "lab") for i in range(n_lab)])
+    if workers > 1:
+        with get_context("spawn").Pool(workers) as pool:
+            samples = pool.starmap(render_sample, args, chunksize=8)
+    else:
+        samples = [render_sample(*a) for a in args]
+    preds = [segmenter.target_mask(s.image, "target").mask for s in samples]
+    truths = [s.labels == 1 for s in samples]
+    subsets = {"all": list(range(len(samples)))}
+    for i, s in enumerate(samples):
+        for tag in s.tags:
+            subsets.setdefault(tag, []).append(i)
+    out = {}
+    for name, idx in subsets.items():
+        per_image = [_dataset_iou([preds[i]], [truths[i]]) for i in idx]
+        out[name] = {"images": len(idx), "iou": round(_dataset_iou([preds[i] for i in idx],
+                                                                   [truths[i] for i in idx]), 4),
+                     "median_image_iou": round(float(np.median(per_image)), 4)}
+    return out
+
+
+def suim_class_mask(mask_bgr: np.ndarray, bits: tuple[int, int, int]) -> np.ndarray:
+    """Pixels of one SUIM class: the mask's RGB thresholded at 128 equal to ``bits``."""
+    b, g, r = (mask_bgr[:, :, i] >= 128 for i in range(3))
+    want_r, want_g, want_b = (bool(x) for x in bits)
+    return (r == want_r) & (g == want_g) & (b == want_b)
+
+
+def real_photo_scores(segmenter: Segmenter, real_root: Path | None, suim_root: Path | None) -> dict:
+    """False positives on held-out real photographs and IoU of SUIM's man-made classes."""
+    out: dict = {}
+    if real_root is not None:
+        _, held_out = split_backgrounds(find_backgrounds(real_root), real_root)
+        shares = [float(segmenter.target_mask(read_image(f, what="a photograph",
+                                                          error=DatasetError), "target").mask.mean())
+                  for f in held_out]
+        out["negatives"] = {"photographs": len(shares),
+                            "mean_marked_percent": round(100 * float(np.mean(shares)), 2),
+                            "over_1_percent": int(sum(s > FALSE_POSITIVE_SHARE for s in shares))}
+    if suim_root is not None:
+        rows = []
+        for image_path in sorted((suim_root / "images").glob("*.jpg")):
+            mask = read_image(suim_root / "masks" / f"{image_path.stem}.png", what="a SUIM mask",
+                              error=DatasetError)
+            pred = segmenter.target_mask(read_image(image_path, what="a photograph",
+                                                    error=DatasetError), "target").mask
+            row = {"image": image_path.name, "marked_percent": round(100 * float(pred.mean()), 2)}
+            for name, bits in SUIM_CLASSES.items():
+                truth = suim_class_mask(mask, bits)
+                if truth.mean() > 0.005:
+                    row[f"{name}_iou"] = round(_dataset_iou([pred], [truth]), 3)
+            rows.append(row)
+        out["suim"] = rows
+    return out
+
+
+def heldout_report(model: Path, *, scenes: Path | None, real_root: Path | None,
+                   suim_root: Path | None, n_random: int, n_lab: int, workers: int = 2) -> dict:
+    """Every held-out number of one model (see the module docstring)."""
+    seg = Segmenter(model)
+    report: dict = {"model": str(model),
+                    "rendered_test": rendered_test_scores(seg, n_random, n_lab, workers=workers)}
+    if scenes is not None:
+        report["calib_scenes"] = {s.name: round(s.iou, 4) for s in score_scenes(scenes, seg)}
+    report |= real_photo_scores(seg, real_root, suim_root)
+    return report
+
+
+def _markdown(report: dict) -> str:
+    lines = [f"## {report['model']}", "", "| rendered test subset | images | IoU | median image IoU |",
+             "|---|---|---|---|"]
+    for name, row in report["rendered_test"].items():
+        lines.append(f"| {name} | {row['images']} | {row['iou']:.3f} | {row['median_image_iou']:.3f} |")
+    if "calib_scenes" in report:
+        sc = report["calib_scenes"]
+        lines += ["", "calib_data scenes: " + ", ".join(f"{k} {v:.3f}" for k, v in sc.items())
+                  + f" (min {min(sc.values()):.3f})"]
+    if "negatives" in report:
+        n = report["negatives"]
+        lines += ["", f"held-out real photographs (no target): {n['mean_marked_percent']} % marked "
+                      f"on average, {n['over_1_percent']} of {n['photographs']} over 1 %"]
+    for row in report.get("suim", []):
+        lines.append(f"- SUIM {row['image']}: " + ", ".join(f"{k} {v}" for k, v in row.items()
+                                                            if k != "image"))
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Command-line entry (see the module docstring)."""
+    from uwrange.models import DEFAULT_MODEL_PATH
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL_PATH)
+    p.add_argument("--scenes", type=Path, default=Path("calib_data/scenes"))
+    p.add_argument("--real", type=Path, default=None, help="real-underwater folder (negatives)")
+    p.add_argument("--suim", type=Path, default=None, help="suim-samples folder")
+    p.add_argument("--random", type=int, default=400, help="random test scenes")
+    p.add_argument("--lab", type=int, default=100, help="lab test scenes")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", type=Path, default=None, help="also write the report here")
+    args = p.parse_args(argv)
+    report = heldout_report(args.model, scenes=args.scenes, real_root=args.real,
+                            suim_root=args.suim, n_random=args.random, n_lab=args.lab,
+                            workers=args.workers)
+    print(_markdown(report), flush=True)
+    if args.json is not None:
+        with atomic_write(args.json) as fh:
+            fh.write(json.dumps(report, indent=2).encode("utf-8"))
+
+
+if __name__ == "__main__":
+    main()
