@@ -35,7 +35,7 @@ With the sub-pixel re-fit (``subpixel=True``) the locking term is 0.05 px (49 of
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
@@ -70,12 +70,25 @@ class DepthErrorModel:
         Depth offset the model leaves out, m.
     confidence : float
         Level of the reported interval (0.95).
+    propagate_from : StereoCalibration or None
+        A refractive calibration whose parameter covariance is propagated to each target
+        (:func:`uwrange.calib.propagation.calibration_depth_sigma_m`); its reprojection RMS
+        and scale error are then not counted again in ``disparity_bias_px`` / ``scale_rel``.
     """
 
     disparity_bias_px: float = _PIXEL_LOCKING_PX
     scale_rel: float = 0.001
     offset_m: float = 0.0
     confidence: float = 0.95
+    propagate_from: StereoCalibration | None = field(default=None, compare=False, repr=False)
+
+    def calibration_sigma_m(self, u_px: float, v_px: float, disparity_px: float) -> float:
+        """One sigma of depth from the propagated covariance at a rectified match (0 without)."""
+        if self.propagate_from is None:
+            return 0.0
+        from uwrange.calib.propagation import calibration_depth_sigma_m
+
+        return calibration_depth_sigma_m(self.propagate_from, u_px, v_px, disparity_px)
 
     def __post_init__(self) -> None:
         for name in ("disparity_bias_px", "scale_rel", "offset_m"):
@@ -110,8 +123,13 @@ def error_model_for(calibration: StereoCalibration, *, subpixel: bool = False) -
     if not stereo_rms >= 0:  # NaN: not known (e.g. a foreign file)
         stereo_rms = 0.0
     locking = SUBPIXEL_RESIDUAL_PX if subpixel else _PIXEL_LOCKING_PX
-    bias_px = (locking ** 2 + stereo_rms ** 2) ** 0.5
     model = calibration.refraction_model
+    if (model == "raytrace" and not calibration.prerectified and calibration.parameter_names
+            and calibration.port_left is not None):
+        # The adjustment's covariance stands for the reprojection RMS and the scale error.
+        return DepthErrorModel(disparity_bias_px=locking, scale_rel=0.0, offset_m=0.0005,
+                               propagate_from=calibration)
+    bias_px = (locking ** 2 + stereo_rms ** 2) ** 0.5
     scale_rel = 0.001
     if calibration.prerectified:
         offset_m = 0.0
@@ -159,5 +177,9 @@ def calibration_budget_m(calibration: StereoCalibration,
         if not z > 0:
             raise InputError(f"expected positive distances, got {z}")
         bias = (z + calibration.centre_shift_m) ** 2 / (focal * baseline) * e.disparity_bias_px
-        out.append(e.quantile * (bias ** 2 + (z * e.scale_rel) ** 2 + e.offset_m ** 2) ** 0.5)
+        # On the optical axis: the rectified principal point, d = f B / (Z + Delta) - d_o.
+        d_px = focal * baseline / (z + calibration.centre_shift_m) - calibration.doffs_px
+        cal = e.calibration_sigma_m(float(calibration.P1[0, 2]), float(calibration.P1[1, 2]), d_px)
+        out.append(e.quantile * (bias ** 2 + (z * e.scale_rel) ** 2 + e.offset_m ** 2
+                                 + cal ** 2) ** 0.5)
     return out

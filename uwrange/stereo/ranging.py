@@ -523,7 +523,15 @@ def measure_target(
                                          baseline_m=geometry.baseline_m,
                                          disparity_noise_px=e.disparity_bias_px,
                                          centre_shift_m=geometry.centre_shift_m))
-        sigma = math.sqrt(noise_m ** 2 + bias ** 2 + (depth * e.scale_rel) ** 2 + e.offset_m ** 2)
+        cal = 0.0
+        if e.propagate_from is not None:  # at the target's middle pixel and median disparity
+            d_sample = np.asarray(disp_px)[box][rows, cols].astype(np.float64)
+            cal = e.calibration_sigma_m(float(np.median(cols)) + x0, float(np.median(rows)) + y0,
+                                        float(np.median(d_sample)))
+            if not math.isfinite(cal):  # a perturbed ray found no way through a port
+                cal = depth * DepthErrorModel().scale_rel
+        sigma = math.sqrt(noise_m ** 2 + bias ** 2 + (depth * e.scale_rel) ** 2 + e.offset_m ** 2
+                          + cal ** 2)
         uncertainty, confidence = e.quantile * sigma, e.confidence
     return TargetMeasurement(
         depth_m=depth,

@@ -1,0 +1,100 @@
+"""Calibration covariance propagated to depth (calib/propagation.py): known answers.
+
+The rig is the renderer's (calib_data/water/truth.json); its board corners are projected
+exactly and perturbed with known noise, so the spread of a fixed match's depth over many
+calibrations is the answer the propagated sigma must give.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from uwrange.calib.propagation import (
+    calibration_depth_sigma_m,
+    raw_depth_m,
+    raw_depth_sigma_m,
+    raw_pixels_of_rectified,
+)
+from uwrange.calib.refractive import calibrate_refractive
+from uwrange.calib.uncertainty import calibration_budget_m, error_model_for
+from uwrange.errors import InputError
+from uwrange.stereo.triangulate import RaytraceTriangulator
+from uwrange.synth.rig import rig_from_dict
+from uwrange.synth.truth import truth_air_calibration
+
+from test_refractive import _exact_views, _truth
+
+
+def _calibration(noise_px, seed):
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    return calibrate_refractive(_exact_views(truth, noise_px, seed=seed), air=air,
+                                glass_thickness_m=0.008).calibration
+
+
+def _match_at(calib, z_m, u=640.0, v=480.0):
+    """The rectified disparity at (u, v) whose ray-traced depth is z_m (bisection)."""
+    tri = RaytraceTriangulator(calib)
+    lo, hi = 5.0, 500.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        z = tri.points(np.array([u]), np.array([v]), np.array([mid]))[0, 2]
+        lo, hi = (mid, hi) if z > z_m else (lo, mid)
+    return u, v, 0.5 * (lo + hi)
+
+
+def test_raw_pixels_of_a_rectified_match_trace_to_the_same_depth():
+    """Two independent routes: the rectified rays of the triangulator, and the raw pixels
+    through lens and port (cv2 undistortion, trace_to_water): the same depth to 1e-9 m."""
+    c = _calibration(0.1, 1)
+    for z_m, (u, v) in ((0.4, (300.0, 200.0)), (1.0, (640.0, 480.0)), (2.5, (1100.0, 800.0))):
+        u, v, d = _match_at(c, z_m, u, v)
+        raw_l, raw_r = raw_pixels_of_rectified(c, u, v, d)
+        assert abs(raw_depth_m(c, raw_l, raw_r) - z_m) < 1e-9
+
+
+def test_propagated_sigma_matches_the_spread_over_repeated_calibrations():
+    """0.3 px of corner noise, 8 seeded calibrations: the depth of one fixed raw match at
+    1 m spreads by 0.85 mm (measured; 12 seeds gave 0.85 mm too), and the propagated sigma
+    of each calibration is 1.0-1.1 mm. With 8 samples the sample std is itself uncertain by
+    about 25 %, so the test asks for agreement within a factor 1.6."""
+    first = _calibration(0.3, 0)
+    raw_l, raw_r = raw_pixels_of_rectified(first, *_match_at(first, 1.0))
+    depths, sigmas = [], []
+    for seed in range(8):
+        c = first if seed == 0 else _calibration(0.3, seed)
+        depths.append(raw_depth_m(c, raw_l, raw_r))
+        sigmas.append(raw_depth_sigma_m(c, raw_l, raw_r))
+    spread, predicted = float(np.std(depths, ddof=1)), float(np.median(sigmas))
+    assert 1e-4 < spread < 3e-3
+    assert 1 / 1.6 < predicted / spread < 1.6, (predicted, spread)
+    # And it scales with the corner noise: ten times less noise, ten times less sigma.
+    quiet = _calibration(0.03, 0)
+    ratio = raw_depth_sigma_m(quiet, raw_l, raw_r) / sigmas[0]
+    assert 0.07 < ratio < 0.14
+
+
+def test_error_model_routes_refractive_calibrations_to_the_covariance():
+    c = _calibration(0.1, 2)
+    e = error_model_for(c, subpixel=True)
+    assert e.propagate_from is c and e.scale_rel == 0.0 and e.disparity_bias_px == 0.05
+    u, v, d = _match_at(c, 1.0)
+    assert e.calibration_sigma_m(u, v, d) == calibration_depth_sigma_m(c, u, v, d) > 0
+    # The printed budget includes it: more at 3 m than at 0.5 m, and at least the sigma.
+    budget = calibration_budget_m(c)
+    assert budget[0] < budget[-1] and budget[1] > 1.96 * calibration_depth_sigma_m(c, u, v, d)
+    # Without a covariance (a file from elsewhere) the rules of thumb stay.
+    plain = dataclasses.replace(c, parameter_names=(), parameter_covariance=np.zeros((0, 0)))
+    assert error_model_for(plain).propagate_from is None
+    assert error_model_for(plain).calibration_sigma_m(u, v, d) == 0.0
+
+
+def test_propagation_refuses_calibrations_without_a_covariance_or_with_unknown_parameters():
+    c = _calibration(0.1, 3)
+    plain = dataclasses.replace(c, parameter_names=(), parameter_covariance=np.zeros((0, 0)))
+    with pytest.raises(InputError, match="raytrace calibration with its parameter covariance"):
+        calibration_depth_sigma_m(plain, 640.0, 480.0, 100.0)
+    renamed = dataclasses.replace(c, parameter_names=("focus",) + c.parameter_names[1:])
+    with pytest.raises(InputError, match="unknown focus"):
+        calibration_depth_sigma_m(renamed, 640.0, 480.0, 100.0)

@@ -1,0 +1,204 @@
+"""Depth error from the refractive calibration's parameter covariance, at one target point.
+
+The refractive bundle adjustment (:mod:`uwrange.calib.refractive`) leaves the covariance
+:math:`\\Sigma_\\theta` of its global parameters :math:`\\theta` (water index, each port's
+distance, thickness and tilt, the stereo extrinsics and, when free, the lenses:
+``StereoCalibration.parameter_names`` / ``parameter_covariance``). What that uncertainty
+costs a measured target is first-order propagation through the exact triangulation:
+
+.. math::
+
+    \\sigma_{Z,cal}^2 = J\\,\\Sigma_\\theta\\,J^T, \\qquad
+    J = \\frac{\\partial Z(\\mathbf{x}_l, \\mathbf{x}_r; \\theta)}{\\partial \\theta}
+
+with the target's two **raw** pixels :math:`\\mathbf{x}_l, \\mathbf{x}_r` held fixed (they are
+what the camera saw; the rectification is only the matcher's resampling). :math:`Z` traces
+each raw pixel through its lens (``K``, distortion), its port (:func:`trace_to_water`) and the
+stereo pose, and takes the depth of the rays' closest points; :math:`J` is a central
+difference per parameter (steps of :data:`_STEP_SIGMAS` standard deviations, so each step is
+in the range the data constrain). This is what mrcal calls projection uncertainty, applied to
+depth (Kogan, "mrcal: uncertainty", 2021), and it replaces the whole-calibration rules of
+thumb of :mod:`uwrange.calib.uncertainty` (the stereo reprojection RMS as a disparity bias,
+0.1 % of scale) for calibrations that carry a covariance.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from uwrange.calib.model import StereoCalibration
+from uwrange.errors import InputError
+from uwrange.optics.camera import normalised_to_rays, pixels_to_normalised
+from uwrange.optics.refraction import (
+    FlatPort,
+    air_from_water_dirs,
+    port_normal_from_tilt,
+    tilt_from_port_normal,
+    trace_to_water,
+)
+
+__all__ = ["calibration_depth_sigma_m", "raw_depth_m", "raw_depth_sigma_m",
+           "raw_pixels_of_rectified"]
+
+#: Central-difference step, in standard deviations of each parameter.
+_STEP_SIGMAS = 0.5
+_SIDES = ("left", "right")
+_INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def _values(calib: StereoCalibration) -> dict[str, float]:
+    """The global parameters of the refractive adjustment, by name, from a calibration."""
+    v = {"n_w": float(calib.water_index)}
+    rvec = cv2.Rodrigues(np.asarray(calib.R, np.float64))[0].ravel()
+    v |= dict(zip(("rx", "ry", "rz"), map(float, rvec)))
+    v |= dict(zip(("Tx", "Ty", "Tz"), map(float, np.asarray(calib.T, np.float64).ravel())))
+    for side in _SIDES:
+        port: FlatPort = getattr(calib, f"port_{side}")
+        tx, ty = tilt_from_port_normal(port.normal_vec)
+        v |= {f"d_{side}": port.distance_m, f"t_{side}": port.thickness_m,
+              f"tilt_x_{side}": float(tx), f"tilt_y_{side}": float(ty)}
+        K = np.asarray(getattr(calib, f"K_{side}"), np.float64)
+        dist = np.zeros(5)
+        d = np.asarray(getattr(calib, f"dist_{side}"), np.float64).ravel()
+        dist[:min(5, d.size)] = d[:5]
+        for name, value in zip(_INTRINSICS, (K[0, 0], K[1, 1], K[0, 2], K[1, 2], *dist)):
+            v[f"{name}_{side}"] = float(value)
+    return v
+
+
+def _lens(values: dict[str, float], side: str, calib: StereoCalibration
+          ) -> tuple[np.ndarray, np.ndarray]:
+    g = {p: values[f"{p}_{side}"] for p in _INTRINSICS}
+    K = np.array([[g["fx"], 0.0, g["cx"]], [0.0, g["fy"], g["cy"]], [0.0, 0.0, 1.0]])
+    d = np.asarray(getattr(calib, f"dist_{side}"), np.float64).ravel().copy()
+    # The adjustment fits k1, k2, p1, p2, k3; further (rational) terms stay as calibrated.
+    first = np.array([g["k1"], g["k2"], g["p1"], g["p2"], g["k3"]])
+    d[:min(5, d.size)] = first[:min(5, d.size)]
+    return K, d
+
+
+def _port(values: dict[str, float], side: str, glass_index: float) -> FlatPort:
+    return FlatPort(values[f"d_{side}"], values[f"t_{side}"], glass_index,
+                    tuple(port_normal_from_tilt(values[f"tilt_x_{side}"],
+                                                values[f"tilt_y_{side}"])))
+
+
+def raw_pixels_of_rectified(calib: StereoCalibration, u_px: float, v_px: float,
+                            disparity_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The raw left and right pixels (2,) that a rectified match ``(u, v, d)`` came from.
+
+    For the ``raytrace`` rectification a rectified ray is the water direction
+    (:class:`uwrange.stereo.triangulate.RaytraceTriangulator`): back to the air ray through
+    each port's normal, then through the lens (``cv2.projectPoints``).
+    """
+    out = []
+    for side, u in (("left", u_px), ("right", u_px - disparity_px - calib.doffs_px)):
+        R_rect, P = (calib.R1, calib.P1) if side == "left" else (calib.R2, calib.P2)
+        h = np.linalg.inv(np.asarray(P, np.float64)[:, :3]) @ np.array([u, v_px, 1.0])
+        w = np.asarray(R_rect, np.float64).T @ h
+        w = w / np.linalg.norm(w)
+        port: FlatPort = getattr(calib, f"port_{side}")
+        a = air_from_water_dirs(w[None, :], port.normal_vec, float(calib.water_index))
+        K = np.asarray(getattr(calib, f"K_{side}"), np.float64)
+        D = np.asarray(getattr(calib, f"dist_{side}"), np.float64)
+        px, _ = cv2.projectPoints(a.reshape(1, 1, 3), np.zeros(3), np.zeros(3), K, D)
+        out.append(px.reshape(2))
+    return out[0], out[1]
+
+
+def raw_depth_m(calib: StereoCalibration, raw_left_px: np.ndarray, raw_right_px: np.ndarray
+                ) -> float:
+    """Depth of a match given by its raw pixels (2,), traced through lenses and ports, m."""
+    return _depth(_values(calib), calib, np.asarray(raw_left_px, np.float64),
+                  np.asarray(raw_right_px, np.float64))
+
+
+def _depth(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndarray,
+           raw_right: np.ndarray) -> float:
+    """Depth (left camera z) of the closest point of the two water rays of the raw pixels."""
+    glass = float(calib.port_glass_index or calib.port_left.glass_index)
+    n_w = values["n_w"]
+    rays = []
+    for side, px in (("left", raw_left), ("right", raw_right)):
+        K, D = _lens(values, side, calib)
+        a = normalised_to_rays(pixels_to_normalised(px.reshape(1, 2), K, D))
+        rays.append(trace_to_water(a, _port(values, side, glass), n_w))
+    (o1, d1), (o2, d2) = rays
+    R = cv2.Rodrigues(np.array([values["rx"], values["ry"], values["rz"]]))[0]
+    T = np.array([values["Tx"], values["Ty"], values["Tz"]])
+    o2, d2 = (o2[0] - T) @ R, d2[0] @ R               # x_left = R^T (x_right - T)
+    o1, d1 = o1[0], d1[0]
+    w = o1 - o2
+    b, p, q = d1 @ d2, d1 @ w, d2 @ w
+    den = 1.0 - b * b
+    s, t = (b * q - p) / den, (q - b * p) / den
+    return float(0.5 * ((o1 + s * d1) + (o2 + t * d2))[2])
+
+
+def calibration_depth_sigma_m(calib: StereoCalibration, u_px: float, v_px: float,
+                              disparity_px: float) -> float:
+    """One-sigma depth error (m) that the calibration's covariance gives one rectified match.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+        A ``raytrace`` calibration with ``parameter_names`` and ``parameter_covariance``
+        (``uwrange calibrate --refractive``).
+    u_px, v_px, disparity_px : float
+        The match in the rectified left image (the target's representative pixel).
+
+    Returns
+    -------
+    float
+        :math:`\\sqrt{J \\Sigma J^T}` (see the module docstring); NaN when a perturbed ray has
+        no way through a port (beyond its critical angle).
+
+    Raises
+    ------
+    InputError
+        The calibration has no covariance, is not a ``raytrace`` one, or names a parameter
+        this propagation does not know.
+    """
+    names = tuple(calib.parameter_names)
+    cov = np.asarray(calib.parameter_covariance, np.float64)
+    if calib.refraction_model != "raytrace" or not names or cov.shape != (len(names),) * 2:
+        raise InputError("expected a raytrace calibration with its parameter covariance "
+                         "(uwrange calibrate --refractive), got model "
+                         f"{calib.refraction_model!r} with {len(names)} parameters")
+    base = _values(calib)
+    unknown = [n for n in names if n not in base]
+    if unknown:
+        raise InputError(f"expected refractive adjustment parameters, got unknown "
+                         f"{', '.join(unknown)}")
+    return raw_depth_sigma_m(calib, *raw_pixels_of_rectified(calib, u_px, v_px, disparity_px))
+
+
+def raw_depth_sigma_m(calib: StereoCalibration, raw_left_px: np.ndarray,
+                      raw_right_px: np.ndarray) -> float:
+    """:func:`calibration_depth_sigma_m` of a match given by its raw pixels (2,) (checked there)."""
+    names = tuple(calib.parameter_names)
+    cov = np.asarray(calib.parameter_covariance, np.float64)
+    base = _values(calib)
+    raw_l, raw_r = np.asarray(raw_left_px, np.float64), np.asarray(raw_right_px, np.float64)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    jac = np.zeros(len(names))
+    z0 = _depth(base, calib, raw_l, raw_r)
+    for i, name in enumerate(names):
+        if std[i] == 0.0:
+            continue
+        h = _STEP_SIGMAS * std[i]
+        ends = []
+        for step in (h, -h):
+            moved = dict(base)
+            moved[name] += step
+            try:
+                ends.append((step, _depth(moved, calib, raw_l, raw_r)))
+            except InputError:  # a port distance or thickness stepped below 0: one-sided
+                continue
+        if len(ends) == 2:
+            jac[i] = (ends[0][1] - ends[1][1]) / (2 * h)
+        elif ends:
+            jac[i] = (ends[0][1] - z0) / ends[0][0]
+    var = float(jac @ cov @ jac)
+    return float(np.sqrt(var)) if var >= 0 else float("nan")
