@@ -186,6 +186,21 @@ def test_undamaged_mask_is_left_almost_alone():
     assert iou(res.mask, truth) > 0.995 and res.record.blobs_out == 1
 
 
+@pytest.mark.parametrize("scene", ["water_0.30", "air_0.27"])
+def test_undamaged_near_masks_stay_one_piece(scene):
+    """The nearest scenes (a third of the image, a magnified, curved pipe): before the leak
+    rule kept only off-surface pieces reaching the mask's edge and the slivers a removed edge
+    block leaves were dropped, refining their true masks gave 23-73 pieces. Measured after:
+    one piece, IoU 0.962 / 0.952 (an edge strip of one coarse pixel goes, where the coarse
+    disparity mixes pipe and background)."""
+    truth, coarse, *_ = _scene(scene)
+    res = refine_mask(truth, coarse)
+    assert res.record.blobs_out <= 2
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(res.mask.astype(np.uint8), connectivity=8)
+    assert stats[1:, cv2.CC_STAT_AREA].max() >= 0.99 * res.mask.sum()
+    assert iou(res.mask, truth) > 0.95
+
+
 def test_distance_of_the_refined_mask_matches_the_undamaged_one():
     truth, coarse, p, gl, gr = _scene("water_0.80")
     match = match_stereo(gl, gr, p.matcher)

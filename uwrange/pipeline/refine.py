@@ -361,7 +361,7 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
         # Inside the target's typical width a pixel goes when it leaves the surface by 2 tau;
         # beyond that width (where leaks are) already when it leaves it by tau.
         wide = np.abs(model.across(uu, vv)) > model.half_width
-        leak = region & valid & ((resid > 2 * tau) | (wide & (resid > tau)))
+        leak = _outer(region & valid & ((resid > 2 * tau) | (wide & (resid > tau))), region)
         kept = region & ~leak
         if model.kind == "axis":
             corridor = np.abs(model.across(uu, vv)) <= model.half_width
@@ -400,6 +400,7 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
     code = np.where(add_small, 2, remove_small.astype(np.uint8)).astype(np.uint8)
     code_full = cv2.resize(code, (W, H), interpolation=cv2.INTER_NEAREST) if s > 1 else code
     out = np.where(code_full == 0, mask, code_full == 2)
+    out, slivers_px = _drop_slivers(out, code_full == 1, s)
     empty = s * s - in_block  # full pixels of each coarse block outside the mask
     groups_out = []
     for members, kind, inlier_frac, added, removed, valid_frac, skip in records:
@@ -414,9 +415,49 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
     n_in = cv2.connectedComponents(mask8, connectivity=8)[0] - 1
     record = RefineRecord(blobs_in=n_in, blobs_out=n_out,
                           pixels_added=int(empty[add_small].sum()),
-                          pixels_removed=int(in_block[remove_small & ~add_small].sum()),
+                          pixels_removed=int(in_block[remove_small & ~add_small].sum()) + slivers_px,
                           groups=tuple(groups_out), skipped_blobs=skipped)
     return RefineResult(mask=out, record=record)
+
+
+#: A piece cut off by a removal under this share of the largest piece is a sliver.
+_SLIVER_SHARE = 0.02
+
+
+def _drop_slivers(mask: np.ndarray, removed: np.ndarray, scale: int) -> tuple[np.ndarray, int]:
+    """``mask`` without the slivers a removal cut off: pieces touching a removed block that
+    are under one coarse pixel (``scale^2`` px) or under 2 % of the largest piece. A coarse
+    pixel removed at a mask's edge leaves the full-resolution pixels of the edge beyond it
+    as thin pieces (20-70 of them along a near pipe), which are no target; a piece that a
+    removed leak bridge separates from another target is far larger than 2 %."""
+    if scale <= 1 or not removed.any():
+        return mask, 0
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    near = cv2.dilate(removed.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    touches = np.zeros(n, bool)
+    touches[np.unique(labels[near & mask])] = True
+    area = stats[:, cv2.CC_STAT_AREA]
+    largest = int(area[1:].max()) if n > 1 else 0
+    drop = touches & ((area < scale * scale) | (area < _SLIVER_SHARE * largest))
+    drop[0] = False
+    gone = drop[labels]
+    return mask & ~gone, int(gone.sum())
+
+
+def _outer(off_surface: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """The off-surface pixels that form a leak: their 8-connected pieces that reach the
+    region's edge. A leak onto the floor or a rock is a piece of the mask at its border; an
+    off-surface pixel inside the target (a mismatch on a near, magnified, smoothly curved
+    pipe) is not, and removing those pixels cut undamaged near masks into 25-70 blobs."""
+    if not off_surface.any():
+        return off_surface
+    edge = region & ~cv2.erode(region.astype(np.uint8), np.ones((3, 3), np.uint8),
+                               borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    n, labels = cv2.connectedComponents(off_surface.astype(np.uint8), connectivity=8)
+    touching = np.zeros(n, bool)
+    touching[np.unique(labels[edge & off_surface])] = True
+    touching[0] = False
+    return touching[labels]
 
 
 def _reconstruct(seed: np.ndarray, allowed: np.ndarray) -> np.ndarray:
