@@ -16,7 +16,7 @@ Example ``uwrange.yaml``::
     matcher:
       mode: sgbm3way                   # sgbm3way | sgbm | hh | hh4 | bm
       block_size: 5
-      margin_px: 32
+      margin_px: 16
       lr_check: true
       adaptive_range: true             # coarse per-target disparity range (faster)
       subpixel: auto                   # true/false; auto = with a calibration that has its ports
@@ -50,10 +50,12 @@ class MatchOptions:
 
     mode: str = "sgbm3way"
     block_size: int = 5
-    #: Context around each target's box in its crop window, px. 32: on the 13 bundled scenes
-    #: the median depth is the same to 0.001 % with 16, 32 and 64 (docs/benchmarks.md); each
-    #: 32 px less is 5-15 % less SGBM work on a large target.
-    margin_px: int = 32
+    #: Context around each target's box in its crop window, px. 16: on the 13 bundled scenes
+    #: the median depth is the same to 0.001 % with 16, 32 and 64 (docs/benchmarks.md), and
+    #: to 0.003 % with 8 (truth masks, the model's masks and with the sub-pixel re-fit of a
+    #: refractive calibration, 2026-12-19); each 16 px less is 3-8 % less SGBM work on a
+    #: large target. Kept above the block and the re-fit's 7 px block.
+    margin_px: int = 16
     lr_check: bool = True
     #: Per-target disparity range from a coarse 1/4-size match, and shifted crops
     #: (docs/matching.md §2b): 3.6-6.7x faster matching at identical median disparity.
