@@ -416,3 +416,32 @@ def test_score_scenes_known_iou(tmp_path):
     (tmp_path / "scenes" / "b" / "target_mask.png").write_bytes(b"x")
     with pytest.raises(DatasetError, match="expected a readable image"):
         score_scenes(tmp_path / "scenes", seg)
+
+
+def test_extra_validation_splits_are_recorded_and_choose_the_epoch_together():
+    """Named further splits (``lab``, ``composite``) get their own IoU per epoch, and the
+    best epoch is the one with the best IoU over every split together (``all_val_iou``)."""
+    from uwrange.training.evaluate import iou
+    from uwrange.training.train import predict, to_tensors, train_model
+
+    rng = np.random.default_rng(1)
+    images = rng.integers(0, 60, (8, 32, 32, 3), dtype=np.uint8)
+    labels = np.zeros((8, 32, 32), np.uint8)
+    for i in range(8):
+        y0, x0 = rng.integers(0, 16, 2)
+        images[i, y0:y0 + 14, x0:x0 + 14] = 230
+        labels[i, y0:y0 + 14, x0:x0 + 14] = 1
+    x, y = to_tensors(images, labels, (32, 32))
+    cfg = DeepLabConfig(num_classes=2, width=0.35, aspp_channels=16, low_level_channels=8,
+                        decoder_channels=16)
+    extra = {"lab": (x[:4], y[:4]), "composite": (x[4:], y[4:])}
+    model, history = train_model(x, y, x[:2], y[:2], config=cfg, epochs=3, batch=4, lr=1e-2,
+                                 seed=0, max_minutes=5, extra_val=extra)
+    for e in history["epochs"]:
+        assert {"val_iou", "lab_val_iou", "composite_val_iou", "all_val_iou"} <= set(e)
+    best = max(history["epochs"], key=lambda e: e["all_val_iou"])
+    assert history["best_epoch"] == best["epoch"]
+    # The returned model is that epoch's: its IoU over the three splits together.
+    xs = torch.cat([x[:2], x[:4], x[4:]])
+    ys = torch.cat([y[:2], y[:4], y[4:]]).numpy() == 1
+    assert iou(predict(model, xs), ys) == pytest.approx(history["best_iou"], abs=1e-6)
