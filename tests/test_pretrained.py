@@ -152,3 +152,17 @@ def test_build_pretrained_loads_the_encoder_and_refuses_mobilenet(weights):
     assert record["sha256"] == LITE0_WEIGHTS_SHA256 and record["tensors_loaded"] == 198
     with pytest.raises(InputError, match="efficientnet-lite0"):
         build_pretrained(DeepLabConfig())
+
+
+def test_pretrained_cli_refuses_a_negative_blob_margin_and_the_shipped_folder(tmp_path):
+    """Both are refused before anything is made or written."""
+    from uwrange.errors import InputError
+    from uwrange.models import DEFAULT_MODEL_PATH
+    from uwrange.training.pretrained import main
+
+    with pytest.raises(InputError, match="--min-blob-margin >= 0"):
+        main(["--backgrounds", str(tmp_path), "--out", str(tmp_path / "m.onnx"),
+              "--min-blob-margin", "-1"])
+    with pytest.raises(InputError, match="outside uwrange/models"):
+        main(["--backgrounds", str(tmp_path), "--out", str(DEFAULT_MODEL_PATH)])
+    assert list(tmp_path.iterdir()) == []

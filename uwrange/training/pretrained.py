@@ -97,6 +97,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--workers", type=int, default=2, help="rendering processes")
     p.add_argument("--cache", type=Path, default=Path("build/train-cache"),
                    help="folder for rendered splits (shared with uwrange.training.train)")
+    p.add_argument("--min-blob-margin", type=float, default=0.0,
+                   help="the card's output.min_blob_margin (drop blobs whose mean logit margin "
+                        "is below it; chosen on the validation splits, docs/model-card.md)")
     p.add_argument("--export-checkpoint", type=Path, default=None,
                    help="only export this best-so-far checkpoint of an interrupted run (its "
                         "history is in it; the data record is rebuilt from the same arguments)")
@@ -105,6 +108,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise InputError("expected --out outside uwrange/models (the shipped model is replaced by "
                          "hand, after the comparison in docs/model-card.md), got "
                          f"{args.out}")
+    if not 0.0 <= args.min_blob_margin < float("inf"):
+        raise InputError(f"expected --min-blob-margin >= 0, got {args.min_blob_margin}")
     torch.set_num_threads(args.threads)
     size = (320, 240)
     root = args.backgrounds
@@ -120,7 +125,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                      args.val_images, None, history, size)
         info["training"]["interrupted"] = ("exported from the best-so-far checkpoint after the "
                                            "run was stopped (time limit)")
-        card = export_model(net, args.out, input_size_wh=size, classes=CLASSES, info=info)
+        card = export_model(net, args.out, input_size_wh=size, classes=CLASSES, info=info,
+                            min_blob_margin=args.min_blob_margin)
         print(f"wrote {args.out}; validation IoU {info['validation_iou']}; speed "
               f"{card.info['speed_ms']}", flush=True)
         return
@@ -151,7 +157,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     info = _info(args, argv, record, root, train_bg, val_bg, n_composites, len(v_images),
                  make_min, history, size)
     best = history["epochs"][history["best_epoch"] - 1]
-    card = export_model(net, args.out, input_size_wh=size, classes=CLASSES, info=info)
+    card = export_model(net, args.out, input_size_wh=size, classes=CLASSES, info=info,
+                        min_blob_margin=args.min_blob_margin)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB); validation IoU "
           f"{best['val_iou']}; speed at 1280x960 {card.info['speed_ms']}", flush=True)
 
