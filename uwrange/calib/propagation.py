@@ -29,7 +29,7 @@ import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
-from uwrange.optics.camera import normalised_to_rays, pixels_to_normalised
+from uwrange.optics.camera import closest_points_of_rays, normalised_to_rays, pixels_to_normalised
 from uwrange.optics.refraction import (
     FlatPort,
     air_from_water_dirs,
@@ -127,13 +127,8 @@ def _depth(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndar
     (o1, d1), (o2, d2) = rays
     R = cv2.Rodrigues(np.array([values["rx"], values["ry"], values["rz"]]))[0]
     T = np.array([values["Tx"], values["Ty"], values["Tz"]])
-    o2, d2 = (o2[0] - T) @ R, d2[0] @ R               # x_left = R^T (x_right - T)
-    o1, d1 = o1[0], d1[0]
-    w = o1 - o2
-    b, p, q = d1 @ d2, d1 @ w, d2 @ w
-    den = 1.0 - b * b
-    s, t = (b * q - p) / den, (q - b * p) / den
-    return float(0.5 * ((o1 + s * d1) + (o2 + t * d2))[2])
+    o2, d2 = (o2 - T) @ R, d2 @ R                 # x_left = R^T (x_right - T)
+    return float(closest_points_of_rays(o1, d1, o2, d2)[0][0, 2])
 
 
 def calibration_depth_sigma_m(calib: StereoCalibration, u_px: float, v_px: float,

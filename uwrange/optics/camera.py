@@ -12,7 +12,8 @@ import numpy as np
 
 from uwrange.errors import InputError
 
-__all__ = ["UNDISTORT_CRITERIA", "pixels_to_normalised", "normalised_to_pixels", "normalised_to_rays"]
+__all__ = ["UNDISTORT_CRITERIA", "closest_points_of_rays", "pixels_to_normalised",
+           "normalised_to_pixels", "normalised_to_rays"]
 
 #: Criteria for ``cv2.undistortPoints`` (OpenCV 5 takes them as ``criteria=``). OpenCV's default of 5 iterations stops 0.1-0.2 px
 #: short at the corners of strongly distorted (e.g. refracted) images (docs/optics.md §2b).
@@ -89,3 +90,37 @@ def normalised_to_rays(xy: np.ndarray) -> np.ndarray:
     pts = _as_points(xy, "xy")
     rays = np.concatenate([pts, np.ones((pts.shape[0], 1))], axis=1)
     return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint of the shortest segment between rays ``o1 + s d1`` and ``o2 + t d2``.
+
+    Parameters
+    ----------
+    o1, d1, o2, d2 : ndarray, shape (N, 3)
+        Origins and unit directions.
+
+    Returns
+    -------
+    points : ndarray, shape (N, 3)
+        Midpoints; NaN for parallel rays.
+    gap_m : ndarray, shape (N,)
+        Length of the shortest segment (0 when the rays meet).
+
+    Notes
+    -----
+    With ``w = o1 - o2``, ``b = d1.d2``, ``p = d1.w``, ``q = d2.w``:
+    ``s = (b q - p) / (1 - b^2)``, ``t = (q - b p) / (1 - b^2)``.
+    """
+    w = o1 - o2
+    b = np.einsum("ij,ij->i", d1, d2)
+    p = np.einsum("ij,ij->i", d1, w)
+    q = np.einsum("ij,ij->i", d2, w)
+    den = 1.0 - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(den > 1e-15, (b * q - p) / den, np.nan)
+        t = np.where(den > 1e-15, (q - b * p) / den, np.nan)
+    x1 = o1 + s[:, None] * d1
+    x2 = o2 + t[:, None] * d2
+    return 0.5 * (x1 + x2), np.linalg.norm(x1 - x2, axis=1)

@@ -23,43 +23,10 @@ import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
+from uwrange.optics.camera import closest_points_of_rays
 from uwrange.optics.refraction import FlatPort
 
 __all__ = ["RaytraceTriangulator", "closest_points_of_rays"]
-
-
-def closest_points_of_rays(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Midpoint of the shortest segment between rays ``o1 + s d1`` and ``o2 + t d2``.
-
-    Parameters
-    ----------
-    o1, d1, o2, d2 : ndarray, shape (N, 3)
-        Origins and unit directions.
-
-    Returns
-    -------
-    points : ndarray, shape (N, 3)
-        Midpoints; NaN for parallel rays.
-    gap_m : ndarray, shape (N,)
-        Length of the shortest segment (0 when the rays meet).
-
-    Notes
-    -----
-    With ``w = o1 - o2``, ``b = d1.d2``, ``p = d1.w``, ``q = d2.w``:
-    ``s = (b q - p) / (1 - b^2)``, ``t = (q - b p) / (1 - b^2)``.
-    """
-    w = o1 - o2
-    b = np.einsum("ij,ij->i", d1, d2)
-    p = np.einsum("ij,ij->i", d1, w)
-    q = np.einsum("ij,ij->i", d2, w)
-    den = 1.0 - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(den > 1e-15, (b * q - p) / den, np.nan)
-        t = np.where(den > 1e-15, (q - b * p) / den, np.nan)
-    x1 = o1 + s[:, None] * d1
-    x2 = o2 + t[:, None] * d2
-    return 0.5 * (x1 + x2), np.linalg.norm(x1 - x2, axis=1)
 
 
 def _closest_points_components(o1, d1, o2, d2):
