@@ -230,17 +230,23 @@ def test_iou_known_answers():
     assert iou(a, ~a) == 0.0
 
 
-def test_train_model_reduces_loss_and_keeps_best_epoch(tmp_path):
-    """A few steps on an easy task (bright square = target): the training loss must fall."""
-    from uwrange.training.train import evaluate, to_tensors, train_model
-
-    rng = np.random.default_rng(0)
+def _bright_squares(seed):
+    """8 dark 32x32 images with a bright 14x14 square each (the target): an easy task."""
+    rng = np.random.default_rng(seed)
     images = rng.integers(0, 60, (8, 32, 32, 3), dtype=np.uint8)
     labels = np.zeros((8, 32, 32), np.uint8)
     for i in range(8):
         y0, x0 = rng.integers(0, 16, 2)
         images[i, y0:y0 + 14, x0:x0 + 14] = 230
         labels[i, y0:y0 + 14, x0:x0 + 14] = 1
+    return images, labels
+
+
+def test_train_model_reduces_loss_and_keeps_best_epoch(tmp_path):
+    """A few steps on an easy task (bright square = target): the training loss must fall."""
+    from uwrange.training.train import evaluate, to_tensors, train_model
+
+    images, labels = _bright_squares(0)
     x, y = to_tensors(images, labels, (32, 32))
     assert x.shape == (8, 3, 32, 32) and x.dtype == torch.float32
     # to_tensors uses the export card: RGB, (x - 127.5) / 127.5.
@@ -424,13 +430,7 @@ def test_extra_validation_splits_are_recorded_and_choose_the_epoch_together():
     from uwrange.training.evaluate import iou
     from uwrange.training.train import predict, to_tensors, train_model
 
-    rng = np.random.default_rng(1)
-    images = rng.integers(0, 60, (8, 32, 32, 3), dtype=np.uint8)
-    labels = np.zeros((8, 32, 32), np.uint8)
-    for i in range(8):
-        y0, x0 = rng.integers(0, 16, 2)
-        images[i, y0:y0 + 14, x0:x0 + 14] = 230
-        labels[i, y0:y0 + 14, x0:x0 + 14] = 1
+    images, labels = _bright_squares(1)
     x, y = to_tensors(images, labels, (32, 32))
     cfg = DeepLabConfig(num_classes=2, width=0.35, aspp_channels=16, low_level_channels=8,
                         decoder_channels=16)
