@@ -520,10 +520,8 @@ class Pipeline:
         rect = self.rectification
         with timer.stage("rectify"):
             small_l = rectify_reduced(left, self._maps_half[0], s)
-            # The right image is only ever matched: grey once, at full size, for the small
-            # pair and the crop windows (a third of the colour remap's work).
-            right = to_gray(right)
-            small_gl, small_gr = to_gray(small_l), rectify_reduced(right, self._maps_half[1], s)
+            small_r = rectify_reduced(right, self._maps_half[1], s)
+            small_gl, small_gr = to_gray(small_l), to_gray(small_r)
         with timer.stage("match"):  # does the calibration still fit the rig?
             residual = self._vertical_residual(small_gl, small_gr)
         target_at = None
