@@ -25,8 +25,7 @@ import torch
 
 from uwrange.errors import InputError, ModelError
 from uwrange.segment.card import ModelCard, card_path_for, write_model_card
-from uwrange.segment.onnx import Segmenter
-from uwrange.timing import median_and_spread
+from uwrange.segment.speed import measure_speed
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 
 __all__ = [
@@ -141,46 +140,6 @@ def export_onnx(model: DeepLabV3Plus, path: str | Path, *, input_size_wh: tuple[
         tmp.unlink(missing_ok=True)
         model.train(was_training)
     return path
-
-
-def measure_speed(model_path: str | Path, card: ModelCard, *, image_size_wh: tuple[int, int] = (1280, 960),
-                  repeats: int = 20, threads: int = 2, seed: int = 0) -> dict[str, float]:
-    """Median segmenter time (pre, infer, post, total) on a random image, milliseconds.
-
-    Runs :meth:`Segmenter.target_mask` (class 1) with the same session options as
-    ``uwrange measure`` after two warm-up runs.
-
-    Parameters
-    ----------
-    model_path : str or Path
-        The ONNX model.
-    card : ModelCard
-        Its card.
-    image_size_wh : tuple of int, optional
-        Size ``(width, height)`` of the test image.
-    repeats : int, optional
-        Timed runs; medians are reported.
-    threads : int, optional
-        onnxruntime intra-op threads.
-    seed : int, optional
-        Seed of the random test image.
-
-    Returns
-    -------
-    dict
-        ``{"pre_ms", "infer_ms", "post_ms", "total_ms"}`` medians and ``"image_size"``.
-    """
-    seg = Segmenter(model_path, card, threads=threads)
-    w, h = image_size_wh
-    image = np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
-    cls = card.classes[1]
-    for _ in range(2):
-        seg.target_mask(image, cls)
-    runs = [seg.target_mask(image, cls).timing for _ in range(repeats)]
-    out = {}
-    for key in ("pre_ms", "infer_ms", "post_ms", "total_ms"):
-        out[key] = round(float(median_and_spread([getattr(t, key) for t in runs]).median), 2)
-    return out
 
 
 def export_model(model: DeepLabV3Plus, out_path: str | Path, *, input_size_wh: tuple[int, int],

@@ -53,7 +53,7 @@ def quantize_model(model_path: str | Path, out_path: str | Path, *,
         quantize_static,
     )
 
-    from uwrange.training.export import measure_speed
+    from uwrange.segment.speed import measure_speed
 
     model_path, out_path = Path(model_path), Path(out_path)
     if out_path.resolve() == model_path.resolve():
