@@ -352,10 +352,7 @@ def _on_pipe(result, truth):
 
 
 @pytest.mark.slow  # ~25 s with the fixture: the water calibration's maps, 7 measurements
-@pytest.mark.parametrize("kind", ["split", "leak", pytest.param("third", marks=pytest.mark.xfail(
-    strict=True, reason="version 0.3 model (2026-12-19): the mask grown back from a third of "
-    "the model's mask gives a depth 0.17 % from the undamaged mask's (IoU within 0.05 as "
-    "asked; the version 0.2 model's was within 0.1 %); open in issue 12"))])
+@pytest.mark.parametrize("kind", ["split", "leak", "third"])
 def test_model_mask_damaged_and_refined_back_through_measure(model_case, kind):
     c = model_case
     _, ref_target, ref_iou = _on_pipe(c["undamaged"], c["truth"])

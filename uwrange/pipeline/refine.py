@@ -369,7 +369,12 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
             corridor = cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8),
                                   iterations=max(1, int(0.5 * model.half_width))).astype(bool)
         joined = np.zeros((h, w), bool)
-        allowed = fits & corridor
+        # Growth stays within the mask's own width (the corridor's extra coarse pixel is for
+        # recognising a blob, not for growing): across a pipe's silhouette the coarse SGBM
+        # fattens the foreground by about a coarse pixel, and a grown end one block too wide
+        # took in background (water_0.80 cut to a third: +0.17 % depth).
+        allowed = fits & corridor & ~(np.abs(model.across(uu, vv)) > model.half_width - _GROW_INSET_PX
+                                      if model.kind == "axis" else np.zeros((h, w), bool))
         if model.kind == "axis":
             # Grow along the axis only: where the mask already crosses the target, its width is
             # trusted (coarse blocks would only fatten the edges); gaps and the ends are open.
@@ -419,6 +424,9 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
                           groups=tuple(groups_out), skipped_blobs=skipped)
     return RefineResult(mask=out, record=record)
 
+
+#: Growth across an elongated target's axis stops this far (coarse px) inside the corridor.
+_GROW_INSET_PX = 1.0
 
 #: A piece cut off by a removal under this share of the largest piece is a sliver.
 _SLIVER_SHARE = 0.02
