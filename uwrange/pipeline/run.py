@@ -71,7 +71,7 @@ from uwrange.stereo.roi import (
     merge_ranged_windows,
     merge_windows,
 )
-from uwrange.stereo.subpixel import refine_target
+from uwrange.stereo.subpixel import refine_target, upsample_disparity
 from uwrange.stereo.triangulate import RaytraceTriangulator
 from uwrange.timing import StageTimer
 
@@ -225,8 +225,60 @@ def _sgbm_cost(window: Window, num_disparities: int) -> float:
     return window.width * window.height * (36.0 + num_disparities)
 
 
+#: A group of windows whose whole disparity range lies at or above this (px) is matched at
+#: half resolution when its disparities are re-fitted at full resolution anyway
+#: (``matcher.subpixel``): after the re-fit the median is that of a full-resolution match
+#: within 0.035 % on the nearest bundled and held-out scenes, at a quarter to a fifth of the
+#: SGBM time (docs/benchmarks.md). 128 px is about 0.55 m with the bundled rig.
+HALF_RES_MIN_DISPARITY_PX = 128
+
+
+def _half_ranges(ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Full-resolution ``(d0, N)`` ranges at half size: ``d0 / 2 - 2``, ``N / 2 + 4`` rounded
+    up to SGBM's multiple of 16 (2 half pixels each way for the rounding)."""
+    return [(d0 // 2 - 2, 16 * math.ceil((n / 2 + 4) / 16)) for d0, n in ranges]
+
+
+def _half_fits(windows: list[Window], ranges: list[tuple[int, int]]) -> bool:
+    """Can every half crop reach left by its wider half range, its right crop still inside
+    the image? Where it cannot (a target near the left border) the extra unmatched columns
+    would cut a band out of the target (held-out clear_0.40_off: +0.19 % before this check),
+    so that group is matched at full resolution."""
+    return all(v.x0 // 2 - (hn - n // 2) - hd0 >= 0
+               for v, (_, n), (hd0, hn) in zip(windows, ranges, _half_ranges(ranges)))
+
+
+def _match_half(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
+                windows: list[Window], ranges: list[tuple[int, int]]) -> StereoMatch:
+    """Match full-resolution windows on the half-size pair; the result at full resolution.
+
+    Both images are halved (``cv2.INTER_AREA``), each window and range halved
+    (:func:`_half_ranges`), matched, and the disparities doubled onto the full-resolution
+    grid (:func:`~uwrange.stereo.subpixel.upsample_disparity`, nearest). The caller re-fits
+    them at full resolution (:func:`refine_target`): without the re-fit the half-size step of
+    1/16 px would be a 1/8 px step at full size.
+    """
+    h, w = gray_l.shape[:2]
+    hl = cv2.resize(gray_l, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    hr = cv2.resize(gray_r, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    half_ranges = _half_ranges(ranges)
+    # SGBM leaves the first N columns of a crop unmatched: a wider half range needs the crop
+    # to reach further left by the extra disparities, or a band of the target goes unmatched.
+    half_windows = [Window(max(0, v.x0 // 2 - (hn - n // 2)), v.y0 // 2,
+                           max(v.x0 // 2 + 1, min(w // 2, -(-v.x1 // 2))),
+                           max(v.y0 // 2 + 1, min(h // 2, -(-v.y1 // 2))))
+                    for v, (_, n), (_, hn) in zip(windows, ranges, half_ranges)]
+    m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=half_ranges)
+    full = upsample_disparity(m.disparity_px, 2, (h, w))
+    out = np.full((h, w), np.nan, np.float32)
+    for v in windows:  # only the windows asked for (a half crop may reach a pixel further)
+        out[v.slices] = full[v.slices]
+    return StereoMatch(out, None, tuple(windows), tuple(ranges))
+
+
 def _match_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
-                  windows: list[Window], ranges: list[tuple[int, int]]) -> StereoMatch:
+                  windows: list[Window], ranges: list[tuple[int, int]], *,
+                  half_near: bool = False) -> StereoMatch:
     """Match shifted crop windows, merging two overlapping ones only when that is cheaper.
 
     :func:`uwrange.stereo.matching.match_stereo` merges overlapping windows into one with the
@@ -234,7 +286,10 @@ def _match_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig
     the cost. Here windows are merged only when the merged crop costs no more than the two
     apart (:func:`_sgbm_cost`); groups that still overlap are matched one after another, each
     with its own range, and where two write the same pixel the group matched last wins. The
-    caller ranges each target inside its own window, which its group matched.
+    caller ranges each target inside its own window, which its group matched. With
+    ``half_near`` a group whose ranges all start at :data:`HALF_RES_MIN_DISPARITY_PX` or more
+    and fit (:func:`_half_fits`) is matched at half resolution (:func:`_match_half`); the
+    caller must then re-fit it.
     """
     groups = [([w], [r]) for w, r in zip(windows, ranges)]
     merged = True
@@ -260,7 +315,12 @@ def _match_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig
     disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
     done_windows, done_ranges = [], []
     for group_windows, group_ranges in groups:
-        m = match_stereo(gray_l, gray_r, matcher, windows=group_windows, window_ranges=group_ranges)
+        if (half_near and min(d0 for d0, _ in group_ranges) >= HALF_RES_MIN_DISPARITY_PX
+                and _half_fits(group_windows, group_ranges)):
+            m = _match_half(gray_l, gray_r, matcher, group_windows, group_ranges)
+        else:
+            m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
+                             window_ranges=group_ranges)
         for w in m.windows:
             block = m.disparity_px[w.slices]
             disparity[w.slices] = np.where(np.isfinite(block), block, disparity[w.slices])
@@ -569,7 +629,8 @@ class Pipeline:
                                                    timer)
         masks = [t.mask for t in targets]
         with timer.stage("match"):
-            match = _match_groups(gray_l, gray_r, matcher, windows, [r for _, r in boxes]) \
+            match = _match_groups(gray_l, gray_r, matcher, windows, [r for _, r in boxes],
+                                  half_near=self.subpixel) \
                 if windows else StereoMatch(np.full((h, w), np.nan, np.float32), None, ())
             if windows:
                 self._refine_subpixel(match, masks, gray_l, gray_r)
