@@ -29,6 +29,7 @@ import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
+from uwrange.calib.refractive import GLOBAL_PARAMETERS, INTRINSIC_PARAMETERS
 from uwrange.optics.camera import closest_points_of_rays, normalised_to_rays, pixels_to_normalised
 from uwrange.optics.refraction import (
     FlatPort,
@@ -44,11 +45,11 @@ __all__ = ["calibration_depth_sigma_m", "raw_depth_m", "raw_depth_sigma_m",
 #: Central-difference step, in standard deviations of each parameter.
 _STEP_SIGMAS = 0.5
 _SIDES = ("left", "right")
-_INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
 def _values(calib: StereoCalibration) -> dict[str, float]:
-    """The global parameters of the refractive adjustment, by name, from a calibration."""
+    """The global parameters of the refractive adjustment (:data:`GLOBAL_PARAMETERS`), by
+    name, from a calibration."""
     v = {"n_w": float(calib.water_index)}
     rvec = cv2.Rodrigues(np.asarray(calib.R, np.float64))[0].ravel()
     v |= dict(zip(("rx", "ry", "rz"), map(float, rvec)))
@@ -62,14 +63,14 @@ def _values(calib: StereoCalibration) -> dict[str, float]:
         dist = np.zeros(5)
         d = np.asarray(getattr(calib, f"dist_{side}"), np.float64).ravel()
         dist[:min(5, d.size)] = d[:5]
-        for name, value in zip(_INTRINSICS, (K[0, 0], K[1, 1], K[0, 2], K[1, 2], *dist)):
+        for name, value in zip(INTRINSIC_PARAMETERS, (K[0, 0], K[1, 1], K[0, 2], K[1, 2], *dist)):
             v[f"{name}_{side}"] = float(value)
     return v
 
 
 def _lens(values: dict[str, float], side: str, calib: StereoCalibration
           ) -> tuple[np.ndarray, np.ndarray]:
-    g = {p: values[f"{p}_{side}"] for p in _INTRINSICS}
+    g = {p: values[f"{p}_{side}"] for p in INTRINSIC_PARAMETERS}
     K = np.array([[g["fx"], 0.0, g["cx"]], [0.0, g["fy"], g["cy"]], [0.0, 0.0, 1.0]])
     d = np.asarray(getattr(calib, f"dist_{side}"), np.float64).ravel().copy()
     # The adjustment fits k1, k2, p1, p2, k3; further (rational) terms stay as calibrated.
@@ -161,8 +162,7 @@ def calibration_depth_sigma_m(calib: StereoCalibration, u_px: float, v_px: float
         raise InputError("expected a raytrace calibration with its parameter covariance "
                          "(uwrange calibrate --refractive), got model "
                          f"{calib.refraction_model!r} with {len(names)} parameters")
-    base = _values(calib)
-    unknown = [n for n in names if n not in base]
+    unknown = [n for n in names if n not in GLOBAL_PARAMETERS]
     if unknown:
         raise InputError(f"expected refractive adjustment parameters, got unknown "
                          f"{', '.join(unknown)}")

@@ -68,16 +68,17 @@ from uwrange.optics.refraction import (
 )
 
 __all__ = ["RefractiveCalibrationResult", "calibrate_refractive", "run_refractive_calibration",
-           "format_refractive_summary", "GLOBAL_PARAMETERS"]
+           "format_refractive_summary", "GLOBAL_PARAMETERS", "INTRINSIC_PARAMETERS"]
 
 _SIDES = ("left", "right")
-_INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+#: Per-camera lens parameters of the adjustment (OpenCV's first five distortion terms).
+INTRINSIC_PARAMETERS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 #: Names of the global (non-pose) parameters, in the order of the full parameter vector.
 GLOBAL_PARAMETERS = (
     ("n_w",)
     + tuple(f"{p}_{s}" for s in _SIDES for p in ("d", "t", "tilt_x", "tilt_y"))
     + ("rx", "ry", "rz", "Tx", "Ty", "Tz")
-    + tuple(f"{p}_{s}" for s in _SIDES for p in _INTRINSICS)
+    + tuple(f"{p}_{s}" for s in _SIDES for p in INTRINSIC_PARAMETERS)
 )
 _G = {name: i for i, name in enumerate(GLOBAL_PARAMETERS)}
 _NG = len(GLOBAL_PARAMETERS)
@@ -111,7 +112,7 @@ def _rodrigues(rvecs: np.ndarray) -> np.ndarray:
 
 
 def _camera_matrix(g: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
-    fx, fy, cx, cy, *dist = (g[_G[f"{p}_{side}"]] for p in _INTRINSICS)
+    fx, fy, cx, cy, *dist = (g[_G[f"{p}_{side}"]] for p in INTRINSIC_PARAMETERS)
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), np.array(dist)
 
 
@@ -180,7 +181,7 @@ class _Problem:
         S = lil_matrix((m, len(cols)), dtype=np.int8)
         for k, side in enumerate(_SIDES):
             uses = ["n_w"] + [f"{p}_{side}" for p in ("d", "t", "tilt_x", "tilt_y")]
-            uses += [f"{p}_{side}" for p in _INTRINSICS]
+            uses += [f"{p}_{side}" for p in INTRINSIC_PARAMETERS]
             if side == "right":
                 uses += ["rx", "ry", "rz", "Tx", "Ty", "Tz"]
             for v in range(self.n_views):
@@ -259,8 +260,8 @@ class RefractiveCalibrationResult:
             "ports": ports,
             "glass_index": c.port_glass_index,
             "baseline_m": c.baseline_m,
-            "left": {k: est(f"{k}_left") for k in _INTRINSICS},
-            "right": {k: est(f"{k}_right") for k in _INTRINSICS},
+            "left": {k: est(f"{k}_left") for k in INTRINSIC_PARAMETERS},
+            "right": {k: est(f"{k}_right") for k in INTRINSIC_PARAMETERS},
             "epipolar_error_px": float(c.epipolar_error_px),
             "correlations": [{"a": a, "b": b, "rho": float(r)} for (a, b), r in
                              self.correlations.items()],
@@ -278,7 +279,7 @@ def _lens_globals(calib: StereoCalibration) -> np.ndarray:
                          ("right", (calib.K_right, calib.dist_right))):
         d = np.zeros(5)
         d[:min(5, D.size)] = D[:5]
-        for name, v in zip(_INTRINSICS, [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d]):
+        for name, v in zip(INTRINSIC_PARAMETERS, [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d]):
             g[_G[f"{name}_{side}"]] = v
     g[[_G["rx"], _G["ry"], _G["rz"]]] = cv2.Rodrigues(calib.R)[0].ravel()
     g[[_G["Tx"], _G["Ty"], _G["Tz"]]] = calib.T
@@ -372,7 +373,7 @@ def _init_from_water_zhang(views: StereoViews, n_w: float, port0: FlatPort
         k2 = (D[1] - kr[1]) / n_w ** 4
         k3 = (D[4] - kr[2]) / n_w ** 6
         vals = [K[0, 0] / n_w, K[1, 1] / n_w, K[0, 2], K[1, 2], k1, k2, D[2] / n_w, D[3] / n_w, k3]
-        for name, v in zip(_INTRINSICS, vals):
+        for name, v in zip(INTRINSIC_PARAMETERS, vals):
             g[_G[f"{name}_{side}"]] = v
     g[[_G["rx"], _G["ry"], _G["rz"]]] = cv2.Rodrigues(c.R)[0].ravel()
     g[[_G["Tx"], _G["Ty"], _G["Tz"]]] = c.T
@@ -504,7 +505,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         if not estimate_tilt:
             fixed.update({f"tilt_x_{side}", f"tilt_y_{side}"})
         if not lenses_free:
-            fixed.update(f"{p}_{side}" for p in _INTRINSICS)
+            fixed.update(f"{p}_{side}" for p in INTRINSIC_PARAMETERS)
     if not estimate_extrinsics:
         fixed.update({"rx", "ry", "rz", "Tx", "Ty", "Tz"})
     for name in fixed:

@@ -360,21 +360,23 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
             continue
         # Inside the target's typical width a pixel goes when it leaves the surface by 2 tau;
         # beyond that width (where leaks are) already when it leaves it by tau.
-        wide = np.abs(model.across(uu, vv)) > model.half_width
+        across = np.abs(model.across(uu, vv))
+        wide = across > model.half_width
         leak = _outer(region & valid & ((resid > 2 * tau) | (wide & (resid > tau))), region)
         kept = region & ~leak
         if model.kind == "axis":
-            corridor = np.abs(model.across(uu, vv)) <= model.half_width
+            corridor = ~wide
+            # Growth stays within the mask's own width (the corridor's extra coarse pixel is
+            # for recognising a blob, not for growing): across a pipe's silhouette the coarse
+            # SGBM fattens the foreground by about a coarse pixel, and a grown end one block
+            # too wide took in background (water_0.80 cut to a third: +0.17 % depth).
+            grow_corridor = across <= model.half_width - _GROW_INSET_PX
         else:
             corridor = cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8),
                                   iterations=max(1, int(0.5 * model.half_width))).astype(bool)
+            grow_corridor = corridor
         joined = np.zeros((h, w), bool)
-        # Growth stays within the mask's own width (the corridor's extra coarse pixel is for
-        # recognising a blob, not for growing): across a pipe's silhouette the coarse SGBM
-        # fattens the foreground by about a coarse pixel, and a grown end one block too wide
-        # took in background (water_0.80 cut to a third: +0.17 % depth).
-        allowed = fits & corridor & ~(np.abs(model.across(uu, vv)) > model.half_width - _GROW_INSET_PX
-                                      if model.kind == "axis" else np.zeros((h, w), bool))
+        allowed = fits & grow_corridor
         if model.kind == "axis":
             # Grow along the axis only: where the mask already crosses the target, its width is
             # trusted (coarse blocks would only fatten the edges); gaps and the ends are open.

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +36,8 @@ from uwrange.io.atomic import atomic_write
 from uwrange.io.images import read_image
 from uwrange.segment.onnx import Segmenter
 from uwrange.training.composite import find_backgrounds, split_backgrounds
-from uwrange.training.evaluate import score_scenes
-from uwrange.training.samples import render_sample
+from uwrange.training.evaluate import iou, score_scenes
+from uwrange.training.samples import render_samples
 
 __all__ = ["LAB_TEST_SEED_OFFSET", "SUIM_CLASSES", "TEST_SEED_OFFSET", "heldout_report",
            "real_photo_scores", "rendered_test_scores", "suim_class_mask"]
@@ -64,11 +63,7 @@ def rendered_test_scores(segmenter: Segmenter, n_random: int, n_lab: int, *, wor
     """IoU on the rendered test split, overall and per subset (see the module docstring)."""
     args = ([(TEST_SEED_OFFSET + i, (320, 240), None, "random") for i in range(n_random)]
             + [(LAB_TEST_SEED_OFFSET + i, (320, 240), None, "lab") for i in range(n_lab)])
-    if workers > 1:
-        with get_context("spawn").Pool(workers) as pool:
-            samples = pool.starmap(render_sample, args, chunksize=8)
-    else:
-        samples = [render_sample(*a) for a in args]
+    samples = render_samples(args, workers)
     preds = [segmenter.target_mask(s.image, "target").mask for s in samples]
     truths = [s.labels == 1 for s in samples]
     subsets = {"all": list(range(len(samples)))}
@@ -77,7 +72,7 @@ def rendered_test_scores(segmenter: Segmenter, n_random: int, n_lab: int, *, wor
             subsets.setdefault(tag, []).append(i)
     out = {}
     for name, idx in subsets.items():
-        per_image = [_dataset_iou([preds[i]], [truths[i]]) for i in idx]
+        per_image = [iou(preds[i], truths[i]) for i in idx]
         out[name] = {"images": len(idx), "iou": round(_dataset_iou([preds[i] for i in idx],
                                                                    [truths[i] for i in idx]), 4),
                      "median_image_iou": round(float(np.median(per_image)), 4)}
@@ -113,7 +108,7 @@ def real_photo_scores(segmenter: Segmenter, real_root: Path | None, suim_root: P
             for name, bits in SUIM_CLASSES.items():
                 truth = suim_class_mask(mask, bits)
                 if truth.mean() > 0.005:
-                    row[f"{name}_iou"] = round(_dataset_iou([pred], [truth]), 3)
+                    row[f"{name}_iou"] = round(iou(pred, truth), 3)
             rows.append(row)
         out["suim"] = rows
     return out

@@ -28,6 +28,7 @@ random scenes alone failed there (``docs/model-card.md``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,7 +42,8 @@ from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_truth, render_view
 from uwrange.synth.rig import default_rig
 
-__all__ = ["CLASSES", "FAMILIES", "Sample", "random_scene", "lab_scene", "render_sample", "scene_tags", "save_split",
+__all__ = ["CLASSES", "FAMILIES", "Sample", "random_scene", "lab_scene", "render_sample",
+           "render_samples", "scene_tags", "save_split",
            "load_split"]
 
 CLASSES = ("background", "target")
@@ -360,6 +362,17 @@ def scene_tags(scene: Scene) -> tuple[str, ...]:
     if scene.meta.get("background") == "lab":
         tags.append("lab")
     return tuple(tags)
+
+
+def render_samples(args: Sequence[tuple], workers: int = 1) -> list[Sample]:
+    """:func:`render_sample` of each argument tuple ``(seed, size, air_fraction, family)``,
+    in ``workers`` spawned processes when more than one (spawn: no forked OpenCV state)."""
+    if workers > 1:
+        from multiprocessing import get_context
+
+        with get_context("spawn").Pool(workers) as pool:
+            return pool.starmap(render_sample, args, chunksize=8)
+    return [render_sample(*a) for a in args]
 
 
 def save_split(samples: list[Sample], path: str | Path) -> Path:

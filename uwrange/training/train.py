@@ -28,7 +28,6 @@ import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +46,7 @@ from uwrange.training.samples import (
     LAB_VALIDATION_SEED_OFFSET,
     VALIDATION_SEED_OFFSET,
     load_split,
-    render_sample,
+    render_samples,
     save_split,
 )
 
@@ -69,12 +68,7 @@ def to_tensors(images: np.ndarray, labels: np.ndarray, input_size_wh: tuple[int,
 def _render(seeds: Sequence[int], size: tuple[int, int], workers: int, label: str,
             air_fraction: float | None, family: str) -> tuple:
     t0 = time.perf_counter()
-    args = [(int(s), size, air_fraction, family) for s in seeds]
-    if workers > 1:
-        with get_context("spawn").Pool(workers) as pool:
-            samples = pool.starmap(render_sample, args, chunksize=8)
-    else:
-        samples = [render_sample(*a) for a in args]
+    samples = render_samples([(int(s), size, air_fraction, family) for s in seeds], workers)
     print(f"rendered {len(samples)} {label} images {size[0]}x{size[1]} in "
           f"{time.perf_counter() - t0:.0f} s", flush=True)
     return samples
