@@ -14,7 +14,7 @@ from uwrange.errors import InputError
 from uwrange.synth.calibset import board_corners_world, sample_board_poses
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_stereo
-from uwrange.synth.rig import default_rig
+from uwrange.synth.rig import default_rig, rig_from_dict
 from uwrange.synth.scenes import PipeSceneSpec, pipe_scene, random_target_scene
 from uwrange.synth.textures import MATERIALS, material_albedo
 
@@ -135,6 +135,7 @@ def test_bad_synth_input():
     (["synth", "scene", "OUT", "--distance", "1", "--aim", "x"], "aim"),
     (["synth", "calib", "OUT", "--views", "0"], "--views"),
     (["synth", "calib", "OUT", "--square", "-5mm", "--views", "1"], "length"),
+    (["synth", "calib", "OUT", "--bare", "--views", "1"], "--medium air"),
 ])
 def test_cli_bad_input_one_line(tmp_path, args, needle):
     args = [str(tmp_path / "out") if a == "OUT" else a for a in args]
@@ -153,6 +154,25 @@ def test_cli_renders_a_small_scene(tmp_path):
     assert truth["target"]["nominal_distance_m"] == 0.6
     depth = cv2.imread(str(tmp_path / "s" / "depth.png"), cv2.IMREAD_UNCHANGED)
     assert depth.dtype == np.uint16 and depth.shape == (120, 160)
+
+
+def test_cli_renders_a_bare_lens_set(tmp_path):
+    """``--bare``: the rig without its ports, in air; the corners are the bare lens's projection."""
+    res = CliRunner().invoke(main, ["synth", "calib", str(tmp_path / "c"), "--medium", "air",
+                                    "--bare", "--views", "1", "--width", "320", "--height", "240"])
+    assert res.exit_code == 0, res.output
+    truth = json.loads((tmp_path / "c" / "truth.json").read_text())
+    assert truth["rig"]["port_left"] is None and truth["rig"]["port_right"] is None
+    assert truth["medium"] == "air"
+    view = truth["views"][0]
+    pose = view["pose"]
+    world = BoardSpec().object_points(np.float64) @ np.asarray(pose["R"]).T + np.asarray(pose["t"])
+    bare, ported = rig_from_dict(truth["rig"]), default_rig((320, 240))
+    corners = np.asarray(view["corners_left_px"])
+    assert np.allclose(corners, bare.project("left", world), atol=1e-6)
+    # Through its port in air (air-glass-air) the same board projects measurably elsewhere:
+    # the plate moves off-axis rays by about t (1 - 1/n_g) tan(theta).
+    assert np.abs(ported.project("left", world) - corners).max() > 0.05
 
 
 # ------------------------------------------------------------------ on the bundled calib_data

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -21,8 +22,10 @@ from uwrange.synth.scenes import PipeSceneSpec
 __all__ = ["synth"]
 
 
-def _rig(medium: str, water_index: float, width: int, height: int):
+def _rig(medium: str, water_index: float, width: int, height: int, *, bare: bool = False):
     rig = default_rig((width, height))
+    if bare:  # the cameras out of their housings: the lenses alone (``--air-calib``'s input)
+        rig = replace(rig, port_left=None, port_right=None)
     return rig if medium == "air" else rig.in_medium(water_index)
 
 
@@ -54,14 +57,21 @@ def synth() -> None:
 @click.option("--corners", default="10x7", show_default=True, help="Inner corners COLSxROWS.")
 @click.option("--square", default="22mm", show_default=True, help="Square size (mm, cm or m).")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--bare", is_flag=True,
+              help="The cameras without their ports (a bare-lens set in air, as calibrated "
+                   "before the housing goes on: the lens for `calibrate --air-calib`).")
 @_with_size_options
-def calib_cmd(out_dir, medium, views, corners, square, seed, width, height, water_index) -> None:
+def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height,
+              water_index) -> None:
     """Render a checkerboard calibration set (stereo views + truth.json) into OUT_DIR."""
     from uwrange.calib.board import BoardSpec, parse_corners, parse_length
 
+    if bare and medium != "air":
+        raise click.UsageError("--bare renders the lenses without their housings, which only "
+                               "works in air: add --medium air")
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
-    rig = _rig(medium, water_index, width, height)
+    rig = _rig(medium, water_index, width, height, bare=bare)
     with click.progressbar(length=views, label="rendering views", file=click.get_text_stream("stderr")) as bar:
         write_calibration_set(out_dir, rig, board=board, n_views=views, seed=seed,
                               progress=lambda _label: bar.update(1))
