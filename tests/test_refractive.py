@@ -417,3 +417,39 @@ def test_non_finite_adjustment_residuals_are_refused(monkeypatch):
     monkeypatch.setattr(scipy.optimize, "least_squares", nan_ending)
     with pytest.raises(CalibrationError, match="non-finite residuals; check the views"):
         calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008)
+
+
+@pytest.mark.slow  # ~60 s: renders 12 bare-lens views at 1280x960, calibrates, measures 3 scenes
+@pytest.mark.parametrize("scene", ["water_0.30", "water_corner_0.80", "water_2.00"])
+def test_route_b_with_a_bare_lens_calibration_meets_the_issue_targets(tmp_path_factory, scene):
+    """Route (b): the lenses calibrated in air *without* their ports (``synth calib --bare``),
+    then ``refract --model radial`` with the port known, then ``measure`` (ray triangulation
+    and re-fit by default) on the truth mask.
+
+    Tolerance: issue 15's targets, 0.25 % up to 1 m and 0.5 % to 3 m. Measured with this
+    12-view set (seed 3): -0.13 % at 0.3 m, +0.19 % at the corner, +0.37 % at 2 m; with
+    the bundled through-port air calibration the corner reads +0.39 % (the plate counted
+    twice), so the corner case fails with the wrong air calibration.
+    """
+    root = require(CALIB_DATA / "scenes" / scene)
+    work = tmp_path_factory.getbasetemp() / "bare_lens_route_b"
+    calib = work / "water_b.yaml"
+    run = CliRunner()
+    if not calib.is_file():
+        for args in (["synth", "calib", str(work / "bare"), "--medium", "air", "--bare",
+                      "--views", "12", "--seed", "3"],
+                     ["calibrate", str(work / "bare"), "--corners", "10x7", "--square", "22mm",
+                      "--medium", "air", "-o", str(work / "bare.yaml")],
+                     ["refract", str(work / "bare.yaml"), "-o", str(calib), "--model", "radial",
+                      "--water-index", "1.34", "--port-distance", "5mm",
+                      "--glass-thickness", "8mm"]):
+            res = run.invoke(main, args)
+            assert res.exit_code == 0, res.output
+    res = run.invoke(main, ["measure", str(root / "left.jpg"), str(root / "right.jpg"),
+                            "--calib", str(calib), "--mask", str(root / "target_mask.png"),
+                            "--json", "--quiet", "--min-distance", "0.25", "--max-distance", "5"])
+    assert res.exit_code == 0, res.output
+    depth_m = json.loads(res.stdout)["targets"][0]["depth_m"]
+    truth_m = json.loads((root / "truth.json").read_text())["target"]["median_depth_m"]
+    limit = 0.0025 if truth_m <= 1.0 else 0.005
+    assert abs(depth_m / truth_m - 1) <= limit, (depth_m, truth_m)
