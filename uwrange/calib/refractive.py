@@ -626,7 +626,10 @@ def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extri
         notes.append(f"lens models estimated jointly with {len(air_views.names)} air views "
                      "through the same ports")
     elif air is not None:
-        notes.append("lens models (K, dist) fixed from the air calibration")
+        # The covariance treats the fixed lenses as exact: with a bare-lens calibration a
+        # 0.07 % error in f moved d by 1 mm against a stated 0.56 mm (docs/refractive-calibration.md).
+        notes.append("lens models (K, dist) fixed from the air calibration; the standard "
+                     "deviations take them as exact (a 0.1 % error in f moves d by about 1 mm)")
     else:
         notes.append("lens models estimated in water with n_w fixed (n_w and f_air are "
                      "degenerate: f_water = n_w f_air)")
