@@ -257,6 +257,17 @@ def test_cli_refractive_flags_need_refractive_and_water(tmp_path):
     assert "expected --refractive with --medium water" in result.output
 
 
+def test_cli_bare_air_views_need_air_views_before_any_detection(tmp_path):
+    out = tmp_path / "w.yaml"
+    result = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--corners", "10x7",
+                                       "--square", "22mm", "--medium", "water", "--refractive",
+                                       "--air-views-bare", "-o", str(out)])
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "--air-views with --air-views-bare" in lines[0]
+    assert not out.exists()
+
+
 # ---------------------------------------------------------------- raytrace triangulation
 
 
@@ -453,3 +464,44 @@ def test_route_b_with_a_bare_lens_calibration_meets_the_issue_targets(tmp_path_f
     truth_m = json.loads((root / "truth.json").read_text())["target"]["median_depth_m"]
     limit = 0.0025 if truth_m <= 1.0 else 0.005
     assert abs(depth_m / truth_m - 1) <= limit, (depth_m, truth_m)
+
+
+def _bare_air_views(noise_px=0.0, seed=0) -> StereoViews:
+    """Exact corners of calib_data/air's board poses seen by the bare lenses (ports off)."""
+    air = _truth("air")
+    rig = dataclasses.replace(rig_from_dict(air["rig"]), port_left=None, port_right=None)
+    obj = BOARD.object_points(np.float64)
+    rng = np.random.default_rng(seed)
+    left, right = [], []
+    for view in air["views"]:
+        world = obj @ np.asarray(view["pose"]["R"]).T + np.asarray(view["pose"]["t"])
+        for out, side in ((left, "left"), (right, "right")):
+            c = rig.project(side, world)
+            out.append(c + rng.normal(0.0, noise_px, c.shape))
+    n = len(left)
+    return StereoViews(tuple(f"a{i:02d}" for i in range(n)), tuple(left), tuple(right),
+                       ("exact",) * n, tuple(air["rig"]["left"]["image_size"]), BOARD)
+
+
+def test_bare_lens_air_views_fix_the_lenses_and_the_water_views_the_port():
+    """Water views through the ports + air views of the bare lenses, all exact: the joint
+    adjustment (lenses free) returns the renderer's port and water index. Taking the same bare
+    views as if seen through the ports (the flag left off) puts a plate that is not there into
+    the lens model, and d moves by millimetres: the flag is what makes the model right."""
+    water, bare = _exact_views(_truth()), _bare_air_views()
+    res = calibrate_refractive(water, air_views=bare, air_views_bare=True, glass_thickness_m=0.008)
+    est = res.estimates
+    msg = format_refractive_summary(res)
+    assert res.rms_px["stereo"] < 1e-3 and res.rms_px["air_stereo"] < 1e-3, msg
+    assert abs(est["n_w"][0] - 1.34) < 1e-5, msg
+    for side in ("left", "right"):
+        assert abs(est[f"d_{side}"][0] - 0.005) < 2e-5, msg
+        assert est[f"fx_{side}"][1] is not None                      # the lenses were free
+    assert "air views of the bare lenses" in " ".join(res.notes)
+    wrong = calibrate_refractive(water, air_views=bare, glass_thickness_m=0.008)
+    assert abs(wrong.estimates["d_left"][0] - 0.005) > 1e-3, format_refractive_summary(wrong)
+
+
+def test_bare_air_views_need_air_views():
+    with pytest.raises(InputError, match="--air-views with --air-views-bare"):
+        calibrate_refractive(_exact_views(_truth()), air_views_bare=True, water_index=1.34)

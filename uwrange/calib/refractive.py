@@ -125,7 +125,8 @@ class _Problem:
     glass_index: float
     free: np.ndarray                # bool mask over the full vector
     base: np.ndarray                # full vector (globals then 6 per view)
-    in_water: np.ndarray            # (V,) bool: board seen in water (else in air, same ports)
+    in_water: np.ndarray            # (V,) bool: board seen in water (else in air)
+    bare_air: bool = False          # the air views were taken with the ports off
 
     @property
     def n_views(self) -> int:
@@ -151,9 +152,11 @@ class _Problem:
             normal = port_normal_from_tilt(g[_G[f"tilt_x_{side}"]], g[_G[f"tilt_y_{side}"]])
             a = np.empty_like(Xc)
             # Views in air see the same ports with an outer index of 1 (the plate only
-            # shifts rays there, and d drops out).
+            # shifts rays there, and d drops out), or no port at all (bare lenses).
+            if self.bare_air:
+                a[~wet] = Xc[~wet]
             for rows, outer in ((wet, g[_G["n_w"]]), (~wet, 1.0)):
-                if rows.any():
+                if rows.any() and (outer != 1.0 or not self.bare_air):
                     a[rows] = project_through_port(Xc[rows], normal, g[_G[f"d_{side}"]],
                                                    g[_G[f"t_{side}"]], self.glass_index, outer)
             K, D = _camera_matrix(g, side)
@@ -187,8 +190,12 @@ class _Problem:
             for v in range(self.n_views):
                 r0 = (k * self.n_views + v) * per_view
                 rows = slice(r0, r0 + per_view)
+                # n_w acts on water views only; the ports on no bare-lens air view.
+                dry = () if self.in_water[v] else (
+                    ("n_w",) + tuple(f"{q}_{side}" for q in ("d", "t", "tilt_x", "tilt_y"))
+                    if self.bare_air else ("n_w",))
                 for u in uses:
-                    if _G[u] in col_of and (self.in_water[v] or u != "n_w"):
+                    if _G[u] in col_of and u not in dry:
                         S[rows, col_of[_G[u]]] = 1
                 for j in range(6):
                     c = _NG + 6 * v + j
@@ -384,7 +391,8 @@ def _init_from_water_zhang(views: StereoViews, n_w: float, port0: FlatPort
 
 
 def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = None,
-                         air_views: StereoViews | None = None, water_index: float | None = None, glass_thickness_m: float | None = None,
+                         air_views: StereoViews | None = None, air_views_bare: bool = False,
+                         water_index: float | None = None, glass_thickness_m: float | None = None,
                          glass_index: float = 1.52, estimate_tilt: bool = True,
                          estimate_extrinsics: bool = True, initial_distance_m: float = 0.010,
                          initial_thickness_m: float = 0.010, initial_water_index: float = 1.337,
@@ -408,6 +416,11 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         models free: the air views fix the focal lengths and the port's plate shift, so n_w
         and the lens are told apart and an air calibration's plate bias (an air calibration
         through the port is not single-viewpoint, docs/optics.md §2j) does not enter.
+    air_views_bare : bool, optional
+        The ``air_views`` were taken with the ports off (the bare lenses, before the housing):
+        they are projected without a port, so they fix the lenses and the water views alone
+        fix the ports. The lenses' uncertainty then enters the ports' covariance, which it
+        cannot when an ``air`` calibration's lenses are held fixed.
     water_index : float, optional
         n_w; estimated when None (needs ``air``).
     glass_thickness_m : float, optional
@@ -454,6 +467,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         raise InputError(f"expected air views of the same board and image size, got "
                          f"{air_views.board.cols}x{air_views.board.rows} at {air_views.image_size} "
                          f"vs {views.board.cols}x{views.board.rows} at {views.image_size}")
+    if air_views_bare and air_views is None:
+        raise InputError("expected --air-views with --air-views-bare (the folder of board pairs "
+                         "taken with the ports off), got none")
     if air is None and not estimate_extrinsics:
         raise InputError("expected --air-calib to keep the air extrinsics fixed, got none")
     if water_index is not None and not 1.30 <= water_index <= 1.40:
@@ -485,7 +501,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     in_water = np.ones(len(views.names), bool)
     all_left, all_right = list(views.left_px), list(views.right_px)
     if air_views is not None:
-        poses = np.concatenate([poses, _pnp_poses(air_views, g, 1.0, port0)])
+        # A bare lens is the port of zero thickness in air: no shift, no plate.
+        dry_port = FlatPort(port0.distance_m, 0.0, glass_index) if air_views_bare else port0
+        poses = np.concatenate([poses, _pnp_poses(air_views, g, 1.0, dry_port)])
         in_water = np.concatenate([in_water, np.zeros(len(air_views.names), bool)])
         all_left += list(air_views.left_px)
         all_right += list(air_views.right_px)
@@ -513,7 +531,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
                 for corners in (all_left, all_right))
     problem = _Problem(views.board.object_points(np.float64), obs, float(glass_index), free, base,
-                       in_water)
+                       in_water, bare_air=air_views_bare)
     # Unbounded: d is nearly degenerate with the board distances, and trf's bound scaling or
     # lsmr's default (inexact, regularised) steps creep for hundreds of iterations on it;
     # tight lsmr tolerances give Gauss-Newton steps that converge in a handful. The
@@ -563,7 +581,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             "--glass-thickness may be wrong (leave it out to estimate it), or the views do not "
             "constrain the port: add tilted views near the image corners")
     notes = _notes(None if air_from_views else air, air_views, water_index, glass_thickness_m,
-                   estimate_tilt, estimate_extrinsics, correlations)
+                   estimate_tilt, estimate_extrinsics, correlations, air_views_bare=air_views_bare)
     # Residuals and the calibration.
     res_all = sol.fun.reshape(2, in_water.size, -1, 2)
     res = res_all[:, in_water]
@@ -620,11 +638,12 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
 
 
 def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extrinsics,
-           correlations) -> list[str]:
+           correlations, *, air_views_bare=False) -> list[str]:
     notes = []
     if air_views is not None:
         notes.append(f"lens models estimated jointly with {len(air_views.names)} air views "
-                     "through the same ports")
+                     + ("of the bare lenses (ports off)" if air_views_bare
+                        else "through the same ports"))
     elif air is not None:
         # The covariance treats the fixed lenses as exact: with a bare-lens calibration a
         # 0.07 % error in f moved d by 1 mm against a stated 0.56 mm (docs/refractive-calibration.md).
@@ -655,6 +674,7 @@ def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extri
 def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str | os.PathLike,
                                air_calib: str | os.PathLike | None = None,
                                air_views: str | os.PathLike | None = None,
+                               air_views_bare: bool = False,
                                water_index: float | None = None,
                                glass_thickness_m: float | None = None, glass_index: float = 1.52,
                                left_glob: str = "left*", right_glob: str = "right*",
@@ -677,6 +697,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     air_views : str or path-like, optional
         Folder of in-air board pairs through the same ports, same board and file patterns
         (adjusted jointly, lens models estimated; see :func:`calibrate_refractive`).
+    air_views_bare : bool, optional
+        The ``air_views`` were taken with the ports off (see :func:`calibrate_refractive`).
     water_index, glass_thickness_m, glass_index, estimate_tilt
         See :func:`calibrate_refractive`.
 
@@ -694,7 +716,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                             side_by_side=side_by_side, frame_glob=frame_glob),
                            board, progress=progress, workers=workers)
     result = calibrate_refractive(
-        views, air=air, air_views=dry, water_index=water_index, glass_thickness_m=glass_thickness_m,
+        views, air=air, air_views=dry, air_views_bare=air_views_bare, water_index=water_index,
+        glass_thickness_m=glass_thickness_m,
         glass_index=glass_index, estimate_tilt=estimate_tilt,
         source=f"uwrange calibrate {Path(folder).name} --refractive "
                f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")

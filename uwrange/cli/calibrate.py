@@ -58,6 +58,9 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.option("--air-views", type=click.Path(file_okay=False), default=None,
               help="--refractive: folder of in-air board pairs through the same ports "
                    "(adjusted jointly; lens models estimated).")
+@click.option("--air-views-bare", is_flag=True,
+              help="--air-views were taken with the ports off (the bare lenses): they fix the "
+                   "lenses, and the lens uncertainty enters the port's.")
 @click.option("--glass-thickness", default=None,
               help="--refractive: port thickness, e.g. 8mm (estimated when not given).")
 @click.option("--glass-index", type=float, default=1.52, show_default=True,
@@ -66,14 +69,16 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @json_option("Print the JSON summary on stdout.")
 def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
-              refractive, air_calib, air_views, glass_thickness, glass_index, no_tilt, as_json):
+              refractive, air_calib, air_views, air_views_bare, glass_thickness, glass_index,
+              no_tilt, as_json):
     """Stereo-calibrate from chessboard image pairs in FOLDER."""
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
-    if refractive or air_calib or air_views or glass_thickness or no_tilt:
+    if refractive or air_calib or air_views or air_views_bare or glass_thickness or no_tilt:
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
-                              air_views, glass_thickness, glass_index, no_tilt, as_json)
+                              air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
+                              as_json)
         return
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
@@ -87,18 +92,23 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
 
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                           frame_glob, output, water_index, jobs, refractive, air_calib,
-                          air_views, glass_thickness, glass_index, no_tilt, as_json):
+                          air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
+                          as_json):
     # Imported here: scipy loads only for a refractive calibration.
     from uwrange.calib.refractive import format_refractive_summary, run_refractive_calibration
     from uwrange.errors import InputError
 
     if not refractive or medium != "water":
         raise InputError("expected --refractive with --medium water for --air-calib, "
-                         "--air-views, --glass-thickness or --no-tilt, got "
+                         "--air-views, --air-views-bare, --glass-thickness or --no-tilt, got "
                          f"{'--refractive' if refractive else 'no --refractive'} and --medium {medium}")
+    if air_views_bare and not air_views:  # before minutes of corner detection
+        raise InputError("expected --air-views with --air-views-bare (the folder of board pairs "
+                         "taken with the ports off), got none")
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_refractive_calibration(
             folder, board, output=output, air_calib=air_calib, air_views=air_views,
+            air_views_bare=air_views_bare,
             water_index=water_index,
             glass_thickness_m=None if glass_thickness is None else parse_length(glass_thickness),
             glass_index=glass_index, left_glob=left_glob, right_glob=right_glob,
