@@ -430,32 +430,40 @@ def test_non_finite_adjustment_residuals_are_refused(monkeypatch):
         calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008)
 
 
-@pytest.mark.slow  # ~60 s: renders 12 bare-lens views at 1280x960, calibrates, measures 3 scenes
+@pytest.fixture(scope="module")
+def bare_lens_set(tmp_path_factory):
+    """23 bare-lens air views (``synth calib --bare``, seed 0; about 45 s to render) and their
+    plain Zhang calibration, shared by the slow bare-lens tests."""
+    work = tmp_path_factory.mktemp("bare_lens")
+    for args in (["synth", "calib", str(work / "bare"), "--medium", "air", "--bare",
+                  "--views", "23", "--seed", "0"],
+                 ["calibrate", str(work / "bare"), "--corners", "10x7", "--square", "22mm",
+                  "--medium", "air", "-o", str(work / "bare.yaml")]):
+        res = CliRunner().invoke(main, args)
+        assert res.exit_code == 0, res.output
+    return work
+
+
+@pytest.mark.slow  # the shared bare set, then one refract and one measure per scene
 @pytest.mark.parametrize("scene", ["water_0.30", "water_corner_0.80", "water_2.00"])
-def test_route_b_with_a_bare_lens_calibration_meets_the_issue_targets(tmp_path_factory, scene):
+def test_route_b_with_a_bare_lens_calibration_meets_the_issue_targets(bare_lens_set, scene):
     """Route (b): the lenses calibrated in air *without* their ports (``synth calib --bare``),
     then ``refract --model radial`` with the port known, then ``measure`` (ray triangulation
     and re-fit by default) on the truth mask.
 
     Tolerance: issue 15's targets, 0.25 % up to 1 m and 0.5 % to 3 m. Measured with this
-    12-view set (seed 3): -0.13 % at 0.3 m, +0.19 % at the corner, +0.37 % at 2 m; with
-    the bundled through-port air calibration the corner reads +0.39 % (the plate counted
-    twice), so the corner case fails with the wrong air calibration.
+    23-view set: -0.22 % at 0.3 m, +0.10 % at the corner, +0.28 % at 2 m; with the bundled
+    through-port air calibration the corner reads +0.39 % (the plate counted twice), so the
+    corner case fails with the wrong air calibration.
     """
     root = require(CALIB_DATA / "scenes" / scene)
-    work = tmp_path_factory.getbasetemp() / "bare_lens_route_b"
-    calib = work / "water_b.yaml"
+    calib = bare_lens_set / "water_b.yaml"
     run = CliRunner()
     if not calib.is_file():
-        for args in (["synth", "calib", str(work / "bare"), "--medium", "air", "--bare",
-                      "--views", "12", "--seed", "3"],
-                     ["calibrate", str(work / "bare"), "--corners", "10x7", "--square", "22mm",
-                      "--medium", "air", "-o", str(work / "bare.yaml")],
-                     ["refract", str(work / "bare.yaml"), "-o", str(calib), "--model", "radial",
-                      "--water-index", "1.34", "--port-distance", "5mm",
-                      "--glass-thickness", "8mm"]):
-            res = run.invoke(main, args)
-            assert res.exit_code == 0, res.output
+        res = run.invoke(main, ["refract", str(bare_lens_set / "bare.yaml"), "-o", str(calib),
+                                "--model", "radial", "--water-index", "1.34",
+                                "--port-distance", "5mm", "--glass-thickness", "8mm"])
+        assert res.exit_code == 0, res.output
     res = run.invoke(main, ["measure", str(root / "left.jpg"), str(root / "right.jpg"),
                             "--calib", str(calib), "--mask", str(root / "target_mask.png"),
                             "--json", "--quiet", "--min-distance", "0.25", "--max-distance", "5"])
@@ -464,6 +472,29 @@ def test_route_b_with_a_bare_lens_calibration_meets_the_issue_targets(tmp_path_f
     truth_m = json.loads((root / "truth.json").read_text())["target"]["median_depth_m"]
     limit = 0.0025 if truth_m <= 1.0 else 0.005
     assert abs(depth_m / truth_m - 1) <= limit, (depth_m, truth_m)
+
+
+@pytest.mark.slow  # the shared bare set, then one joint adjustment (about 40 s)
+def test_bare_lens_air_views_recover_calib_data_waters_port_within_a_millimetre(bare_lens_set):
+    """Issue 15's target on real renders: calib_data/water + the bare-lens air views, adjusted
+    jointly (``--air-views-bare``), give d within 1 mm of the renderer's 5 mm and n_w within
+    0.005 of 1.34, each also within 3 of its own standard deviations. Measured: d 4.45 /
+    4.63 +- 0.95 mm, n_w 1.34055 +- 0.00071. From water views alone d is 5.17 / 6.07 +-
+    2.7 / 3.6 mm, and with the air views taken as through-port views 2.8 / 2.7 mm."""
+    water = require(CALIB_DATA / "water")
+    out = bare_lens_set / "joint.yaml"
+    res = CliRunner().invoke(main, [
+        "calibrate", str(water), "--corners", "10x7", "--square", "22mm", "--medium", "water",
+        "--refractive", "--air-views", str(bare_lens_set / "bare"), "--air-views-bare",
+        "--glass-thickness", "8mm", "--json", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    got = {"n_w": summary["water_index"], "d_left": summary["ports"]["left"]["d"],
+           "d_right": summary["ports"]["right"]["d"]}
+    for key, truth, limit in (("n_w", 1.34, 0.005), ("d_left", 0.005, 0.001),
+                              ("d_right", 0.005, 0.001)):
+        error = abs(got[key]["value"] - truth)
+        assert error <= limit and error <= 3 * got[key]["std"], got
 
 
 def _bare_air_views(noise_px=0.0, seed=0) -> StereoViews:
