@@ -279,6 +279,45 @@ class RefractiveCalibrationResult:
         }
 
 
+def _adjust(problem: _Problem, *, loss: str = "linear", loss_scale_px: float = 0.3):
+    """Solve ``problem`` from its base vector: the optimiser's result and ``s^2 (J^T J)^-1``.
+
+    Raises
+    ------
+    CalibrationError
+        The residuals at the end are not finite.
+    """
+    from scipy.optimize import least_squares
+
+    # Unbounded: d is nearly degenerate with the board distances, and trf's bound scaling or
+    # lsmr's default (inexact, regularised) steps creep for hundreds of iterations on it;
+    # tight lsmr tolerances give Gauss-Newton steps that converge in a handful. The
+    # physical ranges are checked afterwards.
+    sol = least_squares(problem.residuals, problem.base[problem.free],
+                        jac_sparsity=problem.sparsity(), method="trf", x_scale="jac",
+                        ftol=1e-10, xtol=1e-10, gtol=1e-10, loss=loss, f_scale=loss_scale_px,
+                        max_nfev=100, tr_options={"atol": 1e-14, "btol": 1e-14,
+                                                  "maxiter": 5000, "regularize": False})
+    if not np.all(np.isfinite(sol.fun)):
+        raise CalibrationError("expected the refractive bundle adjustment to converge, got "
+                               "non-finite residuals; check the views and the air calibration")
+    m, p = sol.fun.size, sol.x.size
+    s2 = float(sol.fun @ sol.fun) / max(m - p, 1)
+    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
+    return sol, np.linalg.pinv(J.T @ J) * s2
+
+
+def _reprojection_rms(res: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Per-view ``(left, right, stereo)`` RMS ``(V, 3)`` and the overall RMS of residuals
+    ``res`` shaped ``(2 cameras, V views, N corners, 2)``, px."""
+    per_cam = np.sqrt(np.mean(np.sum(res ** 2, axis=3), axis=2)).T          # (V, 2)
+    per_view = np.column_stack([per_cam, np.sqrt(0.5 * (per_cam[:, 0] ** 2 + per_cam[:, 1] ** 2))])
+    rms = {"left": float(np.sqrt(np.mean(np.sum(res[0] ** 2, axis=2)))),
+           "right": float(np.sqrt(np.mean(np.sum(res[1] ** 2, axis=2)))),
+           "stereo": float(np.sqrt(np.mean(np.sum(res ** 2, axis=3))))}
+    return per_view, rms
+
+
 def _lens_globals(calib: StereoCalibration) -> np.ndarray:
     """Global vector holding a calibration's lens models (first 5 coefficients) and R, T."""
     g = np.zeros(_NG)
@@ -452,8 +491,6 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         Fewer than 3 views, the optimiser failed, or left and right look swapped (the right
         camera's centre left of the left one's).
     """
-    from scipy.optimize import least_squares
-
     if air is not None and (air.calibrated_in != "air" or air.refraction_model != "none"
                             or air.prerectified):
         raise InputError(f"expected an in-air calibration (model none) for --air-calib, got one "
@@ -532,23 +569,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                 for corners in (all_left, all_right))
     problem = _Problem(views.board.object_points(np.float64), obs, float(glass_index), free, base,
                        in_water, bare_air=air_views_bare)
-    # Unbounded: d is nearly degenerate with the board distances, and trf's bound scaling or
-    # lsmr's default (inexact, regularised) steps creep for hundreds of iterations on it;
-    # tight lsmr tolerances give Gauss-Newton steps that converge in a handful. The
-    # physical ranges are checked afterwards.
-    sol = least_squares(problem.residuals, base[free], jac_sparsity=problem.sparsity(),
-                        method="trf", x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10,
-                        loss=loss, f_scale=loss_scale_px,
-                        max_nfev=100, tr_options={"atol": 1e-14, "btol": 1e-14,
-                                                  "maxiter": 5000, "regularize": False})
-    if not np.all(np.isfinite(sol.fun)):
-        raise CalibrationError("expected the refractive bundle adjustment to converge, got "
-                               "non-finite residuals; check the views and the air calibration")
+    sol, cov = _adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
     full = problem.full(sol.x)
-    m, p = sol.fun.size, sol.x.size
-    s2 = float(sol.fun @ sol.fun) / max(m - p, 1)
-    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    cov = np.linalg.pinv(J.T @ J) * s2
     free_idx = np.flatnonzero(free)
     gfree = [i for i in free_idx if i < _NG]
     pos = {int(i): k for k, i in enumerate(free_idx)}
@@ -584,12 +606,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                    estimate_tilt, estimate_extrinsics, correlations, air_views_bare=air_views_bare)
     # Residuals and the calibration.
     res_all = sol.fun.reshape(2, in_water.size, -1, 2)
-    res = res_all[:, in_water]
-    per_cam = np.sqrt(np.mean(np.sum(res ** 2, axis=3), axis=2)).T          # (V, 2)
-    per_view = np.column_stack([per_cam, np.sqrt(0.5 * (per_cam[:, 0] ** 2 + per_cam[:, 1] ** 2))])
-    rms = {"left": float(np.sqrt(np.mean(np.sum(res[0] ** 2, axis=2)))),
-           "right": float(np.sqrt(np.mean(np.sum(res[1] ** 2, axis=2)))),
-           "stereo": float(np.sqrt(np.mean(np.sum(res ** 2, axis=3))))}
+    per_view, rms = _reprojection_rms(res_all[:, in_water])
     if air_views is not None:
         rms["air_stereo"] = float(np.sqrt(np.mean(np.sum(res_all[:, ~in_water] ** 2, axis=3))))
     gfull = full[:_NG]

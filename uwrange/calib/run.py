@@ -7,6 +7,7 @@ algorithm does not depend on its report.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -33,7 +34,9 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
                     prune_k: float | None = DEFAULT_PRUNE_K,
                     min_views: int = DEFAULT_MIN_VIEWS, water_index: float | None = None,
                     report_dir: str | os.PathLike | None = None,
-                    progress: ProgressFn | None = None, workers: int = 1) -> CalibrationResult:
+                    progress: ProgressFn | None = None, workers: int = 1,
+                    through_port_glass_m: float | None = None,
+                    glass_index: float = 1.52) -> CalibrationResult:
     """Calibrate a stereo rig from a folder and write the calibration file (and report).
 
     Everything is computed before anything is written; the file is written atomically, so a
@@ -53,6 +56,12 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
         ``progress(done, total)`` during corner detection.
     workers : int, optional
         Detection threads.
+    through_port_glass_m : float, optional
+        The air views were taken through flat ports of this glass thickness (m): the plate is
+        taken out of the lens models (:func:`uwrange.calib.through_port.remove_port_plate`)
+        and the file holds the bare lenses.
+    glass_index : float, optional
+        The ports' n_g, with ``through_port_glass_m``.
 
     Returns
     -------
@@ -70,6 +79,15 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
                              min_views=min_views, medium=medium, water_index=water_index,
                              source=f"uwrange calibrate {Path(folder).name} "
                                     f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
+    if through_port_glass_m is not None:
+        # Imported here: scipy loads only for this.
+        from uwrange.calib.through_port import remove_port_plate
+
+        calib, _ = remove_port_plate(result, glass_thickness_m=through_port_glass_m,
+                                     glass_index=glass_index)
+        note = (f"the ports' {through_port_glass_m * 1e3:g} mm glass plate was taken out of "
+                "the lens models: this file holds the bare lenses")
+        result = dataclasses.replace(result, calibration=calib, warnings=(*result.warnings, note))
     write_calibration(result.calibration, output)
     if report_dir is not None:
         write_report(result, report_dir, pairs=pairs)

@@ -61,20 +61,28 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.option("--air-views-bare", is_flag=True,
               help="--air-views were taken with the ports off (the bare lenses): they fix the "
                    "lenses, and the lens uncertainty enters the port's.")
+@click.option("--through-port", is_flag=True,
+              help="With --medium air: the views were taken through the housing's flat ports "
+                   "of --glass-thickness; the plate is taken out and the file holds the bare "
+                   "lenses (for refract or --air-calib).")
 @click.option("--glass-thickness", default=None,
-              help="--refractive: port thickness, e.g. 8mm (estimated when not given).")
+              help="--refractive: port thickness, e.g. 8mm (estimated when not given); "
+                   "--through-port: the ports' glass.")
 @click.option("--glass-index", type=float, default=1.52, show_default=True,
               help="--refractive: port glass index.")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
 def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
-              refractive, air_calib, air_views, air_views_bare, glass_thickness, glass_index,
-              no_tilt, as_json):
+              refractive, air_calib, air_views, air_views_bare, through_port, glass_thickness,
+              glass_index, no_tilt, as_json):
     """Stereo-calibrate from chessboard image pairs in FOLDER."""
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
-    if refractive or air_calib or air_views or air_views_bare or glass_thickness or no_tilt:
+    plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
+                                  refractive or air_calib or air_views or air_views_bare or no_tilt)
+    if plate_m is None and (refractive or air_calib or air_views or air_views_bare
+                            or glass_thickness or no_tilt):
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
                               air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
@@ -86,8 +94,27 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
             right_glob=right_glob, side_by_side=side_by_side, frame_glob=frame_glob,
             distortion_model=distortion, prune_k=None if no_prune else prune_k,
             min_views=min_views, water_index=water_index, report_dir=report_dir,
-            progress=progress, workers=jobs)
+            progress=progress, workers=jobs, through_port_glass_m=plate_m,
+            glass_index=glass_index)
     _print_result(result, output, as_json, format_summary)
+
+
+def _through_port_glass(through_port, medium, glass_thickness, distortion, refractive_flags):
+    """``--through-port``'s glass thickness (m), None without it; refuses what cannot go with it."""
+    from uwrange.errors import InputError
+
+    if not through_port:
+        return None
+    if medium != "air" or refractive_flags:
+        raise InputError("expected --through-port with --medium air and without the "
+                         "--refractive options (it calibrates the bare lenses in air)")
+    if glass_thickness is None:
+        raise InputError("expected --glass-thickness with --through-port (the ports' glass, "
+                         "e.g. 8mm, from the housing's datasheet)")
+    if distortion != "standard":
+        raise InputError(f"expected --distortion standard with --through-port, got "
+                         f"{distortion}: the plate model holds 5 coefficients per lens")
+    return parse_length(glass_thickness)
 
 
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,

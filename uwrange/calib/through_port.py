@@ -1,0 +1,128 @@
+"""The bare lenses from an air calibration shot *through* flat ports of known glass.
+
+A housed camera that cannot be opened is calibrated in air through its port. The glass plate
+does not bend a ray's direction in air, it shifts it sideways by
+
+.. math::
+
+    s(\\theta) = t \\left(\\tan\\theta - \\tan\\theta_g\\right)\\cos\\theta,
+    \\qquad n_g \\sin\\theta_g = \\sin\\theta,
+
+so the views are no longer single-viewpoint: the shift seen from a board at distance Z is an
+image offset of about :math:`f\\,s(\\theta)/Z`, which plain Zhang absorbs into K and the
+distortion as an average over the views' distances (docs/optics.md §2j; on the bundled rig
+fx 915.5 px for a true 914.0, +0.17 %). Anything that then adds the port again
+(``refract --model radial``, or ``calibrate --refractive --air-calib``) counts the plate
+twice: route (b) read +0.39 % at the image corner with it (docs/benchmarks.md).
+
+:func:`remove_port_plate` re-adjusts the views with the plate in the model: the same bundle
+adjustment as the refractive calibration (:mod:`uwrange.calib.refractive`, an outer index of
+1, where the port distance drops out), lenses, extrinsics and board poses free, the glass
+thickness and index given, the ports aligned. The result is an ordinary air calibration
+(model ``none``) of the bare lenses.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from uwrange.calib.model import StereoCalibration
+from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
+from uwrange.calib.refractive import (
+    _G,
+    _NG,
+    INTRINSIC_PARAMETERS,
+    _adjust,
+    _camera_matrix,
+    _lens_globals,
+    _pnp_poses,
+    _Problem,
+    _reprojection_rms,
+)
+from uwrange.calib.zhang import CalibrationResult, StereoViews
+from uwrange.errors import InputError
+from uwrange.optics.refraction import FlatPort
+
+__all__ = ["remove_port_plate"]
+
+#: Port distance used in the model, m: in air it drops out of the projection (any value).
+_ANY_DISTANCE_M = 0.005
+
+
+def remove_port_plate(result: CalibrationResult, *, glass_thickness_m: float,
+                      glass_index: float = 1.52, alpha: float = 0.0
+                      ) -> tuple[StereoCalibration, dict]:
+    """Re-adjust a plain air calibration's views with the ports' glass plate in the model.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+        A plain Zhang calibration in air (:func:`uwrange.calib.zhang.calibrate_views`) of
+        views taken through the ports; its lenses and extrinsics start the adjustment and its
+        views are adjusted.
+    glass_thickness_m : float
+        Port glass thickness t, m (both cameras; 0-100 mm).
+    glass_index : float, optional
+        n_g.
+    alpha : float, optional
+        Rectification free scaling.
+
+    Returns
+    -------
+    calibration : StereoCalibration
+        The same rig with the bare lenses and the re-adjusted extrinsics: model ``none``,
+        calibrated in air, its RMS the adjustment's.
+    estimates : dict
+        ``{name: (value, std)}`` of the lens parameters (``fx_left`` ...) and ``rx`` ... ``Tz``.
+
+    Raises
+    ------
+    InputError
+        ``result`` is not an air calibration, or the thickness is out of range.
+    CalibrationError
+        A view's board pose cannot be found, or the adjustment does not converge.
+    """
+    start = result.calibration
+    if start.calibrated_in != "air" or start.refraction_model != "none":
+        raise InputError(f"expected an air calibration (model none) to take the port's plate "
+                         f"out of, got one calibrated in {start.calibrated_in} with model "
+                         f"{start.refraction_model!r}")
+    if not 0.0 < glass_thickness_m <= 0.1:
+        raise InputError(f"expected a glass thickness in (0, 100] mm, got "
+                         f"{glass_thickness_m * 1e3:g} mm")
+    views: StereoViews = result.views
+    g = _lens_globals(start)
+    g[_G["n_w"]] = 1.0
+    for side in ("left", "right"):
+        g[_G[f"d_{side}"]] = _ANY_DISTANCE_M
+        g[_G[f"t_{side}"]] = glass_thickness_m
+    port = FlatPort(_ANY_DISTANCE_M, glass_thickness_m, glass_index)
+    base = np.concatenate([g, _pnp_poses(views, g, 1.0, port)])
+    free = np.ones(base.size, bool)
+    free[:_NG] = False
+    lens_and_pose = [f"{p}_{s}" for s in ("left", "right") for p in INTRINSIC_PARAMETERS] + [
+        "rx", "ry", "rz", "Tx", "Ty", "Tz"]
+    for name in lens_and_pose:
+        free[_G[name]] = True
+    obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
+                for corners in (views.left_px, views.right_px))
+    problem = _Problem(views.board.object_points(np.float64), obs, float(glass_index), free,
+                       base, np.zeros(len(views.names), bool))
+    sol, cov = _adjust(problem)
+    full = problem.full(sol.x)
+    pos = {int(i): k for k, i in enumerate(np.flatnonzero(free))}
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    estimates = {n: (float(full[_G[n]]), float(std[pos[_G[n]]])) for n in lens_and_pose}
+    (K1, D1), (K2, D2) = _camera_matrix(full, "left"), _camera_matrix(full, "right")
+    R = cv2.Rodrigues(full[[_G["rx"], _G["ry"], _G["rz"]]].reshape(3, 1))[0]
+    T = full[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+    R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, views.image_size,
+                                       refraction_model="none", alpha=alpha)
+    per_view, rms = _reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))
+    calib = start.replace(K_left=K1, dist_left=D1, K_right=K2, dist_right=D2, R=R, T=T,
+                          R1=R1, R2=R2, P1=P1, P2=P2, Q=Q, rms_px=rms, per_view_rms_px=per_view,
+                          source=f"{start.source} through {glass_thickness_m * 1e3:g} mm ports "
+                                 f"(n_g {glass_index:g}): plate removed")
+    epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
+    return calib.replace(epipolar_error_px=epi), estimates
