@@ -10,10 +10,14 @@ does not bend a ray's direction in air, it shifts it sideways by
 
 so the views are no longer single-viewpoint: the shift seen from a board at distance Z is an
 image offset of about :math:`f\\,s(\\theta)/Z`, which plain Zhang absorbs into K and the
-distortion as an average over the views' distances (docs/optics.md §2j; on the bundled rig
-fx 915.5 px for a true 914.0, +0.17 %). Anything that then adds the port again
-(``refract --model radial``, or ``calibrate --refractive --air-calib``) counts the plate
-twice: route (b) read +0.39 % at the image corner with it (docs/benchmarks.md).
+distortion as an average over the views' distances (docs/optics.md §2j). On the exact
+corners of the bundled rig (8 mm glass) that gives fx 913.62 px for a true 914.0 (-0.04 %)
+and k3 -0.010 for -0.012, with residuals of only 0.003 px: the plate cannot be seen in the
+residuals of noisy corners, it has to be modelled from the known glass. Anything that then
+adds the port again (``refract --model radial``, or ``calibrate --refractive --air-calib``)
+counts the plate twice; on the bundled scenes route (b) read +0.39 % at the image corner
+with the plain air calibration and +0.25 % with the plate taken out (docs/benchmarks.md;
+the rest is that calibration's own focal-length error).
 
 :func:`remove_port_plate` re-adjusts the views with the plate in the model: the same bundle
 adjustment as the refractive calibration (:mod:`uwrange.calib.refractive`, an outer index of
