@@ -19,3 +19,21 @@ def require(path: Path) -> Path:
 @pytest.fixture(scope="session")
 def calib_data() -> Path:
     return require(CALIB_DATA / "scenes")
+
+
+def truth_mask_depth(scene: Path, calib: Path) -> tuple[float, float]:
+    """``uwrange measure`` of a rendered scene on its truth mask with ``calib``, through the
+    CLI: ``(measured depth, truth median depth)`` in m."""
+    import json
+
+    from click.testing import CliRunner
+
+    from uwrange.cli import main
+
+    res = CliRunner().invoke(main, [
+        "measure", str(scene / "left.jpg"), str(scene / "right.jpg"), "--calib", str(calib),
+        "--mask", str(scene / "target_mask.png"), "--json", "--quiet",
+        "--min-distance", "0.25", "--max-distance", "5"])
+    assert res.exit_code == 0, res.output
+    truth = json.loads((scene / "truth.json").read_text())["target"]["median_depth_m"]
+    return json.loads(res.stdout)["targets"][0]["depth_m"], truth

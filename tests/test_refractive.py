@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import CALIB_DATA, require
+from conftest import CALIB_DATA, require, truth_mask_depth
 
 from uwrange.calib.board import BoardSpec
 from uwrange.calib.file import read_calibration, write_calibration
@@ -453,8 +453,8 @@ def test_route_b_with_a_bare_lens_calibration_meets_the_issue_targets(bare_lens_
 
     Tolerance: issue 15's targets, 0.25 % up to 1 m and 0.5 % to 3 m. Measured with this
     23-view set: -0.22 % at 0.3 m, +0.10 % at the corner, +0.28 % at 2 m; with the bundled
-    through-port air calibration the corner reads +0.39 % (the plate counted twice), so the
-    corner case fails with the wrong air calibration.
+    through-port air calibration the corner reads +0.39 % (part of the plate counted twice,
+    and that set's own focal error), so the corner case fails with that air calibration.
     """
     root = require(CALIB_DATA / "scenes" / scene)
     calib = bare_lens_set / "water_b.yaml"
@@ -464,12 +464,7 @@ def test_route_b_with_a_bare_lens_calibration_meets_the_issue_targets(bare_lens_
                                 "--model", "radial", "--water-index", "1.34",
                                 "--port-distance", "5mm", "--glass-thickness", "8mm"])
         assert res.exit_code == 0, res.output
-    res = run.invoke(main, ["measure", str(root / "left.jpg"), str(root / "right.jpg"),
-                            "--calib", str(calib), "--mask", str(root / "target_mask.png"),
-                            "--json", "--quiet", "--min-distance", "0.25", "--max-distance", "5"])
-    assert res.exit_code == 0, res.output
-    depth_m = json.loads(res.stdout)["targets"][0]["depth_m"]
-    truth_m = json.loads((root / "truth.json").read_text())["target"]["median_depth_m"]
+    depth_m, truth_m = truth_mask_depth(root, calib)
     limit = 0.0025 if truth_m <= 1.0 else 0.005
     assert abs(depth_m / truth_m - 1) <= limit, (depth_m, truth_m)
 

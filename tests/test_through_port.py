@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import CALIB_DATA, require
+from conftest import CALIB_DATA, require, truth_mask_depth
 
 from uwrange.calib.board import BoardSpec
 from uwrange.calib.through_port import remove_port_plate
@@ -91,10 +91,5 @@ def test_route_b_from_the_through_port_air_set_at_the_image_corner(tmp_path):
                  ):
         res = run.invoke(main, args)
         assert res.exit_code == 0, res.output
-    res = run.invoke(main, ["measure", str(scene / "left.jpg"), str(scene / "right.jpg"),
-                            "--calib", str(water), "--mask", str(scene / "target_mask.png"),
-                            "--json", "--quiet", "--min-distance", "0.25", "--max-distance", "5"])
-    assert res.exit_code == 0, res.output
-    depth_m = json.loads(res.stdout)["targets"][0]["depth_m"]
-    truth_m = json.loads((scene / "truth.json").read_text())["target"]["median_depth_m"]
+    depth_m, truth_m = truth_mask_depth(scene, water)
     assert abs(depth_m / truth_m - 1) < 0.003, (depth_m, truth_m)
