@@ -37,3 +37,21 @@ def truth_mask_depth(scene: Path, calib: Path) -> tuple[float, float]:
     assert res.exit_code == 0, res.output
     truth = json.loads((scene / "truth.json").read_text())["target"]["median_depth_m"]
     return json.loads(res.stdout)["targets"][0]["depth_m"], truth
+
+
+def exact_views(board, truth: dict, noise_px: float = 0.0, seed: int = 0):
+    """The exact projected corners of a rendered calibration set's ``truth.json`` (plus
+    Gaussian noise of ``noise_px``) as :class:`~uwrange.calib.zhang.StereoViews`."""
+    import numpy as np
+
+    from uwrange.calib.zhang import StereoViews
+
+    rng = np.random.default_rng(seed)
+    left, right = [], []
+    for view in truth["views"]:
+        for out, key in ((left, "corners_left_px"), (right, "corners_right_px")):
+            c = np.array(view[key], np.float64)
+            out.append(c + rng.normal(0.0, noise_px, c.shape))
+    n = len(left)
+    return StereoViews(tuple(f"v{i:02d}" for i in range(n)), tuple(left), tuple(right),
+                       ("exact",) * n, tuple(truth["rig"]["left"]["image_size"]), board)

@@ -9,6 +9,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import exact_views
+from test_refractive import BOARD, _truth
 
 from uwrange.calib.propagation import (
     calibration_depth_sigma_m,
@@ -23,13 +25,11 @@ from uwrange.stereo.triangulate import RaytraceTriangulator
 from uwrange.synth.rig import rig_from_dict
 from uwrange.synth.truth import truth_air_calibration
 
-from test_refractive import _exact_views, _truth
-
 
 def _calibration(noise_px, seed):
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    return calibrate_refractive(_exact_views(truth, noise_px, seed=seed), air=air,
+    return calibrate_refractive(exact_views(BOARD, truth, noise_px, seed=seed), air=air,
                                 glass_thickness_m=0.008).calibration
 
 

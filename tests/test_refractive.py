@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import CALIB_DATA, require, truth_mask_depth
+from conftest import CALIB_DATA, exact_views, require, truth_mask_depth
 
 from uwrange.calib.board import BoardSpec
 from uwrange.calib.file import read_calibration, write_calibration
@@ -36,18 +36,6 @@ BOARD = BoardSpec(10, 7, 0.022)
 
 def _truth(kind="water"):
     return json.loads((require(CALIB_DATA / kind / "truth.json")).read_text())
-
-
-def _exact_views(truth, noise_px=0.0, seed=0) -> StereoViews:
-    rng = np.random.default_rng(seed)
-    left, right = [], []
-    for view in truth["views"]:
-        for out, key in ((left, "corners_left_px"), (right, "corners_right_px")):
-            c = np.array(view[key], np.float64)
-            out.append(c + rng.normal(0.0, noise_px, c.shape))
-    n = len(left)
-    return StereoViews(tuple(f"v{i:02d}" for i in range(n)), tuple(left), tuple(right),
-                       ("exact",) * n, tuple(truth["rig"]["left"]["image_size"]), BOARD)
 
 
 # ---------------------------------------------------------------- optics additions
@@ -87,7 +75,7 @@ def test_exact_corners_give_the_renderers_port_and_water_exactly():
     """Noise-free projections of the renderer's geometry: the model is the renderer's."""
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    res = calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008)
+    res = calibrate_refractive(exact_views(BOARD, truth), air=air, glass_thickness_m=0.008)
     est = res.estimates
     assert res.rms_px["stereo"] < 1e-4
     assert abs(est["n_w"][0] - 1.34) < 1e-6
@@ -107,7 +95,7 @@ def test_noisy_corners_std_matches_the_actual_error():
     """0.1 px of corner noise: the errors are within 3 of the reported standard deviations."""
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    res = calibrate_refractive(_exact_views(truth, 0.1, seed=5), air=air,
+    res = calibrate_refractive(exact_views(BOARD, truth, 0.1, seed=5), air=air,
                                glass_thickness_m=0.008)
     est = res.estimates
     msg = format_refractive_summary(res)
@@ -175,25 +163,25 @@ def test_tilted_ports_rendered_by_synth_are_recovered(tmp_path):
 def test_water_index_is_required_without_air_lens_model():
     truth = _truth()
     with pytest.raises(InputError, match="water-index"):
-        calibrate_refractive(_exact_views(truth))
+        calibrate_refractive(exact_views(BOARD, truth))
 
 
 def test_air_calibration_must_be_an_air_one():
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
     with pytest.raises(InputError, match="in-air calibration"):
-        calibrate_refractive(_exact_views(truth), air=air.replace(calibrated_in="water"))
+        calibrate_refractive(exact_views(BOARD, truth), air=air.replace(calibrated_in="water"))
 
 
 def test_fixed_extrinsics_need_an_air_calibration():
     with pytest.raises(InputError, match="air-calib"):
-        calibrate_refractive(_exact_views(_truth()), water_index=1.34, estimate_extrinsics=False)
+        calibrate_refractive(exact_views(BOARD, _truth()), water_index=1.34, estimate_extrinsics=False)
 
 
 def test_too_few_views_and_bad_values_are_refused():
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    views = _exact_views(truth)
+    views = exact_views(BOARD, truth)
     with pytest.raises(Exception, match="at least 3"):
         calibrate_refractive(views.subset([0, 1]), air=air)
     with pytest.raises(InputError, match="water index in 1.30-1.40"):
@@ -208,7 +196,7 @@ def test_too_few_views_and_bad_values_are_refused():
 def test_raytrace_file_round_trip_and_tilted_rectification(tmp_path):
     truth = _truth()
     rig = rig_from_dict(truth["rig"])
-    res = calibrate_refractive(_exact_views(truth), air=truth_air_calibration(rig),
+    res = calibrate_refractive(exact_views(BOARD, truth), air=truth_air_calibration(rig),
                                glass_thickness_m=0.008)
     calib = res.calibration.replace(port_left=FlatPort.tilted(0.005, 0.008, tilt_x_rad=0.01))
     path = write_calibration(calib, tmp_path / "rt.yaml")
@@ -228,7 +216,7 @@ def test_raytrace_file_round_trip_and_tilted_rectification(tmp_path):
 def test_raytrace_without_ports_is_refused_in_memory_and_on_read(tmp_path):
     truth = _truth()
     rig = rig_from_dict(truth["rig"])
-    calib = calibrate_refractive(_exact_views(truth), air=truth_air_calibration(rig),
+    calib = calibrate_refractive(exact_views(BOARD, truth), air=truth_air_calibration(rig),
                                  glass_thickness_m=0.008).calibration
     with pytest.raises(InputError, match="port for each camera"):
         calib.replace(port_right=None)
@@ -344,7 +332,7 @@ def test_air_views_and_air_calibration_of_another_size_or_board_are_refused():
     """Both checks run before any optimisation: the in-air data must describe the same
     camera (image size) and board as the in-water views."""
     truth = _truth()
-    views = _exact_views(truth)
+    views = exact_views(BOARD, truth)
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
     other_size = dataclasses.replace(views, image_size=(640, 480))
     with pytest.raises(InputError, match="air views of the same board and image size"):
@@ -367,7 +355,7 @@ def test_corrupted_corners_are_refused_before_the_adjustment(corrupt, words):
 
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    views = _exact_views(truth)
+    views = exact_views(BOARD, truth)
     left = list(views.left_px)
     left[3] = corrupt(left[3])
     with pytest.raises(CalibrationError, match=words):
@@ -384,7 +372,7 @@ def test_a_wrong_given_water_index_ends_in_one_error_naming_the_values():
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
     with pytest.raises(CalibrationError, match=r"got d_left = -[0-9.]+ mm \(range 0\.0 mm to "
                                                r"200\.0 mm\).*--water-index .* may be wrong"):
-        calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008,
+        calibrate_refractive(exact_views(BOARD, truth), air=air, glass_thickness_m=0.008,
                              water_index=1.30)
 
 
@@ -396,7 +384,7 @@ def test_a_failed_board_pose_is_refused(monkeypatch):
 
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    views = _exact_views(truth)
+    views = exact_views(BOARD, truth)
 
     def failing_pnp(obj, img, K, D, flags=None):
         return False, np.zeros((3, 1)), np.zeros((3, 1))
@@ -427,7 +415,7 @@ def test_non_finite_adjustment_residuals_are_refused(monkeypatch):
 
     monkeypatch.setattr(scipy.optimize, "least_squares", nan_ending)
     with pytest.raises(CalibrationError, match="non-finite residuals; check the views"):
-        calibrate_refractive(_exact_views(truth), air=air, glass_thickness_m=0.008)
+        calibrate_refractive(exact_views(BOARD, truth), air=air, glass_thickness_m=0.008)
 
 
 @pytest.fixture(scope="module")
@@ -514,7 +502,7 @@ def test_bare_lens_air_views_fix_the_lenses_and_the_water_views_the_port():
     adjustment (lenses free) returns the renderer's port and water index. Taking the same bare
     views as if seen through the ports (the flag left off) puts a plate that is not there into
     the lens model, and d moves by millimetres: the flag is what makes the model right."""
-    water, bare = _exact_views(_truth()), _bare_air_views()
+    water, bare = exact_views(BOARD, _truth()), _bare_air_views()
     res = calibrate_refractive(water, air_views=bare, air_views_bare=True, glass_thickness_m=0.008)
     est = res.estimates
     msg = format_refractive_summary(res)
@@ -530,4 +518,4 @@ def test_bare_lens_air_views_fix_the_lenses_and_the_water_views_the_port():
 
 def test_bare_air_views_need_air_views():
     with pytest.raises(InputError, match="--air-views with --air-views-bare"):
-        calibrate_refractive(_exact_views(_truth()), air_views_bare=True, water_index=1.34)
+        calibrate_refractive(exact_views(BOARD, _truth()), air_views_bare=True, water_index=1.34)

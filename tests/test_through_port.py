@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import CALIB_DATA, require, truth_mask_depth
+from conftest import CALIB_DATA, exact_views, require, truth_mask_depth
 
 from uwrange.calib.board import BoardSpec
 from uwrange.calib.through_port import remove_port_plate
-from uwrange.calib.zhang import StereoViews, calibrate_views
+from uwrange.calib.zhang import calibrate_views
 from uwrange.cli import main
 from uwrange.errors import InputError
 
@@ -22,11 +22,7 @@ BOARD = BoardSpec(10, 7, 0.022)
 def _exact_air_result():
     """Plain Zhang on the exact corners of calib_data/air (rendered through 8 mm ports)."""
     truth = json.loads(require(CALIB_DATA / "air" / "truth.json").read_text())
-    left = tuple(np.asarray(v["corners_left_px"], np.float64) for v in truth["views"])
-    right = tuple(np.asarray(v["corners_right_px"], np.float64) for v in truth["views"])
-    n = len(left)
-    views = StereoViews(tuple(f"v{i:02d}" for i in range(n)), left, right, ("exact",) * n,
-                        tuple(truth["rig"]["left"]["image_size"]), BOARD)
+    views = exact_views(BOARD, truth)
     return truth["rig"], calibrate_views(views, medium="air", prune_k=None, min_views=3)
 
 

@@ -153,10 +153,13 @@ class _Problem:
             a = np.empty_like(Xc)
             # Views in air see the same ports with an outer index of 1 (the plate only
             # shifts rays there, and d drops out), or no port at all (bare lenses).
+            ported = [(wet, g[_G["n_w"]])]
             if self.bare_air:
                 a[~wet] = Xc[~wet]
-            for rows, outer in ((wet, g[_G["n_w"]]), (~wet, 1.0)):
-                if rows.any() and (outer != 1.0 or not self.bare_air):
+            else:
+                ported.append((~wet, 1.0))
+            for rows, outer in ported:
+                if rows.any():
                     a[rows] = project_through_port(Xc[rows], normal, g[_G[f"d_{side}"]],
                                                    g[_G[f"t_{side}"]], self.glass_index, outer)
             K, D = _camera_matrix(g, side)
@@ -183,7 +186,8 @@ class _Problem:
         col_of = {int(c): i for i, c in enumerate(cols)}
         S = lil_matrix((m, len(cols)), dtype=np.int8)
         for k, side in enumerate(_SIDES):
-            uses = ["n_w"] + [f"{p}_{side}" for p in ("d", "t", "tilt_x", "tilt_y")]
+            ports = tuple(f"{p}_{side}" for p in ("d", "t", "tilt_x", "tilt_y"))
+            uses = ["n_w", *ports]
             uses += [f"{p}_{side}" for p in INTRINSIC_PARAMETERS]
             if side == "right":
                 uses += ["rx", "ry", "rz", "Tx", "Ty", "Tz"]
@@ -191,9 +195,7 @@ class _Problem:
                 r0 = (k * self.n_views + v) * per_view
                 rows = slice(r0, r0 + per_view)
                 # n_w acts on water views only; the ports on no bare-lens air view.
-                dry = () if self.in_water[v] else (
-                    ("n_w",) + tuple(f"{q}_{side}" for q in ("d", "t", "tilt_x", "tilt_y"))
-                    if self.bare_air else ("n_w",))
+                dry = () if self.in_water[v] else ("n_w",) + (ports if self.bare_air else ())
                 for u in uses:
                     if _G[u] in col_of and u not in dry:
                         S[rows, col_of[_G[u]]] = 1
@@ -316,6 +318,28 @@ def _reprojection_rms(res: np.ndarray) -> tuple[np.ndarray, dict]:
            "right": float(np.sqrt(np.mean(np.sum(res[1] ** 2, axis=2)))),
            "stereo": float(np.sqrt(np.mean(np.sum(res ** 2, axis=3))))}
     return per_view, rms
+
+
+def _estimates(full: np.ndarray, free: np.ndarray, cov: np.ndarray) -> dict:
+    """``{name: (value, std)}`` of every global parameter; ``std`` None where it was fixed."""
+    pos = {int(i): k for k, i in enumerate(np.flatnonzero(free))}
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return {name: (float(full[i]), float(std[pos[i]]) if i in pos else None)
+            for name, i in _G.items()}
+
+
+def _rig_of(g: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(K1, D1, K2, D2, R, T)`` held by a global vector (5 distortion coefficients)."""
+    (K1, D1), (K2, D2) = _camera_matrix(g, "left"), _camera_matrix(g, "right")
+    R = cv2.Rodrigues(g[[_G["rx"], _G["ry"], _G["rz"]]].reshape(3, 1))[0]
+    return K1, D1, K2, D2, R, g[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+
+
+def _bare_needs_air_views(air_views_bare: bool, air_views) -> None:
+    """Refuse ``--air-views-bare`` without ``--air-views`` (before any corner is detected)."""
+    if air_views_bare and air_views is None:
+        raise InputError("expected --air-views with --air-views-bare (the folder of board pairs "
+                         "taken with the ports off), got none")
 
 
 def _lens_globals(calib: StereoCalibration) -> np.ndarray:
@@ -504,9 +528,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         raise InputError(f"expected air views of the same board and image size, got "
                          f"{air_views.board.cols}x{air_views.board.rows} at {air_views.image_size} "
                          f"vs {views.board.cols}x{views.board.rows} at {views.image_size}")
-    if air_views_bare and air_views is None:
-        raise InputError("expected --air-views with --air-views-bare (the folder of board pairs "
-                         "taken with the ports off), got none")
+    _bare_needs_air_views(air_views_bare, air_views)
     if air is None and not estimate_extrinsics:
         raise InputError("expected --air-calib to keep the air extrinsics fixed, got none")
     if water_index is not None and not 1.30 <= water_index <= 1.40:
@@ -574,9 +596,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     free_idx = np.flatnonzero(free)
     gfree = [i for i in free_idx if i < _NG]
     pos = {int(i): k for k, i in enumerate(free_idx)}
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    estimates = {name: (float(full[i]), float(std[pos[i]]) if i in pos else None)
-                 for name, i in _G.items()}
+    estimates = _estimates(full, free, cov)
     gpos = [pos[i] for i in gfree]
     gcov = cov[np.ix_(gpos, gpos)]
     gnames = tuple(GLOBAL_PARAMETERS[i] for i in gfree)
@@ -619,12 +639,10 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     mean_port = FlatPort(0.5 * (ports["left"].distance_m + ports["right"].distance_m),
                          0.5 * (ports["left"].thickness_m + ports["right"].thickness_m), glass_index)
     delta = virtual_centre_shift_m(mean_port, n_w)
-    (K1, D1), (K2, D2) = _camera_matrix(gfull, "left"), _camera_matrix(gfull, "right")
+    K1, D1, K2, D2, R, T = _rig_of(gfull)
     if not lenses_free:
         # Keep the air file's own coefficient count (e.g. rational) when the lenses were fixed.
         D1, D2 = air.dist_left.copy(), air.dist_right.copy()
-    R = cv2.Rodrigues(gfull[[_G["rx"], _G["ry"], _G["rz"]]].reshape(3, 1))[0]
-    T = gfull[[_G["Tx"], _G["Ty"], _G["Tz"]]]
     # Which camera is left, as the plain calibration checks (zhang.py): swapped images fit as
     # well and every depth is then wrong (issue 16). Without an air calibration the in-water
     # Zhang start has already checked it; with --air-calib the adjustment starts from the air
@@ -723,6 +741,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     -------
     RefractiveCalibrationResult
     """
+    _bare_needs_air_views(air_views_bare, air_views)
     air = None if air_calib is None else read_calibration(air_calib)
     pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
                              side_by_side=side_by_side, frame_glob=frame_glob)

@@ -28,7 +28,6 @@ thickness and index given, the ports aligned. The result is an ordinary air cali
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from uwrange.calib.model import StereoCalibration
@@ -38,11 +37,12 @@ from uwrange.calib.refractive import (
     _NG,
     INTRINSIC_PARAMETERS,
     _adjust,
-    _camera_matrix,
+    _estimates,
     _lens_globals,
     _pnp_poses,
     _Problem,
     _reprojection_rms,
+    _rig_of,
 )
 from uwrange.calib.zhang import CalibrationResult, StereoViews
 from uwrange.errors import InputError
@@ -115,12 +115,8 @@ def remove_port_plate(result: CalibrationResult, *, glass_thickness_m: float,
                        base, np.zeros(len(views.names), bool))
     sol, cov = _adjust(problem)
     full = problem.full(sol.x)
-    pos = {int(i): k for k, i in enumerate(np.flatnonzero(free))}
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    estimates = {n: (float(full[_G[n]]), float(std[pos[_G[n]]])) for n in lens_and_pose}
-    (K1, D1), (K2, D2) = _camera_matrix(full, "left"), _camera_matrix(full, "right")
-    R = cv2.Rodrigues(full[[_G["rx"], _G["ry"], _G["rz"]]].reshape(3, 1))[0]
-    T = full[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+    estimates = {n: v for n, v in _estimates(full, free, cov).items() if n in lens_and_pose}
+    K1, D1, K2, D2, R, T = _rig_of(full)
     R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, views.image_size,
                                        refraction_model="none", alpha=alpha)
     per_view, rms = _reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))

@@ -79,10 +79,10 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
     """Stereo-calibrate from chessboard image pairs in FOLDER."""
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
+    refractive_flags = refractive or air_calib or air_views or air_views_bare or no_tilt
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
-                                  refractive or air_calib or air_views or air_views_bare or no_tilt)
-    if plate_m is None and (refractive or air_calib or air_views or air_views_bare
-                            or glass_thickness or no_tilt):
+                                  refractive_flags)
+    if plate_m is None and (refractive_flags or glass_thickness):
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
                               air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
@@ -129,9 +129,6 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
         raise InputError("expected --refractive with --medium water for --air-calib, "
                          "--air-views, --air-views-bare, --glass-thickness or --no-tilt, got "
                          f"{'--refractive' if refractive else 'no --refractive'} and --medium {medium}")
-    if air_views_bare and not air_views:  # before minutes of corner detection
-        raise InputError("expected --air-views with --air-views-bare (the folder of board pairs "
-                         "taken with the ports off), got none")
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_refractive_calibration(
             folder, board, output=output, air_calib=air_calib, air_views=air_views,
