@@ -23,6 +23,7 @@ from uwrange.calib.foreign import read_middlebury_calib
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import CalibrationFileError, InputError
 from uwrange.optics.refraction import FlatPort
+from uwrange.io import guard
 from uwrange.io.atomic import atomic_path
 
 __all__ = ['FORMAT_VERSION', 'DEFAULT_CALIBRATION_FILE', 'write_calibration', 'read_calibration']
@@ -186,6 +187,7 @@ def read_calibration(path: str | os.PathLike) -> StereoCalibration:
     if not p.is_file():
         raise CalibrationFileError(f"expected a calibration file at {p}, got no such file; "
                                    "run uwrange calibrate first or pass --calib")
+    guard.note_input(p)
     head = p.read_bytes()[:4096].decode("utf-8", "replace")
     if re.search(r"^\s*cam0\s*=", head, re.M):
         return read_middlebury_calib(p)

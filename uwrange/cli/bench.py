@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option, name_list, output_folder
+from uwrange.cli.options import echo_json, guarded, json_option, name_list, output_folder
 from uwrange.io.progress import Progress
 
 __all__ = ["bench"]
@@ -34,6 +34,7 @@ def _expected_steps(root: Path, options) -> int:
 
 
 @click.command("bench")
+@guarded()
 @click.argument("dataset_dir", required=False, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--repeats", type=click.IntRange(1, 100), default=3, show_default=True,
               help="Timed runs per configuration, after one warm-up.")

@@ -19,7 +19,14 @@ from uwrange.calib.zhang import (
     DISTORTION_MODELS,
     compare_air_water,
 )
-from uwrange.cli.options import echo_json, json_option, output_file, output_folder, water_index
+from uwrange.cli.options import (
+    echo_json,
+    guarded,
+    json_option,
+    output_file,
+    output_folder,
+    water_index,
+)
 from uwrange.io.progress import Progress
 from uwrange.optics.water import WATER_PRESETS
 
@@ -27,6 +34,7 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 
 
 @click.command()
+@guarded()
 @click.argument("folder", type=click.Path(file_okay=False))
 @click.option("--corners", required=True, help="Inner corners COLSxROWS (not squares), e.g. 10x7.")
 @click.option("--square", required=True, help="Square side with unit: 22mm, 2.2cm, 0.022m.")
@@ -142,6 +150,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
 
 
 @click.command()
+@guarded()
 @click.argument("air_calib", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               callback=output_file, help="Water calibration file to write.")

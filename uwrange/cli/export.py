@@ -5,12 +5,13 @@ from __future__ import annotations
 import click
 
 from uwrange.calib.foreign import EXPORT_FORMATS
-from uwrange.cli.options import output_folder
+from uwrange.cli.options import guarded, output_folder
 
 __all__ = ["export"]
 
 
 @click.command("export")
+@guarded()
 @click.argument("calib", type=click.Path(dir_okay=False))
 @click.option("--to", "to", required=True, type=click.Choice(EXPORT_FORMATS),
               help="ros: left.yaml + right.yaml camera_info; opencv: intrinsics.yml + "

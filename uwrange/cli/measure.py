@@ -15,7 +15,14 @@ from pathlib import Path
 import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
-from uwrange.cli.options import distance_m, echo_json, json_option, number_list, output_folder
+from uwrange.cli.options import (
+    distance_m,
+    echo_json,
+    guarded,
+    json_option,
+    number_list,
+    output_folder,
+)
 from uwrange.errors import InputError
 from uwrange.pipeline.config import RUN_CONFIG_NAME, RunConfig
 from uwrange.pipeline.run import VARIANTS
@@ -25,6 +32,7 @@ __all__ = ["measure"]
 
 
 @click.command("measure")
+@guarded()
 @click.argument("left", type=click.Path(path_type=Path))
 @click.argument("right", type=click.Path(path_type=Path), required=False)
 @click.option("--calib", "calib", type=click.Path(path_type=Path),

@@ -6,6 +6,7 @@ through :class:`uwrange.cli.UwrangeGroup`).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -16,7 +17,8 @@ from typing import Any
 import click
 
 __all__ = ["json_option", "echo_json", "number_list", "parse_numbers", "name_list",
-           "check_output_path", "output_folder", "output_file", "water_index", "distance_m"]
+           "check_output_path", "output_folder", "output_file", "water_index", "distance_m",
+           "guarded", "path_roles"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -130,6 +132,7 @@ def _output_callback(folder: bool) -> Callable:
         checked = check_output_path(value, folder=folder, option=name)
         return checked if isinstance(value, Path) else value
 
+    callback.output_kind = "folder" if folder else "file"  # read by path_roles
     return callback
 
 
@@ -156,3 +159,75 @@ def distance_m(ctx: click.Context, param: click.Parameter, value: float | None) 
     if value is not None and not (math.isfinite(value) and value > 0):
         raise click.BadParameter(f"expected a positive distance in metres, got {value:g}")
     return value
+
+
+def path_roles(command: click.Command, params: dict) -> tuple[list, list]:
+    """The input and the output paths among a command's parsed parameters.
+
+    A :class:`click.Path` parameter is an output when its callback is :data:`output_folder`
+    or :data:`output_file`, else an input.
+
+    Returns
+    -------
+    inputs : list of path
+        The values given (``multiple``/``nargs`` values flattened; ``None`` left out).
+    outputs : list of (path, str)
+        Each output value with its kind, ``"file"`` or ``"folder"``.
+    """
+    inputs, outputs = [], []
+    for param in command.params:
+        if not isinstance(param.type, click.Path) or params.get(param.name) is None:
+            continue
+        value = params[param.name]
+        values = list(value) if isinstance(value, (tuple, list)) else [value]
+        kind = getattr(param.callback, "output_kind", None)
+        if kind is None:
+            inputs.extend(values)
+        else:
+            outputs.extend((v, kind) for v in values)
+    return inputs, outputs
+
+
+def guarded(*, whole_folder: bool = False) -> Callable:
+    """Add ``--force`` to a command that writes, and start its run's output guard.
+
+    Before the command's work, a new run of :mod:`uwrange.io.guard` begins: every input path
+    argument is noted, and each output file (``-o``) is checked at once: not an input, and not
+    an existing file unless ``--force``. The atomic writers check every file again as it is
+    written (the names a folder receives are known only then).
+
+    Parameters
+    ----------
+    whole_folder : bool, optional
+        The command's output folder is written whole (``synth``): it is checked at once too
+        (not an input, holds no input, empty or new unless ``--force``).
+
+    Raises
+    ------
+    InputError
+        At the start of the command, from :func:`uwrange.io.guard.claim_file` or
+        :func:`~uwrange.io.guard.claim_folder`.
+    """
+
+    def decorate(fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def wrapper(*args, force: bool = False, **kwargs):
+            from uwrange.io import guard
+
+            guard.begin_run(force=force)
+            ctx = click.get_current_context()
+            inputs, outputs = path_roles(ctx.command, ctx.params)
+            guard.note_inputs(inputs)
+            for out, kind in outputs:
+                if kind == "file":
+                    guard.claim_file(out)
+                elif whole_folder:
+                    guard.claim_folder(out)
+            return fn(*args, **kwargs)
+
+        wrapper.guarded = True  # read by the tests that enumerate the writing commands
+        return click.option(
+            "--force", is_flag=True,
+            help="Replace output files that already exist (never this run's inputs).")(wrapper)
+
+    return decorate

@@ -6,13 +6,14 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option, output_folder
+from uwrange.cli.options import echo_json, guarded, json_option, output_folder
 from uwrange.pipeline.config import SegmentOptions
 
 __all__ = ["segment"]
 
 
 @click.command("segment")
+@guarded()
 @click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
 @click.option("--model", type=click.Path(path_type=Path),
               help="ONNX segmentation model (card next to it); default: the bundled model.")

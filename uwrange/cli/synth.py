@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import number_list, output_folder
+from uwrange.cli.options import guarded, number_list, output_folder
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
@@ -51,6 +51,7 @@ def synth() -> None:
 
 
 @synth.command("calib")
+@guarded(whole_folder=True)
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--medium", type=click.Choice(["air", "water"]), default="water", show_default=True)
 @click.option("--views", type=click.IntRange(1, 500), default=23, show_default=True)
@@ -79,6 +80,7 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height
 
 
 @synth.command("scene")
+@guarded(whole_folder=True)
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--distance", "distance_m", type=float, required=True, help="Target distance in m.")
 @click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
@@ -96,7 +98,9 @@ def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_ind
 
 
 @synth.command("dataset")
-@click.argument("root", type=click.Path(file_okay=False, path_type=Path))
+@guarded()
+@click.argument("root", type=click.Path(file_okay=False, path_type=Path),
+                callback=output_folder)
 @click.option("--views", type=click.IntRange(1, 500), default=23, show_default=True)
 @click.option("--scene", "scenes", multiple=True, type=click.Choice(sorted(BUNDLED_SCENES)),
               help="Only these bundled scenes (repeatable); default all.")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option, output_file
+from uwrange.cli.options import echo_json, guarded, json_option, output_file
 
 __all__ = ["train"]
 
@@ -19,6 +19,7 @@ _FORMATS = ("auto", "png", "coco", "labelme")
 
 
 @click.command("train")
+@guarded()
 @click.argument("images", type=click.Path(path_type=Path))
 @click.argument("masks", type=click.Path(path_type=Path))
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(path_type=Path),
@@ -53,6 +54,9 @@ def train(images, masks, out_path, init, card, fmt, classes, target, epochs, val
         raise InputError(f"expected -o to name an .onnx file, got {out_path}")
     if out_path.is_dir():
         raise InputError(f"expected -o to name a file, got the folder {out_path}")
+    from uwrange.io import guard
+
+    guard.claim_file(out_path.with_suffix(".yaml"))  # its card, checked before the training
     try:
         import torch
     except ImportError as exc:

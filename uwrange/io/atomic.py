@@ -11,8 +11,10 @@ The one place in uwrange that does temp-and-rename. Three shapes of writer:
 - :func:`atomic_update` yields a temporary folder whose files join an output folder together
   (``measure --out``): other files already there are kept, a lock keeps a second run out.
 
-All three put the temporary next to the target (same file system, so :func:`os.replace` is
+All four put the temporary next to the target (same file system, so :func:`os.replace` is
 atomic), remove it on any failure (Ctrl-C included) and leave an existing target untouched.
+Each asks the run's guard (:mod:`uwrange.io.guard`) first: no output replaces an input of
+the same run, nor a file the run did not write unless ``--force`` was given.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from pathlib import Path
 from typing import IO
 
 from uwrange.errors import InputError, UwrangeError, os_error
+from uwrange.io import guard
 
 __all__ = ['atomic_write', 'atomic_path', 'atomic_folder', 'atomic_update']
 
@@ -51,7 +54,9 @@ def atomic_write(path: str | os.PathLike) -> Iterator[IO[bytes]]:
     Raises
     ------
     InputError
-        If the path is wrong (a file where a folder is expected, a name too long).
+        If the path is wrong (a file where a folder is expected, a name too long), is an input
+        of this run, or is an existing file this run did not write (without ``--force``;
+        :func:`uwrange.io.guard.claim_file`).
     EnvironmentFault
         If the machine refuses the write (disk full, read-only file system, permissions):
         ``"no space left on device writing out/x.png; ..."`` (exit status 3).
@@ -62,6 +67,7 @@ def atomic_write(path: str | os.PathLike) -> Iterator[IO[bytes]]:
     re-raised and an existing file at ``path`` is left untouched.
     """
     target = Path(path)
+    guard.claim_file(target)
     tmp = target.with_name(f".{target.name}.{secrets.token_hex(4)}.tmp")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -132,8 +138,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     Raises
     ------
     InputError
-        If the path is wrong, or the block ends without having created the temporary file (a
-        writer that failed silently).
+        If the path is wrong, is an input of this run or an existing file this run did not
+        write (without ``--force``), or the block ends without having created the temporary
+        file (a writer that failed silently).
     EnvironmentFault
         If the machine refuses the write or the rename (disk full, read-only, permissions).
 
@@ -145,6 +152,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     file at ``path`` is left untouched.
     """
     target = Path(path)
+    guard.claim_file(target)
     _make_parent(target)
     tmp = _sibling(target, "tmp", target.suffix)
     with _removed_on_failure(tmp, target, "writing"):
@@ -163,16 +171,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 @contextmanager
-def atomic_folder(path: str | os.PathLike, *, replace: bool = False) -> Iterator[Path]:
+def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary folder that is renamed onto ``path`` whole, only if the block succeeds.
 
     Parameters
     ----------
     path : str or path-like
-        Final folder; its parent is created if missing.
-    replace : bool, optional
-        Replace an existing non-empty folder at ``path`` (it is removed only after the new one
-        is complete). Without it such a folder is an error, raised before the block runs.
+        Final folder; its parent is created if missing. An existing non-empty folder is
+        replaced (removed only after the new one is complete) when the run's guard allows
+        it: this run wrote it, or ``--force`` (:func:`uwrange.io.guard.claim_folder`).
 
     Yields
     ------
@@ -183,30 +190,29 @@ def atomic_folder(path: str | os.PathLike, *, replace: bool = False) -> Iterator
     Raises
     ------
     InputError
-        If ``path`` is a file, is a non-empty folder and ``replace`` is false, or a folder
-        cannot be created or renamed.
+        If ``path`` is a file, is or holds an input of this run, is a non-empty folder the
+        run may not replace, or a folder cannot be created or renamed.
 
     Notes
     -----
-    With ``replace``, the old folder is first renamed aside (``.<name>.<random>.old``), the new
+    When replacing, the old folder is first renamed aside (``.<name>.<random>.old``), the new
     one renamed in, then the old one deleted; if the second rename fails the old folder is put
     back. A failure inside the block removes the temporary folder and keeps the old one.
     """
     target = Path(path)
 
     def check_target() -> bool:
-        """True if an (empty or, with ``replace``, any) folder is in the way."""
+        """True if a folder the run may replace is in the way."""
         if not target.exists() and not target.is_symlink():
             return False
         if not target.is_dir() or target.is_symlink():
             raise InputError(f"expected a folder (or nothing) at {target}, got a file; remove it "
                              "or choose another output folder")
-        if not replace and any(target.iterdir()):
-            raise InputError(f"expected an empty or new folder at {target}, got one with files; "
-                             "remove it or choose another output folder")
+        guard.claim_folder(target)
         return True
 
-    check_target()
+    if not check_target():
+        guard.claim_folder(target)
     _make_parent(target)
     tmp = _sibling(target, "tmp")
     try:
@@ -286,6 +292,19 @@ class _SignalsHeld:
         return False
 
 
+def _claim_into(src: Path, dst: Path) -> None:
+    """Ask the guard for every file that moving ``src`` into ``dst`` would create or replace,
+    before anything moves (a refusal leaves ``dst`` as it was)."""
+    for entry in src.iterdir():
+        dest = dst / entry.name
+        if entry.is_dir() and not entry.is_symlink() and dest.is_dir():
+            _claim_into(entry, dest)
+        elif entry.is_dir() and not entry.is_symlink():
+            guard.claim_folder(dest)
+        else:
+            guard.claim_file(dest)
+
+
 def _move_into(src: Path, dst: Path, last: tuple[str, ...]) -> None:
     """Move every entry of ``src`` into the existing folder ``dst``; names in ``last`` last."""
     entries = sorted(src.iterdir(), key=lambda e: (e.name in last, last.index(e.name)
@@ -323,7 +342,9 @@ def atomic_update(path: str | os.PathLike, *, last: tuple[str, ...] = ("result.j
     Raises
     ------
     InputError
-        ``path`` is a file, or another run holds its lock ``.<name>.lock`` (next to it).
+        ``path`` is a file, another run holds its lock ``.<name>.lock`` (next to it), or a
+        file of the set would replace an input of this run, or an existing file this run did
+        not write (without ``--force``; :mod:`uwrange.io.guard`).
     EnvironmentFault
         The disk is full, the file system read-only, ... (through the writers, or moving).
 
@@ -353,6 +374,7 @@ def atomic_update(path: str | os.PathLike, *, last: tuple[str, ...] = ("result.j
             raise os_error(exc, "creating a folder next to", target) from exc
         try:
             yield tmp
+            _claim_into(tmp, target)
             with _SignalsHeld():
                 if not target.exists():
                     os.rename(tmp, target)

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from uwrange.errors import ImageError, InputError, UwrangeError
+from uwrange.io import guard
 
 __all__ = ['read_image', 'to_gray', 'image_header_size', 'IMAGE_MODES', 'MAX_IMAGE_SIDE_PX',
            'MAX_IMAGE_PIXELS']
@@ -145,6 +146,7 @@ def read_image(path: str | os.PathLike, *, mode: str = "color", what: str = "an 
                     "file); name an image file inside it instead")
     try:
         data = p.read_bytes()
+        guard.note_input(p)
     except FileNotFoundError:
         raise error(f"expected {what} at {p}, got no such file (the path does not exist); "
                     "could not read it, check the name") from None

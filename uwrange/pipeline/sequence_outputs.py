@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from uwrange.errors import InputError
+from uwrange.io import guard
 from uwrange.io.atomic import atomic_path
 from uwrange.io.formats import to_jsonable
 from uwrange.pipeline.report import MEASURE_FORMAT
@@ -84,6 +85,8 @@ class SequenceWriter:
 
     def __init__(self, out_dir: str | Path) -> None:
         self.out = Path(out_dir)
+        for name in ("results.jsonl", "results.csv"):  # opened for appending, not atomic
+            guard.claim_file(self.out / name)
         try:
             self.out.mkdir(parents=True, exist_ok=True)
             # Line-buffered text: each line reaches the OS when written (flushed again per frame).

@@ -24,6 +24,7 @@ import onnxruntime as ort
 import torch
 
 from uwrange.errors import InputError, ModelError
+from uwrange.io import guard
 from uwrange.segment.card import ModelCard, card_path_for, write_model_card
 from uwrange.segment.speed import measure_speed
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
@@ -124,6 +125,7 @@ def export_onnx(model: DeepLabV3Plus, path: str | Path, *, input_size_wh: tuple[
     if w % 16 or h % 16 or w <= 0 or h <= 0:
         raise InputError(f"expected input size (width, height) in multiples of 16, got {input_size_wh}")
     path = Path(path)
+    guard.claim_file(path)
     tmp = path.with_name(path.name + ".tmp")
     was_training = model.training
     model.eval()

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from uwrange.errors import InputError
+from uwrange.io import guard
 from uwrange.segment.card import card_path_for, load_model_card, write_model_card
 from uwrange.segment.onnx import image_to_tensor
 from uwrange.training.samples import LAB_VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET, render_sample
@@ -72,6 +73,7 @@ def quantize_model(model_path: str | Path, out_path: str | Path, *,
             x = next(self._it, None)
             return None if x is None else {card.input_name: x.astype(np.float32)}
 
+    guard.claim_file(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_name(f".{out_path.name}.tmp.onnx")
     try:
