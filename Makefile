@@ -35,7 +35,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow
 
 data: $(STAMP)
-	$(BIN)/uwrange synth dataset calib_data
+	$(BIN)/uwrange synth dataset --force calib_data
 
 # Re-train the bundled segmenter (the `train` extra: CPU torch + onnx + the ImageNet
 # EfficientNet-Lite0 weights package; needs ../shared/data/real-underwater for the composites'

@@ -360,7 +360,9 @@ def test_measure_out_keeps_other_files_and_locks(scene, tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     lock.write_text(f"{os.uname().nodename} {dead.pid}\n")  # left by a killed run: taken over
-    assert _cli(*_measure_args(scene, "--out", out)).exit_code == 0 and not lock.exists()
+    # its files are replaced: the user asks with --force (the guard, tests/test_guard.py)
+    assert _cli(*_measure_args(scene, "--out", out, "--force")).exit_code == 0 \
+        and not lock.exists()
 
 
 def test_full_disk_leaves_nothing_half_written(scene, tmp_path, monkeypatch):

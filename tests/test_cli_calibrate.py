@@ -74,7 +74,7 @@ def test_mismatched_sizes(tmp_path):
     r, files = _run(["calibrate", str(d), "--corners", "7x5", "--square", "20mm"], tmp_path)
     _assert_clean_error(r, files, "one size")
     img, _ = render_board(7, 5, size=(300, 240))
-    cv2.imwrite(str(d / "right01.png"), img)
+    cv2.imwrite(str(d / "right01.png"), np.roll(img, -8, axis=1))  # a real pair, not one image
     cv2.imwrite(str(d / "left01.png"), img)
     r, files = _run(["calibrate", str(d), "--corners", "7x5", "--square", "20mm"], tmp_path)
     _assert_clean_error(r, files, "expected all images of 320x240")

@@ -174,7 +174,8 @@ def test_segment_folder_of_small_images_replaces_only_its_outputs(tmp_path):
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     (out / "small_mask.png").write_bytes(b"old")
-    res = _run("segment", src, "--out", out, "--json", "--min-area", "0")
+    # small_mask.png is there already: replaced only when asked (--force; tests/test_guard.py)
+    res = _run("segment", src, "--out", out, "--json", "--min-area", "0", "--force")
     assert res.exit_code == 0, res.output
     docs = [json.loads(line) for line in res.stdout.splitlines()]
     assert [(d["width"], d["height"]) for d in docs] == [(96, 64), (200, 150), (480, 960)]

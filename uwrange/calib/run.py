@@ -20,6 +20,7 @@ from uwrange.calib.zhang import (
     CalibrationResult,
     ProgressFn,
     calibrate_views,
+    check_calibration_options,
     detect_views,
     find_image_pairs,
 )
@@ -72,6 +73,8 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
     InputError, ImageError, BoardNotFoundError, CalibrationError
         See the steps.
     """
+    check_calibration_options(distortion_model=distortion_model, medium=medium,
+                              prune_k=prune_k, min_views=min_views)
     pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
                              side_by_side=side_by_side, frame_glob=frame_glob)
     views = detect_views(pairs, board, progress=progress, workers=workers)

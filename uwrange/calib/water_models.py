@@ -18,7 +18,8 @@ from uwrange.optics.water import (
     water_index_from_preset,
 )
 
-__all__ = ["WATER_MODELS", "resolve_water_index", "derive_water_calibration", "refract_file"]
+__all__ = ["WATER_MODELS", "resolve_water_index", "require_air_calibration",
+           "derive_water_calibration", "refract_file"]
 
 #: Models that turn an air calibration into a water one.
 WATER_MODELS = ("paraxial", "radial")
@@ -65,6 +66,24 @@ def resolve_water_index(*, water_index: float | None = None, salinity_psu: float
     return quan_fry_index(salinity_psu, temperature_c, lam)
 
 
+def require_air_calibration(air: StereoCalibration) -> None:
+    """Refuse a calibration that is not of the bare rig in air (the input of ``refract``).
+
+    Raises
+    ------
+    InputError
+        A pre-rectified file (its own message: it has no lens model at all), or one made in
+        water or with a refraction model.
+    """
+    if air.prerectified:
+        raise InputError("expected an in-air calibration of the lenses, got a pre-rectified "
+                         "one (a Middlebury calib.txt: already rectified, no lens model to "
+                         "carry into water); pass the file uwrange calibrate --medium air wrote")
+    if air.calibrated_in != "air" or air.refraction_model != "none":
+        raise InputError(f"expected an in-air calibration (model none), got one calibrated in "
+                         f"{air.calibrated_in} with model {air.refraction_model!r}")
+
+
 def derive_water_calibration(air: StereoCalibration, *, model: str, water_index: float,
                              port: FlatPort | None = None, use_centre_shift: bool = True,
                              alpha: float = 0.0) -> StereoCalibration:
@@ -100,9 +119,7 @@ def derive_water_calibration(air: StereoCalibration, *, model: str, water_index:
     """
     if model not in WATER_MODELS:
         raise InputError(f"expected a refraction model in {WATER_MODELS}, got {model!r}")
-    if air.calibrated_in != "air" or air.refraction_model != "none" or air.prerectified:
-        raise InputError(f"expected an in-air calibration (model none), got one calibrated in "
-                         f"{air.calibrated_in} with model {air.refraction_model!r}")
+    require_air_calibration(air)
     delta = 0.0
     if port is not None and model == "radial" and use_centre_shift:
         delta = virtual_centre_shift_m(port, water_index)
@@ -133,9 +150,7 @@ def housed_air_calibration(air: StereoCalibration, port: FlatPort) -> StereoCali
     InputError
         If the calibration was not made in air with model ``none``.
     """
-    if air.calibrated_in != "air" or air.refraction_model != "none" or air.prerectified:
-        raise InputError(f"expected an in-air calibration (model none), got one calibrated in "
-                         f"{air.calibrated_in} with model {air.refraction_model!r}")
+    require_air_calibration(air)
     return air.replace(
         centre_shift_m=virtual_centre_shift_m(port, 1.0), port_distance_m=port.distance_m,
         port_thickness_m=port.thickness_m, port_glass_index=port.glass_index,

@@ -18,6 +18,7 @@ Z. Zhang, "A flexible new technique for camera calibration", IEEE TPAMI 22(11), 
 from __future__ import annotations
 
 import fnmatch
+import math
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -43,12 +44,14 @@ from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.errors import BoardNotFoundError, CalibrationError, ImageError, InputError
 from uwrange.io.formats import to_jsonable
 from uwrange.io.images import read_image
+from uwrange.io.sources import refuse_same_pairs
 
 __all__ = [
     "DISTORTION_MODELS",
     "DEFAULT_PRUNE_K",
     "DEFAULT_MIN_VIEWS",
     "ImagePair",
+    "check_calibration_options",
     "RejectedView",
     "StereoViews",
     "CalibrationResult",
@@ -234,8 +237,9 @@ def find_image_pairs(folder: str | os.PathLike, *, left_glob: str = "left*",
     Raises
     ------
     InputError
-        If the folder does not exist, has no matching images, or the left and right counts
-        differ.
+        If the folder does not exist, has no matching images, the left and right counts
+        differ, or a pair's two images are one file or identical
+        (:func:`uwrange.io.sources.refuse_same_pairs`).
     """
     root = Path(folder)
     if not root.is_dir():
@@ -257,7 +261,10 @@ def find_image_pairs(folder: str | os.PathLike, *, left_glob: str = "left*",
     if len(lefts) != len(rights):
         raise InputError(f"expected as many left as right images in {root}, got {len(lefts)} "
                          f"{left_glob!r} and {len(rights)} {right_glob!r}")
-    return [ImagePair(lp.stem, lp, rp) for lp, rp in zip(lefts, rights)]
+    pairs = list(zip(lefts, rights))
+    refuse_same_pairs(pairs, hint=f"--left-glob {left_glob!r} and --right-glob {right_glob!r} "
+                                  "must pick different files")
+    return [ImagePair(lp.stem, lp, rp) for lp, rp in pairs]
 
 
 def _read_pair(pair: ImagePair) -> tuple[np.ndarray, np.ndarray]:
@@ -402,6 +409,27 @@ def _stereo_view_rms(per_view_lr: np.ndarray) -> np.ndarray:
     return np.sqrt(0.5 * (per_view_lr[:, 0] ** 2 + per_view_lr[:, 1] ** 2))
 
 
+def check_calibration_options(*, distortion_model: str, medium: str, prune_k: float | None,
+                              min_views: int) -> None:
+    """Refuse calibration options that cannot work, before any corner is detected.
+
+    Raises
+    ------
+    InputError
+        An unknown distortion model or medium, a prune factor that is not a finite number
+        above 1 (a NaN passes every ``<=`` test), or fewer than 3 minimum views.
+    """
+    if distortion_model not in DISTORTION_MODELS:
+        raise InputError(f"expected a distortion model in {sorted(DISTORTION_MODELS)}, got "
+                         f"{distortion_model!r}")
+    if medium not in ("air", "water"):
+        raise InputError(f"expected medium 'air' or 'water', got {medium!r}")
+    if prune_k is not None and not (math.isfinite(prune_k) and prune_k > 1.0):
+        raise InputError(f"expected prune k > 1 (times the median view error), got {prune_k}")
+    if min_views < 3:
+        raise InputError(f"expected min_views >= 3 (Zhang needs 3 views), got {min_views}")
+
+
 def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
                     prune_k: float | None = DEFAULT_PRUNE_K,
                     prune_floor_px: float = DEFAULT_PRUNE_FLOOR_PX,
@@ -450,15 +478,8 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
     view (e.g. a wrong left/right pairing) cannot drag the intrinsics before it is caught; the
     final solution refines intrinsics and extrinsics jointly (``CALIB_USE_INTRINSIC_GUESS``).
     """
-    if distortion_model not in DISTORTION_MODELS:
-        raise InputError(f"expected a distortion model in {sorted(DISTORTION_MODELS)}, got "
-                         f"{distortion_model!r}")
-    if medium not in ("air", "water"):
-        raise InputError(f"expected medium 'air' or 'water', got {medium!r}")
-    if prune_k is not None and prune_k <= 1.0:
-        raise InputError(f"expected prune k > 1 (times the median view error), got {prune_k}")
-    if min_views < 3:
-        raise InputError(f"expected min_views >= 3 (Zhang needs 3 views), got {min_views}")
+    check_calibration_options(distortion_model=distortion_model, medium=medium,
+                              prune_k=prune_k, min_views=min_views)
     rejected = list(views.rejected)
     if len(views.names) < min_views:
         raise CalibrationError(
@@ -555,17 +576,43 @@ class AirWaterComparison:
         return to_jsonable(self)
 
 
+#: The largest relative baseline change between the air and the water calibration of one rig
+#: that ``calib-compare`` accepts. Water moves the effective centres by the port's shift
+#: (mm against a baseline of cm: a few per cent, docs/refraction.md); a doubled or halved
+#: baseline is another rig or a unit slip.
+SAME_RIG_BASELINE_CHANGE = 0.25
+
+
 def compare_air_water(air: StereoCalibration, water: StereoCalibration) -> AirWaterComparison:
     """Compare an in-air and an in-water calibration of the same rig.
 
     Raises
     ------
     InputError
-        If the two calibrations have different image sizes.
+        If either is pre-rectified, the media are not air then water (swapped, or one medium
+        twice), the image sizes differ, or the baselines differ by more than
+        :data:`SAME_RIG_BASELINE_CHANGE` (two rigs).
     """
+    for calib, what in ((air, "AIR_CALIB"), (water, "WATER_CALIB")):
+        if calib.prerectified:
+            raise InputError(f"expected {what} to be a calibration of the lenses, got a "
+                             "pre-rectified one (a Middlebury calib.txt: no lens model, no "
+                             "medium); pass the files uwrange calibrate wrote")
+    if air.medium == "water" and water.medium == "air":
+        raise InputError("expected the air calibration first and the water one second, got them "
+                         "swapped (AIR_CALIB is for water, WATER_CALIB for air); swap the two")
+    if air.medium != "air" or water.medium != "water":
+        raise InputError(f"expected an air and a water calibration, got {air.medium} and "
+                         f"{water.medium}: one medium given twice")
     if tuple(air.image_size) != tuple(water.image_size):
         raise InputError(f"expected calibrations of one image size, got {air.image_size} (air) "
                          f"and {water.image_size} (water)")
+    change = water.baseline_m / air.baseline_m - 1.0
+    if not abs(change) <= SAME_RIG_BASELINE_CHANGE:
+        raise InputError(f"expected two calibrations of one rig (baselines within "
+                         f"{SAME_RIG_BASELINE_CHANGE:.0%}), got {1e3 * air.baseline_m:.2f} mm in "
+                         f"air and {1e3 * water.baseline_m:.2f} mm in water ({change:+.0%}): two "
+                         "different rigs, or a calibration in other units")
 
     def f(calib: StereoCalibration, K: np.ndarray) -> float:
         # A model derived from air keeps the air K; its effective focal is n_w times it.

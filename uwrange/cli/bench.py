@@ -8,8 +8,9 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, guarded, json_option, name_list, output_folder
+from uwrange.cli.options import NameList, echo_json, guarded, json_option, output_folder
 from uwrange.io.progress import Progress
+from uwrange.stereo.matching import MATCHER_MODES
 
 __all__ = ["bench"]
 
@@ -38,7 +39,8 @@ def _expected_steps(root: Path, options) -> int:
 @click.argument("dataset_dir", required=False, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--repeats", type=click.IntRange(1, 100), default=3, show_default=True,
               help="Timed runs per configuration, after one warm-up.")
-@click.option("--modes", default="sgbm3way,sgbm,bm", show_default=True, callback=name_list,
+@click.option("--modes", default="sgbm3way,sgbm,bm", show_default=True,
+              type=NameList(MATCHER_MODES, "matcher modes"),
               help="Matcher modes of the speed section (comma-separated; hh and hh4 are slow).")
 @click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets"]),
               help="Run only these sections (repeatable); default all.")

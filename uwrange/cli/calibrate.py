@@ -20,7 +20,14 @@ from uwrange.calib.zhang import (
     compare_air_water,
 )
 from uwrange.cli.options import (
+    GLASS_INDEX,
+    GLASS_THICKNESS,
+    JOBS,
+    PORT_DISTANCE,
+    Count,
+    Quantity,
     echo_json,
+    exclusive,
     guarded,
     json_option,
     output_file,
@@ -28,7 +35,12 @@ from uwrange.cli.options import (
     water_index,
 )
 from uwrange.io.progress import Progress
-from uwrange.optics.water import WATER_PRESETS
+from uwrange.optics.water import (
+    SALINITY_RANGE_PSU,
+    TEMPERATURE_RANGE_C,
+    WATER_PRESETS,
+    WAVELENGTH_RANGE_NM,
+)
 
 __all__ = ["calibrate", "refract", "calib_compare"]
 
@@ -49,15 +61,19 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               type=click.Path(dir_okay=False), callback=output_file, help="Calibration file to write.")
 @click.option("--distortion", type=click.Choice(sorted(DISTORTION_MODELS)), default="standard",
               show_default=True, help="standard: k1 k2 p1 p2 k3; rational: + k4 k5 k6.")
-@click.option("--prune-k", type=float, default=DEFAULT_PRUNE_K, show_default=True,
+@click.option("--prune-k", type=Quantity("a prune factor (times the median view error)", "",
+                                          1.0, None, lo_open=True),
+              default=DEFAULT_PRUNE_K, show_default=True,
               help="Drop views whose error exceeds K x the median error.")
 @click.option("--no-prune", is_flag=True, help="Keep every view.")
-@click.option("--min-views", type=int, default=DEFAULT_MIN_VIEWS, show_default=True)
+@click.option("--min-views", type=Count("a minimum number of views", lo=3,
+                                        hint="Zhang's method needs 3 views"),
+              default=DEFAULT_MIN_VIEWS, show_default=True)
 @click.option("--water-index", type=float, default=None, callback=water_index,
               help="Water index to record with a --medium water calibration.")
 @click.option("--report-dir", type=click.Path(file_okay=False), default=None, callback=output_folder,
               help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
-@click.option("--jobs", type=int, default=1, show_default=True, help="Corner detection threads.")
+@click.option("--jobs", type=JOBS, default=1, show_default=True, help="Corner detection threads.")
 @click.option("--refractive", is_flag=True,
               help="With --medium water: estimate the flat ports (distance, tilt), the water "
                    "index and the extrinsics by refractive bundle adjustment (model raytrace).")
@@ -73,10 +89,10 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="With --medium air: the views were taken through the housing's flat ports "
                    "of --glass-thickness; the plate is taken out and the file holds the bare "
                    "lenses (for refract or --air-calib).")
-@click.option("--glass-thickness", default=None,
+@click.option("--glass-thickness", type=GLASS_THICKNESS, default=None,
               help="--refractive: port thickness, e.g. 8mm (estimated when not given); "
                    "--through-port: the ports' glass.")
-@click.option("--glass-index", type=float, default=1.52, show_default=True,
+@click.option("--glass-index", type=GLASS_INDEX, default=1.52, show_default=True,
               help="--refractive: port glass index.")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
@@ -122,7 +138,7 @@ def _through_port_glass(through_port, medium, glass_thickness, distortion, refra
     if distortion != "standard":
         raise InputError(f"expected --distortion standard with --through-port, got "
                          f"{distortion}: the plate model holds 5 coefficients per lens")
-    return parse_length(glass_thickness)
+    return glass_thickness
 
 
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
@@ -142,7 +158,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
             folder, board, output=output, air_calib=air_calib, air_views=air_views,
             air_views_bare=air_views_bare,
             water_index=water_index,
-            glass_thickness_m=None if glass_thickness is None else parse_length(glass_thickness),
+            glass_thickness_m=glass_thickness,
             glass_index=glass_index, left_glob=left_glob, right_glob=right_glob,
             side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
             progress=progress, workers=jobs)
@@ -151,20 +167,27 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
 
 @click.command()
 @guarded()
+@exclusive(("water_index",), ("salinity", "temperature", "wavelength"), ("preset",),
+           why="each sets the water index")
 @click.argument("air_calib", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               callback=output_file, help="Water calibration file to write.")
 @click.option("--model", type=click.Choice(WATER_MODELS), default="radial", show_default=True)
 @click.option("--water-index", type=float, default=None, callback=water_index,
               help="n_w directly.")
-@click.option("--salinity", type=float, default=None, help="PSU (Quan & Fry).")
-@click.option("--temperature", type=float, default=None, help="degC (Quan & Fry).")
-@click.option("--wavelength", type=float, default=None, help="nm (default 540).")
+@click.option("--salinity", type=Quantity("a salinity", "PSU", *SALINITY_RANGE_PSU), default=None,
+              help="PSU (Quan & Fry).")
+@click.option("--temperature", type=Quantity("a water temperature", "degC", *TEMPERATURE_RANGE_C),
+              default=None, help="degC (Quan & Fry).")
+@click.option("--wavelength", type=Quantity("a wavelength", "nm", *WAVELENGTH_RANGE_NM),
+              default=None, help="nm (default 540).")
 @click.option("--water", "preset", type=click.Choice(sorted(WATER_PRESETS)), default=None,
               help="Water preset.")
-@click.option("--port-distance", default=None, help="Entrance pupil to inner glass, e.g. 10mm.")
-@click.option("--glass-thickness", default=None, help="Port thickness, e.g. 8mm.")
-@click.option("--glass-index", type=float, default=1.52, show_default=True)
+@click.option("--port-distance", type=PORT_DISTANCE, default=None,
+              help="Entrance pupil to inner glass, e.g. 10mm.")
+@click.option("--glass-thickness", type=GLASS_THICKNESS, default=None,
+              help="Port thickness, e.g. 8mm.")
+@click.option("--glass-index", type=GLASS_INDEX, default=1.52, show_default=True)
 @click.option("--no-centre-shift", is_flag=True, help="Do not move the virtual centre by Delta.")
 @click.option("--medium", type=click.Choice(["water", "air"]), default="water", show_default=True,
               help="air: keep the rig in air and apply only the port's plate shift.")
@@ -175,8 +198,7 @@ def refract(air_calib, output, model, water_index, salinity, temperature, wavele
     water = refract_file(
         air_calib, output, model=model, water_index=water_index, salinity_psu=salinity,
         temperature_c=temperature, wavelength_nm=wavelength, preset=preset,
-        port_distance_m=None if port_distance is None else parse_length(port_distance),
-        port_thickness_m=None if glass_thickness is None else parse_length(glass_thickness),
+        port_distance_m=port_distance, port_thickness_m=glass_thickness,
         glass_index=glass_index, use_centre_shift=not no_centre_shift, medium=medium)
     info = {"output": str(output), "refraction_model": water.refraction_model,
             "water_index": water.water_index, "centre_shift_m": water.centre_shift_m,
@@ -196,6 +218,12 @@ def refract(air_calib, output, model, water_index, salinity, temperature, wavele
 @json_option()
 def calib_compare(air_calib, water_calib, as_json):
     """Compare an air and a water calibration of one rig (f_water/f_air, baseline change)."""
+    from uwrange.errors import InputError
+    from uwrange.io.sources import same_file_contents
+
+    if same_file_contents(air_calib, water_calib):
+        raise InputError(f"expected two calibration files (air, then water), got the same "
+                         f"file twice: {air_calib} and {water_calib}")
     cmp = compare_air_water(read_calibration(air_calib), read_calibration(water_calib))
     if as_json:
         echo_json(cmp.as_dict(), indent=2)

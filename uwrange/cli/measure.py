@@ -16,6 +16,8 @@ import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
 from uwrange.cli.options import (
+    JOBS,
+    Count,
     distance_m,
     echo_json,
     guarded,
@@ -60,7 +62,8 @@ __all__ = ["measure"]
 @click.option("--max-distance", type=float, callback=distance_m,
               help=f"Farthest working distance, m (default {RunConfig.max_distance_m:g}).")
 @click.option("--matcher", type=click.Choice(MATCHER_MODES), help="Stereo matcher (default sgbm3way).")
-@click.option("--block-size", type=int, help="Matcher block size, px (odd).")
+@click.option("--block-size", type=Count("a matcher block size in px", lo=1, hi=255),
+              help="Matcher block size, px (odd).")
 @click.option("--variant", type=click.Choice(VARIANTS), default="original", show_default=True,
               help="The paper's image variants.")
 @click.option("--point", "point", callback=number_list(2, integer=True),
@@ -71,13 +74,13 @@ __all__ = ["measure"]
 @json_option("Print the result JSON on stdout (a sequence: one JSON line per pair).")
 @click.option("--side-by-side", is_flag=True,
               help="LEFT is one image, folder, glob or video whose frames hold left|right halves; no RIGHT.")
-@click.option("--every", type=int, default=1, show_default=True, help="Sequences: keep every N-th frame.")
+@click.option("--every", type=Count("a frame step", lo=1), default=1, show_default=True, help="Sequences: keep every N-th frame.")
 @click.option("--start", help="Sequences: first frame index, or time in seconds for videos (12.5s).")
 @click.option("--stop", help="Sequences: stop before this frame index or time (12.5s).")
-@click.option("--jobs", type=int, default=1, show_default=True,
+@click.option("--jobs", type=JOBS, default=1, show_default=True,
               help="Sequences: worker processes, each with its own pipeline and model.")
 @click.option("--scheduler", help="Sequences: Dask scheduler tcp://HOST:8786, or 'local' (needs uwrange[distributed]).")
-@click.option("--dask-workers", type=int, default=2, show_default=True,
+@click.option("--dask-workers", type=JOBS, default=2, show_default=True,
               help="Workers of --scheduler local.")
 @click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True,
               help="Sequences: a pair that cannot be read or measured is skipped (reported) or stops the run.")

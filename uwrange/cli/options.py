@@ -16,9 +16,10 @@ from typing import Any
 
 import click
 
-__all__ = ["json_option", "echo_json", "number_list", "parse_numbers", "name_list",
+__all__ = ["json_option", "echo_json", "number_list", "parse_numbers",
            "check_output_path", "output_folder", "output_file", "water_index", "distance_m",
-           "guarded", "path_roles"]
+           "guarded", "path_roles", "Quantity", "Length", "Count", "NameList", "exclusive",
+           "option_table", "JOBS", "GLASS_THICKNESS", "PORT_DISTANCE", "GLASS_INDEX"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -63,13 +64,6 @@ def number_list(count: int, *, integer: bool = False) -> Callable:
         return parse_numbers(value, count, name, integer=integer)
 
     return callback
-
-
-def name_list(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple[str, ...] | None:
-    """A click callback: ``"a, b,,c"`` -> ``("a", "b", "c")``."""
-    if value is None:
-        return None
-    return tuple(v.strip() for v in value.split(",") if v.strip())
 
 
 def check_output_path(path: str | os.PathLike, *, folder: bool, option: str) -> Path:
@@ -191,7 +185,7 @@ def path_roles(command: click.Command, params: dict) -> tuple[list, list]:
 def guarded(*, whole_folder: bool = False) -> Callable:
     """Add ``--force`` to a command that writes, and start its run's output guard.
 
-    Before the command's work, a new run of :mod:`uwrange.io.guard` begins: every input path
+    The command runs inside a run of :mod:`uwrange.io.guard` (ended when it returns): every input path
     argument is noted, and each output file (``-o``) is checked at once: not an input, and not
     an existing file unless ``--force``. The atomic writers check every file again as it is
     written (the names a folder receives are known only then).
@@ -214,16 +208,16 @@ def guarded(*, whole_folder: bool = False) -> Callable:
         def wrapper(*args, force: bool = False, **kwargs):
             from uwrange.io import guard
 
-            guard.begin_run(force=force)
             ctx = click.get_current_context()
             inputs, outputs = path_roles(ctx.command, ctx.params)
-            guard.note_inputs(inputs)
-            for out, kind in outputs:
-                if kind == "file":
-                    guard.claim_file(out)
-                elif whole_folder:
-                    guard.claim_folder(out)
-            return fn(*args, **kwargs)
+            with guard.run(force=force):
+                guard.note_inputs(inputs)
+                for out, kind in outputs:
+                    if kind == "file":
+                        guard.claim_file(out)
+                    elif whole_folder:
+                        guard.claim_folder(out)
+                return fn(*args, **kwargs)
 
         wrapper.guarded = True  # read by the tests that enumerate the writing commands
         return click.option(
@@ -231,3 +225,264 @@ def guarded(*, whole_folder: bool = False) -> Callable:
             help="Replace output files that already exist (never this run's inputs).")(wrapper)
 
     return decorate
+
+
+def _fmt(v: float) -> str:
+    return f"{v:g}"
+
+
+class Quantity(click.ParamType):
+    """A finite number with a unit and a range, checked where it enters (one-line error).
+
+    Parameters
+    ----------
+    what : str
+        What the number is, for messages (``"a prune factor"``).
+    unit : str
+        Its unit as the user types it (``"m"``, ``"x the median"``, ``""``).
+    lo, hi : float, optional
+        Bounds (``None``: unbounded).
+    lo_open, hi_open : bool, optional
+        Exclude the bound itself.
+    hint : str, optional
+        The likely mistake, appended to the message (``"a unit slip: mm given as m?"``).
+
+    Notes
+    -----
+    NaN and infinities are refused as not finite (``float("nan") <= 1`` is False, so a range
+    test alone lets a NaN through).
+    """
+
+    name = "number"
+    integer = False
+
+    def __init__(self, what: str, unit: str = "", lo: float | None = None,
+                 hi: float | None = None, *, lo_open: bool = False, hi_open: bool = False,
+                 hint: str = "") -> None:
+        self.what, self.unit, self.lo, self.hi = what, unit, lo, hi
+        self.lo_open, self.hi_open, self.hint = lo_open, hi_open, hint
+
+    def range_text(self) -> str:
+        """The accepted range in words: ``"> 1"``, ``"in [0.001, 0.5] m"``."""
+        u = f" {self.unit}" if self.unit else ""
+        if self.lo is not None and self.hi is not None:
+            return (f"in {'(' if self.lo_open else '['}{_fmt(self.lo)}, {_fmt(self.hi)}"
+                    f"{')' if self.hi_open else ']'}{u}")
+        if self.lo is not None:
+            return f"{'>' if self.lo_open else '>='} {_fmt(self.lo)}{u}"
+        if self.hi is not None:
+            return f"{'<' if self.hi_open else '<='} {_fmt(self.hi)}{u}"
+        return f"any finite value{u}"
+
+    def _number(self, value: Any, param, ctx) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"expected {self.what} as a number {self.range_text()}, got {value!r}",
+                      param, ctx)
+        if self.integer and math.isfinite(number) and number != int(number):
+            self.fail(f"expected {self.what} as a whole number, got {value!r}", param, ctx)
+        return number
+
+    def convert(self, value: Any, param, ctx):
+        if value is None:
+            return None
+        number = value if isinstance(value, (int, float)) and not isinstance(value, bool) \
+            else self._number(value, param, ctx)
+        self.check(number, param, ctx, shown=value)
+        return int(number) if self.integer else float(number)
+
+    def check(self, number: float, param=None, ctx=None, *, shown: Any = None) -> None:
+        """Fail (``click.BadParameter``) unless ``number`` is finite and in the range."""
+        shown = number if shown is None else shown
+        if not math.isfinite(number):
+            self.fail(f"expected {self.what} as a finite number {self.range_text()}, got "
+                      f"{shown!r}", param, ctx)
+        low = self.lo is not None and (number <= self.lo if self.lo_open else number < self.lo)
+        high = self.hi is not None and (number >= self.hi if self.hi_open else number > self.hi)
+        if low or high:
+            hint = f"; {self.hint}" if self.hint else ""
+            self.fail(f"expected {self.what} {self.range_text()}, got {shown}{hint}", param, ctx)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.what!r}, {self.range_text()!r})"
+
+
+class Count(Quantity):
+    """A whole number in a range (``--jobs``, ``--min-views``): :class:`Quantity` for ints."""
+
+    name = "integer"
+    integer = True
+
+
+class Length(Quantity):
+    """A length typed with its unit (``8mm``, ``1.2cm``, ``0.01m``), converted to metres and
+    checked against a range in metres (:func:`uwrange.calib.board.parse_length`)."""
+
+    name = "length"
+
+    def __init__(self, what: str, lo_m: float | None = None, hi_m: float | None = None, *,
+                 hint: str = "") -> None:
+        super().__init__(what, "m", lo_m, hi_m, lo_open=lo_m == 0, hint=hint)
+
+    def range_text(self) -> str:
+        def mm(v):
+            return f"{v * 1e3:g} mm"
+
+        if self.lo is not None and self.hi is not None:
+            return f"{'above' if self.lo_open else 'from'} {mm(self.lo)} to {mm(self.hi)}"
+        if self.hi is not None:
+            return f"up to {mm(self.hi)}"
+        return "a positive length"
+
+    def convert(self, value: Any, param, ctx):
+        from uwrange.calib.board import parse_length
+        from uwrange.errors import InputError
+
+        if value is None or isinstance(value, float):
+            return value
+        try:
+            metres = parse_length(str(value))
+        except InputError as exc:
+            self.fail(str(exc), param, ctx)
+        self.check(metres, param, ctx, shown=value)
+        return metres
+
+
+class NameList(click.ParamType):
+    """Comma-separated names, each one of ``choices`` (``--modes sgbm3way,bm``)."""
+
+    name = "names"
+
+    def __init__(self, choices, what: str) -> None:
+        self.choices, self.what = tuple(choices), what
+
+    def range_text(self) -> str:
+        return "comma-separated, each of " + ", ".join(self.choices)
+
+    def convert(self, value: Any, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        names = tuple(v.strip() for v in str(value).split(",") if v.strip())
+        bad = [n for n in names if n not in self.choices]
+        if not names or bad:
+            self.fail(f"expected {self.what} among {', '.join(self.choices)}, got "
+                      f"{', '.join(map(repr, bad)) if bad else 'none'}", param, ctx)
+        return names
+
+
+def exclusive(*groups: tuple[str, ...], why: str) -> Callable:
+    """Refuse, before the command runs, options of more than one group given together.
+
+    Parameters
+    ----------
+    *groups : tuple of str
+        Parameter names; the options of one group go together, two groups exclude each other
+        (``("water_index",), ("salinity", "temperature", "wavelength"), ("preset",)``).
+    why : str
+        What they all set, for the message (``"each sets the water index"``).
+
+    Raises
+    ------
+    click.UsageError
+        Options of two groups given on the command line (defaults do not count).
+    """
+
+    def decorate(fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            ctx = click.get_current_context()
+            names = {p.name: max(p.opts, key=len) for p in ctx.command.params if p.opts}
+            given = [[n for n in g if ctx.get_parameter_source(n)
+                      not in (None, click.core.ParameterSource.DEFAULT)] for g in groups]
+            used = [g for g in given if g]
+            if len(used) > 1:
+                shown = " and ".join("/".join(names.get(n, n) for n in g) for g in used)
+                raise click.UsageError(f"expected one of {shown}, got both: {why}, so one would "
+                                       "be ignored", ctx)
+            return fn(*args, **kwargs)
+
+        wrapper.exclusive_groups = getattr(fn, "exclusive_groups", ()) + ((groups, why),)
+        return wrapper
+
+    return decorate
+
+
+def _type_text(param: click.Parameter) -> tuple[str, str]:
+    """(type, accepted values) of a parameter, in words, for the table of options."""
+    t = param.type
+    if isinstance(t, Quantity):
+        return type(t).__name__.lower(), t.range_text()
+    if isinstance(t, NameList):
+        return "names", t.range_text()
+    if isinstance(t, click.Choice):
+        return "choice", ", ".join(map(str, t.choices))
+    if isinstance(t, (click.IntRange, click.FloatRange)):
+        return t.name, t._describe_range()
+    if isinstance(t, click.Path):
+        kind = getattr(param.callback, "output_kind", None)
+        return ("output " + kind) if kind else "input path", ""
+    if param.is_flag if isinstance(param, click.Option) else False:
+        return "flag", ""
+    return t.name, ""
+
+
+def option_table() -> str:
+    """The Markdown table of every command's options: type, accepted values, check.
+
+    Generated from :data:`uwrange.cli.COMMANDS` and the parameters' types, so
+    ``docs/errors.md`` cannot drift from the code (``tests/test_options.py``).
+
+    Returns
+    -------
+    str
+        One row per option with a checked type (numbers, lengths, choices, paths).
+    """
+    import importlib
+
+    from uwrange.cli import COMMANDS
+
+    rows = ["| command | option | type | accepted | refused with |", "|---|---|---|---|---|"]
+
+    def walk(name: str, command: click.Command) -> None:
+        if isinstance(command, click.Group):
+            for sub_name, sub in sorted(command.commands.items()):
+                walk(f"{name} {sub_name}", sub)
+            return
+        for param in command.params:
+            kind, accepted = _type_text(param)
+            if kind in ("text", "boolean", "flag") and not accepted:
+                continue
+            opt = max(param.opts, key=len) if isinstance(param, click.Option) else \
+                param.human_readable_name
+            if isinstance(param.type, Quantity):
+                check = "expected <what> " + param.type.range_text() + ", got ..."
+            elif kind.startswith("output"):
+                check = "an input of the run; an existing file without --force"
+            elif isinstance(param.type, (click.Choice, NameList)):
+                check = "a name not in the list"
+            elif isinstance(param.type, (click.IntRange, click.FloatRange)):
+                check = "a value out of range"
+            else:
+                check = ""
+            rows.append(f"| {name} | `{opt}` | {kind} | {accepted.replace('|', '/')} | "
+                        f"{check} |")
+        for groups, why in getattr(command.callback, "exclusive_groups", ()):
+            names = {p.name: max(p.opts, key=len) for p in command.params if p.opts}
+            shown = " / ".join("+".join(f"`{names[n]}`" for n in g) for g in groups)
+            rows.append(f"| {name} | {shown} | exclusive | one group | {why} |")
+
+    for name, (module, attr, _) in COMMANDS.items():
+        walk(name, getattr(importlib.import_module(module), attr))
+    return "\n".join(rows) + "\n"
+
+
+#: Shared types of quantities several commands take (one definition, one message).
+JOBS = Count("a number of workers", lo=1, hi=256)
+GLASS_THICKNESS = Length("a port glass thickness", 0.0, 0.05,
+                         hint="a unit slip? flat ports are a few mm to a few cm thick (8mm)")
+PORT_DISTANCE = Length("a port distance (entrance pupil to the inner glass)", 0.0, 0.5,
+                       hint="a unit slip? a port sits mm to cm in front of the lens (10mm, not "
+                            "10m)")
+GLASS_INDEX = Quantity("a port glass index", "", 1.3, 2.0,
+                       hint="acrylic 1.49, BK7 1.52, sapphire 1.77")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, guarded, json_option, output_folder
+from uwrange.cli.options import Count, echo_json, guarded, json_option, output_folder
 from uwrange.pipeline.config import SegmentOptions
 
 __all__ = ["segment"]
@@ -21,7 +21,7 @@ __all__ = ["segment"]
               help="The model's card (YAML) when it is not next to the model.")
 @click.option("--target", "targets", multiple=True,
               help="Target class of the model (repeatable); default: the bundled model's 'target'.")
-@click.option("--min-area", type=int, default=SegmentOptions.min_area_px, show_default=True,
+@click.option("--min-area", type=Count("a blob area in px", lo=0), default=SegmentOptions.min_area_px, show_default=True,
               help="Drop blobs smaller than this many pixels (at the image's size), as measure does.")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), callback=output_folder,
               help="Write <name>_mask.png (0/255) and <name>_overlay.jpg per image here.")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import guarded, number_list, output_folder
+from uwrange.cli.options import Quantity, guarded, number_list, output_folder
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
@@ -82,7 +82,10 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height
 @synth.command("scene")
 @guarded(whole_folder=True)
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
-@click.option("--distance", "distance_m", type=float, required=True, help="Target distance in m.")
+@click.option("--distance", "distance_m", type=Quantity("a target distance", "m", 0.0, 6.5,
+                                                      lo_open=True,
+                                                      hint="the depth truth PNG holds 0-6.55 m"),
+              required=True, help="Target distance in m.")
 @click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
               help="Water type, or 'air'.")
 @click.option("--aim", "aim_px", default="0.5,0.5", show_default=True, callback=number_list(2),

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, guarded, json_option, output_file
+from uwrange.cli.options import JOBS, Count, Quantity, echo_json, guarded, json_option, output_file
 
 __all__ = ["train"]
 
@@ -34,15 +34,17 @@ _FORMATS = ("auto", "png", "coco", "labelme")
 @click.option("--class", "classes", multiple=True,
               help="COCO category / LabelMe label that is the target (repeatable; default all).")
 @click.option("--target", default="target", show_default=True, help="The model's class the masks mark.")
-@click.option("--epochs", type=int, default=20, show_default=True)
-@click.option("--val-fraction", type=float, default=0.2, show_default=True,
+@click.option("--epochs", type=Count("a number of epochs", lo=1, hi=10000), default=20, show_default=True)
+@click.option("--val-fraction", type=Quantity("a validation share", "", 0.0, 1.0, hi_open=True),
+              default=0.2, show_default=True,
               help="Share of the images held out for validation (seeded, stratified).")
-@click.option("--batch", type=int, default=4, show_default=True)
-@click.option("--lr", type=float, default=3e-4, show_default=True, help="Peak learning rate.")
+@click.option("--batch", type=Count("a batch size", lo=1, hi=4096), default=4, show_default=True)
+@click.option("--lr", type=Quantity("a learning rate", "", 0.0, 1.0, lo_open=True), default=3e-4, show_default=True, help="Peak learning rate.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--max-minutes", type=float, default=20.0, show_default=True,
+@click.option("--max-minutes", type=Quantity("a time limit", "min", 0.0, None, lo_open=True),
+              default=20.0, show_default=True,
               help="Stop after the epoch that crosses this wall time.")
-@click.option("--threads", type=int, default=2, show_default=True, help="torch CPU threads.")
+@click.option("--threads", type=JOBS, default=2, show_default=True, help="torch CPU threads.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 @json_option("Print the training record (validation IoU before/after, split, timing) as JSON.")
 def train(images, masks, out_path, init, card, fmt, classes, target, epochs, val_fraction, batch,

@@ -171,15 +171,18 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 @contextmanager
-def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_folder(path: str | os.PathLike, *, replace: bool = False) -> Iterator[Path]:
     """Yield a temporary folder that is renamed onto ``path`` whole, only if the block succeeds.
 
     Parameters
     ----------
     path : str or path-like
-        Final folder; its parent is created if missing. An existing non-empty folder is
-        replaced (removed only after the new one is complete) when the run's guard allows
-        it: this run wrote it, or ``--force`` (:func:`uwrange.io.guard.claim_folder`).
+        Final folder; its parent is created if missing.
+    replace : bool, optional
+        Replace an existing non-empty folder at ``path`` (it is removed only after the new one
+        is complete), when the run's guard allows it too: this run wrote it, or ``--force``
+        (:func:`uwrange.io.guard.claim_folder`). Without it such a folder is an error, raised
+        before the block runs.
 
     Yields
     ------
@@ -208,6 +211,9 @@ def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
         if not target.is_dir() or target.is_symlink():
             raise InputError(f"expected a folder (or nothing) at {target}, got a file; remove it "
                              "or choose another output folder")
+        if not replace and any(target.iterdir()):
+            raise InputError(f"expected an empty or new folder at {target}, got one with files; "
+                             "remove it or choose another output folder")
         guard.claim_folder(target)
         return True
 

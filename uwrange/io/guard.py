@@ -8,14 +8,13 @@ rename anything, so that every command inherits them:
    file is caught too; a folder that would be replaced whole may not hold an input. This holds
    even with ``--force``: replacing what the run is reading is never what was asked.
 2. **No writer replaces or removes a file it did not create in this run**, unless the user
-   asked for it (``--force``; :func:`begin_run` with ``force=True``; :func:`run` for library
-   callers).
+   asked for it (``--force``; :func:`run` with ``force=True``).
 
-A *run* is one command line (:func:`begin_run`, called by the commands' shared
-:func:`uwrange.cli.options.guarded` wrapper) or, for library callers, the whole process until
-:func:`begin_run` or :func:`run` starts another. Inputs are noted where they enter: every path
-argument of a command, and every file the one image reader (:mod:`uwrange.io.images`) and the
-calibration reader open.
+A *run* is one command line (the commands' shared :func:`uwrange.cli.options.guarded`
+wrapper runs each inside :func:`run`) or a ``with guard.run():`` block of a library caller. Outside a run the guard does nothing: a library call that names an existing file
+replaces it, as :func:`open` does, because the caller asked for that path. Inputs are noted
+where they enter: every path argument of a command, and every file the one image reader
+(:mod:`uwrange.io.images`) and the calibration reader open.
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ from pathlib import Path
 
 from uwrange.errors import InputError
 
-__all__ = ["begin_run", "run", "note_input", "note_inputs", "claim_file", "claim_folder",
+__all__ = ["run", "note_input", "note_inputs", "claim_file", "claim_folder",
            "may_replace", "forced", "inputs"]
 
 
@@ -45,7 +44,7 @@ class _Run:
 
 
 _lock = threading.Lock()
-_current = _Run()
+_current: _Run | None = None  # None: no run, the guard is off (library calls)
 
 
 def _resolved(path: str | os.PathLike) -> str:
@@ -56,24 +55,18 @@ def _shown(path: str | os.PathLike) -> str:
     return os.fsdecode(os.fspath(path))
 
 
-def begin_run(*, force: bool = False) -> None:
-    """Start a new run: forget the inputs and outputs of the previous one.
+@contextmanager
+def run(*, force: bool = False) -> Iterator[None]:
+    """A run: ``with guard.run(): write_scene(...)`` (each command line is one).
 
     Parameters
     ----------
     force : bool, optional
         The user asked to replace existing outputs (``--force``). Inputs stay protected.
-    """
-    global _current
-    with _lock:
-        _current = _Run(force=bool(force))
 
-
-@contextmanager
-def run(*, force: bool = False) -> Iterator[None]:
-    """A run for library callers: ``with guard.run(force=True): write_scene(...)``.
-
-    The previous run's state is restored afterwards.
+    Notes
+    -----
+    The previous state (another run, or none) is restored afterwards.
     """
     global _current
     with _lock:
@@ -86,13 +79,13 @@ def run(*, force: bool = False) -> Iterator[None]:
 
 
 def forced() -> bool:
-    """True when the current run may replace existing outputs (``--force``)."""
-    return _current.force
+    """True when existing outputs may be replaced (``--force``, or no run)."""
+    return _current is None or _current.force
 
 
 def inputs() -> list[str]:
     """The inputs noted in the current run, as given (for messages and tests)."""
-    return sorted(set(_current.input_paths.values()))
+    return [] if _current is None else sorted(set(_current.input_paths.values()))
 
 
 def note_input(path: str | os.PathLike) -> None:
@@ -101,6 +94,8 @@ def note_input(path: str | os.PathLike) -> None:
     A folder is recorded as itself (a folder output may not replace it); its files are
     recorded as they are read.
     """
+    if _current is None:
+        return
     try:
         st = os.stat(path)
     except (OSError, ValueError):
@@ -112,9 +107,18 @@ def note_input(path: str | os.PathLike) -> None:
 
 
 def note_inputs(paths: Iterable[str | os.PathLike]) -> None:
-    """:func:`note_input` for each path."""
+    """:func:`note_input` for each path; for a folder, also each file directly inside it (a
+    folder given as an input is read by its files: calibration views, a sequence's frames)."""
     for p in paths:
         note_input(p)
+        if _current is not None and os.path.isdir(p):
+            try:
+                with os.scandir(p) as entries:
+                    for entry in entries:
+                        if entry.is_file():
+                            note_input(entry.path)
+            except OSError:  # unreadable: the command's own reader says so
+                pass
 
 
 def _input_named(path: str | os.PathLike) -> str | None:
@@ -130,8 +134,8 @@ def _input_named(path: str | os.PathLike) -> str | None:
 
 
 def may_replace(path: str | os.PathLike) -> bool:
-    """True if the current run may replace the existing ``path``: it wrote it, or ``--force``."""
-    if _current.force:
+    """True if the existing ``path`` may be replaced: the run wrote it, ``--force``, or no run."""
+    if _current is None or _current.force:
         return True
     resolved = _resolved(path)
     if resolved in _current.created:
@@ -160,6 +164,8 @@ def claim_file(path: str | os.PathLike) -> None:
         ``path`` is an input of this run (``--force`` or not), or an existing file this run
         did not write and ``--force`` was not given.
     """
+    if _current is None:
+        return
     source = _input_named(path)
     if source is not None:
         _refuse_input(path, source)
@@ -181,6 +187,8 @@ def claim_folder(path: str | os.PathLike) -> None:
         ``path`` is, or holds, an input of this run; or it holds files this run did not write
         and ``--force`` was not given.
     """
+    if _current is None:
+        return
     root = _resolved(path)
     for resolved, shown in list(_current.input_paths.items()):
         if resolved == root or resolved.startswith(root.rstrip(os.sep) + os.sep):

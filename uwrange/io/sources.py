@@ -194,6 +194,46 @@ def _list_images(arg: str, kind: str) -> list[Path]:
     return sorted(files, key=lambda p: p.name)
 
 
+def same_file_contents(left: str | os.PathLike, right: str | os.PathLike, *,
+                    contents: bool = True) -> bool:
+    """True if both names are one file (path or inode), or, with ``contents``, two files of
+    identical bytes (compared only when their sizes are equal)."""
+    try:
+        if os.path.samefile(left, right):
+            return True
+        if not contents or os.path.getsize(left) != os.path.getsize(right):
+            return False
+        return Path(left).read_bytes() == Path(right).read_bytes()
+    except OSError:
+        return False
+
+
+def refuse_same_pairs(pairs, *, contents: bool = True, hint: str = "") -> None:
+    """Refuse left/right pairs whose two images are one file or the same image.
+
+    Parameters
+    ----------
+    pairs : iterable of (path, path or None)
+    contents : bool, optional
+        Also compare the bytes of files of equal size (calibration sets: a few dozen files);
+        a long sequence is checked by identity only.
+    hint : str, optional
+        What to change, appended to the message.
+
+    Raises
+    ------
+    InputError
+        The first such pair, named: a view of it has no baseline (every disparity 0).
+    """
+    for left, right in pairs:
+        if right is not None and same_file_contents(left, right, contents=contents):
+            how = "the same file" if same_file_contents(left, right, contents=False) else \
+                "identical images"
+            raise InputError(f"expected a left and a right image of each view, got {how} "
+                             f"({os.fsdecode(left)} and {os.fsdecode(right)}): no baseline can "
+                             f"be measured{'; ' + hint if hint else ''}")
+
+
 def _pair_files(left: list[Path], right: list[Path], left_arg: str, right_arg: str
                 ) -> list[tuple[Path, Path]]:
     """Pairs of files matched by name (see the module docstring).
@@ -492,5 +532,7 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
     if total is not None and first >= total:
         raise InputError(f"expected --start before the end of the sequence ({total} frames), "
                          f"got frame {first}")
+    if kind in ("dir", "glob") and right_s is not None:
+        refuse_same_pairs(pairs, contents=False, hint="LEFT and RIGHT name the same images")
     return FrameSource(kind, left_s, right_s, side_by_side=side_by_side, pairs=pairs,
                        total_frames=total, fps=fps, every=every, start=first, stop=end)

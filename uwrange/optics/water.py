@@ -17,7 +17,15 @@ __all__ = [
     "water_index_from_preset",
     "pressure_corrected_index",
     "DEFAULT_WAVELENGTH_NM",
+    "SALINITY_RANGE_PSU",
+    "TEMPERATURE_RANGE_C",
+    "WAVELENGTH_RANGE_NM",
 ]
+
+#: The ranges where the Quan & Fry (1995) fit holds (salinity PSU, temperature degC, nm).
+SALINITY_RANGE_PSU = (0.0, 40.0)
+TEMPERATURE_RANGE_C = (-2.0, 35.0)
+WAVELENGTH_RANGE_NM = (380.0, 750.0)
 
 #: Luminance / green wavelength used to choose one index for grey-level matching (docs/optics.md §3.2).
 DEFAULT_WAVELENGTH_NM = 540.0
@@ -71,11 +79,11 @@ def quan_fry_index(salinity_psu: float, temperature_c: float,
     589.3 nm gives 1.3330.
     """
     s, t, lam = float(salinity_psu), float(temperature_c), float(wavelength_nm)
-    if not 0.0 <= s <= 40.0:
+    if not SALINITY_RANGE_PSU[0] <= s <= SALINITY_RANGE_PSU[1]:
         raise InputError(f"expected salinity in 0-40 PSU, got {s:g}")
-    if not -2.0 <= t <= 35.0:
+    if not TEMPERATURE_RANGE_C[0] <= t <= TEMPERATURE_RANGE_C[1]:
         raise InputError(f"expected water temperature in -2 to 35 degC, got {t:g}")
-    if not 380.0 <= lam <= 750.0:
+    if not WAVELENGTH_RANGE_NM[0] <= lam <= WAVELENGTH_RANGE_NM[1]:
         raise InputError(f"expected wavelength in 380-750 nm, got {lam:g}")
     n0, n1, n2, n3, n4, n5, n6, n7, n8, n9 = _N
     return (n0 + (n1 + n2 * t + n3 * t * t) * s + n4 * t * t

@@ -8,12 +8,12 @@ writing), so that the JSON document, the text summary and the output files
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import NoTargetError
+from uwrange.io.sources import same_file_contents
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import PairResult, Pipeline, RoiSource
 from uwrange.pipeline.run import measure as measure_pair_files
@@ -124,23 +124,11 @@ def measure_files(left: str | Path, right: str | Path, pipeline: Pipeline, *,
         _ = pipeline.segmenter  # set-up, not per-pair work
     result = measure_pair_files(left, right, pipeline, source=source, full_frame=full_frame,
                                 variant=variant, point_uv=point_uv, compare_full=compare_full)
-    if _same_file(left, right):
+    if same_file_contents(left, right):
         result.warnings.append(f"left and right are the same image ({left}): every disparity is "
                                "0, so no depth can be right; pass the right camera's image")
     return describe(result, pipeline, left=left, right=right, source=source, variant=variant,
                     full_frame=full_frame)
-
-
-def _same_file(left: str | Path, right: str | Path) -> bool:
-    """True if both names are one file, or two files of identical bytes."""
-    try:
-        if os.path.samefile(left, right):
-            return True
-        if os.path.getsize(left) != os.path.getsize(right):
-            return False
-        return Path(left).read_bytes() == Path(right).read_bytes()
-    except OSError:
-        return False
 
 
 def describe(result: PairResult, pipeline: Pipeline, *, left: str | Path, right: str | Path,

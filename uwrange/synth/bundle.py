@@ -87,8 +87,8 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
     Parameters
     ----------
     out_dir : path
-        Folder to create; an existing one with files is replaced only when the run's guard
-        allows it (``--force``, :func:`uwrange.io.guard.run`), else :class:`InputError`.
+        Folder to (re)create; in a guarded run (a command line, :func:`uwrange.io.guard.run`)
+        an existing one with files is replaced only with ``--force``, else :class:`InputError`.
     rig : StereoRig
         The rig, in the medium to render (``rig.medium_index`` 1.0 = air).
     board : BoardSpec
@@ -108,9 +108,10 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
     distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
     poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
     water = "clear" if rig.in_water else "air"
-    # The whole folder appears at once; an older render is replaced only with --force (the
-    # guard of io/atomic.py), and a failure or Ctrl-C keeps the old one.
-    with atomic_folder(out_dir) as tmp:
+    # The whole folder appears at once, replacing an older render (make data regenerates it)
+    # where the run's guard allows it (--force on the command line); a failure or Ctrl-C
+    # keeps the old one.
+    with atomic_folder(out_dir, replace=True) as tmp:
         views = []
         for k, pose in enumerate(poses, start=1):
             pair = render_stereo(rig, board_scene(board, pose, water=water), supersample=supersample,
@@ -136,9 +137,11 @@ def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, sup
                 noise_sigma: float = 1.5) -> Path:
     """Render a pipe scene and write the pair and its ground truth (see module docstring)."""
     out_dir = Path(out_dir)
-    scene = pipe_scene(rig, spec)
-    pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma, seed=spec.seed)
-    with atomic_folder(out_dir) as tmp:
+    # The folder is checked (and a refusal raised) before the render, not after it.
+    with atomic_folder(out_dir, replace=True) as tmp:
+        scene = pipe_scene(rig, spec)
+        pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma,
+                             seed=spec.seed)
         _imwrite(tmp / "left.jpg", pair.left)
         _imwrite(tmp / "right.jpg", pair.right)
         depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)

@@ -57,6 +57,10 @@ class CameraIntrinsics:
         return CameraIntrinsics(K, np.array(self.dist, dtype=np.float64), tuple(image_size))
 
 
+#: The shortest baseline a rig may have (0.1 mm): below it no disparity can be measured.
+MIN_BASELINE_M = 1e-4
+
+
 @dataclass(frozen=True)
 class StereoRig:
     """Two cameras behind flat ports (or bare, for ``ports=None``) in a medium of index n.
@@ -87,6 +91,14 @@ class StereoRig:
     def __post_init__(self) -> None:
         if not 1.0 <= float(self.medium_index) <= 1.8:
             raise InputError(f"expected a medium index in [1.0, 1.8], got {self.medium_index!r}")
+        R, T = np.asarray(self.R, float), np.asarray(self.T, float)
+        if R.shape != (3, 3) or T.size != 3 or not (np.isfinite(R).all() and np.isfinite(T).all()):
+            raise InputError(f"expected a finite 3x3 R and 3-vector T, got shapes {R.shape} and "
+                             f"{T.shape}")
+        if not np.linalg.norm(T) >= MIN_BASELINE_M:
+            raise InputError(f"expected a baseline |T| of at least {MIN_BASELINE_M * 1e3:g} mm, "
+                             f"got {np.linalg.norm(T) * 1e3:g} mm: two cameras at one place "
+                             "see no disparity")
 
     @property
     def in_water(self) -> bool:
