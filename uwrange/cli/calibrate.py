@@ -24,6 +24,7 @@ from uwrange.cli.options import (
     GLASS_THICKNESS,
     JOBS,
     PORT_DISTANCE,
+    WATER_INDEX,
     Count,
     Quantity,
     echo_json,
@@ -32,7 +33,6 @@ from uwrange.cli.options import (
     json_option,
     output_file,
     output_folder,
-    water_index,
 )
 from uwrange.io.progress import Progress
 from uwrange.optics.water import (
@@ -69,7 +69,7 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.option("--min-views", type=Count("a minimum number of views", lo=3,
                                         hint="Zhang's method needs 3 views"),
               default=DEFAULT_MIN_VIEWS, show_default=True)
-@click.option("--water-index", type=float, default=None, callback=water_index,
+@click.option("--water-index", type=WATER_INDEX, default=None,
               help="Water index to record with a --medium water calibration.")
 @click.option("--report-dir", type=click.Path(file_okay=False), default=None, callback=output_folder,
               help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
@@ -173,7 +173,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               callback=output_file, help="Water calibration file to write.")
 @click.option("--model", type=click.Choice(WATER_MODELS), default="radial", show_default=True)
-@click.option("--water-index", type=float, default=None, callback=water_index,
+@click.option("--water-index", type=WATER_INDEX, default=None,
               help="n_w directly.")
 @click.option("--salinity", type=Quantity("a salinity", "PSU", *SALINITY_RANGE_PSU), default=None,
               help="PSU (Quan & Fry).")

@@ -16,9 +16,9 @@ import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
 from uwrange.cli.options import (
+    DISTANCE,
     JOBS,
     Count,
-    distance_m,
     echo_json,
     guarded,
     json_option,
@@ -57,9 +57,9 @@ __all__ = ["measure"]
                    "drop leaks, grow partial masks (the model's masks; with --mask/--roi theirs).")
 @click.option("--full-frame", is_flag=True, help="Match the whole frame (no ROI crop): the paper's baseline.")
 @click.option("--target", "targets", multiple=True, help="Target class of the model (repeatable).")
-@click.option("--min-distance", type=float, callback=distance_m,
+@click.option("--min-distance", type=DISTANCE,
               help=f"Nearest working distance, m (default {RunConfig.min_distance_m:g}).")
-@click.option("--max-distance", type=float, callback=distance_m,
+@click.option("--max-distance", type=DISTANCE,
               help=f"Farthest working distance, m (default {RunConfig.max_distance_m:g}).")
 @click.option("--matcher", type=click.Choice(MATCHER_MODES), help="Stereo matcher (default sgbm3way).")
 @click.option("--block-size", type=Count("a matcher block size in px", lo=1, hi=255),

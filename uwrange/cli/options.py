@@ -16,8 +16,10 @@ from typing import Any
 
 import click
 
+from uwrange.calib.model import WATER_INDEX_RANGE
+
 __all__ = ["json_option", "echo_json", "number_list", "parse_numbers",
-           "check_output_path", "output_folder", "output_file", "water_index", "distance_m",
+           "check_output_path", "output_folder", "output_file", "WATER_INDEX", "DISTANCE",
            "guarded", "path_roles", "Quantity", "Length", "Count", "NameList", "exclusive",
            "option_table", "JOBS", "GLASS_THICKNESS", "PORT_DISTANCE", "GLASS_INDEX"]
 
@@ -134,25 +136,6 @@ def _output_callback(folder: bool) -> Callable:
 output_folder = _output_callback(True)
 #: click callback: an output *file* that can be created and written (see :func:`check_output_path`).
 output_file = _output_callback(False)
-
-
-def water_index(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
-    """A click callback: a refractive index of water in the physical range [1.0, 1.6]."""
-    from uwrange.calib.model import WATER_INDEX_RANGE
-
-    lo, hi = WATER_INDEX_RANGE
-    if value is not None and not (math.isfinite(value) and lo <= value <= hi):
-        raise click.BadParameter(f"expected a water index between {lo} and {hi} (fresh water "
-                                 f"1.333, sea water about 1.34), got {value:g}; a missing "
-                                 "decimal point?")
-    return value
-
-
-def distance_m(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
-    """A click callback: a finite, positive working distance in metres."""
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise click.BadParameter(f"expected a positive distance in metres, got {value:g}")
-    return value
 
 
 def path_roles(command: click.Command, params: dict) -> tuple[list, list]:
@@ -456,15 +439,18 @@ def option_table() -> str:
             opt = max(param.opts, key=len) if isinstance(param, click.Option) else \
                 param.human_readable_name
             if isinstance(param.type, Quantity):
-                check = "expected <what> " + param.type.range_text() + ", got ..."
+                t = param.type
+                check = f"expected {t.what} {t.range_text()}" + (f"; {t.hint}" if t.hint else "")
             elif kind.startswith("output"):
                 check = "an input of the run; an existing file without --force"
             elif isinstance(param.type, (click.Choice, NameList)):
                 check = "a name not in the list"
             elif isinstance(param.type, (click.IntRange, click.FloatRange)):
                 check = "a value out of range"
+            elif kind == "input path":
+                check = "never written by the run (an output naming it is refused)"
             else:
-                check = ""
+                check = ("not an " if kind[:1] in "aeiou" else "not a ") + kind
             rows.append(f"| {name} | `{opt}` | {kind} | {accepted.replace('|', '/')} | "
                         f"{check} |")
         for groups, why in getattr(command.callback, "exclusive_groups", ()):
@@ -484,5 +470,9 @@ GLASS_THICKNESS = Length("a port glass thickness", 0.0, 0.05,
 PORT_DISTANCE = Length("a port distance (entrance pupil to the inner glass)", 0.0, 0.5,
                        hint="a unit slip? a port sits mm to cm in front of the lens (10mm, not "
                             "10m)")
+#: The calibration model's own range of n_w (uwrange.calib.model.WATER_INDEX_RANGE).
+WATER_INDEX = Quantity("a water index", "", *WATER_INDEX_RANGE,
+                       hint="fresh water 1.333, sea water about 1.34; a missing decimal point?")
+DISTANCE = Quantity("a positive distance", "m", 0.0, None, lo_open=True)
 GLASS_INDEX = Quantity("a port glass index", "", 1.3, 2.0,
                        hint="acrylic 1.49, BK7 1.52, sapphire 1.77")

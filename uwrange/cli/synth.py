@@ -34,7 +34,9 @@ _size_options = [
                  help="Image width in px (the rig's optics are rescaled)."),
     click.option("--height", type=click.IntRange(48, 8192), default=960, show_default=True,
                  help="Image height in px."),
-    click.option("--water-index", type=click.FloatRange(1.0, 1.8), default=WATER_INDEX,
+    # A Quantity, not click.FloatRange: FloatRange lets a NaN through (NaN < 1.0 is False).
+    click.option("--water-index", type=Quantity("a medium index", "", 1.0, 1.8),
+                 default=WATER_INDEX,
                  show_default=True, help="Refractive index of the water."),
 ]
 
