@@ -21,6 +21,27 @@ def calib_data() -> Path:
     return require(CALIB_DATA / "scenes")
 
 
+def water_scene(root: Path, size=(320, 240)) -> dict:
+    """A rendered water scene (pipe at 0.7 m, seed 2) in ``root/s`` and the rig's true
+    calibration (radial model) in ``root/calib.yaml``: the small fixture of the CLI tests."""
+    import json
+
+    from uwrange.calib.file import write_calibration
+    from uwrange.synth.bundle import write_scene
+    from uwrange.synth.rig import default_rig
+    from uwrange.synth.scenes import PipeSceneSpec
+    from uwrange.synth.truth import truth_water_calibration
+
+    rig = default_rig(size, medium_index=1.34)
+    write_scene(root / "s", rig, PipeSceneSpec(0.7, "clear", seed=2), supersample=1)
+    calib = write_calibration(truth_water_calibration(rig), root / "calib.yaml")
+    truth = json.loads((root / "s" / "truth.json").read_text())["target"]
+    d = root / "s"
+    return {"dir": d, "left": d / "left.jpg", "right": d / "right.jpg",
+            "mask": d / "target_mask.png", "calib": calib, "truth_m": truth["median_depth_m"],
+            "root": root}
+
+
 def truth_mask_depth(scene: Path, calib: Path) -> tuple[float, float]:
     """``uwrange measure`` of a rendered scene on its truth mask with ``calib``, through the
     CLI: ``(measured depth, truth median depth)`` in m."""

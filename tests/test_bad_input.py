@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
-from conftest import ROOT, SHARED_DATA, require
+from conftest import ROOT, SHARED_DATA, require, water_scene
 
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.foreign import read_middlebury_calib
@@ -42,10 +42,6 @@ from uwrange.io.images import MAX_IMAGE_PIXELS, image_header_size, read_image
 from uwrange.pipeline.config import RunConfig, load_run_config
 from uwrange.pipeline.run import Pipeline, RoiSource
 from uwrange.segment.card import ModelCard
-from uwrange.synth.bundle import write_scene
-from uwrange.synth.rig import default_rig
-from uwrange.synth.scenes import PipeSceneSpec
-from uwrange.synth.truth import truth_water_calibration
 
 SIZE = (320, 240)
 UWRANGE = [sys.executable, "-c", "import sys; from uwrange.cli import main; sys.exit(main())"]
@@ -56,14 +52,7 @@ OPENCV_SET = SHARED_DATA / "opencv-stereo-chessboard"
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """A 320x240 water scene (pipe at 0.7 m), its mask and the rig's true calibration."""
-    root = tmp_path_factory.mktemp("bad")
-    rig = default_rig(SIZE, medium_index=1.34)
-    write_scene(root / "s", rig, PipeSceneSpec(0.7, "clear", seed=2), supersample=1)
-    calib = write_calibration(truth_water_calibration(rig), root / "calib.yaml")
-    truth = json.loads((root / "s" / "truth.json").read_text())["target"]
-    d = root / "s"
-    return {"left": d / "left.jpg", "right": d / "right.jpg", "mask": d / "target_mask.png",
-            "calib": calib, "truth_m": truth["median_depth_m"], "root": root}
+    return water_scene(tmp_path_factory.mktemp("bad"), SIZE)
 
 
 def _cli(*args, **kw):
@@ -287,9 +276,9 @@ def test_option_and_config_values(scene, tmp_path):
     _one_line(_cli(*_measure_args(scene, "--min-distance", "nan")), 2, "positive distance")
     _one_line(_cli(*_measure_args(scene, "--max-distance", "-1")), 2, "positive distance")
     _one_line(_cli("refract", scene["calib"], "-o", tmp_path / "w.yaml", "--water-index", "13.4"),
-              2, "between 1.0 and 1.6")
+              2, "a water index in [1, 1.6], got 13.4; fresh water")
     _one_line(_cli("calibrate", tmp_path, "--corners", "9x6", "--square", "22mm",
-                   "--water-index", "13.4"), 2, "between 1.0 and 1.6")
+                   "--water-index", "13.4"), 2, "a water index in [1, 1.6], got 13.4; fresh water")
     _one_line(_cli("calibrate", tmp_path, "--corners", "9x6", "--square", "1e-300mm"), 2,
               "square size in [0.0001")
     (tmp_path / "run.yaml").write_text("- a\n- b\n")

@@ -17,29 +17,19 @@ from pathlib import Path
 import click
 import pytest
 from click.testing import CliRunner
+from conftest import water_scene
 
-from uwrange.calib.file import write_calibration
 from uwrange.cli import COMMANDS, main
 from uwrange.cli.options import path_roles
 from uwrange.errors import InputError
 from uwrange.io import guard
 from uwrange.io.atomic import atomic_folder, atomic_update, atomic_write
-from uwrange.synth.bundle import write_scene
-from uwrange.synth.rig import default_rig
-from uwrange.synth.scenes import PipeSceneSpec
-from uwrange.synth.truth import truth_water_calibration
-
-SIZE = (320, 240)
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """A 320x240 water scene (pipe at 0.7 m), its mask and the rig's true calibration."""
-    root = tmp_path_factory.mktemp("guard")
-    rig = default_rig(SIZE, medium_index=1.34)
-    write_scene(root / "s", rig, PipeSceneSpec(0.7, "clear", seed=2), supersample=1)
-    calib = write_calibration(truth_water_calibration(rig), root / "calib.yaml")
-    return {"dir": root / "s", "calib": calib}
+    return water_scene(tmp_path_factory.mktemp("guard"))
 
 
 def _cli(*args):
@@ -138,6 +128,20 @@ def test_sequence_outputs_are_guarded(scene, tmp_path):
                "--out", out, "--quiet", "--min-distance", "0.25", "--max-distance", "5")
     _refused(res, "results.csv, which this run did not write")
     assert (out / "results.csv").read_text() == "my own table\n"
+
+
+def test_save_frames_keeps_an_existing_frames_folder(scene, tmp_path):
+    left, right = tmp_path / "L", tmp_path / "R"
+    for side, name in ((left, "left.jpg"), (right, "right.jpg")):
+        side.mkdir()
+        shutil.copy(scene["dir"] / name, side / "0001.jpg")
+    out = tmp_path / "out"
+    (out / "frames" / "frame_000000").mkdir(parents=True)
+    (out / "frames" / "frame_000000" / "result.json").write_text("{}")
+    res = _cli("measure", left, right, "--calib", scene["calib"], "--roi", "100,80,120,80",
+               "--out", out, "--save-frames", "--quiet", "--jobs", "2")
+    _refused(res, "add --force")
+    assert (out / "frames" / "frame_000000" / "result.json").read_text() == "{}"
 
 
 # --- the mechanism, in the library -------------------------------------------------------

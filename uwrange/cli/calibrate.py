@@ -223,7 +223,7 @@ def calib_compare(air_calib, water_calib, as_json):
 
     if same_file_contents(air_calib, water_calib):
         raise InputError(f"expected two calibration files (air, then water), got the same "
-                         f"file twice: {air_calib} and {water_calib}")
+                         f"file twice (or a copy of it): {air_calib} and {water_calib}")
     cmp = compare_air_water(read_calibration(air_calib), read_calibration(water_calib))
     if as_json:
         echo_json(cmp.as_dict(), indent=2)

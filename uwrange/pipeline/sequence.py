@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from uwrange.errors import InputError, UwrangeError
+from uwrange.io import guard
 from uwrange.io.sources import Frame, FrameError, FrameSource
 from uwrange.pipeline.run import Pipeline, RoiSource
 from uwrange.pipeline.smoothing import DepthTracker, SmootherConfig
@@ -164,7 +165,8 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     Raises
     ------
     InputError
-        Bad ``on_error``/``jobs``, or both ``jobs > 1`` and ``scheduler``.
+        Bad ``on_error``/``jobs``, both ``jobs > 1`` and ``scheduler``, or a ``frames_dir``
+        the run may not write (:func:`uwrange.io.guard.claim_folder`).
     UwrangeError
         With ``on_error="stop"``: the first pair's error.
     """
@@ -175,6 +177,9 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     if jobs > 1 and scheduler is not None:
         raise InputError("expected either --jobs or --scheduler, got both: --jobs runs "
                          "processes on this machine, --scheduler on a Dask cluster")
+    if frames_dir is not None:
+        # Claimed here, in the main process: worker processes write inside it (no run there).
+        guard.claim_folder(frames_dir)
     # Checked now, run lazily: the workers (and a cluster) start on the first next().
     return _stream(source, pipeline, MeasureOptions(
         roi_source, full_frame, variant, point_uv, compare_full,
