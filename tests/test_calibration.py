@@ -137,7 +137,7 @@ def test_board_never_found_message(tmp_path):
     blank = np.full((120, 160), 128, np.uint8)
     for i in range(2):
         cv2.imwrite(str(tmp_path / f"left{i}.png"), blank)
-        cv2.imwrite(str(tmp_path / f"right{i}.png"), blank)
+        cv2.imwrite(str(tmp_path / f"right{i}.png"), blank - 1)  # not the left bytes again
     with pytest.raises(BoardNotFoundError, match="inner corners"):
         detect_views(find_image_pairs(tmp_path), BoardSpec(7, 5, 0.02))
 
