@@ -309,3 +309,28 @@ def test_option_table_lists_every_numeric_option_with_its_range():
     assert "| bench | `--modes` | names |" in table
     # no plain float or int option is left without a type with a range
     assert not re.search(r"\| (float|integer) \|  \|", table.replace("`--seed` | integer", ""))
+
+
+def _typed_params():
+    import importlib
+
+    from uwrange.cli import COMMANDS
+
+    for name, (module, attr, _) in COMMANDS.items():
+        command = getattr(importlib.import_module(module), attr)
+        leaves = command.commands.values() if isinstance(command, click.Group) else [command]
+        for leaf in leaves:
+            for p in leaf.params:
+                if isinstance(p.type, Quantity):
+                    yield name, p
+
+
+def test_every_numeric_option_refuses_nan_and_infinity():
+    typed = list(_typed_params())
+    assert len(typed) >= 25  # every number of every command
+    for name, p in typed:
+        for bad in ("nan", "inf", "-inf"):
+            with pytest.raises(click.BadParameter):
+                p.type.convert(bad, p, None)
+        if isinstance(p.default, (int, float, str)):  # the default is inside its own range
+            p.type.convert(p.default, p, None)

@@ -82,17 +82,25 @@ def _run(args):
 
 
 @BOUNDED
-@given(port=LENGTHS, glass=LENGTHS, index=NUMBERS,
+@given(which=st.sampled_from(["--port-distance", "--glass-thickness", "--glass-index"]),
+       value=st.one_of(LENGTHS, NUMBERS),
        water=st.sampled_from([("--water", "sea"), ("--water-index", "1.34"),
                               ("--salinity", "35", "--temperature", "nan")]))
-def test_refract_any_numbers(world, tmp_path_factory, port, glass, index, water):
+def test_refract_any_numbers(world, tmp_path_factory, which, value, water):
+    """One option drawn, the others valid (so that an accepted nonsense value shows)."""
     out = tmp_path_factory.mktemp("r") / "w.yaml"
     before = _digest(world["root"])
-    res = _run(["refract", world["air"], "-o", out, *water, "--port-distance", port,
-                "--glass-thickness", glass, "--glass-index", index])
+    opts = {"--port-distance": "10mm", "--glass-thickness": "8mm", "--glass-index": "1.52",
+            which: value}
+    res = _run(["refract", world["air"], "-o", out, *water,
+                *(x for kv in opts.items() for x in kv)])
     _clean(res)
     assert _digest(world["root"]) == before
     assert out.exists() == (res.exit_code == 0)
+    if res.exit_code == 0:  # accepted: then the values written are physical ones
+        water = read_calibration(out)
+        assert 0 < water.port_distance_m <= 0.5 and 0 < water.port_thickness_m <= 0.05
+        assert 1.3 <= water.port_glass_index <= 2.0
 
 
 @BOUNDED
@@ -131,13 +139,19 @@ def test_bench_any_modes(world, modes, repeats):
 
 
 @BOUNDED
-@given(distance=NUMBERS, index=NUMBERS, aim=st.text(alphabet="0123456789.,-naif", max_size=8))
-def test_synth_scene_any_numbers(tmp_path_factory, distance, index, aim):
+@given(which=st.sampled_from(["--distance", "--water-index", "--aim"]),
+       value=st.one_of(NUMBERS, st.text(alphabet="0123456789.,-naif", max_size=8)))
+def test_synth_scene_any_numbers(tmp_path_factory, which, value):
     out = tmp_path_factory.mktemp("s") / "out"
-    res = _run(["synth", "scene", out, "--distance", distance, "--water-index", index,
-                "--aim", aim, "--width", "64", "--height", "48"])
+    opts = {"--distance": "0.8", "--water-index": "1.34", "--aim": "0.5,0.5", which: value}
+    res = _run(["synth", "scene", out, *(x for kv in opts.items() for x in kv), "--width", "64",
+                "--height", "48"])
     _clean(res)
     assert out.exists() == (res.exit_code == 0)
+    if res.exit_code == 0:  # accepted: a finite distance in range, a finite medium index
+        truth = json.loads((out / "truth.json").read_text())
+        assert 0 < truth["target"]["nominal_distance_m"] <= 6.5
+        assert 1.0 <= truth["water_index"] <= 1.8
 
 
 # --- the readers -----------------------------------------------------------------------------
