@@ -21,12 +21,13 @@ pictures are written there with ``frames_dir``).
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from uwrange.errors import InputError, UwrangeError
+from uwrange.errors import EnvironmentFault, InputError, UwrangeError
 from uwrange.io import guard
 from uwrange.io.sources import Frame, FrameError, FrameSource
 from uwrange.pipeline.run import Pipeline, RoiSource
@@ -82,6 +83,79 @@ class _Done:
 
     def cancel(self) -> bool:
         return False
+
+
+class _RestartingPool:
+    """Worker processes that a killed worker does not end (``--jobs``).
+
+    A worker that dies (SIGKILL, the out-of-memory killer) breaks a
+    :class:`~concurrent.futures.ProcessPoolExecutor` for good: every frame it held would be
+    lost. Here the pool is started again and each such frame submitted once more; a frame
+    whose worker dies a second time is reported as failed (its error names the cause), so
+    every frame is reported exactly once, in order.
+    """
+
+    def __init__(self, jobs: int, spec: PipelineSpec, options: MeasureOptions) -> None:
+        self.jobs, self.spec, self.options = jobs, spec, options
+        self.generation, self.restarts = 0, 0
+        self._pool = self._start()
+
+    def _start(self):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, not fork: the parent holds OpenCV's (and maybe onnxruntime's) thread pools,
+        # which a forked child inherits in an undefined state.
+        return ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_process_init, initargs=(self.spec,))
+
+    def restart(self, generation: int) -> None:
+        """Start a fresh pool if the one of ``generation`` is still the current (broken) one."""
+        if generation != self.generation:
+            return  # another frame of the same broken pool restarted it already
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = self._start()
+        self.generation += 1
+        self.restarts += 1
+        sys.stderr.write("uwrange: warning: a worker process died (killed, or out of memory); "
+                         "workers restarted, the frames it held are measured again\n")
+
+    def submit(self, frame: Frame) -> _Resubmitted:
+        return _Resubmitted(self, frame)
+
+    def _submit(self, frame: Frame):
+        return self._pool.submit(_process_task, self.spec, self.options, frame)
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _Resubmitted:
+    """A frame's future on a :class:`_RestartingPool`: submitted again once after a dead worker."""
+
+    def __init__(self, pool: _RestartingPool, frame: Frame) -> None:
+        self.pool, self.frame, self.tries = pool, frame, 1
+        self.generation, self.future = pool.generation, pool._submit(frame)
+
+    def result(self) -> SequenceResult:
+        from concurrent.futures.process import BrokenProcessPool
+
+        while True:
+            try:
+                return self.future.result()
+            except BrokenProcessPool:
+                self.pool.restart(self.generation)
+                if self.tries >= 2:
+                    f = self.frame
+                    return SequenceResult(f.index, f.time_s, f.left_label, f.right_label,
+                                          error=EnvironmentFault(
+                                              f"frame {f.index}: the worker process died twice "
+                                              "measuring it (killed, or out of memory)"))
+                self.tries += 1
+                self.generation, self.future = self.pool.generation, self.pool._submit(self.frame)
+
+    def cancel(self) -> bool:
+        return self.future.cancel()
 
 
 def _error_result(item: FrameError) -> SequenceResult:
@@ -202,18 +276,10 @@ def _stream(source: FrameSource, pipeline: Pipeline, options: MeasureOptions, *,
         results = _ordered(frames, lambda f: executor.submit(options, f), 2 * executor.n_workers)
         close: Callable[[], None] = executor.close
     elif jobs > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        spec = PipelineSpec.of(pipeline, needs_model=options.uses_model)
-        # spawn, not fork: the parent holds OpenCV's (and maybe onnxruntime's) thread pools,
-        # which a forked child inherits in an undefined state.
-        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_process_init, initargs=(spec,))
-        results = _ordered(frames, lambda f: pool.submit(_process_task, spec, options, f), 2 * jobs)
-
-        def close() -> None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        pool = _RestartingPool(jobs, PipelineSpec.of(pipeline, needs_model=options.uses_model),
+                               options)
+        results = _ordered(frames, pool.submit, 2 * jobs)
+        close = pool.shutdown
     else:
         if options.uses_model:
             _ = pipeline.segmenter  # set-up, not the first pair's work
