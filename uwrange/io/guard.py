@@ -177,6 +177,11 @@ def claim_file(path: str | os.PathLike) -> None:
         _current.created.add(_resolved(path))
 
 
+def _has_entries(folder: str | os.PathLike) -> bool:
+    with os.scandir(folder) as entries:
+        return any(True for _ in entries)
+
+
 def claim_folder(path: str | os.PathLike) -> None:
     """Check that the current run may replace the whole folder ``path``, and record it.
 
@@ -195,7 +200,7 @@ def claim_folder(path: str | os.PathLike) -> None:
     source = _input_named(path)
     if source is not None:
         _refuse_input(path, source)
-    if os.path.isdir(path) and not os.path.islink(path) and any(os.scandir(path)) \
+    if os.path.isdir(path) and not os.path.islink(path) and _has_entries(path) \
             and not may_replace(path):
         raise InputError(f"expected an empty or new folder at {_shown(path)}, got one with "
                          "files this run did not write; add --force to replace it, or choose "
