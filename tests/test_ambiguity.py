@@ -74,19 +74,20 @@ def test_measure_marks_a_striped_target_unreliable():
     """End to end: a fronto-parallel plane at Z = 600 * 0.1 / 60 = 1 m, matched with a box."""
     from uwrange.calib.foreign import prerectified_calibration
     from uwrange.pipeline.config import RunConfig
-    from uwrange.pipeline.run import Pipeline, RoiSource
+    from uwrange.pipeline.request import MeasureRequest
+    from uwrange.pipeline.run import Pipeline, TargetSource
 
     K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
     pipe = Pipeline(prerectified_calibration(K, K, 0.1, (640, 480)),
                     RunConfig(min_distance_m=0.5, max_distance_m=3.0))
-    source = RoiSource("roi", box_xywh=(260, 160, 200, 160))
+    source = TargetSource("roi", box_xywh=(260, 160, 200, 160))
     rng = np.random.default_rng(2)
     x = np.arange(900)
     stripes = (127 + 90 * np.sign(np.sin(2 * np.pi * x / 20.0)))[None, :].repeat(480, axis=0)
-    (t,) = pipe.measure_pair(*_pipeline_pair(stripes, 60, rng), source=source).targets
+    (t,) = pipe.measure_pair(*_pipeline_pair(stripes, 60, rng), MeasureRequest(source=source)).targets
     assert not t.reliable and "periodic texture" in t.reason
     noise = cv2.GaussianBlur(rng.integers(0, 256, (480, 900)).astype(np.uint8), (5, 5), 0)
-    (t,) = pipe.measure_pair(*_pipeline_pair(noise.astype(float), 60, rng), source=source).targets
+    (t,) = pipe.measure_pair(*_pipeline_pair(noise.astype(float), 60, rng), MeasureRequest(source=source)).targets
     assert t.reliable and t.depth_m == pytest.approx(1.0, rel=0.01)
 
 
@@ -97,7 +98,8 @@ def test_real_chessboards_no_reliable_target_is_a_period_off():
     from test_epipolar import OPENCV_PAIRS, OPENCV_SET, opencv_calibration
 
     from uwrange.pipeline.config import RunConfig
-    from uwrange.pipeline.run import Pipeline, RoiSource
+    from uwrange.pipeline.request import MeasureRequest
+    from uwrange.pipeline.run import Pipeline, TargetSource
 
     calib = opencv_calibration()
     pipe = Pipeline(calib, RunConfig(min_distance_m=5, max_distance_m=100))  # squares
@@ -114,8 +116,8 @@ def test_real_chessboards_no_reliable_target_is_a_period_off():
         _, rvec, tvec = cv2.solvePnP(board, corners, calib.K_left, calib.dist_left)
         z_true = float(np.median((cv2.Rodrigues(rvec)[0] @ board.T + tvec)[2]))
         (x0, y0), (x1, y1) = corners.reshape(-1, 2).min(axis=0), corners.reshape(-1, 2).max(axis=0)
-        res = pipe.measure_pair(left, right, source=RoiSource(
-            "roi", box_xywh=(int(x0), int(y0), int(x1 - x0), int(y1 - y0))))
+        res = pipe.measure_pair(left, right, MeasureRequest(source=TargetSource(
+            "roi", box_xywh=(int(x0), int(y0), int(x1 - x0), int(y1 - y0)))))
         (t,) = res.targets
         rows.append((k, t.depth_m / z_true - 1, res.ambiguous_fractions[0], t))
     wrong = [r for r in rows if abs(r[1]) > 0.3]

@@ -40,7 +40,8 @@ from uwrange.errors import (
 from uwrange.io.atomic import atomic_update
 from uwrange.io.images import MAX_IMAGE_PIXELS, image_header_size, read_image
 from uwrange.pipeline.config import RunConfig, load_run_config
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline, TargetSource
 from uwrange.segment.card import ModelCard
 from uwrange.synth.bundle import write_scene
 from uwrange.synth.rig import default_rig
@@ -523,8 +524,7 @@ def test_middlebury_default_range_is_clamped_and_measured(tmp_path):
     # positive disparities need, and matched 23 % (stereo/roi.py shifts by max(d0, 0) now).
     assert t["reliable"] and t["matched_fraction"] > 0.7
     pipe = Pipeline(tmp_path / "calib.txt", RunConfig())
-    full = pipe.measure_pair(left, cv2.imread(str(pair / "right.png")), full_frame=True,
-                             source=RoiSource("roi", box_xywh=box)).targets[0]
+    full = pipe.measure_pair(left, cv2.imread(str(pair / "right.png")), MeasureRequest(full_frame=True, source=TargetSource("roi", box_xywh=box))).targets[0]
     assert abs(t["matched_fraction"] - full.valid_fraction) < 0.05
     x, y, bw, bh = box
     depth = np.load(tmp_path / "o" / "depth.npy")[y:y + bh, x:x + bw]

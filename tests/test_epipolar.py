@@ -30,7 +30,8 @@ from uwrange.calib.water_models import derive_water_calibration
 from uwrange.cli import main
 from uwrange.errors import InputError
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline, TargetSource
 from uwrange.stereo.epipolar import (
     MAX_VERTICAL_ERROR_PX,
     VerticalResidual,
@@ -110,8 +111,7 @@ def bundled():
 
 def _measure(b, calib, **kw):
     pipe = Pipeline(calib, RunConfig(min_distance_m=0.3, max_distance_m=3.0))
-    return pipe.measure_pair(b["left"], b["right"],
-                             source=RoiSource("mask", mask_path=b["dir"] / "target_mask.png"), **kw)
+    return pipe.measure_pair(b["left"], b["right"], MeasureRequest(source=TargetSource("mask", mask_path=b["dir"] / "target_mask.png"), **kw))
 
 
 def _moved_rows(calib: StereoCalibration, dy_px: float) -> StereoCalibration:
@@ -199,7 +199,7 @@ def _opencv_residuals(calib):
     for k in OPENCV_PAIRS:
         left = cv2.imread(str(OPENCV_SET / f"left{k:02d}.jpg"), cv2.IMREAD_GRAYSCALE)
         right = cv2.imread(str(OPENCV_SET / f"right{k:02d}.jpg"), cv2.IMREAD_GRAYSCALE)
-        res = pipe.measure_pair(left, right, source=RoiSource("roi", box_xywh=(200, 150, 240, 180)))
+        res = pipe.measure_pair(left, right, MeasureRequest(source=TargetSource("roi", box_xywh=(200, 150, 240, 180))))
         out.append(res.vertical_residual.offset_px)
     return [v for v in out if v is not None]
 

@@ -11,7 +11,8 @@ import uwrange.pipeline.run as run
 from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
 from uwrange.io.images import read_image
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline, TargetSource
 from uwrange.stereo.roi import Window
 
 from conftest import CALIB_DATA, require
@@ -38,14 +39,14 @@ def test_near_target_matched_at_half_resolution_keeps_the_full_resolution_median
     p = Pipeline(truth_calibration(rig_from_truth(read_truth(d))), RunConfig())
     assert p.subpixel
     left, right = read_image(d / "left.jpg"), read_image(d / "right.jpg")
-    source = RoiSource("mask", mask_path=d / "target_mask.png")
+    source = TargetSource("mask", mask_path=d / "target_mask.png")
     calls = []
     real = run._match_half
     monkeypatch.setattr(run, "_match_half", lambda *a: calls.append(1) or real(*a))
-    half = p.measure_pair(left, right, source=source).targets[0]
+    half = p.measure_pair(left, right, MeasureRequest(source=source)).targets[0]
     assert calls, "the near target was not matched at half resolution"
     monkeypatch.setattr(run, "HALF_RES_MIN_DISPARITY_PX", 10**9)
-    full = p.measure_pair(left, right, source=source).targets[0]
+    full = p.measure_pair(left, right, MeasureRequest(source=source)).targets[0]
     assert len(calls) == 1
     assert abs(half.depth_m / full.depth_m - 1) < 5e-4
     assert half.valid_fraction == pytest.approx(full.valid_fraction, abs=0.01)

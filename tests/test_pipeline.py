@@ -12,7 +12,8 @@ from uwrange.calib.file import write_calibration
 from uwrange.cli import main
 from uwrange.errors import ImageError, InputError
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource, apply_variant, measure
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline, TargetSource, apply_variant, measure
 from uwrange.synth.bundle import write_scene
 from uwrange.synth.rig import default_rig
 from uwrange.synth.scenes import PipeSceneSpec
@@ -39,8 +40,7 @@ def pipeline(scene):
 
 def _measure(scene, pipeline, **kw):
     d = scene["dir"]
-    return measure(d / "left.jpg", d / "right.jpg", pipeline,
-                   source=RoiSource("mask", mask_path=d / "target_mask.png"), **kw)
+    return measure(d / "left.jpg", d / "right.jpg", pipeline, MeasureRequest(source=TargetSource("mask", mask_path=d / "target_mask.png"), **kw))
 
 
 def test_mask_roi_depth_matches_truth(scene, pipeline):
@@ -60,8 +60,7 @@ def test_roi_box_and_point(scene, pipeline):
     truth = json.loads((scene["dir"] / "truth.json").read_text())["target"]
     x, y, w, h = truth["bbox_left_px"]
     box = (x + w // 4, y + h // 4, w // 2, h // 2)  # inner half of the pipe: no background
-    res = measure(scene["dir"] / "left.jpg", scene["dir"] / "right.jpg", pipeline,
-                  source=RoiSource("roi", box_xywh=box), point_uv=(x + w / 2, y + h / 2))
+    res = measure(scene["dir"] / "left.jpg", scene["dir"] / "right.jpg", pipeline, MeasureRequest(source=TargetSource("roi", box_xywh=box), point_uv=(x + w / 2, y + h / 2)))
     assert abs(res.targets[0].depth_m / scene["truth_m"] - 1) < 0.02
     depth = cv2.imread(str(scene["dir"] / "depth.png"), cv2.IMREAD_UNCHANGED) * 1e-4
     z_point = depth[int(y + h / 2), int(x + w / 2)]
@@ -90,22 +89,22 @@ def test_pipeline_errors(scene, pipeline, tmp_path):
     with pytest.raises(ImageError, match="calibrated size"):
         pipeline.measure_pair(left[:-2], left[:-2])
     with pytest.raises(InputError, match="inside"):
-        pipeline.measure_pair(left, left, source=RoiSource("roi", box_xywh=(400, 300, 200, 200)))
+        pipeline.measure_pair(left, left, MeasureRequest(source=TargetSource("roi", box_xywh=(400, 300, 200, 200))))
     cv2.imwrite(str(tmp_path / "small.png"), np.zeros((10, 10), np.uint8))
     with pytest.raises(ImageError, match="mask of 480x360"):
-        pipeline.measure_pair(left, left, source=RoiSource("mask", mask_path=tmp_path / "small.png"))
+        pipeline.measure_pair(left, left, MeasureRequest(source=TargetSource("mask", mask_path=tmp_path / "small.png")))
     with pytest.raises(ImageError, match="could not read"):
-        pipeline.measure_pair(left, left, source=RoiSource("mask", mask_path=tmp_path / "nope.png"))
+        pipeline.measure_pair(left, left, MeasureRequest(source=TargetSource("mask", mask_path=tmp_path / "nope.png")))
     with pytest.raises(InputError, match="--variant original"):
-        pipeline.measure_pair(left, left, source=RoiSource("roi", box_xywh=(0, 0, 10, 10)), variant="target")
-    with pytest.raises(InputError, match="ROI source"):
-        RoiSource("lasso")
+        pipeline.measure_pair(left, left, MeasureRequest(source=TargetSource("roi", box_xywh=(0, 0, 10, 10)), variant="target"))
+    with pytest.raises(InputError, match="target source"):
+        TargetSource("lasso")
     with pytest.raises(InputError, match="mask path"):
-        RoiSource("mask")
+        TargetSource("mask")
     with pytest.raises(InputError, match="box"):
-        RoiSource("roi")
+        TargetSource("roi")
     with pytest.raises(InputError, match="--point inside"):
-        pipeline.measure_pair(left, left, source=RoiSource("none"), point_uv=(-900.0, -900.0))
+        pipeline.measure_pair(left, left, MeasureRequest(source=TargetSource("none"), point_uv=(-900.0, -900.0)))
 
 
 # ------------------------------------------------------------------ CLI
@@ -215,8 +214,7 @@ def test_textureless_blob_is_not_matched(scene, pipeline, tmp_path):
     blob[10:60, 10:80] = 255  # top-left: open water, backscatter only
     cv2.imwrite(str(tmp_path / "blob.png"), blob)
     d = scene["dir"]
-    res = measure(d / "left.jpg", d / "right.jpg", pipeline,
-                  source=RoiSource("mask", mask_path=tmp_path / "blob.png"))
+    res = measure(d / "left.jpg", d / "right.jpg", pipeline, MeasureRequest(source=TargetSource("mask", mask_path=tmp_path / "blob.png")))
     (t,) = res.targets
     assert not t.reliable and t.valid_px == 0 and "valid target pixels" in t.reason
     assert len(res.windows) == 1

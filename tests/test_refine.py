@@ -16,6 +16,7 @@ from uwrange.errors import InputError
 from uwrange.io.images import to_gray
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.refine import refine_mask
+from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline
 from uwrange.stereo.matching import match_stereo
 from uwrange.training.evaluate import iou
@@ -267,21 +268,18 @@ def test_measure_refine_mask_joins_a_split_user_mask(split_case):
 
 def test_refine_mask_config_leaves_a_user_mask_alone(split_case):
     """``segmentation.refine_mask`` is for the model's masks: a --mask is refined only when
-    the run asks for it itself (RoiSource.refine, the CLI's --refine-mask)."""
+    the run asks for it itself (TargetSource.refine, the CLI's --refine-mask)."""
     from uwrange.pipeline.config import SegmentOptions
-    from uwrange.pipeline.run import RoiSource, measure
+    from uwrange.pipeline.run import TargetSource, measure
 
     d = split_case["dir"]
     config = RunConfig(segmentation=SegmentOptions(refine_mask=True))
     p = Pipeline(split_case["calib"], config)
-    kept = measure(d / "left.jpg", d / "right.jpg", p,
-                   source=RoiSource("mask", mask_path=split_case["split_png"]))
-    assert len(kept.targets) == 2 and kept.refinement is None
-    asked = measure(d / "left.jpg", d / "right.jpg", p,
-                    source=RoiSource("mask", mask_path=split_case["split_png"], refine=True),
-                    full_frame=True)
+    kept = measure(d / "left.jpg", d / "right.jpg", p, MeasureRequest(source=TargetSource("mask", mask_path=split_case["split_png"])))
+    assert len(kept.targets) == 2 and kept.geometric_check is None
+    asked = measure(d / "left.jpg", d / "right.jpg", p, MeasureRequest(source=TargetSource("mask", mask_path=split_case["split_png"], check_by_geometry=True), full_frame=True))
     # The full-frame path has no coarse pass to check by: not applied, and said so.
-    assert len(asked.targets) == 2 and asked.refinement is None
+    assert len(asked.targets) == 2 and asked.geometric_check is None
     assert any("ROI path only" in w for w in asked.warnings)
 
 
@@ -363,7 +361,7 @@ def test_model_mask_damaged_and_refined_back_through_measure(model_case, kind):
     # The damage is real: the pipe in two targets, or an IoU well below the model's.
     assert len(on) == 2 if kind == "split" else damaged_iou < 0.9
     on, refined_target, refined_iou = _on_pipe(refined, c["truth"])
-    assert refined.refinement is not None and len(on) == 1
+    assert refined.geometric_check is not None and len(on) == 1
     # The issue: the refined mask's IoU within 0.05 of the undamaged result's (0.986), the
     # distance within 0.1 % of it (0.8080 m). Measured: split 0.451 -> 0.975 (0.7906 ->
     # 0.8083 m), leak 0.774 -> 0.972 (0.8171 -> 0.8083 m), third 0.326 -> 0.954 (0.8074 ->

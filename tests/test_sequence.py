@@ -21,7 +21,8 @@ from uwrange.cli import main
 from uwrange.errors import ImageError, InputError
 from uwrange.io.sources import open_source
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline, TargetSource
 from uwrange.pipeline.sequence import measure_sequence
 from uwrange.pipeline.sequence_outputs import CSV_COLUMNS, SequenceWriter
 from uwrange.pipeline.smoothing import CHI2_1DOF_99, DepthTracker, SmootherConfig
@@ -77,8 +78,7 @@ def _depths(results):
 @pytest.fixture(scope="module")
 def reference(seq, pipeline):
     r = seq["root"]
-    results = list(measure_sequence(open_source(r / "left", r / "right"), pipeline,
-                                    roi_source=RoiSource("mask", mask_path=seq["mask"])))
+    results = list(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"]))))
     return results
 
 
@@ -95,9 +95,9 @@ def test_folders_measured_against_truth(seq, reference):
 
 
 def test_videos_and_side_by_side_give_identical_depths(seq, pipeline, reference):
-    r, src = seq["root"], RoiSource("mask", mask_path=seq["mask"])
-    two = list(measure_sequence(open_source(r / "left.avi", r / "right.avi"), pipeline, roi_source=src))
-    sbs = list(measure_sequence(open_source(r / "sbs.avi", side_by_side=True), pipeline, roi_source=src))
+    r, src = seq["root"], TargetSource("mask", mask_path=seq["mask"])
+    two = list(measure_sequence(open_source(r / "left.avi", r / "right.avi"), pipeline, request=MeasureRequest(source=src)))
+    sbs = list(measure_sequence(open_source(r / "sbs.avi", side_by_side=True), pipeline, request=MeasureRequest(source=src)))
     assert _depths(two) == _depths(reference) == _depths(sbs)  # bit-identical: FFV1 is lossless
     assert [x.time_s for x in two] == pytest.approx([i / 10 for i in range(N)])
     assert two[0].left.endswith("left.avi") and sbs[0].right.endswith("sbs.avi")
@@ -105,8 +105,7 @@ def test_videos_and_side_by_side_give_identical_depths(seq, pipeline, reference)
 
 def test_jobs_2_same_results_in_order(seq, pipeline, reference):
     r = seq["root"]
-    got = list(measure_sequence(open_source(r / "left", r / "right"), pipeline,
-                                roi_source=RoiSource("mask", mask_path=seq["mask"]), jobs=2))
+    got = list(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"])), jobs=2))
     assert _depths(got) == _depths(reference)
     assert all(x.measurement is None and x.document is not None for x in got)
 
@@ -114,9 +113,7 @@ def test_jobs_2_same_results_in_order(seq, pipeline, reference):
 def test_dask_local_cluster_2_workers(seq, pipeline, reference):
     pytest.importorskip("distributed")
     r = seq["root"]
-    got = list(measure_sequence(open_source(r / "left", r / "right"), pipeline,
-                                roi_source=RoiSource("mask", mask_path=seq["mask"]),
-                                scheduler="local", dask_workers=2, dask_processes=False))
+    got = list(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"])), scheduler="local", dask_workers=2, dask_processes=False))
     assert _depths(got) == _depths(reference)
 
 
@@ -125,9 +122,7 @@ def test_dead_scheduler_fails_fast(seq, pipeline):
     r = seq["root"]
     t0 = time.monotonic()
     with pytest.raises(InputError, match="expected a Dask scheduler at tcp://127.0.0.1:9"):
-        next(measure_sequence(open_source(r / "left", r / "right"), pipeline,
-                              roi_source=RoiSource("mask", mask_path=seq["mask"]),
-                              scheduler="tcp://127.0.0.1:9"))
+        next(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"])), scheduler="tcp://127.0.0.1:9"))
     assert time.monotonic() - t0 < 10  # the limit, not a speed benchmark
 
 
@@ -140,14 +135,14 @@ def test_bad_frame_skip_or_stop(seq, pipeline, tmp_path, reference):
             os.link(r / side / f"{side}_{i:03d}.png", d / f"{side}_{i:03d}.png")
     (right / "right_002.png").unlink()
     (right / "right_002.png").write_bytes(b"broken")
-    src = RoiSource("mask", mask_path=seq["mask"])
-    got = list(measure_sequence(open_source(left, right), pipeline, roi_source=src, on_error="skip"))
+    src = TargetSource("mask", mask_path=seq["mask"])
+    got = list(measure_sequence(open_source(left, right), pipeline, request=MeasureRequest(source=src), on_error="skip"))
     assert [x.frame for x in got] == [0, 1, 2, 3]
     assert got[2].error is not None and "frame 2" in str(got[2].error) and "right_002.png" in str(got[2].error)
     assert got[3].targets[0]["depth_m"] == reference[3].targets[0]["depth_m"]
     seen = []
     with pytest.raises(ImageError, match="frame 2"):
-        for x in measure_sequence(open_source(left, right), pipeline, roi_source=src, on_error="stop"):
+        for x in measure_sequence(open_source(left, right), pipeline, request=MeasureRequest(source=src), on_error="stop"):
             seen.append(x.frame)
     assert seen == [0, 1]  # everything before the bad frame came out first
     with pytest.raises(InputError, match="on_error"):

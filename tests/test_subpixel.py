@@ -155,6 +155,7 @@ def test_run_config_options_of_the_refinement_and_the_triangulation(tmp_path):
     from uwrange.errors import ConfigError
     from uwrange.optics.refraction import FlatPort
     from uwrange.pipeline.config import RunConfig, load_run_config
+    from uwrange.pipeline.request import MeasureRequest
     from uwrange.pipeline.run import Pipeline
     from uwrange.synth.rig import default_rig
     from uwrange.synth.truth import truth_air_calibration
@@ -197,7 +198,8 @@ def test_pipeline_refit_removes_the_pixel_locking_of_a_far_bundled_target():
     from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
     from uwrange.io.images import read_image
     from uwrange.pipeline.config import MatchOptions, RunConfig
-    from uwrange.pipeline.run import Pipeline, RoiSource
+    from uwrange.pipeline.request import MeasureRequest
+    from uwrange.pipeline.run import Pipeline, TargetSource
 
     folder = require(CALIB_DATA / "scenes" / "water_3.00")
     truth = read_truth(folder)
@@ -207,11 +209,11 @@ def test_pipeline_refit_removes_the_pixel_locking_of_a_far_bundled_target():
     depth[depth == 0] = np.nan
     ids = cv2.imread(str(Path(folder) / "ids.png"), cv2.IMREAD_UNCHANGED)
     left, right = read_image(folder / "left.jpg"), read_image(folder / "right.jpg")
-    source = RoiSource(kind="mask", mask_path=folder / "target_mask.png")
+    source = TargetSource(kind="mask", mask_path=folder / "target_mask.png")
     errors = {}
     for on in (False, True):
         pipe = Pipeline(calib, RunConfig(matcher=MatchOptions(subpixel=on)))
-        res = pipe.measure_pair(left, right, source=source)
+        res = pipe.measure_pair(left, right, MeasureRequest(source=source))
         true_d = rectified_truth(depth, rig, calib, pipe.rectification, object_ids=ids).disparity_px
         m = res.target_masks[0] & np.isfinite(res.disparity_px) & np.isfinite(true_d)
         errors[on] = float(np.median(res.disparity_px[m]) - np.median(true_d[m]))

@@ -16,7 +16,8 @@ from uwrange.calib.rectification import map_mask_to_rectified
 from uwrange.cli import main
 from uwrange.errors import InputError, NoTargetError
 from uwrange.pipeline.config import MatchOptions, RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource, measure
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline, TargetSource, measure
 from uwrange.pipeline.seed import blob_at, disparity_region, textured
 from uwrange.training.evaluate import iou
 
@@ -100,9 +101,9 @@ def test_blob_at():
 
 def test_roi_source_needs_a_finite_seed():
     with pytest.raises(InputError, match="finite pixel"):
-        RoiSource("target-at")
+        TargetSource("target-at")
     with pytest.raises(InputError, match="finite pixel"):
-        RoiSource("target-at", seed_uv=(float("nan"), 3.0))
+        TargetSource("target-at", seed_uv=(float("nan"), 3.0))
 
 
 # ------------------------------------------------------------------ water_0.80, with truth
@@ -116,8 +117,7 @@ def _measure(seed_uv, classes=None, subpixel=None):
         d = require(SCENE)
         p = Pipeline(truth_calibration(rig_from_truth(read_truth(d))),
                      RunConfig(target_classes=classes, matcher=MatchOptions(subpixel=subpixel)))
-        r = measure(d / "left.jpg", d / "right.jpg", p,
-                    source=RoiSource("target-at", seed_uv=seed_uv))
+        r = measure(d / "left.jpg", d / "right.jpg", p, MeasureRequest(source=TargetSource("target-at", seed_uv=seed_uv)))
         ids = cv2.imread(str(d / "ids.png"), cv2.IMREAD_UNCHANGED)
         depth = cv2.imread(str(d / "depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) \
             * read_truth(d)["depth_png_unit_m"]

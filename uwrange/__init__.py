@@ -29,6 +29,8 @@ _EXPORTS: dict[str, str] = {
     "load_run_config": "uwrange.pipeline.config",
     "Pipeline": "uwrange.pipeline.run",
     "RoiSource": "uwrange.pipeline.run",
+    "TargetSource": "uwrange.pipeline.request",
+    "MeasureRequest": "uwrange.pipeline.request",
     "measure": "uwrange.pipeline.run",
     "measure_sequence": "uwrange.pipeline.sequence",
     "open_source": "uwrange.io.sources",
@@ -74,6 +76,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; never executed
     from uwrange.optics.water import quan_fry_index  # noqa: F401
     from uwrange.pipeline.config import RunConfig, load_run_config  # noqa: F401
     from uwrange.io.sources import open_source  # noqa: F401
+    from uwrange.pipeline.request import MeasureRequest, TargetSource  # noqa: F401
     from uwrange.pipeline.run import Pipeline, RoiSource, measure  # noqa: F401
     from uwrange.pipeline.sequence import measure_sequence  # noqa: F401
     from uwrange.segment.onnx import Segmenter  # noqa: F401

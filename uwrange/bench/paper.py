@@ -19,7 +19,8 @@ from uwrange.errors import DatasetError
 from uwrange.io.images import read_image
 from uwrange.optics.refraction import FlatPort
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest, TargetSource
+from uwrange.pipeline.run import Pipeline
 from uwrange.synth.truth import truth_air_calibration, truth_water_calibration
 
 #: The paper's variants, in the column order of its Tables 3 and 4.
@@ -91,9 +92,9 @@ def _segmenter_or_none(config: RunConfig):
         return None
 
 
-def _source(folder: Path, segmenter) -> RoiSource:
+def _source(folder: Path, segmenter) -> TargetSource:
     """The model when there is one, else the scene's truth mask (reported as roi_source)."""
-    return RoiSource("model") if segmenter is not None else RoiSource(
+    return TargetSource("model") if segmenter is not None else TargetSource(
         "mask", mask_path=folder / "target_mask.png")
 
 
@@ -136,18 +137,18 @@ def paper_tables(root: Path, calibs: dict[str, StereoCalibration], config: RunCo
         source = _source(folder, segmenter)
         # Without a model only the original variant can run (the others mask both images).
         for variant in PAPER_VARIANTS if segmenter is not None else ("original",):
-            res = p.measure_pair(left, right, source=source, full_frame=True, variant=variant)
+            res = p.measure_pair(left, right, MeasureRequest(source=source, full_frame=True, variant=variant))
             rows.append(_row(scene, paper_model, variant, "full-frame", res))
         models = (["air calibration", "air calibration + port shift", "truth (air)",
                    "truth (air) + port shift"] if scene["medium"] == "air" else
                   ["in-water calibration (paper)", "air + paraxial", "air + radial",
                    "air + radial + shift", "truth + radial + shift"])
         # Our pipeline as a user runs it: the paper's calibration, segmentation, ROI matching.
-        res = p.measure_pair(left, right, source=source)
-        rows.append(_row(scene, paper_model, "original", "roi", res) | {"roi_source": source.kind})
+        res = p.measure_pair(left, right, MeasureRequest(source=source))
+        rows.append(_row(scene, paper_model, "original", "roi", res) | {"roi_source": source.kind.value})
         # The refraction models compared on the truth mask, so segmentation errors do not mix in.
-        truth_mask = RoiSource("mask", mask_path=folder / "target_mask.png")
+        truth_mask = TargetSource("mask", mask_path=folder / "target_mask.png")
         for model in models:
-            res = pipe(model).measure_pair(left, right, source=truth_mask)
+            res = pipe(model).measure_pair(left, right, MeasureRequest(source=truth_mask))
             rows.append(_row(scene, model, "original", "roi-truth-mask", res) | {"roi_source": "truth mask"})
     return rows

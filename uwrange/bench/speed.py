@@ -18,7 +18,8 @@ from uwrange.calib.model import StereoCalibration
 from uwrange.errors import DatasetError
 from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest, TargetSource
+from uwrange.pipeline.run import Pipeline
 from uwrange.stereo.matching import match_stereo
 from uwrange.stereo.roi import area_fraction, crop_window, merge_windows
 from uwrange.timing import (
@@ -56,7 +57,7 @@ def speed(root: Path, calib: StereoCalibration, config: RunConfig, options: Benc
         # The same with the truth target mask: the pipeline's speed without the segmenter's
         # false positives (each extra blob adds a window).
         out.setdefault("modes_truth_mask", {})[mode] = _speed_of(
-            p, left, right, RoiSource("mask", mask_path=folder / "target_mask.png"), options.repeats)
+            p, left, right, TargetSource("mask", mask_path=folder / "target_mask.png"), options.repeats)
     out["area_sweep"] = area_sweep(left, right, calib, config, repeats=options.repeats)
     return out
 
@@ -101,7 +102,7 @@ def opencv_glue(left: np.ndarray, right: np.ndarray, p: Pipeline, masks: list[np
     return depths, dict(timer.timing_ms)
 
 
-def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: RoiSource,
+def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: TargetSource,
               repeats: int) -> dict[str, Any]:
     """Median compute times of the ROI pipeline, the OpenCV glue and our checked full frame.
 
@@ -111,7 +112,7 @@ def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: RoiSourc
     """
     roi_runs, glue_runs, full_runs, fraction = [], [], [], math.nan
     for k in range(repeats + 1):  # the first run is the warm-up
-        roi = p.measure_pair(left, right, source=source)
+        roi = p.measure_pair(left, right, MeasureRequest(source=source))
         glue_depths, glue_ms = opencv_glue(left, right, p, roi.target_masks)
         full = p.measure_full_frame(left, right, roi.target_masks, checked=True)
         fraction = roi.matched_area_fraction

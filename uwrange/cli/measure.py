@@ -18,7 +18,7 @@ from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
 from uwrange.cli.options import distance_m, echo_json, json_option, number_list, output_folder
 from uwrange.errors import InputError
 from uwrange.pipeline.config import RUN_CONFIG_NAME, RunConfig
-from uwrange.pipeline.run import VARIANTS
+from uwrange.pipeline.variants import VARIANTS
 from uwrange.stereo.matching import MATCHER_MODES
 
 __all__ = ["measure"]
@@ -93,8 +93,9 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         result_document,
         write_measure_outputs,
     )
+    from uwrange.pipeline.request import MeasureRequest, TargetSource
     from uwrange.pipeline.result import measure_files
-    from uwrange.pipeline.run import Pipeline, RoiSource
+    from uwrange.pipeline.run import Pipeline
 
     if sum(x is not None for x in (model, mask_path, roi_box)) > 1:
         raise InputError("expected at most one of --model, --mask and --roi, got several")
@@ -102,11 +103,16 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         raise InputError("expected --target-at or --mask/--roi (each chooses the target), got both")
     # --refine-mask with --mask/--roi refines the user's own mask too (asked for explicitly);
     # the run config's segmentation.refine_mask applies to the model's masks only.
-    source = (RoiSource("mask", mask_path=mask_path, refine=refine_mask) if mask_path is not None
-              else RoiSource("roi", box_xywh=roi_box, refine=refine_mask) if roi_box is not None
-              else RoiSource("target-at", seed_uv=target_at, refine=refine_mask)
+    source = (TargetSource("mask", mask_path=mask_path, check_by_geometry=refine_mask)
+              if mask_path is not None
+              else TargetSource("roi", box_xywh=roi_box, check_by_geometry=refine_mask)
+              if roi_box is not None
+              else TargetSource("target-at", seed_uv=target_at, check_by_geometry=refine_mask)
               if target_at is not None
-              else RoiSource("model"))
+              else TargetSource("model"))
+    request = MeasureRequest(source=source, variant=variant, full_frame=full_frame,
+                             point_uv=None if point is None else tuple(map(float, point)),
+                             compare_full=compare_full)
     cwd = Path.cwd()
     config = find_run_config(config_path, cwd).with_overrides(
         model=model, card=card, target_classes=tuple(targets) or None, min_distance_m=min_distance,
@@ -118,8 +124,7 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         and source_kind(right) == "image"
     if not single:
         return _measure_sequence(
-            left, right, config, resolve_calibration(calib, config.calibration, cwd), source,
-            full_frame=full_frame, variant=variant, point=point, compare_full=compare_full,
+            left, right, config, resolve_calibration(calib, config.calibration, cwd), request,
             out_dir=out_dir, as_json=as_json, side_by_side=side_by_side, every=every,
             start=start, stop=stop, jobs=jobs, scheduler=scheduler, dask_workers=dask_workers,
             on_error=on_error, save_frames=save_frames, smooth=smooth, quiet=quiet)
@@ -130,9 +135,7 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         raise InputError(f"expected a sequence (folders, globs or videos) for {', '.join(used)}, "
                          "got two image files; drop the option or pass folders")
     pipeline = Pipeline(resolve_calibration(calib, config.calibration, cwd), config)
-    m = measure_files(left, right, pipeline, source=source, full_frame=full_frame, variant=variant,
-                      point_uv=None if point is None else tuple(map(float, point)),
-                      compare_full=compare_full)
+    m = measure_files(left, right, pipeline, request)
     if out_dir is not None:
         m = write_measure_outputs(m, out_dir)
     doc = result_document(m)
@@ -162,8 +165,7 @@ def _frame_line(r) -> str:
     return f"frame {r.frame}{when}: " + ("; ".join(parts) if parts else "no target")
 
 
-def _measure_sequence(left, right, config, calibration, source, *, full_frame, variant, point,
-                      compare_full, out_dir, as_json, side_by_side, every, start, stop, jobs,
+def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_json, side_by_side, every, start, stop, jobs,
                       scheduler, dask_workers, on_error, save_frames, smooth, quiet) -> None:
     """Measure a sequence: stream results to stdout and ``--out`` as they come."""
     import json
@@ -186,9 +188,7 @@ def _measure_sequence(left, right, config, calibration, source, *, full_frame, v
         # Dask logs connection retries on stderr; the error below says it in one line.
         logging.getLogger("distributed").setLevel(logging.CRITICAL)
     results = measure_sequence(
-        frames, pipeline, roi_source=source, full_frame=full_frame, variant=variant,
-        point_uv=None if point is None else tuple(map(float, point)), compare_full=compare_full,
-        on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
+        frames, pipeline, request=request, on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
         dask_workers=dask_workers,
         frames_dir=None if not save_frames else Path(out_dir) / "frames")
     writer = SequenceWriter(out_dir) if out_dir is not None else None

@@ -25,7 +25,7 @@ from uwrange.io.formats import (
     write_ply,
 )
 from uwrange.pipeline.result import Measurement
-from uwrange.pipeline.run import PairResult
+from uwrange.pipeline.pair_result import PairResult
 from uwrange.stereo.ranging import target_points_m
 from uwrange.timing import format_timing_report
 from uwrange.viz.colormap import write_depth_colormap, write_disparity_colormap
@@ -63,7 +63,7 @@ def result_document(m: Measurement) -> dict[str, Any]:
         },
         "model": ({"path": str(m.model_path), "classes": list(m.target_classes)}
                   if m.source.kind == "model" else None),
-        "roi_source": m.source.kind,
+        "roi_source": m.source.kind.value,
         "matching": "full-frame" if m.full_frame else "roi",
         "variant": m.variant,
         "matcher": {"mode": result.matcher.mode, "block_size": result.matcher.block_size,
@@ -90,8 +90,8 @@ def result_document(m: Measurement) -> dict[str, Any]:
         doc["rectification_vertical_error_px"] = vr.offset_px
         doc["rectification_vertical_spread_px"] = vr.spread_px
         doc["rectification_vertical_matches"] = vr.matches
-    if result.refinement is not None:  # only when the mask check by geometry ran
-        doc["refinement"] = result.refinement
+    if result.geometric_check is not None:  # only when the mask check by geometry ran
+        doc["refinement"] = result.geometric_check
     if result.target_at is not None:  # --target-at: the seed and the route taken
         doc["target_at"] = result.target_at
     if result.full_frame is not None:
@@ -235,7 +235,7 @@ def _write_measure_files(m: Measurement, out: Path) -> None:
     write_depth_colormap(out / "depth_color.png", depth)
     write_depth_png_mm(out / "depth_mm.png", depth)
     write_depth_npy(out / "depth.npy", depth)
-    write_mask_png(out / "mask.png", result.roi_mask)
+    write_mask_png(out / "mask.png", result.target_union)
     colours = result.rectified_left if result.rectified_left.ndim == 3 else None
     lo, hi = m.config.min_distance_m, m.config.max_distance_m
     for i, mask in enumerate(result.target_masks, start=1):

@@ -1,6 +1,6 @@
 """The self-describing measurement: a pair's result with everything needed to present it.
 
-:class:`Measurement` bundles the :class:`~uwrange.pipeline.run.PairResult` with its inputs, the
+:class:`Measurement` bundles the :class:`~uwrange.pipeline.pair_result.PairResult` with its inputs, the
 run configuration, the calibration, the model and every timing (set-up, per-pair stages and
 writing), so that the JSON document, the text summary and the output files
 (:mod:`uwrange.pipeline.report`) are built from it alone.
@@ -15,7 +15,9 @@ from pathlib import Path
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import NoTargetError
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import PairResult, Pipeline, RoiSource
+from uwrange.pipeline.pair_result import PairResult
+from uwrange.pipeline.request import MeasureRequest, SourceKind, TargetSource
+from uwrange.pipeline.run import Pipeline
 from uwrange.pipeline.run import measure as measure_pair_files
 
 __all__ = ["Measurement", "measure_files", "describe"]
@@ -31,19 +33,16 @@ class Measurement:
         Targets, disparity, masks and per-stage timings (rectified left frame).
     left, right : str
         Where the images came from (paths as given).
-    source : RoiSource
-        Where the targets came from (model, mask, box or none).
-    variant : str
-        The paper's image variant matched.
-    full_frame : bool
-        Whether the whole frame was matched instead of the crop windows.
+    request : MeasureRequest
+        What was asked: where the targets came from, the variant, the point, the full frame
+        (also as the properties ``source``, ``variant`` and ``full_frame``).
     calibration : StereoCalibration
     calibration_path : Path or None
         The file it was read from (None when passed in memory).
     config : RunConfig
         Working range, matcher and segmentation options.
     model_path : Path or None
-        The ONNX model, when ``source.kind == 'model'``.
+        The ONNX model, when the request used it.
     target_classes : tuple of str
         The classes asked for.
     setup_ms : float
@@ -57,9 +56,7 @@ class Measurement:
     result: PairResult
     left: str
     right: str
-    source: RoiSource
-    variant: str
-    full_frame: bool
+    request: MeasureRequest
     calibration: StereoCalibration
     calibration_path: Path | None
     config: RunConfig
@@ -68,6 +65,18 @@ class Measurement:
     setup_ms: float
     write_ms: float | None = None
     output_dir: Path | None = None
+
+    @property
+    def source(self) -> TargetSource:
+        return self.request.source
+
+    @property
+    def variant(self) -> str:
+        return self.request.variant
+
+    @property
+    def full_frame(self) -> bool:
+        return self.request.full_frame
 
     @property
     def timing_ms(self) -> dict[str, float]:
@@ -93,10 +102,10 @@ class Measurement:
                 f"disparity ({reasons}); if they are nearer than {lo:g} m or farther than "
                 f"{hi:g} m, set --min-distance/--max-distance to their distance, else check "
                 "that the images are a left-right pair of this calibration")
-        if self.source.kind == "model":
+        if self.source.kind is SourceKind.MODEL:
             return NoTargetError(f"no target of class {', '.join(self.target_classes)} found")
         min_area = self.config.segmentation.min_area_px
-        if self.source.kind == "roi" and self.source.box_xywh is not None:
+        if self.source.kind is SourceKind.BOX:
             _, _, bw, bh = self.source.box_xywh
             if bw * bh < min_area:
                 return NoTargetError(
@@ -111,24 +120,21 @@ class Measurement:
         return replace(self, output_dir=Path(output_dir), write_ms=write_ms)
 
 
-def measure_files(left: str | Path, right: str | Path, pipeline: Pipeline, *,
-                  source: RoiSource = RoiSource(), full_frame: bool = False,
-                  variant: str = "original", point_uv: tuple[float, float] | None = None,
-                  compare_full: bool = False) -> Measurement:
+def measure_files(left: str | Path, right: str | Path, pipeline: Pipeline,
+                  request: MeasureRequest = MeasureRequest()) -> Measurement:
     """Load a pair from files, measure it with ``pipeline`` and describe the result.
 
-    See :func:`uwrange.pipeline.run.measure` for the parameters; the model session (when the
-    source is the model) is built before the pair is timed, and its cost is in ``setup_ms``.
+    See :func:`uwrange.pipeline.run.measure`; the model session (when the request uses it)
+    is built before the pair is timed, and its cost is in ``setup_ms``.
     """
-    if source.kind in ("model", "target-at") or variant != "original":
+    if request.uses_model:
         _ = pipeline.segmenter  # set-up, not per-pair work
-    result = measure_pair_files(left, right, pipeline, source=source, full_frame=full_frame,
-                                variant=variant, point_uv=point_uv, compare_full=compare_full)
+    result = measure_pair_files(left, right, pipeline, request)
     if _same_file(left, right):
-        result.warnings.append(f"left and right are the same image ({left}): every disparity is "
-                               "0, so no depth can be right; pass the right camera's image")
-    return describe(result, pipeline, left=left, right=right, source=source, variant=variant,
-                    full_frame=full_frame)
+        result = replace(result, warnings=(*result.warnings, (
+            f"left and right are the same image ({left}): every disparity is 0, so no depth "
+            "can be right; pass the right camera's image")))
+    return describe(result, pipeline, left=left, right=right, request=request)
 
 
 def _same_file(left: str | Path, right: str | Path) -> bool:
@@ -144,15 +150,12 @@ def _same_file(left: str | Path, right: str | Path) -> bool:
 
 
 def describe(result: PairResult, pipeline: Pipeline, *, left: str | Path, right: str | Path,
-             source: RoiSource = RoiSource(), variant: str = "original",
-             full_frame: bool = False) -> Measurement:
+             request: MeasureRequest = MeasureRequest()) -> Measurement:
     """The :class:`Measurement` of a pair measured with ``pipeline`` (e.g. by
     :meth:`Pipeline.measure_pair` on arrays from a video): ``left``/``right`` say where the
     images came from (paths, or the video files)."""
-    uses_model = source.kind == "model" or variant != "original"
     return Measurement(
-        result=result, left=str(left), right=str(right), source=source, variant=variant,
-        full_frame=full_frame, calibration=pipeline.calibration,
-        calibration_path=pipeline.calibration_path, config=pipeline.config,
-        model_path=pipeline.model_path if uses_model else None,
+        result=result, left=str(left), right=str(right), request=request,
+        calibration=pipeline.calibration, calibration_path=pipeline.calibration_path,
+        config=pipeline.config, model_path=pipeline.model_path if request.uses_model else None,
         target_classes=pipeline.target_classes(), setup_ms=pipeline.setup_ms)

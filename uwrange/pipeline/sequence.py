@@ -28,7 +28,8 @@ from typing import Any
 
 from uwrange.errors import InputError, UwrangeError
 from uwrange.io.sources import Frame, FrameError, FrameSource
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline
 from uwrange.pipeline.smoothing import DepthTracker, SmootherConfig
 from uwrange.pipeline.workers import (
     MeasureOptions,
@@ -123,9 +124,7 @@ def _smooth(doc: dict[str, Any], tracker: DepthTracker) -> None:
 
 
 def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
-                     roi_source: RoiSource = RoiSource(), full_frame: bool = False,
-                     variant: str = "original", point_uv: tuple[float, float] | None = None,
-                     compare_full: bool = False, on_error: str = "skip",
+                     request: MeasureRequest = MeasureRequest(), on_error: str = "skip",
                      smoother: SmootherConfig | bool | None = None,
                      frames_dir: str | Path | None = None, jobs: int = 1,
                      scheduler: str | None = None, dask_workers: int = 2,
@@ -140,8 +139,10 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     pipeline : Pipeline
         Calibration, configuration and (when used) model; workers rebuild it from its
         calibration and configuration, once each.
-    roi_source, full_frame, variant, point_uv, compare_full
-        As for :func:`uwrange.pipeline.result.measure_files`, applied to every pair.
+    request : MeasureRequest
+        As for :func:`uwrange.pipeline.result.measure_files`, applied to every pair (with
+        ``compare_full`` each pair is also matched by the plain glue; the mirrored-pass
+        reference is left out of sequences).
     on_error : {"skip", "stop"}
         A pair that cannot be read or measured: ``skip`` yields a result with ``error`` and
         goes on; ``stop`` raises its error, after every earlier pair has been yielded.
@@ -177,8 +178,7 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
                          "processes on this machine, --scheduler on a Dask cluster")
     # Checked now, run lazily: the workers (and a cluster) start on the first next().
     return _stream(source, pipeline, MeasureOptions(
-        roi_source, full_frame, variant, point_uv, compare_full,
-        None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
+        request, None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
         jobs=jobs, scheduler=scheduler, dask_workers=dask_workers, dask_processes=dask_processes)
 
 

@@ -22,7 +22,10 @@ from uwrange.io.sources import Frame
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.report import result_document, write_measure_outputs
 from uwrange.pipeline.result import Measurement, describe
-from uwrange.pipeline.run import Pipeline, RoiSource
+from dataclasses import replace
+
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline
 from uwrange.timing import StageTimer
 
 __all__ = ["MeasureOptions", "PipelineSpec", "SequenceResult", "measure_frame", "pipeline_for"]
@@ -75,22 +78,18 @@ def pipeline_for(spec: PipelineSpec) -> Pipeline:
 
 @dataclass(frozen=True)
 class MeasureOptions:
-    """Per-pair options of a sequence (as :func:`~uwrange.pipeline.result.measure_files`).
+    """Per-pair work of a sequence: the request measured on every pair, and where to write.
 
     ``frames_dir``: write each pair's output folder (:func:`write_measure_outputs`) as
     ``frames_dir/frame_NNNNNN`` (``--save-frames``).
     """
 
-    source: RoiSource = RoiSource()
-    full_frame: bool = False
-    variant: str = "original"
-    point_uv: tuple[float, float] | None = None
-    compare_full: bool = False
+    request: MeasureRequest = MeasureRequest()
     frames_dir: Path | None = None
 
     @property
     def uses_model(self) -> bool:
-        return self.source.kind == "model" or self.variant != "original"
+        return self.request.uses_model
 
 
 @dataclass(frozen=True)
@@ -138,15 +137,13 @@ def measure_frame(pipeline: Pipeline, frame: Frame, options: MeasureOptions, *,
     """
     try:
         timer = StageTimer()
-        result = pipeline.measure_pair(frame.left, frame.right, source=options.source,
-                                       full_frame=options.full_frame, variant=options.variant,
-                                       point_uv=options.point_uv, timer=timer)
-        if options.compare_full:
-            result.full_frame = pipeline.measure_full_frame(frame.left, frame.right,
-                                                            result.target_masks)
+        request = options.request
+        result = pipeline.measure_pair(frame.left, frame.right, request, timer=timer)
+        if request.compare_full:
+            result = replace(result, full_frame=pipeline.measure_full_frame(
+                frame.left, frame.right, result.target_masks))
         m = describe(result, pipeline, left=frame.left_label, right=frame.right_label,
-                     source=options.source, variant=options.variant,
-                     full_frame=options.full_frame)
+                     request=request)
         if options.frames_dir is not None:
             m = write_measure_outputs(m, Path(options.frames_dir) / f"frame_{frame.index:06d}")
     except UwrangeError as exc:
