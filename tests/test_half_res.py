@@ -1,19 +1,19 @@
 """Near targets matched at half resolution when their disparities are re-fitted anyway.
 
-``pipeline/run.py``: a window group whose range starts at 128 px or more is matched on the
-halved pair and re-fitted at full resolution (``matcher.subpixel``, on by default for a
+``stereo/window_groups.py``: a window group whose range starts at 128 px or more is matched on
+the halved pair and re-fitted at full resolution (``matcher.subpixel``, on by default for a
 calibration with its ports); the median must be that of the full-resolution match.
 """
 
 import pytest
 
-import uwrange.pipeline.run as run
 from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
 from uwrange.io.images import read_image
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline, TargetSource
 from uwrange.stereo.roi import Window
+from uwrange.stereo.window_groups import half_fits, half_ranges
 
 from conftest import CALIB_DATA, require
 
@@ -22,15 +22,15 @@ def test_half_fits_only_where_the_half_crop_can_reach_left_by_its_wider_range():
     # Range (d0, n) = (160, 64): at half size (78, 48), 16 more columns than n / 2 = 32, which
     # SGBM leaves unmatched at the crop's left: the crop must reach 16 further left, and its
     # right crop then starts at x0 / 2 - 16 - 78.
-    assert run._half_ranges([(160, 64)]) == [(78, 48)]
-    assert run._half_fits([Window(300, 0, 600, 960)], [(160, 64)])        # 150 - 16 - 78 = 56
-    assert not run._half_fits([Window(160, 0, 600, 960)], [(160, 64)])    # 80 - 16 - 78 < 0
+    assert half_ranges([(160, 64)]) == [(78, 48)]
+    assert half_fits([Window(300, 0, 600, 960)], [(160, 64)])        # 150 - 16 - 78 = 56
+    assert not half_fits([Window(160, 0, 600, 960)], [(160, 64)])    # 80 - 16 - 78 < 0
     # A group is matched at half size only when every window of it fits.
-    assert not run._half_fits([Window(300, 0, 600, 960), Window(160, 0, 400, 960)],
+    assert not half_fits([Window(300, 0, 600, 960), Window(160, 0, 400, 960)],
                               [(160, 64), (160, 64)])
 
 
-def test_near_target_matched_at_half_resolution_keeps_the_full_resolution_median(monkeypatch):
+def test_near_target_matched_at_half_resolution_keeps_the_full_resolution_median():
     """water_0.30 (disparities about 240 px) with the renderer's calibration (ports known, so
     the re-fit is on): the half-resolution path is taken, and the median depth is that of the
     full-resolution match within 0.05 % (measured +0.03 % with calibration (a) of
@@ -39,14 +39,12 @@ def test_near_target_matched_at_half_resolution_keeps_the_full_resolution_median
     p = Pipeline(truth_calibration(rig_from_truth(read_truth(d))), RunConfig())
     assert p.subpixel
     left, right = read_image(d / "left.jpg"), read_image(d / "right.jpg")
-    source = TargetSource("mask", mask_path=d / "target_mask.png")
-    calls = []
-    real = run._match_half
-    monkeypatch.setattr(run, "_match_half", lambda *a: calls.append(1) or real(*a))
-    half = p.measure_pair(left, right, MeasureRequest(source=source)).targets[0]
-    assert calls, "the near target was not matched at half resolution"
-    monkeypatch.setattr(run, "HALF_RES_MIN_DISPARITY_PX", 10**9)
-    full = p.measure_pair(left, right, MeasureRequest(source=source)).targets[0]
-    assert len(calls) == 1
+    request = MeasureRequest(source=TargetSource("mask", mask_path=d / "target_mask.png"))
+    half_res = p.measure_pair(left, right, request)
+    assert half_res.half_resolution_groups == 1, "the near target was not matched at half resolution"
+    p.half_resolution_from_px = None  # every group at full resolution
+    full_res = p.measure_pair(left, right, request)
+    assert full_res.half_resolution_groups == 0
+    half, full = half_res.targets[0], full_res.targets[0]
     assert abs(half.depth_m / full.depth_m - 1) < 5e-4
     assert half.valid_fraction == pytest.approx(full.valid_fraction, abs=0.01)

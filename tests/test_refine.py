@@ -277,10 +277,15 @@ def test_refine_mask_config_leaves_a_user_mask_alone(split_case):
     p = Pipeline(split_case["calib"], config)
     kept = measure(d / "left.jpg", d / "right.jpg", p, MeasureRequest(source=TargetSource("mask", mask_path=split_case["split_png"])))
     assert len(kept.targets) == 2 and kept.geometric_check is None
-    asked = measure(d / "left.jpg", d / "right.jpg", p, MeasureRequest(source=TargetSource("mask", mask_path=split_case["split_png"], check_by_geometry=True), full_frame=True))
-    # The full-frame path has no coarse pass to check by: not applied, and said so.
-    assert len(asked.targets) == 2 and asked.geometric_check is None
-    assert any("ROI path only" in w for w in asked.warnings)
+    # Asked for, the check runs on every window plan (the coarse pair exists on each) and
+    # joins the two halves of the pipe into one target on both.
+    source = TargetSource("mask", mask_path=split_case["split_png"], check_by_geometry=True)
+    windowed = measure(d / "left.jpg", d / "right.jpg", p, MeasureRequest(source=source))
+    whole = measure(d / "left.jpg", d / "right.jpg", p,
+                    MeasureRequest(source=source, full_frame=True))
+    for asked in (windowed, whole):
+        assert len(asked.targets) == 1 and asked.geometric_check is not None
+    assert abs(whole.targets[0].depth_m / windowed.targets[0].depth_m - 1) < 1e-3
 
 
 def test_refine_mask_in_the_run_config(tmp_path):

@@ -212,16 +212,25 @@ def test_cli_json_records_route_and_seed(cli_case):
     assert len(doc["targets"]) == 1 and abs(doc["targets"][0]["depth_m"] - 0.808) < 0.004
 
 
+@pytest.mark.slow  # ~15 s: the water calibration's maps, the model and a full-frame SGBM
+def test_cli_target_at_on_the_full_frame_plan_finds_the_same_target(cli_case):
+    """One skeleton: --target-at works with --full-frame too (the coarse pair exists on every
+    window plan), and gives the windowed plan's target and distance."""
+    res = _cli(cli_case, "--json", "--target-at", "638,468", "--full-frame")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["matching"] == "full-frame" and doc["target_at"]["route"] == "model blob"
+    assert len(doc["targets"]) == 1 and abs(doc["targets"][0]["depth_m"] - 0.808) < 0.004
+
+
 @pytest.mark.parametrize("args, message", [
     (["--target-at", "638"], "--target-at as 2 comma-separated numbers"),
     (["--target-at", "638,nan"], "--target-at as finite numbers"),
     (["--target-at", "1280,10"], "inside the 1280x960 left image"),
     (["--target-at", "-1,10"], "inside the 1280x960 left image"),
     (["--target-at", "638,468", "--roi", "600,400,50,50"], "--target-at or --mask/--roi"),
-    # These three build the pipeline first (~10 s each).
+    # These two build the pipeline first (~10 s each).
     pytest.param(["--target-at", "0,0"], "expected --target-at inside the rectified image",
-                 marks=pytest.mark.slow),
-    pytest.param(["--target-at", "638,468", "--full-frame"], "--target-at on the ROI path",
                  marks=pytest.mark.slow),
     pytest.param(["--target-at", "638,468", "--variant", "mixed"],
                  "--variant original with --target-at", marks=pytest.mark.slow),

@@ -259,7 +259,7 @@ class Pipeline:
             if plan is not WindowPlan.PER_TARGET or windows:
                 self._refit_subpixel(match, found.masks, gray_l, gray_r)
         with timer.stage("range"):
-            measured = self._range(match, found.masks)
+            measured = self.range_targets(match, found.masks)
             point = None if point_rect is None else self._range_point(match, point_rect)
         measured = self._flag_ambiguous(measured, fractions)
         measured, warnings = self._finish(residual, measured)
@@ -438,7 +438,7 @@ class Pipeline:
         return estimate_disparity_noise_from_roughness_px(match.disparity_px, mask,
                                                           lag_px=self.matcher.block_size)
 
-    def _range(self, match: StereoMatch, masks: list[np.ndarray]) -> list[TargetMeasurement]:
+    def range_targets(self, match: StereoMatch, masks: list[np.ndarray]) -> list[TargetMeasurement]:
         """Stage 7: range each target mask, depth-gated to the working range."""
         gate = (self.config.min_distance_m, self.config.max_distance_m)
         return [measure_target(match.disparity_px, m, self.geometry, depth_gate_m=gate,
@@ -527,7 +527,7 @@ class Pipeline:
         with timer.stage("match"):
             match = match_stereo(gray_l, gray_r, matcher)
         with timer.stage("range"):
-            measured = self._range(match, masks)
+            measured = self.range_targets(match, masks)
         union = np.any(masks, axis=0) if masks else np.zeros(gray_l.shape, bool)
         return PairResult(targets=measured, target_masks=list(masks),
                           disparity_px=match.disparity_px, windows=match.windows,

@@ -1,0 +1,206 @@
+"""Matching many shifted crop windows: grouped by cost, near groups at half resolution.
+
+The windowed path of :mod:`uwrange.pipeline.run` hands every target's shifted crop window
+(:func:`uwrange.stereo.roi.crop_window`) with its own disparity range to
+:func:`match_window_groups`. Two overlapping windows are matched as one only when the merged
+crop costs no more than the two apart (:func:`sgbm_cost`); a group whose whole range starts
+at a large disparity may be matched on the halved pair (:func:`match_at_half_resolution`),
+which the caller must then re-fit at full resolution
+(:func:`uwrange.stereo.subpixel.refine_target`). Why the threshold is where it is:
+``docs/matching.md`` ("Window groups and half resolution").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from uwrange.stereo.matching import MatcherConfig, StereoMatch, match_stereo
+from uwrange.stereo.roi import Window, merge_ranged_windows
+from uwrange.stereo.subpixel import upsample_disparity
+
+__all__ = ["HALF_RES_MIN_DISPARITY_PX", "GroupedMatch", "half_ranges", "half_fits",
+           "match_at_half_resolution", "match_window_groups", "sgbm_cost"]
+
+#: A window group whose whole disparity range lies at or above this (px) may be matched at
+#: half resolution, when its disparities are re-fitted at full resolution afterwards.
+HALF_RES_MIN_DISPARITY_PX = 128
+
+
+@dataclass(frozen=True)
+class GroupedMatch:
+    """The result of :func:`match_window_groups`.
+
+    Attributes
+    ----------
+    match : StereoMatch
+        Disparities (H, W) at full resolution, NaN outside the windows or invalid; the
+        windows and ranges as matched, group by group.
+    half_resolution_groups : int
+        How many groups were matched on the halved pair (0 when none; then no re-fit is
+        needed for the half-pixel step).
+    """
+
+    match: StereoMatch
+    half_resolution_groups: int = 0
+
+
+def sgbm_cost(window: Window, num_disparities: int) -> float:
+    """Relative SGBM cost of a crop, ``W H (36 + N)``.
+
+    Notes
+    -----
+    SGBM's time on this machine is about 0.047 us per pixel plus 0.0013 us per pixel and
+    disparity (``docs/costs.md`` §2), i.e. proportional to :math:`W H (36 + N)` for a crop of
+    :math:`W \\times H` px searched over :math:`N` disparities.
+    """
+    return window.width * window.height * (36.0 + num_disparities)
+
+
+def half_ranges(ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Full-resolution ``(d0, N)`` ranges at half size.
+
+    ``d0 / 2 - 2`` and ``N / 2 + 4`` rounded up to SGBM's multiple of 16: two half pixels
+    each way for the rounding.
+    """
+    return [(d0 // 2 - 2, 16 * math.ceil((n / 2 + 4) / 16)) for d0, n in ranges]
+
+
+def half_fits(windows: list[Window], ranges: list[tuple[int, int]]) -> bool:
+    """Can every half crop reach left by its wider half range, its right crop still inside?
+
+    SGBM leaves the first ``N`` columns of a crop unmatched, so the half crop must reach
+    further left by the extra half disparities; where it cannot (a target near the left
+    border) a band of the target would go unmatched, and the group must be matched at full
+    resolution instead.
+    """
+    return all(v.x0 // 2 - (hn - n // 2) - hd0 >= 0
+               for v, (_, n), (hd0, hn) in zip(windows, ranges, half_ranges(ranges)))
+
+
+def match_at_half_resolution(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
+                             windows: list[Window], ranges: list[tuple[int, int]]
+                             ) -> StereoMatch:
+    """Match full-resolution windows on the half-size pair; the result at full resolution.
+
+    Parameters
+    ----------
+    gray_l, gray_r : ndarray
+        The rectified grey pair (H, W) uint8 at full resolution.
+    matcher : MatcherConfig
+        Matcher settings (block size, mode); the ranges come from ``ranges``.
+    windows : list of Window
+        Full-resolution left crops.
+    ranges : list of (int, int)
+        Full-resolution ``(min_disparity, num_disparities)`` of each window.
+
+    Returns
+    -------
+    StereoMatch
+        Disparities (H, W) at full resolution inside ``windows`` only, NaN elsewhere.
+
+    Notes
+    -----
+    Both images are halved (``cv2.INTER_AREA``), each window and range halved
+    (:func:`half_ranges`), matched, and the disparities doubled onto the full-resolution grid
+    (:func:`~uwrange.stereo.subpixel.upsample_disparity`, nearest). SGBM's 1/16 px step at
+    half size is a 1/8 px step at full size: the caller re-fits the result at full
+    resolution (:func:`~uwrange.stereo.subpixel.refine_target`).
+    """
+    h, w = gray_l.shape[:2]
+    hl = cv2.resize(gray_l, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    hr = cv2.resize(gray_r, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    halved = half_ranges(ranges)
+    # The wider half range needs the crop to reach further left by the extra disparities.
+    half_windows = [Window(max(0, v.x0 // 2 - (hn - n // 2)), v.y0 // 2,
+                           max(v.x0 // 2 + 1, min(w // 2, -(-v.x1 // 2))),
+                           max(v.y0 // 2 + 1, min(h // 2, -(-v.y1 // 2))))
+                    for v, (_, n), (_, hn) in zip(windows, ranges, halved)]
+    m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=halved)
+    full = upsample_disparity(m.disparity_px, 2, (h, w))
+    out = np.full((h, w), np.nan, np.float32)
+    for v in windows:  # only the windows asked for (a half crop may reach a pixel further)
+        out[v.slices] = full[v.slices]
+    return StereoMatch(out, None, tuple(windows), tuple(ranges))
+
+
+def _groups(windows: list[Window], ranges: list[tuple[int, int]], image_size_wh: tuple[int, int]
+            ) -> list[tuple[list[Window], list[tuple[int, int]]]]:
+    """Overlapping windows joined while the joined crop costs no more than the parts apart."""
+    groups = [([w], [r]) for w, r in zip(windows, ranges)]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                a, b = groups[i], groups[j]
+                if not any(wa.overlaps(wb) for wa in a[0] for wb in b[0]):
+                    continue
+                union = merge_ranged_windows(a[0] + b[0], a[1] + b[1], image_size_wh=image_size_wh)
+                apart = sum(sgbm_cost(w, n) for w, (_, n) in zip(a[0] + b[0], a[1] + b[1]))
+                if sum(sgbm_cost(w, n) for w, (_, n) in union) <= apart:
+                    groups[i] = (a[0] + b[0], a[1] + b[1])
+                    del groups[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return groups
+
+
+def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
+                        windows: list[Window], ranges: list[tuple[int, int]], *,
+                        half_resolution_from_px: int | None = None) -> GroupedMatch:
+    """Match shifted crop windows, each with its own range, merging only where it is cheaper.
+
+    Parameters
+    ----------
+    gray_l, gray_r : ndarray
+        The rectified grey pair (H, W) uint8 (only the windows' pixels are read).
+    matcher : MatcherConfig
+        Matcher settings; the ranges come from ``ranges``.
+    windows : list of Window
+        Left crops (:func:`uwrange.stereo.roi.crop_window` with ``shifted=True``).
+    ranges : list of (int, int)
+        ``(min_disparity, num_disparities)`` of each window.
+    half_resolution_from_px : int, optional
+        Match a group on the halved pair (:func:`match_at_half_resolution`) when its ranges
+        all start at this disparity or more and its half crops fit (:func:`half_fits`); None:
+        every group at full resolution. The caller must re-fit such groups.
+
+    Returns
+    -------
+    GroupedMatch
+
+    Notes
+    -----
+    :func:`uwrange.stereo.matching.match_stereo` merges overlapping windows into one with the
+    union range; for a large target beside a small one at another distance that can triple the
+    cost. Here two groups are merged only when the merged crop costs no more than the two apart
+    (:func:`sgbm_cost`). Groups that still overlap are matched one after another, smallest
+    first, and where two write the same pixel the later (larger) one wins, so that a large
+    target's pixels are never overwritten by a small neighbour's.
+    """
+    groups = _groups(windows, ranges, (gray_l.shape[1], gray_l.shape[0]))
+    groups.sort(key=lambda g: sum(w.width * w.height for w in g[0]))
+    disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
+    done_windows, done_ranges, halved = [], [], 0
+    for group_windows, group_ranges in groups:
+        if (half_resolution_from_px is not None
+                and min(d0 for d0, _ in group_ranges) >= half_resolution_from_px
+                and half_fits(group_windows, group_ranges)):
+            m = match_at_half_resolution(gray_l, gray_r, matcher, group_windows, group_ranges)
+            halved += 1
+        else:
+            m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
+                             window_ranges=group_ranges)
+        for w in m.windows:
+            block = m.disparity_px[w.slices]
+            disparity[w.slices] = np.where(np.isfinite(block), block, disparity[w.slices])
+        done_windows += m.windows
+        done_ranges += m.window_ranges
+    return GroupedMatch(StereoMatch(disparity, None, tuple(done_windows), tuple(done_ranges)),
+                        halved)
