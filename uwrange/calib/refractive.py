@@ -644,7 +644,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         # Keep the air file's own coefficient count (e.g. rational) when the lenses were fixed.
         D1, D2 = air.dist_left.copy(), air.dist_right.copy()
     # Which camera is left, as the plain calibration checks (zhang.py): swapped images fit as
-    # well and every depth is then wrong (issue 16). Without an air calibration the in-water
+    # well and every depth is then wrong. Without an air calibration the in-water
     # Zhang start has already checked it; with --air-calib the adjustment starts from the air
     # extrinsics and this is the check.
     _check_left_is_left(R, T)

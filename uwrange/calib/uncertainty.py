@@ -23,7 +23,7 @@ independent one-sigma terms (``docs/measure.md``, "The uncertainty"):
   image centre, docs/optics.md §2c) where that model is used.
 * :math:`\\sigma_{offset}`: what the refraction model leaves out, an offset along the axis:
   the flat port's virtual-centre shift that a pinhole calibrated in water cannot absorb
-  (1.8 mm at 0.3 m for a 10 mm + 8 mm port, issue 15: 1.5 mm), the plate shift of a housed
+  (1.8 mm at 0.3 m for a 10 mm + 8 mm port; 1.5 mm measured), the plate shift of a housed
   camera calibrated in air without its port (-1.7 to -3.4 mm for 5-10 mm of glass,
   docs/optics.md §1.4: 2 mm), and 0.5 mm where the port is modelled.
 

@@ -585,7 +585,7 @@ def _check_left_is_left(R: np.ndarray, T: np.ndarray) -> None:
     With ``x_right = R x_left + T`` the right camera's centre in the left camera's frame is
     ``C = -R^T T``; for a side-by-side rig with the left camera on the left, ``C_x > 0``
     (``T_x < 0``). Swapped images calibrate just as well (same RMS) but every disparity
-    changes sign: measured depths are then wrong, not missing (0.601 m for 0.809 m, issue 16).
+    changes sign: measured depths are then wrong, not missing (0.601 m for 0.809 m).
     Vertical rigs (``|C_y| > |C_x|``) are not checked.
 
     Raises

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option, name_list, output_folder
+from uwrange.cli.options import echo_json, examples, json_option, name_list, output_folder
 from uwrange.io.progress import Progress
 
 __all__ = ["bench"]
@@ -33,7 +33,9 @@ def _expected_steps(root: Path, options) -> int:
     return n + ("datasets" in options.sections)
 
 
-@click.command("bench")
+@click.command("bench", epilog=examples(
+    "uwrange bench --section paper --out bench_out",
+    "uwrange bench --calib water.yaml my_scenes"))
 @click.argument("dataset_dir", required=False, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--repeats", type=click.IntRange(1, 100), default=3, show_default=True,
               help="Timed runs per configuration, after one warm-up.")

@@ -19,17 +19,28 @@ from uwrange.calib.zhang import (
     DISTORTION_MODELS,
     compare_air_water,
 )
-from uwrange.cli.options import echo_json, json_option, output_file, output_folder, water_index
+from uwrange.cli.options import (
+    board_options,
+    echo_json,
+    examples,
+    glass_thickness_option,
+    json_option,
+    output_file,
+    output_folder,
+    water_index_option,
+)
 from uwrange.io.progress import Progress
 from uwrange.optics.water import WATER_PRESETS
 
 __all__ = ["calibrate", "refract", "calib_compare"]
 
 
-@click.command()
+@click.command(epilog=examples(
+    "uwrange calibrate calib_data/water --corners 10x7 --square 22mm --medium water "
+    "--water-index 1.34 -o water.yaml --report-dir report",
+    "uwrange calibrate calib_data/air --corners 10x7 --square 22mm -o air.yaml"))
 @click.argument("folder", type=click.Path(file_okay=False))
-@click.option("--corners", required=True, help="Inner corners COLSxROWS (not squares), e.g. 10x7.")
-@click.option("--square", required=True, help="Square side with unit: 22mm, 2.2cm, 0.022m.")
+@board_options()
 @click.option("--medium", type=click.Choice(["air", "water"]), default="air", show_default=True,
               help="Where the board images were taken.")
 @click.option("--left-glob", default="left*", show_default=True)
@@ -45,8 +56,7 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="Drop views whose error exceeds K x the median error.")
 @click.option("--no-prune", is_flag=True, help="Keep every view.")
 @click.option("--min-views", type=int, default=DEFAULT_MIN_VIEWS, show_default=True)
-@click.option("--water-index", type=float, default=None, callback=water_index,
-              help="Water index to record with a --medium water calibration.")
+@water_index_option("Water index to record with a --medium water calibration.")
 @click.option("--report-dir", type=click.Path(file_okay=False), default=None, callback=output_folder,
               help="Write summary.txt and PNG charts (per-view errors, coverage) here.")
 @click.option("--jobs", type=int, default=1, show_default=True, help="Corner detection threads.")
@@ -65,9 +75,8 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="With --medium air: the views were taken through the housing's flat ports "
                    "of --glass-thickness; the plate is taken out and the file holds the bare "
                    "lenses (for refract or --air-calib).")
-@click.option("--glass-thickness", default=None,
-              help="--refractive: port thickness, e.g. 8mm (estimated when not given); "
-                   "--through-port: the ports' glass.")
+@glass_thickness_option("--refractive: port thickness, e.g. 8mm (estimated when not given); "
+                        "--through-port: the ports' glass.")
 @click.option("--glass-index", type=float, default=1.52, show_default=True,
               help="--refractive: port glass index.")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
@@ -141,20 +150,24 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
     _print_result(result, output, as_json, format_refractive_summary)
 
 
-@click.command()
+@click.command(epilog=examples(
+    "uwrange refract air.yaml -o water.yaml --water-index 1.34 --port-distance 5mm "
+    "--glass-thickness 8mm",
+    "uwrange refract air.yaml -o water.yaml --water-model paraxial --water seawater"))
 @click.argument("air_calib", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               callback=output_file, help="Water calibration file to write.")
-@click.option("--model", type=click.Choice(WATER_MODELS), default="radial", show_default=True)
-@click.option("--water-index", type=float, default=None, callback=water_index,
-              help="n_w directly.")
+@click.option("--water-model", "--model", "model", type=click.Choice(WATER_MODELS),
+              default="radial", show_default=True,
+              help="The air-to-water model (--model is its former name).")
+@water_index_option("n_w directly.")
 @click.option("--salinity", type=float, default=None, help="PSU (Quan & Fry).")
 @click.option("--temperature", type=float, default=None, help="degC (Quan & Fry).")
 @click.option("--wavelength", type=float, default=None, help="nm (default 540).")
 @click.option("--water", "preset", type=click.Choice(sorted(WATER_PRESETS)), default=None,
               help="Water preset.")
 @click.option("--port-distance", default=None, help="Entrance pupil to inner glass, e.g. 10mm.")
-@click.option("--glass-thickness", default=None, help="Port thickness, e.g. 8mm.")
+@glass_thickness_option()
 @click.option("--glass-index", type=float, default=1.52, show_default=True)
 @click.option("--no-centre-shift", is_flag=True, help="Do not move the virtual centre by Delta.")
 @click.option("--medium", type=click.Choice(["water", "air"]), default="water", show_default=True,
@@ -181,7 +194,8 @@ def refract(air_calib, output, model, water_index, salinity, temperature, wavele
                    f"Delta {water.centre_shift_m * 1e3:.2f} mm")
 
 
-@click.command("calib-compare")
+@click.command("calib-compare", epilog=examples(
+    "uwrange calib-compare air.yaml water.yaml"))
 @click.argument("air_calib", type=click.Path(dir_okay=False))
 @click.argument("water_calib", type=click.Path(dir_okay=False))
 @json_option()

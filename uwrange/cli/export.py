@@ -5,12 +5,14 @@ from __future__ import annotations
 import click
 
 from uwrange.calib.foreign import EXPORT_FORMATS
-from uwrange.cli.options import output_folder
+from uwrange.cli.options import examples, output_folder
 
 __all__ = ["export"]
 
 
-@click.command("export")
+@click.command("export", epilog=examples(
+    "uwrange export water.yaml --to ros -o ros_info",
+    "uwrange export water.yaml --to opencv -o opencv_files"))
 @click.argument("calib", type=click.Path(dir_okay=False))
 @click.option("--to", "to", required=True, type=click.Choice(EXPORT_FORMATS),
               help="ros: left.yaml + right.yaml camera_info; opencv: intrinsics.yml + "

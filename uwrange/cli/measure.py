@@ -15,7 +15,15 @@ from pathlib import Path
 import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
-from uwrange.cli.options import distance_m, echo_json, json_option, number_list, output_folder
+from uwrange.cli.options import (
+    distance_m,
+    echo_json,
+    examples,
+    json_option,
+    number_list,
+    output_folder,
+    segmenter_options,
+)
 from uwrange.errors import InputError
 from uwrange.pipeline.config import RUN_CONFIG_NAME, RunConfig
 from uwrange.pipeline.variants import VARIANTS
@@ -24,7 +32,10 @@ from uwrange.stereo.matching import MATCHER_MODES
 __all__ = ["measure"]
 
 
-@click.command("measure")
+@click.command("measure", epilog=examples(
+    "uwrange measure left.png right.png --calib water.yaml --min-distance 0.3 "
+    "--max-distance 3 --out result",
+    "uwrange measure dive/left dive/right --calib water.yaml --out dive_out --smooth"))
 @click.argument("left", type=click.Path(path_type=Path))
 @click.argument("right", type=click.Path(path_type=Path), required=False)
 @click.option("--calib", "calib", type=click.Path(path_type=Path),
@@ -32,9 +43,7 @@ __all__ = ["measure"]
                    f"else ./{DEFAULT_CALIBRATION_FILE}.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help=f"YAML run config; default ./{RUN_CONFIG_NAME} if present.")
-@click.option("--model", type=click.Path(path_type=Path), help="ONNX segmentation model (card next to it).")
-@click.option("--card", type=click.Path(path_type=Path),
-              help="The model's card (YAML) when it is not next to the model.")
+@segmenter_options()
 @click.option("--mask", "mask_path", type=click.Path(path_type=Path),
               help="Target mask PNG in raw left-image pixels (non-zero = target).")
 @click.option("--roi", "roi_box", callback=number_list(4, integer=True),
@@ -170,12 +179,11 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
     """Measure a sequence: stream results to stdout and ``--out`` as they come."""
     import json
 
-    from uwrange.errors import NoTargetError
     from uwrange.io.formats import to_jsonable
     from uwrange.io.progress import Progress
     from uwrange.io.sources import open_source
     from uwrange.pipeline.run import Pipeline
-    from uwrange.pipeline.sequence import measure_sequence
+    from uwrange.pipeline.sequence import SequenceTally, measure_sequence
     from uwrange.pipeline.sequence_outputs import SequenceWriter, frame_document
 
     if save_frames and out_dir is None:
@@ -195,8 +203,7 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
     # On a terminal one line redrawn 4 times a second; in a log a line every 10 s.
     progress = Progress("frames", len(frames) or None, unit="frames", force=not quiet,
                         min_interval_s=0.25 if sys.stderr.isatty() else 10.0)
-    measured = with_target = skipped = 0
-    first_error = None
+    tally = SequenceTally()
     try:
         for r in results:
             if writer is not None:
@@ -206,13 +213,9 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
                 sys.stdout.flush()
             else:
                 click.echo(_frame_line(r))
+            tally.add(r)
             if r.error is not None:
-                skipped += 1
-                first_error = first_error or r.error
                 click.echo(f"uwrange: warning: {r.error}; skipped", err=True)
-            else:
-                measured += 1
-                with_target += bool(r.targets)
             progress.update()
     except KeyboardInterrupt:
         progress.close()
@@ -225,10 +228,6 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
             writer.close()
     if not quiet:
         progress.finish()
-        click.echo(f"measured {measured} of {progress.done} frames ({skipped} skipped, "
-                   f"{with_target} with a target)", err=True)
-    if measured == 0 and first_error is not None:
-        raise NoTargetError(f"no frame could be measured ({skipped} skipped; the first: "
-                            f"{first_error})")
-    if with_target == 0:
-        raise NoTargetError(f"no target found in any of the {measured} frames")
+        click.echo(tally.summary(), err=True)
+    if (error := tally.failure()) is not None:
+        raise error

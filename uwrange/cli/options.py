@@ -16,7 +16,9 @@ from typing import Any
 import click
 
 __all__ = ["json_option", "echo_json", "number_list", "parse_numbers", "name_list",
-           "check_output_path", "output_folder", "output_file", "water_index", "distance_m"]
+           "check_output_path", "output_folder", "output_file", "water_index", "distance_m",
+           "segmenter_options", "card_option", "board_options", "water_index_option",
+           "glass_thickness_option", "examples"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -156,3 +158,53 @@ def distance_m(ctx: click.Context, param: click.Parameter, value: float | None) 
     if value is not None and not (math.isfinite(value) and value > 0):
         raise click.BadParameter(f"expected a positive distance in metres, got {value:g}")
     return value
+
+
+# ------------------------------------------------------------------ options shared by commands
+# Declared once here so that a shared option reads and behaves the same in every command.
+
+def segmenter_options(model_help: str = "ONNX segmentation model (card next to it); default: "
+                      "the bundled model.") -> Callable:
+    """``--model FILE.onnx`` and ``--card FILE.yaml``: the segmenter (measure, segment)."""
+    def decorate(f: Callable) -> Callable:
+        f = click.option("--card", type=click.Path(path_type=Path),
+                         help="The model's card (YAML) when it is not next to the model.")(f)
+        return click.option("--model", type=click.Path(path_type=Path), help=model_help)(f)
+    return decorate
+
+
+def card_option(help_text: str = "The model's card (YAML) when it is not next to the model.") -> Callable:
+    """``--card FILE.yaml`` alone (train: the card of its ``--init`` model)."""
+    return click.option("--card", type=click.Path(path_type=Path), help=help_text)
+
+
+def board_options(*, required: bool = True) -> Callable:
+    """``--corners COLSxROWS`` and ``--square SIZE``: the checkerboard (calibrate, synth)."""
+    corners = dict(required=True) if required else dict(default="10x7", show_default=True)
+    square = dict(required=True) if required else dict(default="22mm", show_default=True)
+
+    def decorate(f: Callable) -> Callable:
+        f = click.option("--square", **square,
+                         help="Square side with unit: 22mm, 2.2cm, 0.022m.")(f)
+        return click.option("--corners", **corners,
+                            help="Inner corners COLSxROWS (not squares), e.g. 10x7.")(f)
+    return decorate
+
+
+def water_index_option(help_text: str) -> Callable:
+    """``--water-index N``: the refractive index of water, checked by :func:`water_index`."""
+    return click.option("--water-index", type=float, default=None, callback=water_index,
+                        help=help_text)
+
+
+def glass_thickness_option(help_text: str = "Port thickness, e.g. 8mm.") -> Callable:
+    """``--glass-thickness T`` with its unit (parsed where it is used)."""
+    return click.option("--glass-thickness", default=None, help=help_text)
+
+
+def examples(*lines: str) -> str:
+    """The epilog of a command's ``--help``: its examples, one per line, as typed.
+
+    ``\\b`` keeps click from re-wrapping the lines.
+    """
+    return "\b\nExamples:\n" + "\n".join(f"  {line}" for line in lines)

@@ -6,18 +6,17 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option, output_folder
+from uwrange.cli.options import echo_json, examples, json_option, output_folder, segmenter_options
 from uwrange.pipeline.config import SegmentOptions
 
 __all__ = ["segment"]
 
 
-@click.command("segment")
+@click.command("segment", epilog=examples(
+    "uwrange segment photos/*.jpg --out masks",
+    "uwrange segment left.png --model my.onnx --json"))
 @click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
-@click.option("--model", type=click.Path(path_type=Path),
-              help="ONNX segmentation model (card next to it); default: the bundled model.")
-@click.option("--card", type=click.Path(path_type=Path),
-              help="The model's card (YAML) when it is not next to the model.")
+@segmenter_options()
 @click.option("--target", "targets", multiple=True,
               help="Target class of the model (repeatable); default: the bundled model's 'target'.")
 @click.option("--min-area", type=int, default=SegmentOptions.min_area_px, show_default=True,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import number_list, output_folder
+from uwrange.cli.options import board_options, examples, number_list, output_folder
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
@@ -45,17 +45,20 @@ def _with_size_options(fn):
     return fn
 
 
-@click.group()
+@click.group(epilog=examples(
+    "uwrange synth calib my_calib --medium water",
+    "uwrange synth scene my_scene --distance 1.2"))
 def synth() -> None:
     """Render synthetic underwater stereo data with exact ground truth."""
 
 
-@synth.command("calib")
+@synth.command("calib", epilog=examples(
+    "uwrange synth calib my_calib --medium water --views 23",
+    "uwrange synth calib bare_air --medium air --bare"))
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--medium", type=click.Choice(["air", "water"]), default="water", show_default=True)
 @click.option("--views", type=click.IntRange(1, 500), default=23, show_default=True)
-@click.option("--corners", default="10x7", show_default=True, help="Inner corners COLSxROWS.")
-@click.option("--square", default="22mm", show_default=True, help="Square size (mm, cm or m).")
+@board_options(required=False)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--bare", is_flag=True,
               help="The cameras without their ports (a bare-lens set in air, as calibrated "
@@ -78,7 +81,8 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height
     click.echo(f"wrote {views} stereo views to {out_dir}")
 
 
-@synth.command("scene")
+@synth.command("scene", epilog=examples(
+    "uwrange synth scene my_scene --distance 1.2"))
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--distance", "distance_m", type=float, required=True, help="Target distance in m.")
 @click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
@@ -95,7 +99,8 @@ def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_ind
     click.echo(f"wrote scene ({water}, {distance_m:g} m) to {out_dir}")
 
 
-@synth.command("dataset")
+@synth.command("dataset", epilog=examples(
+    "uwrange synth dataset calib_copy"))
 @click.argument("root", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--views", type=click.IntRange(1, 500), default=23, show_default=True)
 @click.option("--scene", "scenes", multiple=True, type=click.Choice(sorted(BUNDLED_SCENES)),

@@ -11,14 +11,16 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import echo_json, json_option, output_file
+from uwrange.cli.options import card_option, echo_json, examples, json_option, output_file
 
 __all__ = ["train"]
 
 _FORMATS = ("auto", "png", "coco", "labelme")
 
 
-@click.command("train")
+@click.command("train", epilog=examples(
+    "uwrange train my_images my_masks -o my_model.onnx",
+    "uwrange train images annotations.json --format coco -o my_model.onnx --epochs 4"))
 @click.argument("images", type=click.Path(path_type=Path))
 @click.argument("masks", type=click.Path(path_type=Path))
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(path_type=Path),
@@ -26,8 +28,7 @@ _FORMATS = ("auto", "png", "coco", "labelme")
               help="The fine-tuned model (.onnx); its card is written beside it (.yaml).")
 @click.option("--init", default="bundled", show_default=True,
               help="Start from 'bundled', a uwrange .onnx export or a .pt training checkpoint.")
-@click.option("--card", type=click.Path(path_type=Path),
-              help="The --init model's card when it is not beside it.")
+@card_option("The --init model's card when it is not beside it.")
 @click.option("--format", "fmt", type=click.Choice(_FORMATS), default="auto", show_default=True,
               help="MASKS: mask PNGs (by file stem), a COCO JSON file or LabelMe JSON files.")
 @click.option("--class", "classes", multiple=True,

@@ -50,15 +50,12 @@ class MatchOptions:
 
     mode: str = "sgbm3way"
     block_size: int = 5
-    #: Context around each target's box in its crop window, px. 16: on the 13 bundled scenes
-    #: the median depth is the same to 0.001 % with 16, 32 and 64 (docs/benchmarks.md), and
-    #: to 0.003 % with 8 (truth masks, the model's masks and with the sub-pixel re-fit of a
-    #: refractive calibration, 2026-12-19); each 16 px less is 3-8 % less SGBM work on a
-    #: large target. Kept above the block and the re-fit's 7 px block.
+    #: Context around each target's box in its crop window, px; kept above the matcher's
+    #: block and the re-fit's 7 px block (why 16: docs/matching.md, "Constants").
     margin_px: int = 16
     lr_check: bool = True
     #: Per-target disparity range from a coarse 1/4-size match, and shifted crops
-    #: (docs/matching.md §2b): 3.6-6.7x faster matching at identical median disparity.
+    #: (docs/matching.md §2b).
     adaptive_range: bool = True
     #: Re-fit the disparities that set each target's median by a full-resolution 1-D
     #: Lucas-Kanade warp (:func:`uwrange.stereo.subpixel.refine_target`): removes SGBM's

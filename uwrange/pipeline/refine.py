@@ -1,7 +1,7 @@
 """Target masks checked by geometry: the coarse disparity decides what belongs to a target.
 
 A segmentation mask can split one pipe into two blobs, leak onto the floor beside it or cover
-only part of it (issue 12: one pipe at 3 m came out as two blobs plus a blob of floor, and the
+only part of it (one pipe at 3 m came out as two blobs plus a blob of floor, and the
 distance was then 2.5 % off). The coarse 1/4-size disparity that ``measure`` computes anyway
 tells these cases apart, cheaply, at coarse resolution:
 
@@ -189,8 +189,7 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
         count = np.bincount(bins)
         centre = np.bincount(bins, weights=s[inl]) / np.maximum(count, 1)
         # Only slices at least 90 % as long as the median: a slice crossing the cut end of a
-        # piece is truncated on one side, and at 60 % (as before) those biased the axis of
-        # a third of the water_0.80 pipe by 1.5 degrees (IoU of the grown mask 0.935 -> 0.970).
+        # piece is truncated on one side and would bias the axis (docs/matching.md, "Constants").
         good = count >= 0.9 * np.median(count[count > 0])
         if good.sum() < 3:
             break
@@ -259,12 +258,9 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
         Seeds RANSAC (the result is deterministic).
     min_valid_fraction : float, optional
         A target (group of blobs) with a smaller share of valid coarse disparities is left as
-        it is (``GroupRecord.skipped`` says why). Measured on ``water_0.80`` and
-        ``water_1.50`` with random 4x4-block holes punched in the coarse disparity: with half
-        of it valid the refinement still never made a damaged mask worse, but won back only
-        45 % of a leak's and 43 % of a cut's IoU loss (all of it with the disparity whole);
-        below that a decision rests on a minority of the target's pixels. (It does not catch
-        the two nearest scenes, ``air_0.27`` and ``water_0.30``: 95-97 % valid there.)
+        it is (``GroupRecord.skipped`` says why): below that a decision rests on a minority
+        of the target's pixels (the measurements behind 0.5: ``docs/matching.md``,
+        "Constants").
 
     Returns
     -------
@@ -368,8 +364,8 @@ def refine_mask(mask: np.ndarray, coarse_disparity: np.ndarray, *, tau_px: float
             corridor = ~wide
             # Growth stays within the mask's own width (the corridor's extra coarse pixel is
             # for recognising a blob, not for growing): across a pipe's silhouette the coarse
-            # SGBM fattens the foreground by about a coarse pixel, and a grown end one block
-            # too wide took in background (water_0.80 cut to a third: +0.17 % depth).
+            # SGBM fattens the foreground by about a coarse pixel, so a wider grown end takes
+            # in background.
             grow_corridor = across <= model.half_width - _GROW_INSET_PX
         else:
             corridor = cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8),

@@ -23,10 +23,11 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uwrange.errors import InputError, UwrangeError
+from uwrange.errors import InputError, NoTargetError, UwrangeError
 from uwrange.io.sources import Frame, FrameError, FrameSource
 from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline
@@ -40,6 +41,7 @@ from uwrange.pipeline.workers import (
 )
 
 __all__ = [
+    "SequenceTally",
     "ON_ERROR",
     "MeasureOptions",
     "PipelineSpec",
@@ -121,6 +123,55 @@ def _smooth(doc: dict[str, Any], tracker: DepthTracker) -> None:
     doc["tracks"] = [{"track": e.track, "depth_m": e.depth_m, "sigma_m": e.sigma_m,
                       "speed_mps": e.speed_mps, "updated": e.updated,
                       "target": None if e.target is None else e.target + 1} for e in tracks]
+
+
+@dataclass
+class SequenceTally:
+    """What a streamed sequence came to, counted as the results come.
+
+    Attributes
+    ----------
+    measured : int
+        Pairs measured (with or without a target).
+    with_target : int
+        Measured pairs with at least one target.
+    skipped : int
+        Pairs that could not be read or measured.
+    first_error : UwrangeError or None
+        Why the first skipped pair was skipped.
+    """
+
+    measured: int = 0
+    with_target: int = 0
+    skipped: int = 0
+    first_error: UwrangeError | None = None
+
+    def add(self, r: SequenceResult) -> None:
+        """Count one result."""
+        if r.error is not None:
+            self.skipped += 1
+            self.first_error = self.first_error or r.error
+        else:
+            self.measured += 1
+            self.with_target += bool(r.targets)
+
+    @property
+    def done(self) -> int:
+        return self.measured + self.skipped
+
+    def summary(self) -> str:
+        """One line for people."""
+        return (f"measured {self.measured} of {self.done} frames ({self.skipped} skipped, "
+                f"{self.with_target} with a target)")
+
+    def failure(self) -> NoTargetError | None:
+        """The error the run ends with when nothing was measured or nothing found (else None)."""
+        if self.measured == 0 and self.first_error is not None:
+            return NoTargetError(f"no frame could be measured ({self.skipped} skipped; the "
+                                 f"first: {self.first_error})")
+        if self.with_target == 0:
+            return NoTargetError(f"no target found in any of the {self.measured} frames")
+        return None
 
 
 def measure_sequence(source: FrameSource, pipeline: Pipeline, *,

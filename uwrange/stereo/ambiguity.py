@@ -2,7 +2,7 @@
 
 A repeated texture (a checkerboard, a grating, a row of bolts) matches at its true disparity
 and again one period away. SGBM then picks one minimum of its aggregated cost, sometimes the
-wrong one for the whole target (issue 16: a board at 0.61 m measured at 2.69 m, *reliable*).
+wrong one for the whole target (a board at 0.61 m measured at 2.69 m, *reliable*).
 This check looks at the block-matching cost of a sample of the target's pixels over the whole
 working range on the 1/4-size pair the coarse pass already has, and counts the pixels whose
 second-best separated minimum is nearly as good as the best.

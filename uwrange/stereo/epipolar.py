@@ -4,7 +4,7 @@ After a correct rectification a scene point lies on the same row in both images;
 along that row only. A calibration that no longer fits the rig (a camera knocked in its
 housing, a file of another rig, an in-air calibration carried into water by hand) leaves a
 vertical offset between the rows, and the matcher then picks whatever matches best on the
-wrong row: on a repeated texture a confident wrong number (issue 16: 2.8 px of vertical error,
+wrong row: on a repeated texture a confident wrong number (2.8 px of vertical error,
 a board at 0.61 m measured at 2.69 m, *reliable*).
 
 The check matches sparse corners of the rectified left image in the rectified right image
@@ -36,7 +36,7 @@ __all__ = ["MAX_VERTICAL_ERROR_PX", "MIN_MATCHES", "VerticalResidual", "check_re
 #: scenes and <= 0.34 px on OpenCV's real chessboard pairs with their published calibration;
 #: SGBM keeps the bundled pipe's depth to 0.02 % up to 2 px of offset, loses 22-35 % of its
 #: matches and 0.5-1.1 % of depth at 3 px, 1.3-2.6 % at 4 px, and on a repeated texture 2.8 px
-#: gave a depth 4x off (issue 16). 1.5 px is 4x the largest offset of a right calibration and
+#: gave a depth 4x off. 1.5 px is 4x the largest offset of a right calibration and
 #: half the offset where the rendered textures start to fail (finer real textures fail sooner).
 MAX_VERTICAL_ERROR_PX = 1.5
 

@@ -396,7 +396,7 @@ def measure_target(
         Smallest valid / target pixel fraction for a reliable result. 0.6: the pixels that
         fail to match are not random but a band (the part of the target with no partner in
         the right image, a textureless patch), so below ~60 % the median describes a biased
-        part of the target (a blob matched at 50-76 % was 11 % off its own plane, issue 16).
+        part of the target (docs/matching.md, "Constants").
     min_valid_px : int, optional
         Smallest number of valid pixels for a reliable result.
     depth_gate_m : tuple of float, optional

@@ -214,8 +214,8 @@ def crop_window(
         )
     # A negative min_disparity is not shifted (the shift is max(d_0, 0)): moving the right crop
     # |d_0| columns right would hide the right columns [x_0, x_0 + |d_0|) that the target's
-    # positive disparities need, at the left border where the left crop cannot extend (issue
-    # 16: Middlebury Aloe, d_0 = -163, matched 23 % of a target in place of the full frame's 78 %).
+    # positive disparities need, at the left border where the left crop cannot extend
+    # (docs/matching.md, "Constants").
     if shifted and min_disparity >= 0:
         x0, x1 = shifted_bounds(x - num_disparities - margin_px, x + w + margin_px,
                                 min_disparity=min_disparity, image_width=width)

@@ -1,7 +1,7 @@
 """Training images that teach the object, not the renderer: targets composited onto real photos.
 
 The rendered scenes of :mod:`uwrange.training.samples` taught the bundled model a colour (it
-fires on yellow fins and misses a grey ROV, issue 12). Here the *object* is the constant and
+fires on yellow fins and misses a grey ROV). Here the *object* is the constant and
 everything else is drawn independently of it:
 
 - **backgrounds** are real underwater photographs (``/work/shared/data/real-underwater``,

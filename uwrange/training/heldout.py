@@ -1,4 +1,4 @@
-"""Held-out report of a segmenter: every number issue 12 asks a model to show, in one run.
+"""Held-out report of a segmenter: every number a model is asked to show, in one run.
 
 ::
 
