@@ -143,3 +143,11 @@ def test_lazy_api_names_resolve():
         assert getattr(uwrange, name) is not None
     with pytest.raises(AttributeError, match="no attribute"):
         uwrange.not_a_name  # noqa: B018
+
+
+def test_docs_architecture_names_every_module():
+    """docs/architecture.md is the map as built: every module has its line there."""
+    doc = (PACKAGE.parent / "docs" / "architecture.md").read_text(encoding="utf-8")
+    missing = [p.relative_to(PACKAGE).as_posix() for p in MODULES
+               if p.name != "__init__.py" and f"`{p.relative_to(PACKAGE).as_posix()}`" not in doc]
+    assert not missing, f"name these modules in docs/architecture.md: {missing}"
