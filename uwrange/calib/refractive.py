@@ -68,7 +68,9 @@ from uwrange.optics.refraction import (
 )
 
 __all__ = ["RefractiveCalibrationResult", "calibrate_refractive", "run_refractive_calibration",
-           "format_refractive_summary", "GLOBAL_PARAMETERS", "INTRINSIC_PARAMETERS"]
+           "format_refractive_summary", "GLOBAL_PARAMETERS", "INTRINSIC_PARAMETERS",
+           "PARAMETER_INDEX", "N_GLOBAL", "AdjustmentProblem", "adjust", "reprojection_rms",
+           "parameter_estimates", "rig_of", "lens_parameters", "pnp_poses"]
 
 _SIDES = ("left", "right")
 #: Per-camera lens parameters of the adjustment (OpenCV's first five distortion terms).
@@ -80,8 +82,11 @@ GLOBAL_PARAMETERS = (
     + ("rx", "ry", "rz", "Tx", "Ty", "Tz")
     + tuple(f"{p}_{s}" for s in _SIDES for p in INTRINSIC_PARAMETERS)
 )
-_G = {name: i for i, name in enumerate(GLOBAL_PARAMETERS)}
-_NG = len(GLOBAL_PARAMETERS)
+#: The public parameter layout: a global parameter's index in the full vector. The full vector
+#: is the :data:`N_GLOBAL` globals, then 6 per view (rotation vector, translation: board to
+#: left camera); which of them are free is one boolean mask (:attr:`AdjustmentProblem.free`).
+PARAMETER_INDEX = {name: i for i, name in enumerate(GLOBAL_PARAMETERS)}
+N_GLOBAL = len(GLOBAL_PARAMETERS)
 #: Physical ranges (metres, rad), checked on the solution: outside them the views did not
 #: constrain the parameter.
 _BOUNDS = {"n_w": (1.30, 1.40), "d": (0.0, 0.2), "t": (0.0, 0.1), "tilt_x": (-0.35, 0.35),
@@ -112,13 +117,17 @@ def _rodrigues(rvecs: np.ndarray) -> np.ndarray:
 
 
 def _camera_matrix(g: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
-    fx, fy, cx, cy, *dist = (g[_G[f"{p}_{side}"]] for p in INTRINSIC_PARAMETERS)
+    fx, fy, cx, cy, *dist = (g[PARAMETER_INDEX[f"{p}_{side}"]] for p in INTRINSIC_PARAMETERS)
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), np.array(dist)
 
 
 @dataclass(frozen=True)
-class _Problem:
-    """The bundle adjustment's data and its fixed/free parameter split."""
+class AdjustmentProblem:
+    """The refractive bundle adjustment as one value: its data and which parameters are free.
+
+    Built by :func:`calibrate_refractive` and :mod:`uwrange.calib.through_port`; solved by
+    :func:`adjust`. The layout of ``base`` and ``free`` is :data:`PARAMETER_INDEX`.
+    """
 
     obj: np.ndarray                 # (N, 3) board corners, board frame
     obs: tuple[np.ndarray, ...]     # per side (V, N, 2) observed corners
@@ -139,29 +148,29 @@ class _Problem:
 
     def project(self, full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predicted corners (V, N, 2) of the left and right cameras."""
-        g = full[:_NG]
-        poses = full[_NG:].reshape(self.n_views, 6)
+        g = full[:N_GLOBAL]
+        poses = full[N_GLOBAL:].reshape(self.n_views, 6)
         Rb = _rodrigues(poses[:, :3])
         X = np.einsum("vij,nj->vni", Rb, self.obj) + poses[:, None, 3:]
         X = X.reshape(-1, 3)
-        R = _rodrigues(g[[_G["rx"], _G["ry"], _G["rz"]]][None])[0]
-        T = g[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+        R = _rodrigues(g[[PARAMETER_INDEX["rx"], PARAMETER_INDEX["ry"], PARAMETER_INDEX["rz"]]][None])[0]
+        T = g[[PARAMETER_INDEX["Tx"], PARAMETER_INDEX["Ty"], PARAMETER_INDEX["Tz"]]]
         wet = np.repeat(self.in_water, self.obj.shape[0])
         out = []
         for side, Xc in (("left", X), ("right", X @ R.T + T)):
-            normal = port_normal_from_tilt(g[_G[f"tilt_x_{side}"]], g[_G[f"tilt_y_{side}"]])
+            normal = port_normal_from_tilt(g[PARAMETER_INDEX[f"tilt_x_{side}"]], g[PARAMETER_INDEX[f"tilt_y_{side}"]])
             a = np.empty_like(Xc)
             # Views in air see the same ports with an outer index of 1 (the plate only
             # shifts rays there, and d drops out), or no port at all (bare lenses).
-            ported = [(wet, g[_G["n_w"]])]
+            ported = [(wet, g[PARAMETER_INDEX["n_w"]])]
             if self.bare_air:
                 a[~wet] = Xc[~wet]
             else:
                 ported.append((~wet, 1.0))
             for rows, outer in ported:
                 if rows.any():
-                    a[rows] = project_through_port(Xc[rows], normal, g[_G[f"d_{side}"]],
-                                                   g[_G[f"t_{side}"]], self.glass_index, outer)
+                    a[rows] = project_through_port(Xc[rows], normal, g[PARAMETER_INDEX[f"d_{side}"]],
+                                                   g[PARAMETER_INDEX[f"t_{side}"]], self.glass_index, outer)
             K, D = _camera_matrix(g, side)
             with np.errstate(invalid="ignore", divide="ignore"):
                 xy = a[:, :2] / a[:, 2:3]
@@ -197,10 +206,10 @@ class _Problem:
                 # n_w acts on water views only; the ports on no bare-lens air view.
                 dry = () if self.in_water[v] else ("n_w",) + (ports if self.bare_air else ())
                 for u in uses:
-                    if _G[u] in col_of and u not in dry:
-                        S[rows, col_of[_G[u]]] = 1
+                    if PARAMETER_INDEX[u] in col_of and u not in dry:
+                        S[rows, col_of[PARAMETER_INDEX[u]]] = 1
                 for j in range(6):
-                    c = _NG + 6 * v + j
+                    c = N_GLOBAL + 6 * v + j
                     if c in col_of:
                         S[rows, col_of[c]] = 1
         return S.tocsr()
@@ -281,7 +290,7 @@ class RefractiveCalibrationResult:
         }
 
 
-def _adjust(problem: _Problem, *, loss: str = "linear", loss_scale_px: float = 0.3):
+def adjust(problem: AdjustmentProblem, *, loss: str = "linear", loss_scale_px: float = 0.3):
     """Solve ``problem`` from its base vector: the optimiser's result and ``s^2 (J^T J)^-1``.
 
     Raises
@@ -309,7 +318,7 @@ def _adjust(problem: _Problem, *, loss: str = "linear", loss_scale_px: float = 0
     return sol, np.linalg.pinv(J.T @ J) * s2
 
 
-def _reprojection_rms(res: np.ndarray) -> tuple[np.ndarray, dict]:
+def reprojection_rms(res: np.ndarray) -> tuple[np.ndarray, dict]:
     """Per-view ``(left, right, stereo)`` RMS ``(V, 3)`` and the overall RMS of residuals
     ``res`` shaped ``(2 cameras, V views, N corners, 2)``, px."""
     per_cam = np.sqrt(np.mean(np.sum(res ** 2, axis=3), axis=2)).T          # (V, 2)
@@ -320,19 +329,19 @@ def _reprojection_rms(res: np.ndarray) -> tuple[np.ndarray, dict]:
     return per_view, rms
 
 
-def _estimates(full: np.ndarray, free: np.ndarray, cov: np.ndarray) -> dict:
+def parameter_estimates(full: np.ndarray, free: np.ndarray, cov: np.ndarray) -> dict:
     """``{name: (value, std)}`` of every global parameter; ``std`` None where it was fixed."""
     pos = {int(i): k for k, i in enumerate(np.flatnonzero(free))}
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     return {name: (float(full[i]), float(std[pos[i]]) if i in pos else None)
-            for name, i in _G.items()}
+            for name, i in PARAMETER_INDEX.items()}
 
 
-def _rig_of(g: np.ndarray) -> tuple[np.ndarray, ...]:
+def rig_of(g: np.ndarray) -> tuple[np.ndarray, ...]:
     """``(K1, D1, K2, D2, R, T)`` held by a global vector (5 distortion coefficients)."""
     (K1, D1), (K2, D2) = _camera_matrix(g, "left"), _camera_matrix(g, "right")
-    R = cv2.Rodrigues(g[[_G["rx"], _G["ry"], _G["rz"]]].reshape(3, 1))[0]
-    return K1, D1, K2, D2, R, g[[_G["Tx"], _G["Ty"], _G["Tz"]]]
+    R = cv2.Rodrigues(g[[PARAMETER_INDEX["rx"], PARAMETER_INDEX["ry"], PARAMETER_INDEX["rz"]]].reshape(3, 1))[0]
+    return K1, D1, K2, D2, R, g[[PARAMETER_INDEX["Tx"], PARAMETER_INDEX["Ty"], PARAMETER_INDEX["Tz"]]]
 
 
 def _bare_needs_air_views(air_views_bare: bool, air_views) -> None:
@@ -342,17 +351,17 @@ def _bare_needs_air_views(air_views_bare: bool, air_views) -> None:
                          "taken with the ports off), got none")
 
 
-def _lens_globals(calib: StereoCalibration) -> np.ndarray:
+def lens_parameters(calib: StereoCalibration) -> np.ndarray:
     """Global vector holding a calibration's lens models (first 5 coefficients) and R, T."""
-    g = np.zeros(_NG)
+    g = np.zeros(N_GLOBAL)
     for side, (K, D) in (("left", (calib.K_left, calib.dist_left)),
                          ("right", (calib.K_right, calib.dist_right))):
         d = np.zeros(5)
         d[:min(5, D.size)] = D[:5]
         for name, v in zip(INTRINSIC_PARAMETERS, [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d]):
-            g[_G[f"{name}_{side}"]] = v
-    g[[_G["rx"], _G["ry"], _G["rz"]]] = cv2.Rodrigues(calib.R)[0].ravel()
-    g[[_G["Tx"], _G["Ty"], _G["Tz"]]] = calib.T
+            g[PARAMETER_INDEX[f"{name}_{side}"]] = v
+    g[[PARAMETER_INDEX["rx"], PARAMETER_INDEX["ry"], PARAMETER_INDEX["rz"]]] = cv2.Rodrigues(calib.R)[0].ravel()
+    g[[PARAMETER_INDEX["Tx"], PARAMETER_INDEX["Ty"], PARAMETER_INDEX["Tz"]]] = calib.T
     return g
 
 
@@ -381,7 +390,7 @@ def _check_corners(views: StereoViews) -> None:
                                    f"{name}: detect the corners again or leave that view out")
 
 
-def _pnp_poses(views: StereoViews, g: np.ndarray, outer_index: float, port0: FlatPort
+def pnp_poses(views: StereoViews, g: np.ndarray, outer_index: float, port0: FlatPort
                ) -> np.ndarray:
     # PnP on the left corners mapped to the aligned-port virtual camera (the radial law),
     # then moved forward by Delta from the virtual to the physical centre.
@@ -405,7 +414,7 @@ def _check_views_left_is_left(views: StereoViews, g: np.ndarray, outer_index: fl
     """Refuse swapped views before the adjustment (which would fit them as well, slowly).
 
     Each view's board pose in each camera (PnP through the aligned-port radial law, as
-    :func:`_pnp_poses`) gives the right camera's centre in the left frame,
+    :func:`pnp_poses`) gives the right camera's centre in the left frame,
     ``C = t_l - R_l R_r^T t_r``, taken as the median over the views and checked as the plain
     calibration checks its ``R, T`` (:func:`uwrange.calib.zhang._check_left_is_left`).
     """
@@ -437,16 +446,16 @@ def _init_from_water_zhang(views: StereoViews, n_w: float, port0: FlatPort
     res = calibrate_views(views, medium="water", prune_k=None, min_views=3)
     c = res.calibration
     kr = radial_taylor_coefficients(n_w)
-    g = np.zeros(_NG)
+    g = np.zeros(N_GLOBAL)
     for side, (K, D) in (("left", (c.K_left, c.dist_left)), ("right", (c.K_right, c.dist_right))):
         k1 = (D[0] - kr[0]) / n_w ** 2
         k2 = (D[1] - kr[1]) / n_w ** 4
         k3 = (D[4] - kr[2]) / n_w ** 6
         vals = [K[0, 0] / n_w, K[1, 1] / n_w, K[0, 2], K[1, 2], k1, k2, D[2] / n_w, D[3] / n_w, k3]
         for name, v in zip(INTRINSIC_PARAMETERS, vals):
-            g[_G[f"{name}_{side}"]] = v
-    g[[_G["rx"], _G["ry"], _G["rz"]]] = cv2.Rodrigues(c.R)[0].ravel()
-    g[[_G["Tx"], _G["Ty"], _G["Tz"]]] = c.T
+            g[PARAMETER_INDEX[f"{name}_{side}"]] = v
+    g[[PARAMETER_INDEX["rx"], PARAMETER_INDEX["ry"], PARAMETER_INDEX["rz"]]] = cv2.Rodrigues(c.R)[0].ravel()
+    g[[PARAMETER_INDEX["Tx"], PARAMETER_INDEX["Ty"], PARAMETER_INDEX["Tz"]]] = c.T
     delta = virtual_centre_shift_m(port0, n_w)
     poses = [np.concatenate([r, t - [0.0, 0.0, delta]]) for r, t in zip(res.board_rvecs,
                                                                          res.board_tvecs)]
@@ -552,9 +561,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     else:
         air_from_views = False
     if air is not None:
-        g = _lens_globals(air)
+        g = lens_parameters(air)
         _check_views_left_is_left(views, g, n_w0, port0)
-        poses = _pnp_poses(views, g, n_w0, port0)
+        poses = pnp_poses(views, g, n_w0, port0)
     else:
         g, poses = _init_from_water_zhang(views, n_w0, port0)
     in_water = np.ones(len(views.names), bool)
@@ -562,15 +571,15 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     if air_views is not None:
         # A bare lens is the port of zero thickness in air: no shift, no plate.
         dry_port = FlatPort(port0.distance_m, 0.0, glass_index) if air_views_bare else port0
-        poses = np.concatenate([poses, _pnp_poses(air_views, g, 1.0, dry_port)])
+        poses = np.concatenate([poses, pnp_poses(air_views, g, 1.0, dry_port)])
         in_water = np.concatenate([in_water, np.zeros(len(air_views.names), bool)])
         all_left += list(air_views.left_px)
         all_right += list(air_views.right_px)
     lenses_free = air is None or air_views is not None
-    g[_G["n_w"]] = n_w0
+    g[PARAMETER_INDEX["n_w"]] = n_w0
     for side in _SIDES:
-        g[_G[f"d_{side}"]] = initial_distance_m
-        g[_G[f"t_{side}"]] = t0
+        g[PARAMETER_INDEX[f"d_{side}"]] = initial_distance_m
+        g[PARAMETER_INDEX[f"t_{side}"]] = t0
     base = np.concatenate([g, poses])
     free = np.ones(base.size, bool)
     fixed = set()
@@ -586,17 +595,17 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     if not estimate_extrinsics:
         fixed.update({"rx", "ry", "rz", "Tx", "Ty", "Tz"})
     for name in fixed:
-        free[_G[name]] = False
+        free[PARAMETER_INDEX[name]] = False
     obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
                 for corners in (all_left, all_right))
-    problem = _Problem(views.board.object_points(np.float64), obs, float(glass_index), free, base,
+    problem = AdjustmentProblem(views.board.object_points(np.float64), obs, float(glass_index), free, base,
                        in_water, bare_air=air_views_bare)
-    sol, cov = _adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
+    sol, cov = adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
     full = problem.full(sol.x)
     free_idx = np.flatnonzero(free)
-    gfree = [i for i in free_idx if i < _NG]
+    gfree = [i for i in free_idx if i < N_GLOBAL]
     pos = {int(i): k for k, i in enumerate(free_idx)}
-    estimates = _estimates(full, free, cov)
+    estimates = parameter_estimates(full, free, cov)
     gpos = [pos[i] for i in gfree]
     gcov = cov[np.ix_(gpos, gpos)]
     gnames = tuple(GLOBAL_PARAMETERS[i] for i in gfree)
@@ -609,11 +618,11 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                 correlations[(gnames[a], gnames[b])] = float(corr[a, b])
     lo = np.full(base.size, -np.inf)
     hi = np.full(base.size, np.inf)
-    for name, i in _G.items():
+    for name, i in PARAMETER_INDEX.items():
         key = name if name in _BOUNDS else name.rsplit("_", 1)[0]
         if key in _BOUNDS:
             lo[i], hi[i] = _BOUNDS[key]
-    outside = [i for i in np.flatnonzero(free[:_NG]) if not lo[i] <= full[i] <= hi[i]]
+    outside = [i for i in np.flatnonzero(free[:N_GLOBAL]) if not lo[i] <= full[i] <= hi[i]]
     if outside:
         got = ", ".join(f"{GLOBAL_PARAMETERS[i]} = {_physical(GLOBAL_PARAMETERS[i], full[i])} "
                         f"(range {_physical(GLOBAL_PARAMETERS[i], lo[i])} to "
@@ -626,20 +635,20 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                    estimate_tilt, estimate_extrinsics, correlations, air_views_bare=air_views_bare)
     # Residuals and the calibration.
     res_all = sol.fun.reshape(2, in_water.size, -1, 2)
-    per_view, rms = _reprojection_rms(res_all[:, in_water])
+    per_view, rms = reprojection_rms(res_all[:, in_water])
     if air_views is not None:
         rms["air_stereo"] = float(np.sqrt(np.mean(np.sum(res_all[:, ~in_water] ** 2, axis=3))))
-    gfull = full[:_NG]
-    ports = {side: FlatPort(float(gfull[_G[f"d_{side}"]]), float(gfull[_G[f"t_{side}"]]),
+    gfull = full[:N_GLOBAL]
+    ports = {side: FlatPort(float(gfull[PARAMETER_INDEX[f"d_{side}"]]), float(gfull[PARAMETER_INDEX[f"t_{side}"]]),
                             glass_index,
-                            tuple(port_normal_from_tilt(gfull[_G[f"tilt_x_{side}"]],
-                                                        gfull[_G[f"tilt_y_{side}"]])))
+                            tuple(port_normal_from_tilt(gfull[PARAMETER_INDEX[f"tilt_x_{side}"]],
+                                                        gfull[PARAMETER_INDEX[f"tilt_y_{side}"]])))
              for side in _SIDES}
-    n_w = float(gfull[_G["n_w"]])
+    n_w = float(gfull[PARAMETER_INDEX["n_w"]])
     mean_port = FlatPort(0.5 * (ports["left"].distance_m + ports["right"].distance_m),
                          0.5 * (ports["left"].thickness_m + ports["right"].thickness_m), glass_index)
     delta = virtual_centre_shift_m(mean_port, n_w)
-    K1, D1, K2, D2, R, T = _rig_of(gfull)
+    K1, D1, K2, D2, R, T = rig_of(gfull)
     if not lenses_free:
         # Keep the air file's own coefficient count (e.g. rational) when the lenses were fixed.
         D1, D2 = air.dist_left.copy(), air.dist_right.copy()
@@ -666,7 +675,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     if rms["stereo"] > 1.0:
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
                         "a term is missing (tilt not estimated?) or some corners are wrong")
-    pose_arr = full[_NG:].reshape(-1, 6)[in_water]
+    pose_arr = full[N_GLOBAL:].reshape(-1, 6)[in_water]
     return RefractiveCalibrationResult(calib, estimates, correlations, rms, per_view, views,
                                        pose_arr[:, :3].copy(), pose_arr[:, 3:].copy(),
                                        tuple(notes), int(sol.nfev), tuple(warnings))

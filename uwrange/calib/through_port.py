@@ -33,16 +33,16 @@ import numpy as np
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.calib.refractive import (
-    _G,
-    _NG,
     INTRINSIC_PARAMETERS,
-    _adjust,
-    _estimates,
-    _lens_globals,
-    _pnp_poses,
-    _Problem,
-    _reprojection_rms,
-    _rig_of,
+    N_GLOBAL,
+    PARAMETER_INDEX,
+    AdjustmentProblem,
+    adjust,
+    lens_parameters,
+    parameter_estimates,
+    pnp_poses,
+    reprojection_rms,
+    rig_of,
 )
 from uwrange.calib.zhang import CalibrationResult, StereoViews
 from uwrange.errors import InputError
@@ -96,30 +96,30 @@ def remove_port_plate(result: CalibrationResult, *, glass_thickness_m: float,
         raise InputError(f"expected a glass thickness in (0, 100] mm, got "
                          f"{glass_thickness_m * 1e3:g} mm")
     views: StereoViews = result.views
-    g = _lens_globals(start)
-    g[_G["n_w"]] = 1.0
+    g = lens_parameters(start)
+    g[PARAMETER_INDEX["n_w"]] = 1.0
     for side in ("left", "right"):
-        g[_G[f"d_{side}"]] = _ANY_DISTANCE_M
-        g[_G[f"t_{side}"]] = glass_thickness_m
+        g[PARAMETER_INDEX[f"d_{side}"]] = _ANY_DISTANCE_M
+        g[PARAMETER_INDEX[f"t_{side}"]] = glass_thickness_m
     port = FlatPort(_ANY_DISTANCE_M, glass_thickness_m, glass_index)
-    base = np.concatenate([g, _pnp_poses(views, g, 1.0, port)])
+    base = np.concatenate([g, pnp_poses(views, g, 1.0, port)])
     free = np.ones(base.size, bool)
-    free[:_NG] = False
+    free[:N_GLOBAL] = False
     lens_and_pose = [f"{p}_{s}" for s in ("left", "right") for p in INTRINSIC_PARAMETERS] + [
         "rx", "ry", "rz", "Tx", "Ty", "Tz"]
     for name in lens_and_pose:
-        free[_G[name]] = True
+        free[PARAMETER_INDEX[name]] = True
     obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
                 for corners in (views.left_px, views.right_px))
-    problem = _Problem(views.board.object_points(np.float64), obs, float(glass_index), free,
+    problem = AdjustmentProblem(views.board.object_points(np.float64), obs, float(glass_index), free,
                        base, np.zeros(len(views.names), bool))
-    sol, cov = _adjust(problem)
+    sol, cov = adjust(problem)
     full = problem.full(sol.x)
-    estimates = {n: v for n, v in _estimates(full, free, cov).items() if n in lens_and_pose}
-    K1, D1, K2, D2, R, T = _rig_of(full)
+    estimates = {n: v for n, v in parameter_estimates(full, free, cov).items() if n in lens_and_pose}
+    K1, D1, K2, D2, R, T = rig_of(full)
     R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, views.image_size,
                                        refraction_model="none", alpha=alpha)
-    per_view, rms = _reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))
+    per_view, rms = reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))
     calib = start.replace(K_left=K1, dist_left=D1, K_right=K2, dist_right=D2, R=R, T=T,
                           R1=R1, R2=R2, P1=P1, P2=P2, Q=Q, rms_px=rms, per_view_rms_px=per_view,
                           source=f"{start.source} through {glass_thickness_m * 1e3:g} mm ports "
