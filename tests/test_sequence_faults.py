@@ -13,12 +13,14 @@ from conftest import water_scene
 
 from uwrange.io.sources import Frame, open_source
 from uwrange.pipeline.config import RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest, TargetSource
+from uwrange.pipeline.run import Pipeline
 from uwrange.pipeline.sequence import _RestartingPool, measure_sequence
 from uwrange.pipeline.workers import MeasureOptions, PipelineSpec
 
 pytestmark = pytest.mark.slow
 N = 10
+ROI = MeasureRequest(source=TargetSource("roi", box_xywh=(40, 30, 80, 60)))
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +38,7 @@ def frames(tmp_path_factory):
 def test_a_killed_worker_loses_no_frame(frames, capfd):
     root = frames["root"]
     results = measure_sequence(open_source(root / "left", root / "right"), frames["pipeline"],
-                               roi_source=RoiSource("roi", box_xywh=(40, 30, 80, 60)), jobs=2)
+                               request=ROI, jobs=2)
     got = [next(results)]
     workers = multiprocessing.active_children()
     assert workers
@@ -57,8 +59,7 @@ class _KillsItsWorker:
 
 def test_a_frame_that_kills_every_worker_is_reported_failed(frames):
     pipeline = frames["pipeline"]
-    options = MeasureOptions(RoiSource("roi", box_xywh=(40, 30, 80, 60)), False, "original",
-                             None, False, None)
+    options = MeasureOptions(ROI)
     pool = _RestartingPool(2, PipelineSpec.of(pipeline, needs_model=False), options)
     src = list(open_source(frames["root"] / "left", frames["root"] / "right").frames())[:3]
     poison = Frame(1, None, "poison", "poison", _KillsItsWorker(), np.zeros(1))

@@ -21,7 +21,9 @@ from uwrange.calib.model import WATER_INDEX_RANGE
 __all__ = ["json_option", "echo_json", "number_list", "parse_numbers",
            "check_output_path", "output_folder", "output_file", "WATER_INDEX", "DISTANCE",
            "guarded", "path_roles", "Quantity", "Length", "Count", "NameList", "exclusive",
-           "option_table", "JOBS", "GLASS_THICKNESS", "PORT_DISTANCE", "GLASS_INDEX"]
+           "option_table", "JOBS", "GLASS_THICKNESS", "PORT_DISTANCE", "GLASS_INDEX",
+           "segmenter_options", "card_option", "board_options", "water_index_option",
+           "glass_thickness_option", "examples"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -476,3 +478,53 @@ WATER_INDEX = Quantity("a water index", "", *WATER_INDEX_RANGE,
 DISTANCE = Quantity("a positive distance", "m", 0.0, None, lo_open=True)
 GLASS_INDEX = Quantity("a port glass index", "", 1.3, 2.0,
                        hint="acrylic 1.49, BK7 1.52, sapphire 1.77")
+
+
+# ------------------------------------------------------------------ options shared by commands
+# Declared once here so that a shared option reads and behaves the same in every command.
+
+def segmenter_options(model_help: str = "ONNX segmentation model (card next to it); default: "
+                      "the bundled model.") -> Callable:
+    """``--model FILE.onnx`` and ``--card FILE.yaml``: the segmenter (measure, segment)."""
+    def decorate(f: Callable) -> Callable:
+        f = click.option("--card", type=click.Path(path_type=Path),
+                         help="The model's card (YAML) when it is not next to the model.")(f)
+        return click.option("--model", type=click.Path(path_type=Path), help=model_help)(f)
+    return decorate
+
+
+def card_option(help_text: str = "The model's card (YAML) when it is not next to the model.") -> Callable:
+    """``--card FILE.yaml`` alone (train: the card of its ``--init`` model)."""
+    return click.option("--card", type=click.Path(path_type=Path), help=help_text)
+
+
+def board_options(*, required: bool = True) -> Callable:
+    """``--corners COLSxROWS`` and ``--square SIZE``: the checkerboard (calibrate, synth)."""
+    corners = dict(required=True) if required else dict(default="10x7", show_default=True)
+    square = dict(required=True) if required else dict(default="22mm", show_default=True)
+
+    def decorate(f: Callable) -> Callable:
+        f = click.option("--square", **square,
+                         help="Square side with unit: 22mm, 2.2cm, 0.022m.")(f)
+        return click.option("--corners", **corners,
+                            help="Inner corners COLSxROWS (not squares), e.g. 10x7.")(f)
+    return decorate
+
+
+def water_index_option(help_text: str) -> Callable:
+    """``--water-index N``: the refractive index of water, of type :data:`WATER_INDEX`."""
+    return click.option("--water-index", type=WATER_INDEX, default=None, help=help_text)
+
+
+def glass_thickness_option(help_text: str = "Port thickness, e.g. 8mm.") -> Callable:
+    """``--glass-thickness T`` with its unit, of type :data:`GLASS_THICKNESS` (metres)."""
+    return click.option("--glass-thickness", type=GLASS_THICKNESS, default=None,
+                        help=help_text)
+
+
+def examples(*lines: str) -> str:
+    """The epilog of a command's ``--help``: its examples, one per line, as typed.
+
+    ``\\b`` keeps click from re-wrapping the lines.
+    """
+    return "\b\nExamples:\n" + "\n".join(f"  {line}" for line in lines)
