@@ -7,14 +7,9 @@ import numpy as np
 import pytest
 from conftest import CALIB_DATA, SHARED_DATA, require
 
-from uwrange.bench.evaluate import (
-    direct_opencv_sgbm,
-    disparity_range_from_truth,
-    evaluate_dataset,
-    harness_check,
-    rectified_truth,
-    sample_raw_depth,
-)
+from uwrange.bench.evaluate import evaluate_dataset, harness_check
+from uwrange.bench.rectified_truth import disparity_range_from_truth, rectified_truth, sample_raw_depth
+from uwrange.bench.reference import direct_opencv_sgbm
 from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
 from uwrange.calib.file import write_calibration
 from uwrange.calib.rectification import build_rectification

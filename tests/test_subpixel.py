@@ -194,7 +194,7 @@ def test_pipeline_refit_removes_the_pixel_locking_of_a_far_bundled_target():
 
     from conftest import CALIB_DATA, require
 
-    from uwrange.bench.evaluate import rectified_truth
+    from uwrange.bench.rectified_truth import rectified_truth
     from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
     from uwrange.io.images import read_image
     from uwrange.pipeline.config import MatchOptions, RunConfig

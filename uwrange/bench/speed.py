@@ -11,7 +11,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from uwrange.bench.evaluate import direct_opencv_sgbm
+from uwrange.bench.reference import direct_opencv_sgbm
 from uwrange.bench.options import BenchOptions, Progress
 from uwrange.bench.paper import _segmenter_or_none, _source
 from uwrange.calib.model import StereoCalibration
@@ -67,7 +67,7 @@ def opencv_glue(left: np.ndarray, right: np.ndarray, p: Pipeline, masks: list[np
     """What a user writes by hand: rectify both images, one full-frame SGBM, median Z = f B / d.
 
     Plain OpenCV and numpy calls only (``cv2.remap`` with the calibration's tables,
-    ``cv2.cvtColor``, :func:`uwrange.bench.evaluate.direct_opencv_sgbm` with the pipeline's
+    ``cv2.cvtColor``, :func:`uwrange.bench.reference.direct_opencv_sgbm` with the pipeline's
     working range and block size, no mirrored pass), so the baseline owes nothing to the
     pipeline's own code paths.
 
