@@ -170,7 +170,9 @@ def read_calibration(path: str | os.PathLike) -> StereoCalibration:
     Parameters
     ----------
     path : str or path-like
-        A uwrange YAML file, or a Middlebury ``calib.txt`` (recognised by its ``cam0=`` line).
+        A uwrange YAML file, a Middlebury ``calib.txt`` (recognised by its ``cam0=`` line), or
+        one of the foreign files that need no options (:func:`uwrange.calib.imports.sniff_foreign`:
+        a MATLAB ``.mat`` stereo parameters struct, a Kalibr camchain).
 
     Returns
     -------
@@ -189,6 +191,10 @@ def read_calibration(path: str | os.PathLike) -> StereoCalibration:
     head = p.read_bytes()[:4096].decode("utf-8", "replace")
     if re.search(r"^\s*cam0\s*=", head, re.M):
         return read_middlebury_calib(p)
+    from uwrange.calib.imports import read_foreign, sniff_foreign
+
+    if sniff_foreign(p) is not None:   # a MATLAB .mat or a Kalibr camchain: no options needed
+        return read_foreign(p).calibration
     try:
         # Parsed from memory: OpenCV never sees the name (bytes that are not UTF-8 work).
         fs = cv2.FileStorage(p.read_bytes().decode("utf-8", "replace"),
