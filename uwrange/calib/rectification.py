@@ -39,6 +39,7 @@ __all__ = [
     "stereo_rectify",
     "build_rectification",
     "rectify_points",
+    "unrectify_points",
     "epipolar_error_px",
     "valid_area_fraction",
     "check_valid_area",
@@ -130,7 +131,7 @@ def _effective_models(K_left, dist_left, K_right, dist_right, image_size, refrac
                 (paraxial_camera_matrix(K_right, water_index), dist_right))
     if refraction_model in ("radial", "raytrace"):
         # raytrace: the aligned-port virtual camera only chooses the rectified field of view;
-        # its remap tables follow each port's tilted normal (_raytrace_maps).
+        # its remap tables follow each port's tilted normal (unrectify_points).
         left = fit_virtual_distortion(K_left, dist_left, image_size, water_index)[:2]
         right = fit_virtual_distortion(K_right, dist_right, image_size, water_index)[:2]
         return left, right
@@ -371,34 +372,12 @@ class Rectification:
                 cv2.remap(right, *self.map_right, interpolation))
 
 
-def _radial_maps(K_air, dist_air, water_index, R_rect, P_rect, image_size):
-    w, h = image_size
-    uv = _pixel_grid(image_size)
-    rays = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1) @ np.linalg.inv(P_rect[:, :3]).T
-    rays = rays @ np.asarray(R_rect)          # R_rect^T applied to row vectors
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xv = rays[:, :2] / rays[:, 2:3]
-        xv[rays[:, 2] <= 0] = np.nan
-    xa = radial_air_from_virtual(xv, water_index)
-    ok = np.all(np.isfinite(xa), axis=1)
-    raw = np.full_like(xa, -1.0e6)
-    raw[ok] = normalised_to_pixels(xa[ok], K_air, dist_air)
-    maps = raw.astype(np.float32).reshape(h, w, 2)
-    return maps[..., 0].copy(), maps[..., 1].copy()
-
-
-def _raytrace_maps(K_air, dist_air, port, water_index, R_rect, P_rect, image_size):
-    # The radial law about each port's own (tilted) normal: the water direction of a rectified
-    # pixel, vector Snell back into air (directions do not depend on d, t; docs/optics.md §1.2).
-    w, h = image_size
-    uv = _pixel_grid(image_size)
-    rays = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1) @ np.linalg.inv(P_rect[:, :3]).T
-    rays = rays @ np.asarray(R_rect)
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    a = air_from_water_dirs(rays, port.normal_vec, water_index)
-    ok = np.all(np.isfinite(a), axis=1) & (a[:, 2] > 0)
-    raw = np.full((uv.shape[0], 2), -1.0e6)
-    raw[ok] = normalised_to_pixels(a[ok, :2] / a[ok, 2:3], K_air, dist_air)
+def _grid_maps(calib: StereoCalibration, side: str) -> tuple[np.ndarray, np.ndarray]:
+    # Each rectified pixel's raw pixel by the model's exact law (unrectify_points); pixels
+    # whose ray has no raw pixel (beyond the critical angle, behind) sample outside (-1e6).
+    w, h = calib.image_size
+    raw = unrectify_points(_pixel_grid(calib.image_size), calib, side)
+    raw[~np.all(np.isfinite(raw), axis=1)] = -1.0e6
     maps = raw.astype(np.float32).reshape(h, w, 2)
     return maps[..., 0].copy(), maps[..., 1].copy()
 
@@ -426,14 +405,8 @@ def build_rectification(calib: StereoCalibration) -> Rectification:
     model = calib.refraction_model
     if calib.prerectified:
         maps_l = maps_r = None
-    elif model == "radial":
-        maps_l = _radial_maps(calib.K_left, calib.dist_left, calib.water_index, calib.R1, P1, size)
-        maps_r = _radial_maps(calib.K_right, calib.dist_right, calib.water_index, calib.R2, P2, size)
-    elif model == "raytrace":
-        maps_l = _raytrace_maps(calib.K_left, calib.dist_left, calib.port_left, calib.water_index,
-                                calib.R1, P1, size)
-        maps_r = _raytrace_maps(calib.K_right, calib.dist_right, calib.port_right,
-                                calib.water_index, calib.R2, P2, size)
+    elif model in ("radial", "raytrace"):
+        maps_l, maps_r = _grid_maps(calib, "left"), _grid_maps(calib, "right")
     else:
         (K1, D1), (K2, D2) = _effective_models(calib.K_left, calib.dist_left, calib.K_right,
                                                calib.dist_right, size, model, calib.water_index)
@@ -490,6 +463,58 @@ def rectify_points(uv_px: np.ndarray, calib: StereoCalibration, side: str) -> np
     rays = np.concatenate([x, np.ones((x.shape[0], 1))], axis=1) @ R_rect.T
     p = rays @ P_rect[:, :3].T
     return p[:, :2] / p[:, 2:3]
+
+
+def unrectify_points(uv_rect_px: np.ndarray, calib: StereoCalibration, side: str) -> np.ndarray:
+    """Map rectified pixel coordinates (N, 2) of one camera back to its raw image.
+
+    The inverse of :func:`rectify_points`: the rectified pixel's ray ``R_rect^T K'^{-1} p``
+    (virtual for ``paraxial`` and ``radial``, in water for ``raytrace``) through the model's
+    exact law into the lens (``radial``: :func:`radial_air_from_virtual`; ``raytrace``:
+    :func:`air_from_water_dirs` about the camera's own port normal, docs/optics.md §1.2), then
+    ``cv2.projectPoints`` with the lens's K and distortion.
+
+    Parameters
+    ----------
+    uv_rect_px : ndarray, shape (N, 2)
+    calib : StereoCalibration
+    side : str
+        ``"left"`` or ``"right"``.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        Raw pixel coordinates; NaN where the ray has none (behind the camera, beyond the
+        critical angle).
+    """
+    if side not in ("left", "right"):
+        raise InputError(f"expected side 'left' or 'right', got {side!r}")
+    p = np.asarray(uv_rect_px, np.float64).reshape(-1, 2)
+    if calib.prerectified:
+        return p.copy()
+    K, D = (calib.K_left, calib.dist_left) if side == "left" else (calib.K_right, calib.dist_right)
+    R_rect, P_rect = (calib.R1, calib.P1) if side == "left" else (calib.R2, calib.P2)
+    rays = np.concatenate([p, np.ones((p.shape[0], 1))], axis=1) @ np.linalg.inv(P_rect[:, :3]).T
+    rays = rays @ np.asarray(R_rect)          # R_rect^T applied to row vectors
+    model = calib.refraction_model
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if model == "raytrace":
+            port = calib.port_left if side == "left" else calib.port_right
+            a = air_from_water_dirs(rays / np.linalg.norm(rays, axis=1, keepdims=True),
+                                    port.normal_vec, calib.water_index)
+            x = a[:, :2] / a[:, 2:3]
+            x[~(a[:, 2] > 0)] = np.nan
+        else:
+            x = rays[:, :2] / rays[:, 2:3]
+            x[~(rays[:, 2] > 0)] = np.nan
+            if model == "radial":
+                x = radial_air_from_virtual(x, calib.water_index)
+            elif model == "paraxial":
+                K = paraxial_camera_matrix(K, calib.water_index)
+    out = np.full_like(x, np.nan)
+    ok = np.all(np.isfinite(x), axis=1)
+    out[ok] = normalised_to_pixels(x[ok], K, D)
+    return out
 
 
 def epipolar_error_px(left_corners: list[np.ndarray], right_corners: list[np.ndarray],
