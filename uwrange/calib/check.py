@@ -37,7 +37,7 @@ from uwrange.errors import InputError, NoTargetError
 from uwrange.io.images import to_gray
 
 __all__ = ["MAX_RMS_PX", "MAX_TURN_RMS_PX", "MIN_MATCHES", "MIN_FRAME_MATCHES", "CalibrationCheck",
-           "match_features", "frame_residuals", "check_calibration"]
+           "match_features", "match_frames", "judge_matches", "check_calibration"]
 
 #: Above this RMS of the row shift that a turn of the right camera explains (px, the fitted
 #: small-turn field at the matches) the verdict is *recalibrate*. Measured (docs/check.md,
@@ -166,28 +166,6 @@ def match_features(left_gray: np.ndarray, right_gray: np.ndarray, *, max_feature
     return pl[keep], pr[keep]
 
 
-def frame_residuals(calib: StereoCalibration, left: np.ndarray, right: np.ndarray
-                    ) -> np.ndarray:
-    """``(u, v, dv)`` of one raw pair's matches in the calibration's rectified frame.
-
-    Raises
-    ------
-    InputError
-        An image not of the calibrated size.
-    """
-    w, h = calib.image_size
-    for name, img in (("left", left), ("right", right)):
-        if img.shape[:2] != (h, w):
-            raise InputError(f"expected {name} images of {w}x{h} px (the calibrated size), got "
-                             f"{img.shape[1]}x{img.shape[0]}")
-    pl, pr = match_features(to_gray(left), to_gray(right))
-    if len(pl) == 0:
-        return np.zeros((0, 3))
-    rl, rr = rectify_points(pl, calib, "left"), rectify_points(pr, calib, "right")
-    ok = np.all(np.isfinite(rl), axis=1) & np.all(np.isfinite(rr), axis=1)
-    return np.stack([rl[ok, 0], rl[ok, 1], rr[ok, 1] - rl[ok, 1]], axis=1)
-
-
 def _turn(calib: StereoCalibration, pts: np.ndarray) -> tuple[dict, float]:
     """Least squares of the small-turn model (module docstring) on ``(u, v, dv)``: the turn
     (degrees, with standard errors) and the RMS of the row shifts it explains at the matches."""
@@ -207,23 +185,66 @@ def _turn(calib: StereoCalibration, pts: np.ndarray) -> tuple[dict, float]:
     return out, float(np.sqrt(np.mean((f * (A @ coef)) ** 2)))
 
 
-def check_calibration(calib: StereoCalibration, frames, *, max_rms_px: float = MAX_RMS_PX,
-                      max_turn_rms_px: float = MAX_TURN_RMS_PX, min_matches: int = MIN_MATCHES,
-                      progress=None) -> CalibrationCheck:
-    """Judge a calibration on footage: the vertical residual of matched features.
+def match_frames(calib: StereoCalibration, frames, *, progress=None
+                 ) -> tuple[list[tuple[int, np.ndarray, np.ndarray]], int]:
+    """The geometrically consistent matches of each raw pair (:func:`match_features`).
 
     Parameters
     ----------
     calib : StereoCalibration
+        Only its image size is used (each frame must have it).
     frames : iterable
-        Raw stereo pairs: :class:`~uwrange.io.sources.Frame` objects (``.index``, ``.left``,
-        ``.right``) or ``(left, right)`` tuples.
+        :class:`~uwrange.io.sources.Frame` objects or ``(left, right)`` tuples.
+    progress : callable, optional
+        Called with no argument after each frame.
+
+    Returns
+    -------
+    matches : list of tuple
+        ``(frame index, left_px (M, 2), right_px (M, 2))`` of the frames with at least
+        :data:`MIN_FRAME_MATCHES` matches.
+    frames_read : int
+
+    Raises
+    ------
+    InputError
+        An image not of the calibrated size.
+    """
+    w, h = calib.image_size
+    out, n = [], 0
+    for k, item in enumerate(frames):
+        if hasattr(item, "left"):
+            left, right, index = item.left, item.right, item.index
+        else:
+            (left, right), index = item, k
+        n += 1
+        for name, img in (("left", left), ("right", right)):
+            if img.shape[:2] != (h, w):
+                raise InputError(f"expected {name} images of {w}x{h} px (the calibrated size), "
+                                 f"got {img.shape[1]}x{img.shape[0]} in frame {index}")
+        pl, pr = match_features(to_gray(left), to_gray(right))
+        if progress is not None:
+            progress()
+        if len(pl) >= MIN_FRAME_MATCHES:
+            out.append((int(index), pl, pr))
+    return out, n
+
+
+def judge_matches(calib: StereoCalibration, matches, frames_read: int, *,
+                  max_rms_px: float = MAX_RMS_PX, max_turn_rms_px: float = MAX_TURN_RMS_PX,
+                  min_matches: int = MIN_MATCHES) -> CalibrationCheck:
+    """The verdict on a calibration from raw matches (:func:`match_frames`).
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+    matches : list of tuple
+        ``(frame index, left_px, right_px)``.
+    frames_read : int
     max_rms_px, max_turn_rms_px : float, optional
         The verdict's limits (:data:`MAX_RMS_PX`, :data:`MAX_TURN_RMS_PX`).
     min_matches : int, optional
         Fewer kept matches is no evidence.
-    progress : callable, optional
-        Called with no argument after each frame.
 
     Returns
     -------
@@ -232,27 +253,18 @@ def check_calibration(calib: StereoCalibration, frames, *, max_rms_px: float = M
     Raises
     ------
     NoTargetError
-        Fewer than ``min_matches`` matches over the footage (textureless, dark, blurred,
-        or left and right that do not overlap): exit 1, no verdict.
-    InputError
-        Images of another size than the calibration's.
+        Fewer than ``min_matches`` matches over the footage (textureless, dark, turbid or
+        blurred water, or left and right that do not overlap): exit 1, no verdict.
     """
-    parts, per_frame, n_frames = [], [], 0
-    for k, item in enumerate(frames):
-        if hasattr(item, "left"):
-            left, right, index = item.left, item.right, item.index
-        else:
-            (left, right), index = item, k
-        n_frames += 1
-        pts = frame_residuals(calib, left, right)
-        if progress is not None:
-            progress()
-        if len(pts) < MIN_FRAME_MATCHES:
-            continue
+    parts, per_frame = [], []
+    for index, pl, pr in matches:
+        rl, rr = rectify_points(pl, calib, "left"), rectify_points(pr, calib, "right")
+        ok = np.all(np.isfinite(rl), axis=1) & np.all(np.isfinite(rr), axis=1)
+        pts = np.stack([rl[ok, 0], rl[ok, 1], rr[ok, 1] - rl[ok, 1]], axis=1)
         parts.append(pts)
         per_frame.append({"index": int(index), "matches": int(len(pts)),
-                          "median_px": float(np.median(pts[:, 2])),
-                          "rms_px": float(np.sqrt(np.mean(pts[:, 2] ** 2)))})
+                          "median_px": float(np.median(pts[:, 2])) if len(pts) else None,
+                          "rms_px": float(np.sqrt(np.mean(pts[:, 2] ** 2))) if len(pts) else None})
     pts = np.concatenate(parts) if parts else np.zeros((0, 3))
     if len(pts) >= min_matches:
         dv = pts[:, 2]
@@ -263,8 +275,8 @@ def check_calibration(calib: StereoCalibration, frames, *, max_rms_px: float = M
     if len(pts) < min_matches:
         raise NoTargetError(
             f"expected at least {min_matches} matched features to judge the calibration, got "
-            f"{len(pts)} over {n_frames} frame(s); use footage with texture in view of both "
-            "cameras (seabed, structure), not open water")
+            f"{len(pts)} over {frames_read} frame(s); use footage with texture in view of both "
+            "cameras (seabed, structure), not open or turbid water")
     dv = pts[:, 2]
     med = float(np.median(dv))
     rms = float(np.sqrt(np.mean(dv ** 2)))
@@ -273,7 +285,36 @@ def check_calibration(calib: StereoCalibration, frames, *, max_rms_px: float = M
     return CalibrationCheck(
         verdict="holds" if holds else "recalibrate", rms_px=rms, median_px=med,
         spread_px=1.4826 * float(np.median(np.abs(dv - med))),
-        p95_px=float(np.percentile(np.abs(dv), 95)), matches=int(len(pts)), frames=n_frames,
+        p95_px=float(np.percentile(np.abs(dv), 95)), matches=int(len(pts)), frames=frames_read,
         frames_used=len(per_frame), turn_rms_px=turn_rms, turn_deg=turn,
         thresholds_px={"turn_rms": float(max_turn_rms_px), "rms": float(max_rms_px)},
         per_frame=per_frame, points=pts)
+
+
+def check_calibration(calib: StereoCalibration, frames, *, progress=None, **limits
+                      ) -> CalibrationCheck:
+    """Judge a calibration on footage: :func:`match_frames`, then :func:`judge_matches`.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+    frames : iterable
+        Raw stereo pairs (:class:`~uwrange.io.sources.Frame` or ``(left, right)``).
+    progress : callable, optional
+        Called after each frame.
+    **limits
+        ``max_rms_px``, ``max_turn_rms_px``, ``min_matches`` of :func:`judge_matches`.
+
+    Returns
+    -------
+    CalibrationCheck
+
+    Raises
+    ------
+    NoTargetError
+        Too few matches to judge (exit 1).
+    InputError
+        Images of another size than the calibration's.
+    """
+    matches, n = match_frames(calib, frames, progress=progress)
+    return judge_matches(calib, matches, n, **limits)
