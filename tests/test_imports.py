@@ -122,7 +122,7 @@ def test_kalibr_radtan_round_trip(known, tmp_path):
 
 
 def test_kalibr_equidistant_is_fitted_within_its_stated_error(known, tmp_path):
-    """An equidistant lens (70 deg across) is carried into the rational model; the depth of
+    """An equidistant lens (50 deg off axis at the corners) is carried into the rational model; the depth of
     the equidistant rig's points then agrees to what the fit's 1e-5 px allows."""
     k = [-0.02, 0.004, -0.001, 0.0002]
     res = import_calibration(_kalibr(known, tmp_path / "c.yaml", equi=k), "kalibr")
@@ -293,3 +293,196 @@ def test_bad_dlt_and_opencv_and_matlab_files(known, tmp_path):
                                                              np.r_[Pm[0], Pm[1], Pm[2, :3]].tolist())))
     with pytest.raises(CalibrationFileError, match="opposite handedness"):
         import_calibration(csv, "dlt", image_size=(10, 10), origin="opencv")
+
+
+# ------------------------------------------------------------------ each refusal of the readers
+
+def _kdoc(known):
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = known.R, known.T
+
+    def cam(K):
+        return {"camera_model": "pinhole", "intrinsics": [float(K[0, 0]), float(K[1, 1]),
+                                                           float(K[0, 2]), float(K[1, 2])],
+                "distortion_model": "radtan", "distortion_coeffs": [0.0, 0.0, 0.0, 0.0],
+                "resolution": list(known.image_size)}
+    return {"cam0": cam(known.K_left), "cam1": cam(known.K_right) | {"T_cn_cnm1": M.tolist()}}
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda d: d["cam0"].update(camera_model="omni"), "expected camera_model pinhole"),
+    (lambda d: d["cam1"].update(resolution=[640, 480]), "one resolution"),
+    (lambda d: d["cam1"]["T_cn_cnm1"][3].__setitem__(0, 1.0), "rigid 4x4"),
+    (lambda d: d["cam0"].update(intrinsics=[1, 2, 3]), "expected 4 numbers"),
+    (lambda d: d["cam0"].update(intrinsics=["a", 1, 2, 3]), "expected numbers"),
+    (lambda d: d["cam0"].update(intrinsics=[float("nan"), 1, 2, 3]), "finite numbers"),
+    (lambda d: d["cam1"].update(T_cn_cnm1=np.eye(4).tolist()), "a rig OpenCV can rectify"),
+    (lambda d: d["cam1"].update(T_cn_cnm1=(np.diag([1.01, 1.01, 1.01, 1.0]) @ np.array(
+        d["cam1"]["T_cn_cnm1"])).tolist()), "usable stereo calibration"),
+    (lambda d: d["cam0"].update(distortion_model="equidistant",
+                                distortion_coeffs=[0, 0, 0, 0], intrinsics=[200, 200, 640, 480]),
+     "less than 80 deg"),
+])
+def test_kalibr_refusals(known, tmp_path, edit, match):
+    doc = _kdoc(known)
+    edit(doc)
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    with pytest.raises((CalibrationFileError, InputError), match=match):
+        import_calibration(p, "kalibr")
+
+
+def test_kalibr_parse_error_and_unit(known, tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("cam0: [unclosed\n")
+    with pytest.raises(CalibrationFileError, match="YAML parse error"):
+        import_calibration(p, "kalibr")
+    p.write_text(yaml.safe_dump(_kdoc(known)))
+    with pytest.raises(InputError, match="no --unit with --from kalibr"):
+        import_calibration(p, "kalibr", unit_m=1e-3)
+    with pytest.raises(InputError, match="expected one file"):
+        import_calibration([p, p], "kalibr")
+    with pytest.raises(CalibrationFileError, match="expected a MATLAB .mat or a Kalibr"):
+        from uwrange.calib.imports import read_foreign
+        read_foreign(tmp_path / "nothing.txt")
+
+
+def test_equidistant_fit_refused_when_too_wide():
+    from uwrange.calib.imports.fisheye import rational_from_equidistant
+    K = np.array([[655.0, 0, 640], [0, 655.0, 480], [0, 0, 1]])   # 70 deg at the corners
+    with pytest.raises(CalibrationFileError, match="within 0.01 px, got 0.01"):
+        rational_from_equidistant(K, np.array([-0.02, 0.004, -0.001, 0.0002]), (1280, 960), "x")
+
+
+def test_ros_refusals(known, tmp_path):
+    export_calibration(known, "ros", tmp_path)
+    left, right = tmp_path / "left.yaml", tmp_path / "right.yaml"
+    doc = yaml.safe_load(right.read_text())
+
+    def fails(d, match, target=right):
+        target.write_text(d if isinstance(d, str) else yaml.safe_dump(d))
+        with pytest.raises((CalibrationFileError, InputError), match=match):
+            import_calibration([left, right], "ros")
+
+    fails("a: [unclosed\n", "YAML parse error")
+    fails("- 1\n", "camera_info mapping")
+    fails(doc | {"distortion_model": "plumb_bob", "distortion_coefficients":
+                 {"rows": 1, "cols": 4, "data": [0, 0, 0, 0]}}, "expected distortion_model")
+    fails(doc | {"image_width": 1000}, "one image size")
+    P = np.array(doc["projection_matrix"]["data"]).reshape(3, 4)
+    P[1, 1] *= 1.01
+    fails(doc | {"projection_matrix": {"rows": 3, "cols": 4, "data": P.ravel().tolist()}},
+          "horizontally rectified")
+    ldoc = yaml.safe_load(left.read_text())
+    P1 = np.array(ldoc["projection_matrix"]["data"]).reshape(3, 4)
+    P1[0, 3] = 5.0
+    right.write_text(yaml.safe_dump(doc))
+    fails(ldoc | {"projection_matrix": {"rows": 3, "cols": 4, "data": P1.ravel().tolist()}},
+          "got a translation", target=left)
+    P1[0, 3], P1[0, 0] = 0.0, -1.0
+    P1[1, 1] = -1.0
+    fails(ldoc | {"projection_matrix": {"rows": 3, "cols": 4, "data": P1.ravel().tolist()}},
+          "horizontally rectified", target=left)
+
+
+def test_opencv_refusals(known, tmp_path):
+    export_calibration(known, "opencv", tmp_path)
+    ext = tmp_path / "extrinsics.yml"
+    text = ext.read_text()
+    ext.write_text("%YAML:1.0\n---\n- [1, 2\n")
+    with pytest.raises(CalibrationFileError, match="extrinsics"):
+        import_calibration(tmp_path, "opencv", image_size=known.image_size)
+    ext.write_text("%YAML:1.0\n---\n- 1\n- 2\n")
+    with pytest.raises(CalibrationFileError, match="without one"):
+        import_calibration(tmp_path, "opencv", image_size=known.image_size)
+    # R of another run: the rectification disagrees
+    import cv2 as _cv2
+    fs = _cv2.FileStorage(text, _cv2.FILE_STORAGE_READ | _cv2.FILE_STORAGE_MEMORY)
+    mats = {k: fs.getNode(k).mat() for k in ("R", "T", "R1", "R2", "P1", "P2", "Q")}
+    fs.release()
+    mats["R"] = _cv2.Rodrigues(np.array([0.01, 0, 0]))[0] @ mats["R"]
+    out = _cv2.FileStorage("e.yml", _cv2.FILE_STORAGE_WRITE | _cv2.FILE_STORAGE_MEMORY)
+    for k, v in mats.items():
+        out.write(k, v)
+    ext.write_text(out.releaseAndGetString())
+    with pytest.raises(CalibrationFileError, match="files of two runs"):
+        import_calibration(tmp_path, "opencv", image_size=known.image_size)
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda s: s.pop("CameraParameters2"), "expected CameraParameters2"),
+    (lambda s: s["CameraParameters1"].pop("IntrinsicMatrix"), "expected IntrinsicMatrix or K"),
+    (lambda s: s["CameraParameters1"]["IntrinsicMatrix"].__setitem__((1, 0), 0.5),
+     "expected no skew"),
+    (lambda s: s["CameraParameters1"].pop("RadialDistortion"), "expected RadialDistortion"),
+    (lambda s: s["CameraParameters1"].update(RadialDistortion=np.zeros(4)),
+     "2 or 3 radial"),
+    (lambda s: s["CameraParameters2"].update(ImageSize=np.array([480.0, 640.0])),
+     "one ImageSize"),
+    (lambda s: s.pop("RotationOfCamera2"), "expected RotationOfCamera2"),
+    (lambda s: s.update(WorldUnits="furlongs"), "expected WorldUnits"),
+])
+def test_matlab_refusals(known, tmp_path, edit, match, monkeypatch):
+    captured = {}
+    real = scipy.io.savemat
+
+    def grab(path, doc):
+        captured.update(doc["s"])
+    monkeypatch.setattr(scipy.io, "savemat", grab)
+    _matlab(known, tmp_path / "s.mat")
+    monkeypatch.setattr(scipy.io, "savemat", real)
+    s = {k: (dict(v) if isinstance(v, dict) else v) for k, v in captured.items()}
+    edit(s)
+    scipy.io.savemat(str(tmp_path / "s.mat"), {"s": s})
+    with pytest.raises(CalibrationFileError, match=match):
+        import_calibration(tmp_path / "s.mat", "matlab")
+
+
+def test_matlab_v73_is_refused(tmp_path):
+    p = tmp_path / "v73.mat"
+    # the HDF5 signature of a v7.3 file after MATLAB's 128-byte text header
+    p.write_bytes(b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: x HDF5 schema 1.00 ."
+                  .ljust(116) + b"\x00" * 8 + b"\x00\x02IM" + b"\x89HDF\r\n\x1a\n" + b"\x00" * 64)
+    with pytest.raises(CalibrationFileError, match="v7.3 \\(HDF5\\)"):
+        import_calibration(p, "matlab")
+
+
+def test_dlt_skew_and_bad_values(known, tmp_path):
+    K = known.K_left.copy()
+    csv = tmp_path / "d.csv"
+
+    def write(KL, KR):
+        cols = []
+        for Kc, t in ((KL, np.zeros(3)), (KR, np.array([-0.06, 0, 0]))):
+            P = Kc @ np.hstack([np.eye(3), (t + [0, 0, 1.0])[:, None]])
+            P = P / P[2, 3]
+            cols.append(np.r_[P[0], P[1], P[2, :3]])
+        csv.write_text("\n".join(f"{float(a)!r},{float(b)!r}" for a, b in zip(*cols)))
+
+    Ks = K.copy()
+    Ks[0, 1] = 5.0          # 5 px of skew moves pixels by about 2.6 px: refused
+    write(Ks, K)
+    with pytest.raises(CalibrationFileError, match="without skew"):
+        import_calibration(csv, "dlt", image_size=known.image_size, origin="opencv")
+    Ks[0, 1] = 0.1          # 0.05 px: dropped with a note
+    write(Ks, K)
+    res = import_calibration(csv, "dlt", image_size=known.image_size, origin="opencv")
+    assert any("skew" in n and "dropped" in n for n in res.notes)
+    csv.write_text("\n".join(["1,nan"] * 11))
+    with pytest.raises(CalibrationFileError, match="finite"):
+        import_calibration(csv, "dlt", image_size=(10, 10))
+    from uwrange.calib.imports.dlt import read_dlt
+    with pytest.raises(InputError, match="pixel origin"):
+        write(K, K)
+        read_dlt(csv, image_size=known.image_size, origin="centre")
+
+
+def test_units_and_cameras_options(known, tmp_path):
+    from uwrange.calib.imports.rig import parse_unit
+    assert parse_unit("mm") == pytest.approx(1e-3) and parse_unit("25mm") == pytest.approx(0.025)
+    with pytest.raises(InputError):
+        parse_unit("furlong")
+    src = _kalibr(known, tmp_path / "c.yaml")
+    res = CliRunner().invoke(main, ["import", str(src), "--from", "kalibr", "--cameras", "cam0",
+                                    "-o", str(tmp_path / "o.yaml")])
+    assert res.exit_code == 2 and "expected two cameras as A,B" in res.output

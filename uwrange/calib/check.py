@@ -36,15 +36,16 @@ from uwrange.calib.rectification import rectify_points
 from uwrange.errors import InputError, NoTargetError
 from uwrange.io.images import to_gray
 
-__all__ = ["MAX_RMS_PX", "MAX_TURN_RMS_PX", "MIN_MATCHES", "MIN_FRAME_MATCHES", "CalibrationCheck",
+__all__ = ["MAX_RMS_PX", "MAX_TURN_RMS_PX", "MIN_MATCHES", "MIN_FRAME_MATCHES",
+           "CalibrationCheck",
            "match_features", "match_frames", "judge_matches", "check_calibration"]
 
 #: Above this RMS of the row shift that a turn of the right camera explains (px, the fitted
 #: small-turn field at the matches) the verdict is *recalibrate*. Measured (docs/check.md,
-#: SIFT on one bundled scene each): the true calibration leaves 0.014-0.023 px, a calibrated
-#: file (``make demo``'s water calibration) 0.007-0.044 px; a right camera turned by 0.1 deg
-#: about x gives 1.7-2.6 px, about z 0.49-0.52 px, about y (yaw, nearly invisible in rows)
-#: 0.11-0.21 px. 0.1 px is twice the worst calibrated file and below every turn of 0.1 deg.
+#: SIFT on single bundled scenes): the true calibration leaves 0.014-0.023 px, files made by
+#: ``uwrange calibrate`` from the bundled board sets 0.007-0.049 px; a right camera turned by
+#: 0.1 deg about x gives 1.7-2.6 px, about z 0.49-0.52 px, about y (yaw, nearly invisible in
+#: rows) 0.11-0.21 px. 0.1 px is twice the worst calibrated file and below every 0.1 deg turn.
 MAX_TURN_RMS_PX = 0.1
 #: Above this RMS of the whole vertical residual (px) the verdict is *recalibrate* too (an
 #: error no turn explains: a lens that changed, a file of another rig). Matching noise alone
