@@ -486,3 +486,30 @@ def test_units_and_cameras_options(known, tmp_path):
     res = CliRunner().invoke(main, ["import", str(src), "--from", "kalibr", "--cameras", "cam0",
                                     "-o", str(tmp_path / "o.yaml")])
     assert res.exit_code == 2 and "expected two cameras as A,B" in res.output
+
+
+def test_rectified_pair_without_baseline_and_matlab_k_layout(known, tmp_path):
+    export_calibration(known, "ros", tmp_path)
+    right = tmp_path / "right.yaml"
+    doc = yaml.safe_load(right.read_text())
+    P = np.array(doc["projection_matrix"]["data"]).reshape(3, 4)
+    P[:, 3] = 0.0
+    right.write_text(yaml.safe_dump(doc | {"projection_matrix": {
+        "rows": 3, "cols": 4, "data": P.ravel().tolist()}}))
+    with pytest.raises(CalibrationFileError, match="usable rectified pair"):
+        import_calibration(tmp_path, "ros")
+    # newer MATLAB releases store K (not transposed) instead of IntrinsicMatrix
+    K1, K2 = known.K_left.copy(), known.K_right.copy()
+    K1[:2, 2] += 1.0
+    K2[:2, 2] += 1.0
+    cams = {}
+    for name, K, D in (("CameraParameters1", K1, known.dist_left),
+                       ("CameraParameters2", K2, known.dist_right)):
+        cams[name] = {"K": K, "RadialDistortion": np.array([D[0], D[1], D[4]]),
+                      "TangentialDistortion": np.array([D[2], D[3]]),
+                      "ImageSize": np.array([known.image_size[1], known.image_size[0]], float)}
+    mat = tmp_path / "k.mat"
+    scipy.io.savemat(str(mat), {"stereoParams": cams | {
+        "RotationOfCamera2": known.R.T, "TranslationOfCamera2": known.T[None, :],
+        "WorldUnits": "meters"}})
+    _same_depth(known, import_calibration(mat, "matlab").calibration, _points())
