@@ -85,9 +85,11 @@ def test_a_turned_right_camera_is_flagged(scene, axis, degrees):
     assert r.turn_deg[name] == pytest.approx(degrees, abs=tol)
 
 
+@pytest.mark.slow
 def test_cli_flags_a_turned_copy_written_to_a_file(tmp_path):
     """The whole command on a scene: the true file holds (exit 0), a copy with the right
-    camera turned 0.2 deg about x is flagged; the chart is written."""
+    camera turned 0.2 deg about x is flagged; the chart is written (two SIFT runs: 11 s on
+    the 2 shared cores under a load of 24)."""
     d, rig = _scene("water_1.50")
     good = write_calibration(_truth(rig), tmp_path / "good.yaml")
     bad = write_calibration(turned(rig, 0, 0.2), tmp_path / "turned.yaml")

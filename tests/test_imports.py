@@ -122,8 +122,9 @@ def test_kalibr_radtan_round_trip(known, tmp_path):
 
 
 def test_kalibr_equidistant_is_fitted_within_its_stated_error(known, tmp_path):
-    """An equidistant lens (50 deg off axis at the corners) is carried into the rational model; the depth of
-    the equidistant rig's points then agrees to what the fit's 1e-5 px allows."""
+    """An equidistant lens (50 deg off axis at the corners) is carried into the rational
+    model; the depth of the equidistant rig's points then agrees to what the fit's 3e-5 px
+    allows."""
     k = [-0.02, 0.004, -0.001, 0.0002]
     res = import_calibration(_kalibr(known, tmp_path / "c.yaml", equi=k), "kalibr")
     got = res.calibration
@@ -289,8 +290,8 @@ def test_bad_dlt_and_opencv_and_matlab_files(known, tmp_path):
     # one camera seeing the calibration frame mirrored: no single frame fits both
     P = np.array([[1000.0, 0, 5, 0], [0, 1000, 5, 0], [0, 0, 1, 1.0]])
     Pm = P @ np.diag([1, 1, -1, 1.0])
-    csv.write_text("\n".join(f"{a!r},{b!r}" for a, b in zip(np.r_[P[0], P[1], P[2, :3]].tolist(),
-                                                             np.r_[Pm[0], Pm[1], Pm[2, :3]].tolist())))
+    cols = zip(np.r_[P[0], P[1], P[2, :3]].tolist(), np.r_[Pm[0], Pm[1], Pm[2, :3]].tolist())
+    csv.write_text("\n".join(f"{a!r},{b!r}" for a, b in cols))
     with pytest.raises(CalibrationFileError, match="opposite handedness"):
         import_calibration(csv, "dlt", image_size=(10, 10), origin="opencv")
 

@@ -423,6 +423,15 @@ def build_rectification(calib: StereoCalibration) -> Rectification:
                          refraction_model=model, right_is_left=tx_m > 0)
 
 
+def _camera(calib: StereoCalibration, side: str) -> tuple[np.ndarray, ...]:
+    """``(K, dist, R_rect, P_rect)`` of one side of a calibration."""
+    if side not in ("left", "right"):
+        raise InputError(f"expected side 'left' or 'right', got {side!r}")
+    if side == "left":
+        return calib.K_left, calib.dist_left, calib.R1, calib.P1
+    return calib.K_right, calib.dist_right, calib.R2, calib.P2
+
+
 def rectify_points(uv_px: np.ndarray, calib: StereoCalibration, side: str) -> np.ndarray:
     """Map raw pixel coordinates (N, 2) of one camera into its rectified image.
 
@@ -440,13 +449,10 @@ def rectify_points(uv_px: np.ndarray, calib: StereoCalibration, side: str) -> np
     ndarray, shape (N, 2)
         Rectified pixel coordinates; the exact forward law of each model.
     """
-    if side not in ("left", "right"):
-        raise InputError(f"expected side 'left' or 'right', got {side!r}")
+    K, D, R_rect, P_rect = _camera(calib, side)
     uv = np.asarray(uv_px, np.float64).reshape(-1, 2)
     if calib.prerectified:
         return uv.copy()
-    K, D = (calib.K_left, calib.dist_left) if side == "left" else (calib.K_right, calib.dist_right)
-    R_rect, P_rect = (calib.R1, calib.P1) if side == "left" else (calib.R2, calib.P2)
     model = calib.refraction_model
     if model == "paraxial":
         x = pixels_to_normalised(uv, paraxial_camera_matrix(K, calib.water_index), D)
@@ -487,13 +493,10 @@ def unrectify_points(uv_rect_px: np.ndarray, calib: StereoCalibration, side: str
         Raw pixel coordinates; NaN where the ray has none (behind the camera, beyond the
         critical angle).
     """
-    if side not in ("left", "right"):
-        raise InputError(f"expected side 'left' or 'right', got {side!r}")
+    K, D, R_rect, P_rect = _camera(calib, side)
     p = np.asarray(uv_rect_px, np.float64).reshape(-1, 2)
     if calib.prerectified:
         return p.copy()
-    K, D = (calib.K_left, calib.dist_left) if side == "left" else (calib.K_right, calib.dist_right)
-    R_rect, P_rect = (calib.R1, calib.P1) if side == "left" else (calib.R2, calib.P2)
     rays = np.concatenate([p, np.ones((p.shape[0], 1))], axis=1) @ np.linalg.inv(P_rect[:, :3]).T
     rays = rays @ np.asarray(R_rect)          # R_rect^T applied to row vectors
     model = calib.refraction_model

@@ -105,12 +105,12 @@ def calib_diff(calib_a, calib_b, distances, fit, chart, as_json):
         from uwrange.viz.check_charts import projection_diff_chart
 
         k = min(range(len(dist)), key=lambda i: abs(dist[i] - 1.0))
+        fitted = f", rotation {summary['rotation_deg']:.3f} deg" if fit == "rotation" else ""
         write_png(chart, projection_diff_chart(
             diff.grid_px, {s: diff.projection_px[s][k] for s in ("left", "right")}, dist[k],
             dist, [r["depth_median_percent"] for r in rows],
             [r["depth_max_abs_percent"] for r in rows],
-            title=f"{calib_b} against {calib_a} (fit: {fit}"
-                  + (f", rotation {summary['rotation_deg']:.3f} deg)" if fit == "rotation" else ")")))
+            title=f"{calib_b} against {calib_a} (fit: {fit}{fitted})"))
     if as_json:
         echo_json(summary)
         return

@@ -191,7 +191,8 @@ def read_dlt(path: str | os.PathLike, *, image_size: tuple[int, int] | None,
                 f"moves pixels by up to {shift:.2f} px (more than {MAX_SKEW_SHIFT_PX} px): "
                 "OpenCV's lens model has none; recalibrate with uwrange calibrate")
         if K[0, 1] != 0.0:
-            notes.append(f"{name} skew {K[0, 1]:.3g} dropped (moves pixels by up to {shift:.3f} px)")
+            notes.append(f"{name} skew {K[0, 1]:.3g} dropped (moves pixels by up to "
+                         f"{shift:.3f} px)")
             K[0, 1] = 0.0
     R = R2 @ R1.T
     T = (t2 - R @ t1) * (1.0 if unit_m is None else unit_m)

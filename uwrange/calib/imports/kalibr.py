@@ -44,8 +44,10 @@ def _load(p):
         raise CalibrationFileError(f"expected a Kalibr camchain YAML in {p.name}, got a YAML "
                                    "parse error") from exc
     if not isinstance(doc, dict) or "cam0" not in doc:
+        got = ("keys " + ", ".join(map(str, list(doc)[:5]))) if isinstance(doc, dict) \
+            else type(doc).__name__
         raise CalibrationFileError(f"expected a Kalibr camchain (keys cam0, cam1) in {p.name}, "
-                                   f"got {'keys ' + ', '.join(map(str, list(doc)[:5])) if isinstance(doc, dict) else type(doc).__name__}")
+                                   f"got {got}")
     return doc
 
 
