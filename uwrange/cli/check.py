@@ -41,10 +41,10 @@ def check(calib, left, right, side_by_side, every, start, stop, chart, quiet, as
     calibration = read_calibration(calib)
     frames = open_source(left, right, side_by_side=side_by_side, every=every, start=start,
                          stop=stop)
-    progress = Progress("matching features", len(frames) or None, unit="frames",
-                        force=False) if not quiet else None
-    result = check_calibration(calibration, frames,
-                               progress=None if progress is None else progress.update)
+    # A line on a terminal (stderr), none in a log or with --quiet.
+    with Progress("matching features", len(frames) or None, unit="frames") as progress:
+        result = check_calibration(calibration, frames,
+                                   progress=None if quiet else progress.update)
     if chart is not None:
         from uwrange.io.formats import write_png
         from uwrange.viz.check_charts import row_residual_chart
