@@ -125,6 +125,17 @@ def test_too_few_features_is_exit_1_and_a_wrong_size_exit_2(tmp_path):
     assert res.exit_code == 2 and "expected left images of 1280x960 px" in res.output
     with pytest.raises(NoTargetError):
         judge_matches(_truth(rig), [], 3)
+    res = CliRunner().invoke(main, ["check", str(calib), str(small / "left.png"),
+                                    str(small / "right.png"), "--max-rms", "-1"])
+    assert res.exit_code == 2 and "expected a positive limit in px" in res.output
+
+
+def test_limits_decide_the_verdict(scene):
+    """The same matches and calibration: the verdict follows the limits given."""
+    calib = turned(scene["rig"], 2, 0.1)     # explains 0.49-0.52 px
+    assert judge_matches(calib, scene["matches"], 1).verdict == "recalibrate"
+    assert judge_matches(calib, scene["matches"], 1, max_turn_rms_px=1.0,
+                         max_rms_px=1.0).verdict == "holds"
 
 
 # ------------------------------------------------------------------ calib-diff

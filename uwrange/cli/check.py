@@ -3,11 +3,19 @@ commands over :mod:`uwrange.calib.check` and :mod:`uwrange.calib.diff`."""
 
 from __future__ import annotations
 
+import math
+
 import click
 
 from uwrange.cli.options import echo_json, json_option, number_list, output_file
 
 __all__ = ["check", "calib_diff"]
+
+
+def _positive(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"expected a positive limit in px, got {value:g}")
+    return value
 
 
 @click.command("check", epilog="""\b
@@ -23,9 +31,15 @@ Examples:
 @click.option("--stop", help="Frame index or time to stop before.")
 @click.option("--chart", type=click.Path(dir_okay=False), default=None, callback=output_file,
               help="Write the residual over the image and its histogram as a PNG.")
+@click.option("--max-turn-rms", type=float, default=None, callback=_positive,
+              help="Limit of the rows a turn of the right camera explains, px RMS "
+                   "(default 0.1; docs/check.md).")
+@click.option("--max-rms", type=float, default=None, callback=_positive,
+              help="Limit of the whole vertical residual, px RMS (default 0.5).")
 @click.option("--quiet", is_flag=True, help="No progress line.")
 @json_option()
-def check(calib, left, right, side_by_side, every, start, stop, chart, quiet, as_json):
+def check(calib, left, right, side_by_side, every, start, stop, chart, max_turn_rms, max_rms,
+          quiet, as_json):
     """Does the calibration CALIB still fit the rig? Judged from footage, no board needed.
 
     Features matched between the raw LEFT and RIGHT images are rectified by CALIB; their
@@ -43,8 +57,10 @@ def check(calib, left, right, side_by_side, every, start, stop, chart, quiet, as
                          stop=stop)
     # A line on a terminal (stderr), none in a log or with --quiet.
     with Progress("matching features", len(frames) or None, unit="frames") as progress:
+        limits = {k: v for k, v in (("max_turn_rms_px", max_turn_rms), ("max_rms_px", max_rms))
+                  if v is not None}
         result = check_calibration(calibration, frames,
-                                   progress=None if quiet else progress.update)
+                                   progress=None if quiet else progress.update, **limits)
     if chart is not None:
         from uwrange.io.formats import write_png
         from uwrange.viz.check_charts import row_residual_chart
@@ -67,8 +83,8 @@ def check(calib, left, right, side_by_side, every, start, stop, chart, quiet, as
                f"{t['yaw']:+.3f} +- {t['yaw_sigma']:.3f}, roll {t['roll']:+.3f} +- "
                f"{t['roll_sigma']:.3f} deg; the rows it moves: RMS {result.turn_rms_px:.3f} px")
     click.echo(f"limits: {result.thresholds_px['turn_rms']:g} px explained by a turn, "
-               f"{result.thresholds_px['rms']:g} px RMS in all (docs/check.md: a calibration "
-               "that fits leaves <= 0.05 px and <= 0.27 px)")
+               f"{result.thresholds_px['rms']:g} px RMS in all (docs/check.md: on the bundled "
+               "scenes a calibration that fits leaves <= 0.05 px and <= 0.27 px)")
     if chart is not None:
         click.echo(f"wrote {chart}")
 
