@@ -193,7 +193,7 @@ def read_calibration(path: str | os.PathLike) -> StereoCalibration:
         return read_middlebury_calib(p)
     from uwrange.calib.imports import read_foreign, sniff_foreign
 
-    if sniff_foreign(p) is not None:   # a MATLAB .mat or a Kalibr camchain: no options needed
+    if _MAGIC not in head and sniff_foreign(p) is not None:   # a .mat or a Kalibr camchain
         return read_foreign(p).calibration
     try:
         # Parsed from memory: OpenCV never sees the name (bytes that are not UTF-8 work).

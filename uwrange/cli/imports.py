@@ -19,9 +19,10 @@ Examples:
 @click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("--from", "fmt", required=True, type=click.Choice(list(IMPORT_FORMATS)),
               help="; ".join(f"{k}: {v}" for k, v in IMPORT_FORMATS.items()) + ".")
-@click.option("-o", "--output", default=DEFAULT_CALIBRATION_FILE, show_default=True,
-              type=click.Path(dir_okay=False), callback=output_file,
-              help="uwrange calibration file to write.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              callback=output_file,
+              help=f"uwrange calibration file to write (named, so that no {DEFAULT_CALIBRATION_FILE} "
+                   "is replaced unasked).")
 @click.option("--image-size", default=None, metavar="WxH",
               help="Image size in px (dlt and opencv files do not hold it; checked against the "
                    "others).")

@@ -15,7 +15,8 @@ from pathlib import Path
 from uwrange.calib.imports.rig import ImportedCalibration
 from uwrange.errors import CalibrationFileError, InputError
 
-__all__ = ["IMPORT_FORMATS", "ImportedCalibration", "import_calibration", "sniff_foreign"]
+__all__ = ["IMPORT_FORMATS", "ImportedCalibration", "import_calibration", "sniff_foreign",
+           "read_foreign"]
 
 #: ``uwrange import --from`` formats and the files each takes.
 IMPORT_FORMATS = {"dlt": "a CSV of 11 rows, one column per camera",
