@@ -21,8 +21,8 @@ Examples:
               help="; ".join(f"{k}: {v}" for k, v in IMPORT_FORMATS.items()) + ".")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               callback=output_file,
-              help=f"uwrange calibration file to write (named, so that no {DEFAULT_CALIBRATION_FILE} "
-                   "is replaced unasked).")
+              help=f"uwrange calibration file to write (named, so that no "
+                   f"{DEFAULT_CALIBRATION_FILE} is replaced unasked).")
 @click.option("--image-size", default=None, metavar="WxH",
               help="Image size in px (dlt and opencv files do not hold it; checked against the "
                    "others).")
