@@ -207,3 +207,37 @@ def test_diff_refuses_what_cannot_be_compared(tmp_path):
         calibration_diff(a, a, fit="affine")
     res = CliRunner().invoke(main, ["calib-diff", str(b), str(b), "--distances", "1,x"])
     assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("model", ["none", "paraxial", "radial", "raytrace"])
+def test_unrectify_points_inverts_rectify_points(model):
+    """``calib-diff`` projects through ``unrectify_points``; it must undo ``rectify_points``
+    for every model (tilted ports for raytrace)."""
+    from uwrange.calib.rectification import rectify_points, unrectify_points
+    from uwrange.optics.refraction import FlatPort, virtual_centre_shift_m
+
+    _, rig = _scene("water_0.80")
+    air = truth_air_calibration(rig)
+    n = rig.medium_index
+    if model == "none":
+        c = air
+    elif model in ("paraxial", "radial"):
+        c = truth_water_calibration(rig, model=model)
+    else:
+        pl = FlatPort.tilted(0.005, 0.008, tilt_x_rad=np.radians(0.5))
+        pr = FlatPort.tilted(0.005, 0.008, tilt_y_rad=np.radians(-0.4))
+        delta = virtual_centre_shift_m(pl, n)
+        R1, R2, P1, P2, Q = stereo_rectify(air.K_left, air.dist_left, air.K_right,
+                                           air.dist_right, air.R, air.T, air.image_size,
+                                           refraction_model="raytrace", water_index=n,
+                                           centre_shift_m=delta)
+        c = air.replace(medium="water", calibrated_in="water", refraction_model="raytrace",
+                        water_index=n, port_left=pl, port_right=pr, centre_shift_m=delta,
+                        R1=R1, R2=R2, P1=P1, P2=P2, Q=Q)
+    us, vs = np.meshgrid(np.linspace(40, 1240, 13), np.linspace(40, 920, 9))
+    raw = np.stack([us.ravel(), vs.ravel()], axis=1)
+    for side in ("left", "right"):
+        back = unrectify_points(rectify_points(raw, c, side), c, side)
+        assert np.max(np.abs(back - raw)) < 1e-6, (model, side)
+    with pytest.raises(InputError, match="side 'left' or 'right'"):
+        unrectify_points(raw, c, "middle")

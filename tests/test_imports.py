@@ -514,3 +514,17 @@ def test_rectified_pair_without_baseline_and_matlab_k_layout(known, tmp_path):
         "RotationOfCamera2": known.R.T, "TranslationOfCamera2": known.T[None, :],
         "WorldUnits": "meters"}})
     _same_depth(known, import_calibration(mat, "matlab").calibration, _points())
+
+
+def test_ros_equidistant_pair_is_fitted(known, tmp_path):
+    export_calibration(known, "ros", tmp_path)
+    for name in ("left.yaml", "right.yaml"):
+        p = tmp_path / name
+        doc = yaml.safe_load(p.read_text())
+        doc["distortion_model"] = "equidistant"
+        doc["distortion_coefficients"] = {"rows": 1, "cols": 4,
+                                          "data": [-0.02, 0.004, -0.001, 0.0002]}
+        p.write_text(yaml.safe_dump(doc))
+    res = import_calibration(tmp_path, "ros")
+    assert res.calibration.dist_left.size == 8
+    assert sum("equidistant" in n for n in res.notes) == 2
