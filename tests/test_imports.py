@@ -223,6 +223,12 @@ def test_cli_writes_a_calibration_that_reads_back(known, tmp_path):
     assert res.exit_code == 0, res.output
     assert "wrote" in res.output and read_calibration(out).baseline_m == pytest.approx(
         known.baseline_m, rel=1e-12)
+    res = CliRunner().invoke(main, ["import", str(src), "--from", "kalibr", "-o",
+                                    str(tmp_path / "c2.yaml"), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["image_size"] == [1280, 960] and doc["baseline_m"] == pytest.approx(
+        known.baseline_m, rel=1e-12)
     # --calib of other commands reads a camchain or a .mat directly
     assert read_calibration(src).baseline_m == pytest.approx(known.baseline_m, rel=1e-12)
     mat = _matlab(known, tmp_path / "s.mat")
