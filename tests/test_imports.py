@@ -534,3 +534,23 @@ def test_ros_equidistant_pair_is_fitted(known, tmp_path):
     res = import_calibration(tmp_path, "ros")
     assert res.calibration.dist_left.size == 8
     assert sum("equidistant" in n for n in res.notes) == 2
+
+
+def test_kalibr_chain_of_three_cameras(known, tmp_path):
+    """cam0 -> cam1 -> cam2: the pair (cam0, cam2) multiplies the two transforms."""
+    doc = _kdoc(known)
+    half = np.eye(4)
+    half[:3, 3] = [-0.02, 0.0, 0.0]                    # cam1: 20 mm right of cam0
+    # T_c2_c1 @ T_c1_c0 must be the rig's [R | T]: T_c2_c1 = [R | T] @ inv(T_c1_c0)
+    rest = np.vstack([np.hstack([known.R, known.T[:, None]]), [0, 0, 0, 1]]) @ np.linalg.inv(half)
+    doc["cam2"] = dict(doc["cam1"]) | {"T_cn_cnm1": rest.tolist()}
+    doc["cam1"] = dict(doc["cam0"]) | {"T_cn_cnm1": half.tolist()}
+    doc["camX"] = dict(doc["cam0"])
+    p = tmp_path / "chain.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    got = import_calibration(p, "kalibr", cameras=("cam0", "cam2")).calibration
+    assert np.allclose(got.R, known.R, atol=1e-12) and np.allclose(got.T, known.T, atol=1e-12)
+    for cams, match in ((("cam2", "cam0"), "after the left one"),
+                        (("camX", "cam2"), "camera keys cam0, cam1")):
+        with pytest.raises(CalibrationFileError, match=match):
+            import_calibration(p, "kalibr", cameras=cams)

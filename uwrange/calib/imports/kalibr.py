@@ -13,7 +13,8 @@ The layout read (Kalibr wiki, "Yaml formats")::
       ...
 
 ``cam0`` is the left camera, ``cam1`` the right (``--cameras`` picks two others of a longer
-chain, as long as the second's ``T_cn_cnm1`` is relative to the first). Kalibr's pixel
+chain: the transforms between them are multiplied, ``T_cj_ci = T_cj_cj-1 ...
+T_ci+1_ci``). Kalibr's pixel
 coordinates are 0-based with the origin at the top-left pixel's centre, as OpenCV's.
 """
 
@@ -83,6 +84,30 @@ def _camera(doc: dict, key: str, p, image_size, notes):
     return K, D, size, cam
 
 
+def _chain(doc: dict, left: str, right: str, p) -> np.ndarray:
+    """``T_right_left`` (4x4): the product of the ``T_cn_cnm1`` from ``left`` to ``right``."""
+    try:
+        i, j = int(left.removeprefix("cam")), int(right.removeprefix("cam"))
+    except ValueError:
+        raise CalibrationFileError(f"expected camera keys cam0, cam1, ... in {p.name}, got "
+                                   f"{left!r} and {right!r}") from None
+    if j <= i:
+        raise CalibrationFileError(f"expected the right camera after the left one in the chain "
+                                   f"of {p.name}, got {left} and {right}")
+    M = np.eye(4)
+    for k in range(i + 1, j + 1):
+        cam = doc.get(f"cam{k}")
+        if not isinstance(cam, dict) or "T_cn_cnm1" not in cam:
+            raise CalibrationFileError(f"expected T_cn_cnm1 (the cam{k - 1} -> cam{k} transform) "
+                                       f"under cam{k} in {p.name}, got none")
+        step = matrix(cam["T_cn_cnm1"], (4, 4), f"cam{k}.T_cn_cnm1", p)
+        if not np.allclose(step[3], [0, 0, 0, 1], atol=1e-9):
+            raise CalibrationFileError(f"expected a rigid 4x4 transform in cam{k}.T_cn_cnm1 of "
+                                       f"{p.name} (last row 0 0 0 1), got {step[3].tolist()}")
+        M = step @ M
+    return M
+
+
 def read_kalibr_camchain(path: str | os.PathLike, *, image_size: tuple[int, int] | None = None,
                          cameras: tuple[str, str] = ("cam0", "cam1")) -> ImportedCalibration:
     """Read two cameras of a Kalibr camchain as a stereo calibration.
@@ -94,12 +119,12 @@ def read_kalibr_camchain(path: str | os.PathLike, *, image_size: tuple[int, int]
     image_size : tuple of int, optional
         Must equal each camera's ``resolution`` when given.
     cameras : tuple of str
-        Left and right camera keys.
+        Left and right camera keys (``camI``, ``camJ`` with J > I).
 
     Returns
     -------
     ImportedCalibration
-        Model ``none``; ``R, T`` from the right camera's ``T_cn_cnm1`` (metres).
+        Model ``none``; ``R, T`` from the chain's ``T_cn_cnm1`` from left to right (metres).
 
     Raises
     ------
@@ -119,13 +144,7 @@ def read_kalibr_camchain(path: str | os.PathLike, *, image_size: tuple[int, int]
     if size1 != size2:
         raise CalibrationFileError(f"expected {left} and {right} of one resolution in {p.name}, "
                                    f"got {size1} and {size2}")
-    if "T_cn_cnm1" not in cam2:
-        raise CalibrationFileError(f"expected T_cn_cnm1 (the {left} -> {right} transform) under "
-                                   f"{right} in {p.name}, got none")
-    M = matrix(cam2["T_cn_cnm1"], (4, 4), f"{right}.T_cn_cnm1", p)
-    if not np.allclose(M[3], [0, 0, 0, 1], atol=1e-9):
-        raise CalibrationFileError(f"expected a rigid 4x4 transform in {right}.T_cn_cnm1 of "
-                                   f"{p.name} (last row 0 0 0 1), got {M[3].tolist()}")
+    M = _chain(doc, left, right, p)
     calib = pinhole_rig(K1, D1, K2, D2, M[:3, :3], M[:3, 3], size1,
                         f"Kalibr camchain {p.name} ({left}, {right})")
     return ImportedCalibration(calib, tuple(notes))
