@@ -14,8 +14,8 @@ The layout read (Kalibr wiki, "Yaml formats")::
 
 ``cam0`` is the left camera, ``cam1`` the right (``--cameras`` picks two others of a longer
 chain: the transforms between them are multiplied, ``T_cj_ci = T_cj_cj-1 ...
-T_ci+1_ci``). Kalibr's pixel
-coordinates are 0-based with the origin at the top-left pixel's centre, as OpenCV's.
+T_ci+1_ci``). Kalibr's pixel coordinates are 0-based with the origin at the top-left pixel's
+centre, as OpenCV's.
 """
 
 from __future__ import annotations
