@@ -323,6 +323,28 @@ def _case_bench(tmp_path, scene, force):
             out), out
 
 
+def _case_import(tmp_path, scene, force):
+    src = tmp_path / "camchain.yaml"
+    shutil.copy(scene["calib"], src)
+    if force:
+        return ("import", src, "--from", "kalibr", "-o", src, "--force"), tmp_path
+    (tmp_path / "c.yaml").write_text("mine")
+    return ("import", src, "--from", "kalibr", "-o", tmp_path / "c.yaml"), tmp_path
+
+
+def _case_chart(command):
+    def case(tmp_path, scene, force):
+        calib = tmp_path / "c.yaml"
+        shutil.copy(scene["calib"], calib)
+        inputs = ((calib, scene["dir"] / "left.jpg", scene["dir"] / "right.jpg")
+                  if command == "check" else (calib, scene["calib"]))
+        if force:  # the chart named like the first input
+            return (command, *inputs, "--chart", calib, "--force"), tmp_path
+        (tmp_path / "chart.png").write_text("mine")
+        return (command, *inputs, "--chart", tmp_path / "chart.png"), tmp_path
+    return case
+
+
 def _case_synth(sub, extra):
     def case(tmp_path, scene, force):
         out = tmp_path / "out"
@@ -337,7 +359,8 @@ def _case_synth(sub, extra):
 CASES = {
     "calibrate": _case_calibrate, "refract": _case_refract, "export": _case_export,
     "measure": _case_measure, "segment": _case_segment, "train": _case_train,
-    "bench": _case_bench,
+    "bench": _case_bench, "import": _case_import, "check": _case_chart("check"),
+    "calib-diff": _case_chart("calib-diff"),
     "synth calib": _case_synth("calib", ("--views", "1", "--width", "96", "--height", "72")),
     "synth scene": _case_synth("scene", ("--distance", "0.8", "--width", "96", "--height", "72")),
     "synth dataset": None,  # its sub-folders: below

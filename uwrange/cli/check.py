@@ -3,38 +3,44 @@ commands over :mod:`uwrange.calib.check` and :mod:`uwrange.calib.diff`."""
 
 from __future__ import annotations
 
-import math
-
 import click
 
-from uwrange.cli.options import echo_json, json_option, number_list, output_file
+from uwrange.cli.options import (
+    Count,
+    Quantity,
+    echo_json,
+    guarded,
+    json_option,
+    number_list,
+    output_file,
+)
 
 __all__ = ["check", "calib_diff"]
 
 
-def _positive(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise click.BadParameter(f"expected a positive limit in px, got {value:g}")
-    return value
+#: A limit on a residual in px: finite and positive (the options' type, cli/options.py).
+LIMIT_PX = Quantity("a positive limit in px", "", 0.0, None, lo_open=True)
 
 
 @click.command("check", epilog="""\b
 Examples:
   uwrange check calib.yaml dive/left.mp4 dive/right.mp4 --every 30 --chart rows.png
   uwrange check calib.yaml left/ right/ --json""")
+@guarded()
 @click.argument("calib", type=click.Path(dir_okay=False))
 @click.argument("left", type=click.Path())
 @click.argument("right", type=click.Path(), required=False)
 @click.option("--side-by-side", is_flag=True, help="LEFT holds both halves of each frame.")
-@click.option("--every", type=int, default=1, show_default=True, help="Keep every N-th frame.")
+@click.option("--every", type=Count("a frame step", lo=1), default=1, show_default=True,
+              help="Keep every N-th frame.")
 @click.option("--start", help="First frame index, or time in seconds for videos (12.5s).")
 @click.option("--stop", help="Frame index or time to stop before.")
 @click.option("--chart", type=click.Path(dir_okay=False), default=None, callback=output_file,
               help="Write the residual over the image and its histogram as a PNG.")
-@click.option("--max-turn-rms", type=float, default=None, callback=_positive,
+@click.option("--max-turn-rms", type=LIMIT_PX, default=None,
               help="Limit of the rows a turn of the right camera explains, px RMS "
                    "(default 0.1; docs/check.md).")
-@click.option("--max-rms", type=float, default=None, callback=_positive,
+@click.option("--max-rms", type=LIMIT_PX, default=None,
               help="Limit of the whole vertical residual, px RMS (default 0.5).")
 @click.option("--quiet", is_flag=True, help="No progress line.")
 @json_option()
@@ -93,6 +99,7 @@ def check(calib, left, right, side_by_side, every, start, stop, chart, max_turn_
 Examples:
   uwrange calib-diff before.yaml after.yaml --chart diff.png
   uwrange calib-diff before.yaml after.yaml --distances 0.5,1,2 --fit rotation --json""")
+@guarded()
 @click.argument("calib_a", type=click.Path(dir_okay=False))
 @click.argument("calib_b", type=click.Path(dir_okay=False))
 @click.option("--distances", default="0.5,1,2,3", show_default=True,

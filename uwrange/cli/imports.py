@@ -7,7 +7,7 @@ import click
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
 from uwrange.calib.imports import IMPORT_FORMATS
 from uwrange.calib.imports.dlt import DLT_ORIGINS
-from uwrange.cli.options import echo_json, json_option, output_file
+from uwrange.cli.options import echo_json, guarded, json_option, output_file
 
 __all__ = ["import_"]
 
@@ -16,6 +16,7 @@ __all__ = ["import_"]
 Examples:
   uwrange import camchain-stereo.yaml --from kalibr -o calib.yaml
   uwrange import dlt_coefficients.csv --from dlt --image-size 1920x1080 -o calib.yaml""")
+@guarded()
 @click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("--from", "fmt", required=True, type=click.Choice(list(IMPORT_FORMATS)),
               help="; ".join(f"{k}: {v}" for k, v in IMPORT_FORMATS.items()) + ".")
