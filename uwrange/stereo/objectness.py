@@ -67,8 +67,9 @@ RING_PX = 6
 STEP_PX = 0.75
 #: The step band relative to the blob's disparity, where larger than :data:`STEP_PX`.
 STEP_RELATIVE = 0.04
-#: Share of the measured boundary pieces that must be front steps.
-MIN_FRONT_SHARE = 0.25
+#: Share of the decided boundary pieces that must be front steps or open (and the front steps
+#: at least as many as the back steps).
+MIN_FRONT_SHARE = 0.3
 #: Fewest valid coarse disparities in the blob to decide anything.
 MIN_VALID_PX = 20
 #: Fewest measurable pixels on either side of a boundary piece for it to count as measured.
@@ -364,7 +365,7 @@ def object_evidence(mask: np.ndarray, disparity_px: np.ndarray, left_gray: np.nd
     if n_valid < MIN_VALID_PX:
         return verdict("undecided", f"only {n_valid} of its {area} coarse pixels have a "
                        "measurable disparity: the stereo pair cannot tell whether it is an object")
-    if decided and front + open_share >= MIN_FRONT_SHARE:
+    if decided and front + open_share >= MIN_FRONT_SHARE and front >= back:
         what = (f"{100 * front:.0f} % of its outline is a depth step in front of what lies "
                 "around it") if front >= open_share else (
                 f"{100 * (front + open_share):.0f} % of its outline is a depth step or "
