@@ -257,3 +257,49 @@ def test_bundled_scene_truth_mask_passes_and_sand_patch_fails():
     patch[170:210, 250:300] = True
     ev = object_evidence(patch, pair.disparity_px, pair.left_gray)
     assert ev.verdict == "surface" and ev.valid_fraction > 0.9 and abs(ev.proud_px) < 0.3
+
+
+# ----------------------------------------------------------------------------- the evaluation
+
+
+def _case(image: str, confidence: float, set_name: str = "real"):
+    from uwrange.bench.objectness import Case
+
+    ev = object_evidence(np.zeros((4, 4), bool), np.zeros((4, 4)), np.zeros((4, 4), np.uint8))
+    return Case(set_name, image, "model blob 1", "negative", ev, confidence, True, 1.0)
+
+
+def test_confidence_threshold_is_fitted_on_half_the_images():
+    from uwrange.bench.objectness import choose_threshold
+
+    cases = [_case("a", 0.91), _case("a", 0.80), _case("b", 0.95), _case("c", 0.934),
+             _case("d", 0.70)]
+    threshold, fit, test = choose_threshold(cases)
+    # images in name order, alternate: a, c fit (highest 0.934 -> 0.94); b, d test
+    assert {c.image for c in fit} == {"a", "c"} and {c.image for c in test} == {"b", "d"}
+    assert threshold == pytest.approx(0.94)
+    assert sum(c.confidence >= threshold for c in test) == 1
+    assert _case("x", 0.5).to_dict()["evidence"]["verdict"] == "undecided"
+
+
+def test_distractor_patches_lie_inside_their_surface():
+    from uwrange.bench.objectness import _patches, distractor_scenes
+
+    region = np.zeros((120, 160), bool)
+    region[20:100, 10:150] = True
+    patches = _patches(region, np.random.default_rng(0), 4)
+    assert len(patches) == 4
+    inner = cv2.erode(region.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    for k, p in enumerate(patches):
+        assert p.sum() >= 60 and not (p & ~inner).any()
+        assert not any((p & q).any() for q in patches[:k])
+    names = [name for name, _, _ in distractor_scenes()]
+    assert len(names) == 6 and len(set(names)) == 6
+
+
+def test_evaluation_refuses_a_missing_scenes_folder(tmp_path):
+    from uwrange.bench.objectness import main
+    from uwrange.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="expected a folder of rendered scenes"):
+        main(["--scenes", str(tmp_path / "none"), "--cache", str(tmp_path / "cache")])

@@ -52,7 +52,6 @@ from uwrange.io.atomic import atomic_write
 from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.run import COARSE_SCALE, Pipeline
-from uwrange.segment.masks import split_targets
 from uwrange.stereo.objectness import ObjectEvidence, coarse_disparity, object_evidence
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import BoardTexture, Scene, render_stereo

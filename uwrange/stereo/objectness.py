@@ -2,38 +2,44 @@
 
 A segmenter can mark a patch of a wall, a floor or a board as the target class; a depth
 measured there is a confident number for something that is not there. The coarse 1/4-size
-disparity that ``measure`` has anyway can tell the two apart: an object's silhouette is a
-depth edge (it stands in front of what lies around it), a patch of a surface is not.
+disparity that ``measure`` has anyway can tell the two apart: an object's outline is a depth
+edge (it stands in front of what lies around it), the outline of a patch of a surface is not.
 
 :func:`object_evidence` compares, on the coarse grid, the blob with a ring of pixels around
-it, two ways:
+it. A disparity counts only where it is a measurement: finite, and its block textured
+(:func:`uwrange.stereo.texture.textured`; SGBM fills open water with the nearest
+foreground's disparity).
 
-1. **Boundary steps.** The blob's contour is cut into pieces of :data:`SEGMENT_PX` contour
-   pixels. Each piece gets the median disparity of the blob's rim next to it (mask pixels
-   within :data:`RIM_PX` of the contour) and of the ring outside it (pixels between
-   :data:`GAP_PX` and :data:`GAP_PX` + :data:`RING_PX` from the contour; the gap skips the
-   coarse matcher's fattening of a foreground edge). A piece with both sides measured is a
-   *front step* when the rim is nearer than the ring by more than the step band
-   :math:`\\tau`, a *back step* when it is farther by more than :math:`\\tau`, else
-   *continuous*.
-2. **Standing proud of the background.** A plane :math:`d = a u + b v + c` (disparity is affine
-   in the image for any 3-D plane) is fitted robustly to the ring's valid disparities; the
-   blob's height above it is the median of :math:`d - (a u + b v + c)` over the blob's valid
-   pixels.
+1. **The background's plane.** A plane :math:`\\hat d = a u + b v + c` (disparity is affine
+   in the image for any plane in space) is fitted robustly to the ring's measured
+   disparities: the ring is the pixels between :data:`GAP_PX` and :data:`GAP_PX` +
+   :data:`RING_PX` outside the contour (the gap skips the coarse matcher's fattening of a
+   foreground edge). Every measured pixel gets its residual :math:`e = d - \\hat d`.
+2. **Boundary pieces.** The contour is cut into pieces of :data:`SEGMENT_PX` contour pixels;
+   every pixel belongs to the piece of its nearest contour pixel. A piece whose rim (mask
+   pixels within :data:`RIM_PX` of the contour) and ring are both measured is a *front step*
+   when the rim's median residual exceeds the ring's by more than the band :math:`\\tau`, a
+   *back step* when it falls short by more than :math:`\\tau`, else *continuous* (the plane
+   takes out a slanted floor's gradient across the outline, which would look like a step).
+   A piece with its rim measured and a ring without texture is *open* (open water, a blank
+   background: no surface there continues into the blob). Pieces on the image border are
+   left out.
+3. **Height.** The median residual over the blob's measured pixels: how far it stands proud
+   of the background's plane.
 
-The verdict (:class:`ObjectEvidence`): an object when at least :data:`MIN_FRONT_SHARE` of the
-measured boundary pieces are front steps, or when the blob stands at least :math:`\\tau` proud
-of the fitted background; a blob with a measured disparity whose surroundings have almost
-none (a target against open, textureless water) is an object too, since no surface around it
-continues into it; a blob without enough valid disparities of its own is undecided, and
-counted as not shown to be an object. The band :math:`\\tau` is :data:`STEP_PX` coarse px, or
-:data:`STEP_RELATIVE` of the blob's disparity where that is larger (a step in disparity is a
-step of depth relative to the distance, :math:`\\Delta d / d = \\Delta Z / Z`). The constants
-and the measurements behind them are in ``docs/objectness.md``.
+The verdict (:class:`ObjectEvidence`): **object** when front steps and open pieces are at
+least :data:`MIN_FRONT_SHARE` of the decided pieces and the front steps are no fewer than the
+back steps, or when the blob stands at least :math:`\\tau` proud of the plane; **undecided**
+(not shown to be an object) when fewer than :data:`MIN_VALID_PX` of its pixels are measured
+or nothing around it is; else **surface** ("continuous with the surface behind it"). The band
+:math:`\\tau` is :data:`STEP_PX` coarse px, or :data:`STEP_RELATIVE` of the blob's disparity
+where that is larger (a step in disparity is a relative step of depth,
+:math:`\\Delta d / d = \\Delta Z / Z`). The constants and the measurements behind them are in
+``docs/objectness.md``.
 
-:func:`coarse_disparity` computes the input the way ``measure`` computes its coarse pass
-(one shifted SGBM window over the 1/4-size rectified pair, the ends of the coarse range
-invalid).
+:func:`coarse_disparity` computes the input the way ``measure`` computes its whole-frame
+coarse pass (one shifted SGBM window over the 1/4-size rectified pair, the ends of the
+coarse range invalid).
 """
 
 from __future__ import annotations
@@ -57,18 +63,24 @@ __all__ = ["ObjectEvidence", "object_evidence", "coarse_disparity", "SEGMENT_PX"
 SEGMENT_PX = 8
 #: Depth of the blob's rim compared with the ring, coarse px inside the contour.
 RIM_PX = 3
-#: Coarse px skipped outside the contour: the coarse SGBM widens a foreground edge by about a
-#: block (5 coarse px blocks), so the first pixels outside still carry the blob's disparity.
+#: Coarse px skipped outside the contour: the coarse SGBM carries a foreground's disparity
+#: 3-5 coarse px beyond its outline (half a block plus the edge's own texture), so those
+#: pixels still look like the blob. With 3 the pipe against open water of
+#: ``water_corner_0.80`` read as continuous (docs/objectness.md).
 GAP_PX = 5
 #: Width of the ring, coarse px beyond the gap.
 RING_PX = 6
-#: The step band in coarse px (3 px at full size for a 1/4-size pass: about three times the
-#: coarse matcher's noise on a textured surface).
+#: The step band in coarse px (3 px at full size for a 1/4-size pass), the band of
+#: :func:`uwrange.pipeline.refine.refine_mask`: about three times the coarse matcher's noise
+#: on a textured surface.
 STEP_PX = 0.75
-#: The step band relative to the blob's disparity, where larger than :data:`STEP_PX`.
+#: The step band relative to the blob's disparity, where larger than :data:`STEP_PX` (near
+#: targets: a rough or curved surface spreads more in disparity there).
 STEP_RELATIVE = 0.04
 #: Share of the decided boundary pieces that must be front steps or open (and the front steps
-#: at least as many as the back steps).
+#: at least as many as the back steps). Rendered, every true target has 0.83-1.00, every patch
+#: of a wall, floor or board 0.00-0.18, a box on the seabed (an object) 0.43: the threshold
+#: lies in the gap (docs/objectness.md).
 MIN_FRONT_SHARE = 0.3
 #: Fewest valid coarse disparities in the blob to decide anything.
 MIN_VALID_PX = 20
