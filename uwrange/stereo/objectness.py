@@ -346,9 +346,12 @@ def object_evidence(mask: np.ndarray, disparity_px: np.ndarray, left_gray: np.nd
     proud = spread = nan
     if ring.sum() >= MIN_VALID_PX and n_valid:
         vv, uu = np.nonzero(ring)
-        coef, spread = _robust_plane(uu.astype(np.float64), vv.astype(np.float64), d[ring])
-        gv, gu = np.mgrid[0:h, 0:w]
-        resid = d - (coef[0] * gu + coef[1] * gv + coef[2])
+        # A plane's three coefficients are fixed as well by 3000 of the ring's pixels (a
+        # near target's ring holds up to 10 000): every k-th, in scan order.
+        k = -(-vv.size // 3000)
+        coef, spread = _robust_plane(uu[::k].astype(np.float64), vv[::k].astype(np.float64),
+                                     d[vv[::k], uu[::k]])
+        resid = d - (coef[0] * np.arange(w)[None, :] + coef[1] * np.arange(h)[:, None] + coef[2])
         proud = float(np.median(resid[blob]))
     n = n_pieces + 1
     med_in, cnt_in = _group_medians(near[rim & measurable], resid[rim & measurable], n)
