@@ -303,3 +303,19 @@ def test_evaluation_refuses_a_missing_scenes_folder(tmp_path):
 
     with pytest.raises(DatasetError, match="expected a folder of rendered scenes"):
         main(["--scenes", str(tmp_path / "none"), "--cache", str(tmp_path / "cache")])
+
+
+def test_background_plane_is_robust_and_handles_a_thin_strip():
+    from uwrange.stereo.objectness import _robust_plane
+
+    rng = np.random.default_rng(0)
+    u, v = rng.uniform(0, 100, 400), rng.uniform(0, 80, 400)
+    d = 0.05 * u - 0.1 * v + 7.0 + rng.normal(0, 0.05, 400)
+    d[:40] += 6.0  # a tenth of the ring on a nearer object
+    coef, spread = _robust_plane(u, v, d)
+    assert coef == pytest.approx([0.05, -0.1, 7.0], abs=0.01) and spread < 0.1
+    # a strip one pixel high: the slope across it is unknown, the line along it is kept
+    u = np.arange(60.0)
+    coef, _ = _robust_plane(u, np.full(60, 30.0), 0.2 * u + 1.0)
+    assert coef[0] == pytest.approx(0.2) and coef[1] == pytest.approx(0.0, abs=1e-9)
+    assert coef[0] * 10 + coef[1] * 30 + coef[2] == pytest.approx(3.0)
