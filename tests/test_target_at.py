@@ -18,7 +18,8 @@ from uwrange.errors import InputError, NoTargetError
 from uwrange.pipeline.config import MatchOptions, RunConfig
 from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline, TargetSource, measure
-from uwrange.pipeline.seed import blob_at, disparity_region, textured
+from uwrange.pipeline.seed import blob_at, disparity_region
+from uwrange.stereo.texture import textured
 from uwrange.training.evaluate import iou
 
 SCENE = CALIB_DATA / "scenes" / "water_0.80"

@@ -23,15 +23,15 @@ from uwrange.io.images import read_image
 from uwrange.pipeline.refine import refine_mask
 from uwrange.pipeline.request import SourceKind, TargetSource
 from uwrange.segment.masks import Target, clean_mask, split_targets
-from uwrange.stereo.matching import coarse_config, match_stereo
-from uwrange.stereo.roi import DEFAULT_MARGIN_PX, crop_window
+from uwrange.stereo.matching import coarse_config, coarse_disparity
+from uwrange.stereo.roi import DEFAULT_MARGIN_PX
 from uwrange.timing import StageTimer
 
 if TYPE_CHECKING:
     from uwrange.pipeline.run import Pipeline
 
 __all__ = ["COARSE_SCALE", "CoarseView", "Targets", "acquire_targets", "check_by_geometry",
-           "coarse_disparity"]
+           "seed_targets", "user_mask"]
 
 #: Reduction of the coarse rectified pair (the segmenter's input on the windowed plan, the
 #: coarse disparity pass, the rectification check).
@@ -217,29 +217,6 @@ def acquire_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
     return found
 
 
-def coarse_disparity(pipeline: Pipeline, small_gl: np.ndarray, small_gr: np.ndarray,
-                     *, margin_px: int) -> np.ndarray | None:
-    """One coarse match of the whole 1/4-size pair (h, w) float32, NaN invalid.
-
-    The matcher is the per-target coarse pass's (:func:`~uwrange.stereo.matching.coarse_config`)
-    in one shifted window over the whole frame, so that a mask can grow to a target's ends.
-    Disparities at the ends of the coarse range are no measurement (OpenCV refines none there)
-    and count as invalid. None when no right pixel can match anything (the range is wider than
-    the image).
-    """
-    hs, ws = small_gl.shape[:2]
-    coarse = coarse_config(pipeline.matcher, COARSE_SCALE)
-    try:
-        window = crop_window((0, 0, ws, hs), image_size_wh=(ws, hs),
-                             min_disparity=coarse.min_disparity,
-                             num_disparities=coarse.num_disparities, margin_px=margin_px,
-                             shifted=True)
-    except InputError:
-        return None
-    d = match_stereo(small_gl, small_gr, coarse, windows=[window], window_ranges=[None]).disparity_px
-    return np.where((d > coarse.min_disparity) & (d < coarse.max_disparity), d, np.nan)
-
-
 def seed_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
                  timer: StageTimer) -> Targets:
     """The one target under ``source.seed_uv`` (``--target-at``) and how it was found.
@@ -248,8 +225,8 @@ def seed_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
     :data:`~uwrange.pipeline.seed.BLOB_RADIUS_PX` coarse px of it (route ``model blob``);
     else the region of continuous disparity around it
     (:func:`uwrange.pipeline.seed.disparity_region`, route ``disparity region``) on one
-    coarse match of the whole 1/4-size pair (:func:`coarse_disparity`), brought to full size
-    as the model's blobs are.
+    coarse match of the whole 1/4-size pair (:func:`uwrange.stereo.matching.coarse_disparity`),
+    brought to full size as the model's blobs are.
 
     Raises
     ------
@@ -284,10 +261,7 @@ def seed_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
                        target_at=record)
     coarse = coarse_config(pipeline.matcher, s)
     with timer.stage("match"):
-        d = coarse_disparity(pipeline, small_gl, small_gr, margin_px=0)
-    if d is None:
-        raise InputError("expected a working range that fits the image for --target-at, got "
-                         "disparities wider than the coarse frame: raise --min-distance")
+        d = coarse_disparity(small_gl, small_gr, pipeline.matcher, s)
     with timer.stage("segment"):
         region = disparity_region(d, small_gl, seed, block_px=coarse.block_size)
         full = _upsample_blob(region.mask, (w, h))
@@ -302,20 +276,18 @@ def check_by_geometry(pipeline: Pipeline, found: Targets, view: CoarseView,
                       timer: StageTimer) -> Targets:
     """The targets checked by the coarse disparity (:func:`uwrange.pipeline.refine.refine_mask`).
 
-    One coarse match of the whole 1/4-size pair (:func:`coarse_disparity`: a mask that covers
-    a third of a pipe must be able to grow to its ends, which a window around the mask's box
-    would cut off); the whole target mask is refined, re-split into targets and their
-    1/4-size masks. Unchanged when no right pixel can match anything.
+    One coarse match of the whole 1/4-size pair (:func:`uwrange.stereo.matching.coarse_disparity`:
+    a mask that covers a third of a pipe must be able to grow to its ends, which a window
+    around the mask's box would cut off); the whole target mask is refined, re-split into
+    targets and their 1/4-size masks.
     """
     s = COARSE_SCALE
     small_gl, small_gr = view.small_gray
     hs, ws = small_gl.shape[:2]
     seg = pipeline.config.segmentation
     with timer.stage("match"):
-        d = coarse_disparity(pipeline, small_gl, small_gr,
+        d = coarse_disparity(small_gl, small_gr, pipeline.matcher, s,
                              margin_px=math.ceil(DEFAULT_MARGIN_PX / s))
-    if d is None:
-        return found
     with timer.stage("segment"):
         full = np.any(found.masks, axis=0)
         refined = full.copy()

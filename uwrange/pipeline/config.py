@@ -24,6 +24,7 @@ Example ``uwrange.yaml``::
       min_area_px: 400
       largest_only: false
       refine_mask: false               # check the model's masks by the coarse disparity
+      object_test: true                # a model's blob must stand out of its surroundings in depth
 """
 
 from __future__ import annotations
@@ -73,12 +74,18 @@ class SegmentOptions:
     ``refine_mask``: check the model's masks against the coarse disparity
     (:func:`uwrange.pipeline.refine.refine_mask`: merge blobs on one surface, drop leaks, grow
     partial masks). A user's ``--mask``/``--roi`` is refined only when the run asks for it
-    itself (:attr:`uwrange.pipeline.run.RoiSource.refine`).
+    itself (:attr:`uwrange.pipeline.request.TargetSource.check_by_geometry`).
+
+    ``object_test``: a blob of the model is a reliable target only when the stereo pair says
+    it is an object (:func:`uwrange.stereo.objectness.object_evidence`: its outline is a depth
+    step against its surroundings, or it stands proud of them); a user's mask, box or pixel
+    is the user's word and is not tested.
     """
 
     min_area_px: int = 400
     largest_only: bool = False
     refine_mask: bool = False
+    object_test: bool = True
 
 
 @dataclass(frozen=True)

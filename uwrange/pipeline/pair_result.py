@@ -63,6 +63,9 @@ class PairResult:
         With ``--target-at``: the seed and the route taken.
     half_resolution_groups : int
         Window groups matched on the halved pair (:mod:`uwrange.stereo.window_groups`).
+    object_evidence : tuple of dict
+        Per target of the model, what the object test found
+        (:meth:`uwrange.stereo.objectness.ObjectEvidence.to_dict`); empty when it did not run.
     """
 
     targets: list[TargetMeasurement]
@@ -84,6 +87,7 @@ class PairResult:
     ambiguous_fractions: tuple[float, ...] = ()
     target_at: dict | None = None
     half_resolution_groups: int = 0
+    object_evidence: tuple[dict, ...] = ()
 
     @cached_property
     def rectified_left(self) -> np.ndarray:

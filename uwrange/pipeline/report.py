@@ -83,8 +83,10 @@ def result_document(m: Measurement) -> dict[str, Any]:
         "output_dir": None if m.output_dir is None else str(m.output_dir),
         "setup_ms": m.setup_ms,
     }
-    for d, fraction in zip(doc["targets"], result.ambiguous_fractions):  # the ROI path only
+    for d, fraction in zip(doc["targets"], result.ambiguous_fractions):  # the per-target plan
         d["ambiguous_fraction"] = fraction  # periodic texture (stereo/ambiguity.py)
+    for d, evidence in zip(doc["targets"], result.object_evidence):  # the model's blobs
+        d["object_evidence"] = evidence  # is it an object? (stereo/objectness.py)
     if result.vertical_residual is not None:  # the rectified rows line up? (stereo/epipolar.py)
         vr = result.vertical_residual
         doc["rectification_vertical_error_px"] = vr.offset_px

@@ -54,13 +54,14 @@ from uwrange.stereo.matching import (
     MatcherConfig,
     StereoMatch,
     coarse_config,
+    coarse_disparity,
     disparity_search_range,
     estimate_disparity_noise_from_roughness_px,
     estimate_disparity_noise_px,
-    estimate_disparity_range,
     estimate_disparity_range_reduced,
     match_stereo,
 )
+from uwrange.stereo.objectness import ObjectEvidence, object_evidence
 from uwrange.stereo.ranging import PointMeasurement, TargetMeasurement, measure_target, range_point
 from uwrange.stereo.roi import Window, crop_window, merge_windows
 from uwrange.stereo.subpixel import refine_target
@@ -249,6 +250,7 @@ class Pipeline:
         found = acquire_targets(self, request.source, view, timer)
         if found.targets and self._checks_by_geometry(request.source):
             found = check_by_geometry(self, found, view, timer)
+        evidence = self._object_evidence(request.source, found, view, timer)
         matched = self._matched_pair(view, request.variant, found, timer)
         point_rect = self.point_rectified(request.point_uv)
         windows, ranges, fractions = self._plan_windows(plan, matched, found, point_rect, timer)
@@ -262,6 +264,7 @@ class Pipeline:
             measured = self.range_targets(match, found.masks)
             point = None if point_rect is None else self._range_point(match, point_rect)
         measured = self._flag_ambiguous(measured, fractions)
+        measured = self._flag_not_objects(measured, evidence)
         measured, warnings = self._finish(residual, measured)
         union = found.union if found.union is not None and found.geometric_check is None else (
             np.any(found.masks, axis=0) if found.targets
@@ -275,7 +278,8 @@ class Pipeline:
                           window_ranges=tuple(match.window_ranges), point=point,
                           warnings=tuple(warnings), geometric_check=found.geometric_check,
                           vertical_residual=residual, ambiguous_fractions=tuple(fractions),
-                          target_at=found.target_at, half_resolution_groups=halved)
+                          target_at=found.target_at, half_resolution_groups=halved,
+                          object_evidence=tuple(e.to_dict() for e in evidence))
 
     # ------------------------------------------------------------------ stages
     def _check_pair(self, left: np.ndarray, right: np.ndarray) -> None:
@@ -309,6 +313,36 @@ class Pipeline:
         if source.kind is SourceKind.MODEL:
             return self.config.segmentation.refine_mask
         return source.kind is not SourceKind.NONE and source.check_by_geometry
+
+    def _object_evidence(self, source: TargetSource, found: Targets, view: CoarseView,
+                         timer: StageTimer) -> list[ObjectEvidence]:
+        """Stage 2b, the model's blobs only: is each an object, or a piece of the surface
+        behind it? (:func:`uwrange.stereo.objectness.object_evidence` on one coarse match of
+        the whole coarse pair; empty when the test is off or the targets are the user's.)"""
+        if (source.kind is not SourceKind.MODEL or not found.targets
+                or not self.config.segmentation.object_test):
+            return []
+        small_gl, small_gr = view.small_gray
+        # The matcher the object test was measured with: OpenCV's own left-right check only
+        # (a mirrored pass invalidates the occlusion band at the very steps it looks for).
+        coarse = replace(self.matcher, lr_check=False)
+        with timer.stage("match"):
+            d = coarse_disparity(small_gl, small_gr, coarse, COARSE_SCALE)
+        with timer.stage("segment"):
+            block = coarse_config(coarse, COARSE_SCALE).block_size
+            return [object_evidence(m, d, small_gl, block_px=block)
+                    for m in found.small((small_gl.shape[1], small_gl.shape[0]))]
+
+    @staticmethod
+    def _flag_not_objects(measured: list[TargetMeasurement], evidence: list[ObjectEvidence]
+                          ) -> list[TargetMeasurement]:
+        """Targets the stereo pair does not show to be objects, marked unreliable, saying why
+        and what to do."""
+        return [m if ev.is_object or not m.reliable else replace(m, reliable=False, reason=(
+                    f"not shown to be an object: {ev.reason} (point at the target with "
+                    "--target-at u,v, give --roi x,y,w,h, or teach the model your targets: "
+                    "uwrange train)"))
+                for m, ev in zip(measured, evidence)] + measured[len(evidence):]
 
     def _matched_pair(self, view: CoarseView, variant: str, found: Targets, timer: StageTimer
                       ) -> CoarseView:

@@ -46,8 +46,9 @@ import cv2
 import numpy as np
 
 from uwrange.errors import InputError, NoTargetError
+from uwrange.stereo.texture import textured
 
-__all__ = ["SeedRegion", "blob_at", "disparity_region", "textured"]
+__all__ = ["SeedRegion", "blob_at", "disparity_region"]
 
 #: A model blob counts as "under the seed" when it is at most this many coarse px away
 #: (2 coarse px = 8 px at full size: a click just beside a thin target's edge).
@@ -75,16 +76,6 @@ class SeedRegion:
     seed_px: tuple[int, int]
     disparity_px: float
     iterations: int
-
-
-def textured(gray: np.ndarray, block_px: int, min_texture: float) -> np.ndarray:
-    """Pixels whose ``block_px`` x ``block_px`` block has a horizontal-gradient standard
-    deviation above ``min_texture`` (grey levels per px; Sobel 3x3 divided by 8)."""
-    g = cv2.Sobel(np.asarray(gray, np.float32), cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    k = (int(block_px), int(block_px))
-    mean = cv2.blur(g, k)
-    var = cv2.blur(g * g, k) - mean * mean
-    return np.sqrt(np.maximum(var, 0)) > min_texture
 
 
 def blob_at(masks: Sequence[np.ndarray], seed_px: tuple[int, int],

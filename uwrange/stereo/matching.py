@@ -35,6 +35,7 @@ __all__ = [
     "SUBPIXEL_FLOOR_PX",
     "LR_ERROR_SCALE",
     "MatcherConfig",
+    "coarse_disparity",
     "StereoMatch",
     "disparity_search_range",
     "fixed_point_to_px",
@@ -923,3 +924,39 @@ def estimate_disparity_noise_from_roughness_px(
         return math.nan
     mad = float(np.median(np.abs(e - np.median(e))))
     return max(scale * 1.4826 * mad / math.sqrt(6.0), floor_px)
+
+
+def coarse_disparity(left_small: np.ndarray, right_small: np.ndarray, matcher: MatcherConfig,
+                     scale: int, *, margin_px: int = 0) -> np.ndarray:
+    """The coarse disparity of a whole 1/``scale``-size rectified pair, coarse px, NaN invalid.
+
+    Parameters
+    ----------
+    left_small, right_small : numpy.ndarray
+        The reduced rectified pair (``(h, w)`` uint8; e.g.
+        :func:`uwrange.calib.remap.rectify_reduced`).
+    matcher : MatcherConfig
+        The full-resolution matcher; :func:`~uwrange.stereo.matching.coarse_config` gives its
+        coarse version.
+    scale : int
+        The reduction :math:`s`.
+    margin_px : int, optional
+        Context of the one window, coarse px.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(h, w)`` float32; disparities at either end of the coarse range are no measurement
+        and are NaN. All NaN when no right pixel can match the frame.
+    """
+    h, w = left_small.shape[:2]
+    coarse = coarse_config(matcher, scale)
+    try:
+        window = crop_window((0, 0, w, h), image_size_wh=(w, h), min_disparity=coarse.min_disparity,
+                             num_disparities=coarse.num_disparities, margin_px=margin_px, shifted=True)
+    except InputError:
+        return np.full((h, w), np.nan, np.float32)
+    d = match_stereo(left_small, right_small, coarse, windows=[window],
+                     window_ranges=[None]).disparity_px
+    return np.where((d > coarse.min_disparity) & (d < coarse.max_disparity), d, np.nan
+                    ).astype(np.float32)

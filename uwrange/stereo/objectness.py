@@ -37,8 +37,8 @@ where that is larger (a step in disparity is a relative step of depth,
 :math:`\\Delta d / d = \\Delta Z / Z`). The constants and the measurements behind them are in
 ``docs/objectness.md``.
 
-:func:`coarse_disparity` computes the input the way ``measure`` computes its whole-frame
-coarse pass (one shifted SGBM window over the 1/4-size rectified pair, the ends of the
+:func:`uwrange.stereo.matching.coarse_disparity` computes the input the way ``measure``
+computes its whole-frame coarse pass (one shifted SGBM window over the 1/4-size rectified pair, the ends of the
 coarse range invalid).
 """
 
@@ -51,8 +51,7 @@ import cv2
 import numpy as np
 
 from uwrange.errors import InputError
-from uwrange.stereo.matching import MatcherConfig, coarse_config, match_stereo
-from uwrange.stereo.roi import crop_window
+from uwrange.stereo.matching import coarse_disparity
 from uwrange.stereo.texture import MIN_TEXTURE, textured
 
 __all__ = ["ObjectEvidence", "object_evidence", "coarse_disparity", "SEGMENT_PX", "RIM_PX",
@@ -154,40 +153,6 @@ class ObjectEvidence:
                 v = None if not math.isfinite(v) else round(v, 3)
             out[k] = v
         return out
-
-
-def coarse_disparity(left_small: np.ndarray, right_small: np.ndarray, matcher: MatcherConfig,
-                     scale: int) -> np.ndarray:
-    """The coarse disparity of a whole 1/``scale``-size rectified pair, coarse px, NaN invalid.
-
-    Parameters
-    ----------
-    left_small, right_small : numpy.ndarray
-        The reduced rectified pair (``(h, w)`` uint8; e.g.
-        :func:`uwrange.calib.remap.rectify_reduced`).
-    matcher : MatcherConfig
-        The full-resolution matcher; :func:`~uwrange.stereo.matching.coarse_config` gives its
-        coarse version.
-    scale : int
-        The reduction :math:`s`.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(h, w)`` float32; disparities at either end of the coarse range are no measurement
-        and are NaN. All NaN when no right pixel can match the frame.
-    """
-    h, w = left_small.shape[:2]
-    coarse = coarse_config(matcher, scale)
-    try:
-        window = crop_window((0, 0, w, h), image_size_wh=(w, h), min_disparity=coarse.min_disparity,
-                             num_disparities=coarse.num_disparities, margin_px=0, shifted=True)
-    except InputError:
-        return np.full((h, w), np.nan, np.float32)
-    d = match_stereo(left_small, right_small, coarse, windows=[window],
-                     window_ranges=[None]).disparity_px
-    return np.where((d > coarse.min_disparity) & (d < coarse.max_disparity), d, np.nan
-                    ).astype(np.float32)
 
 
 def _group_medians(keys: np.ndarray, values: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
