@@ -20,7 +20,7 @@ LAYERS = {
     "optics": 3, "viz": 3,
     "calib": 4,
     "stereo": 5, "segment": 5,
-    "pipeline": 6,
+    "pipeline": 6, "points": 6,
     "synth": 7,
     "bench": 8, "training": 8,
     "cli": 9,

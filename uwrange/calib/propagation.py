@@ -40,7 +40,7 @@ from uwrange.optics.refraction import (
 )
 
 __all__ = ["calibration_depth_sigma_m", "raw_depth_m", "raw_depth_sigma_m",
-           "raw_pixels_of_rectified"]
+           "raw_pixels_of_rectified", "raw_points_jacobian"]
 
 #: Central-difference step, in standard deviations of each parameter.
 _STEP_SIGMAS = 0.5
@@ -118,18 +118,71 @@ def raw_depth_m(calib: StereoCalibration, raw_left_px: np.ndarray, raw_right_px:
 def _depth(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndarray,
            raw_right: np.ndarray) -> float:
     """Depth (left camera z) of the closest point of the two water rays of the raw pixels."""
+    return float(_points(values, calib, raw_left.reshape(1, 2), raw_right.reshape(1, 2))[0, 2])
+
+
+def _points(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndarray,
+            raw_right: np.ndarray) -> np.ndarray:
+    """Closest points (N, 3) of the water rays of raw pixel pairs (N, 2), left camera frame."""
     glass = float(calib.port_glass_index or calib.port_left.glass_index)
     n_w = values["n_w"]
     rays = []
     for side, px in (("left", raw_left), ("right", raw_right)):
         K, D = _lens(values, side, calib)
-        a = normalised_to_rays(pixels_to_normalised(px.reshape(1, 2), K, D))
+        a = normalised_to_rays(pixels_to_normalised(px.reshape(-1, 2), K, D))
         rays.append(trace_to_water(a, _port(values, side, glass), n_w))
     (o1, d1), (o2, d2) = rays
     R = cv2.Rodrigues(np.array([values["rx"], values["ry"], values["rz"]]))[0]
     T = np.array([values["Tx"], values["Ty"], values["Tz"]])
     o2, d2 = (o2 - T) @ R, d2 @ R                 # x_left = R^T (x_right - T)
-    return float(closest_points_of_rays(o1, d1, o2, d2)[0][0, 2])
+    return closest_points_of_rays(o1, d1, o2, d2)[0]
+
+
+def raw_points_jacobian(calib: StereoCalibration, raw_left_px: np.ndarray,
+                        raw_right_px: np.ndarray) -> np.ndarray:
+    """Derivatives of triangulated points by the calibration's parameters, m per unit.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+        A ``raytrace`` calibration with its parameter covariance (checked by the callers).
+    raw_left_px, raw_right_px : ndarray, shape (N, 2)
+        Raw pixel pairs, held fixed.
+
+    Returns
+    -------
+    ndarray, shape (N, 3, P)
+        :math:`\\partial X / \\partial \\theta_k` by central differences of
+        :data:`_STEP_SIGMAS` standard deviations (one-sided where a port distance or
+        thickness would step below 0); 0 for parameters of zero variance. With it the
+        covariance of any function of the points follows, e.g. a length's
+        (:mod:`uwrange.points.precision`).
+    """
+    names = tuple(calib.parameter_names)
+    cov = np.asarray(calib.parameter_covariance, np.float64)
+    base = _values(calib)
+    raw_l = np.asarray(raw_left_px, np.float64).reshape(-1, 2)
+    raw_r = np.asarray(raw_right_px, np.float64).reshape(-1, 2)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    jac = np.zeros((raw_l.shape[0], 3, len(names)))
+    x0 = _points(base, calib, raw_l, raw_r)
+    for i, name in enumerate(names):
+        if std[i] == 0.0:
+            continue
+        h = _STEP_SIGMAS * std[i]
+        ends = []
+        for step in (h, -h):
+            moved = dict(base)
+            moved[name] += step
+            try:
+                ends.append((step, _points(moved, calib, raw_l, raw_r)))
+            except InputError:  # a port distance or thickness stepped below 0: one-sided
+                continue
+        if len(ends) == 2:
+            jac[:, :, i] = (ends[0][1] - ends[1][1]) / (2 * h)
+        elif ends:
+            jac[:, :, i] = (ends[0][1] - x0) / ends[0][0]
+    return jac
 
 
 def calibration_depth_sigma_m(calib: StereoCalibration, u_px: float, v_px: float,
@@ -172,28 +225,7 @@ def calibration_depth_sigma_m(calib: StereoCalibration, u_px: float, v_px: float
 def raw_depth_sigma_m(calib: StereoCalibration, raw_left_px: np.ndarray,
                       raw_right_px: np.ndarray) -> float:
     """:func:`calibration_depth_sigma_m` of a match given by its raw pixels (2,) (checked there)."""
-    names = tuple(calib.parameter_names)
     cov = np.asarray(calib.parameter_covariance, np.float64)
-    base = _values(calib)
-    raw_l, raw_r = np.asarray(raw_left_px, np.float64), np.asarray(raw_right_px, np.float64)
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    jac = np.zeros(len(names))
-    z0 = _depth(base, calib, raw_l, raw_r)
-    for i, name in enumerate(names):
-        if std[i] == 0.0:
-            continue
-        h = _STEP_SIGMAS * std[i]
-        ends = []
-        for step in (h, -h):
-            moved = dict(base)
-            moved[name] += step
-            try:
-                ends.append((step, _depth(moved, calib, raw_l, raw_r)))
-            except InputError:  # a port distance or thickness stepped below 0: one-sided
-                continue
-        if len(ends) == 2:
-            jac[i] = (ends[0][1] - ends[1][1]) / (2 * h)
-        elif ends:
-            jac[i] = (ends[0][1] - z0) / ends[0][0]
+    jac = raw_points_jacobian(calib, raw_left_px, raw_right_px)[0, 2]
     var = float(jac @ cov @ jac)
     return float(np.sqrt(var)) if var >= 0 else float("nan")

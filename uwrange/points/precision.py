@@ -1,0 +1,199 @@
+"""The 95 % interval of a triangulated point and of a length, first-order propagation.
+
+A point :math:`X = F(\\mathbf{p}_l, \\mathbf{p}_r)` of its two rectified pixels
+(:class:`~uwrange.points.triangulate.PointTriangulator`) has the covariance
+
+.. math::
+
+    C_X = C_{loc} + \\sigma_b^2\\, j_d j_d^T + s^2 X X^T + o^2 e_z e_z^T
+          + J_\\theta \\Sigma_\\theta J_\\theta^T
+
+* :math:`C_{loc}`, the localisation of its pixels. A clicked pixel has ``click_noise_px``
+  (one sigma per coordinate) in its raw image, carried into the rectified image by the
+  Jacobian :math:`A = \\partial p_{rect} / \\partial p_{raw}` of the exact forward law. With
+  :math:`J_l, J_r = \\partial X / \\partial p_l, \\partial X / \\partial p_r`:
+  a given right point gives :math:`J_l \\Sigma_l J_l^T + J_r \\Sigma_r J_r^T`; a found
+  right point follows the clicked left one on the surface (the same disparity), so the click
+  moves both, :math:`(J_l + J_r) \\Sigma_l (J_l + J_r)^T`, and the match adds its own
+  covariance :math:`J_r \\Sigma_m J_r^T` (:class:`~uwrange.points.finder.RightMatch`).
+* The depth error model's systematic terms (:func:`uwrange.calib.uncertainty.error_model_for`,
+  the same as ``measure``'s): a disparity bias :math:`\\sigma_b` common to the pair (the
+  calibration's rectification residual; the matcher's sub-pixel floor is in
+  :math:`\\Sigma_m` already), with :math:`j_d = \\partial X / \\partial d`; a scale error
+  :math:`s`; an offset :math:`o` along the axis.
+* Where the calibration file carries its parameter covariance :math:`\\Sigma_\\theta` (the
+  refractive adjustment), :math:`J_\\theta = \\partial X / \\partial \\theta`
+  (:func:`uwrange.calib.propagation.raw_points_jacobian`); the rules of thumb above are then
+  replaced as the depth's are (``error_model_for``: no scale term, 0.5 mm offset).
+
+A length :math:`L = |X_1 - X_2|` with :math:`g = (X_1 - X_2) / L`: the ends' localisation is
+independent, the systematic terms are common to both ends (an offset moves both alike and
+cancels; the scale scales the length; the bias and the calibration act through
+:math:`g^T (j_1 - j_2)`):
+
+.. math::
+
+    \\sigma_L^2 = g^T (C_{loc,1} + C_{loc,2}) g + \\sigma_b^2 (g^T (j_{d,1} - j_{d,2}))^2
+        + (s L)^2 + g^T (J_{\\theta,1} - J_{\\theta,2}) \\Sigma_\\theta (\\ldots)^T g
+
+and the 95 % half-width is :math:`1.96\\,\\sigma` (normal errors). Reference: JCGM 100:2008
+(GUM) §5.1, the law of propagation of uncertainty; mrcal's projection uncertainty for the
+calibration term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uwrange.calib.model import StereoCalibration
+from uwrange.calib.propagation import raw_points_jacobian
+from uwrange.calib.uncertainty import (
+    CONFIDENCE_95_Z,
+    SUBPIXEL_RESIDUAL_PX,
+    error_model_for,
+)
+from uwrange.points.triangulate import PointTriangulator
+
+__all__ = ["PointPrecision", "point_precision", "length_sigma_m", "half_width_m"]
+
+#: Step of the numerical Jacobians, px (the triangulation is smooth at this scale).
+_STEP_PX = 0.05
+
+
+@dataclass(frozen=True)
+class PointPrecision:
+    """The parts of a point's covariance that a length needs (one point).
+
+    Attributes
+    ----------
+    cov_m2 : ndarray, shape (3, 3)
+        Total covariance :math:`C_X`.
+    loc_cov_m2 : ndarray, shape (3, 3)
+        Localisation part :math:`C_{loc}`.
+    bias_dir_m : ndarray, shape (3,)
+        :math:`\\sigma_b j_d`, the common disparity bias's effect.
+    calib_jac : ndarray, shape (3, P)
+        :math:`J_\\theta` (P = 0 without a covariance in the file).
+    scale_rel, offset_m : float
+        :math:`s` and :math:`o`.
+    """
+
+    cov_m2: np.ndarray
+    loc_cov_m2: np.ndarray
+    bias_dir_m: np.ndarray
+    calib_jac: np.ndarray
+    scale_rel: float
+    offset_m: float
+
+
+def _jacobian_rect(tri: PointTriangulator, lp: np.ndarray, rp: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``dX/dp_l`` and ``dX/dp_r`` (N, 3, 2) by central differences of the rectified pixels."""
+    n = lp.shape[0]
+    steps = []
+    for which in range(2):
+        for axis in range(2):
+            for sign in (1.0, -1.0):
+                l2, r2 = lp.copy(), rp.copy()
+                (l2 if which == 0 else r2)[:, axis] += sign * _STEP_PX
+                steps.append((l2, r2))
+    L = np.concatenate([s[0] for s in steps])
+    R = np.concatenate([s[1] for s in steps])
+    X = tri.from_rectified(L, R)[0].reshape(8, n, 3)
+    d = (X[0::2] - X[1::2]) / (2 * _STEP_PX)                   # (4, N, 3)
+    jl = np.stack([d[0], d[1]], axis=-1)
+    jr = np.stack([d[2], d[3]], axis=-1)
+    return jl, jr
+
+
+def _raw_to_rect(tri: PointTriangulator, raw: np.ndarray, side: str) -> np.ndarray:
+    """``dp_rect/dp_raw`` (N, 2, 2) of one camera's exact forward law."""
+    n = raw.shape[0]
+    pts = []
+    for axis in range(2):
+        for sign in (1.0, -1.0):
+            q = raw.copy()
+            q[:, axis] += sign * _STEP_PX
+            pts.append(q)
+    P = tri.rectify(np.concatenate(pts), side).reshape(4, n, 2)
+    d = (P[0::2] - P[1::2]) / (2 * _STEP_PX)                   # (2, N, 2)
+    return np.stack([d[0], d[1]], axis=-1)
+
+
+def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.ndarray,
+                    raw_right: np.ndarray, rect_right: np.ndarray, xyz_m: np.ndarray,
+                    found: np.ndarray, match_cov_px2: np.ndarray, click_noise_px: float
+                    ) -> list[PointPrecision]:
+    """The covariance of each triangulated point (see the module).
+
+    Parameters
+    ----------
+    tri : PointTriangulator
+    raw_left, rect_left, raw_right, rect_right : ndarray, shape (N, 2)
+        The pixels, raw and rectified.
+    xyz_m : ndarray, shape (N, 3)
+        The points (NaN rows give NaN covariances).
+    found : ndarray of bool, shape (N,)
+        True where the right point was found by matching.
+    match_cov_px2 : ndarray, shape (N, 2, 2)
+        The matches' covariance, rectified px^2 (ignored where not found).
+    click_noise_px : float
+        One sigma of a clicked pixel per coordinate, raw px.
+
+    Returns
+    -------
+    list of PointPrecision
+    """
+    calib: StereoCalibration = tri.calib
+    n = xyz_m.shape[0]
+    jl, jr = _jacobian_rect(tri, rect_left, rect_right)
+    al = _raw_to_rect(tri, raw_left, "left")
+    ar = _raw_to_rect(tri, raw_right, "right")
+    c2 = click_noise_px ** 2
+    model = error_model_for(calib, subpixel=True)
+    bias_px = max(model.disparity_bias_px ** 2 - SUBPIXEL_RESIDUAL_PX ** 2, 0.0) ** 0.5
+    cal_jac = np.zeros((n, 3, 0))
+    if model.propagate_from is not None:
+        cal_jac = raw_points_jacobian(calib, raw_left, raw_right)
+    cov_theta = np.asarray(calib.parameter_covariance) if cal_jac.shape[2] else np.zeros((0, 0))
+    out = []
+    ez = np.array([0.0, 0.0, 1.0])
+    for i in range(n):
+        sl = c2 * al[i] @ al[i].T
+        if found[i]:
+            j = jl[i] + jr[i]
+            loc = j @ sl @ j.T + jr[i] @ match_cov_px2[i] @ jr[i].T
+        else:
+            sr = c2 * ar[i] @ ar[i].T
+            loc = jl[i] @ sl @ jl[i].T + jr[i] @ sr @ jr[i].T
+        bias = -jr[i][:, 0] * bias_px             # a right pixel moved by +1 is d - 1
+        x = xyz_m[i]
+        cal = cal_jac[i] @ cov_theta @ cal_jac[i].T if cal_jac.shape[2] else np.zeros((3, 3))
+        cov = loc + np.outer(bias, bias) + model.scale_rel ** 2 * np.outer(x, x) \
+            + model.offset_m ** 2 * np.outer(ez, ez) + cal
+        out.append(PointPrecision(cov, loc, bias, cal_jac[i], model.scale_rel, model.offset_m))
+    return out
+
+
+def length_sigma_m(a: PointPrecision, b: PointPrecision, xyz_a: np.ndarray, xyz_b: np.ndarray,
+                   cov_theta: np.ndarray) -> float:
+    """One sigma of the length between two points (see the module), m."""
+    diff = np.asarray(xyz_a, np.float64) - np.asarray(xyz_b, np.float64)
+    length = float(np.linalg.norm(diff))
+    if not length > 0:
+        return float("nan")
+    g = diff / length
+    var = g @ (a.loc_cov_m2 + b.loc_cov_m2) @ g
+    var += float(g @ (a.bias_dir_m - b.bias_dir_m)) ** 2
+    var += (a.scale_rel * length) ** 2
+    if a.calib_jac.shape[1]:
+        jg = g @ (a.calib_jac - b.calib_jac)
+        var += float(jg @ cov_theta @ jg)
+    return float(np.sqrt(max(var, 0.0)))
+
+
+def half_width_m(sigma_m: float) -> float:
+    """The 95 % half-width of a normal error of one sigma ``sigma_m``."""
+    return CONFIDENCE_95_Z * sigma_m
