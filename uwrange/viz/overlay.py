@@ -13,7 +13,7 @@ import numpy as np
 from uwrange.errors import InputError
 from uwrange.io.formats import write_png
 
-__all__ = ['label_font', 'place_labels', 'draw_overlay', 'write_overlay']
+__all__ = ['label_font', 'place_labels', 'draw_overlay', 'write_overlay', 'draw_lengths']
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 #: Bright BGR colours for targets: black text on them stays legible.
@@ -178,12 +178,7 @@ def draw_overlay(
         If the image is not uint8 (H, W[, 3]), a mask's shape differs, or the numbers of
         masks, labels, uncertainties and sizes differ.
     """
-    picture = np.asarray(image)
-    if picture.dtype != np.uint8 or picture.ndim not in (2, 3) or (
-        picture.ndim == 3 and picture.shape[2] != 3
-    ):
-        raise InputError(f"expected a uint8 (H, W) or (H, W, 3) image, got {picture.dtype} "
-                         f"{picture.shape}")
+    picture = _checked_picture(image)
     if len(masks) != len(labels):
         raise InputError(f"expected one label per mask, got {len(masks)} masks and "
                          f"{len(labels)} labels")
@@ -195,12 +190,7 @@ def draw_overlay(
     height, width = out.shape[:2]
     scale, thickness = label_font(height)
     line_px = max(2, int(round(height / 480)))
-    reserved = []
-    title_scale = scale * 0.8
-    if title:
-        title_scale = _fit_scale(title, title_scale, thickness, width)
-        bw, bh, _, _ = _box_size(title, title_scale, thickness)
-        reserved.append((0, 0, min(bw, width), min(bh, height)))
+    reserved, title_scale = _title_box(title, scale, thickness, width, height)
     anchors, texts, colours, scales = [], [], [], []
     for k, (mask, text) in enumerate(zip(masks, labels)):
         region = np.asarray(mask)
@@ -218,6 +208,99 @@ def draw_overlay(
         texts.append(full)
         colours.append(colour)
         scales.append(_fit_scale(full, scale, thickness, width))
+    _draw_labels(out, anchors, texts, colours, scales, thickness, reserved, title, title_scale)
+    return out
+
+
+#: Colour of a rejected length (BGR): grey, its label says why it was rejected elsewhere.
+_REJECTED_BGR = (160, 160, 160)
+
+
+def draw_lengths(image: np.ndarray, segments_px: Sequence[tuple[tuple[float, float],
+                                                                tuple[float, float]]],
+                 labels: Sequence[str], *, accepted: Sequence[bool] | None = None,
+                 title: str | None = None) -> np.ndarray:
+    """Draw measured lengths (a line between the two ends, each end marked) with their labels.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3), uint8
+        The picture the end points are in (the raw left image); not modified.
+    segments_px : sequence of ((u0, v0), (u1, v1))
+        The ends of each length, pixels of ``image``.
+    labels : sequence of str
+        One text per length (e.g. ``"fish 1: 0.412 m ±3 mm"``), placed by
+        :func:`place_labels` next to the length.
+    accepted : sequence of bool, optional
+        Rejected lengths are drawn in grey (default: all accepted).
+    title : str, optional
+        A line at the top-left.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+
+    Raises
+    ------
+    InputError
+        If the image is not uint8 (H, W[, 3]) or the numbers of segments, labels and
+        ``accepted`` differ.
+    """
+    picture = _checked_picture(image)
+    ok = [True] * len(segments_px) if accepted is None else list(accepted)
+    if not len(segments_px) == len(labels) == len(ok):
+        raise InputError(f"expected one label and one acceptance per length, got "
+                         f"{len(segments_px)} lengths, {len(labels)} labels, {len(ok)} flags")
+    out = cv2.cvtColor(picture, cv2.COLOR_GRAY2BGR) if picture.ndim == 2 else picture.copy()
+    height, width = out.shape[:2]
+    scale, thickness = label_font(height)
+    line_px = max(1, int(round(height / 480)))
+    reserved, title_scale = _title_box(title, scale, thickness, width, height)
+    anchors, texts, colours, scales = [], [], [], []
+    for k, ((a, b), text, good) in enumerate(zip(segments_px, labels, ok)):
+        if not all(np.isfinite(v) for v in (*a, *b)):
+            continue
+        colour = _PALETTE_BGR[k % len(_PALETTE_BGR)] if good else _REJECTED_BGR
+        p0 = (int(round(a[0])), int(round(a[1])))
+        p1 = (int(round(b[0])), int(round(b[1])))
+        cv2.line(out, p0, p1, colour, line_px, cv2.LINE_AA)
+        for p in (p0, p1):
+            cv2.circle(out, p, 3 * line_px + 2, colour, line_px, cv2.LINE_AA)
+        x, y = min(p0[0], p1[0]), min(p0[1], p1[1])
+        anchors.append((x, y, abs(p1[0] - p0[0]) + 1, abs(p1[1] - p0[1]) + 1))
+        texts.append(str(text))
+        colours.append(colour)
+        scales.append(_fit_scale(str(text), scale, thickness, width))
+    _draw_labels(out, anchors, texts, colours, scales, thickness, reserved, title, title_scale)
+    return out
+
+
+def _checked_picture(image: np.ndarray) -> np.ndarray:
+    """The image as an array, checked to be uint8 (H, W) or (H, W, 3)."""
+    picture = np.asarray(image)
+    if picture.dtype != np.uint8 or picture.ndim not in (2, 3) or (
+        picture.ndim == 3 and picture.shape[2] != 3
+    ):
+        raise InputError(f"expected a uint8 (H, W) or (H, W, 3) image, got {picture.dtype} "
+                         f"{picture.shape}")
+    return picture
+
+
+def _title_box(title: str | None, scale: float, thickness: int, width: int, height: int
+               ) -> tuple[list[tuple[int, int, int, int]], float]:
+    """The rectangle the title takes (a list of 0 or 1) and its font scale."""
+    title_scale = scale * 0.8
+    if not title:
+        return [], title_scale
+    title_scale = _fit_scale(title, title_scale, thickness, width)
+    bw, bh, _, _ = _box_size(title, title_scale, thickness)
+    return [(0, 0, min(bw, width), min(bh, height))], title_scale
+
+
+def _draw_labels(out: np.ndarray, anchors, texts, colours, scales, thickness: int, reserved,
+                 title: str | None, title_scale: float) -> None:
+    """Place the label boxes (:func:`place_labels`) and draw them, then the title."""
+    height, width = out.shape[:2]
     sizes = [_box_size(t, s, thickness)[:2] for t, s in zip(texts, scales)]
     sizes = [(min(w, width), min(h, height)) for w, h in sizes]
     for rect, text, colour, s in zip(place_labels((width, height), anchors, sizes,
@@ -225,7 +308,6 @@ def draw_overlay(
         _draw_box(out, text, rect, colour, s, thickness)
     if title:
         _draw_box(out, title, reserved[0], (255, 255, 255), title_scale, thickness)
-    return out
 
 
 def _fit_scale(text: str, scale: float, thickness: int, width: int) -> float:

@@ -1,0 +1,334 @@
+"""Points files in, results files out: many lengths or points of a pair, a folder or a video.
+
+Read:
+
+* **uwrange CSV** (lengths): a header row with ``frame,label,from_u,from_v,to_u,to_v`` and
+  optionally ``from_right_u,from_right_v,to_right_u,to_right_v`` (an empty cell: found by
+  matching). ``frame`` is the pair's index in the sequence (0 for one pair; empty = 0).
+* **uwrange CSV** (points): ``frame,label,u,v`` and optionally ``right_u,right_v``.
+* **VIAME / DIVE CSV** (lengths): the detection CSV of VIAME and its web annotator DIVE, lines
+  ``track_id,image_or_video_id,frame_id,tl_x,tl_y,br_x,br_y,confidence,length,species,
+  confidence,...,(kp) head X Y,(kp) tail X Y``; each detection with both a head and a tail
+  keypoint is one length (label ``track_id:species``); ``#`` lines are comments.
+
+A row that cannot be read is reported (:class:`RowError`, with its line number) and the
+others are read: one typo must not cost a dive's measurements. A file that is no points file
+at all (no known header, nothing readable) is an :class:`~uwrange.errors.InputError`.
+
+Write: :func:`write_lengths_csv`, :func:`write_points_csv` and :func:`write_jsonl`, each
+file whole or not at all (:func:`uwrange.io.atomic.atomic_write`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from uwrange.errors import InputError, os_error
+from uwrange.io.atomic import atomic_write
+from uwrange.points.results import LengthMeasurement, PointMeasurement
+
+__all__ = ["POINTS_FILE_FORMATS", "LengthRow", "PointRow", "RowError", "read_length_rows",
+           "read_point_rows", "write_lengths_csv", "write_points_csv", "write_jsonl",
+           "LENGTH_CSV_COLUMNS", "POINT_CSV_COLUMNS"]
+
+#: Formats of :func:`read_length_rows`.
+POINTS_FILE_FORMATS = ("auto", "csv", "viame")
+
+_LENGTH_REQUIRED = ("frame", "label", "from_u", "from_v", "to_u", "to_v")
+_LENGTH_RIGHT = ("from_right_u", "from_right_v", "to_right_u", "to_right_v")
+_POINT_REQUIRED = ("frame", "label", "u", "v")
+_POINT_RIGHT = ("right_u", "right_v")
+_VIAME_KP = re.compile(r"^\(kp\)\s+(head|tail)\s+(\S+)\s+(\S+)\s*$")
+
+
+@dataclass(frozen=True)
+class LengthRow:
+    """One length asked for by a points file.
+
+    Attributes
+    ----------
+    line : int
+        Line of the file (1-based), for messages.
+    frame : int
+        Pair index in the sequence.
+    label : str or None
+    from_uv, to_uv : tuple of float
+        Raw left pixels.
+    from_right_uv, to_right_uv : tuple of float or None
+        Raw right pixels when given.
+    """
+
+    line: int
+    frame: int
+    label: str | None
+    from_uv: tuple[float, float]
+    to_uv: tuple[float, float]
+    from_right_uv: tuple[float, float] | None = None
+    to_right_uv: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class PointRow:
+    """One point asked for by a points file (as :class:`LengthRow`, one end)."""
+
+    line: int
+    frame: int
+    label: str | None
+    uv: tuple[float, float]
+    right_uv: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class RowError:
+    """A row that could not be read: its line and why (one sentence)."""
+
+    line: int
+    message: str
+
+    def __str__(self) -> str:
+        return f"line {self.line}: {self.message}"
+
+
+def _read_text(path: str | os.PathLike) -> str:
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise os_error(exc, "reading the points file", p) from exc
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"expected a UTF-8 text points file at {os.fsdecode(p)}, got bytes that "
+                         f"are not text (at byte {exc.start})") from exc
+
+
+def _number(text: str, column: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"expected a number in column {column}, got {text!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"expected a finite number in column {column}, got {text!r}")
+    return value
+
+
+def _frame(text: str) -> int:
+    text = text.strip()
+    if not text:
+        return 0
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"expected a frame index (an integer >= 0), got {text!r}") from None
+    if not (value >= 0 and value == int(value)):
+        raise ValueError(f"expected a frame index (an integer >= 0), got {text!r}")
+    return int(value)
+
+
+def _optional_pair(row: dict, cu: str, cv: str) -> tuple[float, float] | None:
+    u, v = (row.get(cu) or "").strip(), (row.get(cv) or "").strip()
+    if not u and not v:
+        return None
+    if not u or not v:
+        raise ValueError(f"expected both {cu} and {cv} or neither, got one")
+    return (_number(u, cu), _number(v, cv))
+
+
+def _csv_rows(text: str, required: tuple[str, ...], path) -> tuple[list[dict], list[int]]:
+    reader = csv.DictReader(io.StringIO(text))
+    header = [h.strip() for h in (reader.fieldnames or [])]
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise InputError(f"expected a points CSV with the columns {','.join(required)} at "
+                         f"{os.fsdecode(path)}, got header {','.join(header) or '(none)'}; "
+                         f"missing {', '.join(missing)}")
+    reader.fieldnames = header
+    rows, lines = [], []
+    for row in reader:
+        if not any((v or "").strip() for k, v in row.items() if k is not None):
+            continue
+        rows.append(row)
+        lines.append(reader.line_num)
+    return rows, lines
+
+
+def _looks_viame(text: str) -> bool:
+    for line in text.splitlines():
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        return not s.lower().startswith("frame") and "(kp)" in text
+    return False
+
+
+def read_length_rows(path: str | os.PathLike, *, fmt: str = "auto"
+                     ) -> tuple[list[LengthRow], list[RowError]]:
+    """The lengths a points file asks for, and the rows that could not be read.
+
+    Parameters
+    ----------
+    path : str or path-like
+    fmt : {"auto", "csv", "viame"}, optional
+        ``auto``: VIAME/DIVE when the first data line is not a uwrange header and the file
+        holds ``(kp)`` keypoints, else the uwrange CSV.
+
+    Returns
+    -------
+    rows : list of LengthRow
+    errors : list of RowError
+
+    Raises
+    ------
+    InputError
+        An unknown format, a file that cannot be read, a CSV without the required columns,
+        or a file with no readable row.
+    """
+    if fmt not in POINTS_FILE_FORMATS:
+        raise InputError(f"expected a points file format in {POINTS_FILE_FORMATS}, got {fmt!r}")
+    text = _read_text(path)
+    viame = fmt == "viame" or (fmt == "auto" and _looks_viame(text))
+    rows, errors = (_viame_rows(text) if viame else _uwrange_length_rows(text, path))
+    if not rows:
+        detail = f" ({errors[0]})" if errors else ""
+        raise InputError(f"expected at least one readable length in {os.fsdecode(path)}, got "
+                         f"none{detail}")
+    return rows, errors
+
+
+def _uwrange_length_rows(text: str, path) -> tuple[list[LengthRow], list[RowError]]:
+    rows, lines = _csv_rows(text, _LENGTH_REQUIRED, path)
+    out, errors = [], []
+    for row, line in zip(rows, lines):
+        try:
+            out.append(LengthRow(
+                line=line, frame=_frame(row.get("frame") or ""),
+                label=(row.get("label") or "").strip() or None,
+                from_uv=(_number(row["from_u"] or "", "from_u"), _number(row["from_v"] or "", "from_v")),
+                to_uv=(_number(row["to_u"] or "", "to_u"), _number(row["to_v"] or "", "to_v")),
+                from_right_uv=_optional_pair(row, "from_right_u", "from_right_v"),
+                to_right_uv=_optional_pair(row, "to_right_u", "to_right_v")))
+        except ValueError as exc:
+            errors.append(RowError(line, str(exc)))
+    return out, errors
+
+
+def _viame_rows(text: str) -> tuple[list[LengthRow], list[RowError]]:
+    out, errors = [], []
+    for line_no, cells in enumerate(csv.reader(io.StringIO(text)), start=1):
+        if not cells or not "".join(cells).strip() or cells[0].lstrip().startswith("#"):
+            continue
+        try:
+            if len(cells) < 10:
+                raise ValueError(f"expected at least 10 columns of a VIAME detection, got "
+                                 f"{len(cells)}")
+            frame = _frame(cells[2])
+            kps = {}
+            for c in cells[9:]:
+                m = _VIAME_KP.match(c.strip())
+                if m:
+                    kps[m.group(1)] = (_number(m.group(2), f"(kp) {m.group(1)}"),
+                                       _number(m.group(3), f"(kp) {m.group(1)}"))
+            if "head" not in kps or "tail" not in kps:
+                raise ValueError("expected a (kp) head and a (kp) tail keypoint, got "
+                                 + (", ".join(f"(kp) {k}" for k in kps) or "none"))
+            species = cells[9].strip()
+            label = f"{cells[0].strip()}:{species}" if species else cells[0].strip()
+            out.append(LengthRow(line=line_no, frame=frame, label=label, from_uv=kps["head"],
+                                 to_uv=kps["tail"]))
+        except ValueError as exc:
+            errors.append(RowError(line_no, str(exc)))
+    return out, errors
+
+
+def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowError]]:
+    """The points of a uwrange points CSV (``frame,label,u,v[,right_u,right_v]``).
+
+    Raises
+    ------
+    InputError
+        As :func:`read_length_rows`.
+    """
+    text = _read_text(path)
+    rows, lines = _csv_rows(text, _POINT_REQUIRED, path)
+    out, errors = [], []
+    for row, line in zip(rows, lines):
+        try:
+            out.append(PointRow(line=line, frame=_frame(row.get("frame") or ""),
+                                label=(row.get("label") or "").strip() or None,
+                                uv=(_number(row["u"] or "", "u"), _number(row["v"] or "", "v")),
+                                right_uv=_optional_pair(row, "right_u", "right_v")))
+        except ValueError as exc:
+            errors.append(RowError(line, str(exc)))
+    if not out:
+        detail = f" ({errors[0]})" if errors else ""
+        raise InputError(f"expected at least one readable point in {os.fsdecode(path)}, got "
+                         f"none{detail}")
+    return out, errors
+
+
+def _cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return "" if not math.isfinite(value) else f"{value:.9g}"
+    return str(value)
+
+
+_END = ("u", "v", "right_u", "right_v", "right_found", "x_m", "y_m", "z_m", "range_m",
+        "miss_m", "match_score", "ambiguity", "epipolar_residual_px", "uncertainty_m")
+#: Columns of :func:`write_points_csv`.
+POINT_CSV_COLUMNS = ("frame", "label", *_END, "accepted", "reasons")
+#: Columns of :func:`write_lengths_csv`.
+LENGTH_CSV_COLUMNS = ("frame", "label", "length_m", "length_uncertainty_m", "direction_deg",
+                      "accepted", "reasons", *(f"from_{c}" for c in _END),
+                      *(f"to_{c}" for c in _END))
+
+
+def _end_cells(p: PointMeasurement) -> list[str]:
+    return [_cell(x) for x in (*p.left_uv, *p.right_uv, p.right_found, *p.xyz_m, p.range_m,
+                               p.miss_m, p.match_score, p.ambiguity, p.epipolar_residual_px,
+                               p.uncertainty_m)]
+
+
+def _write_csv(path: str | os.PathLike, columns, rows: list[list[str]]) -> Path:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    w.writerows(rows)
+    with atomic_write(path) as f:
+        f.write(buf.getvalue().encode("utf-8"))
+    return Path(path)
+
+
+def write_lengths_csv(path: str | os.PathLike,
+                      results: list[tuple[int, LengthMeasurement]]) -> Path:
+    """One row per length (:data:`LENGTH_CSV_COLUMNS`), ``(frame, length)`` pairs; atomic."""
+    rows = [[str(frame), _cell(m.label), _cell(m.length_m), _cell(m.length_uncertainty_m),
+             _cell(m.direction_deg), _cell(m.checks.accepted), "; ".join(m.checks.reasons),
+             *_end_cells(m.ends[0]), *_end_cells(m.ends[1])] for frame, m in results]
+    return _write_csv(path, LENGTH_CSV_COLUMNS, rows)
+
+
+def write_points_csv(path: str | os.PathLike,
+                     results: list[tuple[int, str | None, PointMeasurement]]) -> Path:
+    """One row per point (:data:`POINT_CSV_COLUMNS`), ``(frame, label, point)``; atomic."""
+    rows = [[str(frame), _cell(label), *_end_cells(p), _cell(p.checks.accepted),
+             "; ".join(p.checks.reasons)] for frame, label, p in results]
+    return _write_csv(path, POINT_CSV_COLUMNS, rows)
+
+
+def write_jsonl(path: str | os.PathLike, documents: list[dict]) -> Path:
+    """One JSON document per line (NaN already as null), written atomically."""
+    text = "".join(json.dumps(d, allow_nan=False) + "\n" for d in documents)
+    with atomic_write(path) as f:
+        f.write(text.encode("utf-8"))
+    return Path(path)
