@@ -175,6 +175,13 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
     rp = np.full((n, 2), np.nan)
     if given.any():
         rp[given] = tri.rectify(rp_given[given], "right")
+        # Rectified rows per raw row at each given point: the residual is reported in raw
+        # right-image pixels (rectified ones are n_w times smaller for the refractive models).
+        step = np.array([0.0, 0.5])
+        rows_per_px = (tri.rectify(rp_given[given] + step, "right")[:, 1]
+                       - tri.rectify(rp_given[given] - step, "right")[:, 1])
+        epipolar = np.full(n, np.nan)
+        epipolar[given] = (rp[given, 1] - lp[given, 1]) / rows_per_px
     matches = [None] * n
     match_cov = np.zeros((n, 2, 2))
     for i in np.nonzero(~given)[0]:
@@ -206,7 +213,7 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
         cov = prec[i].cov_m2 if prec[i] is not None else np.full((3, 3), np.nan)
         lam = np.linalg.eigvalsh(cov)[-1] if np.all(np.isfinite(cov)) else float("nan")
         rng = float(np.linalg.norm(xyz[i]))
-        epi = None if m is not None else float(rp[i, 1] - lp[i, 1])
+        epi = None if m is not None else float(epipolar[i])
         reasons = point_reasons(
             range_m=rng, miss_m=float(miss[i]),
             match_score=None if m is None else m.score,

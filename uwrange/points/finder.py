@@ -11,8 +11,9 @@ that the working range (``--min-distance`` .. ``--max-distance``) bounds. The fi
    ``_SEPARATION_PX`` away): on a periodic texture (a checkerboard, a grating, fish scales)
    both are nearly as high and the match is *ambiguous*;
 4. refines the peak to sub-pixel: a parabola through the NCC at the peak and its neighbours,
-   then a Gauss-Newton fit of the 2-D shift of the normalised patches (Lucas-Kanade; Baker &
-   Matthews 2004) with bicubic sampling, which also gives the match's covariance;
+   then a Gauss-Newton fit of the normalised patches' 2-D shift and horizontal warp (the
+   disparity's gradient on a slanted surface; Lucas-Kanade, Baker & Matthews 2004) with
+   bicubic sampling, which also gives the match's covariance;
 5. matches the found right patch back along the left row (left-right consistency).
 
 A textureless patch (water, a flat painted surface) has no match at all. Everything is in
@@ -46,6 +47,10 @@ _CONVERGED_PX = 1e-3
 
 #: The sub-pixel fit may move this far from the parabola's estimate, px; farther, it diverged.
 _MAX_REFINE_PX = 1.0
+
+#: Largest disparity gradient across the patch the fit may reach, px per px (0.5: a surface
+#: at about 80 degrees to the image at 0.6 m with the bundled rig; beyond, it diverged).
+_MAX_WARP = 0.5
 
 
 @dataclass(frozen=True)
@@ -173,51 +178,67 @@ def _runner_up(ncc: np.ndarray, best: int) -> float:
 
 
 def _refine(gray_r: np.ndarray, maps_r, template: np.ndarray, offs: np.ndarray,
-            u0: float, v0: float) -> tuple[float, float, float, np.ndarray] | None:
-    """Gauss-Newton fit of the shift (du, dv) of the normalised right patch onto the left one.
+            u0: float, v0: float, *, warp: bool = True
+            ) -> tuple[float, float, float, np.ndarray] | None:
+    """Gauss-Newton fit of the right patch's position and horizontal warp onto the left one.
 
-    Returns ``(u, v, ncc, cov (2, 2))`` or None when the patch leaves the image or the fit
-    is singular. Residual ``e = t - r(u, v)`` of the normalised patches (unit norm, zero
-    mean: gain and offset free); Jacobian by central differences of 0.25 px.
+    The right patch is sampled at ``(u + x (1 + a) + y b, v + y)`` for the left patch's
+    offsets ``(x, y)``: a shift ``(u, v)`` and the disparity's gradient across the patch
+    ``(a, b)`` (a slanted surface: without it a patch whose texture is not centred is matched
+    at the disparity of its texture's centroid, measured 0.4 % of depth at 30 degrees). The
+    residual is that of the normalised patches (zero mean, unit norm: gain and offset free);
+    the Jacobian by central differences.
+
+    Returns ``(u, v, ncc, cov (2, 2))``, the covariance of ``(u, v)``
+    (:math:`s^2 (G^T G)^{-1}`, its upper-left block), or None when the patch leaves the image,
+    the fit is singular or it runs away. ``warp=False`` fits the shift alone (a, b = 0).
     """
+    free = 4 if warp else 2
     t = _normalised(template).ravel()
-    u, v = u0, v0
-    h = 0.25
+    p = np.array([u0, v0, 0.0, 0.0])
+    steps = np.array([0.25, 0.25, 0.02, 0.02])
     gu, gv = offs[None, :].repeat(offs.size, 0), offs[:, None].repeat(offs.size, 1)
 
-    def patch(uc, vc):
-        return sample_rectified(gray_r, maps_r, (gu + uc).astype(np.float32),
-                                (gv + vc).astype(np.float32))
+    def patch(q):
+        return sample_rectified(gray_r, maps_r, (q[0] + gu * (1 + q[2]) + gv * q[3])
+                                .astype(np.float32), (q[1] + gv).astype(np.float32))
+
+    def jacobian(q):
+        cols = []
+        for k in range(free):
+            dq = np.zeros(4)
+            dq[k] = steps[k]
+            hi, lo = patch(q + dq), patch(q - dq)
+            if not (np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
+                return None
+            cols.append((_normalised(hi).ravel() - _normalised(lo).ravel()) / (2 * steps[k]))
+        return np.stack(cols, axis=1)
 
     for _ in range(_ITERATIONS):
-        stack = [patch(u + du, v + dv) for du, dv in ((0, 0), (h, 0), (-h, 0), (0, h), (0, -h))]
-        if not all(np.all(np.isfinite(s)) for s in stack):
+        r0 = patch(p)
+        G = jacobian(p)
+        if G is None or not np.all(np.isfinite(r0)):
             return None
-        r0, ru_p, ru_m, rv_p, rv_m = (_normalised(s).ravel() for s in stack)
-        G = np.stack([(ru_p - ru_m) / (2 * h), (rv_p - rv_m) / (2 * h)], axis=1)
-        e = t - r0
         JtJ = G.T @ G
-        if np.linalg.cond(JtJ) > 1e8:
+        if np.linalg.cond(JtJ) > 1e10:
             return None
-        step = np.linalg.solve(JtJ, G.T @ e)
-        u, v = u + float(step[0]), v + float(step[1])
-        if abs(u - u0) > _MAX_REFINE_PX or abs(v - v0) > _MAX_REFINE_PX:
+        step = np.zeros(4)
+        step[:free] = np.linalg.solve(JtJ, G.T @ (t - _normalised(r0).ravel()))
+        p = p + step
+        if abs(p[0] - u0) > _MAX_REFINE_PX or abs(p[1] - v0) > _MAX_REFINE_PX or \
+                max(abs(p[2]), abs(p[3])) > _MAX_WARP:
             return None
-        if float(np.hypot(*step)) < _CONVERGED_PX:
+        if float(np.hypot(step[0], step[1])) < _CONVERGED_PX:
             break
-    r = patch(u, v)
-    if not np.all(np.isfinite(r)):
+    r = patch(p)
+    G = jacobian(p)
+    if G is None or not np.all(np.isfinite(r)):
         return None
     rn = _normalised(r).ravel()
     e = t - rn
-    dof = max(t.size - 4, 1)                 # shift (2), gain and offset (2)
-    s2 = float(e @ e) / dof
-    G = np.stack([(_normalised(patch(u + h, v)).ravel() - _normalised(patch(u - h, v)).ravel())
-                  / (2 * h),
-                  (_normalised(patch(u, v + h)).ravel() - _normalised(patch(u, v - h)).ravel())
-                  / (2 * h)], axis=1)
-    cov = s2 * np.linalg.inv(G.T @ G)
-    return u, v, float(rn @ t), cov
+    dof = max(t.size - free - 2, 1)          # position, warp, gain and offset
+    cov = float(e @ e) / dof * np.linalg.inv(G.T @ G)
+    return float(p[0]), float(p[1]), float(rn @ t), cov[:2, :2]
 
 
 def find_right_point(left: np.ndarray, right: np.ndarray, rect: Rectification,
@@ -300,7 +321,10 @@ def find_right_point(left: np.ndarray, right: np.ndarray, rect: Rectification,
     peak = float(ncc[best])
     ambiguity = max(runner, 0.0) / peak if peak > 0 else 1.0
     u0 = cu[best] + _parabola(ncc[best - 1], peak, ncc[best + 1])
-    refined = _refine(gr, mr, template, offs, u0, vl)
+    # The warp is what a slanted surface needs; where it cannot be fitted (a corner of a
+    # checkerboard, a single edge) the shift alone is.
+    refined = _refine(gr, mr, template, offs, u0, vl) or \
+        _refine(gr, mr, template, offs, u0, vl, warp=False)
     if refined is None:
         return _none("the sub-pixel fit of the match did not converge (too little texture "
                      "across the patch, or the patch leaves the right image)", texture)

@@ -37,7 +37,8 @@ class PointMeasurement:
     lr_error_px : float or None
         Left-right inconsistency of a found match, px (None if given).
     epipolar_residual_px : float or None
-        Given right point: its rectified row minus the left one's, px (None if found).
+        Given right point: its rectified row minus the left point's, in raw right-image
+        pixels (the distance of the click from the epipolar line; None if found).
     xyz_cov_m2 : tuple of tuple of float
         3x3 covariance of ``xyz_m`` (:mod:`uwrange.points.precision`).
     uncertainty_m : float
