@@ -30,7 +30,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from uwrange.errors import InputError, os_error
+from uwrange.errors import InputError
 from uwrange.io.atomic import atomic_write
 from uwrange.points.results import LengthMeasurement, PointMeasurement
 
@@ -98,10 +98,10 @@ class RowError:
 
 def _read_text(path: str | os.PathLike) -> str:
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise os_error(exc, "reading the points file", p) from exc
+    if not p.is_file():
+        raise InputError(f"expected a points file at {os.fsdecode(p)}, got "
+                         + ("a folder" if p.is_dir() else "nothing there"))
+    data = p.read_bytes()      # an OS failure here (permissions, I/O) is exit 3 in the CLI
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

@@ -1,0 +1,138 @@
+"""Points files (uwrange.points.files): the uwrange CSVs and VIAME/DIVE CSV in, bad rows
+reported and the rest read; CSV and JSON Lines out, whole or not at all."""
+
+import csv
+import json
+import math
+
+import pytest
+
+from uwrange.errors import InputError
+from uwrange.points import Checks, LengthMeasurement, PointMeasurement
+from uwrange.points.files import (
+    LENGTH_CSV_COLUMNS,
+    POINT_CSV_COLUMNS,
+    read_length_rows,
+    read_point_rows,
+    write_jsonl,
+    write_lengths_csv,
+    write_points_csv,
+)
+
+LENGTHS_CSV = """frame,label,from_u,from_v,to_u,to_v,from_right_u,from_right_v,to_right_u,to_right_v
+0,bar,100,200,300,210,,,,
+,fish 2,10.5,20.25,30,40,5,20,25,40
+1,typo,10,2x0,30,40,,,,
+2,half,10,20,30,40,5,,,
+-1,neg,10,20,30,40,,,,
+
+3,inf,inf,20,30,40,,,,
+"""
+
+# VIAME / DIVE detection CSV, as DIVE exports it: comments, a head/tail pair per fish.
+VIAME_CSV = """# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs or Attributes
+# metadata,fps: 10
+0,left_0001.png,0,88,100,240,160,1.0,-1,snapper,0.9,(kp) head 100.5 130,(kp) tail 230 140.25
+1,left_0001.png,0,300,300,400,360,1.0,-1,bream,0.8,(kp) head 310 320
+2,left_0002.png,1,10,10,50,50,1.0,-1,snapper,1.0,(kp) tail 12 40,(kp) head 48 20
+3,left_0002.png,1,10,10
+"""
+
+
+def test_uwrange_lengths_csv_reads_good_rows_and_reports_bad_ones(tmp_path):
+    f = tmp_path / "l.csv"
+    f.write_text(LENGTHS_CSV)
+    rows, errors = read_length_rows(f)
+    assert [(r.line, r.frame, r.label) for r in rows] == [(2, 0, "bar"), (3, 0, "fish 2")]
+    assert rows[0].from_uv == (100.0, 200.0) and rows[0].from_right_uv is None
+    assert rows[1].from_uv == (10.5, 20.25) and rows[1].to_right_uv == (25.0, 40.0)
+    msgs = {e.line: e.message for e in errors}
+    assert set(msgs) == {4, 5, 6, 8}
+    assert "number in column from_v, got '2x0'" in msgs[4]
+    assert "both from_right_u and from_right_v or neither" in msgs[5]
+    assert "frame index" in msgs[6] and "finite number in column from_u" in msgs[8]
+    assert str(errors[0]).startswith("line 4: ")
+
+
+def test_viame_dive_csv_gives_one_length_per_head_and_tail(tmp_path):
+    f = tmp_path / "dive.csv"
+    f.write_text(VIAME_CSV)
+    rows, errors = read_length_rows(f)            # auto: the (kp) keypoints tell
+    assert [(r.frame, r.label, r.from_uv, r.to_uv) for r in rows] == [
+        (0, "0:snapper", (100.5, 130.0), (230.0, 140.25)),
+        (1, "2:snapper", (48.0, 20.0), (12.0, 40.0))]
+    assert [e.line for e in errors] == [4, 6]
+    assert "a (kp) head and a (kp) tail keypoint, got (kp) head" in errors[0].message
+    assert "at least 10 columns" in errors[1].message
+    assert read_length_rows(f, fmt="viame")[0] == rows
+
+
+def test_points_csv(tmp_path):
+    f = tmp_path / "p.csv"
+    f.write_text("frame,label,u,v,right_u,right_v\n0,a,1,2,,\n0,b,3,4,5,6\n0,c,x,4,,\n")
+    rows, errors = read_point_rows(f)
+    assert [(r.label, r.uv, r.right_uv) for r in rows] == [("a", (1.0, 2.0), None),
+                                                          ("b", (3.0, 4.0), (5.0, 6.0))]
+    assert [e.line for e in errors] == [4]
+
+
+@pytest.mark.parametrize("text, fmt, message", [
+    ("u,v\n1,2\n", "csv", "columns frame,label,from_u,from_v,to_u,to_v"),
+    ("", "auto", "header \\(none\\)"),
+    ("frame,label,from_u,from_v,to_u,to_v\n0,a,x,1,2,3\n", "auto", "at least one readable length"),
+    ("# only comments\n", "viame", "at least one readable length"),
+    ("frame,label,from_u,from_v,to_u,to_v\n", "coco", "format in"),
+])
+def test_bad_points_files_raise(tmp_path, text, fmt, message):
+    f = tmp_path / "bad.csv"
+    f.write_text(text)
+    with pytest.raises(InputError, match=message):
+        read_length_rows(f, fmt=fmt)
+
+
+def test_unreadable_points_files_raise(tmp_path):
+    with pytest.raises(InputError, match="a points file at .*missing.csv, got nothing there"):
+        read_length_rows(tmp_path / "missing.csv")
+    with pytest.raises(InputError, match="got a folder"):
+        read_point_rows(tmp_path)
+    b = tmp_path / "binary.csv"
+    b.write_bytes(b"\xff\xfe\x00\x81garbage")
+    with pytest.raises(InputError, match="UTF-8 text points file"):
+        read_length_rows(b)
+    p = tmp_path / "p.csv"
+    p.write_text("frame,label,u\n0,a,1\n")
+    with pytest.raises(InputError, match="missing v"):
+        read_point_rows(p)
+    p.write_text("frame,label,u,v\n0,a,1,z\n")
+    with pytest.raises(InputError, match="at least one readable point"):
+        read_point_rows(p)
+
+
+def _point(z):
+    return PointMeasurement(left_uv=(1.0, 2.0), right_uv=(0.5, 2.0), right_found=True,
+                            xyz_m=(0.0, 0.0, z), depth_m=z, range_m=z, miss_m=1e-4,
+                            match_score=0.97, ambiguity=0.3, epipolar_residual_px=None,
+                            xyz_cov_m2=((1e-6, 0, 0), (0, 1e-6, 0), (0, 0, 1e-6)),
+                            uncertainty_m=0.002, checks=Checks.of([]))
+
+
+def test_results_files_are_written_whole(tmp_path):
+    m = LengthMeasurement(ends=(_point(1.0), _point(1.2)), length_m=0.2,
+                          length_uncertainty_m=0.003, uncertainty_confidence=0.95,
+                          direction_deg=90.0, checks=Checks.of(["precision", "direction"]),
+                          label="a,b")
+    out = write_lengths_csv(tmp_path / "lengths.csv", [(3, m)])
+    rows = list(csv.reader(out.open()))
+    assert tuple(rows[0]) == LENGTH_CSV_COLUMNS and len(rows) == 2
+    rec = dict(zip(rows[0], rows[1]))
+    assert rec["frame"] == "3" and rec["label"] == "a,b" and rec["accepted"] == "false"
+    assert rec["reasons"] == "precision; direction" and float(rec["to_z_m"]) == 1.2
+    assert rec["from_epipolar_residual_px"] == ""
+    pts = write_points_csv(tmp_path / "points.csv", [(0, None, _point(1.0))])
+    assert tuple(next(csv.reader(pts.open()))) == POINT_CSV_COLUMNS
+    jl = write_jsonl(tmp_path / "x.jsonl", [{"a": 1}, {"b": None}])
+    assert [json.loads(x) for x in jl.read_text().splitlines()] == [{"a": 1}, {"b": None}]
+    with pytest.raises(ValueError):
+        write_jsonl(tmp_path / "y.jsonl", [{"a": math.nan}])
+    assert not (tmp_path / "y.jsonl").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lengths.csv", "points.csv", "x.jsonl"]
