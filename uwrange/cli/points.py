@@ -186,7 +186,10 @@ def _write_outputs(out_dir: Path, kind: str, images: dict, rows, drawn, doc: dic
         write_json(tmp / "result.json", doc)
 
 
-@click.command("length")
+@click.command("length", epilog=(
+    "\b\nExamples:\n"
+    "  uwrange length left.jpg right.jpg --calib calib.yaml --from 609,284 --to 663,572\n"
+    "  uwrange length dive/left dive/right --calib calib.yaml --points fish.csv --out lengths/"))
 @click.option("--from", "from_uv", callback=number_list(2),
               help="One end of the length, raw left pixel u,v.")
 @click.option("--to", "to_uv", callback=number_list(2), help="The other end, raw left pixel u,v.")
@@ -205,11 +208,6 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, **k
 
     The right-image points are found along the epipolar line unless given; the rays are
     intersected exactly for the calibration's model; the field's rules accept or reject.
-
-    \b
-    Examples:
-      uwrange length left.jpg right.jpg --calib calib.yaml --from 609,284 --to 663,572
-      uwrange length dive/left dive/right --calib calib.yaml --points fish.csv --out lengths/
     """
     from uwrange.points import length_to_json, measure_length
     from uwrange.points.files import LengthRow, read_length_rows
@@ -285,7 +283,10 @@ def _finish(kind, doc, docs, kw, images, rows, drawn, lines, *, measured: bool) 
             click.echo(line)
 
 
-@click.command("points")
+@click.command("points", epilog=(
+    "\b\nExamples:\n"
+    "  uwrange points left.jpg right.jpg --calib calib.yaml --point 609,284 --point 663,572\n"
+    "  uwrange points left.jpg right.jpg --calib calib.yaml --points marks.csv --json"))
 @click.option("--point", "point_uv", multiple=True, help="A raw left pixel u,v (repeatable).")
 @click.option("--right", "right_uv", multiple=True,
               help="Its raw right pixel u,v (repeatable, one per --point; else found).")
@@ -293,13 +294,7 @@ def _finish(kind, doc, docs, kw, images, rows, drawn, lines, *, measured: bool) 
               help="A points CSV: frame,label,u,v[,right_u,right_v].")
 @_common
 def points(point_uv, right_uv, points_file, **kw) -> None:
-    """3D points (physical left camera frame) of left-image pixels of LEFT RIGHT.
-
-    \b
-    Examples:
-      uwrange points left.jpg right.jpg --calib calib.yaml --point 609,284 --point 663,572
-      uwrange points left.jpg right.jpg --calib calib.yaml --points marks.csv --json
-    """
+    """3D points (physical left camera frame) of left-image pixels of LEFT RIGHT."""
     from uwrange.cli.options import parse_numbers
     from uwrange.points import measure_points, point_to_json
     from uwrange.points.files import PointRow, read_point_rows
