@@ -105,13 +105,37 @@ def _setup(kw):
     return calib, StereoPoints(calib), (lo, hi), source
 
 
-def _frames(source, wanted: set[int]):
-    """The wanted frames of the source, in order: ``(index, left, right)``."""
-    for frame in source.frames(errors="raise"):
-        if frame.index in wanted:
-            yield frame.index, frame.left, frame.right
-        if wanted and frame.index >= max(wanted):
-            return
+def _by_frame(rows, row_errors: list, kw, from_file: bool):
+    """Set up, then the frames that rows ask for: ``(calib, prep, (lo, hi), frames)``.
+
+    ``frames`` yields ``(index, left, right, rows)`` in the sequence's order; a frame that the
+    sequence does not have is bad input for ``--frame`` and a reported row of a points file
+    (appended to ``row_errors``, after the others).
+    """
+    for e in row_errors:
+        _warn(f"points file {e}; skipped")
+    calib, prep, working_range, source = _setup(kw)
+    by_frame = defaultdict(list)
+    for r in rows:
+        by_frame[r.frame].append(r)
+    if not from_file and (missing := set(by_frame) - set(source.indices())):
+        raise InputError(f"expected --frame {min(missing)} in the sequence, got none")
+
+    def frames():
+        seen = set()
+        for frame in source.frames(errors="raise"):
+            if frame.index in by_frame:
+                seen.add(frame.index)
+                yield frame.index, frame.left, frame.right, by_frame[frame.index]
+            if frame.index >= max(by_frame):
+                break
+        for f in sorted(set(by_frame) - seen):
+            for r in by_frame[f]:
+                msg = f"line {r.line}: expected frame {f} in the sequence, got none"
+                _warn(f"points file {msg}; skipped")
+                row_errors.append(msg)
+
+    return calib, prep, working_range, frames()
 
 
 def _warn(message: str) -> None:
@@ -223,17 +247,10 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, **k
         rows, row_errors = read_length_rows(points_file, fmt=points_format)
     else:
         rows = [LengthRow(0, kw["frame"], None, from_uv, to_uv, from_right, to_right)]
-    for e in row_errors:
-        _warn(f"points file {e}; skipped")
-    calib, prep, (lo, hi), source = _setup(kw)
-    by_frame = defaultdict(list)
-    for r in rows:
-        by_frame[r.frame].append(r)
+    calib, prep, (lo, hi), frames = _by_frame(rows, row_errors, kw, points_file is not None)
     results, docs, images, drawn = [], [], {}, {}
-    seen = set()
-    for index, left, right in _frames(source, set(by_frame)):
-        seen.add(index)
-        for r in by_frame[index]:
+    for index, left, right, todo in frames:
+        for r in todo:
             try:
                 m = measure_length(left, right, calib, r.from_uv, r.to_uv,
                                    from_right_uv=r.from_right_uv, to_right_uv=r.to_right_uv,
@@ -255,13 +272,6 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, **k
             segs.append((m.ends[0].left_uv, m.ends[1].left_uv))
             labels.append(_length_label(m))
             ok.append(m.checks.accepted)
-    for f in sorted(set(by_frame) - seen):
-        for r in by_frame[f]:
-            msg = f"line {r.line}: expected frame {f} in the sequence, got none"
-            if points_file is None:
-                raise InputError(f"expected --frame {f} in the sequence, got none")
-            _warn(f"points file {msg}; skipped")
-            row_errors.append(msg)
     doc = {"lengths": docs}
     if points_file is not None:
         doc["errors"] = [str(e) for e in row_errors]
@@ -316,17 +326,9 @@ def points(point_uv, right_uv, points_file, **kw) -> None:
         except click.BadParameter as exc:
             raise InputError(exc.message) from None
         rows = [PointRow(0, kw["frame"], None, a, b) for a, b in zip(lefts, rights)]
-    for e in row_errors:
-        _warn(f"points file {e}; skipped")
-    calib, prep, (lo, hi), source = _setup(kw)
-    by_frame = defaultdict(list)
-    for r in rows:
-        by_frame[r.frame].append(r)
+    calib, prep, (lo, hi), frames = _by_frame(rows, row_errors, kw, points_file is not None)
     results, docs, images, drawn = [], [], {}, {}
-    seen = set()
-    for index, left, right in _frames(source, set(by_frame)):
-        seen.add(index)
-        todo = by_frame[index]
+    for index, left, right, todo in frames:
         measured = []
         if points_file is None:
             measured = list(zip(todo, measure_points(
@@ -358,13 +360,6 @@ def points(point_uv, right_uv, points_file, **kw) -> None:
                           + (f"z {p.depth_m:.3f} m ±{1000 * p.uncertainty_m:.1f} mm"
                              if p.measured else "no point"))
             ok.append(p.checks.accepted)
-    for f in sorted(set(by_frame) - seen):
-        if points_file is None:
-            raise InputError(f"expected --frame {f} in the sequence, got none")
-        for r in by_frame[f]:
-            msg = f"line {r.line}: expected frame {f} in the sequence, got none"
-            _warn(f"points file {msg}; skipped")
-            row_errors.append(msg)
     doc = {"points": docs}
     if points_file is not None:
         doc["errors"] = [str(e) for e in row_errors]

@@ -186,11 +186,9 @@ def draw_overlay(
         if extra is not None and len(extra) != len(masks):
             raise InputError(f"expected one {name} per mask, got {len(extra)} for "
                              f"{len(masks)} masks")
-    out = cv2.cvtColor(picture, cv2.COLOR_GRAY2BGR) if picture.ndim == 2 else picture.copy()
+    out, scale, thickness, reserved, title_scale = _canvas(picture, title)
     height, width = out.shape[:2]
-    scale, thickness = label_font(height)
     line_px = max(2, int(round(height / 480)))
-    reserved, title_scale = _title_box(title, scale, thickness, width, height)
     anchors, texts, colours, scales = [], [], [], []
     for k, (mask, text) in enumerate(zip(masks, labels)):
         region = np.asarray(mask)
@@ -251,11 +249,9 @@ def draw_lengths(image: np.ndarray, segments_px: Sequence[tuple[tuple[float, flo
     if not len(segments_px) == len(labels) == len(ok):
         raise InputError(f"expected one label and one acceptance per length, got "
                          f"{len(segments_px)} lengths, {len(labels)} labels, {len(ok)} flags")
-    out = cv2.cvtColor(picture, cv2.COLOR_GRAY2BGR) if picture.ndim == 2 else picture.copy()
+    out, scale, thickness, reserved, title_scale = _canvas(picture, title)
     height, width = out.shape[:2]
-    scale, thickness = label_font(height)
     line_px = max(1, int(round(height / 480)))
-    reserved, title_scale = _title_box(title, scale, thickness, width, height)
     anchors, texts, colours, scales = [], [], [], []
     for k, ((a, b), text, good) in enumerate(zip(segments_px, labels, ok)):
         if not all(np.isfinite(v) for v in (*a, *b)):
@@ -284,6 +280,16 @@ def _checked_picture(image: np.ndarray) -> np.ndarray:
         raise InputError(f"expected a uint8 (H, W) or (H, W, 3) image, got {picture.dtype} "
                          f"{picture.shape}")
     return picture
+
+
+def _canvas(picture: np.ndarray, title: str | None):
+    """A BGR copy to draw on, the label font ``(scale, thickness)``, the title's rectangle
+    (a list of 0 or 1) and its font scale."""
+    out = cv2.cvtColor(picture, cv2.COLOR_GRAY2BGR) if picture.ndim == 2 else picture.copy()
+    height, width = out.shape[:2]
+    scale, thickness = label_font(height)
+    reserved, title_scale = _title_box(title, scale, thickness, width, height)
+    return out, scale, thickness, reserved, title_scale
 
 
 def _title_box(title: str | None, scale: float, thickness: int, width: int, height: int
