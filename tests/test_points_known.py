@@ -83,11 +83,11 @@ def test_points_and_lengths_on_the_bundled_scenes(calibrations, name, point_tol,
 
 @pytest.mark.slow  # shares the calibrations of the test above
 def test_the_refractive_calibrations_covariance_is_propagated_into_a_length(calibrations):
-    """A 0.2 m length at 2 m with exact pixels (click noise 0): its interval is then the
+    """A 0.88 m length at 2 m with exact pixels (click noise 0): its interval is then the
     calibration's alone (the raytrace error model: no scale term, the offset cancels in a
     length). 400 calibrations drawn from the adjustment's covariance (seeded) and the same
-    raw pixels triangulated with each: the lengths' spread is the propagated sigma to 15 %
-    (measured: see docs/lengths.md)."""
+    raw pixels triangulated with each: measured, the lengths spread 0.43 mm for a
+    propagated sigma of 0.45 mm (0.97); the test allows 15 %."""
     from uwrange.calib.propagation import _points, _values
 
     s = _scene("water_2.00")
