@@ -31,6 +31,8 @@ _EXPORTS: dict[str, str] = {
     "RoiSource": "uwrange.pipeline.run",
     "measure": "uwrange.pipeline.run",
     "measure_sequence": "uwrange.pipeline.sequence",
+    "measure_length": "uwrange.points",
+    "measure_points": "uwrange.points",
     "open_source": "uwrange.io.sources",
     "FlatPort": "uwrange.optics.refraction",
     "Segmenter": "uwrange.segment.onnx",
@@ -58,6 +60,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; never executed
     from uwrange.calib.file import read_calibration, write_calibration  # noqa: F401
     from uwrange.calib.model import StereoCalibration  # noqa: F401
     from uwrange.calib.run import run_calibration  # noqa: F401
+    from uwrange.points import measure_length, measure_points  # noqa: F401
     from uwrange.errors import (  # noqa: F401
         BoardNotFoundError,
         CalibrationError,

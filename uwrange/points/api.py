@@ -25,6 +25,7 @@ import numpy as np
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import Rectification, build_rectification
 from uwrange.errors import InputError
+from uwrange.io.images import to_gray
 from uwrange.points.finder import DEFAULT_PATCH_PX, find_right_point
 from uwrange.points.precision import half_width_m, length_sigma_m, point_precision
 from uwrange.points.results import LengthMeasurement, PointMeasurement
@@ -153,8 +154,9 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
     """:func:`measure_points` and each point's :class:`PointPrecision` (None if none)."""
     prep = _prepared(calibration, prepared)
     size = calibration.image_size
-    left = _image(left, "left", size)
-    right = _image(right, "right", size)
+    # Grey once for all the points (the finder samples float32 grey images).
+    left = to_gray(_image(left, "left", size)).astype(np.float32)
+    right = to_gray(_image(right, "right", size)).astype(np.float32)
     lp_raw = _pixels(left_uv, "left_uv", size)
     n = lp_raw.shape[0]
     if right_uv is None:
