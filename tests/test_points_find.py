@@ -69,14 +69,55 @@ def test_pinhole_triangulation_is_exact_in_air():
 
     rig = default_rig((640, 480), with_ports=False)
     tri = PointTriangulator(truth_air_calibration(rig))
-    rng = np.random.default_rng(3)
-    x = np.column_stack([rng.uniform(-0.3, 0.3, 20), rng.uniform(-0.2, 0.2, 20),
-                         rng.uniform(0.4, 3.0, 20)])
+    x = _random_points()
     xyz, miss = tri.from_raw(rig.project("left", x), rig.project("right", x))
     assert np.abs(xyz - x).max() < 1e-9 and miss.max() < 1e-9
 
 
 @pytest.mark.slow  # the board renders in 5-18 s on 2 shared cores (2x2 supersampling)
+def _random_points(n=20, seed=3):
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.2, 0.2, n),
+                            rng.uniform(0.4, 3.0, n)])
+
+
+def test_paraxial_triangulation_is_exact_for_its_own_camera_model():
+    """The paraxial model is a pinhole of focal n_w f with the in-air distortion: points
+    projected through exactly that model (each camera, the stereo pose) come back to 1e-9 m
+    through its rectification and pinhole rays."""
+    from uwrange.calib.rectification import paraxial_camera_matrix
+    from uwrange.calib.water_models import derive_water_calibration
+    from uwrange.optics.camera import normalised_to_pixels
+    from uwrange.synth.rig import default_rig
+    from uwrange.synth.truth import truth_air_calibration
+
+    calib = derive_water_calibration(truth_air_calibration(default_rig((640, 480))),
+                                     model="paraxial", water_index=1.34)
+    x = _random_points()
+    xr = x @ calib.R.T + calib.T
+    uv = [normalised_to_pixels(p[:, :2] / p[:, 2:], paraxial_camera_matrix(K, 1.34), D)
+          for p, K, D in ((x, calib.K_left, calib.dist_left), (xr, calib.K_right, calib.dist_right))]
+    xyz, miss = PointTriangulator(calib).from_raw(*uv)
+    assert np.abs(xyz - x).max() < 1e-9 and miss.max() < 1e-9
+
+
+def test_prerectified_triangulation_is_exact_with_doffs():
+    """A Middlebury-style pair (no remap, principal points 12 px apart): Z = f B / (d + doffs)
+    and the closest point of the rays agree to 1e-9 m."""
+    from uwrange.calib.foreign import prerectified_calibration
+
+    K_l = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    K_r = np.array([[800.0, 0, 332], [0, 800, 240], [0, 0, 1]])
+    calib = prerectified_calibration(K_l, K_r, 0.1, (640, 480))
+    x = _random_points()
+    ul = x @ K_l.T
+    ur = (x - [0.1, 0.0, 0.0]) @ K_r.T
+    xyz, miss = PointTriangulator(calib).from_raw(ul[:, :2] / ul[:, 2:], ur[:, :2] / ur[:, 2:])
+    assert np.abs(xyz - x).max() < 1e-9 and miss.max() < 1e-9
+    d = ul[:, 0] / ul[:, 2] - ur[:, 0] / ur[:, 2]
+    assert np.allclose(800.0 * 0.1 / (d + calib.doffs_px), x[:, 2], atol=1e-9)
+
+
 def test_periodic_texture_is_flagged_ambiguous():
     """A checkerboard along the rows: over 0.3-3 m (disparities 11-154 px, periods of 61 px)
     the runner-up reaches 0.98 of the peak (median) and 80 % of the corners are flagged
