@@ -133,6 +133,20 @@ def test_a_folder_sequence_and_a_viame_file(case, tmp_path):
                                                            "overlay_000001.png"}
 
 
+def test_a_labelme_file(case, tmp_path):
+    u = case["uv"]
+    f = tmp_path / "left.json"
+    f.write_text(json.dumps({"shapes": [
+        {"label": "span", "points": [list(u[0]), list(u[1])], "shape_type": "line"},
+        {"label": "mark", "points": [list(u[2])], "shape_type": "point"}]}))
+    res = _run(case, "length", "--points", f, "--json")
+    assert res.exit_code == 0, res.output
+    (m,) = json.loads(res.stdout)["lengths"]
+    assert m["label"] == "span" and m["checks"]["accepted"]
+    res = _run(case, "points", "--points", f, "--json")
+    assert res.exit_code == 0 and json.loads(res.stdout)["points"][0]["label"] == "mark"
+
+
 def test_points_file_for_points(case, tmp_path):
     f = tmp_path / "p.csv"
     f.write_text("frame,label,u,v\n" + "".join(f"0,p{i},{p[0]},{p[1]}\n"

@@ -136,3 +136,50 @@ def test_results_files_are_written_whole(tmp_path):
         write_jsonl(tmp_path / "y.jsonl", [{"a": math.nan}])
     assert not (tmp_path / "y.jsonl").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lengths.csv", "points.csv", "x.jsonl"]
+
+
+LABELME = {
+    "version": "5.4.1", "imagePath": "left_0001.png", "imageHeight": 480, "imageWidth": 640,
+    "shapes": [
+        {"label": "snapper", "points": [[100.5, 130], [230, 140.25]], "shape_type": "line"},
+        {"label": "outline", "points": [[1, 1], [5, 1], [5, 5]], "shape_type": "polygon"},
+        {"label": "bar", "points": [[10, 20], [30, 40]], "shape_type": "linestrip"},
+        {"label": "bent", "points": [[10, 20], [30, 40], [50, 60]], "shape_type": "linestrip"},
+        {"label": "mark", "points": [[12, 34]], "shape_type": "point"},
+        {"label": "bad", "points": [["x", 34]], "shape_type": "point"},
+        {"label": "short", "points": [[7]], "shape_type": "point"},
+    ]}
+
+
+def test_labelme_lines_are_lengths_and_points_are_points(tmp_path):
+    f = tmp_path / "left_0001.json"
+    f.write_text(json.dumps(LABELME))
+    rows, errors = read_length_rows(f)          # auto: a JSON document with shapes
+    assert [(r.where, r.label, r.from_uv, r.to_uv) for r in rows] == [
+        ("shape 1", "snapper", (100.5, 130.0), (230.0, 140.25)),
+        ("shape 3", "bar", (10.0, 20.0), (30.0, 40.0))]
+    assert [str(e) for e in errors] == ["shape 4: expected a line of 2 point(s), got 3"]
+    points, perrors = read_point_rows(f)
+    assert [(p.where, p.label, p.uv) for p in points] == [("shape 5", "mark", (12.0, 34.0))]
+    assert [e.line for e in perrors] == [6, 7] and "number" in perrors[0].message
+    assert perrors[1].message == "expected points as [x, y] pairs"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{not json", "LabelMe JSON document .*invalid JSON"),
+    ('{"shapes": 3}', "a 'shapes' list"),
+    ('{"shapes": [{"label": "p", "points": [[1, 2]], "shape_type": "point"}]}',
+     "at least one readable length"),
+])
+def test_bad_labelme_files_raise(tmp_path, text, message):
+    f = tmp_path / "a.json"
+    f.write_text(text)
+    with pytest.raises(InputError, match=message):
+        read_length_rows(f, fmt="labelme")
+
+
+def test_labelme_without_points_raises_for_points(tmp_path):
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps({"shapes": [LABELME["shapes"][0]]}))
+    with pytest.raises(InputError, match="at least one point shape"):
+        read_point_rows(f)

@@ -131,7 +131,7 @@ def _by_frame(rows, row_errors: list, kw, from_file: bool):
                 break
         for f in sorted(set(by_frame) - seen):
             for r in by_frame[f]:
-                msg = f"line {r.line}: expected frame {f} in the sequence, got none"
+                msg = f"{r.where}: expected frame {f} in the sequence, got none"
                 _warn(f"points file {msg}; skipped")
                 row_errors.append(msg)
 
@@ -223,7 +223,8 @@ def _write_outputs(out_dir: Path, kind: str, images: dict, rows, drawn, doc: dic
               help="The --to end in the right image (else found).")
 @click.option("--points", "points_file", type=click.Path(path_type=Path),
               help="A points file of many lengths: uwrange CSV (frame,label,from_u,from_v,to_u,"
-                   "to_v[,from_right_u,...]) or VIAME/DIVE CSV (head/tail keypoints).")
+                   "to_v[,from_right_u,...]), VIAME/DIVE CSV (head/tail keypoints) or LabelMe "
+                   "JSON (line shapes).")
 @click.option("--points-format", type=click.Choice(POINTS_FILE_FORMATS), default="auto",
               show_default=True, help="Format of --points.")
 @_common
@@ -260,8 +261,8 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, **k
             except InputError as exc:
                 if points_file is None:
                     raise
-                _warn(f"points file line {r.line}: {exc}; skipped")
-                row_errors.append(f"line {r.line}: {exc}")
+                _warn(f"points file {r.where}: {exc}; skipped")
+                row_errors.append(f"{r.where}: {exc}")
                 continue
             if points_file is None:
                 _check_epipolar(m.ends, rules)
@@ -301,7 +302,8 @@ def _finish(kind, doc, docs, kw, images, rows, drawn, lines, *, measured: bool) 
 @click.option("--right", "right_uv", multiple=True,
               help="Its raw right pixel u,v (repeatable, one per --point; else found).")
 @click.option("--points", "points_file", type=click.Path(path_type=Path),
-              help="A points CSV: frame,label,u,v[,right_u,right_v].")
+              help="A points file: CSV frame,label,u,v[,right_u,right_v], or LabelMe JSON "
+                   "(point shapes).")
 @_common
 def points(point_uv, right_uv, points_file, **kw) -> None:
     """3D points (physical left camera frame) of left-image pixels of LEFT RIGHT."""
@@ -346,8 +348,8 @@ def points(point_uv, right_uv, points_file, **kw) -> None:
                                           click_noise_px=kw["click_noise"], rules=rules,
                                           patch_px=kw["patch_px"], prepared=prep)
                 except InputError as exc:
-                    _warn(f"points file line {r.line}: {exc}; skipped")
-                    row_errors.append(f"line {r.line}: {exc}")
+                    _warn(f"points file {r.where}: {exc}; skipped")
+                    row_errors.append(f"{r.where}: {exc}")
                     continue
                 measured.append((r, p))
         for r, p in measured:

@@ -6,6 +6,9 @@ Read:
   optionally ``from_right_u,from_right_v,to_right_u,to_right_v`` (an empty cell: found by
   matching). ``frame`` is the pair's index in the sequence (0 for one pair; empty = 0).
 * **uwrange CSV** (points): ``frame,label,u,v`` and optionally ``right_u,right_v``.
+* **LabelMe JSON** (lengths or points, one image: frame 0): each ``line`` (or two-point
+  ``linestrip``) shape is a length, each ``point`` shape a point, labelled with its label;
+  other shapes (polygons, boxes) are not lengths and are passed over.
 * **VIAME / DIVE CSV** (lengths): the detection CSV of VIAME and its web annotator DIVE, lines
   ``track_id,image_or_video_id,frame_id,tl_x,tl_y,br_x,br_y,confidence,length,species,
   confidence,...,(kp) head X Y,(kp) tail X Y``; each detection with both a head and a tail
@@ -39,7 +42,7 @@ __all__ = ["POINTS_FILE_FORMATS", "LengthRow", "PointRow", "RowError", "read_len
            "LENGTH_CSV_COLUMNS", "POINT_CSV_COLUMNS"]
 
 #: Formats of :func:`read_length_rows`.
-POINTS_FILE_FORMATS = ("auto", "csv", "viame")
+POINTS_FILE_FORMATS = ("auto", "csv", "viame", "labelme")
 
 _LENGTH_REQUIRED = ("frame", "label", "from_u", "from_v", "to_u", "to_v")
 _LENGTH_RIGHT = ("from_right_u", "from_right_v", "to_right_u", "to_right_v")
@@ -72,6 +75,12 @@ class LengthRow:
     to_uv: tuple[float, float]
     from_right_uv: tuple[float, float] | None = None
     to_right_uv: tuple[float, float] | None = None
+    unit: str = "line"
+
+    @property
+    def where(self) -> str:
+        """Where in the file, for messages: ``line 3`` (CSV) or ``shape 2`` (LabelMe)."""
+        return f"{self.unit} {self.line}"
 
 
 @dataclass(frozen=True)
@@ -83,6 +92,12 @@ class PointRow:
     label: str | None
     uv: tuple[float, float]
     right_uv: tuple[float, float] | None = None
+    unit: str = "line"
+
+    @property
+    def where(self) -> str:
+        """As :attr:`LengthRow.where`."""
+        return f"{self.unit} {self.line}"
 
 
 @dataclass(frozen=True)
@@ -91,9 +106,10 @@ class RowError:
 
     line: int
     message: str
+    unit: str = "line"
 
     def __str__(self) -> str:
-        return f"line {self.line}: {self.message}"
+        return f"{self.unit} {self.line}: {self.message}"
 
 
 def _read_text(path: str | os.PathLike) -> str:
@@ -175,9 +191,10 @@ def read_length_rows(path: str | os.PathLike, *, fmt: str = "auto"
     Parameters
     ----------
     path : str or path-like
-    fmt : {"auto", "csv", "viame"}, optional
-        ``auto``: VIAME/DIVE when the first data line is not a uwrange header and the file
-        holds ``(kp)`` keypoints, else the uwrange CSV.
+    fmt : {"auto", "csv", "viame", "labelme"}, optional
+        ``auto``: LabelMe for a JSON object with ``shapes``; VIAME/DIVE when the first data
+        line is not a uwrange header and the file holds ``(kp)`` keypoints; else the uwrange
+        CSV.
 
     Returns
     -------
@@ -193,8 +210,12 @@ def read_length_rows(path: str | os.PathLike, *, fmt: str = "auto"
     if fmt not in POINTS_FILE_FORMATS:
         raise InputError(f"expected a points file format in {POINTS_FILE_FORMATS}, got {fmt!r}")
     text = _read_text(path)
-    viame = fmt == "viame" or (fmt == "auto" and _looks_viame(text))
-    rows, errors = (_viame_rows(text) if viame else _uwrange_length_rows(text, path))
+    if fmt == "labelme" or (fmt == "auto" and _looks_json(text)):
+        rows, errors = _labelme_rows(text, path, "line")
+    elif fmt == "viame" or (fmt == "auto" and _looks_viame(text)):
+        rows, errors = _viame_rows(text)
+    else:
+        rows, errors = _uwrange_length_rows(text, path)
     if not rows:
         detail = f" ({errors[0]})" if errors else ""
         raise InputError(f"expected at least one readable length in {os.fsdecode(path)}, got "
@@ -248,7 +269,8 @@ def _viame_rows(text: str) -> tuple[list[LengthRow], list[RowError]]:
 
 
 def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowError]]:
-    """The points of a uwrange points CSV (``frame,label,u,v[,right_u,right_v]``).
+    """The points of a uwrange points CSV (``frame,label,u,v[,right_u,right_v]``) or of a
+    LabelMe JSON (its ``point`` shapes).
 
     Raises
     ------
@@ -256,6 +278,12 @@ def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowEr
         As :func:`read_length_rows`.
     """
     text = _read_text(path)
+    if _looks_json(text):
+        out, errors = _labelme_rows(text, path, "point")
+        if not out:
+            raise InputError(f"expected at least one point shape in {os.fsdecode(path)}, got "
+                             f"none")
+        return out, errors
     rows, lines = _csv_rows(text, _POINT_REQUIRED, path)
     out, errors = [], []
     for row, line in zip(rows, lines):
@@ -270,6 +298,47 @@ def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowEr
         detail = f" ({errors[0]})" if errors else ""
         raise InputError(f"expected at least one readable point in {os.fsdecode(path)}, got "
                          f"none{detail}")
+    return out, errors
+
+
+def _looks_json(text: str) -> bool:
+    return text.lstrip().startswith("{")
+
+
+def _labelme_rows(text: str, path, kind: str) -> tuple[list, list[RowError]]:
+    """``line`` shapes as :class:`LengthRow` (``kind="line"``) or ``point`` shapes as
+    :class:`PointRow` of a LabelMe document; numbered by shape (from 1)."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"expected a LabelMe JSON document at {os.fsdecode(path)}, got invalid "
+                         f"JSON ({exc.msg} at line {exc.lineno})") from None
+    shapes = doc.get("shapes") if isinstance(doc, dict) else None
+    if not isinstance(shapes, list):
+        raise InputError(f"expected a LabelMe JSON with a 'shapes' list at {os.fsdecode(path)}, "
+                         "got another document")
+    wanted = ("line", "linestrip") if kind == "line" else ("point",)
+    count = 2 if kind == "line" else 1
+    out, errors = [], []
+    for k, shape in enumerate(shapes, start=1):
+        if not isinstance(shape, dict) or shape.get("shape_type", "polygon") not in wanted:
+            continue
+        label = str(shape.get("label") or "").strip() or None
+        try:
+            pts = shape.get("points")
+            if not (isinstance(pts, list) and len(pts) == count):
+                raise ValueError(f"expected a {kind} of {count} point(s), got "
+                                 f"{len(pts) if isinstance(pts, list) else 'none'}")
+            uv = [(_number(str(p[0]), "x"), _number(str(p[1]), "y")) for p in pts]
+        except (ValueError, TypeError, IndexError) as exc:
+            errors.append(RowError(k, str(exc) if isinstance(exc, ValueError)
+                                   else "expected points as [x, y] pairs", "shape"))
+            continue
+        if kind == "line":
+            out.append(LengthRow(line=k, frame=0, label=label, from_uv=uv[0], to_uv=uv[1],
+                                 unit="shape"))
+        else:
+            out.append(PointRow(line=k, frame=0, label=label, uv=uv[0], unit="shape"))
     return out, errors
 
 
