@@ -15,16 +15,27 @@ from pathlib import Path
 import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
-from uwrange.cli.options import distance_m, echo_json, json_option, number_list, output_folder
+from uwrange.cli.options import (
+    distance_m,
+    echo_json,
+    examples,
+    json_option,
+    number_list,
+    output_folder,
+    segmenter_options,
+)
 from uwrange.errors import InputError
 from uwrange.pipeline.config import RUN_CONFIG_NAME, RunConfig
-from uwrange.pipeline.run import VARIANTS
+from uwrange.pipeline.variants import VARIANTS
 from uwrange.stereo.matching import MATCHER_MODES
 
 __all__ = ["measure"]
 
 
-@click.command("measure")
+@click.command("measure", epilog=examples(
+    "uwrange measure left.png right.png --calib water.yaml --min-distance 0.3 "
+    "--max-distance 3 --out result",
+    "uwrange measure dive/left dive/right --calib water.yaml --out dive_out --smooth"))
 @click.argument("left", type=click.Path(path_type=Path))
 @click.argument("right", type=click.Path(path_type=Path), required=False)
 @click.option("--calib", "calib", type=click.Path(path_type=Path),
@@ -32,9 +43,7 @@ __all__ = ["measure"]
                    f"else ./{DEFAULT_CALIBRATION_FILE}.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help=f"YAML run config; default ./{RUN_CONFIG_NAME} if present.")
-@click.option("--model", type=click.Path(path_type=Path), help="ONNX segmentation model (card next to it).")
-@click.option("--card", type=click.Path(path_type=Path),
-              help="The model's card (YAML) when it is not next to the model.")
+@segmenter_options()
 @click.option("--mask", "mask_path", type=click.Path(path_type=Path),
               help="Target mask PNG in raw left-image pixels (non-zero = target).")
 @click.option("--roi", "roi_box", callback=number_list(4, integer=True),
@@ -93,8 +102,9 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         result_document,
         write_measure_outputs,
     )
+    from uwrange.pipeline.request import MeasureRequest, TargetSource
     from uwrange.pipeline.result import measure_files
-    from uwrange.pipeline.run import Pipeline, RoiSource
+    from uwrange.pipeline.run import Pipeline
 
     if sum(x is not None for x in (model, mask_path, roi_box)) > 1:
         raise InputError("expected at most one of --model, --mask and --roi, got several")
@@ -102,11 +112,16 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         raise InputError("expected --target-at or --mask/--roi (each chooses the target), got both")
     # --refine-mask with --mask/--roi refines the user's own mask too (asked for explicitly);
     # the run config's segmentation.refine_mask applies to the model's masks only.
-    source = (RoiSource("mask", mask_path=mask_path, refine=refine_mask) if mask_path is not None
-              else RoiSource("roi", box_xywh=roi_box, refine=refine_mask) if roi_box is not None
-              else RoiSource("target-at", seed_uv=target_at, refine=refine_mask)
+    source = (TargetSource("mask", mask_path=mask_path, check_by_geometry=refine_mask)
+              if mask_path is not None
+              else TargetSource("roi", box_xywh=roi_box, check_by_geometry=refine_mask)
+              if roi_box is not None
+              else TargetSource("target-at", seed_uv=target_at, check_by_geometry=refine_mask)
               if target_at is not None
-              else RoiSource("model"))
+              else TargetSource("model"))
+    request = MeasureRequest(source=source, variant=variant, full_frame=full_frame,
+                             point_uv=None if point is None else tuple(map(float, point)),
+                             compare_full=compare_full)
     cwd = Path.cwd()
     config = find_run_config(config_path, cwd).with_overrides(
         model=model, card=card, target_classes=tuple(targets) or None, min_distance_m=min_distance,
@@ -118,8 +133,7 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         and source_kind(right) == "image"
     if not single:
         return _measure_sequence(
-            left, right, config, resolve_calibration(calib, config.calibration, cwd), source,
-            full_frame=full_frame, variant=variant, point=point, compare_full=compare_full,
+            left, right, config, resolve_calibration(calib, config.calibration, cwd), request,
             out_dir=out_dir, as_json=as_json, side_by_side=side_by_side, every=every,
             start=start, stop=stop, jobs=jobs, scheduler=scheduler, dask_workers=dask_workers,
             on_error=on_error, save_frames=save_frames, smooth=smooth, quiet=quiet)
@@ -130,9 +144,7 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         raise InputError(f"expected a sequence (folders, globs or videos) for {', '.join(used)}, "
                          "got two image files; drop the option or pass folders")
     pipeline = Pipeline(resolve_calibration(calib, config.calibration, cwd), config)
-    m = measure_files(left, right, pipeline, source=source, full_frame=full_frame, variant=variant,
-                      point_uv=None if point is None else tuple(map(float, point)),
-                      compare_full=compare_full)
+    m = measure_files(left, right, pipeline, request)
     if out_dir is not None:
         m = write_measure_outputs(m, out_dir)
     doc = result_document(m)
@@ -162,18 +174,16 @@ def _frame_line(r) -> str:
     return f"frame {r.frame}{when}: " + ("; ".join(parts) if parts else "no target")
 
 
-def _measure_sequence(left, right, config, calibration, source, *, full_frame, variant, point,
-                      compare_full, out_dir, as_json, side_by_side, every, start, stop, jobs,
+def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_json, side_by_side, every, start, stop, jobs,
                       scheduler, dask_workers, on_error, save_frames, smooth, quiet) -> None:
     """Measure a sequence: stream results to stdout and ``--out`` as they come."""
     import json
 
-    from uwrange.errors import NoTargetError
     from uwrange.io.formats import to_jsonable
     from uwrange.io.progress import Progress
     from uwrange.io.sources import open_source
     from uwrange.pipeline.run import Pipeline
-    from uwrange.pipeline.sequence import measure_sequence
+    from uwrange.pipeline.sequence import SequenceTally, measure_sequence
     from uwrange.pipeline.sequence_outputs import SequenceWriter, frame_document
 
     if save_frames and out_dir is None:
@@ -186,17 +196,14 @@ def _measure_sequence(left, right, config, calibration, source, *, full_frame, v
         # Dask logs connection retries on stderr; the error below says it in one line.
         logging.getLogger("distributed").setLevel(logging.CRITICAL)
     results = measure_sequence(
-        frames, pipeline, roi_source=source, full_frame=full_frame, variant=variant,
-        point_uv=None if point is None else tuple(map(float, point)), compare_full=compare_full,
-        on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
+        frames, pipeline, request=request, on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
         dask_workers=dask_workers,
         frames_dir=None if not save_frames else Path(out_dir) / "frames")
     writer = SequenceWriter(out_dir) if out_dir is not None else None
     # On a terminal one line redrawn 4 times a second; in a log a line every 10 s.
     progress = Progress("frames", len(frames) or None, unit="frames", force=not quiet,
                         min_interval_s=0.25 if sys.stderr.isatty() else 10.0)
-    measured = with_target = skipped = 0
-    first_error = None
+    tally = SequenceTally()
     try:
         for r in results:
             if writer is not None:
@@ -206,13 +213,9 @@ def _measure_sequence(left, right, config, calibration, source, *, full_frame, v
                 sys.stdout.flush()
             else:
                 click.echo(_frame_line(r))
+            tally.add(r)
             if r.error is not None:
-                skipped += 1
-                first_error = first_error or r.error
                 click.echo(f"uwrange: warning: {r.error}; skipped", err=True)
-            else:
-                measured += 1
-                with_target += bool(r.targets)
             progress.update()
     except KeyboardInterrupt:
         progress.close()
@@ -225,10 +228,6 @@ def _measure_sequence(left, right, config, calibration, source, *, full_frame, v
             writer.close()
     if not quiet:
         progress.finish()
-        click.echo(f"measured {measured} of {progress.done} frames ({skipped} skipped, "
-                   f"{with_target} with a target)", err=True)
-    if measured == 0 and first_error is not None:
-        raise NoTargetError(f"no frame could be measured ({skipped} skipped; the first: "
-                            f"{first_error})")
-    if with_target == 0:
-        raise NoTargetError(f"no target found in any of the {measured} frames")
+        click.echo(tally.summary(), err=True)
+    if (error := tally.failure()) is not None:
+        raise error
