@@ -115,7 +115,7 @@ def test_a_folder_sequence_and_a_viame_file(case, tmp_path):
             shutil.copy(case["dir"] / f"{side}.png", tmp_path / side / f"{k:04d}.png")
     u = case["uv"]
     f = tmp_path / "dive.csv"
-    f.write_text("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier\n"
+    f.write_text("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame\n"
                  f"0,0000.png,0,0,0,10,10,1,-1,panel,1,(kp) head {u[0][0]} {u[0][1]},"
                  f"(kp) tail {u[1][0]} {u[1][1]}\n"
                  f"1,0001.png,1,0,0,10,10,1,-1,panel,1,(kp) head {u[2][0]} {u[2][1]},"

@@ -30,8 +30,10 @@ LENGTHS_CSV = """frame,label,from_u,from_v,to_u,to_v,from_right_u,from_right_v,t
 """
 
 # VIAME / DIVE detection CSV, as DIVE exports it: comments, a head/tail pair per fish.
-VIAME_CSV = """# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs or Attributes
-# metadata,fps: 10
+VIAME_CSV = ("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame "
+             "Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,"
+             "9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs "
+             "or Attributes\n") + """# metadata,fps: 10
 0,left_0001.png,0,88,100,240,160,1.0,-1,snapper,0.9,(kp) head 100.5 130,(kp) tail 230 140.25
 1,left_0001.png,0,300,300,400,360,1.0,-1,bream,0.8,(kp) head 310 320
 2,left_0002.png,1,10,10,50,50,1.0,-1,snapper,1.0,(kp) tail 12 40,(kp) head 48 20

@@ -96,7 +96,8 @@ def test_paraxial_triangulation_is_exact_for_its_own_camera_model():
     x = _random_points()
     xr = x @ calib.R.T + calib.T
     uv = [normalised_to_pixels(p[:, :2] / p[:, 2:], paraxial_camera_matrix(K, 1.34), D)
-          for p, K, D in ((x, calib.K_left, calib.dist_left), (xr, calib.K_right, calib.dist_right))]
+          for p, K, D in ((x, calib.K_left, calib.dist_left),
+                          (xr, calib.K_right, calib.dist_right))]
     xyz, miss = PointTriangulator(calib).from_raw(*uv)
     assert np.abs(xyz - x).max() < 1e-9 and miss.max() < 1e-9
 

@@ -67,7 +67,8 @@ def test_length_rules():
     assert "50 degrees out of the image plane" in length_reasons(**{**ok, "direction_deg": 50})[0]
     both = length_reasons(**{**ok, "end_reasons": (("a",), ("b", "c"))})
     assert both == ["from end: a", "to end: b", "to end: c"]
-    assert length_reasons(**{**ok, "length_m": math.nan}) == ["the length could not be triangulated"]
+    assert length_reasons(**{**ok, "length_m": math.nan}) == \
+        ["the length could not be triangulated"]
     stricter = AcceptanceRules(max_precision_ratio=0.01)
     assert length_reasons(**{**ok, "rules": stricter})
 

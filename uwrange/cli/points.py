@@ -150,6 +150,10 @@ def _length_label(m) -> str:
     return text if m.checks.accepted else text + " (rejected)"
 
 
+def _verdict(checks) -> str:
+    return ": accepted" if checks.accepted else f": REJECTED ({'; '.join(checks.reasons)})"
+
+
 def _length_line(frame: int, m) -> str:
     head = f"frame {frame}: " if frame else ""
     name = f"{m.label}: " if m.label else ""
@@ -159,7 +163,7 @@ def _length_line(frame: int, m) -> str:
     s = (f"{head}{name}length {1000 * m.length_m:.1f} mm ± {1000 * m.length_uncertainty_m:.1f} mm "
          f"(95 %), direction {m.direction_deg:.0f} deg, range {a.range_m:.2f}/{b.range_m:.2f} m, "
          f"miss {1000 * a.miss_m:.1f}/{1000 * b.miss_m:.1f} mm")
-    return s + (": accepted" if m.checks.accepted else f": REJECTED ({'; '.join(m.checks.reasons)})")
+    return s + _verdict(m.checks)
 
 
 def _point_line(frame: int, label, p) -> str:
@@ -172,7 +176,7 @@ def _point_line(frame: int, label, p) -> str:
     s = (f"{head}{name}({p.left_uv[0]:g}, {p.left_uv[1]:g}) -> x {x:.1f} y {y:.1f} z {z:.1f} mm "
          f"± {1000 * p.uncertainty_m:.1f} mm (95 %), range {p.range_m:.3f} m, miss "
          f"{1000 * p.miss_m:.1f} mm")
-    return s + (": accepted" if p.checks.accepted else f": REJECTED ({'; '.join(p.checks.reasons)})")
+    return s + _verdict(p.checks)
 
 
 def _check_epipolar(ends, rules: AcceptanceRules) -> None:
@@ -276,7 +280,8 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, **k
     doc = {"lengths": docs}
     if points_file is not None:
         doc["errors"] = [str(e) for e in row_errors]
-    _finish("length", doc, docs, kw, images, results, drawn, [_length_line(f, m) for f, m in results],
+    _finish("length", doc, docs, kw, images, results, drawn,
+            [_length_line(f, m) for f, m in results],
             measured=any(math.isfinite(m.length_m) for _, m in results))
 
 

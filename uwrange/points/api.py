@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uwrange.calib.model import StereoCalibration
-from uwrange.calib.rectification import Rectification, build_rectification
+from uwrange.calib.rectification import Rectification, build_rectification, unrectify_points
 from uwrange.errors import InputError
 from uwrange.io.images import to_gray
 from uwrange.points.finder import DEFAULT_PATCH_PX, find_right_point
@@ -196,7 +196,7 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
     rp_raw = rp_given.copy()
     found_ok = np.array([m is not None and m.found for m in matches])
     if found_ok.any():
-        rp_raw[found_ok] = _rectified_to_raw(rect, rp[found_ok], "right")
+        rp_raw[found_ok] = unrectify_points(rp[found_ok], calibration, "right")
     ok = np.isfinite(rp[:, 0])
     xyz = np.full((n, 3), np.nan)
     miss = np.full(n, np.nan)
@@ -297,17 +297,3 @@ def _prepared(calibration: StereoCalibration, prepared: StereoPoints | None) -> 
     if prepared.calibration is not calibration:
         raise InputError("expected prepared= built from the same calibration, got another one")
     return prepared
-
-
-def _rectified_to_raw(rect: Rectification, uv: np.ndarray, side: str) -> np.ndarray:
-    """Raw pixels of rectified ones: the rectification tables, interpolated bilinearly."""
-    import cv2
-
-    maps = rect.map_left if side == "left" else rect.map_right
-    if maps is None:
-        return uv.copy()
-    u = np.ascontiguousarray(uv[:, 0].reshape(1, -1), np.float32)
-    v = np.ascontiguousarray(uv[:, 1].reshape(1, -1), np.float32)
-    mx = cv2.remap(maps[0], u, v, cv2.INTER_LINEAR)
-    my = cv2.remap(maps[1], u, v, cv2.INTER_LINEAR)
-    return np.stack([mx.ravel(), my.ravel()], axis=1).astype(np.float64)

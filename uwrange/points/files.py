@@ -1,4 +1,4 @@
-"""Points files in, results files out: many lengths or points of a pair, a folder or a video.
+"""Points files in (uwrange CSV, VIAME/DIVE CSV, LabelMe JSON), results files out (CSV, JSON Lines).
 
 Read:
 
@@ -148,6 +148,10 @@ def _frame(text: str) -> int:
     return int(value)
 
 
+def _pair(row: dict, cu: str, cv: str) -> tuple[float, float]:
+    return (_number(row[cu] or "", cu), _number(row[cv] or "", cv))
+
+
 def _optional_pair(row: dict, cu: str, cv: str) -> tuple[float, float] | None:
     u, v = (row.get(cu) or "").strip(), (row.get(cv) or "").strip()
     if not u and not v:
@@ -231,8 +235,7 @@ def _uwrange_length_rows(text: str, path) -> tuple[list[LengthRow], list[RowErro
             out.append(LengthRow(
                 line=line, frame=_frame(row.get("frame") or ""),
                 label=(row.get("label") or "").strip() or None,
-                from_uv=(_number(row["from_u"] or "", "from_u"), _number(row["from_v"] or "", "from_v")),
-                to_uv=(_number(row["to_u"] or "", "to_u"), _number(row["to_v"] or "", "to_v")),
+                from_uv=_pair(row, "from_u", "from_v"), to_uv=_pair(row, "to_u", "to_v"),
                 from_right_uv=_optional_pair(row, "from_right_u", "from_right_v"),
                 to_right_uv=_optional_pair(row, "to_right_u", "to_right_v")))
         except ValueError as exc:
@@ -290,7 +293,7 @@ def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowEr
         try:
             out.append(PointRow(line=line, frame=_frame(row.get("frame") or ""),
                                 label=(row.get("label") or "").strip() or None,
-                                uv=(_number(row["u"] or "", "u"), _number(row["v"] or "", "v")),
+                                uv=_pair(row, "u", "v"),
                                 right_uv=_optional_pair(row, "right_u", "right_v")))
         except ValueError as exc:
             errors.append(RowError(line, str(exc)))

@@ -114,5 +114,5 @@ class PointTriangulator:
         dr /= np.linalg.norm(dr, axis=1, keepdims=True)
         centre_right = -c.R.T @ c.T
         # P2 = K [I | t] of the rectified right camera; its centre is that camera's centre.
-        return closest_points_of_rays(np.zeros_like(dl), dl, np.broadcast_to(centre_right, dr.shape),
-                                      dr)
+        origins_right = np.broadcast_to(centre_right, dr.shape)
+        return closest_points_of_rays(np.zeros_like(dl), dl, origins_right, dr)
