@@ -16,7 +16,14 @@ from pathlib import Path
 import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
-from uwrange.cli.options import distance_m, echo_json, json_option, number_list, output_folder
+from uwrange.cli.options import (
+    distance_m,
+    echo_json,
+    examples,
+    json_option,
+    number_list,
+    output_folder,
+)
 from uwrange.errors import InputError, NoTargetError
 from uwrange.points.files import POINTS_FILE_FORMATS
 from uwrange.points.rules import AcceptanceRules
@@ -214,10 +221,9 @@ def _write_outputs(out_dir: Path, kind: str, images: dict, rows, drawn, doc: dic
         write_json(tmp / "result.json", doc)
 
 
-@click.command("length", epilog=(
-    "\b\nExamples:\n"
-    "  uwrange length left.jpg right.jpg --calib calib.yaml --from 609,284 --to 663,572\n"
-    "  uwrange length dive/left dive/right --calib calib.yaml --points fish.csv --out lengths/"))
+@click.command("length", epilog=examples(
+    "uwrange length left.jpg right.jpg --calib calib.yaml --from 609,284 --to 663,572",
+    "uwrange length dive/left dive/right --calib calib.yaml --points fish.csv --out lengths/"))
 @click.option("--from", "from_uv", callback=number_list(2),
               help="One end of the length, raw left pixel u,v.")
 @click.option("--to", "to_uv", callback=number_list(2), help="The other end, raw left pixel u,v.")
@@ -299,10 +305,9 @@ def _finish(kind, doc, docs, kw, images, rows, drawn, lines, *, measured: bool) 
             click.echo(line)
 
 
-@click.command("points", epilog=(
-    "\b\nExamples:\n"
-    "  uwrange points left.jpg right.jpg --calib calib.yaml --point 609,284 --point 663,572\n"
-    "  uwrange points left.jpg right.jpg --calib calib.yaml --points marks.csv --json"))
+@click.command("points", epilog=examples(
+    "uwrange points left.jpg right.jpg --calib calib.yaml --point 609,284 --point 663,572",
+    "uwrange points left.jpg right.jpg --calib calib.yaml --points marks.csv --json"))
 @click.option("--point", "point_uv", multiple=True, help="A raw left pixel u,v (repeatable).")
 @click.option("--right", "right_uv", multiple=True,
               help="Its raw right pixel u,v (repeatable, one per --point; else found).")
