@@ -7,14 +7,16 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import number_list, output_folder
+from uwrange.cli.options import number_list, output_folder, parse_numbers
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
     build_calib_data,
     write_calibration_set,
+    write_length_set,
     write_scene,
 )
+from uwrange.synth.lengths import DEFAULT_ANGLES_DEG, DEFAULT_DISTANCES_M, LENGTH_KINDS
 from uwrange.synth.medium import WATER_TYPES
 from uwrange.synth.rig import default_rig
 from uwrange.synth.scenes import PipeSceneSpec
@@ -110,3 +112,54 @@ def dataset_cmd(root, views, scenes, no_calibration) -> None:
         build_calib_data(root, n_views=views, scenes=names, calibration=not no_calibration,
                          progress=lambda _label: bar.update(1))
     click.echo(f"wrote {root}")
+
+
+def _any_numbers(ctx: click.Context, param: click.Parameter, value: str) -> tuple[float, ...]:
+    """``"a,b,..."`` -> as many finite numbers as given."""
+    return parse_numbers(value, len(value.split(",")), max(param.opts, key=len))
+
+
+def _kinds(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
+    kinds = tuple(v.strip() for v in value.split(",") if v.strip())
+    if not kinds or any(k not in LENGTH_KINDS for k in kinds):
+        raise click.BadParameter(f"expected --kind as comma-separated names from "
+                                 f"{', '.join(LENGTH_KINDS)}, got {value!r}")
+    return kinds
+
+
+@synth.command("lengths")
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
+@click.option("--distance", "distances_m", default=",".join(f"{d:g}" for d in DEFAULT_DISTANCES_M),
+              show_default=True, callback=_any_numbers,
+              help="Distances (m) of the scenes, comma-separated: one scene per distance and kind.")
+@click.option("--angle", "angles_deg", default=",".join(f"{a:g}" for a in DEFAULT_ANGLES_DEG),
+              show_default=True, callback=_any_numbers,
+              help="Angles (deg) of the lengths to the image plane: one object per angle (1-6).")
+@click.option("--kind", "kinds", default=",".join(LENGTH_KINDS), show_default=True,
+              callback=_kinds, help="Object kinds: bar (scale bar, marked ends), fish.")
+@click.option("--water", type=click.Choice(sorted(k for k in WATER_TYPES if k != "air")),
+              default="clear", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of lengths, rolls and positions (another seed: a held-out set).")
+@_with_size_options
+def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, width, height,
+                water_index) -> None:
+    """Render scenes of objects of known length (pairs + truth.json with the end points).
+
+    Each OUT_DIR/<kind>_<distance>/ has left.jpg, right.jpg, depth.png, ids.png,
+    target_mask.png and truth.json: per object its exact length and both ends (3D, raw left
+    and right pixels, visibility).
+
+    \b
+    Examples:
+      uwrange synth lengths lengths_set
+      uwrange synth lengths held_out --distance 1,3 --kind bar --seed 7
+    """
+    rig = _rig("water", water_index, width, height)
+    total = len(distances_m) * len(kinds)
+    with click.progressbar(length=total, label="rendering length scenes",
+                           file=click.get_text_stream("stderr")) as bar:
+        write_length_set(out_dir, rig, distances_m=distances_m, kinds=kinds,
+                         angles_deg=angles_deg, water=water, seed=seed,
+                         progress=lambda _label: bar.update(1))
+    click.echo(f"wrote {total} length scenes to {out_dir}")

@@ -28,11 +28,21 @@ from uwrange.synth.calibset import (
     board_scene,
     sample_board_poses,
 )
+from uwrange.synth.lengths import (
+    DEFAULT_ANGLES_DEG,
+    DEFAULT_DISTANCES_M,
+    LENGTH_KINDS,
+    LENGTHS_FORMAT,
+    LengthSceneSpec,
+    end_truth,
+    length_scene,
+)
 from uwrange.synth.render import render_stereo
 from uwrange.synth.rig import StereoRig, default_rig
 from uwrange.synth.scenes import PipeSceneSpec, pipe_scene
 
-__all__ = ["write_calibration_set", "write_scene", "build_calib_data", "BUNDLED_SCENES",
+__all__ = ["write_calibration_set", "write_scene", "write_length_scene", "write_length_set",
+           "build_calib_data", "BUNDLED_SCENES",
            "DEPTH_UNIT_M", "WATER_INDEX", "TRUTH_FORMAT"]
 
 #: Depth PNG unit: 0.1 mm, so uint16 covers 0-6.55 m; beyond is stored as 0 (no truth).
@@ -140,11 +150,7 @@ def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, sup
     with atomic_folder(out_dir, replace=True) as tmp:
         _imwrite(tmp / "left.jpg", pair.left)
         _imwrite(tmp / "right.jpg", pair.right)
-        depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)
-        depth_units = np.where(depth_units > 65535, 0, depth_units).astype(np.uint16)
-        _imwrite(tmp / "depth.png", depth_units)
-        _imwrite(tmp / "ids.png", pair.ids)
-        _imwrite(tmp / "target_mask.png", pair.target_mask.astype(np.uint8) * 255)
+        _write_depth_ids(tmp, pair)
         z = pair.depth_m[pair.target_mask]
         ys, xs = np.nonzero(pair.target_mask)
         target = {
@@ -185,4 +191,78 @@ def build_calib_data(root: str | Path, *, n_views: int = 23, scenes: list[str] |
         write_scene(root / "scenes" / name, rig_air if spec.water == "air" else rig_water, spec)
         if progress:
             progress(f"scene {name}")
+    return root
+
+
+def _write_depth_ids(tmp: Path, pair) -> None:
+    depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)
+    depth_units = np.where(depth_units > 65535, 0, depth_units).astype(np.uint16)
+    _imwrite(tmp / "depth.png", depth_units)
+    _imwrite(tmp / "ids.png", pair.ids)
+    _imwrite(tmp / "target_mask.png", pair.target_mask.astype(np.uint8) * 255)
+
+
+def write_length_scene(out_dir: str | Path, rig: StereoRig, spec: LengthSceneSpec, *,
+                       supersample: int = 2, noise_sigma: float = 1.5) -> Path:
+    """Render a scene of known lengths and write the pair and its truth.
+
+    Writes ``left.jpg``, ``right.jpg``, ``depth.png``, ``ids.png``, ``target_mask.png`` (as
+    :func:`write_scene`) and ``truth.json`` with ``lengths``: per object its label, kind,
+    angle to the image plane, ids, exact length and both ends (``xyz_m``, raw ``left_px`` and
+    ``right_px``, ``visible``); see :mod:`uwrange.synth.lengths`.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    InputError
+        If the rig is not in water.
+    """
+    out_dir = Path(out_dir)
+    scene, lengths = length_scene(rig, spec)
+    for record in lengths:
+        record["ends"] = [end_truth(rig, scene, np.array(e["xyz_m"])) for e in record["ends"]]
+    pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma,
+                         seed=spec.seed * 1000 + int(round(spec.distance_m * 100)))
+    with atomic_folder(out_dir, replace=True) as tmp:
+        _imwrite(tmp / "left.jpg", pair.left)
+        _imwrite(tmp / "right.jpg", pair.right)
+        _write_depth_ids(tmp, pair)
+        truth = {**_header(rig, "lengths"), "lengths_format": LENGTHS_FORMAT,
+                 "water_type": spec.water, "depth_png_unit_m": DEPTH_UNIT_M,
+                 "depth_definition": "Z along the optical axis of the physical (unrectified) left camera",
+                 "distance_m": spec.distance_m, "lengths": lengths, "scene": scene.describe()}
+        (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
+    return out_dir
+
+
+def write_length_set(root: str | Path, rig: StereoRig, *,
+                     distances_m: tuple[float, ...] = DEFAULT_DISTANCES_M,
+                     kinds: tuple[str, ...] = LENGTH_KINDS,
+                     angles_deg: tuple[float, ...] = DEFAULT_ANGLES_DEG, water: str = "clear",
+                     seed: int = 0, progress: Progress | None = None) -> Path:
+    """Render one length scene per distance and kind into ``root/<kind>_<distance>/``.
+
+    Raises
+    ------
+    InputError
+        A distance, angle count or kind out of range (before anything is rendered).
+
+    Returns
+    -------
+    Path
+        ``root``.
+    """
+    root = Path(root)
+    specs = [LengthSceneSpec(float(d), kind, tuple(angles_deg), water, seed)
+             for d in distances_m for kind in kinds]  # every spec checked before rendering
+    # The set appears whole (replacing an older one) or not at all.
+    with atomic_folder(root, replace=True) as tmp:
+        for spec in specs:
+            write_length_scene(tmp / f"{spec.kind}_{spec.distance_m:.2f}", rig, spec)
+            if progress:
+                progress(f"{spec.kind} at {spec.distance_m:g} m")
     return root
