@@ -41,6 +41,8 @@ METHODS = ("uwrange, left only", "uwrange, both given", "OpenCV glue, both given
 #: Working range of the finder on the rendered set (its nearest and farthest ends).
 LENGTHS_MIN_DISTANCE_M = 0.3
 LENGTHS_MAX_DISTANCE_M = 7.0
+#: The end points given are the exact projections: no click noise enters the intervals.
+CLICK_NOISE_PX = 0.0
 #: The issue's targets hold over 0-45 degrees to the image plane; 60 degrees is reported apart.
 _TARGET_ANGLE_DEG = 45.0
 #: Seed of the rendered set the bench measures when the data folder has no ``lengths/``.
@@ -96,15 +98,16 @@ def _scene_folders(root: Path) -> list[Path]:
     return folders
 
 
-def _uwrange_row(left, right, calib, ends, right_given: bool) -> dict[str, Any]:
+def _uwrange_row(left, right, prepared, ends, right_given: bool) -> dict[str, Any]:
     from uwrange.points import measure_length
 
     kwargs = {}
     if right_given:
         kwargs = {"from_right_uv": tuple(ends[0]["right_px"]), "to_right_uv": tuple(ends[1]["right_px"])}
-    m = measure_length(left, right, calib, tuple(ends[0]["left_px"]), tuple(ends[1]["left_px"]),
-                       min_distance_m=LENGTHS_MIN_DISTANCE_M, max_distance_m=LENGTHS_MAX_DISTANCE_M,
-                       **kwargs)
+    m = measure_length(left, right, prepared.calibration, tuple(ends[0]["left_px"]),
+                       tuple(ends[1]["left_px"]), min_distance_m=LENGTHS_MIN_DISTANCE_M,
+                       max_distance_m=LENGTHS_MAX_DISTANCE_M, click_noise_px=CLICK_NOISE_PX,
+                       prepared=prepared, **kwargs)
     found_err = [float(np.hypot(*(np.subtract(e.right_uv, t["right_px"])))) for e, t in zip(m.ends, ends)]
     return {"measured_m": float(m.length_m), "uncertainty_m": float(m.length_uncertainty_m),
             "accepted": bool(m.checks.accepted), "reasons": list(m.checks.reasons),
@@ -131,6 +134,9 @@ def length_rows(root: str | Path, calibs: dict[str, StereoCalibration], *,
     DatasetError
         No scene folders, or a truth file without ``lengths``.
     """
+    from uwrange.points import StereoPoints
+
+    prepared = {name: StereoPoints(c) for name, c in calibs.items()}
     rows = []
     for folder in _scene_folders(Path(root)):
         truth = read_truth(folder, require=("lengths", "distance_m"))
@@ -156,7 +162,7 @@ def length_rows(root: str | Path, calibs: dict[str, StereoCalibration], *,
                                 "uncertainty_m": None, "accepted": True, "reasons": [],
                                 "right_error_px": None}
                         else:
-                            row |= _uwrange_row(left, right, calib, ends,
+                            row |= _uwrange_row(left, right, prepared[cal_name], ends,
                                                 right_given=method.endswith("both given"))
                     except UwrangeError as exc:
                         row |= {"failed": str(exc), "measured_m": math.nan, "uncertainty_m": None,
@@ -170,19 +176,24 @@ def length_rows(root: str | Path, calibs: dict[str, StereoCalibration], *,
 
 
 def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    err = np.array([abs(r["error_pct"]) for r in rows if math.isfinite(r["error_pct"])])
-    out: dict[str, Any] = {"n": len(rows), "measured": int(err.size),
-                           "median_abs_error_pct": float(np.median(err)) if err.size else math.nan,
-                           "worst_abs_error_pct": float(np.max(err)) if err.size else math.nan,
-                           "accepted": int(sum(bool(r["accepted"]) for r in rows))}
-    cov = [r for r in rows if r.get("covered") is not None]
+    """Errors over the accepted lengths (what a field user keeps), the refused counted apart."""
+    kept = [r for r in rows if r["accepted"] and math.isfinite(r["error_pct"])]
+    err = np.array([abs(r["error_pct"]) for r in kept])
+    everything = np.array([abs(r["error_pct"]) for r in rows if math.isfinite(r["error_pct"])])
+    out: dict[str, Any] = {
+        "n": len(rows), "accepted": len(kept),
+        "median_abs_error_pct": float(np.median(err)) if err.size else math.nan,
+        "worst_abs_error_pct": float(np.max(err)) if err.size else math.nan,
+        "worst_abs_error_pct_incl_refused": float(np.max(everything)) if everything.size else math.nan}
+    cov = [r for r in kept if r.get("covered") is not None]
     if cov:
         unc_pct = np.array([100.0 * r["uncertainty_m"] / r["truth_m"] for r in cov])
         out["coverage"] = float(np.mean([r["covered"] for r in cov]))
         out["median_halfwidth_pct"] = float(np.median(unc_pct))
         med = out["median_abs_error_pct"]
         out["halfwidth_over_median_error"] = float(np.median(unc_pct) / med) if med > 0 else math.nan
-    found = [e for r in rows if r.get("right_error_px") for e in r["right_error_px"]]
+    found = [e for r in rows if r.get("right_error_px") for e in r["right_error_px"]
+             if e is not None and math.isfinite(e)]
     if found:
         out["right_error_px"] = {"median": float(np.median(found)),
                                  "p95": float(np.percentile(found, 95)), "n": len(found)}
@@ -278,7 +289,7 @@ def format_lengths(section: dict[str, Any]) -> list[str]:
              "half-width / median error"]
     lines.append(f"{'calibration':<26}{'method':<26}{'kind':<6}"
                  + "".join(f"{d + ' m':>16}" for d in distances)
-                 + f"{'cover':>7}{'w/err':>7}{'right px med/p95':>18}")
+                 + f"{'kept':>9}{'cover':>7}{'w/err':>7}{'right px med/p95':>18}")
     for s in summary:
         cells = [f"{_pct(b['median_abs_error_pct'])}/{_pct(b['worst_abs_error_pct'])}"
                  for b in s["by_distance"].values()]
@@ -289,9 +300,13 @@ def format_lengths(section: dict[str, Any]) -> list[str]:
                      + (f"{100 * a['coverage']:6.0f}%{a['halfwidth_over_median_error']:7.2f}"
                         if "coverage" in a else f"{'':>14}")
                      + (f"{found['median']:9.3f}/{found['p95']:.3f}" if found else ""))
+    lines.append("(errors over the lengths the acceptance rules keep; kept = kept / measured at "
+                 "0-45 deg; cover = share of kept lengths whose 95 % interval holds the truth; "
+                 "w/err = median half-width / median |error|; right px = found right points "
+                 "against their exact projection)")
     failed = [r for r in section["rows"] if r.get("failed")]
     if failed:
-        lines.append(f"({len(failed)} measurements refused, e.g. {failed[0]['failed']})")
+        lines.append(f"({len(failed)} measurements raised an error, e.g. {failed[0]['failed']})")
     return lines
 
 

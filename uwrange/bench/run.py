@@ -12,6 +12,9 @@ Sections (each a plain dict in the report, JSON-ready):
   matcher mode, and match time vs target area fraction; ratios are computed within one run.
 - ``datasets``: disparity and depth metrics on datasets with ground truth
   (:mod:`uwrange.bench.evaluate`).
+- ``lengths`` (only when asked for): rendered known lengths measured by uwrange (left points
+  only, and both given) and by the OpenCV glue, with the in-water and the refractive
+  calibration (:mod:`uwrange.bench.lengths`).
 
 The truth distance of a scene is the median truth depth Z over the truth target mask (physical
 left camera); the measured one is the median depth of the largest segmented target.
@@ -34,6 +37,7 @@ from uwrange.bench.options import BenchOptions, Progress
 from uwrange.bench.paper import PAPER_VARIANTS, paper_tables, prepare_calibrations
 from uwrange.bench.speed import folder_speeds, scene_speeds, speed
 from uwrange.bench.truth import _scene_truth_m
+from uwrange.errors import DatasetError
 from uwrange.pipeline.config import MatchOptions, RunConfig
 from uwrange.pipeline.run import COMPUTE_STAGES
 from uwrange.timing import median_and_spread
@@ -106,6 +110,15 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
         report = evaluate_dataset(target)
         doc["datasets"] = report.to_dict()
         doc["datasets_table"] = report.format_table()
+    if "lengths" in options.sections:
+        from uwrange.bench.lengths import lengths_calibrations, lengths_scenes, lengths_section
+
+        if not bundled:
+            raise DatasetError(f"expected a calib_data-like folder (air/, water/, scenes/) for "
+                               f"the lengths section, got {root}")
+        calibs = lengths_calibrations(root, work, progress=progress)
+        doc["lengths"] = lengths_section(lengths_scenes(root, work, progress=progress), calibs,
+                                         progress=progress)
     return doc
 
 
@@ -219,11 +232,16 @@ def format_report(doc: dict[str, Any]) -> str:
     if doc.get("datasets_table"):
         lines.append("\nDataset accuracy (full-frame SGBM 3-way, truth calibration for rendered scenes)")
         lines.append(doc["datasets_table"])
+    if doc.get("lengths"):
+        from uwrange.bench.lengths import format_lengths
+
+        lines += format_lengths(doc["lengths"])
     return "\n".join(lines)
 
 
 def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
-    """error_vs_distance.png, time_per_stage.png, area_vs_time.png (whatever sections exist)."""
+    """error_vs_distance.png, time_per_stage.png, area_vs_time.png, lengths_vs_distance.png,
+    lengths_vs_angle.png (whatever sections exist)."""
     from uwrange.io.formats import write_png
     from uwrange.viz.charts import bar_chart, line_chart
 
@@ -264,6 +282,11 @@ def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
             {"match (3-way)": ([100 * r["target_area_fraction"] for r in sweep],
                                [r["match_ms"]["median"] for r in sweep])},
             title="Match time vs target area", xlabel="target area (% of image)", ylabel="ms")))
+    if doc.get("lengths"):
+        from uwrange.bench.lengths import lengths_charts
+
+        for name, image in lengths_charts(doc["lengths"]).items():
+            written.append(write_png(out / f"{name}.png", image))
     return written
 
 

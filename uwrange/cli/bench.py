@@ -30,6 +30,9 @@ def _expected_steps(root: Path, options) -> int:
             n += sum(1 for p in (root / "scenes").iterdir() if (p / "truth.json").is_file())
         if "speed" in options.sections:
             n += len(options.modes)
+    if bundled and "lengths" in options.sections:
+        # three calibrations, the rendered set (when calib_data has no lengths/), its scenes
+        n += 3 + (0 if (root / "lengths").is_dir() else 14) + 14
     return n + ("datasets" in options.sections)
 
 
@@ -39,8 +42,10 @@ def _expected_steps(root: Path, options) -> int:
               help="Timed runs per configuration, after one warm-up.")
 @click.option("--modes", default="sgbm3way,sgbm,bm", show_default=True, callback=name_list,
               help="Matcher modes of the speed section (comma-separated; hh and hh4 are slow).")
-@click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets"]),
-              help="Run only these sections (repeatable); default all.")
+@click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets", "lengths"]),
+              help="Run only these sections (repeatable); default paper, speed and datasets "
+                   "(lengths: rendered known lengths, uwrange against the OpenCV glue, only "
+                   "when named).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               callback=output_folder, help="Write bench.json, plots and the calibrations here.")
 @click.option("--calib", "calib_path", type=click.Path(dir_okay=False, path_type=Path),
@@ -56,7 +61,13 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, calib_path, use_masks,
     Tables 3-4 with our refraction models as extra rows, times ROI vs full-frame matching and
     evaluates disparity/depth metrics; on any other folder (Middlebury, KITTI or rendered
     layout) it evaluates the metrics only. With --calib it times your own scenes (one folder
-    per pair) against the OpenCV glue.
+    per pair) against the OpenCV glue. --section lengths measures rendered known lengths
+    (scale bars, fish-like bodies) with uwrange and with the plain OpenCV glue.
+
+    \b
+    Examples:
+      uwrange bench --out bench_out
+      uwrange bench --section lengths --out lengths_out
     """
     from uwrange.bench.options import BenchOptions
     from uwrange.bench.run import format_report, run_bench, write_plots
