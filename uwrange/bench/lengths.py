@@ -9,7 +9,8 @@ whose two ends both cameras see is measured
 - by uwrange with both images' points given (the exact right projections),
 - by the plain OpenCV glue (:func:`glue_points`): the calibration file's K, D, R, T as
   ``cv2.stereoCalibrate`` gives them, ``cv2.undistortPoints`` and ``cv2.triangulatePoints``
-  on the same two points, **both images' points given** (the exact right projections),
+  on the same two points, **both images' points given** (the exact right projections); only
+  with a calibration OpenCV can use (:data:`GLUE_MODELS`),
 
 with each calibration (the in-water Zhang calibration, and the refractive one where it can be
 made). Reported: median and worst |error| % against distance and angle, the share of lengths
@@ -41,6 +42,9 @@ METHODS = ("uwrange, left only", "uwrange, both given", "OpenCV glue, both given
 #: Working range of the finder on the rendered set (its nearest and farthest ends).
 LENGTHS_MIN_DISTANCE_M = 0.3
 LENGTHS_MAX_DISTANCE_M = 7.0
+#: Calibrations plain OpenCV can use as they are (pinhole + distortion): a refractive
+#: (``raytrace``) file's K, D are the lenses in air, meaningless without its ports.
+GLUE_MODELS = ("none", "watercal")
 #: The end points given are the exact projections: no click noise enters the intervals.
 CLICK_NOISE_PX = 0.0
 #: The issue's targets hold over 0-45 degrees to the image plane; 60 degrees is reported apart.
@@ -153,6 +157,8 @@ def length_rows(root: str | Path, calibs: dict[str, StereoCalibration], *,
                     "angle_deg": float(record["angle_deg"]), "truth_m": float(record["length_m"])}
             for cal_name, calib in calibs.items():
                 for method in METHODS:
+                    if method.startswith("OpenCV") and calib.refraction_model not in GLUE_MODELS:
+                        continue
                     row = {**base, "calibration": cal_name, "method": method}
                     try:
                         if method.startswith("OpenCV"):
@@ -297,6 +303,7 @@ def format_lengths(section: dict[str, Any]) -> list[str]:
         found = a.get("right_error_px")
         lines.append(f"{s['calibration'][:25]:<26}{s['method']:<26}{s['kind']:<6}"
                      + "".join(f"{c:>16}" for c in cells)
+                     + f"{a['accepted']:>5}/{a['n']:<3}"
                      + (f"{100 * a['coverage']:6.0f}%{a['halfwidth_over_median_error']:7.2f}"
                         if "coverage" in a else f"{'':>14}")
                      + (f"{found['median']:9.3f}/{found['p95']:.3f}" if found else ""))

@@ -16,7 +16,12 @@ from uwrange.synth.bundle import (
     write_length_set,
     write_scene,
 )
-from uwrange.synth.lengths import DEFAULT_ANGLES_DEG, DEFAULT_DISTANCES_M, LENGTH_KINDS
+from uwrange.synth.lengths import (
+    DEFAULT_ANGLES_DEG,
+    DEFAULT_DISTANCES_M,
+    LENGTH_KINDS,
+    length_set_specs,
+)
 from uwrange.synth.medium import WATER_TYPES
 from uwrange.synth.rig import default_rig
 from uwrange.synth.scenes import PipeSceneSpec
@@ -155,11 +160,9 @@ def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, width, hei
       uwrange synth lengths lengths_set
       uwrange synth lengths held_out --distance 1,3 --kind bar --seed 7
     """
+    specs = length_set_specs(distances_m, kinds, angles_deg, water, seed)
     rig = _rig("water", water_index, width, height)
-    total = len(distances_m) * len(kinds)
-    with click.progressbar(length=total, label="rendering length scenes",
+    with click.progressbar(length=len(specs), label="rendering length scenes",
                            file=click.get_text_stream("stderr")) as bar:
-        write_length_set(out_dir, rig, distances_m=distances_m, kinds=kinds,
-                         angles_deg=angles_deg, water=water, seed=seed,
-                         progress=lambda _label: bar.update(1))
-    click.echo(f"wrote {total} length scenes to {out_dir}")
+        write_length_set(out_dir, rig, specs, progress=lambda _label: bar.update(1))
+    click.echo(f"wrote {len(specs)} length scenes to {out_dir}")

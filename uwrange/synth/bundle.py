@@ -29,13 +29,11 @@ from uwrange.synth.calibset import (
     sample_board_poses,
 )
 from uwrange.synth.lengths import (
-    DEFAULT_ANGLES_DEG,
-    DEFAULT_DISTANCES_M,
-    LENGTH_KINDS,
     LENGTHS_FORMAT,
     LengthSceneSpec,
     end_truth,
     length_scene,
+    length_set_specs,
 )
 from uwrange.synth.render import render_stereo
 from uwrange.synth.rig import StereoRig, default_rig
@@ -239,17 +237,23 @@ def write_length_scene(out_dir: str | Path, rig: StereoRig, spec: LengthSceneSpe
     return out_dir
 
 
-def write_length_set(root: str | Path, rig: StereoRig, *,
-                     distances_m: tuple[float, ...] = DEFAULT_DISTANCES_M,
-                     kinds: tuple[str, ...] = LENGTH_KINDS,
-                     angles_deg: tuple[float, ...] = DEFAULT_ANGLES_DEG, water: str = "clear",
-                     seed: int = 0, progress: Progress | None = None) -> Path:
-    """Render one length scene per distance and kind into ``root/<kind>_<distance>/``.
+def write_length_set(root: str | Path, rig: StereoRig, specs: list[LengthSceneSpec] | None = None,
+                     *, seed: int = 0, progress: Progress | None = None) -> Path:
+    """Render length scenes into ``root/<kind>_<distance>/``, the set whole or not at all.
 
-    Raises
-    ------
-    InputError
-        A distance, angle count or kind out of range (before anything is rendered).
+    Parameters
+    ----------
+    root : path
+        Folder to (re)create.
+    rig : StereoRig
+        A rig in water.
+    specs : list of LengthSceneSpec, optional
+        Default: :func:`~uwrange.synth.lengths.length_set_specs` with ``seed`` (7 distances
+        0.5-5 m, bars and fish, six angles 0-60 degrees).
+    seed : int, optional
+        Seed of the default set.
+    progress : callable, optional
+        Called with a label after each scene.
 
     Returns
     -------
@@ -257,8 +261,7 @@ def write_length_set(root: str | Path, rig: StereoRig, *,
         ``root``.
     """
     root = Path(root)
-    specs = [LengthSceneSpec(float(d), kind, tuple(angles_deg), water, seed)
-             for d in distances_m for kind in kinds]  # every spec checked before rendering
+    specs = length_set_specs(seed=seed) if specs is None else specs
     # The set appears whole (replacing an older one) or not at all.
     with atomic_folder(root, replace=True) as tmp:
         for spec in specs:

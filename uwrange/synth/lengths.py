@@ -30,6 +30,7 @@ from uwrange.synth.render import BoardTexture, Scene, trace_nearest
 from uwrange.synth.rig import StereoRig
 
 __all__ = ["Ellipsoid", "LengthObject", "LengthSceneSpec", "length_scene", "end_truth",
+           "length_set_specs",
            "LENGTH_KINDS", "DEFAULT_ANGLES_DEG", "DEFAULT_DISTANCES_M", "LENGTHS_FORMAT"]
 
 LENGTH_KINDS = ("bar", "fish")
@@ -41,11 +42,13 @@ LENGTHS_FORMAT = "uwrange-synth-lengths/1"
 
 #: Object length as a fraction of the distance: six objects fit the in-water field of view
 #: (about 1.04 d wide, 0.78 d high) in a 2 x 3 grid at every angle up to 60 degrees.
-_LENGTH_PER_M = 0.32
+_LENGTH_PER_M = 0.28
 #: Marker square (one of the 2 x 2) as a fraction of the distance: about 15 px in water.
 _MARKER_PER_M = 0.012
-#: Grid of aims (fractions of width, height of the left image) for up to six objects.
-_SLOTS = ((0.3, 0.2), (0.7, 0.2), (0.3, 0.5), (0.7, 0.5), (0.3, 0.8), (0.7, 0.8))
+#: Grid of aims (fractions of width, height of the left image) for up to six objects; the
+#: left column sits right of centre-left because the right image sees everything shifted left
+#: by the disparity (about 12 % of the width at 0.5 m).
+_SLOTS = ((0.34, 0.2), (0.7, 0.2), (0.34, 0.5), (0.7, 0.5), (0.34, 0.8), (0.7, 0.8))
 #: An end is visible when the ray through its exact pixel hits it first (to 10 micrometres).
 _VISIBLE_TOL_M = 1e-5
 
@@ -175,6 +178,14 @@ class LengthSceneSpec:
                                     roll_deg=float(rng.uniform(-20.0, 20.0)),
                                     near_end_right=bool(k % 2)))
         return out
+
+
+def length_set_specs(distances_m=DEFAULT_DISTANCES_M, kinds=LENGTH_KINDS,
+                     angles_deg=DEFAULT_ANGLES_DEG, water: str = "clear", seed: int = 0
+                     ) -> list[LengthSceneSpec]:
+    """One :class:`LengthSceneSpec` per distance and kind (checked: raises InputError)."""
+    return [LengthSceneSpec(float(d), kind, tuple(float(a) for a in angles_deg), water, seed)
+            for d in distances_m for kind in kinds]
 
 
 def _centre_at(rig: StereoRig, frac_uv: tuple[float, float], depth_m: float) -> np.ndarray:
