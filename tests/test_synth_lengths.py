@@ -75,9 +75,7 @@ def test_hidden_end_is_flagged(rig):
 def test_fish_ends_are_on_the_body_and_the_fin(rig):
     scene, lengths = length_scene(rig, LengthSceneSpec(2.0, "fish", angles_deg=(0.0, 45.0)))
     body, fin = scene.objects[0], scene.objects[1]
-    for r in lengths:
-        snout, fork = (np.array(e["xyz_m"]) for e in r["ends"])
-        assert r["kind"] == "fish"
+    assert [r["kind"] for r in lengths] == ["fish", "fish"]
     snout, fork = (np.array(e["xyz_m"]) for e in lengths[0]["ends"])
     q = ((snout - body.centre) @ body.rotation) / body.semi_axes
     assert np.dot(q, q) == pytest.approx(1.0, abs=1e-12)
@@ -89,6 +87,8 @@ def test_fish_ends_are_on_the_body_and_the_fin(rig):
     ({"distance_m": 1.0, "kind": "eel"}, "kind"),
     ({"distance_m": 1.0, "angles_deg": ()}, "angles"),
     ({"distance_m": 1.0, "water": "air"}, "water type"),
+    ({"distance_m": 1.0, "seed": -1}, "seed"),
+    ({"distance_m": 1.0, "angles_deg": (0.0, 90.0)}, "angle"),
 ])
 def test_bad_specs(kwargs, needle):
     with pytest.raises(InputError, match=needle):
@@ -136,6 +136,8 @@ def test_cli_renders_a_small_set(tmp_path):
     (["--distance", "1,x"], "--distance"),
     (["--angle", "0,1,2,3,4,5,6"], "angles"),
     (["--distance", "50"], "distance"),
+    (["--angle", "10,-5"], "angle"),
+    (["--seed", "-3"], "seed"),
 ])
 def test_cli_bad_input_one_line(tmp_path, args, needle):
     res = CliRunner().invoke(main, ["synth", "lengths", str(tmp_path / "out"), "--width", "160",

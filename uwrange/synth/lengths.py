@@ -165,6 +165,9 @@ class LengthSceneSpec:
             raise InputError(f"expected 1-{len(_SLOTS)} angles, got {len(self.angles_deg)}")
         if self.water == "air":
             raise InputError("expected a water type for a length scene, got 'air'")
+        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
+            raise InputError(f"expected a seed >= 0, got {self.seed!r}")
+        self.objects()  # every object checked (angles) before anything is rendered
 
     def objects(self) -> list[LengthObject]:
         """The scene's objects, drawn reproducibly from the seed."""
@@ -209,7 +212,7 @@ def _frame(obj: LengthObject) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _bar(obj: LengthObject, centre: np.ndarray, marker_m: float, ids: list[int]
          ) -> tuple[list[SceneObject], np.ndarray]:
-    u, v, n = _frame(obj)
+    u, _, n = _frame(obj)
     half = obj.length_m / 2
     ends = np.stack([centre - half * u, centre + half * u]) + 1e-4 * n
     width = max(0.08 * obj.length_m, 3.6 * marker_m)
