@@ -19,7 +19,7 @@ LAYERS = {
     "io": 2, "models": 2,
     "optics": 3, "viz": 3,
     "calib": 4,
-    "stereo": 5, "segment": 5,
+    "stereo": 5, "segment": 5, "sync": 5,
     "pipeline": 6,
     "synth": 7,
     "bench": 8, "training": 8,

@@ -7,7 +7,8 @@ built-in (``ValueError`` or ``OSError``) so Python callers can catch what they e
 
 Messages follow the pattern "expected X, got Y" and, where possible, say what to do.
 
-Exit statuses (``docs/errors.md``): 0 done, 1 ran but found nothing (:class:`NoTargetError`),
+Exit statuses (``docs/errors.md``): 0 done, 1 ran but found nothing (:class:`NoTargetError`,
+:class:`NoSignalError`),
 2 bad input (every other :class:`UwrangeError`, click usage errors), 3 the environment failed
 (:class:`EnvironmentFault`: disk full, read-only file system, no permission, out of memory,
 standard output closed) or an internal error, 130 interrupted.
@@ -27,6 +28,7 @@ __all__ = [
     "CalibrationFileError",
     "ModelError",
     "NoTargetError",
+    "NoSignalError",
     "DatasetError",
     "ConfigError",
     "EnvironmentFault",
@@ -70,6 +72,12 @@ class ModelError(UwrangeError, ValueError):
 
 class NoTargetError(UwrangeError):
     """No target of the requested class was found (exit status 1: a result, not misuse)."""
+
+    exit_code = 1
+
+
+class NoSignalError(UwrangeError):
+    """Two streams share no signal to synchronise them by (exit status 1: a result, not misuse)."""
 
     exit_code = 1
 

@@ -34,6 +34,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                       "Compare an air and a water calibration (the paper's f_water / f_air)."),
     "export": ("uwrange.cli.export", "export",
                "Export a calibration for ROS (camera_info), OpenCV, Middlebury or as JSON."),
+    "sync": ("uwrange.cli.sync", "sync",
+             "Time offset of two free-running videos (flash, sound, image), its drift, checked."),
     "measure": ("uwrange.cli.measure", "measure",
                 "Range the targets of a stereo pair or a sequence: rectify, segment, ROI SGBM, Z = fT/d."),
     "segment": ("uwrange.cli.segment", "segment",

@@ -31,7 +31,7 @@ import glob as globlib
 import math
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -49,6 +49,8 @@ __all__ = [
     "Position",
     "open_source",
     "parse_position",
+    "read_video",
+    "video_info",
     "source_kind",
 ]
 
@@ -258,6 +260,51 @@ def _open_video(path: str):
     count = int(round(cap.get(cv2.CAP_PROP_FRAME_COUNT)))
     fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
     return cap, (count if count > 0 else None), fps
+
+
+def video_info(path: str | os.PathLike) -> tuple[int | None, float | None, tuple[int, int]]:
+    """Frame count (None when the file does not say), frame rate and ``(width, height)``.
+
+    Raises
+    ------
+    ImageError
+        No such file, or a file OpenCV cannot open as a video.
+    """
+    import cv2
+
+    cap, count, fps = _open_video(os.fspath(path))
+    try:
+        size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    finally:
+        cap.release()
+    return count, fps, size
+
+
+def read_video(path: str | os.PathLike, *, keep: Callable[[int], bool] | None = None
+               ) -> Iterator[tuple[int, np.ndarray | None]]:
+    """Decode one video in order: ``(index, BGR frame)``, the frame None where ``keep`` says no.
+
+    Every frame is grabbed (so indices stay exact); only those ``keep(index)`` accepts are
+    decoded to BGR. The stream ends at the first frame that cannot be grabbed.
+
+    Raises
+    ------
+    ImageError
+        No such file, or a file OpenCV cannot open as a video.
+    """
+    cap = _open_video(os.fspath(path))[0]
+    try:
+        index = 0
+        while cap.grab():
+            frame = None
+            if keep is None or keep(index):
+                ok, frame = cap.retrieve()
+                if not ok:
+                    return
+            yield index, frame
+            index += 1
+    finally:
+        cap.release()
 
 
 def _split(image: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,1 @@
+"""Synchronisation of two free-running videos: offset, drift, geometric check (docs/sync.md)."""
