@@ -196,3 +196,16 @@ def test_correlation_recovers_a_sub_sample_lag():
     c = correlate(signal(t), signal(t - 3.37), 20)  # right[i + 3.37] = left[i]
     assert c.lag_int == 3 and c.lag == pytest.approx(3.37, abs=0.01)
     assert c.peak > 0.99
+
+
+def test_sound_tracks_give_a_sub_frame_offset(tmp_path):
+    pytest.importorskip("av")
+    spec = SyncVideoSpec(offset_frames=2.37, sound_clicks_s=(0.5, 1.7, 2.2), seed=9)
+    pair = render_sync_videos(tmp_path, spec)
+    doc = _json(pair)
+    assert doc["method"] == "audio"
+    assert doc["offset_frames"] == pytest.approx(2.37, abs=0.01)
+    by_method = {e["method"]: e for e in doc["estimates"]}
+    assert by_method["image"]["offset_frames"] == pytest.approx(2.37, abs=0.1)
+    res = _cli(pair.left, pair.right, "--json", "--no-audio")
+    assert json.loads(res.stdout)["method"] == "image"

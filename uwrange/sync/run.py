@@ -262,7 +262,8 @@ def sync_videos(left: str | os.PathLike, right: str | os.PathLike, *,
     max_offset : int, optional
         Largest ``|offset|`` searched, frames; default half the shorter video.
     audio : bool, optional
-        Use the sound tracks when PyAV is installed and both files have one.
+        Use the sound tracks when PyAV is installed and both files have one (confidence:
+        :func:`uwrange.sync.audio.gcc_phat`).
     progress : callable, optional
         ``progress(done, total)`` while the videos are decoded.
 
@@ -303,11 +304,11 @@ def sync_videos(left: str | os.PathLike, right: str | os.PathLike, *,
     if flash is not None:
         estimates.append(flash)
     if audio:
-        from uwrange.sync.audio import audio_estimate
+        from uwrange.sync.audio import audio_estimate  # PyAV loads only here
 
         sound, note = audio_estimate(left, right, fps=sig_l.fps, max_offset_s=max_offset / sig_l.fps)
         if sound is not None:
-            estimates.append(sound)
+            estimates.append(Estimate("audio", *sound))
         elif note:
             warnings.append(note)
     image, image_drift = _image_estimate(sig_l, sig_r, max_offset, min_overlap)

@@ -66,6 +66,10 @@ class SyncVideoSpec:
         Texture, trajectory and noise.
     subframes : int
         Time samples per exposure (motion blur).
+    sound_clicks_s : tuple of float
+        Clicks (30 ms noise bursts) heard by both cameras; with any, the videos are written
+        as ``.mkv`` (FFV1) with a 16 kHz sound track through PyAV (each camera samples the sound on
+        its own clock, with its own microphone noise).
     """
 
     frames_left: int = 90
@@ -86,6 +90,7 @@ class SyncVideoSpec:
     static: bool = False
     seed: int = 0
     subframes: int = 4
+    sound_clicks_s: tuple[float, ...] = ()
 
     def truth_offset(self, left_frame: float) -> float:
         """The true ``offset_frames`` at left frame ``left_frame``."""
@@ -217,9 +222,59 @@ def _write_video(path: Path, frames, spec: SyncVideoSpec) -> None:
             writer.release()
 
 
+#: Sample rate of the rendered sound tracks.
+SOUND_RATE_HZ = 16000
+
+
+def _sound(spec: SyncVideoSpec, side: str, seconds: float, rng: np.random.Generator
+           ) -> np.ndarray:
+    """One camera's sound track (float in [-1, 1]) sampled on its own clock."""
+    src = np.random.default_rng(spec.seed + 500)
+    grid = np.arange(-2.0, seconds + 2.0, 1.0 / SOUND_RATE_HZ)
+    source = np.zeros_like(grid)
+    for click in spec.sound_clicks_s:
+        k = int(round((click + 2.0) * SOUND_RATE_HZ))
+        burst = src.normal(0, 0.3, int(0.03 * SOUND_RATE_HZ)) * np.exp(
+            -np.arange(int(0.03 * SOUND_RATE_HZ)) / (0.008 * SOUND_RATE_HZ))
+        source[k:k + burst.size] += burst[: max(0, source.size - k)]
+    n = np.arange(int(seconds * SOUND_RATE_HZ))
+    if side == "left":
+        t = n / SOUND_RATE_HZ
+    else:  # stream time n / rate is real time (n / rate fps - o) / (fps (1 + drift))
+        t = (n / SOUND_RATE_HZ * spec.fps - spec.offset_frames) / (spec.fps * (1 + spec.drift))
+    return np.clip(np.interp(t, grid, source) + rng.normal(0, 0.003, n.size), -1, 1)
+
+
+def _write_with_sound(path: Path, frames, sound: np.ndarray, spec: SyncVideoSpec) -> None:
+    import av
+
+    with atomic_path(path) as tmp:
+        with av.open(str(tmp), "w", format="matroska") as out:
+            video = out.add_stream("ffv1", rate=int(round(spec.fps)))  # lossless
+            video.width, video.height = spec.image_size
+            video.pix_fmt = "yuv420p"
+            audio = out.add_stream("pcm_s16le", rate=SOUND_RATE_HZ)
+            audio.layout = "mono"
+            for frame in frames:
+                for packet in video.encode(av.VideoFrame.from_ndarray(frame, format="bgr24")):
+                    out.mux(packet)
+            for packet in video.encode(None):
+                out.mux(packet)
+            pcm = np.round(sound * 32767).astype(np.int16)[None, :]
+            chunk = av.AudioFrame.from_ndarray(pcm, format="s16", layout="mono")
+            chunk.sample_rate, chunk.pts = SOUND_RATE_HZ, 0
+            for packet in audio.encode(chunk):
+                out.mux(packet)
+            for packet in audio.encode(None):
+                out.mux(packet)
+
+
 def render_sync_videos(folder: str | os.PathLike, spec: SyncVideoSpec = SyncVideoSpec()
                        ) -> SyncVideoPair:
     """Write ``left.avi`` and ``right.avi`` (MJPG) of ``spec`` into ``folder``.
+
+    With ``spec.sound_clicks_s`` the files are ``left.mkv`` and ``right.mkv`` (FFV1 and a
+    16 kHz PCM sound track, through PyAV).
 
     Returns
     -------
@@ -240,6 +295,12 @@ def render_sync_videos(folder: str | os.PathLike, spec: SyncVideoSpec = SyncVide
     paths = {}
     for k, side in enumerate(("left", "right")):
         rng = np.random.default_rng(spec.seed * 7 + 100 + k)
-        paths[side] = out / f"{side}.avi"
-        _write_video(paths[side], _frames(spec, scene, side, rng), spec)
+        frames = _frames(spec, scene, side, rng)
+        if spec.sound_clicks_s:
+            paths[side] = out / f"{side}.mkv"
+            n = spec.frames_left if side == "left" else spec.frames_right
+            _write_with_sound(paths[side], frames, _sound(spec, side, n / spec.fps, rng), spec)
+        else:
+            paths[side] = out / f"{side}.avi"
+            _write_video(paths[side], frames, spec)
     return SyncVideoPair(paths["left"], paths["right"], spec, sync_rig_calibration(spec))
