@@ -140,9 +140,9 @@ def board_poses(result: "CalibrationResult") -> tuple[list[np.ndarray], list[np.
         return ([np.asarray(r, float).reshape(3) for r in result.board_rvecs],
                 [np.asarray(t, float).reshape(3) for t in result.board_tvecs])
     c = result.calibration
-    obj = result.views.board.object_points().astype(np.float64)
     rv, tv = [], []
-    for pts in result.views.left_px:
+    for k, pts in enumerate(result.views.left_px):
+        obj = result.views.object_points(k, np.float64)
         ok, r, t = cv2.solvePnP(obj, np.asarray(pts, np.float64).reshape(-1, 1, 2), c.K_left,
                                 c.dist_left)
         rv.append(r.reshape(3))
@@ -165,10 +165,10 @@ def reprojection(result: "CalibrationResult") -> dict[str, list[np.ndarray]]:
         (``x_right = R x_left + T``). Residuals are ``detected - reprojected``.
     """
     c = result.calibration
-    obj = result.views.board.object_points().astype(np.float64)
     rR = cv2.Rodrigues(c.R)[0]
     out: dict[str, list[np.ndarray]] = {"left": [], "right": []}
-    for rv, tv in zip(*board_poses(result)):
+    for k, (rv, tv) in enumerate(zip(*board_poses(result))):
+        obj = result.views.object_points(k, np.float64)
         out["left"].append(_project(obj, rv, tv, c.K_left, c.dist_left))
         r2, t2 = cv2.composeRT(rv.reshape(3, 1), tv.reshape(3, 1), rR, c.T.reshape(3, 1))[:2]
         out["right"].append(_project(obj, r2, t2, c.K_right, c.dist_right))
@@ -200,7 +200,7 @@ def stereo_parameter_std(result: "CalibrationResult") -> dict[str, np.ndarray | 
     well-posed data; a singular ``J^T J`` gives NaN.
     """
     c = result.calibration
-    obj = result.views.board.object_points().astype(np.float64)
+    objs = [result.views.object_points(k, np.float64) for k in range(len(result.views.names))]
     rv, tv = board_poses(result)
     det = np.concatenate([np.concatenate([np.asarray(l, float).reshape(-1, 2),
                                           np.asarray(r, float).reshape(-1, 2)])
@@ -224,7 +224,7 @@ def stereo_parameter_std(result: "CalibrationResult") -> dict[str, np.ndarray | 
         (K1, D1), (K2, D2), rR, T = unpack(q)
         poses = q[2 * nl + 6:].reshape(-1, 6)
         out = []
-        for pose in poses:
+        for obj, pose in zip(objs, poses):
             r, t = pose[:3].reshape(3, 1), pose[3:].reshape(3, 1)
             r2, t2 = cv2.composeRT(r, t, rR.reshape(3, 1), T.reshape(3, 1))[:2]
             out.append(_project(obj, r, t, K1, D1))

@@ -78,7 +78,8 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
     result = calibrate_views(views, distortion_model=distortion_model, prune_k=prune_k,
                              min_views=min_views, medium=medium, water_index=water_index,
                              source=f"uwrange calibrate {Path(folder).name} "
-                                    f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
+                                    + (board.describe() if hasattr(board, "describe") else
+                                       f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)"))
     if through_port_glass_m is not None:
         # Imported here: scipy loads only for this.
         from uwrange.calib.through_port import remove_port_plate

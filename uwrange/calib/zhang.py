@@ -119,6 +119,11 @@ class StereoViews:
         Views dropped during detection (not found, duplicate).
     warnings : tuple of str
         Quality remarks (blur, small boards, coverage).
+    ids : tuple of ndarray or None
+        Per view, the board corner index of each corner (ChArUco views show a subset of the
+        board's corners); None: every view holds all corners in order.
+    partial_views : int
+        Views that show only part of the board (ChArUco: a chessboard detector needs it all).
     """
 
     names: tuple[str, ...]
@@ -129,13 +134,22 @@ class StereoViews:
     board: BoardSpec
     rejected: tuple[RejectedView, ...] = ()
     warnings: tuple[str, ...] = ()
+    ids: tuple[np.ndarray, ...] | None = None
+    partial_views: int = 0
 
     def subset(self, keep: list[int]) -> "StereoViews":
         """The views at indices ``keep``."""
         return StereoViews(tuple(self.names[i] for i in keep), tuple(self.left_px[i] for i in keep),
                            tuple(self.right_px[i] for i in keep),
                            tuple(self.methods[i] for i in keep), self.image_size, self.board,
-                           self.rejected, self.warnings)
+                           self.rejected, self.warnings,
+                           None if self.ids is None else tuple(self.ids[i] for i in keep),
+                           self.partial_views)
+
+    def object_points(self, k: int, dtype: type = np.float32) -> np.ndarray:
+        """Board-frame points (N, 3) of view ``k``'s corners, in their order."""
+        obj = self.board.object_points(dtype)
+        return obj if self.ids is None else obj[self.ids[k]]
 
 
 @dataclass(frozen=True)
@@ -207,6 +221,7 @@ class CalibrationResult:
                          "left_edges": self.coverage_left.edge_fraction,
                          "right_edges": self.coverage_right.edge_fraction},
             "warnings": list(self.warnings),
+            "partial_views": self.views.partial_views,
             "output": None if output is None else str(output),
         }
 
@@ -312,12 +327,16 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
     """
     if not pairs:
         raise InputError("expected at least one image pair, got none")
+    if workers < 1:
+        raise InputError(f"expected at least 1 worker, got {workers}")
+    from uwrange.calib.charuco import CharucoSpec
+
+    if isinstance(board, CharucoSpec):
+        return _charuco_views(pairs, board, progress=progress, workers=workers)
     size = None
     names, lefts, rights, methods, sharp, rejected = [], [], [], [], [], []
     first_images = []
     found_any = False
-    if workers < 1:
-        raise InputError(f"expected at least 1 worker, got {workers}")
     with ThreadPoolExecutor(max_workers=workers) as pool:
         results = pool.map(lambda p: _detect_pair(p, board), pairs)
         detected = []
@@ -353,8 +372,27 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
             msg += f"; found a {hint[0]}x{hint[1]} board: did you mean --corners {hint[0]}x{hint[1]}?"
         msg += " (count inner corners, not squares; check focus and lighting)"
         raise BoardNotFoundError(msg)
+    return _checked_views(names, lefts, rights, methods, sharp, rejected, size, board)
+
+
+def _charuco_views(pairs, board, *, progress, workers) -> StereoViews:
+    from uwrange.calib.charuco import detect_charuco_views
+
+    names, lefts, rights, ids, sharp, rejected, partial, size = detect_charuco_views(
+        pairs, board, read_pair=_read_pair, progress=progress, workers=workers)
+    return _checked_views(names, lefts, rights, ["charuco+charuco"] * len(names), sharp,
+                          [RejectedView(*r) for r in rejected], size, board, ids=ids,
+                          partial=partial)
+
+
+def _checked_views(names, lefts, rights, methods, sharp, rejected, size, board, *, ids=None,
+                   partial=0) -> StereoViews:
+    """Duplicates dropped, blur and small boards flagged: the views of :func:`detect_views`."""
     warnings = []
-    dups = {**find_duplicate_views(lefts)}
+    if ids is None:
+        dups = find_duplicate_views(lefts)
+    else:  # views of different corner subsets: compared on the full board's projection
+        dups = find_duplicate_views([_full_projection(p, i, board) for p, i in zip(lefts, ids)])
     keep = [i for i in range(len(names)) if i not in dups]
     for i, j in sorted(dups.items()):
         rejected.append(RejectedView(names[i], f"duplicate of view {names[j]} (same board pose)"))
@@ -368,15 +406,25 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
             if area < SMALL_BOARD_FRACTION:
                 warnings.append(f"view {names[i]}: board covers only {area:.1%} of the image; "
                                 "move it closer")
-    views = StereoViews(tuple(names), tuple(lefts), tuple(rights), tuple(methods), size, board)
+    views = StereoViews(tuple(names), tuple(lefts), tuple(rights), tuple(methods), size, board,
+                        ids=None if ids is None else tuple(ids))
     views = views.subset(keep)
+    partial = partial - sum(1 for i in dups if ids is not None and len(ids[i]) < board.n_corners)
     return StereoViews(views.names, views.left_px, views.right_px, views.methods, size, board,
-                       tuple(rejected), tuple(warnings))
+                       tuple(rejected), tuple(warnings), views.ids, partial)
+
+
+def _full_projection(corners_px: np.ndarray, ids: np.ndarray, board: BoardSpec) -> np.ndarray:
+    """All board corners of a partial view, through the homography of the seen ones."""
+    obj = board.object_points(np.float64)[:, :2]
+    H, _ = cv2.findHomography(obj[ids], np.asarray(corners_px, np.float64))
+    if H is None:
+        return np.full((board.n_corners, 2), np.nan)
+    return cv2.perspectiveTransform(obj.reshape(-1, 1, 2), H).reshape(-1, 2)
 
 
 def _obj(views: StereoViews) -> list[np.ndarray]:
-    obj = views.board.object_points()
-    return [obj] * len(views.names)
+    return [views.object_points(k) for k in range(len(views.names))]
 
 
 def _pts(corners: tuple[np.ndarray, ...]) -> list[np.ndarray]:

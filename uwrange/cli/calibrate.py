@@ -28,8 +28,12 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 
 @click.command()
 @click.argument("folder", type=click.Path(file_okay=False))
-@click.option("--corners", required=True, help="Inner corners COLSxROWS (not squares), e.g. 10x7.")
-@click.option("--square", required=True, help="Square side with unit: 22mm, 2.2cm, 0.022m.")
+@click.option("--corners", default=None, help="Inner corners COLSxROWS (not squares), e.g. 10x7.")
+@click.option("--square", default=None, help="Square side with unit: 22mm, 2.2cm, 0.022m.")
+@click.option("--board", default=None,
+              help="A ChArUco board instead of --corners/--square (partial views are used): "
+                   "charuco:SQUARESxSQUARES,square=30mm,marker=22mm,dict=DICT_5X5_100 "
+                   "(squares, not corners).")
 @click.option("--medium", type=click.Choice(["air", "water"]), default="air", show_default=True,
               help="Where the board images were taken.")
 @click.option("--left-glob", default="left*", show_default=True)
@@ -72,16 +76,26 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="--refractive: port glass index.")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
-def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
+def calibrate(folder, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
               refractive, air_calib, air_views, air_views_bare, through_port, glass_thickness,
               glass_index, no_tilt, as_json):
-    """Stereo-calibrate from chessboard image pairs in FOLDER."""
-    cols, rows = parse_corners(corners)
-    board = BoardSpec(cols, rows, parse_length(square))
+    """Stereo-calibrate from chessboard (or ChArUco) image pairs in FOLDER.
+
+    \b
+    Examples:
+      uwrange calibrate pairs/ --corners 10x7 --square 22mm -o calib.yaml
+      uwrange calibrate pairs/ --board charuco:9x7,square=30mm,marker=22mm,dict=DICT_5X5_100
+    """
+    board = _board(corners, square, board)
     refractive_flags = refractive or air_calib or air_views or air_views_bare or no_tilt
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
                                   refractive_flags)
+    if (refractive_flags or through_port) and board.__class__ is not BoardSpec:
+        from uwrange.errors import InputError
+
+        raise InputError("expected a chessboard (--corners/--square) with --refractive or "
+                         "--through-port, got a ChArUco --board: they take whole-board views")
     if plate_m is None and (refractive_flags or glass_thickness):
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
@@ -97,6 +111,25 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
             progress=progress, workers=jobs, through_port_glass_m=plate_m,
             glass_index=glass_index)
     _print_result(result, output, as_json, format_summary)
+
+
+def _board(corners, square, board):
+    """The board of ``--corners``/``--square`` or of ``--board`` (exactly one of them)."""
+    from uwrange.errors import InputError
+
+    if board is not None:
+        if corners is not None or square is not None:
+            raise InputError("expected --board or --corners/--square, got both; a ChArUco spec "
+                             "holds its squares and their size")
+        from uwrange.calib.charuco import parse_board
+
+        return parse_board(board)
+    if corners is None or square is None:
+        given = "--corners only" if corners else "--square only" if square else "neither"
+        raise InputError("expected --corners and --square (a chessboard) or --board charuco:... "
+                         f"(a ChArUco board), got {given}")
+    cols, rows = parse_corners(corners)
+    return BoardSpec(cols, rows, parse_length(square))
 
 
 def _through_port_glass(through_port, medium, glass_thickness, distortion, refractive_flags):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import number_list, output_folder
+from uwrange.cli.options import number_list, output_file, output_folder
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
@@ -110,3 +110,25 @@ def dataset_cmd(root, views, scenes, no_calibration) -> None:
         build_calib_data(root, n_views=views, scenes=names, calibration=not no_calibration,
                          progress=lambda _label: bar.update(1))
     click.echo(f"wrote {root}")
+
+
+@synth.command("board")
+@click.argument("spec")
+@click.argument("output", type=click.Path(dir_okay=False), callback=output_file)
+@click.option("--dpi", type=click.FloatRange(50, 2400), default=300, show_default=True,
+              help="Print resolution: print at this dpi, actual size (no scaling).")
+def board_cmd(spec, output, dpi) -> None:
+    """Draw a ChArUco board SPEC to scale as a PNG to print (docs/calibration.md).
+
+    \b
+    Examples:
+      uwrange synth board charuco:9x7,square=30mm,marker=22mm,dict=DICT_5X5_100 board.png
+      uwrange synth board charuco:7x5,square=40mm,marker=30mm,dict=DICT_4X4_50 a4.png --dpi 600
+    """
+    from uwrange.calib.charuco import parse_board, write_board_png
+
+    board = parse_board(spec)
+    w, h = write_board_png(board, output, dpi=dpi)
+    click.echo(f"wrote {output}: {w}x{h} px at {dpi:g} dpi = {w / dpi * 25.4:.1f} x "
+               f"{h / dpi * 25.4:.1f} mm; print at actual size and measure a square "
+               f"(should be {board.square_m * 1e3:g} mm)")

@@ -27,6 +27,7 @@ from uwrange.synth.calibset import (
     board_corners_world,
     board_scene,
     sample_board_poses,
+    shifted_pose,
 )
 from uwrange.synth.render import render_stereo
 from uwrange.synth.rig import StereoRig, default_rig
@@ -81,8 +82,13 @@ def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
 
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
                           n_views: int = 23, seed: int = 0, supersample: int = 2,
-                          progress: Progress | None = None) -> Path:
+                          progress: Progress | None = None, partial_views: int = 0) -> Path:
     """Render ``n_views`` stereo views of a checkerboard and write them with their truth.
+
+    A :class:`~uwrange.calib.charuco.CharucoSpec` board is rendered as its ChArUco print;
+    ``partial_views`` more views then show it cut by the image border (the poses of the first
+    views moved by 35-55 % of the board's width or height in its plane, alternately left,
+    right, up and down).
 
     Parameters
     ----------
@@ -107,12 +113,28 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
     distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
     poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
     water = "clear" if rig.in_water else "air"
+    print_image = None
+    from uwrange.calib.charuco import CharucoSpec
+
+    if isinstance(board, CharucoSpec):
+        sx, sy = board.squares
+        print_image = board.cv2_board().generateImage((sx * 64, sy * 64), marginSize=0,
+                                                      borderBits=1).astype(np.float64) / 255.0
+        rng = np.random.default_rng(seed + 77)
+        for k in range(partial_views):
+            f = rng.uniform(0.35, 0.55) * (1 if k % 2 == 0 else -1)
+            fx, fy = (f, 0.0) if (k // 2) % 2 == 0 else (0.0, f)
+            poses.append(shifted_pose(board, poses[k % len(poses)], fx, fy))
+    elif partial_views:
+        raise InputError("expected partial views with a ChArUco board only (a chessboard cut by "
+                         "the image border is not detected)")
     # The whole folder appears at once, replacing an older render (make data regenerates it);
     # a failure or Ctrl-C keeps the old one.
     with atomic_folder(out_dir, replace=True) as tmp:
         views = []
         for k, pose in enumerate(poses, start=1):
-            pair = render_stereo(rig, board_scene(board, pose, water=water), supersample=supersample,
+            pair = render_stereo(rig, board_scene(board, pose, water=water,
+                                                  print_image=print_image), supersample=supersample,
                                  noise_sigma=1.2, seed=seed * 1000 + k)
             names = (f"left_{k:02d}.jpg", f"right_{k:02d}.jpg")
             for name, img in zip(names, (pair.left, pair.right)):
@@ -122,7 +144,7 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
                           "corners_left_px": rig.project("left", corners).tolist(),
                           "corners_right_px": rig.project("right", corners).tolist()})
             if progress:
-                progress(f"view {k}/{n_views}")
+                progress(f"view {k}/{len(poses)}")
         truth = {**_header(rig, "calibration"),
                  "board": {"inner_corners": [board.cols, board.rows], "square_m": board.square_m,
                            "corner_order": "row-major from the board's first inner corner, x fastest"},

@@ -19,7 +19,7 @@ from uwrange.synth.geometry import Plane
 from uwrange.synth.render import BoardTexture, Scene
 from uwrange.synth.rig import StereoRig
 
-__all__ = ["BoardPose", "board_scene", "board_corners_world", "sample_board_poses"]
+__all__ = ["BoardPose", "board_scene", "board_corners_world", "sample_board_poses", "shifted_pose"]
 
 
 #: White border around the printed squares, in squares.
@@ -60,14 +60,20 @@ def _outline_world(spec: BoardSpec, pose: BoardPose) -> np.ndarray:
     return local @ np.asarray(pose.R).T + np.asarray(pose.t)
 
 
-def board_scene(spec: BoardSpec, pose: BoardPose, *, water: str) -> Scene:
-    """A scene holding only the board (open water or a plain lab background behind it)."""
+def board_scene(spec: BoardSpec, pose: BoardPose, *, water: str,
+                print_image: np.ndarray | None = None) -> Scene:
+    """A scene holding only the board (open water or a plain lab background behind it).
+
+    ``print_image``: the board's print when it is not a plain chessboard (a ChArUco board,
+    grey in [0, 1] over its squares; :class:`~uwrange.synth.render.BoardTexture`).
+    """
     centre_local = np.array([(spec.cols - 1) * spec.square_m / 2, (spec.rows - 1) * spec.square_m / 2, 0])
     R = np.asarray(pose.R)
     board = Plane(1, "checker", point=R @ centre_local + pose.t, normal=R[:, 2], u_axis=R[:, 0],
                   half_size=_half_size_m(spec), is_target=True, name="board")
     return Scene([board], water=water, ambient=0.7, light_dir=(0.0, -0.3, -1.0),
-                 board=BoardTexture(spec.cols, spec.rows, spec.square_m, _border_m(spec)))
+                 board=BoardTexture(spec.cols, spec.rows, spec.square_m, _border_m(spec),
+                                    print_image))
 
 
 def _inside(uv: np.ndarray, size_wh: tuple[int, int], margin_px: float) -> bool:
@@ -126,3 +132,16 @@ def sample_board_poses(rig: StereoRig, spec: BoardSpec, n_views: int, *, seed: i
             raise InputError(f"expected a board pose inside both images for view {view}, found none: "
                              f"the board is too large for distances {distance_range_m} m")
     return poses
+
+
+def shifted_pose(spec: BoardSpec, pose: BoardPose, fraction_x: float, fraction_y: float = 0.0
+                 ) -> BoardPose:
+    """The pose moved in the board's own plane by fractions of the board's size.
+
+    A view moved off the image this way shows part of the board (a ChArUco board is still
+    detected; a chessboard is not).
+    """
+    R = np.asarray(pose.R)
+    dx = fraction_x * (spec.cols + 1) * spec.square_m
+    dy = fraction_y * (spec.rows + 1) * spec.square_m
+    return BoardPose(R, np.asarray(pose.t) + R[:, 0] * dx + R[:, 1] * dy)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from uwrange.errors import InputError
@@ -33,12 +34,18 @@ _CHUNK = 600_000
 
 @dataclass(frozen=True)
 class BoardTexture:
-    """Checkerboard print on a :class:`~uwrange.synth.geometry.Plane` (material 'checker')."""
+    """Checkerboard print on a :class:`~uwrange.synth.geometry.Plane` (material 'checker').
+
+    ``print_image``: another print of the same squares (a ChArUco board), grey (H, W) in
+    [0, 1], spanning exactly the ``(cols + 1) x (rows + 1)`` squares (its top-left at board
+    coordinates ``(-square_m, -square_m)``); the border stays white.
+    """
 
     cols: int
     rows: int
     square_m: float
     border_m: float
+    print_image: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -105,6 +112,21 @@ class StereoRender:
     target_mask: np.ndarray
 
 
+def print_albedo(uv_m: np.ndarray, board: BoardTexture, *, black: float = 0.06,
+                 white: float = 0.86) -> np.ndarray:
+    """Albedo (N, 3) of a board's ``print_image`` at board coordinates (bilinear; white outside)."""
+    img = board.print_image
+    h, w = img.shape
+    px_per_m = w / ((board.cols + 1) * board.square_m)
+    xy = ((np.asarray(uv_m, np.float64) + board.square_m) * px_per_m - 0.5).astype(np.float32)
+    count, width = xy.shape[0], 4096
+    pad = (-count) % width
+    maps = np.pad(xy, ((0, pad), (0, 0)), constant_values=-10).reshape(-1, width, 2)
+    value = cv2.remap(img.astype(np.float32), maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_CONSTANT, borderValue=1.0).reshape(-1)[:count]
+    return np.repeat((black + (white - black) * value.astype(np.float64))[:, None], 3, axis=1)
+
+
 def trace_nearest(objects: list[SceneObject], o: np.ndarray, w: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Nearest hit distance ``t`` (inf = miss) and the index into ``objects`` (-1 = miss)."""
@@ -149,8 +171,11 @@ def _shade(scene: Scene, o, w, t, idx) -> np.ndarray:
             b = scene.board
             # The plane's uv origin is the rectangle centre; the board's is inner corner (0, 0).
             centre_uv = np.array([(b.cols - 1) * b.square_m / 2, (b.rows - 1) * b.square_m / 2])
-            albedo = checkerboard_albedo(uv + centre_uv, square_m=b.square_m, cols=b.cols,
-                                         rows=b.rows, border_m=b.border_m)
+            if b.print_image is None:
+                albedo = checkerboard_albedo(uv + centre_uv, square_m=b.square_m, cols=b.cols,
+                                             rows=b.rows, border_m=b.border_m)
+            else:
+                albedo = print_albedo(uv + centre_uv, b)
         else:
             albedo = material_albedo(obj.material, uv)
         lambert = np.clip(normal @ light, 0.0, None)
