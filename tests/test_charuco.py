@@ -149,3 +149,43 @@ def test_synth_board_command(tmp_path):
     # 7 x 5 squares of 40 mm and 2 x 10 mm margin, each rounded to whole dots at 100 dpi
     assert "1180x865 px at 100 dpi = 299.7 x 219.7 mm" in res.output
     assert "should be 40 mm" in res.output and out.is_file()
+
+
+@pytest.mark.slow
+def test_rendered_set_with_partial_views_calibrates_like_a_chessboard_set(tmp_path):
+    """A rendered ChArUco set (8 whole views + 6 cut by the image border) and a chessboard set
+    of the same 8 poses, bare lenses in air (the pinhole model is then exact: truth known).
+
+    Tolerance 0.6 %: at 640 x 480 with 24-corner boards, corner noise of 0.2-0.25 px (both
+    detectors, measured against the truth) gives f and B errors of 0.1-0.5 % for either
+    board (docs/calibration.md); the 0.1 % of the issue needs more views or pixels.
+    """
+    from uwrange.synth.bundle import write_calibration_set
+    from uwrange.synth.rig import default_rig
+    from uwrange.calib.board import detect_corners
+
+    rig = replace(default_rig((640, 480)), port_left=None, port_right=None)
+    charuco = parse_board(SPEC)
+    chess = BoardSpec(6, 4, 0.04)
+    write_calibration_set(tmp_path / "charuco", rig, board=charuco, n_views=8, seed=3,
+                          partial_views=6)
+    write_calibration_set(tmp_path / "chess", rig, board=chess, n_views=8, seed=3)
+    f_true, b_true = rig.left.K[0, 0], float(np.linalg.norm(rig.T))
+    errors = {}
+    for name, board in (("chess", chess), ("charuco", charuco)):
+        pairs = find_image_pairs(tmp_path / name)
+        views = detect_views(pairs, board)
+        c = calibrate_views(views, min_views=6).calibration
+        errors[name] = (c.K_left[0, 0] / f_true - 1, c.baseline_m / b_true - 1)
+        if name == "charuco":
+            truth = json.loads((tmp_path / name / "truth.json").read_text())
+            cut = [v["left"] for v in truth["views"] if not np.all(
+                (np.array(v["corners_left_px"]) >= 0) & (np.array(v["corners_left_px"]) < [640, 480]))]
+            used_cut = [n for n in views.names if n + ".jpg" in cut]
+            assert len(used_cut) >= 4 and views.partial_views >= len(used_cut)
+            # a chessboard detector cannot use them: the whole board is not in view
+            for n in used_cut:
+                img = cv2.imread(str(tmp_path / name / (n + ".jpg")), cv2.IMREAD_GRAYSCALE)
+                assert not detect_corners(img, chess.pattern_size).found
+    for name, (df, db) in errors.items():
+        assert abs(df) < 0.006 and abs(db) < 0.006, (name, errors)

@@ -80,15 +80,42 @@ def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
         raise os_error(exc, "writing", path) from exc
 
 
+def _cut_pose(rig: StereoRig, board: BoardSpec, pose, k: int):
+    """``pose`` moved in the board's plane (direction ``k mod 4`` first, then the others) until
+    25-70 % of the corners fall outside the left image and at least 8 stay inside both.
+
+    Raises
+    ------
+    InputError
+        No such shift (the board is far smaller or larger than the image).
+    """
+    directions = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+    for direction, step in ((directions[(k + j) % 4], step) for j in range(4)
+                            for step in np.arange(0.1, 3.0, 0.05)):
+        moved = shifted_pose(board, pose, direction[0] * step, direction[1] * step)
+        corners = board_corners_world(board, moved)
+        inside = []
+        for side in ("left", "right"):
+            w, h = rig.camera(side)[0].image_size
+            uv = rig.project(side, corners)
+            inside.append(np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 2) & (uv[:, 1] >= 2)
+                          & (uv[:, 0] <= w - 3) & (uv[:, 1] <= h - 3))
+        out = 1.0 - inside[0].mean()
+        if 0.25 <= out <= 0.7 and np.sum(inside[0] & inside[1]) >= 8:
+            return moved
+    raise InputError(f"expected a shift that cuts the board by the image border, got none for "
+                     f"view {k}")
+
+
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
                           n_views: int = 23, seed: int = 0, supersample: int = 2,
                           progress: Progress | None = None, partial_views: int = 0) -> Path:
     """Render ``n_views`` stereo views of a checkerboard and write them with their truth.
 
     A :class:`~uwrange.calib.charuco.CharucoSpec` board is rendered as its ChArUco print;
-    ``partial_views`` more views then show it cut by the image border (the poses of the first
-    views moved by 35-55 % of the board's width or height in its plane, alternately left,
-    right, up and down).
+    ``partial_views`` more views then show it cut by the image border: the poses of the first
+    views moved in the board's plane, alternately left, right, up and down, until 25-70 % of
+    its corners leave the left image (:func:`_cut_pose`).
 
     Parameters
     ----------
@@ -120,11 +147,8 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
         sx, sy = board.squares
         print_image = board.cv2_board().generateImage((sx * 64, sy * 64), marginSize=0,
                                                       borderBits=1).astype(np.float64) / 255.0
-        rng = np.random.default_rng(seed + 77)
         for k in range(partial_views):
-            f = rng.uniform(0.35, 0.55) * (1 if k % 2 == 0 else -1)
-            fx, fy = (f, 0.0) if (k // 2) % 2 == 0 else (0.0, f)
-            poses.append(shifted_pose(board, poses[k % len(poses)], fx, fy))
+            poses.append(_cut_pose(rig, board, poses[k % len(poses)], k))
     elif partial_views:
         raise InputError("expected partial views with a ChArUco board only (a chessboard cut by "
                          "the image border is not detected)")
