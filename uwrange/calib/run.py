@@ -24,7 +24,7 @@ from uwrange.calib.zhang import (
     find_image_pairs,
 )
 
-__all__ = ["run_calibration"]
+__all__ = ["run_calibration", "run_video_calibration"]
 
 
 def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
@@ -93,3 +93,40 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
     if report_dir is not None:
         write_report(result, report_dir, pairs=pairs)
     return result
+
+
+def run_video_calibration(left_video: str | os.PathLike, right_video: str | os.PathLike,
+                          board: BoardSpec, *, output: str | os.PathLike,
+                          offset_frames: float = 0.0, every: int = 1, max_views: int = 40,
+                          medium: str = "air", distortion_model: str = "standard",
+                          prune_k: float | None = DEFAULT_PRUNE_K,
+                          min_views: int = DEFAULT_MIN_VIEWS, water_index: float | None = None,
+                          report_dir: str | os.PathLike | None = None,
+                          progress: ProgressFn | None = None):
+    """Calibrate from two videos of a waved board (:mod:`uwrange.calib.video`) and write the file.
+
+    Returns
+    -------
+    (CalibrationResult, VideoSelection, list of str)
+        The calibration, how its views were chosen, and the coverage advice.
+
+    Raises
+    ------
+    InputError, ImageError, BoardNotFoundError, CalibrationError
+        See :func:`~uwrange.calib.video.views_from_videos` and :func:`calibrate_views`.
+    """
+    from uwrange.calib.video import coverage_advice, views_from_videos
+
+    views, selection = views_from_videos(left_video, right_video, board,
+                                         offset_frames=offset_frames, every=every,
+                                         max_views=max_views, progress=progress)
+    result = calibrate_views(views, distortion_model=distortion_model, prune_k=prune_k,
+                             min_views=min_views, medium=medium, water_index=water_index,
+                             source=f"uwrange calibrate {Path(left_video).name} "
+                                    f"{Path(right_video).name} (offset {selection.offset_frames:+d})")
+    advice = coverage_advice(result.views, result.board_rvecs)
+    result = dataclasses.replace(result, warnings=(*result.warnings, *advice))
+    write_calibration(result.calibration, output)
+    if report_dir is not None:
+        write_report(result, report_dir, pairs=None)
+    return result, selection, advice

@@ -6,6 +6,8 @@ line and exit status 2 by :class:`uwrange.cli.UwrangeGroup`.
 
 from __future__ import annotations
 
+import os
+
 import click
 
 from uwrange.calib.board import BoardSpec, parse_corners, parse_length
@@ -27,7 +29,14 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 
 
 @click.command()
-@click.argument("folder", type=click.Path(file_okay=False))
+@click.argument("sources", nargs=-1, required=True, type=click.Path())
+@click.option("--offset", "offset_frames", type=float, default=0.0, show_default=True,
+              help="Two videos: right frame i + OFFSET shows left frame i (uwrange sync); "
+                   "rounded to a whole frame.")
+@click.option("--every", type=click.IntRange(1, None), default=1, show_default=True,
+              help="Two videos: look at every N-th frame.")
+@click.option("--max-views", type=click.IntRange(6, 500), default=40, show_default=True,
+              help="Two videos: most views kept (the most different poses).")
 @click.option("--corners", default=None, help="Inner corners COLSxROWS (not squares), e.g. 10x7.")
 @click.option("--square", default=None, help="Square side with unit: 22mm, 2.2cm, 0.022m.")
 @click.option("--board", default=None,
@@ -76,18 +85,35 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="--refractive: port glass index.")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
-def calibrate(folder, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
+def calibrate(sources, offset_frames, every, max_views, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
               refractive, air_calib, air_views, air_views_bare, through_port, glass_thickness,
               glass_index, no_tilt, as_json):
-    """Stereo-calibrate from chessboard (or ChArUco) image pairs in FOLDER.
+    """Stereo-calibrate from chessboard (or ChArUco) image pairs in a FOLDER, or from two videos.
+
+    SOURCES: a folder of left/right images, or LEFT_VIDEO RIGHT_VIDEO of a board waved in
+    front of the rig (frames paired by --offset; the sharp, different views are kept).
 
     \b
     Examples:
       uwrange calibrate pairs/ --corners 10x7 --square 22mm -o calib.yaml
       uwrange calibrate pairs/ --board charuco:9x7,square=30mm,marker=22mm,dict=DICT_5X5_100
+      uwrange calibrate left.mp4 right.mp4 --offset 12.4 --corners 10x7 --square 22mm
     """
     board = _board(corners, square, board)
+    if len(sources) == 2:
+        _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
+                          distortion, None if no_prune else prune_k, min_views, water_index,
+                          report_dir, as_json)
+        return
+    if len(sources) != 1:
+        raise click.UsageError(f"expected a FOLDER or LEFT_VIDEO RIGHT_VIDEO, got "
+                               f"{len(sources)} arguments")
+    folder = sources[0]
+    if not os.path.isdir(folder) and os.path.exists(folder):
+        raise click.BadParameter(f"expected a folder of board images, got the file {folder} "
+                                 "(two videos are given as LEFT_VIDEO RIGHT_VIDEO)",
+                                 param_hint="SOURCES")
     refractive_flags = refractive or air_calib or air_views or air_views_bare or no_tilt
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
                                   refractive_flags)
@@ -111,6 +137,30 @@ def calibrate(folder, corners, square, board, medium, left_glob, right_glob, sid
             progress=progress, workers=jobs, through_port_glass_m=plate_m,
             glass_index=glass_index)
     _print_result(result, output, as_json, format_summary)
+
+
+def _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
+                      distortion, prune_k, min_views, water_index, report_dir, as_json):
+    from uwrange.calib.run import run_video_calibration
+    from uwrange.io.sources import source_kind
+
+    left, right = sources
+    for path in sources:
+        if source_kind(path) != "video":
+            raise click.BadParameter(f"expected two videos (.mp4, .avi, ...), got {path}",
+                                     param_hint="SOURCES")
+    with Progress("reading videos", unit="pairs") as progress:
+        result, selection, _ = run_video_calibration(
+            left, right, board, output=output, offset_frames=offset_frames, every=every,
+            max_views=max_views, medium=medium, distortion_model=distortion, prune_k=prune_k,
+            min_views=min_views, water_index=water_index, report_dir=report_dir,
+            progress=progress)
+    if as_json:
+        echo_json({**result.summary(output), "video": selection.as_dict()}, indent=2)
+    else:
+        click.echo(selection.describe())
+        click.echo(format_summary(result))
+        click.echo(f"wrote {output}")
 
 
 def _board(corners, square, board):

@@ -31,7 +31,8 @@ from uwrange.errors import InputError
 from uwrange.io.atomic import atomic_path
 from uwrange.synth.textures import periodic_fbm_tile
 
-__all__ = ["SyncVideoSpec", "SyncVideoPair", "render_sync_videos", "sync_rig_calibration"]
+__all__ = ["SyncVideoSpec", "SyncVideoPair", "render_sync_videos", "sync_rig_calibration",
+           "BoardVideoSpec", "render_board_videos"]
 
 
 @dataclass(frozen=True)
@@ -304,3 +305,119 @@ def render_sync_videos(folder: str | os.PathLike, spec: SyncVideoSpec = SyncVide
             paths[side] = out / f"{side}.avi"
             _write_video(paths[side], frames, spec)
     return SyncVideoPair(paths["left"], paths["right"], spec, sync_rig_calibration(spec))
+
+
+@dataclass(frozen=True)
+class BoardVideoSpec:
+    """Two videos of a board waved in front of an ideal pinhole rig (exact corners).
+
+    The board visits ``key_poses`` (centre in fractions of the left image, distance in m,
+    tilt about x and y in degrees), held still for ``hold`` frames at each and moved between
+    them over ``move`` frames; every ``blur_every``-th frame is blurred (a Gaussian of
+    ``blur_sigma_px``: a waved board's motion blur). Right frame ``i + offset_frames`` shows
+    left frame ``i`` (a whole number). Images are warps of the board's print through each
+    camera's homography ``K [r1 r2 t]``: a pinhole without distortion, focal ``focal_px``,
+    baseline ``baseline_m``.
+    """
+
+    image_size: tuple[int, int] = (640, 480)
+    focal_px: float = 500.0
+    baseline_m: float = 0.08
+    fps: float = 30.0
+    key_poses: tuple[tuple[float, float, float, float, float], ...] = (
+        (0.5, 0.5, 0.45, 0, 0), (0.3, 0.3, 0.5, 30, -20), (0.7, 0.3, 0.5, -25, 30),
+        (0.7, 0.7, 0.4, 20, 35), (0.3, 0.7, 0.4, -30, -30), (0.5, 0.5, 0.7, 35, 0),
+        (0.35, 0.5, 0.38, 0, 40), (0.65, 0.5, 0.38, 10, -40), (0.5, 0.3, 0.6, -40, 10),
+        (0.5, 0.7, 0.6, 40, -10), (0.2, 0.2, 0.6, 15, 15), (0.8, 0.8, 0.6, -15, -15),
+        (0.8, 0.2, 0.6, 15, -15), (0.2, 0.8, 0.6, -15, 15))
+    hold: int = 4
+    move: int = 4
+    offset_frames: int = 0
+    blur_every: int = 7
+    blur_sigma_px: float = 2.5
+    noise_sigma: float = 1.0
+    seed: int = 0
+
+
+def _board_print(board, px_per_square: int) -> tuple[np.ndarray, np.ndarray]:
+    """The board's print (grey uint8) and the matrix from print pixels to board metres."""
+    from uwrange.calib.charuco import CharucoSpec
+
+    sx, sy = board.cols + 1, board.rows + 1
+    margin = px_per_square // 2
+    if isinstance(board, CharucoSpec):
+        img = board.cv2_board().generateImage((sx * px_per_square, sy * px_per_square),
+                                              marginSize=0, borderBits=1)
+    else:
+        yy, xx = np.mgrid[0:sy * px_per_square, 0:sx * px_per_square] // px_per_square
+        img = np.where((xx + yy) % 2 == 0, 0, 255).astype(np.uint8)
+    img = cv2.copyMakeBorder(img, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255)
+    m_per_px = board.square_m / px_per_square
+    # print pixel p (centre at p + 0.5) -> board x = (p + 0.5 - margin) m_per_px - square
+    A = np.array([[m_per_px, 0, (0.5 - margin) * m_per_px - board.square_m],
+                  [0, m_per_px, (0.5 - margin) * m_per_px - board.square_m], [0, 0, 1]])
+    return img, A
+
+
+def _pose(board, spec: BoardVideoSpec, key) -> tuple[np.ndarray, np.ndarray]:
+    fu, fv, z, tilt_x, tilt_y = key
+    R = cv2.Rodrigues(np.radians([tilt_x, tilt_y, 0.0]))[0]
+    w, h = spec.image_size
+    centre = np.array([(fu * w - (w - 1) / 2) * z / spec.focal_px,
+                       (fv * h - (h - 1) / 2) * z / spec.focal_px, z])
+    mid = np.array([(board.cols - 1) * board.square_m / 2, (board.rows - 1) * board.square_m / 2, 0])
+    return R, centre - R @ mid
+
+
+def render_board_videos(folder: str | os.PathLike, board, spec: BoardVideoSpec = BoardVideoSpec()
+                        ) -> tuple[Path, Path, StereoCalibration, list[int]]:
+    """Write ``left.avi`` and ``right.avi`` (MJPG) of the waved board into ``folder``.
+
+    Returns
+    -------
+    (Path, Path, StereoCalibration, list of int)
+        The videos, the rig's exact calibration and the left frames that were blurred.
+    """
+    w, h = spec.image_size
+    K = np.array([[spec.focal_px, 0, (w - 1) / 2], [0, spec.focal_px, (h - 1) / 2], [0, 0, 1]])
+    T = np.array([-spec.baseline_m, 0.0, 0.0])
+    sync = SyncVideoSpec(image_size=spec.image_size, focal_px=spec.focal_px,
+                         baseline_m=spec.baseline_m, fps=spec.fps)
+    calib = sync_rig_calibration(sync)
+    img, A = _board_print(board, 48)
+    S2 = np.array([[2.0, 0, 0.5], [0, 2.0, 0.5], [0, 0, 1]])
+    poses = []
+    keys = [_pose(board, spec, k) for k in spec.key_poses]
+    for a, b in zip(keys, keys[1:] + keys[:1]):
+        poses += [a] * spec.hold
+        ra, rb = cv2.Rodrigues(a[0])[0].ravel(), cv2.Rodrigues(b[0])[0].ravel()
+        for s in (np.arange(1, spec.move + 1) / (spec.move + 1)):
+            poses.append((cv2.Rodrigues((1 - s) * ra + s * rb)[0], (1 - s) * a[1] + s * b[1]))
+    blurred = [i for i in range(len(poses)) if spec.blur_every and i % spec.blur_every == 3]
+    rng = np.random.default_rng(spec.seed)
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for side, shift in (("left", 0), ("right", spec.offset_frames)):
+        frames = []
+        n = len(poses) + abs(spec.offset_frames)
+        for j in range(n):
+            i = j - shift  # the left frame this one shows
+            k = min(max(i, 0), len(poses) - 1)
+            R, t = poses[k]
+            if side == "right":
+                t = t + T
+            # drawn at twice the size and averaged down (anti-aliased); pixel centres at
+            # integers: u2 = 2 u + 0.5
+            H = S2 @ K @ np.column_stack([R[:, 0], R[:, 1], t]) @ A
+            frame = cv2.resize(cv2.warpPerspective(img, H, (2 * w, 2 * h), flags=cv2.INTER_LINEAR,
+                                                   borderValue=110).astype(np.float32),
+                               (w, h), interpolation=cv2.INTER_AREA).astype(np.float64)
+            if k in blurred:
+                frame = cv2.GaussianBlur(frame, (0, 0), spec.blur_sigma_px)
+            frame = np.clip(np.round(0.2 * 255 + 0.6 * frame + rng.normal(0, spec.noise_sigma,
+                                                                            frame.shape)), 0, 255)
+            frames.append(cv2.cvtColor(frame.astype(np.uint8), cv2.COLOR_GRAY2BGR))
+        paths.append(out / f"{side}.avi")
+        _write_video(paths[-1], iter(frames), sync)
+    return paths[0], paths[1], calib, blurred
