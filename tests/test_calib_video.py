@@ -78,3 +78,13 @@ def test_bad_video_input(tmp_path, case, words):
     assert res.exit_code == 2, res.output
     assert words in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_selection_options_are_checked(tmp_path):
+    from uwrange.calib.video import views_from_videos
+    from uwrange.errors import InputError
+
+    left, right = _blank_videos(tmp_path)
+    for kwargs in ({"every": 0}, {"max_views": 5}):
+        with pytest.raises(InputError, match="expected --every >= 1"):
+            views_from_videos(left, right, parse_board(SPEC), **kwargs)

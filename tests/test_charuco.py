@@ -189,3 +189,13 @@ def test_rendered_set_with_partial_views_calibrates_like_a_chessboard_set(tmp_pa
                 assert not detect_corners(img, chess.pattern_size).found
     for name, (df, db) in errors.items():
         assert abs(df) < 0.006 and abs(db) < 0.006, (name, errors)
+
+
+def test_partial_views_need_a_charuco_board(tmp_path):
+    from uwrange.synth.bundle import write_calibration_set
+    from uwrange.synth.rig import default_rig
+
+    with pytest.raises(InputError, match="partial views with a ChArUco board only"):
+        write_calibration_set(tmp_path / "x", default_rig((160, 120)), board=BoardSpec(6, 4, 0.04),
+                              n_views=1, partial_views=2)
+    assert not (tmp_path / "x").exists()

@@ -209,3 +209,22 @@ def test_sound_tracks_give_a_sub_frame_offset(tmp_path):
     assert by_method["image"]["offset_frames"] == pytest.approx(2.37, abs=0.1)
     res = _cli(pair.left, pair.right, "--json", "--no-audio")
     assert json.loads(res.stdout)["method"] == "image"
+
+
+def test_calibration_of_another_size_is_refused(pairs, tmp_path):
+    from dataclasses import replace as dc_replace
+
+    from uwrange.synth.videos import sync_rig_calibration
+
+    pair, _ = pairs["integer"]
+    other = write_calibration(sync_rig_calibration(dc_replace(pair.spec, image_size=(320, 240))),
+                              tmp_path / "big.yaml")
+    res = _cli(pair.left, pair.right, "--calib", other)
+    assert res.exit_code == 2 and "the calibrated size" in res.stderr
+
+
+def test_renderer_refuses_too_short_videos(tmp_path):
+    from uwrange.errors import InputError
+
+    with pytest.raises(InputError, match="at least 2 frames"):
+        render_sync_videos(tmp_path, SyncVideoSpec(frames_right=1))
