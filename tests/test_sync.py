@@ -98,7 +98,8 @@ def test_drift_from_the_image_signal(pairs):
     assert doc["offset_frames"] == pytest.approx(1.3, abs=0.1)
     drift = doc["drift"]
     assert drift["significant"]
-    assert drift["drift_ppm"] == pytest.approx(4000, rel=0.1)
+    # two 40-frame windows 78 frames apart, each offset to ~0.03 frame: ~25 % (docs/sync.md)
+    assert drift["drift_ppm"] == pytest.approx(4000, rel=0.3)
     for key, frame in (("offset_frames_start", 0), ("offset_frames_end", 1)):
         truth = pair.spec.truth_offset(drift["left_frames"][frame])
         assert drift[key] == pytest.approx(truth, abs=0.1)
