@@ -40,6 +40,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
               "Does a calibration still fit the rig? Vertical residual of features in footage."),
     "calib-diff": ("uwrange.cli.check", "calib_diff",
                    "Projection and depth difference of two calibrations (before/after), chart."),
+    "sync": ("uwrange.cli.sync", "sync",
+             "Time offset of two free-running videos (flash, sound, image), its drift, checked."),
     "measure": ("uwrange.cli.measure", "measure",
                 "Range the targets of a stereo pair or a sequence: rectify, segment, ROI SGBM, Z = fT/d."),
     "length": ("uwrange.cli.points", "length",

@@ -178,10 +178,18 @@ def card_option(help_text: str = "The model's card (YAML) when it is not next to
     return click.option("--card", type=click.Path(path_type=Path), help=help_text)
 
 
-def board_options(*, required: bool = True) -> Callable:
-    """``--corners COLSxROWS`` and ``--square SIZE``: the checkerboard (calibrate, synth)."""
-    corners = dict(required=True) if required else dict(default="10x7", show_default=True)
-    square = dict(required=True) if required else dict(default="22mm", show_default=True)
+def board_options(*, required: bool | None = True) -> Callable:
+    """``--corners COLSxROWS`` and ``--square SIZE``: the checkerboard (calibrate, synth).
+
+    ``required``: True, both must be given; False, the bundled board's 10x7 and 22 mm are the
+    defaults; None, both default to None (another option, such as ``--board``, may say it).
+    """
+    if required is None:
+        corners = square = dict(default=None)
+    elif required:
+        corners = square = dict(required=True)
+    else:
+        corners, square = dict(default="10x7", show_default=True), dict(default="22mm", show_default=True)
 
     def decorate(f: Callable) -> Callable:
         f = click.option("--square", **square,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import board_options, examples, number_list, output_folder, parse_numbers
+from uwrange.cli.options import board_options, examples, number_list, output_file, output_folder, parse_numbers
 from uwrange.synth.bundle import (
     BUNDLED_SCENES,
     WATER_INDEX,
@@ -172,3 +172,26 @@ def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, width, hei
                            file=click.get_text_stream("stderr")) as bar:
         write_length_set(out_dir, rig, specs, progress=lambda _label: bar.update(1))
     click.echo(f"wrote {len(specs)} length scenes to {out_dir}")
+
+
+@synth.command("board", epilog=examples(
+    "uwrange synth board charuco:9x7,square=30mm,marker=22mm,dict=DICT_5X5_100 board.png --dpi 300"))
+@click.argument("spec")
+@click.argument("output", type=click.Path(dir_okay=False), callback=output_file)
+@click.option("--dpi", type=click.FloatRange(50, 2400), default=300, show_default=True,
+              help="Print resolution: print at this dpi, actual size (no scaling).")
+def board_cmd(spec, output, dpi) -> None:
+    """Draw a ChArUco board SPEC to scale as a PNG to print (docs/calibration.md).
+
+    \b
+    Examples:
+      uwrange synth board charuco:9x7,square=30mm,marker=22mm,dict=DICT_5X5_100 board.png
+      uwrange synth board charuco:7x5,square=40mm,marker=30mm,dict=DICT_4X4_50 a4.png --dpi 600
+    """
+    from uwrange.calib.charuco import parse_board, write_board_png
+
+    board = parse_board(spec)
+    w, h = write_board_png(board, output, dpi=dpi)
+    click.echo(f"wrote {output}: {w}x{h} px at {dpi:g} dpi = {w / dpi * 25.4:.1f} x "
+               f"{h / dpi * 25.4:.1f} mm; print at actual size and measure a square "
+               f"(should be {board.square_m * 1e3:g} mm)")

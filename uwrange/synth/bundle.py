@@ -27,6 +27,7 @@ from uwrange.synth.calibset import (
     board_corners_world,
     board_scene,
     sample_board_poses,
+    shifted_pose,
 )
 from uwrange.synth.lengths import (
     LENGTHS_FORMAT,
@@ -87,10 +88,42 @@ def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
         raise os_error(exc, "writing", path) from exc
 
 
+def _cut_pose(rig: StereoRig, board: BoardSpec, pose, k: int):
+    """``pose`` moved in the board's plane (direction ``k mod 4`` first, then the others) until
+    25-70 % of the corners fall outside the left image and at least 8 stay inside both.
+
+    Raises
+    ------
+    InputError
+        No such shift (the board is far smaller or larger than the image).
+    """
+    directions = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+    for direction, step in ((directions[(k + j) % 4], step) for j in range(4)
+                            for step in np.arange(0.1, 3.0, 0.05)):
+        moved = shifted_pose(board, pose, direction[0] * step, direction[1] * step)
+        corners = board_corners_world(board, moved)
+        inside = []
+        for side in ("left", "right"):
+            w, h = rig.camera(side)[0].image_size
+            uv = rig.project(side, corners)
+            inside.append(np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 2) & (uv[:, 1] >= 2)
+                          & (uv[:, 0] <= w - 3) & (uv[:, 1] <= h - 3))
+        out = 1.0 - inside[0].mean()
+        if 0.25 <= out <= 0.7 and np.sum(inside[0] & inside[1]) >= 8:
+            return moved
+    raise InputError(f"expected a shift that cuts the board by the image border, got none for "
+                     f"view {k}")
+
+
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
                           n_views: int = 23, seed: int = 0, supersample: int = 2,
-                          progress: Progress | None = None) -> Path:
+                          progress: Progress | None = None, partial_views: int = 0) -> Path:
     """Render ``n_views`` stereo views of a checkerboard and write them with their truth.
+
+    A :class:`~uwrange.calib.charuco.CharucoSpec` board is rendered as its ChArUco print;
+    ``partial_views`` more views then show it cut by the image border: the poses of the first
+    views moved in the board's plane, alternately left, right, up and down, until 25-70 % of
+    its corners leave the left image (:func:`_cut_pose`).
 
     Parameters
     ----------
@@ -115,12 +148,25 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
     distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
     poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
     water = "clear" if rig.in_water else "air"
+    print_image = None
+    from uwrange.calib.charuco import CharucoSpec
+
+    if isinstance(board, CharucoSpec):
+        sx, sy = board.squares
+        print_image = board.cv2_board().generateImage((sx * 64, sy * 64), marginSize=0,
+                                                      borderBits=1).astype(np.float64) / 255.0
+        for k in range(partial_views):
+            poses.append(_cut_pose(rig, board, poses[k % len(poses)], k))
+    elif partial_views:
+        raise InputError("expected partial views with a ChArUco board only (a chessboard cut by "
+                         "the image border is not detected)")
     # The whole folder appears at once, replacing an older render (make data regenerates it);
     # a failure or Ctrl-C keeps the old one.
     with atomic_folder(out_dir, replace=True) as tmp:
         views = []
         for k, pose in enumerate(poses, start=1):
-            pair = render_stereo(rig, board_scene(board, pose, water=water), supersample=supersample,
+            pair = render_stereo(rig, board_scene(board, pose, water=water,
+                                                  print_image=print_image), supersample=supersample,
                                  noise_sigma=1.2, seed=seed * 1000 + k)
             names = (f"left_{k:02d}.jpg", f"right_{k:02d}.jpg")
             for name, img in zip(names, (pair.left, pair.right)):
@@ -130,7 +176,7 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
                           "corners_left_px": rig.project("left", corners).tolist(),
                           "corners_right_px": rig.project("right", corners).tolist()})
             if progress:
-                progress(f"view {k}/{n_views}")
+                progress(f"view {k}/{len(poses)}")
         truth = {**_header(rig, "calibration"),
                  "board": {"inner_corners": [board.cols, board.rows], "square_m": board.square_m,
                            "corner_order": "row-major from the board's first inner corner, x fastest"},
