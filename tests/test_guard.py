@@ -345,6 +345,32 @@ def _case_chart(command):
     return case
 
 
+def _case_sync(tmp_path, scene, force):
+    left = tmp_path / "left.mp4"
+    left.write_bytes(b"not decoded: refused before")
+    if force:
+        return ("sync", left, left, "-o", left, "--force"), tmp_path
+    (tmp_path / "offset.json").write_text("mine")
+    return ("sync", left, left, "-o", tmp_path / "offset.json"), tmp_path
+
+
+def _case_points(command):
+    def case(tmp_path, scene, force):
+        out = tmp_path / "out"
+        out.mkdir()
+        d = scene["dir"]
+        pick = (("--from", "150,110", "--to", "170,110") if command == "length"
+                else ("--point", "160,120"))
+        base = (command, d / "left.jpg", d / "right.jpg", "--calib", scene["calib"], *pick,
+                "--out", out, "--min-distance", "0.25", "--max-distance", "5")
+        if force:  # the run config saved under result.json, the name the run writes last
+            (out / "result.json").write_text('{"min_distance_m": 0.25}')
+            return base + ("--config", out / "result.json", "--force"), out
+        (out / "result.json").write_text("mine")
+        return base, out
+    return case
+
+
 def _case_synth(sub, extra):
     def case(tmp_path, scene, force):
         out = tmp_path / "out"
@@ -360,10 +386,14 @@ CASES = {
     "calibrate": _case_calibrate, "refract": _case_refract, "export": _case_export,
     "measure": _case_measure, "segment": _case_segment, "train": _case_train,
     "bench": _case_bench, "import": _case_import, "check": _case_chart("check"),
-    "calib-diff": _case_chart("calib-diff"),
+    "calib-diff": _case_chart("calib-diff"), "sync": _case_sync,
+    "length": _case_points("length"), "points": _case_points("points"),
     "synth calib": _case_synth("calib", ("--views", "1", "--width", "96", "--height", "72")),
     "synth scene": _case_synth("scene", ("--distance", "0.8", "--width", "96", "--height", "72")),
     "synth dataset": None,  # its sub-folders: below
+    "synth lengths": _case_synth("lengths", ("--distance", "0.5", "--angle", "0", "--kind",
+                                             "bar", "--width", "96", "--height", "72")),
+    "synth board": None,  # below: one output file, no input
 }
 
 
@@ -409,3 +439,11 @@ def test_path_roles_split_inputs_and_outputs():
                                            "mask_path": Path("m.png"), "out_dir": Path("o")})
     assert inputs == [Path("l.png"), Path("r.png"), Path("m.png")]
     assert outputs == [(Path("o"), "folder")]
+
+
+def test_synth_board_keeps_an_existing_file(tmp_path):
+    png = tmp_path / "board.png"
+    png.write_bytes(b"mine")
+    _refused(_cli("synth", "board", "charuco:5x4,square=30mm,marker=22mm,dict=DICT_5X5_100",
+                  png), "add --force")
+    assert png.read_bytes() == b"mine"

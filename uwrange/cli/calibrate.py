@@ -6,6 +6,8 @@ line and exit status 2 by :class:`uwrange.cli.UwrangeGroup`.
 
 from __future__ import annotations
 
+import os
+
 import click
 
 from uwrange.calib.board import BoardSpec, parse_corners, parse_length
@@ -50,10 +52,23 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.command(epilog=examples(
     "uwrange calibrate calib_data/water --corners 10x7 --square 22mm --medium water "
     "--water-index 1.34 -o water.yaml --report-dir report",
-    "uwrange calibrate calib_data/air --corners 10x7 --square 22mm -o air.yaml"))
+    "uwrange calibrate left.mp4 right.mp4 --offset 3 --board "
+    "charuco:8x6,square=30mm,marker=22mm,dict=DICT_5X5_100 -o rig.yaml"))
 @guarded()
-@click.argument("folder", type=click.Path(file_okay=False))
-@board_options()
+@click.argument("sources", nargs=-1, required=True, type=click.Path())
+@click.option("--offset", "offset_frames", type=Quantity("a frame offset", "frames"),
+              default=0.0, show_default=True,
+              help="Two videos: right frame i + OFFSET shows left frame i (uwrange sync); "
+                   "rounded to a whole frame.")
+@click.option("--every", type=click.IntRange(1, None), default=1, show_default=True,
+              help="Two videos: look at every N-th frame.")
+@click.option("--max-views", type=click.IntRange(6, 500), default=40, show_default=True,
+              help="Two videos: most views kept (the most different poses).")
+@board_options(required=None)
+@click.option("--board", default=None,
+              help="A ChArUco board instead of --corners/--square (partial views are used): "
+                   "charuco:SQUARESxSQUARES,square=30mm,marker=22mm,dict=DICT_5X5_100 "
+                   "(squares, not corners).")
 @click.option("--medium", type=click.Choice(["air", "water"]), default="air", show_default=True,
               help="Where the board images were taken.")
 @click.option("--left-glob", default="left*", show_default=True)
@@ -98,16 +113,43 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="--refractive: port glass index.")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
-def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_side, frame_glob,
+def calibrate(sources, offset_frames, every, max_views, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
               refractive, air_calib, air_views, air_views_bare, through_port, glass_thickness,
               glass_index, no_tilt, as_json):
-    """Stereo-calibrate from chessboard image pairs in FOLDER."""
-    cols, rows = parse_corners(corners)
-    board = BoardSpec(cols, rows, parse_length(square))
+    """Stereo-calibrate from chessboard (or ChArUco) image pairs in a FOLDER, or from two videos.
+
+    SOURCES: a folder of left/right images, or LEFT_VIDEO RIGHT_VIDEO of a board waved in
+    front of the rig (frames paired by --offset; the sharp, different views are kept).
+
+    \b
+    Examples:
+      uwrange calibrate pairs/ --corners 10x7 --square 22mm -o calib.yaml
+      uwrange calibrate pairs/ --board charuco:9x7,square=30mm,marker=22mm,dict=DICT_5X5_100
+      uwrange calibrate left.mp4 right.mp4 --offset 12.4 --corners 10x7 --square 22mm
+    """
+    board = _board(corners, square, board)
+    if len(sources) == 2:
+        _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
+                          distortion, None if no_prune else prune_k, min_views, water_index,
+                          report_dir, as_json)
+        return
+    if len(sources) != 1:
+        raise click.UsageError(f"expected a FOLDER or LEFT_VIDEO RIGHT_VIDEO, got "
+                               f"{len(sources)} arguments")
+    folder = sources[0]
+    if not os.path.isdir(folder) and os.path.exists(folder):
+        raise click.BadParameter(f"expected a folder of board images, got the file {folder} "
+                                 "(two videos are given as LEFT_VIDEO RIGHT_VIDEO)",
+                                 param_hint="SOURCES")
     refractive_flags = refractive or air_calib or air_views or air_views_bare or no_tilt
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
                                   refractive_flags)
+    if (refractive_flags or through_port) and board.__class__ is not BoardSpec:
+        from uwrange.errors import InputError
+
+        raise InputError("expected a chessboard (--corners/--square) with --refractive or "
+                         "--through-port, got a ChArUco --board: they take whole-board views")
     if plate_m is None and (refractive_flags or glass_thickness):
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
@@ -123,6 +165,49 @@ def calibrate(folder, corners, square, medium, left_glob, right_glob, side_by_si
             progress=progress, workers=jobs, through_port_glass_m=plate_m,
             glass_index=glass_index)
     _print_result(result, output, as_json, format_summary)
+
+
+def _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
+                      distortion, prune_k, min_views, water_index, report_dir, as_json):
+    from uwrange.calib.run import run_video_calibration
+    from uwrange.io.sources import source_kind
+
+    left, right = sources
+    for path in sources:
+        if source_kind(path) != "video":
+            raise click.BadParameter(f"expected two videos (.mp4, .avi, ...), got {path}",
+                                     param_hint="SOURCES")
+    with Progress("reading videos", unit="pairs") as progress:
+        result, selection, _ = run_video_calibration(
+            left, right, board, output=output, offset_frames=offset_frames, every=every,
+            max_views=max_views, medium=medium, distortion_model=distortion, prune_k=prune_k,
+            min_views=min_views, water_index=water_index, report_dir=report_dir,
+            progress=progress)
+    if as_json:
+        echo_json({**result.summary(output), "video": selection.as_dict()}, indent=2)
+    else:
+        click.echo(selection.describe())
+        click.echo(format_summary(result))
+        click.echo(f"wrote {output}")
+
+
+def _board(corners, square, board):
+    """The board of ``--corners``/``--square`` or of ``--board`` (exactly one of them)."""
+    from uwrange.errors import InputError
+
+    if board is not None:
+        if corners is not None or square is not None:
+            raise InputError("expected --board or --corners/--square, got both; a ChArUco spec "
+                             "holds its squares and their size")
+        from uwrange.calib.charuco import parse_board
+
+        return parse_board(board)
+    if corners is None or square is None:
+        given = "--corners only" if corners else "--square only" if square else "neither"
+        raise InputError("expected --corners and --square (a chessboard) or --board charuco:... "
+                         f"(a ChArUco board), got {given}")
+    cols, rows = parse_corners(corners)
+    return BoardSpec(cols, rows, parse_length(square))
 
 
 def _through_port_glass(through_port, medium, glass_thickness, distortion, refractive_flags):

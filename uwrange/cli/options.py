@@ -257,7 +257,7 @@ class Quantity(click.ParamType):
             return f"{'>' if self.lo_open else '>='} {_fmt(self.lo)}{u}"
         if self.hi is not None:
             return f"{'<' if self.hi_open else '<='} {_fmt(self.hi)}{u}"
-        return f"any finite value{u}"
+        return f"(finite, in {self.unit})" if self.unit else "(finite)"
 
     def _number(self, value: Any, param, ctx) -> float:
         try:
@@ -498,10 +498,18 @@ def card_option(help_text: str = "The model's card (YAML) when it is not next to
     return click.option("--card", type=click.Path(path_type=Path), help=help_text)
 
 
-def board_options(*, required: bool = True) -> Callable:
-    """``--corners COLSxROWS`` and ``--square SIZE``: the checkerboard (calibrate, synth)."""
-    corners = dict(required=True) if required else dict(default="10x7", show_default=True)
-    square = dict(required=True) if required else dict(default="22mm", show_default=True)
+def board_options(*, required: bool | None = True) -> Callable:
+    """``--corners COLSxROWS`` and ``--square SIZE``: the checkerboard (calibrate, synth).
+
+    ``required``: True, both must be given; False, the bundled board's 10x7 and 22 mm are the
+    defaults; None, both default to None (another option, such as ``--board``, may say it).
+    """
+    if required is None:
+        corners = square = dict(default=None)
+    elif required:
+        corners = square = dict(required=True)
+    else:
+        corners, square = dict(default="10x7", show_default=True), dict(default="22mm", show_default=True)
 
     def decorate(f: Callable) -> Callable:
         f = click.option("--square", **square,

@@ -27,12 +27,21 @@ from uwrange.synth.calibset import (
     board_corners_world,
     board_scene,
     sample_board_poses,
+    shifted_pose,
+)
+from uwrange.synth.lengths import (
+    LENGTHS_FORMAT,
+    LengthSceneSpec,
+    end_truth,
+    length_scene,
+    length_set_specs,
 )
 from uwrange.synth.render import render_stereo
 from uwrange.synth.rig import StereoRig, default_rig
 from uwrange.synth.scenes import PipeSceneSpec, pipe_scene
 
-__all__ = ["write_calibration_set", "write_scene", "build_calib_data", "BUNDLED_SCENES",
+__all__ = ["write_calibration_set", "write_scene", "write_length_scene", "write_length_set",
+           "build_calib_data", "BUNDLED_SCENES",
            "DEPTH_UNIT_M", "WATER_INDEX", "TRUTH_FORMAT"]
 
 #: Depth PNG unit: 0.1 mm, so uint16 covers 0-6.55 m; beyond is stored as 0 (no truth).
@@ -79,10 +88,42 @@ def _imwrite(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
         raise os_error(exc, "writing", path) from exc
 
 
+def _cut_pose(rig: StereoRig, board: BoardSpec, pose, k: int):
+    """``pose`` moved in the board's plane (direction ``k mod 4`` first, then the others) until
+    25-70 % of the corners fall outside the left image and at least 8 stay inside both.
+
+    Raises
+    ------
+    InputError
+        No such shift (the board is far smaller or larger than the image).
+    """
+    directions = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+    for direction, step in ((directions[(k + j) % 4], step) for j in range(4)
+                            for step in np.arange(0.1, 3.0, 0.05)):
+        moved = shifted_pose(board, pose, direction[0] * step, direction[1] * step)
+        corners = board_corners_world(board, moved)
+        inside = []
+        for side in ("left", "right"):
+            w, h = rig.camera(side)[0].image_size
+            uv = rig.project(side, corners)
+            inside.append(np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 2) & (uv[:, 1] >= 2)
+                          & (uv[:, 0] <= w - 3) & (uv[:, 1] <= h - 3))
+        out = 1.0 - inside[0].mean()
+        if 0.25 <= out <= 0.7 and np.sum(inside[0] & inside[1]) >= 8:
+            return moved
+    raise InputError(f"expected a shift that cuts the board by the image border, got none for "
+                     f"view {k}")
+
+
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
                           n_views: int = 23, seed: int = 0, supersample: int = 2,
-                          progress: Progress | None = None) -> Path:
+                          progress: Progress | None = None, partial_views: int = 0) -> Path:
     """Render ``n_views`` stereo views of a checkerboard and write them with their truth.
+
+    A :class:`~uwrange.calib.charuco.CharucoSpec` board is rendered as its ChArUco print;
+    ``partial_views`` more views then show it cut by the image border: the poses of the first
+    views moved in the board's plane, alternately left, right, up and down, until 25-70 % of
+    its corners leave the left image (:func:`_cut_pose`).
 
     Parameters
     ----------
@@ -108,13 +149,26 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
     distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
     poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
     water = "clear" if rig.in_water else "air"
+    print_image = None
+    from uwrange.calib.charuco import CharucoSpec
+
+    if isinstance(board, CharucoSpec):
+        sx, sy = board.squares
+        print_image = board.cv2_board().generateImage((sx * 64, sy * 64), marginSize=0,
+                                                      borderBits=1).astype(np.float64) / 255.0
+        for k in range(partial_views):
+            poses.append(_cut_pose(rig, board, poses[k % len(poses)], k))
+    elif partial_views:
+        raise InputError("expected partial views with a ChArUco board only (a chessboard cut by "
+                         "the image border is not detected)")
     # The whole folder appears at once, replacing an older render (make data regenerates it)
     # where the run's guard allows it (--force on the command line); a failure or Ctrl-C
     # keeps the old one.
     with atomic_folder(out_dir, replace=True) as tmp:
         views = []
         for k, pose in enumerate(poses, start=1):
-            pair = render_stereo(rig, board_scene(board, pose, water=water), supersample=supersample,
+            pair = render_stereo(rig, board_scene(board, pose, water=water,
+                                                  print_image=print_image), supersample=supersample,
                                  noise_sigma=1.2, seed=seed * 1000 + k)
             names = (f"left_{k:02d}.jpg", f"right_{k:02d}.jpg")
             for name, img in zip(names, (pair.left, pair.right)):
@@ -124,7 +178,7 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
                           "corners_left_px": rig.project("left", corners).tolist(),
                           "corners_right_px": rig.project("right", corners).tolist()})
             if progress:
-                progress(f"view {k}/{n_views}")
+                progress(f"view {k}/{len(poses)}")
         truth = {**_header(rig, "calibration"),
                  "board": {"inner_corners": [board.cols, board.rows], "square_m": board.square_m,
                            "corner_order": "row-major from the board's first inner corner, x fastest"},
@@ -144,11 +198,7 @@ def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, sup
                              seed=spec.seed)
         _imwrite(tmp / "left.jpg", pair.left)
         _imwrite(tmp / "right.jpg", pair.right)
-        depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)
-        depth_units = np.where(depth_units > 65535, 0, depth_units).astype(np.uint16)
-        _imwrite(tmp / "depth.png", depth_units)
-        _imwrite(tmp / "ids.png", pair.ids)
-        _imwrite(tmp / "target_mask.png", pair.target_mask.astype(np.uint8) * 255)
+        _write_depth_ids(tmp, pair)
         z = pair.depth_m[pair.target_mask]
         ys, xs = np.nonzero(pair.target_mask)
         target = {
@@ -189,4 +239,83 @@ def build_calib_data(root: str | Path, *, n_views: int = 23, scenes: list[str] |
         write_scene(root / "scenes" / name, rig_air if spec.water == "air" else rig_water, spec)
         if progress:
             progress(f"scene {name}")
+    return root
+
+
+def _write_depth_ids(tmp: Path, pair) -> None:
+    depth_units = np.where(np.isfinite(pair.depth_m), np.rint(pair.depth_m / DEPTH_UNIT_M), 0)
+    depth_units = np.where(depth_units > 65535, 0, depth_units).astype(np.uint16)
+    _imwrite(tmp / "depth.png", depth_units)
+    _imwrite(tmp / "ids.png", pair.ids)
+    _imwrite(tmp / "target_mask.png", pair.target_mask.astype(np.uint8) * 255)
+
+
+def write_length_scene(out_dir: str | Path, rig: StereoRig, spec: LengthSceneSpec, *,
+                       supersample: int = 2, noise_sigma: float = 1.5) -> Path:
+    """Render a scene of known lengths and write the pair and its truth.
+
+    Writes ``left.jpg``, ``right.jpg``, ``depth.png``, ``ids.png``, ``target_mask.png`` (as
+    :func:`write_scene`) and ``truth.json`` with ``lengths``: per object its label, kind,
+    angle to the image plane, ids, exact length and both ends (``xyz_m``, raw ``left_px`` and
+    ``right_px``, ``visible``); see :mod:`uwrange.synth.lengths`.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    InputError
+        If the rig is not in water.
+    """
+    out_dir = Path(out_dir)
+    scene, lengths = length_scene(rig, spec)
+    for record in lengths:
+        record["ends"] = [end_truth(rig, scene, np.array(e["xyz_m"])) for e in record["ends"]]
+    pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma,
+                         seed=spec.seed * 1000 + int(round(spec.distance_m * 100)))
+    with atomic_folder(out_dir, replace=True) as tmp:
+        _imwrite(tmp / "left.jpg", pair.left)
+        _imwrite(tmp / "right.jpg", pair.right)
+        _write_depth_ids(tmp, pair)
+        truth = {**_header(rig, "lengths"), "lengths_format": LENGTHS_FORMAT,
+                 "water_type": spec.water, "depth_png_unit_m": DEPTH_UNIT_M,
+                 "depth_definition": "Z along the optical axis of the physical (unrectified) left camera",
+                 "distance_m": spec.distance_m, "lengths": lengths, "scene": scene.describe()}
+        (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
+    return out_dir
+
+
+def write_length_set(root: str | Path, rig: StereoRig, specs: list[LengthSceneSpec] | None = None,
+                     *, seed: int = 0, progress: Progress | None = None) -> Path:
+    """Render length scenes into ``root/<kind>_<distance>/``, the set whole or not at all.
+
+    Parameters
+    ----------
+    root : path
+        Folder to (re)create.
+    rig : StereoRig
+        A rig in water.
+    specs : list of LengthSceneSpec, optional
+        Default: :func:`~uwrange.synth.lengths.length_set_specs` with ``seed`` (7 distances
+        0.5-5 m, bars and fish, six angles 0-60 degrees).
+    seed : int, optional
+        Seed of the default set.
+    progress : callable, optional
+        Called with a label after each scene.
+
+    Returns
+    -------
+    Path
+        ``root``.
+    """
+    root = Path(root)
+    specs = length_set_specs(seed=seed) if specs is None else specs
+    # The set appears whole (replacing an older one) or not at all.
+    with atomic_folder(root, replace=True) as tmp:
+        for spec in specs:
+            write_length_scene(tmp / f"{spec.kind}_{spec.distance_m:.2f}", rig, spec)
+            if progress:
+                progress(f"{spec.kind} at {spec.distance_m:g} m")
     return root
