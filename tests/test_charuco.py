@@ -115,8 +115,8 @@ def test_partial_views_are_used_and_counted(tmp_path):
 
 def test_no_charuco_board_in_any_image(tmp_path):
     img = np.full((120, 160), 128, np.uint8)
-    for side in ("left", "right"):
-        cv2.imwrite(str(tmp_path / f"{side}_00.png"), img)
+    for side, grey in (("left", img), ("right", img - 1)):  # two images, not one twice
+        cv2.imwrite(str(tmp_path / f"{side}_00.png"), grey)
     with pytest.raises(BoardNotFoundError, match="no ChArUco corner"):
         detect_views(find_image_pairs(tmp_path), parse_board(SPEC))
 

@@ -36,6 +36,11 @@ __all__ = ["length", "points"]
 _R = AcceptanceRules()
 
 
+def _limit(what: str, unit: str = "") -> Quantity:
+    """A positive, finite threshold of the acceptance rules."""
+    return Quantity(what, unit, 0.0, None, lo_open=True)
+
+
 def _common(command):
     """The options ``length`` and ``points`` share (sources, calibration, range, rules, out)."""
     options = [
@@ -51,27 +56,37 @@ def _common(command):
                           "range (default: the run config's, as measure)."),
         click.option("--max-distance", type=DISTANCE,
                      help="Farthest working distance, m (default: the run config's)."),
-        click.option("--click-noise", type=Quantity("a click noise", "px", 0.0, 50.0), default=0.5, show_default=True,
+        click.option("--click-noise", type=Quantity("a click noise", "px", 0.0, 50.0),
+                     default=0.5, show_default=True,
                      help="One sigma of a clicked pixel per coordinate, px."),
-        click.option("--patch", "patch_px", type=Count("a patch side in px", lo=3, hi=255), default=15, show_default=True,
+        click.option("--patch", "patch_px", type=Count("a patch side in px", lo=3, hi=255),
+                     default=15, show_default=True,
                      help="Side of the correlation patch, px (odd)."),
-        click.option("--max-range", type=Quantity("a range limit", "m", 0.0, None, lo_open=True), default=_R.max_range_m, show_default=True,
+        click.option("--max-range", type=_limit("a range limit (max_range_m)", "m"),
+                     default=_R.max_range_m, show_default=True,
                      help="Reject beyond this range, m."),
-        click.option("--max-miss", type=Quantity("a ray miss limit", "m", 0.0, None, lo_open=True), default=_R.max_miss_m, show_default=True,
+        click.option("--max-miss", type=_limit("a ray miss limit (max_miss_m)", "m"),
+                     default=_R.max_miss_m, show_default=True,
                      help="Reject when the rays miss by more, m (EventMeasure's RMS)."),
-        click.option("--max-precision", type=Quantity("a precision share", "", 0.0, None,
-                                                          lo_open=True), default=_R.max_precision_ratio,
+        click.option("--max-precision", type=_limit("a precision share (max_precision_ratio)"),
+                     default=_R.max_precision_ratio,
                      show_default=True, help="Reject when the 95 % half-width exceeds this "
                                              "fraction of the length."),
-        click.option("--max-direction", type=Quantity("a direction limit", "deg", 0.0, 90.0), default=_R.max_direction_deg,
+        click.option("--max-direction", type=Quantity("a direction limit (max_direction_deg)",
+                                                      "deg", 0.0, 90.0),
+                     default=_R.max_direction_deg,
                      show_default=True, help="Reject a length steeper than this to the image "
                                              "plane, degrees."),
-        click.option("--max-epipolar", type=Quantity("an epipolar limit", "px", 0.0, None,
-                                                         lo_open=True), default=_R.max_epipolar_px, show_default=True,
+        click.option("--max-epipolar", type=_limit("an epipolar limit (max_epipolar_px)", "px"),
+                     default=_R.max_epipolar_px, show_default=True,
                      help="A given right point at most this far off the epipolar line, px."),
-        click.option("--max-ambiguity", type=Quantity("an ambiguity share", "", 0.0, 1.0), default=_R.max_ambiguity, show_default=True,
+        click.option("--max-ambiguity", type=Quantity("an ambiguity share (max_ambiguity)", "",
+                                                      0.0, 1.0),
+                     default=_R.max_ambiguity, show_default=True,
                      help="Reject a found match whose runner-up reaches this share of its peak."),
-        click.option("--min-score", type=Quantity("a correlation score", "", -1.0, 1.0), default=_R.min_match_score, show_default=True,
+        click.option("--min-score", type=Quantity("a correlation score (min_match_score)", "",
+                                                  -1.0, 1.0),
+                     default=_R.min_match_score, show_default=True,
                      help="Reject a found match below this normalised correlation."),
         click.option("--frame", type=Count("a frame index", lo=0), default=0, show_default=True,
                      help="Pair of a sequence the --from/--to or --point pixels are in."),
