@@ -57,3 +57,20 @@ def test_errors(tmp_path, text, match):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="does not exist"):
         load_run_config(tmp_path / "nope.yaml")
+
+
+def test_segmentation_min_confidence_is_a_probability(tmp_path):
+    """segmentation.min_confidence: a number in [0, 1], refused otherwise with one line."""
+    from uwrange.errors import ConfigError
+    from uwrange.pipeline.config import load_run_config
+
+    good = tmp_path / "good.yaml"
+    good.write_text("segmentation:\n  min_confidence: 0.5\n  object_test: false\n")
+    seg = load_run_config(good).segmentation
+    assert seg.min_confidence == 0.5 and seg.object_test is False
+    for bad, message in (("1.5", r"in \[0, 1\]"), ("yes please", "expected a number"),
+                         (".nan", "expected a number"), ("true", "expected a number")):
+        p = tmp_path / "bad.yaml"
+        p.write_text(f"segmentation:\n  min_confidence: {bad}\n")
+        with pytest.raises(ConfigError, match=message):
+            load_run_config(p)

@@ -87,6 +87,8 @@ class Targets:
         With ``--target-at``: the seed and the route taken.
     geometric_check : dict or None
         What the geometric mask check did, once it ran.
+    confidences : list of float or None
+        The model's blobs: each one's mean target probability (None for a user's targets).
     """
 
     targets: list[Target]
@@ -94,6 +96,7 @@ class Targets:
     union: np.ndarray | None = None
     target_at: dict | None = None
     geometric_check: dict | None = None
+    confidences: list[float] | None = None
 
     @property
     def masks(self) -> list[np.ndarray]:
@@ -162,11 +165,11 @@ def _model_blobs_small(pipeline: Pipeline, small_left: np.ndarray) -> Targets:
     """The model's blobs segmented on the 1/4-size image, each brought to full resolution."""
     seg = pipeline.config.segmentation
     size = pipeline.calibration.image_size
-    tm = pipeline.segmenter.target_mask(small_left, pipeline.target_classes(),
-                                        min_area_px=math.ceil(seg.min_area_px / COARSE_SCALE**2),
-                                        largest_only=seg.largest_only)
+    tm = pipeline.segmenter.target_scores(small_left, pipeline.target_classes(),
+                                          min_area_px=math.ceil(seg.min_area_px / COARSE_SCALE**2),
+                                          largest_only=seg.largest_only)
     blobs = split_targets(tm.mask, min_area_px=1) if tm.mask.any() else []
-    targets, small = [], []
+    targets, small, confidences = [], [], []
     for b in blobs:
         full = _upsample_blob(b.mask, size)
         if not full.any():
@@ -174,7 +177,8 @@ def _model_blobs_small(pipeline: Pipeline, small_left: np.ndarray) -> Targets:
         x, y, bw, bh = cv2.boundingRect(full.astype(np.uint8))
         targets.append(Target(len(targets) + 1, full, (x, y, bw, bh), int(full.sum())))
         small.append(b.mask)
-    return Targets(targets, small)
+        confidences.append(float(tm.probability[b.mask].mean()))
+    return Targets(targets, small, confidences=confidences)
 
 
 def acquire_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
@@ -199,11 +203,13 @@ def acquire_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
     if view.full is not None:
         with timer.stage("segment"):
             if source.kind is SourceKind.MODEL:
-                mask = pipeline.segmenter.target_mask(
+                scores = pipeline.segmenter.target_scores(
                     view.full[0], pipeline.target_classes(), min_area_px=seg.min_area_px,
-                    largest_only=seg.largest_only).mask
-            else:
-                mask = user_mask(pipeline, source)
+                    largest_only=seg.largest_only)
+                targets = _split(scores.mask, seg.min_area_px)
+                return Targets(targets, union=scores.mask, confidences=[
+                    float(scores.probability[t.mask].mean()) for t in targets])
+            mask = user_mask(pipeline, source)
         return Targets(_split(mask, seg.min_area_px), union=mask)
     if source.kind is SourceKind.MODEL:
         with timer.stage("segment"):

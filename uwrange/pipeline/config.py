@@ -25,6 +25,7 @@ Example ``uwrange.yaml``::
       largest_only: false
       refine_mask: false               # check the model's masks by the coarse disparity
       object_test: true                # a model's blob must stand out of its surroundings in depth
+      min_confidence: 0.97             # a model's blob less sure than this is not reliable
 """
 
 from __future__ import annotations
@@ -80,12 +81,23 @@ class SegmentOptions:
     it is an object (:func:`uwrange.stereo.objectness.object_evidence`: its outline is a depth
     step against its surroundings, or it stands proud of them); a user's mask, box or pixel
     is the user's word and is not tested.
+
+    ``min_confidence``: a blob of the model whose mean target probability is under this is
+    measured but not reliable (0 turns it off). 0.97 is the highest blob confidence on half of
+    the real photographs with no target (the other half: none of 29 blobs reached it; every
+    true rendered target 0.973 or more: docs/objectness.md).
     """
 
     min_area_px: int = 400
     largest_only: bool = False
     refine_mask: bool = False
     object_test: bool = True
+    min_confidence: float = 0.97
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise ConfigError(f"expected segmentation.min_confidence in [0, 1] (a probability), "
+                              f"got {self.min_confidence!r}")
 
 
 @dataclass(frozen=True)
@@ -167,6 +179,10 @@ def _typed(section: str, data: dict, cls) -> Any:
         elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(f"expected an integer for {section}.{name}, got {value!r}")
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+                raise ConfigError(f"expected a number for {section}.{name}, got {value!r}")
+            value = float(value)
         elif isinstance(default, str) and not isinstance(value, str):
             raise ConfigError(f"expected a string for {section}.{name}, got {value!r}")
         out[name] = value

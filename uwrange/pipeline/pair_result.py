@@ -63,6 +63,8 @@ class PairResult:
         With ``--target-at``: the seed and the route taken.
     half_resolution_groups : int
         Window groups matched on the halved pair (:mod:`uwrange.stereo.window_groups`).
+    confidences : tuple of float
+        Per target of the model, its mean target probability; empty for a user's targets.
     object_evidence : tuple of dict
         Per target of the model, what the object test found
         (:meth:`uwrange.stereo.objectness.ObjectEvidence.to_dict`); empty when it did not run.
@@ -88,6 +90,7 @@ class PairResult:
     target_at: dict | None = None
     half_resolution_groups: int = 0
     object_evidence: tuple[dict, ...] = ()
+    confidences: tuple[float, ...] = ()
 
     @cached_property
     def rectified_left(self) -> np.ndarray:

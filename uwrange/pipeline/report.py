@@ -87,6 +87,8 @@ def result_document(m: Measurement) -> dict[str, Any]:
         d["ambiguous_fraction"] = fraction  # periodic texture (stereo/ambiguity.py)
     for d, evidence in zip(doc["targets"], result.object_evidence):  # the model's blobs
         d["object_evidence"] = evidence  # is it an object? (stereo/objectness.py)
+    for d, confidence in zip(doc["targets"], result.confidences):  # the model's blobs
+        d["confidence"] = round(confidence, 4)
     if result.vertical_residual is not None:  # the rectified rows line up? (stereo/epipolar.py)
         vr = result.vertical_residual
         doc["rectification_vertical_error_px"] = vr.offset_px
@@ -220,11 +222,26 @@ def write_measure_outputs(m: Measurement, out_dir: str | Path) -> Measurement:
     return written
 
 
+#: The overlay's short word for why a target is not reliable, by the start of its reason (the
+#: summary and the JSON carry the whole reason).
+_SHORT_REASONS = (("not shown to be an object", "not an object"),
+                  ("the model is not sure", "model unsure"),
+                  ("periodic texture", "periodic texture"))
+
+
+def _overlay_flag(reason: str | None) -> str:
+    """`` (why)`` for an unreliable target's overlay label."""
+    for start, word in _SHORT_REASONS:
+        if reason and reason.startswith(start):
+            return f" ({word})"
+    return " (unreliable)"
+
+
 def _write_measure_files(m: Measurement, out: Path) -> None:
     """Every output file but ``result.json``, into the folder ``out``."""
     result = m.result
     depth = result.depth_m
-    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + ("" if t.reliable else " (unreliable)")
+    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + ("" if t.reliable else _overlay_flag(t.reason))
               if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
               for i, t in enumerate(result.targets)]
     write_overlay(out / "overlay.png", result.rectified_left, result.target_masks, labels,

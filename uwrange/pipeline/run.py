@@ -265,6 +265,7 @@ class Pipeline:
             point = None if point_rect is None else self._range_point(match, point_rect)
         measured = self._flag_ambiguous(measured, fractions)
         measured = self._flag_not_objects(measured, evidence)
+        measured = self._flag_unsure(measured, found.confidences)
         measured, warnings = self._finish(residual, measured)
         union = found.union if found.union is not None and found.geometric_check is None else (
             np.any(found.masks, axis=0) if found.targets
@@ -279,7 +280,8 @@ class Pipeline:
                           warnings=tuple(warnings), geometric_check=found.geometric_check,
                           vertical_residual=residual, ambiguous_fractions=tuple(fractions),
                           target_at=found.target_at, half_resolution_groups=halved,
-                          object_evidence=tuple(e.to_dict() for e in evidence))
+                          object_evidence=tuple(e.to_dict() for e in evidence),
+                          confidences=tuple(found.confidences or ()))
 
     # ------------------------------------------------------------------ stages
     def _check_pair(self, left: np.ndarray, right: np.ndarray) -> None:
@@ -343,6 +345,17 @@ class Pipeline:
                     "--target-at u,v, give --roi x,y,w,h, or teach the model your targets: "
                     "uwrange train)"))
                 for m, ev in zip(measured, evidence)] + measured[len(evidence):]
+
+    def _flag_unsure(self, measured: list[TargetMeasurement], confidences: list[float] | None
+                     ) -> list[TargetMeasurement]:
+        """The model's blobs it is not sure of (``segmentation.min_confidence``), unreliable."""
+        floor = self.config.segmentation.min_confidence
+        if not confidences:
+            return measured
+        return [m if c >= floor or not m.reliable else replace(m, reliable=False, reason=(
+                    f"the model is not sure this is a target (confidence {c:.3f}, under "
+                    f"{floor:g}): confirm it with --target-at u,v or --roi x,y,w,h"))
+                for m, c in zip(measured, confidences)] + measured[len(confidences):]
 
     def _matched_pair(self, view: CoarseView, variant: str, found: Targets, timer: StageTimer
                       ) -> CoarseView:
