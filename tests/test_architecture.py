@@ -21,7 +21,7 @@ LAYERS = {
     "calib": 4,
     "stereo": 5, "segment": 5,
     "pipeline": 6,
-    "synth": 7,
+    "synth": 7, "view": 7,
     "bench": 8, "training": 8,
     "cli": 9,
     "__main__": 10,  # ``python -m uwrange``: the command line, above everything

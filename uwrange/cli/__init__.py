@@ -44,6 +44,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
               "Speed and accuracy against ground truth (the paper's tables)."),
     "synth": ("uwrange.cli.synth", "synth",
               "Render calibration sets and target scenes with exact ground truth."),
+    "view": ("uwrange.cli.view", "view",
+             "Measure points and lengths by clicking, in a local web page (token-protected)."),
 }
 
 

@@ -1,0 +1,98 @@
+"""``uwrange view LEFT RIGHT --calib C``: measure points and lengths by clicking, in a browser.
+
+Parse -> serve -> print. The page, the server and the list live in :mod:`uwrange.view`.
+"""
+
+from __future__ import annotations
+
+import errno
+from pathlib import Path
+
+import click
+
+from uwrange.cli.options import distance_m
+
+__all__ = ["view"]
+
+#: The list's file when --points is not given (in the working folder).
+DEFAULT_POINTS_FILE = "uwrange_points.csv"
+
+
+@click.command("view")
+@click.argument("left", type=click.Path(path_type=Path))
+@click.argument("right", type=click.Path(path_type=Path), required=False)
+@click.option("--calib", "calib", type=click.Path(path_type=Path),
+              help="Calibration file; default ./uwrange_calib.yaml.")
+@click.option("--points", "points_path", type=click.Path(path_type=Path, dir_okay=False),
+              default=DEFAULT_POINTS_FILE, show_default=True,
+              help="The measurement list: read when it exists (the job goes on), rewritten "
+                   "after every measurement (the points file of 'uwrange length --points').")
+@click.option("--min-distance", type=float, default=0.3, show_default=True, callback=distance_m,
+              help="Nearest depth searched for a match, m.")
+@click.option("--max-distance", type=float, default=10.0, show_default=True, callback=distance_m,
+              help="Farthest depth searched for a match, m.")
+@click.option("--click-noise", type=float, default=0.5, show_default=True,
+              help="Localisation noise (1 sigma) of a point placed by hand, px.")
+@click.option("--side-by-side", is_flag=True, help="One LEFT whose frames hold both halves.")
+@click.option("--every", type=int, default=1, show_default=True, help="Sequences: every N-th frame.")
+@click.option("--start", help="Sequences: first frame index, or time in seconds for videos (12.5s).")
+@click.option("--stop", help="Sequences: stop before this frame index or time.")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to listen on; anything but 127.0.0.1 lets other machines in "
+                   "(with the token).")
+@click.option("--port", type=click.IntRange(0, 65535), default=0, show_default=True,
+              help="Port to listen on; 0 picks a free one.")
+@click.option("--no-browser", is_flag=True, help="Print the URL only; do not open a browser.")
+def view(left, right, calib, points_path, min_distance, max_distance, click_noise, side_by_side,
+         every, start, stop, host, port, no_browser) -> None:
+    """Open a stereo pair (or a sequence) LEFT RIGHT in a local web page to measure by clicking.
+
+    Click two points on the left image for a length (with its 95 % interval, range, rays'
+    miss, direction and the acceptance checks), or one for its 3D position; the match in the
+    right image is found on the epipolar line and can be dragged. Each measurement is saved
+    to --points as it is made. The server listens on this machine only and needs the token
+    in the printed URL. Ctrl-C stops it.
+
+    \b
+    Examples:
+      uwrange view left.jpg right.jpg --calib water_calib.yaml
+      uwrange view dive/left dive/right --calib c.yaml --points dive_lengths.csv --no-browser
+    """
+    import webbrowser
+
+    from uwrange.errors import InputError
+    from uwrange.pipeline.config import resolve_calibration
+    from uwrange.view import MeasurementStore, ViewServer, ViewSession, ViewSettings
+
+    settings = ViewSettings(min_distance_m=min_distance, max_distance_m=max_distance,
+                            click_noise_px=click_noise)
+    store = MeasurementStore(points_path)
+    session = ViewSession(left, right, resolve_calibration(calib, None, Path.cwd()), store,
+                          settings=settings, side_by_side=side_by_side, every=every,
+                          start=start, stop=stop)
+    try:
+        server = ViewServer(session, host=host, port=port)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise InputError(f"expected a free port, got {port} in use; pick another with "
+                             "--port, or --port 0 for any free one") from None
+        raise InputError(f"expected an address of this machine for --host and a port it "
+                         f"may use, got {host}:{port} ({exc.strerror or exc})") from None
+    session.start()
+    click.echo(f"uwrange view: {session.description}; {len(store.records())} measurements in "
+               f"{store.path} (saved after each one)")
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        click.echo(f"uwrange view: listening on {host}: other machines can reach it (they need "
+                   "the token)", err=True)
+    click.echo(f"open {server.url}")
+    click.echo("Ctrl-C stops it")
+    if not no_browser:
+        webbrowser.open(server.url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+        store.close()
+    click.echo(f"stopped; {len(store.records())} measurements in {store.path}")

@@ -1,0 +1,343 @@
+"""What ``uwrange view`` serves: the frames it was given, their calibration, the measurements.
+
+A :class:`ViewSession` holds no web code: the server (:mod:`uwrange.view.server`) turns each
+request into one call here, and every call takes indices and numbers, never a path, so no
+part of a request can reach the file system. Frames are read on demand from the source the
+user named (a pair, folders, globs, videos: :mod:`uwrange.io.sources`), a couple kept in
+memory; the rectification (seconds to build at full size) is built once, in the background,
+as the page loads.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uwrange.errors import InputError
+
+__all__ = ["ViewSession", "ViewSettings"]
+
+#: Frames (both halves, decoded) kept in memory: the one on screen and the one before.
+_CACHED_FRAMES = 2
+
+
+@dataclass(frozen=True, kw_only=True)
+class ViewSettings:
+    """What the page measures with: the working range and the click noise of a given point.
+
+    Attributes
+    ----------
+    min_distance_m, max_distance_m : float
+        Depths Z searched for a match (``measure``'s ``--min-distance``/``--max-distance``).
+    click_noise_px : float
+        Localisation noise (1 sigma) of a clicked point, px.
+    """
+
+    min_distance_m: float = 0.3
+    max_distance_m: float = 10.0
+    click_noise_px: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.min_distance_m) and 0 < self.min_distance_m
+                < self.max_distance_m):
+            raise InputError(f"expected 0 < --min-distance < --max-distance, got "
+                             f"{self.min_distance_m} and {self.max_distance_m} m")
+        if not (math.isfinite(self.click_noise_px) and self.click_noise_px > 0):
+            raise InputError(f"expected a click noise > 0 px, got {self.click_noise_px}")
+
+
+class ViewSession:
+    """The frames, calibration and measurement list behind one ``uwrange view`` page.
+
+    Parameters
+    ----------
+    left, right : str or path-like
+        What ``measure`` takes: two images, two folders, two quoted globs or two videos
+        (``right`` None with ``side_by_side``).
+    calib : str or path-like
+        The calibration file.
+    store : MeasurementStore
+        Where the measurements are kept (:mod:`uwrange.view.store`).
+    settings : ViewSettings, optional
+    side_by_side : bool, optional
+    every, start, stop : optional
+        Thinning of a sequence, as ``measure`` takes it (:func:`~uwrange.io.sources.open_source`).
+
+    Raises
+    ------
+    InputError, ImageError, CalibrationFileError
+        From opening the source or reading the calibration; a frame of another size than
+        the calibration's.
+    """
+
+    def __init__(self, left, right, calib, store, *, settings: ViewSettings = ViewSettings(),
+                 side_by_side: bool = False, every: int = 1, start=None, stop=None) -> None:
+        from uwrange.calib.file import read_calibration
+        from uwrange.io.sources import open_source
+
+        self.settings = settings
+        self.store = store
+        self.calib_path = Path(calib)
+        self.calibration = read_calibration(calib)
+        self._open = lambda **kw: open_source(left, right, side_by_side=side_by_side, **kw)
+        source = self._open(every=every, start=start, stop=stop)
+        self.source_kind = source.kind
+        self.description = source.describe()
+        self.frame_indices: tuple[int, ...] = tuple(source.indices())
+        if not self.frame_indices:
+            raise InputError(f"expected at least one stereo pair, got none from {source.describe()}")
+        self._frames: OrderedDict[int, tuple] = OrderedDict()
+        self._frame_lock = threading.Lock()
+        self._rect = None
+        self._rect_error: BaseException | None = None
+        self._rect_ready = threading.Event()
+        self._rect_lock = threading.Lock()
+        self._rect_started = False
+        self._measure_lock = threading.Lock()
+        self.frame(0)  # fail now, not in the browser, on an unreadable or mis-sized first pair
+
+    # ------------------------------------------------------------------ frames
+    def _position(self, position: int) -> int:
+        if not isinstance(position, int) or isinstance(position, bool) or not (
+                0 <= position < len(self.frame_indices)):
+            raise InputError(f"expected a frame position 0..{len(self.frame_indices) - 1}, got "
+                             f"{position!r}")
+        return self.frame_indices[position]
+
+    def frame(self, position: int) -> tuple[int, np.ndarray, np.ndarray, str, str]:
+        """``(frame index, left, right, left label, right label)`` of the ``position``-th frame.
+
+        Raises
+        ------
+        InputError
+            A position outside the sequence, or a frame of another size than the calibration.
+        ImageError
+            The frame cannot be read.
+        """
+        index = self._position(position)
+        with self._frame_lock:
+            if index in self._frames:
+                self._frames.move_to_end(index)
+                return self._frames[index]
+        frame = next(iter(self._open(start=index, stop=index + 1)))
+        w, h = self.calibration.image_size
+        for side, image in (("left", frame.left), ("right", frame.right)):
+            if image.shape[:2] != (h, w):
+                raise InputError(f"expected {side} images of {w}x{h} px (the calibrated size), "
+                                 f"got {image.shape[1]}x{image.shape[0]} at frame {index}")
+        item = (frame.index, frame.left, frame.right, frame.left_label, frame.right_label)
+        with self._frame_lock:
+            self._frames[index] = item
+            while len(self._frames) > _CACHED_FRAMES:
+                self._frames.popitem(last=False)
+        return item
+
+    def frame_png(self, position: int, side: str) -> bytes:
+        """One half of a frame as PNG bytes: exactly the pixels that are measured.
+
+        Raises
+        ------
+        InputError
+            ``side`` is not ``left`` or ``right``; see :meth:`frame`.
+        """
+        if side not in ("left", "right"):
+            raise InputError(f"expected side 'left' or 'right', got {side!r}")
+        _, left, right, _, _ = self.frame(position)
+        ok, data = cv2.imencode(".png", left if side == "left" else right,
+                                [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok:  # pragma: no cover - OpenCV encodes any uint8 BGR image
+            raise InputError(f"could not encode the {side} image of frame {position} as PNG")
+        return data.tobytes()
+
+    # ------------------------------------------------------------------ rectification
+    def start(self) -> None:
+        """Build the rectification in a background thread (the page loads meanwhile)."""
+        with self._rect_lock:
+            if self._rect_started:
+                return
+            self._rect_started = True
+        threading.Thread(target=self._build_rectification, name="uwrange-view-rectify",
+                         daemon=True).start()
+
+    def _build_rectification(self) -> None:
+        from uwrange.calib.rectification import build_rectification
+
+        try:
+            self._rect = build_rectification(self.calibration)
+        except BaseException as exc:  # reported to every request that needs it
+            self._rect_error = exc
+        finally:
+            self._rect_ready.set()
+
+    def rectification(self):
+        """The calibration's :class:`~uwrange.calib.rectification.Rectification` (waits for it)."""
+        with self._rect_lock:
+            build_here, self._rect_started = not self._rect_started, True
+        if build_here:
+            self._build_rectification()
+        self._rect_ready.wait()
+        if self._rect_error is not None:
+            raise self._rect_error
+        return self._rect
+
+    # ------------------------------------------------------------------ geometry
+    def info(self) -> dict:
+        """What the page needs to lay itself out."""
+        w, h = self.calibration.image_size
+        labels = [os.path.basename(self.frame(0)[3]), os.path.basename(self.frame(0)[4])]
+        return {"frames": list(self.frame_indices), "image_size": [w, h],
+                "source": self.description, "kind": self.source_kind,
+                "files": labels, "calibration": self.calib_path.name,
+                "refraction_model": self.calibration.refraction_model,
+                "min_distance_m": self.settings.min_distance_m,
+                "max_distance_m": self.settings.max_distance_m,
+                "store": str(self.store.path)}
+
+    def epipolar(self, position: int, left_uv) -> dict:
+        """The epipolar curve of a raw left pixel in the raw right image (JSON-ready).
+
+        Raises
+        ------
+        InputError
+            A bad position or pixel (:func:`~uwrange.view.epipolar.epipolar_curve`).
+        """
+        from uwrange.view.epipolar import epipolar_curve
+
+        self._position(position)
+        curve = epipolar_curve(self.calibration, self.rectification(), left_uv,
+                               min_distance_m=self.settings.min_distance_m,
+                               max_distance_m=self.settings.max_distance_m)
+        return curve.to_json()
+
+    # ------------------------------------------------------------------ measurements
+    def measurements(self) -> list[dict]:
+        """The list, in the order made (each a record of :meth:`measure`)."""
+        return self.store.records()
+
+    def measure(self, position: int, left, right=None, *, label: str | None = None) -> dict:
+        """Measure one point (its 3D position) or two (a length) and save the list.
+
+        Parameters
+        ----------
+        position : int
+            The frame's position in the sequence (0 for a pair).
+        left : sequence of 1 or 2 (u, v)
+            Raw left pixels.
+        right : sequence of (u, v) or None, optional
+            Raw right pixels given by the user, one per left pixel; None (or a None entry):
+            found by the matcher.
+        label : str or None, optional
+
+        Returns
+        -------
+        dict
+            The saved record: ``id``, ``frame`` (index), ``kind`` (``point``/``length``),
+            ``label``, ``left``, ``right`` (as given) and ``result`` (``point_to_json`` /
+            ``length_to_json``).
+
+        Raises
+        ------
+        InputError
+            Not one or two pixels of two finite numbers, a right list of another length, a
+            pixel outside the image (from the measurement).
+        NoTargetError
+            Nothing measurable at the pixels (the matcher's reason).
+        """
+        left_uv = _pixels(left, "left", allow_none=False)
+        if len(left_uv) not in (1, 2):
+            raise InputError(f"expected 1 point (a position) or 2 (a length) in 'left', got "
+                             f"{len(left_uv)}")
+        right_uv = [None] * len(left_uv) if right is None else _pixels(right, "right")
+        if len(right_uv) != len(left_uv):
+            raise InputError(f"expected as many 'right' entries as 'left' ({len(left_uv)}), got "
+                             f"{len(right_uv)}")
+        index, result = self._measure(position, left_uv, right_uv, label)
+        record = {"frame": index, "kind": "point" if len(left_uv) == 1 else "length",
+                  "label": label, "left": [list(p) for p in left_uv],
+                  "right": [None if p is None else list(p) for p in right_uv], "result": result}
+        return self.store.add(record)
+
+    def _measure(self, position, left_uv, right_uv, label) -> tuple[int, dict]:
+        from uwrange.points import length_to_json, measure_length, measure_points, point_to_json
+
+        index, left, right, _, _ = self.frame(position)
+        s = self.settings
+        common = dict(min_distance_m=s.min_distance_m, max_distance_m=s.max_distance_m,
+                      click_noise_px=s.click_noise_px)
+        given = None if all(p is None for p in right_uv) else np.array(
+            [[np.nan, np.nan] if p is None else p for p in right_uv], np.float64)
+        with self._measure_lock:  # one at a time: the matcher is CPU-bound anyway
+            if len(left_uv) == 1:
+                point = measure_points(left, right, self.calibration, np.array(left_uv, np.float64),
+                                       right_uv=given, **common)[0]
+                return index, point_to_json(point)
+            length = measure_length(left, right, self.calibration, left_uv[0], left_uv[1],
+                                    from_right_uv=right_uv[0], to_right_uv=right_uv[1],
+                                    label=label, **common)
+            return index, length_to_json(length)
+
+    def update(self, ident: int, *, label: str | None = None, right=None, relabel: bool = False,
+               remeasure: bool = False) -> dict:
+        """Relabel a measurement, or measure it again with right pixels given (a dragged match).
+
+        Raises
+        ------
+        InputError
+            No measurement ``ident``; a bad ``right`` (see :meth:`measure`).
+        """
+        record = self.store.get(ident)
+        changes: dict = {}
+        if relabel:
+            changes["label"] = label
+            if record["kind"] == "length" and not remeasure:
+                changes["result"] = dict(record["result"], label=label)
+        if remeasure:
+            right_uv = _pixels(right, "right")
+            if len(right_uv) != len(record["left"]):
+                raise InputError(f"expected {len(record['left'])} 'right' entries, got "
+                                 f"{len(right_uv)}")
+            position = self.frame_indices.index(record["frame"]) if record["frame"] in \
+                self.frame_indices else None
+            if position is None:
+                raise InputError(f"expected a measurement of a frame of this run, got frame "
+                                 f"{record['frame']}")
+            _, changes["result"] = self._measure(position, [tuple(p) for p in record["left"]],
+                                                 right_uv, changes.get("label", record["label"]))
+            changes["right"] = [None if p is None else list(p) for p in right_uv]
+        return self.store.replace(ident, changes)
+
+    def delete(self, ident: int) -> None:
+        """Remove a measurement from the list and the file.
+
+        Raises
+        ------
+        InputError
+            No measurement ``ident``.
+        """
+        self.store.delete(ident)
+
+
+def _pixels(value, what: str, *, allow_none: bool = True) -> list:
+    """A JSON list of ``[u, v]`` (or null where allowed) as tuples of finite floats."""
+    if not isinstance(value, list) or not value:
+        raise InputError(f"expected '{what}' as a list of [u, v] pixels, got {value!r}")
+    out = []
+    for item in value:
+        if item is None and allow_none:
+            out.append(None)
+            continue
+        if not (isinstance(item, list) and len(item) == 2 and all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) for c in item)):
+            raise InputError(f"expected each '{what}' pixel as [u, v], got {item!r}")
+        u, v = float(item[0]), float(item[1])
+        if not (math.isfinite(u) and math.isfinite(v)):
+            raise InputError(f"expected finite pixel coordinates in '{what}', got {item!r}")
+        out.append((u, v))
+    return out
