@@ -13,18 +13,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import Rectification, rectify_points
 from uwrange.errors import InputError
+from uwrange.points.api import _rectified_to_raw  # the point matcher's own inverse map
+from uwrange.stereo.ranging import depth_from_disparity
 
 __all__ = ["EpipolarCurve", "epipolar_curve"]
-
-#: Raw pixels the remap tables give where a rectified pixel has no raw source.
-_OFF_IMAGE = -1.0e5
-
 
 @dataclass(frozen=True)
 class EpipolarCurve:
@@ -92,7 +89,8 @@ def epipolar_curve(calib: StereoCalibration, rect: Rectification, left_uv,
     the rectified left point :math:`(x_l, y_l)` is at :math:`(x_l - d, y_l)` in the rectified
     right image (:math:`x_l + d` when the calibration's right camera is on the left). Each such
     point is mapped to raw right pixels by bilinear interpolation of the right remap table
-    (the table maps rectified to raw pixels: ``cv2.remap``'s convention).
+    (the table maps rectified to raw pixels: ``cv2.remap``'s convention), as the point
+    matcher of :mod:`uwrange.points` maps its match back.
     """
     u, v = _check_uv(left_uv, calib.image_size)
     if not (math.isfinite(min_distance_m) and 0 < min_distance_m < max_distance_m):
@@ -105,24 +103,18 @@ def epipolar_curve(calib: StereoCalibration, rect: Rectification, left_uv,
         max_distance_m) else -g.doffs_px
     d_near = fb / (min_distance_m + g.centre_shift_m) - g.doffs_px
     disparity = np.linspace(d_far, d_near, int(samples))
-    with np.errstate(divide="ignore"):
-        depth = fb / (disparity + g.doffs_px) - g.centre_shift_m
+    depth = depth_from_disparity(disparity, focal_px=g.focal_px, baseline_m=g.baseline_m,
+                                 doffs_px=g.doffs_px, centre_shift_m=g.centre_shift_m)
     sign = -1.0 if rect.right_is_left else 1.0
     xr = xl - sign * disparity
-    yr = np.full_like(xr, yl)
-    if rect.map_right is None:  # prerectified: raw is rectified
-        raw = np.stack([xr, yr], axis=1)
-    else:
-        mx, my = rect.map_right
-        grid_x = xr.astype(np.float32).reshape(1, -1)
-        grid_y = yr.astype(np.float32).reshape(1, -1)
-        raw = np.stack([
-            cv2.remap(m, grid_x, grid_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                      borderValue=_OFF_IMAGE).ravel().astype(np.float64)
-            for m in (mx, my)], axis=1)
     w, h = calib.image_size
+    # Only rectified points inside the table have a raw source (outside, remap gives 0).
+    ok = np.isfinite(depth) & (xr >= 0) & (xr <= w - 1) & (0 <= yl <= h - 1)
+    raw = _rectified_to_raw(rect, np.stack([xr[ok], np.full(int(ok.sum()), yl)], axis=1),
+                            "right")
     inside = np.all(np.isfinite(raw), axis=1) & (raw[:, 0] >= -0.5) & (raw[:, 0] <= w - 0.5) \
-        & (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5) & np.isfinite(depth)
+        & (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5)
+    depth = depth[ok]
     return EpipolarCurve(left_uv=(u, v), rectified_left_uv=(float(xl), float(yl)),
                          right_uv=raw[inside], depth_m=depth[inside])
 

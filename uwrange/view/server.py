@@ -149,7 +149,7 @@ class _Handler(BaseHTTPRequestHandler):
             self.send_header("Connection", "close")
         if content_type.startswith("text/html"):
             self.send_header("Content-Security-Policy",
-                             "default-src 'self'; img-src 'self' blob:; frame-ancestors 'none'")
+                             "default-src 'self'; img-src 'self' blob: data:; frame-ancestors 'none'")
         self.end_headers()
         if self.command != "HEAD":
             self.wfile.write(body)

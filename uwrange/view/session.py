@@ -4,8 +4,8 @@ A :class:`ViewSession` holds no web code: the server (:mod:`uwrange.view.server`
 request into one call here, and every call takes indices and numbers, never a path, so no
 part of a request can reach the file system. Frames are read on demand from the source the
 user named (a pair, folders, globs, videos: :mod:`uwrange.io.sources`), a couple kept in
-memory; the rectification (seconds to build at full size) is built once, in the background,
-as the page loads.
+memory; the calibration's tables (:class:`~uwrange.points.StereoPoints`: the rectification,
+seconds to build at full size) are built once, in the background, as the page loads.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ class ViewSession:
             raise InputError(f"expected at least one stereo pair, got none from {source.describe()}")
         self._frames: OrderedDict[int, tuple] = OrderedDict()
         self._frame_lock = threading.Lock()
-        self._rect = None
+        self._prepared = None
         self._rect_error: BaseException | None = None
         self._rect_ready = threading.Event()
         self._rect_lock = threading.Lock()
@@ -156,9 +156,9 @@ class ViewSession:
             raise InputError(f"could not encode the {side} image of frame {position} as PNG")
         return data.tobytes()
 
-    # ------------------------------------------------------------------ rectification
+    # ------------------------------------------------------------------ calibration tables
     def start(self) -> None:
-        """Build the rectification in a background thread (the page loads meanwhile)."""
+        """Build the calibration's tables in a background thread (the page loads meanwhile)."""
         with self._rect_lock:
             if self._rect_started:
                 return
@@ -167,17 +167,17 @@ class ViewSession:
                          daemon=True).start()
 
     def _build_rectification(self) -> None:
-        from uwrange.calib.rectification import build_rectification
+        from uwrange.points import StereoPoints
 
         try:
-            self._rect = build_rectification(self.calibration)
+            self._prepared = StereoPoints(self.calibration)
         except BaseException as exc:  # reported to every request that needs it
             self._rect_error = exc
         finally:
             self._rect_ready.set()
 
-    def rectification(self):
-        """The calibration's :class:`~uwrange.calib.rectification.Rectification` (waits for it)."""
+    def prepared(self):
+        """The calibration's :class:`~uwrange.points.StereoPoints` (waits for them)."""
         with self._rect_lock:
             build_here, self._rect_started = not self._rect_started, True
         if build_here:
@@ -185,7 +185,7 @@ class ViewSession:
         self._rect_ready.wait()
         if self._rect_error is not None:
             raise self._rect_error
-        return self._rect
+        return self._prepared
 
     # ------------------------------------------------------------------ geometry
     def info(self) -> dict:
@@ -211,7 +211,7 @@ class ViewSession:
         from uwrange.view.epipolar import epipolar_curve
 
         self._position(position)
-        curve = epipolar_curve(self.calibration, self.rectification(), left_uv,
+        curve = epipolar_curve(self.calibration, self.prepared().rectification, left_uv,
                                min_distance_m=self.settings.min_distance_m,
                                max_distance_m=self.settings.max_distance_m)
         return curve.to_json()
@@ -270,7 +270,7 @@ class ViewSession:
         index, left, right, _, _ = self.frame(position)
         s = self.settings
         common = dict(min_distance_m=s.min_distance_m, max_distance_m=s.max_distance_m,
-                      click_noise_px=s.click_noise_px)
+                      click_noise_px=s.click_noise_px, prepared=self.prepared())
         given = None if all(p is None for p in right_uv) else np.array(
             [[np.nan, np.nan] if p is None else p for p in right_uv], np.float64)
         with self._measure_lock:  # one at a time: the matcher is CPU-bound anyway

@@ -193,11 +193,14 @@ function drawRight(c, view) {
     c.strokeStyle = COLORS.epi; c.lineWidth = 1.6; c.stroke();
     // depth ticks along the curve, labelled in metres
     c.font = "11px system-ui, sans-serif";
+    let last = null;
     for (const z of [0.5, 1, 2, 3, 5]) {
       let best = -1, err = Infinity;
       epi.depth_m.forEach((d, i) => { const e = Math.abs(Math.log(d / z)); if (e < err) { err = e; best = i; } });
       if (best < 0 || err > 0.08) continue;
       const s = view.toScreen(epi.right_uv[best][0], epi.right_uv[best][1]);
+      if (last && Math.hypot(s[0] - last[0], s[1] - last[1]) < 34) continue;  // no overlapping labels
+      last = s;
       c.fillStyle = COLORS.epi; c.beginPath(); c.arc(s[0], s[1], 3, 0, 2 * Math.PI); c.fill();
       c.fillStyle = "#dce6ee"; c.fillText(z + " m", s[0] + 5, s[1] - 6);
     }
@@ -244,15 +247,19 @@ function drawMagnifier(x, y) {
 }
 
 // ------------------------------------------------------------------ numbers for people
-const mm = (m) => (1000 * m).toFixed(1);
+const known = (x) => x !== null && x !== undefined && Number.isFinite(x);
+const mm = (m) => (known(m) ? (1000 * m).toFixed(1) : "–");
 function accepted(m) { return m.result && m.result.checks ? m.result.checks.accepted : false; }
 function lengthOf(m) { return m.result.length_m; }
 function shortValue(m) {
   if (!m.result) return "?";
-  if (m.kind === "length") return `${mm(lengthOf(m))} ± ${mm(m.result.length_uncertainty_m)} mm`;
-  return `${m.result.range_m.toFixed(3)} m`;
+  if (m.kind === "length") {
+    return known(lengthOf(m)) ? `${mm(lengthOf(m))} ± ${mm(m.result.length_uncertainty_m)} mm` : "no length";
+  }
+  return known(m.result.range_m) ? `${m.result.range_m.toFixed(3)} m` : "no match";
 }
-function fmt(x, digits, unit) { return x === null || x === undefined ? "–" : x.toFixed(digits) + unit; }
+function fmt(x, digits, unit) { return known(x) ? x.toFixed(digits) + unit : "–"; }
+const score = (e) => (e.right_found === false ? "given" : known(e.match_score) ? e.match_score.toFixed(3) : "–");
 
 function showResult(m, error) {
   const el = $("result");
@@ -270,19 +277,19 @@ function showResult(m, error) {
       <div class="big" id="value">${mm(r.length_m)} <small>± ${mm(r.length_uncertainty_m)} mm (${Math.round(100 * (r.uncertainty_confidence || 0.95))} %)</small></div>`;
     rows = [
       ["range", ends.map((e) => fmt(e.range_m, 3, " m")).join(" / ")],
-      ["rays' miss", ends.map((e) => fmt(e.miss_m * 1000, 2, " mm")).join(" / ")],
+      ["rays' miss", ends.map((e) => (known(e.miss_m) ? (1000 * e.miss_m).toFixed(2) + " mm" : "–")).join(" / ")],
       ["direction", fmt(r.direction_deg, 1, "° to the image plane")],
-      ["match score", ends.map((e) => e.match_score === null || e.match_score === undefined ? "given" : e.match_score.toFixed(3)).join(" / ")],
+      ["match score", ends.map(score).join(" / ")],
     ];
   } else {
     const p = ends[0];
     head = `<div class="kind">3D point${m.label ? " · " + escapeHtml(m.label) : ""}</div>
-      <div class="big" id="value">${p.range_m.toFixed(3)} <small>m range ± ${mm(p.uncertainty_m)} mm</small></div>`;
+      <div class="big" id="value">${fmt(p.range_m, 3, "")} <small>m range ± ${mm(p.uncertainty_m)} mm (95 %)</small></div>`;
     rows = [
-      ["x, y, z", p.xyz_m.map((c) => c.toFixed(4)).join(", ") + " m"],
+      ["x, y, z", p.xyz_m.map((c) => fmt(c, 4, "")).join(", ") + " m"],
       ["depth", fmt(p.depth_m, 4, " m")],
-      ["rays' miss", fmt(p.miss_m * 1000, 2, " mm")],
-      ["match score", p.match_score === null || p.match_score === undefined ? "given" : p.match_score.toFixed(3)],
+      ["rays' miss", known(p.miss_m) ? (1000 * p.miss_m).toFixed(2) + " mm" : "–"],
+      ["match score", score(p)],
     ];
   }
   const verdict = checks.accepted ? `<span class="verdict ok">accepted</span>`
@@ -302,10 +309,10 @@ function renderList() {
     const tr = document.createElement("tr");
     if (state.current && state.current.id === m.id) tr.className = "current";
     const r = m.result || {}, ends = endsOf(m);
-    const value = m.kind === "length" ? mm(r.length_m) + " mm" : fmt(ends[0].range_m, 3, " m");
+    const value = m.kind === "length" ? mm(r.length_m) + " mm" : fmt(ends[0].range_m, 3, " m") + " range";
     const pm = m.kind === "length" ? mm(r.length_uncertainty_m) + " mm" : mm(ends[0].uncertainty_m) + " mm";
     const range = ends.map((e) => fmt(e.range_m, 2, "")).join(" / ") + " m";
-    const miss = ends.map((e) => fmt(e.miss_m * 1000, 1, "")).join(" / ") + " mm";
+    const miss = ends.map((e) => (known(e.miss_m) ? (1000 * e.miss_m).toFixed(2) : "–")).join(" / ") + " mm";
     const dir = m.kind === "length" ? fmt(r.direction_deg, 0, "°") : "";
     const ok = accepted(m);
     tr.innerHTML = `<td>${m.id}</td><td>${m.frame}</td><td><input value="" aria-label="label"></td>
@@ -445,7 +452,7 @@ attachPanZoom(rightView, {
     const ends = endsOf(m);
     for (let i = 0; i < ends.length; i++) {
       const uv = ends[i].right_uv;
-      if (!uv) continue;
+      if (!uv || !known(uv[0])) continue;
       const s = rightView.toScreen(uv[0], uv[1]);
       if (Math.hypot(s[0] - x, s[1] - y) < 10) { state.drag = {id: m.id, end: i, uv: uv.slice()}; return true; }
     }
@@ -453,20 +460,22 @@ attachPanZoom(rightView, {
   },
   dragTo(x, y) { state.drag.uv = rightView.toImage(x, y); rightView.render(); },
   async drop(x, y) {
-    const d = state.drag, m = state.measurements.find((q) => q.id === d.id);
-    const right = endsOf(m).map((e, i) => (i === d.end ? [+d.uv[0].toFixed(2), +d.uv[1].toFixed(2)]
-      : (e.right_found === false ? e.right_uv : null)));
-    setStatus("measuring…", "busy");
-    try { replace(await post(`/api/measurements/${m.id}`, {right}, "PATCH")); setStatus(`#${m.id} measured again`); }
-    catch (e) { setStatus(e.message, "error"); }
-    finally { state.drag = null; rightView.render(); }
+    const d = state.drag;
+    await placeRight(state.measurements.find((q) => q.id === d.id), d.end, d.uv);
+    state.drag = null; rightView.render();
+  },
+  click(x, y) {  // an end without a match: the user places it
+    const m = state.current;
+    if (!m || m.frame !== state.info.frames[state.position] || state.busy) return;
+    const end = endsOf(m).findIndex((e) => !e.right_uv || !known(e.right_uv[0]));
+    if (end >= 0) placeRight(m, end, rightView.toImage(x, y));
   },
   move(x, y) {
     const m = state.current;
     let near = false;
     if (m && m.frame === state.info.frames[state.position]) {
       for (const e of endsOf(m)) {
-        if (!e.right_uv) continue;
+        if (!e.right_uv || !known(e.right_uv[0])) continue;
         const s = rightView.toScreen(e.right_uv[0], e.right_uv[1]);
         if (Math.hypot(s[0] - x, s[1] - y) < 10) near = true;
       }
@@ -474,6 +483,14 @@ attachPanZoom(rightView, {
     rightView.canvas.style.cursor = near ? "move" : "";
   },
 });
+
+async function placeRight(m, end, uv) {
+  const right = endsOf(m).map((e, i) => (i === end ? [+uv[0].toFixed(2), +uv[1].toFixed(2)]
+    : (e.right_found === false ? e.right_uv : null)));
+  setStatus("measuring…", "busy");
+  try { replace(await post(`/api/measurements/${m.id}`, {right}, "PATCH")); setStatus(`#${m.id} measured again`); }
+  catch (e) { setStatus(e.message, "error"); }
+}
 
 function inside(uv) {
   const [w, h] = state.info.image_size;
@@ -513,3 +530,17 @@ window.addEventListener("keydown", (ev) => {
     await loadFrame(0);
   } catch (e) { setStatus(e.message, "error"); }
 })();
+
+// For the browser test and the latency bench: put raw pixel (u, v) of one view exactly under
+// the viewport point (clientX, clientY) at the given scale, so that a real click there sends
+// exactly (u, v).
+window.uwrangeTest = {
+  pin(side, scale, u, v, clientX, clientY) {
+    const view = side === "left" ? leftView : rightView;
+    const r = view.canvas.getBoundingClientRect();
+    view.scale = scale; view.fitted = true;
+    view.ox = clientX - r.left - (u + 0.5) * scale; view.oy = clientY - r.top - (v + 0.5) * scale;
+    view.render();
+  },
+  rect(side) { const r = $(side).getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; },
+};
