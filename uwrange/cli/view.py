@@ -14,8 +14,8 @@ from uwrange.cli.options import distance_m
 
 __all__ = ["view"]
 
-#: The list's file when --points is not given (in the working folder).
-DEFAULT_POINTS_FILE = "uwrange_points.csv"
+#: The list's folder when --out is not given (in the working folder).
+DEFAULT_OUT = "uwrange_view"
 
 
 @click.command("view")
@@ -23,10 +23,11 @@ DEFAULT_POINTS_FILE = "uwrange_points.csv"
 @click.argument("right", type=click.Path(path_type=Path), required=False)
 @click.option("--calib", "calib", type=click.Path(path_type=Path),
               help="Calibration file; default ./uwrange_calib.yaml.")
-@click.option("--points", "points_path", type=click.Path(path_type=Path, dir_okay=False),
-              default=DEFAULT_POINTS_FILE, show_default=True,
-              help="The measurement list: read when it exists (the job goes on), rewritten "
-                   "after every measurement (the points file of 'uwrange length --points').")
+@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path, file_okay=False),
+              default=DEFAULT_OUT, show_default=True,
+              help="The measurement list's folder: lengths.csv/.jsonl and points.csv/.jsonl as "
+                   "'uwrange length/points --out' write them, rewritten after every change; "
+                   "its measurements are measured again when it exists (the job goes on).")
 @click.option("--min-distance", type=float, default=0.3, show_default=True, callback=distance_m,
               help="Nearest depth searched for a match, m.")
 @click.option("--max-distance", type=float, default=10.0, show_default=True, callback=distance_m,
@@ -43,20 +44,20 @@ DEFAULT_POINTS_FILE = "uwrange_points.csv"
 @click.option("--port", type=click.IntRange(0, 65535), default=0, show_default=True,
               help="Port to listen on; 0 picks a free one.")
 @click.option("--no-browser", is_flag=True, help="Print the URL only; do not open a browser.")
-def view(left, right, calib, points_path, min_distance, max_distance, click_noise, side_by_side,
+def view(left, right, calib, out_dir, min_distance, max_distance, click_noise, side_by_side,
          every, start, stop, host, port, no_browser) -> None:
     """Open a stereo pair (or a sequence) LEFT RIGHT in a local web page to measure by clicking.
 
     Click two points on the left image for a length (with its 95 % interval, range, rays'
     miss, direction and the acceptance checks), or one for its 3D position; the match in the
     right image is found on the epipolar line and can be dragged. Each measurement is saved
-    to --points as it is made. The server listens on this machine only and needs the token
+    to --out as it is made. The server listens on this machine only and needs the token
     in the printed URL. Ctrl-C stops it.
 
     \b
     Examples:
       uwrange view left.jpg right.jpg --calib water_calib.yaml
-      uwrange view dive/left dive/right --calib c.yaml --points dive_lengths.csv --no-browser
+      uwrange view dive/left dive/right --calib c.yaml --out dive_lengths --no-browser
     """
     import webbrowser
 
@@ -66,10 +67,11 @@ def view(left, right, calib, points_path, min_distance, max_distance, click_nois
 
     settings = ViewSettings(min_distance_m=min_distance, max_distance_m=max_distance,
                             click_noise_px=click_noise)
-    store = MeasurementStore(points_path)
+    store = MeasurementStore(out_dir)
     session = ViewSession(left, right, resolve_calibration(calib, None, Path.cwd()), store,
                           settings=settings, side_by_side=side_by_side, every=every,
                           start=start, stop=stop)
+    restored = session.restore()
     try:
         server = ViewServer(session, host=host, port=port)
     except OSError as exc:
@@ -79,8 +81,8 @@ def view(left, right, calib, points_path, min_distance, max_distance, click_nois
         raise InputError(f"expected an address of this machine for --host and a port it "
                          f"may use, got {host}:{port} ({exc.strerror or exc})") from None
     session.start()
-    click.echo(f"uwrange view: {session.description}; {len(store.records())} measurements in "
-               f"{store.path} (saved after each one)")
+    click.echo(f"uwrange view: {session.description}; measurements saved to {store.path} "
+               f"after each one" + (f" ({restored} reopened, measured again)" if restored else ""))
     if host not in ("127.0.0.1", "localhost", "::1"):
         click.echo(f"uwrange view: listening on {host}: other machines can reach it (they need "
                    "the token)", err=True)

@@ -258,30 +258,54 @@ class ViewSession:
         if len(right_uv) != len(left_uv):
             raise InputError(f"expected as many 'right' entries as 'left' ({len(left_uv)}), got "
                              f"{len(right_uv)}")
-        index, result = self._measure(position, left_uv, right_uv, label)
-        record = {"frame": index, "kind": "point" if len(left_uv) == 1 else "length",
-                  "label": label, "left": [list(p) for p in left_uv],
-                  "right": [None if p is None else list(p) for p in right_uv], "result": result}
-        return self.store.add(record)
+        index, result, measurement = self._measure(position, left_uv, right_uv, label)
+        return self.store.add(_record(index, left_uv, right_uv, label, result, measurement))
 
-    def _measure(self, position, left_uv, right_uv, label) -> tuple[int, dict]:
+    def _measure(self, position, left_uv, right_uv, label):
+        """``(frame index, JSON document, measurement object)`` of one point or length."""
         from uwrange.points import length_to_json, measure_length, measure_points, point_to_json
 
         index, left, right, _, _ = self.frame(position)
         s = self.settings
         common = dict(min_distance_m=s.min_distance_m, max_distance_m=s.max_distance_m,
                       click_noise_px=s.click_noise_px, prepared=self.prepared())
-        given = None if all(p is None for p in right_uv) else np.array(
-            [[np.nan, np.nan] if p is None else p for p in right_uv], np.float64)
         with self._measure_lock:  # one at a time: the matcher is CPU-bound anyway
             if len(left_uv) == 1:
-                point = measure_points(left, right, self.calibration, np.array(left_uv, np.float64),
-                                       right_uv=given, **common)[0]
-                return index, point_to_json(point)
+                given = None if right_uv[0] is None else np.array([right_uv[0]], np.float64)
+                point = measure_points(left, right, self.calibration,
+                                       np.array(left_uv, np.float64), right_uv=given, **common)[0]
+                return index, point_to_json(point), point
             length = measure_length(left, right, self.calibration, left_uv[0], left_uv[1],
                                     from_right_uv=right_uv[0], to_right_uv=right_uv[1],
                                     label=label, **common)
-            return index, length_to_json(length)
+            return index, length_to_json(length), length
+
+    def restore(self) -> int:
+        """Measure the store's saved measurements again on this run's frames (a reopened job).
+
+        Returns
+        -------
+        int
+            How many were restored (the files are not rewritten until the next change).
+
+        Raises
+        ------
+        InputError
+            A saved measurement of a frame this run does not have (another source?).
+        """
+        count = 0
+        for saved in self.store.saved():
+            if saved.frame not in self.frame_indices:
+                raise InputError(f"expected the saved measurements of {self.store.path} to be of "
+                                 f"frames of {self.description}, got frame {saved.frame}; open "
+                                 "the same LEFT RIGHT, or another --out folder")
+            position = self.frame_indices.index(saved.frame)
+            _, result, measurement = self._measure(position, list(saved.left), list(saved.right),
+                                                   saved.label)
+            self.store.add(_record(saved.frame, saved.left, saved.right, saved.label, result,
+                                   measurement), save=False)
+            count += 1
+        return count
 
     def update(self, ident: int, *, label: str | None = None, right=None, relabel: bool = False,
                remeasure: bool = False) -> dict:
@@ -293,25 +317,17 @@ class ViewSession:
             No measurement ``ident``; a bad ``right`` (see :meth:`measure`).
         """
         record = self.store.get(ident)
-        changes: dict = {}
-        if relabel:
-            changes["label"] = label
-            if record["kind"] == "length" and not remeasure:
-                changes["result"] = dict(record["result"], label=label)
-        if remeasure:
-            right_uv = _pixels(right, "right")
-            if len(right_uv) != len(record["left"]):
-                raise InputError(f"expected {len(record['left'])} 'right' entries, got "
-                                 f"{len(right_uv)}")
-            position = self.frame_indices.index(record["frame"]) if record["frame"] in \
-                self.frame_indices else None
-            if position is None:
-                raise InputError(f"expected a measurement of a frame of this run, got frame "
-                                 f"{record['frame']}")
-            _, changes["result"] = self._measure(position, [tuple(p) for p in record["left"]],
-                                                 right_uv, changes.get("label", record["label"]))
-            changes["right"] = [None if p is None else list(p) for p in right_uv]
-        return self.store.replace(ident, changes)
+        label = label if relabel else record["label"]
+        right_uv = record["right"] if not remeasure else _pixels(right, "right")
+        if len(right_uv) != len(record["left"]):
+            raise InputError(f"expected {len(record['left'])} 'right' entries, got {len(right_uv)}")
+        position = self.frame_indices.index(record["frame"])
+        # Measured again for a new label too: the label is part of a length's result.
+        index, result, measurement = self._measure(
+            position, [tuple(p) for p in record["left"]],
+            [None if p is None else tuple(p) for p in right_uv], label)
+        return self.store.replace(ident, _record(index, record["left"], right_uv, label, result,
+                                                 measurement))
 
     def delete(self, ident: int) -> None:
         """Remove a measurement from the list and the file.
@@ -322,6 +338,13 @@ class ViewSession:
             No measurement ``ident``.
         """
         self.store.delete(ident)
+
+
+def _record(frame: int, left_uv, right_uv, label, result: dict, measurement) -> dict:
+    return {"frame": frame, "kind": "point" if len(left_uv) == 1 else "length", "label": label,
+            "left": [list(p) for p in left_uv],
+            "right": [None if p is None else list(p) for p in right_uv], "result": result,
+            "measurement": measurement}
 
 
 def _pixels(value, what: str, *, allow_none: bool = True) -> list:
