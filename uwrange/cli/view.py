@@ -18,7 +18,10 @@ __all__ = ["view"]
 DEFAULT_OUT = "uwrange_view"
 
 
-@click.command("view")
+@click.command("view", epilog="""\b
+Examples:
+  uwrange view left.jpg right.jpg --calib water_calib.yaml
+  uwrange view dive/left dive/right --calib c.yaml --out dive_lengths --no-browser""")
 @click.argument("left", type=click.Path(path_type=Path))
 @click.argument("right", type=click.Path(path_type=Path), required=False)
 @click.option("--calib", "calib", type=click.Path(path_type=Path),
@@ -28,10 +31,13 @@ DEFAULT_OUT = "uwrange_view"
               help="The measurement list's folder: lengths.csv/.jsonl and points.csv/.jsonl as "
                    "'uwrange length/points --out' write them, rewritten after every change; "
                    "its measurements are measured again when it exists (the job goes on).")
-@click.option("--min-distance", type=float, default=0.3, show_default=True, callback=distance_m,
-              help="Nearest depth searched for a match, m.")
-@click.option("--max-distance", type=float, default=10.0, show_default=True, callback=distance_m,
-              help="Farthest depth searched for a match, m.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path),
+              help="YAML run config (its calibration and working distances).")
+@click.option("--min-distance", type=float, callback=distance_m,
+              help="Nearest depth searched for a match, m (default: the run config's, as "
+                   "measure and length).")
+@click.option("--max-distance", type=float, callback=distance_m,
+              help="Farthest depth searched for a match, m (default: the run config's).")
 @click.option("--click-noise", type=float, default=0.5, show_default=True,
               help="Localisation noise (1 sigma) of a point placed by hand, px.")
 @click.option("--side-by-side", is_flag=True, help="One LEFT whose frames hold both halves.")
@@ -44,7 +50,7 @@ DEFAULT_OUT = "uwrange_view"
 @click.option("--port", type=click.IntRange(0, 65535), default=0, show_default=True,
               help="Port to listen on; 0 picks a free one.")
 @click.option("--no-browser", is_flag=True, help="Print the URL only; do not open a browser.")
-def view(left, right, calib, out_dir, min_distance, max_distance, click_noise, side_by_side,
+def view(left, right, calib, out_dir, config_path, min_distance, max_distance, click_noise, side_by_side,
          every, start, stop, host, port, no_browser) -> None:
     """Open a stereo pair (or a sequence) LEFT RIGHT in a local web page to measure by clicking.
 
@@ -53,22 +59,21 @@ def view(left, right, calib, out_dir, min_distance, max_distance, click_noise, s
     right image is found on the epipolar line and can be dragged. Each measurement is saved
     to --out as it is made. The server listens on this machine only and needs the token
     in the printed URL. Ctrl-C stops it.
-
-    \b
-    Examples:
-      uwrange view left.jpg right.jpg --calib water_calib.yaml
-      uwrange view dive/left dive/right --calib c.yaml --out dive_lengths --no-browser
     """
     import webbrowser
 
     from uwrange.errors import InputError
-    from uwrange.pipeline.config import resolve_calibration
+    from uwrange.pipeline.config import find_run_config, resolve_calibration
     from uwrange.view import MeasurementStore, ViewServer, ViewSession, ViewSettings
 
-    settings = ViewSettings(min_distance_m=min_distance, max_distance_m=max_distance,
-                            click_noise_px=click_noise)
+    cwd = Path.cwd()
+    config = find_run_config(config_path, cwd)
+    settings = ViewSettings(
+        min_distance_m=config.min_distance_m if min_distance is None else min_distance,
+        max_distance_m=config.max_distance_m if max_distance is None else max_distance,
+        click_noise_px=click_noise)
     store = MeasurementStore(out_dir)
-    session = ViewSession(left, right, resolve_calibration(calib, None, Path.cwd()), store,
+    session = ViewSession(left, right, resolve_calibration(calib, config.calibration, cwd), store,
                           settings=settings, side_by_side=side_by_side, every=every,
                           start=start, stop=stop)
     restored = session.restore()

@@ -161,6 +161,15 @@ class _Handler(BaseHTTPRequestHandler):
     def _error(self, status: int, message: str) -> None:
         self._json(status, {"error": message, "status": status})
 
+    def send_error(self, code, message=None, explain=None):
+        """The base class's own refusals (malformed request line, unknown method) as JSON."""
+        self.close_connection = True
+        text = message or HTTPStatus(code).phrase
+        try:
+            self._error(int(code), f"expected an HTTP request of the page, got one refused: {text}")
+        except OSError:
+            pass
+
     def _check_token(self, query: dict) -> None:
         if not self.server.allowed_host(self.headers.get("Host")):
             raise RequestError(HTTPStatus.FORBIDDEN, f"expected a Host of this machine, got "
@@ -291,7 +300,7 @@ class _Handler(BaseHTTPRequestHandler):
         if parts != ["api", "measure"]:
             raise self._not_found(parts)
         doc = self._body()
-        position = _integer(doc.get("frame", 0), "frame")
+        position = _integer(doc.get("frame", 0), "frame", text=False)
         self._frame_position(position)
         record = self.server.session.measure(position, doc.get("left"), doc.get("right"),
                                              label=_label(doc.get("label")))
@@ -300,7 +309,11 @@ class _Handler(BaseHTTPRequestHandler):
     def _measurement_id(self, parts: list[str]) -> int:
         if len(parts) != 3 or parts[:2] != ["api", "measurements"]:
             raise self._not_found(parts)
-        return _integer(parts[2], "measurement id", HTTPStatus.NOT_FOUND)
+        ident = _integer(parts[2], "measurement id", HTTPStatus.NOT_FOUND)
+        if ident not in {r["id"] for r in self.server.session.measurements()}:
+            raise RequestError(HTTPStatus.NOT_FOUND, f"expected the id of a measurement in the "
+                                                     f"list, got {ident}")
+        return ident
 
     def _patch_route(self, parts: list[str], query: dict) -> None:
         ident = self._measurement_id(parts)
@@ -336,12 +349,13 @@ def _one(query: dict, name: str) -> str:
     return values[0]
 
 
-def _integer(value, what: str, status: int = HTTPStatus.BAD_REQUEST) -> int:
+def _integer(value, what: str, status: int = HTTPStatus.BAD_REQUEST, *, text: bool = True) -> int:
+    """An integer from JSON (``text`` False) or from the URL's digits."""
     if isinstance(value, bool):
         raise RequestError(status, f"expected {what} as an integer, got {value!r}")
     if isinstance(value, int):
         return value
-    if isinstance(value, str) and value.isascii() and value.isdigit():
+    if text and isinstance(value, str) and value.isascii() and value.isdigit():
         return int(value)
     raise RequestError(status, f"expected {what} as an integer, got {value!r}")
 

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from uwrange.errors import InputError
+from uwrange.pipeline.config import RunConfig
 
 __all__ = ["ViewSession", "ViewSettings"]
 
@@ -35,13 +36,14 @@ class ViewSettings:
     Attributes
     ----------
     min_distance_m, max_distance_m : float
-        Depths Z searched for a match (``measure``'s ``--min-distance``/``--max-distance``).
+        Depths Z searched for a match (``measure``'s ``--min-distance``/``--max-distance``;
+        the run config's defaults).
     click_noise_px : float
         Localisation noise (1 sigma) of a clicked point, px.
     """
 
-    min_distance_m: float = 0.3
-    max_distance_m: float = 10.0
+    min_distance_m: float = RunConfig.min_distance_m
+    max_distance_m: float = RunConfig.max_distance_m
     click_noise_px: float = 0.5
 
     def __post_init__(self) -> None:
