@@ -33,6 +33,7 @@ import math
 import secrets
 import sys
 import threading
+import time
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
@@ -137,8 +138,11 @@ class _Handler(BaseHTTPRequestHandler):
     def log_message(self, format, *args):  # noqa: A002 - the base class's name
         """Quiet: the URLs carry the token, and the terminal is the user's."""
 
-    def _send(self, status: int, body: bytes, content_type: str) -> None:
+    def _send(self, status: int, body: bytes, content_type: str,
+              server_ms: float | None = None) -> None:
         self.send_response(status)
+        if server_ms is not None:  # the page shows where a measurement's time went
+            self.send_header("Server-Timing", f"measure;dur={server_ms:.1f}")
         self.send_header("Content-Type", content_type)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
@@ -154,9 +158,9 @@ class _Handler(BaseHTTPRequestHandler):
         if self.command != "HEAD":
             self.wfile.write(body)
 
-    def _json(self, status: int, doc) -> None:
+    def _json(self, status: int, doc, server_ms: float | None = None) -> None:
         body = json.dumps(_plain(doc), allow_nan=False).encode("utf-8")
-        self._send(status, body, "application/json")
+        self._send(status, body, "application/json", server_ms)
 
     def _error(self, status: int, message: str) -> None:
         self._json(status, {"error": message, "status": status})
@@ -302,9 +306,10 @@ class _Handler(BaseHTTPRequestHandler):
         doc = self._body()
         position = _integer(doc.get("frame", 0), "frame", text=False)
         self._frame_position(position)
+        started = time.perf_counter()
         record = self.server.session.measure(position, doc.get("left"), doc.get("right"),
                                              label=_label(doc.get("label")))
-        self._json(HTTPStatus.OK, record)
+        self._json(HTTPStatus.OK, record, 1000 * (time.perf_counter() - started))
 
     def _measurement_id(self, parts: list[str]) -> int:
         if len(parts) != 3 or parts[:2] != ["api", "measurements"]:

@@ -11,8 +11,10 @@ const state = {
   info: null, position: 0, mode: "length", pending: [], hover: null, epipolar: null,
   measurements: [], current: null, busy: false, drag: null,
 };
-// Click-to-number times (ms) of this page, for the latency bench and the browser test.
+// Click-to-number times (ms) of this page, and the server's share of each (measurement and
+// save, from its Server-Timing header), for the latency bench and the browser test.
 window.uwrangeLatencies = [];
+window.uwrangeServerMs = [];
 
 // ------------------------------------------------------------------ requests
 async function api(path, options = {}) {
@@ -20,6 +22,8 @@ async function api(path, options = {}) {
   if (options.body !== undefined) headers["Content-Type"] = "application/json";
   const res = await fetch(path, Object.assign({}, options, {headers}));
   const type = res.headers.get("Content-Type") || "";
+  const timing = /dur=([0-9.]+)/.exec(res.headers.get("Server-Timing") || "");
+  if (timing) window.uwrangeServerMs.push(parseFloat(timing[1]));
   if (!res.ok) {
     let message = res.status + " " + res.statusText;
     if (type.startsWith("application/json")) message = (await res.json()).error || message;
@@ -172,8 +176,9 @@ function drawLeft(c, view) {
     if (pts.length === 2) segment(c, pts[0], pts[1], color, current ? 2.5 : 1.5);
     pts.forEach((p) => cross(c, p[0], p[1], color, current ? 9 : 6));
     if (current || view.scale > 0.3) {
-      const p = pts.length === 2 ? [(pts[0][0] + pts[1][0]) / 2, (pts[0][1] + pts[1][1]) / 2] : pts[0];
-      tag(c, p[0] + 12, p[1] - 14, shortValue(m), m.result && !accepted(m) ? COLORS.bad : color);
+      // beside the right-most end: lengths that cross keep their tags apart
+      const p = pts.length === 2 && pts[0][0] > pts[1][0] ? pts[0] : pts[pts.length - 1];
+      tag(c, p[0] + 12, p[1] + 2, shortValue(m), m.result && !accepted(m) ? COLORS.bad : color);
     }
   }
   const pend = state.pending.map((p) => view.toScreen(p[0], p[1]));
