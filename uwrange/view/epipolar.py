@@ -55,7 +55,7 @@ class EpipolarCurve:
 
 def epipolar_curve(calib: StereoCalibration, rect: Rectification, left_uv,
                    *, min_distance_m: float, max_distance_m: float,
-                   samples: int = 96) -> EpipolarCurve:
+                   samples: int = 256) -> EpipolarCurve:
     """Trace the epipolar curve of a raw left pixel in the raw right image.
 
     Parameters

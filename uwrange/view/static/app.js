@@ -264,7 +264,9 @@ function shortValue(m) {
   return known(m.result.range_m) ? `${m.result.range_m.toFixed(3)} m` : "no match";
 }
 function fmt(x, digits, unit) { return known(x) ? x.toFixed(digits) + unit : "–"; }
-const score = (e) => (e.right_found === false ? "given" : known(e.match_score) ? e.match_score.toFixed(3) : "–");
+const score = (e) => (e.right_found === false
+  ? "placed" + (known(e.epipolar_residual_px) ? ` (${e.epipolar_residual_px.toFixed(2)} px off the line)` : "")
+  : known(e.match_score) ? e.match_score.toFixed(3) : "–");
 
 function showResult(m, error) {
   const el = $("result");
