@@ -352,6 +352,7 @@ def test_view_refuses_a_port_in_use_and_a_missing_calibration(data, tmp_path, se
     assert res.exit_code == 2 and "address of this machine" in res.output
 
 
+@pytest.mark.slow  # a real process: start-up, the calibration's tables, a measurement (5-7 s)
 def test_ctrl_c_stops_the_server_cleanly_and_keeps_the_list(data, tmp_path):
     out = tmp_path / "list"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -384,3 +385,23 @@ def test_ctrl_c_stops_the_server_cleanly_and_keeps_the_list(data, tmp_path):
     assert "stopped; 1 measurements" in stdout and "Traceback" not in stderr
     assert json.loads((out / "lengths.jsonl").read_text()) == {"frame": 0, **rec["result"]}
     assert not [p.name for p in tmp_path.iterdir() if p.name.endswith((".tmp", ".lock"))]
+
+
+def test_folders_are_stepped_frame_by_frame(data, tmp_path):
+    """Two folders of two pairs (the pair and its mirror image): each frame served and
+    measured on its own pixels, the frame index saved with the measurement."""
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        image = read_image(data[side])
+        cv2.imwrite(str(tmp_path / side / f"{side}_0000.png"), image)
+        cv2.imwrite(str(tmp_path / side / f"{side}_0001.png"), image[::-1].copy())
+    session = ViewSession(tmp_path / "left", tmp_path / "right", data["calib"],
+                          MeasurementStore(tmp_path / "list"), settings=SETTINGS)
+    assert session.frame_indices == (0, 1) and session.info()["frames"] == [0, 1]
+    second = cv2.imdecode(np.frombuffer(session.frame_png(1, "left"), np.uint8), cv2.IMREAD_COLOR)
+    assert np.array_equal(second, read_image(data["left"])[::-1])
+    flipped = (FROM_UV[0], SIZE[1] - 1 - FROM_UV[1])
+    record = session.measure(1, [list(flipped)])
+    assert record["frame"] == 1 and record["result"]["left_uv"] == list(flipped)
+    saved = json.loads((tmp_path / "list" / "points.jsonl").read_text())
+    assert saved["frame"] == 1
