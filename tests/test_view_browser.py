@@ -202,10 +202,13 @@ def test_click_to_number_latency(server, browser, calib, capsys):
     _open(browser, server.url)
     times = [_click_length(browser, (610 + i, 280 + 5 * i), (655 + i, 650 + 5 * i))
              for i in range(20)]
-    served_ms = browser.execute_script("return window.uwrangeServerMs.slice(-20)")
-    assert len(times) == len(served_ms) == 20 and all(t > s > 0 for t, s in zip(times, served_ms))
+    served = browser.execute_script("return window.uwrangeServerMs.slice(-20)")
+    assert len(times) == len(served) == 20
+    assert all(t > s["request"] >= s["measure"] + s["save"] - 0.2 for t, s in zip(times, served))
+    median = {k: statistics.median(s[k] for s in served) for k in ("measure", "save", "request")}
     with capsys.disabled():
         print(f"\nuwrange view click-to-number on the 1280x960 pair: median "
-              f"{statistics.median(times):.0f} ms (min {min(times):.0f}, max {max(times):.0f}), "
-              f"of which the server (measure + save) median {statistics.median(served_ms):.0f} "
-              f"ms; 20 lengths; load average {os.getloadavg()[0]:.1f}")
+              f"{statistics.median(times):.0f} ms (min {min(times):.0f}, max {max(times):.0f}); "
+              f"server medians: measure_length {median['measure']:.0f} ms, save "
+              f"{median['save']:.0f} ms, request {median['request']:.0f} ms; 20 lengths; "
+              f"load average {os.getloadavg()[0]:.1f}")

@@ -139,10 +139,11 @@ class _Handler(BaseHTTPRequestHandler):
         """Quiet: the URLs carry the token, and the terminal is the user's."""
 
     def _send(self, status: int, body: bytes, content_type: str,
-              server_ms: float | None = None) -> None:
+              timing_ms: dict | None = None) -> None:
         self.send_response(status)
-        if server_ms is not None:  # the page shows where a measurement's time went
-            self.send_header("Server-Timing", f"measure;dur={server_ms:.1f}")
+        if timing_ms:  # where a measurement's time went, for the page's latency report
+            self.send_header("Server-Timing", ", ".join(
+                f"{name};dur={ms:.1f}" for name, ms in timing_ms.items()))
         self.send_header("Content-Type", content_type)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
@@ -158,9 +159,9 @@ class _Handler(BaseHTTPRequestHandler):
         if self.command != "HEAD":
             self.wfile.write(body)
 
-    def _json(self, status: int, doc, server_ms: float | None = None) -> None:
+    def _json(self, status: int, doc, timing_ms: dict | None = None) -> None:
         body = json.dumps(_plain(doc), allow_nan=False).encode("utf-8")
-        self._send(status, body, "application/json", server_ms)
+        self._send(status, body, "application/json", timing_ms)
 
     def _error(self, status: int, message: str) -> None:
         self._json(status, {"error": message, "status": status})
@@ -309,7 +310,9 @@ class _Handler(BaseHTTPRequestHandler):
         started = time.perf_counter()
         record = self.server.session.measure(position, doc.get("left"), doc.get("right"),
                                              label=_label(doc.get("label")))
-        self._json(HTTPStatus.OK, record, 1000 * (time.perf_counter() - started))
+        timing = dict(record.pop("timing_ms"))
+        timing["request"] = 1000 * (time.perf_counter() - started)
+        self._json(HTTPStatus.OK, record, timing)
 
     def _measurement_id(self, parts: list[str]) -> int:
         if len(parts) != 3 or parts[:2] != ["api", "measurements"]:

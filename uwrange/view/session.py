@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,6 +97,7 @@ class ViewSession:
         if not self.frame_indices:
             raise InputError(f"expected at least one stereo pair, got none from {source.describe()}")
         self._frames: OrderedDict[int, tuple] = OrderedDict()
+        self._grey: OrderedDict[int, tuple] = OrderedDict()
         self._frame_lock = threading.Lock()
         self._prepared = None
         self._rect_error: BaseException | None = None
@@ -139,6 +141,24 @@ class ViewSession:
             self._frames[index] = item
             while len(self._frames) > _CACHED_FRAMES:
                 self._frames.popitem(last=False)
+        return item
+
+    def _gray_frame(self, position: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """``(frame index, left, right)`` in grey, once per frame: the matcher correlates grey
+        levels (the same ``to_gray`` it applies to colour), so every click skips the
+        conversion."""
+        from uwrange.io.images import to_gray
+
+        index = self._position(position)
+        with self._frame_lock:
+            if index in self._grey:
+                return self._grey[index]
+        _, left, right, _, _ = self.frame(position)
+        item = (index, to_gray(left), to_gray(right))
+        with self._frame_lock:
+            self._grey[index] = item
+            while len(self._grey) > _CACHED_FRAMES:
+                self._grey.popitem(last=False)
         return item
 
     def frame_png(self, position: int, side: str) -> bytes:
@@ -241,8 +261,8 @@ class ViewSession:
         -------
         dict
             The saved record: ``id``, ``frame`` (index), ``kind`` (``point``/``length``),
-            ``label``, ``left``, ``right`` (as given) and ``result`` (``point_to_json`` /
-            ``length_to_json``).
+            ``label``, ``left``, ``right`` (as given), ``result`` (``point_to_json`` /
+            ``length_to_json``) and ``timing_ms`` (``measure``, ``save``).
 
         Raises
         ------
@@ -260,14 +280,20 @@ class ViewSession:
         if len(right_uv) != len(left_uv):
             raise InputError(f"expected as many 'right' entries as 'left' ({len(left_uv)}), got "
                              f"{len(right_uv)}")
+        started = time.perf_counter()
         index, result, measurement = self._measure(position, left_uv, right_uv, label)
-        return self.store.add(_record(index, left_uv, right_uv, label, result, measurement))
+        measured = time.perf_counter()
+        record = self.store.add(_record(index, left_uv, right_uv, label, result, measurement))
+        # Where the time went (the page's latency report); not part of the saved list.
+        record["timing_ms"] = {"measure": 1000 * (measured - started),
+                               "save": 1000 * (time.perf_counter() - measured)}
+        return record
 
     def _measure(self, position, left_uv, right_uv, label):
         """``(frame index, JSON document, measurement object)`` of one point or length."""
         from uwrange.points import length_to_json, measure_length, measure_points, point_to_json
 
-        index, left, right, _, _ = self.frame(position)
+        index, left, right = self._gray_frame(position)
         s = self.settings
         common = dict(min_distance_m=s.min_distance_m, max_distance_m=s.max_distance_m,
                       click_noise_px=s.click_noise_px, prepared=self.prepared())

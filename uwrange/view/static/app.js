@@ -22,8 +22,12 @@ async function api(path, options = {}) {
   if (options.body !== undefined) headers["Content-Type"] = "application/json";
   const res = await fetch(path, Object.assign({}, options, {headers}));
   const type = res.headers.get("Content-Type") || "";
-  const timing = /dur=([0-9.]+)/.exec(res.headers.get("Server-Timing") || "");
-  if (timing) window.uwrangeServerMs.push(parseFloat(timing[1]));
+  const timing = res.headers.get("Server-Timing");
+  if (timing) {  // "measure;dur=61.2, save;dur=24.0, request;dur=86.0"
+    const parts = {};
+    for (const m of timing.matchAll(/(\w+);dur=([0-9.]+)/g)) parts[m[1]] = parseFloat(m[2]);
+    window.uwrangeServerMs.push(parts);
+  }
   if (!res.ok) {
     let message = res.status + " " + res.statusText;
     if (type.startsWith("application/json")) message = (await res.json()).error || message;
