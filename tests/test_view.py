@@ -405,3 +405,23 @@ def test_folders_are_stepped_frame_by_frame(data, tmp_path):
     assert record["frame"] == 1 and record["result"]["left_uv"] == list(flipped)
     saved = json.loads((tmp_path / "list" / "points.jsonl").read_text())
     assert saved["frame"] == 1
+
+
+def test_click_a_target_measures_it_as_measure_target_at(served):
+    """The pipe under (321, 250): the pipeline's --target-at distance (within 3 % of the
+    truth median depth over the pipe, 0.80 m: the bundled model and ROI matching at
+    640x480) and its outline on the raw left image (its pixels mostly on the true mask)."""
+    server = served["server"]
+    status, found, _ = _request(server, "POST", "/api/target", body={"frame": 0, "at": [321, 250]})
+    assert status == 200, found
+    truth = json.loads((SCENE / "truth.json").read_text())["target"]["median_depth_m"]
+    assert found["target"]["reliable"] and abs(found["target"]["depth_m"] / truth - 1) < 0.03
+    mask = cv2.resize(cv2.imread(str(SCENE / "target_mask.png"), cv2.IMREAD_GRAYSCALE), SIZE,
+                      interpolation=cv2.INTER_NEAREST) > 0
+    drawn = np.zeros(mask.shape, np.uint8)
+    cv2.fillPoly(drawn, [np.round(np.array(p)).astype(np.int32) for p in found["outline"]], 1)
+    assert (drawn.astype(bool) & mask).sum() / drawn.sum() > 0.8
+    status, doc, _ = _request(server, "POST", "/api/target", body={"frame": 0, "at": [40, 30]})
+    assert status == 422 and "no measurable disparity" in doc["error"]
+    status, doc, _ = _request(server, "POST", "/api/target", body={"frame": 0, "at": [900, 30]})
+    assert status == 400 and "inside the 640x480" in doc["error"]

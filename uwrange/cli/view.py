@@ -56,7 +56,8 @@ def view(left, right, calib, out_dir, config_path, min_distance, max_distance, c
 
     Click two points on the left image for a length (with its 95 % interval, range, rays'
     miss, direction and the acceptance checks), or one for its 3D position; the match in the
-    right image is found on the epipolar line and can be dragged. Each measurement is saved
+    right image is found on the epipolar line and can be dragged. In target mode a click
+    measures the object under it as measure --target-at does. Each measurement is saved
     to --out as it is made. The server listens on this machine only and needs the token
     in the printed URL. Ctrl-C stops it.
     """
@@ -75,7 +76,7 @@ def view(left, right, calib, out_dir, config_path, min_distance, max_distance, c
     store = MeasurementStore(out_dir)
     session = ViewSession(left, right, resolve_calibration(calib, config.calibration, cwd), store,
                           settings=settings, side_by_side=side_by_side, every=every,
-                          start=start, stop=stop)
+                          start=start, stop=stop, run_config=config)
     restored = session.restore()
     try:
         server = ViewServer(session, host=host, port=port)

@@ -21,6 +21,8 @@ Routes (all behind the token)::
     GET    /api/measurements      the list
     POST   /api/measure           {"frame": i, "left": [[u, v], ...], "right": [..|null],
                                    "label": "..."}: one point or a length, saved
+    POST   /api/target            {"frame": i, "at": [u, v]}: the target there (the pipeline's
+                                   --target-at), its outline; not saved
     PATCH  /api/measurements/<id> {"label": "..."} or {"right": [...]}: relabel or re-measure
     DELETE /api/measurements/<id>
 """
@@ -302,6 +304,15 @@ class _Handler(BaseHTTPRequestHandler):
                                                      f"got {position}")
 
     def _post_route(self, parts: list[str], query: dict) -> None:
+        if parts == ["api", "target"]:
+            doc = self._body()
+            position = _integer(doc.get("frame", 0), "frame", text=False)
+            self._frame_position(position)
+            started = time.perf_counter()
+            found = self.server.session.target(position, doc.get("at"))
+            self._json(HTTPStatus.OK, found,
+                       {"target": 1000 * (time.perf_counter() - started)})
+            return
         if parts != ["api", "measure"]:
             raise self._not_found(parts)
         doc = self._body()

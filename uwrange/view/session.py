@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uwrange.errors import InputError
+from uwrange.errors import InputError, NoTargetError
 from uwrange.pipeline.config import RunConfig
 
 __all__ = ["ViewSession", "ViewSettings"]
@@ -72,6 +72,9 @@ class ViewSession:
     side_by_side : bool, optional
     every, start, stop : optional
         Thinning of a sequence, as ``measure`` takes it (:func:`~uwrange.io.sources.open_source`).
+    run_config : RunConfig, optional
+        The pipeline's configuration for "click a target" (its model, matcher); its working
+        distances are replaced by ``settings``'.
 
     Raises
     ------
@@ -81,7 +84,8 @@ class ViewSession:
     """
 
     def __init__(self, left, right, calib, store, *, settings: ViewSettings = ViewSettings(),
-                 side_by_side: bool = False, every: int = 1, start=None, stop=None) -> None:
+                 side_by_side: bool = False, every: int = 1, start=None, stop=None,
+                 run_config: RunConfig | None = None) -> None:
         from uwrange.calib.file import read_calibration
         from uwrange.io.sources import open_source
 
@@ -105,6 +109,10 @@ class ViewSession:
         self._rect_lock = threading.Lock()
         self._rect_started = False
         self._measure_lock = threading.Lock()
+        self._run_config = (run_config or RunConfig()).with_overrides(
+            min_distance_m=settings.min_distance_m, max_distance_m=settings.max_distance_m)
+        self._pipeline = None
+        self._pipeline_lock = threading.Lock()
         self.frame(0)  # fail now, not in the browser, on an unreadable or mis-sized first pair
 
     # ------------------------------------------------------------------ frames
@@ -357,6 +365,47 @@ class ViewSession:
         return self.store.replace(ident, _record(index, record["left"], right_uv, label, result,
                                                  measurement))
 
+    def target(self, position: int, left_uv) -> dict:
+        """The target under a raw left pixel: ``measure --target-at`` through the pipeline.
+
+        Parameters
+        ----------
+        position : int
+        left_uv : sequence of 2 float
+
+        Returns
+        -------
+        dict
+            ``frame``, ``at``, ``target`` (the pipeline's target measurement: depth, range,
+            size, 95 % uncertainty, valid fraction, reliability) and ``outline``: the target
+            mask's outer contours as raw left-image polygons (lists of ``[u, v]``).
+
+        Raises
+        ------
+        InputError
+            A pixel that is not two finite numbers inside the image.
+        NoTargetError
+            Nothing measurable there (the pipeline's reason).
+        """
+        from uwrange.pipeline.run import Pipeline, RoiSource
+
+        uv = _pixels([left_uv], "at", allow_none=False)[0]
+        w, h = self.calibration.image_size
+        if not (-0.5 <= uv[0] <= w - 0.5 and -0.5 <= uv[1] <= h - 0.5):
+            raise InputError(f"expected a pixel inside the {w}x{h} left image, got "
+                             f"({uv[0]:g}, {uv[1]:g})")
+        index, left, right, _, _ = self.frame(position)
+        with self._pipeline_lock:  # the pipeline's own tables: built on the first target
+            if self._pipeline is None:
+                self._pipeline = Pipeline(self.calibration, self._run_config)
+        with self._measure_lock:
+            result = self._pipeline.measure_pair(left, right,
+                                                 source=RoiSource("target-at", seed_uv=uv))
+        if not result.targets:
+            raise NoTargetError(f"expected a target at ({uv[0]:g}, {uv[1]:g}), got none")
+        return {"frame": index, "at": list(uv), "target": result.targets[0].to_dict(),
+                "outline": _outline(result.target_masks[0], self._pipeline.rectification)}
+
     def delete(self, ident: int) -> None:
         """Remove a measurement from the list and the file.
 
@@ -368,6 +417,20 @@ class ViewSession:
         self.store.delete(ident)
 
 
+def _outline(mask_rect: np.ndarray, rect) -> list[list[list[float]]]:
+    """Outer contours of a rectified-frame mask as raw left polygons (1.5 px simplified)."""
+    from uwrange.points.api import _rectified_to_raw  # the matcher's own inverse map
+
+    contours, _ = cv2.findContours(np.ascontiguousarray(mask_rect, np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    polygons = []
+    for contour in contours:
+        simple = cv2.approxPolyDP(contour, 1.5, True).reshape(-1, 2).astype(np.float64)
+        if len(simple) >= 3:
+            polygons.append(np.round(_rectified_to_raw(rect, simple, "left"), 2).tolist())
+    return polygons
+
+
 def _record(frame: int, left_uv, right_uv, label, result: dict, measurement) -> dict:
     return {"frame": frame, "kind": "point" if len(left_uv) == 1 else "length", "label": label,
             "left": [list(p) for p in left_uv],
@@ -377,14 +440,14 @@ def _record(frame: int, left_uv, right_uv, label, result: dict, measurement) -> 
 
 def _pixels(value, what: str, *, allow_none: bool = True) -> list:
     """A JSON list of ``[u, v]`` (or null where allowed) as tuples of finite floats."""
-    if not isinstance(value, list) or not value:
+    if not isinstance(value, (list, tuple)) or not value:
         raise InputError(f"expected '{what}' as a list of [u, v] pixels, got {value!r}")
     out = []
     for item in value:
         if item is None and allow_none:
             out.append(None)
             continue
-        if not (isinstance(item, list) and len(item) == 2 and all(
+        if not (isinstance(item, (list, tuple)) and len(item) == 2 and all(
                 isinstance(c, (int, float)) and not isinstance(c, bool) for c in item)):
             raise InputError(f"expected each '{what}' pixel as [u, v], got {item!r}")
         u, v = float(item[0]), float(item[1])

@@ -9,7 +9,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   info: null, position: 0, mode: "length", pending: [], hover: null, epipolar: null,
-  measurements: [], current: null, busy: false, drag: null,
+  measurements: [], current: null, busy: false, drag: null, target: null,
 };
 // Click-to-number times (ms) of this page, and the server's share of each (measurement and
 // save, from its Server-Timing header), for the latency bench and the browser test.
@@ -172,7 +172,25 @@ function endsOf(m) {
   return r.ends ? r.ends : [r];
 }
 
+function drawTarget(c, view) {
+  const t = state.target;
+  if (!t || t.frame !== state.info.frames[state.position]) return;
+  c.beginPath();
+  for (const poly of t.outline) {
+    poly.forEach((p, i) => { const s = view.toScreen(p[0], p[1]); i ? c.lineTo(s[0], s[1]) : c.moveTo(s[0], s[1]); });
+    c.closePath();
+  }
+  c.fillStyle = "#4fd1c533"; c.fill("evenodd");
+  c.strokeStyle = "#000a"; c.lineWidth = 3.5; c.stroke();
+  c.strokeStyle = COLORS.accent; c.lineWidth = 1.5; c.stroke();
+  const s = view.toScreen(t.at[0], t.at[1]);
+  cross(c, s[0], s[1], COLORS.accent, 8);
+  const d = t.target;
+  tag(c, s[0] + 12, s[1] + 2, `${fmt(d.depth_m, 3, " m")} ± ${mm(d.uncertainty_m)} mm`, d.reliable ? COLORS.accent : COLORS.bad);
+}
+
 function drawLeft(c, view) {
+  drawTarget(c, view);
   for (const m of frameMeasurements()) {
     const current = state.current && m.id === state.current.id;
     const color = current ? COLORS.accent : COLORS.old;
@@ -385,6 +403,38 @@ async function measure() {
   }
 }
 
+async function measureTarget(uv) {
+  const started = performance.now();
+  state.busy = true; setStatus("finding the target…", "busy");
+  try {
+    state.target = await post("/api/target", {frame: state.position, at: [+uv[0].toFixed(2), +uv[1].toFixed(2)]});
+    state.current = null;
+    showTarget(state.target);
+    setStatus(`target measured in ${Math.round(performance.now() - started)} ms (not saved: lengths and points are)`);
+  } catch (e) {
+    state.target = null;
+    showResult(null, e.message); setStatus("no target there", "error");
+  } finally {
+    state.pending = []; state.busy = false; leftView.render(); renderList();
+  }
+}
+
+function showTarget(t) {
+  const el = $("result"), d = t.target;
+  el.classList.remove("empty");
+  const rows = [
+    ["range", fmt(d.range_m, 3, " m") + ` (nearest ${fmt(d.nearest_m, 3, " m")})`],
+    ["size w × h", `${mm(d.size_m[0])} × ${mm(d.size_m[1])} mm`],
+    ["centre x, y, z", d.centroid_m.map((c) => fmt(c, 3, "")).join(", ") + " m"],
+    ["valid pixels", `${fmt(100 * d.valid_fraction, 1, " %")} of ${d.target_px}`],
+  ];
+  el.innerHTML = `<div class="kind">target at (${t.at[0].toFixed(0)}, ${t.at[1].toFixed(0)}) · measure --target-at</div>
+    <div class="big" id="value">${fmt(d.depth_m, 3, "")} <small>m distance ± ${mm(d.uncertainty_m)} mm (${Math.round(100 * d.uncertainty_confidence)} %)</small></div>
+    <dl>${rows.map(([k, v]) => `<dt>${k}</dt><dd>${v}</dd>`).join("")}</dl>` +
+    (d.reliable ? `<span class="verdict ok">reliable</span>`
+      : `<span class="verdict bad">unreliable</span><ul class="reasons"><li>${escapeHtml(d.reason)}</li></ul>`);
+}
+
 let epiToken = 0, epiInFlight = false, epiWanted = null;
 async function requestEpipolar(uv) {
   epiWanted = uv;
@@ -424,7 +474,7 @@ async function loadFrame(position) {
 async function step(delta) {
   const n = state.info.frames.length, pos = state.position + delta;
   if (pos < 0 || pos >= n) return;
-  state.current = null;
+  state.current = null; state.target = null;
   try { await loadFrame(pos); renderList(); } catch (e) { setStatus(e.message, "error"); }
 }
 
@@ -432,6 +482,7 @@ function setMode(mode) {
   state.mode = mode; state.pending = [];
   $("mode-length").classList.toggle("on", mode === "length");
   $("mode-point").classList.toggle("on", mode === "point");
+  $("mode-target").classList.toggle("on", mode === "target");
   leftView.render();
 }
 
@@ -450,6 +501,7 @@ attachPanZoom(leftView, {
     if (state.busy) return;
     const uv = leftView.toImage(x, y);
     if (!inside(uv)) return;
+    if (state.mode === "target") { measureTarget(uv); return; }
     state.pending.push([+uv[0].toFixed(2), +uv[1].toFixed(2)]);
     requestEpipolar(uv);
     leftView.render();
@@ -510,6 +562,7 @@ function inside(uv) {
 
 $("mode-length").addEventListener("click", () => setMode("length"));
 $("mode-point").addEventListener("click", () => setMode("point"));
+$("mode-target").addEventListener("click", () => setMode("target"));
 $("prev").addEventListener("click", () => step(-1));
 $("next").addEventListener("click", () => step(1));
 window.addEventListener("keydown", (ev) => {
@@ -517,6 +570,7 @@ window.addEventListener("keydown", (ev) => {
   const k = ev.key;
   if (k === "l" || k === "L") setMode("length");
   else if (k === "p" || k === "P") setMode("point");
+  else if (k === "t" || k === "T") setMode("target");
   else if (k === "Escape") { state.pending = []; leftView.render(); }
   else if (k === "f" || k === "F" || k === "0") { leftView.fit(); rightView.fit(); }
   else if (k === "ArrowRight" || k === "." || k === "PageDown") step(1);
