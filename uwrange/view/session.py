@@ -188,30 +188,36 @@ class ViewSession:
 
     # ------------------------------------------------------------------ calibration tables
     def start(self) -> None:
-        """Build the calibration's tables in a background thread (the page loads meanwhile)."""
-        with self._rect_lock:
-            if self._rect_started:
-                return
-            self._rect_started = True
-        threading.Thread(target=self._build_rectification, name="uwrange-view-rectify",
-                         daemon=True).start()
+        """Build the calibration's tables, then the target pipeline's, in a background thread
+        (the page loads meanwhile; the first click does not wait for them)."""
+        threading.Thread(target=self._warm_up, name="uwrange-view-tables", daemon=True).start()
 
-    def _build_rectification(self) -> None:
-        from uwrange.points import StereoPoints
-
+    def _warm_up(self) -> None:
         try:
-            self._prepared = StereoPoints(self.calibration)
-        except BaseException as exc:  # reported to every request that needs it
-            self._rect_error = exc
-        finally:
-            self._rect_ready.set()
+            self.prepared()
+            self._target_pipeline()
+        except Exception:  # noqa: BLE001 - the request that needs them raises it with its message
+            pass
 
     def prepared(self):
-        """The calibration's :class:`~uwrange.points.StereoPoints` (waits for them)."""
+        """The calibration's :class:`~uwrange.points.StereoPoints` (built once; waits for them).
+
+        Raises
+        ------
+        Exception
+            Whatever building them raised (a calibration whose rectification fails).
+        """
+        from uwrange.points import StereoPoints
+
         with self._rect_lock:
             build_here, self._rect_started = not self._rect_started, True
         if build_here:
-            self._build_rectification()
+            try:
+                self._prepared = StereoPoints(self.calibration)
+            except BaseException as exc:  # reported to every request that needs it
+                self._rect_error = exc
+            finally:
+                self._rect_ready.set()
         self._rect_ready.wait()
         if self._rect_error is not None:
             raise self._rect_error
@@ -387,7 +393,7 @@ class ViewSession:
         NoTargetError
             Nothing measurable there (the pipeline's reason).
         """
-        from uwrange.pipeline.run import Pipeline, RoiSource
+        from uwrange.pipeline.run import RoiSource
 
         uv = _pixels([left_uv], "at", allow_none=False)[0]
         w, h = self.calibration.image_size
@@ -395,16 +401,22 @@ class ViewSession:
             raise InputError(f"expected a pixel inside the {w}x{h} left image, got "
                              f"({uv[0]:g}, {uv[1]:g})")
         index, left, right, _, _ = self.frame(position)
-        with self._pipeline_lock:  # the pipeline's own tables: built on the first target
-            if self._pipeline is None:
-                self._pipeline = Pipeline(self.calibration, self._run_config)
+        pipeline = self._target_pipeline()
         with self._measure_lock:
-            result = self._pipeline.measure_pair(left, right,
-                                                 source=RoiSource("target-at", seed_uv=uv))
+            result = pipeline.measure_pair(left, right, source=RoiSource("target-at", seed_uv=uv))
         if not result.targets:
             raise NoTargetError(f"expected a target at ({uv[0]:g}, {uv[1]:g}), got none")
         return {"frame": index, "at": list(uv), "target": result.targets[0].to_dict(),
-                "outline": _outline(result.target_masks[0], self._pipeline.rectification)}
+                "outline": _outline(result.target_masks[0], pipeline.rectification)}
+
+    def _target_pipeline(self):
+        """The :class:`~uwrange.pipeline.run.Pipeline` of "click a target", built once."""
+        from uwrange.pipeline.run import Pipeline
+
+        with self._pipeline_lock:
+            if self._pipeline is None:
+                self._pipeline = Pipeline(self.calibration, self._run_config)
+            return self._pipeline
 
     def delete(self, ident: int) -> None:
         """Remove a measurement from the list and the file.
