@@ -425,3 +425,26 @@ def test_click_a_target_measures_it_as_measure_target_at(served):
     assert status == 422 and "no measurable disparity" in doc["error"]
     status, doc, _ = _request(server, "POST", "/api/target", body={"frame": 0, "at": [900, 30]})
     assert status == 400 and "inside the 640x480" in doc["error"]
+
+
+def test_videos_are_stepped_frame_by_frame(data, tmp_path):
+    """Two 3-frame MJPG videos: three frames, each read on demand by its index (the video
+    decoded from its start), the third one the third frame written."""
+    paths = {}
+    for side in ("left", "right"):
+        paths[side] = tmp_path / f"{side}.avi"
+        writer = cv2.VideoWriter(str(paths[side]), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, SIZE)
+        assert writer.isOpened()
+        image = read_image(data[side])
+        for k in range(3):
+            writer.write(np.roll(image, 40 * k, axis=1))
+        writer.release()
+    session = ViewSession(paths["left"], paths["right"], data["calib"],
+                          MeasurementStore(tmp_path / "list"), settings=SETTINGS)
+    assert session.frame_indices == (0, 1, 2) and session.source_kind == "video"
+    index, left, _, label, _ = session.frame(2)
+    assert index == 2 and label == str(paths["left"])
+    expected = np.roll(read_image(data["left"]), 80, axis=1)
+    # MJPG is lossy: the frame matches what was written to within JPEG error, not another one.
+    assert np.abs(left.astype(int) - expected).mean() < 4
+    assert np.abs(left.astype(int) - read_image(data["left"])).mean() > 10
