@@ -153,6 +153,8 @@ def test_the_frames_served_are_the_pixels_measured(served):
     ({"frame": 0, "left": [[10, 10]], "right": [[1, 2], [3, 4]]}, "as many 'right'"),
     ({"frame": "0", "left": [[10, 10]]}, "frame"),
     ({"frame": 0, "left": [[10, 10]], "label": 5}, "label as text"),
+    ({"frame": 0, "left": [[10, 10]], "label": "x" * 201}, "at most 200 characters"),
+    (b'{"frame": 0, "left": [[NaN, 10]]}', "finite pixel coordinates"),
 ])
 def test_a_bad_measurement_request_gets_400_and_a_message(served, body, words):
     before = len(served["session"].measurements())
@@ -177,11 +179,25 @@ def test_other_bad_requests_get_a_4xx_and_a_message(served):
         ("DELETE", "/api/measurements/999", None, 404, "got 999"),
         ("DELETE", "/api/measurements/abc", None, 404, "integer"),
         ("TRACE", "/", None, 501, "refused"),
+        ("PATCH", "/api/measurements/{id}", {"colour": "red"}, 400, "'label' and/or 'right'"),
+        ("PATCH", "/api/measurements/{id}", {}, 400, "got nothing"),
+        ("PATCH", "/api/measurements/{id}", {"right": [None]}, 400, "expected 2 'right'"),
     ]
+    _, made, _ = _request(server, "POST", "/api/measure",
+                          body={"frame": 0, "left": [list(FROM_UV), list(TO_UV)]})
     for method, path, body, status, words in cases:
+        path = path.replace("{id}", str(made["id"]))
         got, doc, kind = _request(server, method, path, body=body)
         assert (got, kind) == (status, "application/json"), (method, path, doc)
         assert words in doc["error"], (method, path, doc)
+    conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=30)
+    conn.putrequest("POST", "/api/measure")
+    conn.putheader("X-Uwrange-Token", server.token)
+    conn.putheader("Content-Length", "lots")
+    conn.endheaders()
+    res = conn.getresponse()
+    assert res.status == 400 and "numeric Content-Length" in json.loads(res.read())["error"]
+    conn.close()
 
 
 # ---------------------------------------------------------------------- measurements
@@ -256,7 +272,7 @@ def test_a_reopened_folder_gives_the_same_numbers(served, data):
                         MeasurementStore(served["store"].path), settings=SETTINGS)
     assert again.restore() == len(before)
     after = again.measurements()
-    key = lambda r: (r["kind"], r["label"], json.dumps(r["result"], sort_keys=True))  # noqa: E731
+    key = lambda r: (r["kind"], r["label"] or "", json.dumps(r["result"], sort_keys=True))  # noqa: E731
     assert sorted(map(key, after)) == sorted(map(key, before))
 
 
@@ -273,6 +289,11 @@ def test_a_folder_of_another_source_is_refused(data, tmp_path):
     (folder / "points.jsonl").write_text("{not json\n")
     with pytest.raises(InputError, match="line 1"):
         MeasurementStore(folder).saved()
+    (folder / "points.jsonl").write_bytes(b"\xff\xfe{}\n")
+    with pytest.raises(InputError, match="UTF-8"):
+        MeasurementStore(folder).saved()
+    with pytest.raises(InputError, match="got 5"):
+        MeasurementStore(folder).get(5)
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputError, match="got a file"):
         MeasurementStore(tmp_path / "file")

@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uwrange.errors import InputError, NoTargetError
+from uwrange.errors import InputError
 from uwrange.pipeline.config import RunConfig
 
 __all__ = ["ViewSession", "ViewSettings"]
@@ -404,8 +404,6 @@ class ViewSession:
         pipeline = self._target_pipeline()
         with self._measure_lock:
             result = pipeline.measure_pair(left, right, source=RoiSource("target-at", seed_uv=uv))
-        if not result.targets:
-            raise NoTargetError(f"expected a target at ({uv[0]:g}, {uv[1]:g}), got none")
         return {"frame": index, "at": list(uv), "target": result.targets[0].to_dict(),
                 "outline": _outline(result.target_masks[0], pipeline.rectification)}
 
