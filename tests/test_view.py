@@ -469,3 +469,25 @@ def test_videos_are_stepped_frame_by_frame(data, tmp_path):
     # MJPG is lossy: the frame matches what was written to within JPEG error, not another one.
     assert np.abs(left.astype(int) - expected).mean() < 4
     assert np.abs(left.astype(int) - read_image(data["left"])).mean() > 10
+
+
+@pytest.mark.slow  # the command's own tables, then the view's (about 6 s)
+def test_a_length_out_folder_opens_for_review(data, tmp_path):
+    out = tmp_path / "run"
+    res = CliRunner().invoke(main, [
+        "length", str(data["left"]), str(data["right"]), "--calib", str(data["calib"]),
+        "--from", f"{FROM_UV[0]},{FROM_UV[1]}", "--to", f"{TO_UV[0]},{TO_UV[1]}",
+        "--min-distance", "0.3", "--max-distance", "3", "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    cli = json.loads(res.stdout)["lengths"][0]
+    session = ViewSession(data["left"], data["right"], data["calib"], MeasurementStore(out),
+                          settings=SETTINGS)
+    assert session.restore() == 1
+    (record,) = session.measurements()
+    assert record["kind"] == "length" and record["left"] == [list(FROM_UV), list(TO_UV)]
+    assert record["result"]["length_m"] == cli["length_m"]
+    # A change in the view rewrites the lists and keeps the command's other outputs.
+    kept = {p.name: p.read_bytes() for p in out.iterdir() if p.suffix in (".png", ".json")}
+    session.update(record["id"], label="reviewed", relabel=True)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.name in kept} == kept
+    assert json.loads((out / "lengths.jsonl").read_text())["label"] == "reviewed"
