@@ -323,8 +323,11 @@ function showResult(m, error) {
   }
   const verdict = checks.accepted ? `<span class="verdict ok">accepted</span>`
     : `<span class="verdict bad">rejected</span>`;
+  const missing = ends.findIndex((e) => !e.right_uv || !known(e.right_uv[0]));
+  const hint = missing < 0 ? "" : `<div class="dim">Click on the right image to place the ${
+    ends.length === 2 ? (missing === 0 ? "first" : "second") + " end's" : "point's"} match by hand.</div>`;
   el.innerHTML = head + `<dl>${rows.map(([k, v]) => `<dt>${k}</dt><dd>${v}</dd>`).join("")}</dl>` + verdict +
-    (checks.reasons && checks.reasons.length ? `<ul class="reasons">${checks.reasons.map((s) => `<li>${escapeHtml(s)}</li>`).join("")}</ul>` : "");
+    (checks.reasons && checks.reasons.length ? `<ul class="reasons">${checks.reasons.map((s) => `<li>${escapeHtml(s)}</li>`).join("")}</ul>` : "") + hint;
 }
 
 function escapeHtml(s) {
