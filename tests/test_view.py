@@ -491,3 +491,22 @@ def test_a_length_out_folder_opens_for_review(data, tmp_path):
     session.update(record["id"], label="reviewed", relabel=True)
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.name in kept} == kept
     assert json.loads((out / "lengths.jsonl").read_text())["label"] == "reviewed"
+
+
+def test_a_folder_of_other_images_is_not_measured_again(data, tmp_path):
+    folder = tmp_path / "list"
+    first = ViewSession(data["left"], data["right"], data["calib"], MeasurementStore(folder),
+                        settings=SETTINGS)
+    first.measure(0, [list(FROM_UV)])
+    assert json.loads((folder / "view.json").read_text())["left"] == str(data["left"])
+    swapped = ViewSession(data["right"], data["left"], data["calib"], MeasurementStore(folder),
+                          settings=SETTINGS)
+    with pytest.raises(InputError, match="measured on"):
+        swapped.restore()
+    again = ViewSession(data["left"], data["right"], data["calib"], MeasurementStore(folder),
+                        settings=SETTINGS)
+    assert again.restore() == 1
+    (folder / "view.json").write_text("{broken")
+    with pytest.raises(InputError, match="unreadable view.json"):
+        ViewSession(data["left"], data["right"], data["calib"], MeasurementStore(folder),
+                    settings=SETTINGS).restore()

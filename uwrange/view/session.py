@@ -94,6 +94,9 @@ class ViewSession:
         self.calib_path = Path(calib)
         self.calibration = read_calibration(calib)
         self._open = lambda **kw: open_source(left, right, side_by_side=side_by_side, **kw)
+        store.bind({"left": os.path.abspath(os.fsdecode(left)),
+                    "right": None if right is None else os.path.abspath(os.fsdecode(right)),
+                    "side_by_side": bool(side_by_side)})
         source = self._open(every=every, start=start, stop=stop)
         self.source_kind = source.kind
         self.description = source.describe()

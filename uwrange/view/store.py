@@ -12,7 +12,8 @@ files of the folder (a ``length --out`` run's overlay and ``result.json``) are k
 Reopening: the JSON Lines say, for each measurement, its frame, label, left pixels and which
 right pixels the user placed (``right_found`` false); :meth:`MeasurementStore.saved` gives
 them back so that the session measures them again on the same images (the same numbers with
-the same calibration).
+the same calibration). ``view.json`` names those images; a folder of other images is refused
+rather than measured again on the wrong ones.
 """
 
 from __future__ import annotations
@@ -26,10 +27,13 @@ from pathlib import Path
 
 from uwrange.errors import InputError
 
-__all__ = ["MeasurementStore", "SavedMeasurement", "LIST_FILES"]
+__all__ = ["MeasurementStore", "SavedMeasurement", "LIST_FILES", "SOURCE_FILE"]
 
 #: kind -> (CSV, JSON Lines) in the folder, as ``uwrange length``/``points --out`` name them.
 LIST_FILES = {"length": ("lengths.csv", "lengths.jsonl"), "point": ("points.csv", "points.jsonl")}
+#: The view's own record of which images the list belongs to (so that a reopened folder is
+#: not measured again on other images).
+SOURCE_FILE = "view.json"
 
 
 @dataclass(frozen=True)
@@ -79,18 +83,37 @@ class MeasurementStore:
         self._lock = threading.Lock()
         self._records: list[dict] = []
         self._next_id = 1
+        self.source: dict | None = None
         self._kinds = {kind for kind, (csv, jsonl) in LIST_FILES.items()
                        if (self.path / csv).exists() or (self.path / jsonl).exists()}
 
     # ------------------------------------------------------------------ reading back
+    def bind(self, source: dict) -> None:
+        """Say which images the list is measured on (``left``, ``right``, ``side_by_side``);
+        written to ``view.json`` with each save and checked by :meth:`saved`."""
+        self.source = dict(source)
+
     def saved(self) -> list[SavedMeasurement]:
         """The measurements in the folder's JSON Lines, lengths first, in file order.
 
         Raises
         ------
         InputError
-            A line that is not a measurement document.
+            A line that is not a measurement document; a ``view.json`` naming other images
+            than :meth:`bind` did.
         """
+        recorded = self.path / SOURCE_FILE
+        if recorded.exists() and self.source is not None:
+            try:
+                before = json.loads(recorded.read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError, ValueError):
+                before = None
+            if not isinstance(before, dict) or any(
+                    before.get(k) != v for k, v in self.source.items()):
+                shown = before if isinstance(before, dict) else "an unreadable view.json"
+                raise InputError(f"expected the images the list in {os.fsdecode(self.path)} was "
+                                 f"measured on ({shown}), got {self.source}; open those, or "
+                                 "give another --out folder")
         out = []
         for kind, (_, jsonl) in LIST_FILES.items():
             path = self.path / jsonl
@@ -170,12 +193,15 @@ class MeasurementStore:
     def _save(self, records: list[dict]) -> None:
         # Written before the list in memory changes: a failed write changes nothing.
         from uwrange.io.atomic import atomic_update
+        from uwrange.io.formats import write_json
         from uwrange.points import files
 
         lengths = [r for r in records if r["kind"] == "length"]
         points = [r for r in records if r["kind"] == "point"]
         kinds = self._kinds | {r["kind"] for r in records}
         with atomic_update(self.path, last=()) as tmp:
+            if self.source is not None:
+                write_json(tmp / SOURCE_FILE, self.source)
             if "length" in kinds:
                 csv, jsonl = LIST_FILES["length"]
                 files.write_lengths_csv(tmp / csv, [(r["frame"], r["measurement"]) for r in lengths])
