@@ -115,7 +115,7 @@ def test_a_folder_sequence_and_a_viame_file(case, tmp_path):
             shutil.copy(case["dir"] / f"{side}.png", tmp_path / side / f"{k:04d}.png")
     u = case["uv"]
     f = tmp_path / "dive.csv"
-    f.write_text("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier\n"
+    f.write_text("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame\n"
                  f"0,0000.png,0,0,0,10,10,1,-1,panel,1,(kp) head {u[0][0]} {u[0][1]},"
                  f"(kp) tail {u[1][0]} {u[1][1]}\n"
                  f"1,0001.png,1,0,0,10,10,1,-1,panel,1,(kp) head {u[2][0]} {u[2][1]},"
@@ -131,6 +131,20 @@ def test_a_folder_sequence_and_a_viame_file(case, tmp_path):
     assert abs(lengths[1]["length_m"] - truth) < 0.005 * truth      # measured +0.06 %
     assert {p.name for p in (tmp_path / "o").iterdir()} >= {"overlay_000000.png",
                                                            "overlay_000001.png"}
+
+
+def test_a_labelme_file(case, tmp_path):
+    u = case["uv"]
+    f = tmp_path / "left.json"
+    f.write_text(json.dumps({"shapes": [
+        {"label": "span", "points": [list(u[0]), list(u[1])], "shape_type": "line"},
+        {"label": "mark", "points": [list(u[2])], "shape_type": "point"}]}))
+    res = _run(case, "length", "--points", f, "--json")
+    assert res.exit_code == 0, res.output
+    (m,) = json.loads(res.stdout)["lengths"]
+    assert m["label"] == "span" and m["checks"]["accepted"]
+    res = _run(case, "points", "--points", f, "--json")
+    assert res.exit_code == 0 and json.loads(res.stdout)["points"][0]["label"] == "mark"
 
 
 def test_points_file_for_points(case, tmp_path):

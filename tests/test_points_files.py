@@ -30,8 +30,10 @@ LENGTHS_CSV = """frame,label,from_u,from_v,to_u,to_v,from_right_u,from_right_v,t
 """
 
 # VIAME / DIVE detection CSV, as DIVE exports it: comments, a head/tail pair per fish.
-VIAME_CSV = """# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs or Attributes
-# metadata,fps: 10
+VIAME_CSV = ("# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame "
+             "Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,"
+             "9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs "
+             "or Attributes\n") + """# metadata,fps: 10
 0,left_0001.png,0,88,100,240,160,1.0,-1,snapper,0.9,(kp) head 100.5 130,(kp) tail 230 140.25
 1,left_0001.png,0,300,300,400,360,1.0,-1,bream,0.8,(kp) head 310 320
 2,left_0002.png,1,10,10,50,50,1.0,-1,snapper,1.0,(kp) tail 12 40,(kp) head 48 20
@@ -136,3 +138,50 @@ def test_results_files_are_written_whole(tmp_path):
         write_jsonl(tmp_path / "y.jsonl", [{"a": math.nan}])
     assert not (tmp_path / "y.jsonl").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lengths.csv", "points.csv", "x.jsonl"]
+
+
+LABELME = {
+    "version": "5.4.1", "imagePath": "left_0001.png", "imageHeight": 480, "imageWidth": 640,
+    "shapes": [
+        {"label": "snapper", "points": [[100.5, 130], [230, 140.25]], "shape_type": "line"},
+        {"label": "outline", "points": [[1, 1], [5, 1], [5, 5]], "shape_type": "polygon"},
+        {"label": "bar", "points": [[10, 20], [30, 40]], "shape_type": "linestrip"},
+        {"label": "bent", "points": [[10, 20], [30, 40], [50, 60]], "shape_type": "linestrip"},
+        {"label": "mark", "points": [[12, 34]], "shape_type": "point"},
+        {"label": "bad", "points": [["x", 34]], "shape_type": "point"},
+        {"label": "short", "points": [[7]], "shape_type": "point"},
+    ]}
+
+
+def test_labelme_lines_are_lengths_and_points_are_points(tmp_path):
+    f = tmp_path / "left_0001.json"
+    f.write_text(json.dumps(LABELME))
+    rows, errors = read_length_rows(f)          # auto: a JSON document with shapes
+    assert [(r.where, r.label, r.from_uv, r.to_uv) for r in rows] == [
+        ("shape 1", "snapper", (100.5, 130.0), (230.0, 140.25)),
+        ("shape 3", "bar", (10.0, 20.0), (30.0, 40.0))]
+    assert [str(e) for e in errors] == ["shape 4: expected a line of 2 point(s), got 3"]
+    points, perrors = read_point_rows(f)
+    assert [(p.where, p.label, p.uv) for p in points] == [("shape 5", "mark", (12.0, 34.0))]
+    assert [e.line for e in perrors] == [6, 7] and "number" in perrors[0].message
+    assert perrors[1].message == "expected points as [x, y] pairs"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{not json", "LabelMe JSON document .*invalid JSON"),
+    ('{"shapes": 3}', "a 'shapes' list"),
+    ('{"shapes": [{"label": "p", "points": [[1, 2]], "shape_type": "point"}]}',
+     "at least one readable length"),
+])
+def test_bad_labelme_files_raise(tmp_path, text, message):
+    f = tmp_path / "a.json"
+    f.write_text(text)
+    with pytest.raises(InputError, match=message):
+        read_length_rows(f, fmt="labelme")
+
+
+def test_labelme_without_points_raises_for_points(tmp_path):
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps({"shapes": [LABELME["shapes"][0]]}))
+    with pytest.raises(InputError, match="at least one point shape"):
+        read_point_rows(f)

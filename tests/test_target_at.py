@@ -16,7 +16,8 @@ from uwrange.calib.rectification import map_mask_to_rectified
 from uwrange.cli import main
 from uwrange.errors import InputError, NoTargetError
 from uwrange.pipeline.config import MatchOptions, RunConfig
-from uwrange.pipeline.run import Pipeline, RoiSource, measure
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline, TargetSource, measure
 from uwrange.pipeline.seed import blob_at, disparity_region, textured
 from uwrange.training.evaluate import iou
 
@@ -100,9 +101,9 @@ def test_blob_at():
 
 def test_roi_source_needs_a_finite_seed():
     with pytest.raises(InputError, match="finite pixel"):
-        RoiSource("target-at")
+        TargetSource("target-at")
     with pytest.raises(InputError, match="finite pixel"):
-        RoiSource("target-at", seed_uv=(float("nan"), 3.0))
+        TargetSource("target-at", seed_uv=(float("nan"), 3.0))
 
 
 # ------------------------------------------------------------------ water_0.80, with truth
@@ -116,8 +117,7 @@ def _measure(seed_uv, classes=None, subpixel=None):
         d = require(SCENE)
         p = Pipeline(truth_calibration(rig_from_truth(read_truth(d))),
                      RunConfig(target_classes=classes, matcher=MatchOptions(subpixel=subpixel)))
-        r = measure(d / "left.jpg", d / "right.jpg", p,
-                    source=RoiSource("target-at", seed_uv=seed_uv))
+        r = measure(d / "left.jpg", d / "right.jpg", p, MeasureRequest(source=TargetSource("target-at", seed_uv=seed_uv)))
         ids = cv2.imread(str(d / "ids.png"), cv2.IMREAD_UNCHANGED)
         depth = cv2.imread(str(d / "depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) \
             * read_truth(d)["depth_png_unit_m"]
@@ -212,16 +212,25 @@ def test_cli_json_records_route_and_seed(cli_case):
     assert len(doc["targets"]) == 1 and abs(doc["targets"][0]["depth_m"] - 0.808) < 0.004
 
 
+@pytest.mark.slow  # ~15 s: the water calibration's maps, the model and a full-frame SGBM
+def test_cli_target_at_on_the_full_frame_plan_finds_the_same_target(cli_case):
+    """One skeleton: --target-at works with --full-frame too (the coarse pair exists on every
+    window plan), and gives the windowed plan's target and distance."""
+    res = _cli(cli_case, "--json", "--target-at", "638,468", "--full-frame")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["matching"] == "full-frame" and doc["target_at"]["route"] == "model blob"
+    assert len(doc["targets"]) == 1 and abs(doc["targets"][0]["depth_m"] - 0.808) < 0.004
+
+
 @pytest.mark.parametrize("args, message", [
     (["--target-at", "638"], "--target-at as 2 comma-separated numbers"),
     (["--target-at", "638,nan"], "--target-at as finite numbers"),
     (["--target-at", "1280,10"], "inside the 1280x960 left image"),
     (["--target-at", "-1,10"], "inside the 1280x960 left image"),
     (["--target-at", "638,468", "--roi", "600,400,50,50"], "--target-at or --mask/--roi"),
-    # These three build the pipeline first (~10 s each).
+    # These two build the pipeline first (~10 s each).
     pytest.param(["--target-at", "0,0"], "expected --target-at inside the rectified image",
-                 marks=pytest.mark.slow),
-    pytest.param(["--target-at", "638,468", "--full-frame"], "--target-at on the ROI path",
                  marks=pytest.mark.slow),
     pytest.param(["--target-at", "638,468", "--variant", "mixed"],
                  "--variant original with --target-at", marks=pytest.mark.slow),

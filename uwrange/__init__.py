@@ -29,8 +29,12 @@ _EXPORTS: dict[str, str] = {
     "load_run_config": "uwrange.pipeline.config",
     "Pipeline": "uwrange.pipeline.run",
     "RoiSource": "uwrange.pipeline.run",
+    "TargetSource": "uwrange.pipeline.request",
+    "MeasureRequest": "uwrange.pipeline.request",
     "measure": "uwrange.pipeline.run",
     "measure_sequence": "uwrange.pipeline.sequence",
+    "measure_length": "uwrange.points",
+    "measure_points": "uwrange.points",
     "open_source": "uwrange.io.sources",
     "FlatPort": "uwrange.optics.refraction",
     "Segmenter": "uwrange.segment.onnx",
@@ -58,6 +62,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; never executed
     from uwrange.calib.file import read_calibration, write_calibration  # noqa: F401
     from uwrange.calib.model import StereoCalibration  # noqa: F401
     from uwrange.calib.run import run_calibration  # noqa: F401
+    from uwrange.points import measure_length, measure_points  # noqa: F401
     from uwrange.errors import (  # noqa: F401
         BoardNotFoundError,
         CalibrationError,
@@ -74,6 +79,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; never executed
     from uwrange.optics.water import quan_fry_index  # noqa: F401
     from uwrange.pipeline.config import RunConfig, load_run_config  # noqa: F401
     from uwrange.io.sources import open_source  # noqa: F401
+    from uwrange.pipeline.request import MeasureRequest, TargetSource  # noqa: F401
     from uwrange.pipeline.run import Pipeline, RoiSource, measure  # noqa: F401
     from uwrange.pipeline.sequence import measure_sequence  # noqa: F401
     from uwrange.segment.onnx import Segmenter  # noqa: F401

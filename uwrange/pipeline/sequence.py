@@ -23,12 +23,14 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uwrange.errors import InputError, UwrangeError
+from uwrange.errors import InputError, NoTargetError, UwrangeError
 from uwrange.io.sources import Frame, FrameError, FrameSource
-from uwrange.pipeline.run import Pipeline, RoiSource
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline
 from uwrange.pipeline.smoothing import DepthTracker, SmootherConfig
 from uwrange.pipeline.workers import (
     MeasureOptions,
@@ -39,6 +41,7 @@ from uwrange.pipeline.workers import (
 )
 
 __all__ = [
+    "SequenceTally",
     "ON_ERROR",
     "MeasureOptions",
     "PipelineSpec",
@@ -122,10 +125,57 @@ def _smooth(doc: dict[str, Any], tracker: DepthTracker) -> None:
                       "target": None if e.target is None else e.target + 1} for e in tracks]
 
 
+@dataclass
+class SequenceTally:
+    """What a streamed sequence came to, counted as the results come.
+
+    Attributes
+    ----------
+    measured : int
+        Pairs measured (with or without a target).
+    with_target : int
+        Measured pairs with at least one target.
+    skipped : int
+        Pairs that could not be read or measured.
+    first_error : UwrangeError or None
+        Why the first skipped pair was skipped.
+    """
+
+    measured: int = 0
+    with_target: int = 0
+    skipped: int = 0
+    first_error: UwrangeError | None = None
+
+    def add(self, r: SequenceResult) -> None:
+        """Count one result."""
+        if r.error is not None:
+            self.skipped += 1
+            self.first_error = self.first_error or r.error
+        else:
+            self.measured += 1
+            self.with_target += bool(r.targets)
+
+    @property
+    def done(self) -> int:
+        return self.measured + self.skipped
+
+    def summary(self) -> str:
+        """One line for people."""
+        return (f"measured {self.measured} of {self.done} frames ({self.skipped} skipped, "
+                f"{self.with_target} with a target)")
+
+    def failure(self) -> NoTargetError | None:
+        """The error the run ends with when nothing was measured or nothing found (else None)."""
+        if self.measured == 0 and self.first_error is not None:
+            return NoTargetError(f"no frame could be measured ({self.skipped} skipped; the "
+                                 f"first: {self.first_error})")
+        if self.with_target == 0:
+            return NoTargetError(f"no target found in any of the {self.measured} frames")
+        return None
+
+
 def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
-                     roi_source: RoiSource = RoiSource(), full_frame: bool = False,
-                     variant: str = "original", point_uv: tuple[float, float] | None = None,
-                     compare_full: bool = False, on_error: str = "skip",
+                     request: MeasureRequest = MeasureRequest(), on_error: str = "skip",
                      smoother: SmootherConfig | bool | None = None,
                      frames_dir: str | Path | None = None, jobs: int = 1,
                      scheduler: str | None = None, dask_workers: int = 2,
@@ -140,8 +190,10 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     pipeline : Pipeline
         Calibration, configuration and (when used) model; workers rebuild it from its
         calibration and configuration, once each.
-    roi_source, full_frame, variant, point_uv, compare_full
-        As for :func:`uwrange.pipeline.result.measure_files`, applied to every pair.
+    request : MeasureRequest
+        As for :func:`uwrange.pipeline.result.measure_files`, applied to every pair (with
+        ``compare_full`` each pair is also matched by the plain glue; the mirrored-pass
+        reference is left out of sequences).
     on_error : {"skip", "stop"}
         A pair that cannot be read or measured: ``skip`` yields a result with ``error`` and
         goes on; ``stop`` raises its error, after every earlier pair has been yielded.
@@ -177,8 +229,7 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
                          "processes on this machine, --scheduler on a Dask cluster")
     # Checked now, run lazily: the workers (and a cluster) start on the first next().
     return _stream(source, pipeline, MeasureOptions(
-        roi_source, full_frame, variant, point_uv, compare_full,
-        None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
+        request, None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
         jobs=jobs, scheduler=scheduler, dask_workers=dask_workers, dask_processes=dask_processes)
 
 
