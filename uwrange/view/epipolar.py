@@ -3,9 +3,9 @@
 A raw left pixel sees a ray; its images in the right camera lie on one row of the rectified
 right image (the rectification makes it so for every refraction model the project reads). In
 the *raw* right image, which the page shows, that row is a curve (lens distortion, the ports'
-refraction): it is traced here by mapping points of the rectified row back through the
-rectification's own remap table, so the curve is exactly where ``measure`` and the point
-matcher look.
+refraction): it is traced here by mapping points of the rectified row back to raw pixels by
+the calibration's exact law (:func:`~uwrange.calib.rectification.unrectify_points`), over the
+part of the row that ``measure`` and the point matcher search.
 """
 
 from __future__ import annotations
@@ -16,9 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from uwrange.calib.model import StereoCalibration
-from uwrange.calib.rectification import Rectification, rectify_points
+from uwrange.calib.rectification import Rectification, rectify_points, unrectify_points
 from uwrange.errors import InputError
-from uwrange.points.api import _rectified_to_raw  # the point matcher's own inverse map
 from uwrange.stereo.ranging import depth_from_disparity
 
 __all__ = ["EpipolarCurve", "epipolar_curve"]
@@ -63,7 +62,7 @@ def epipolar_curve(calib: StereoCalibration, rect: Rectification, left_uv,
     calib : StereoCalibration
         The rig's calibration.
     rect : Rectification
-        ``build_rectification(calib)`` (its remap tables are the inverse map used here).
+        ``build_rectification(calib)`` (its rectified geometry: focal length, baseline, doffs).
     left_uv : sequence of 2 float
         Raw (distorted) left pixel ``(u, v)``.
     min_distance_m, max_distance_m : float
@@ -88,9 +87,9 @@ def epipolar_curve(calib: StereoCalibration, rect: Rectification, left_uv,
     disparity :math:`d(Z) = f B / (Z + \\Delta) - d_o` (docs/conventions.md), so the match of
     the rectified left point :math:`(x_l, y_l)` is at :math:`(x_l - d, y_l)` in the rectified
     right image (:math:`x_l + d` when the calibration's right camera is on the left). Each such
-    point is mapped to raw right pixels by bilinear interpolation of the right remap table
-    (the table maps rectified to raw pixels: ``cv2.remap``'s convention), as the point
-    matcher of :mod:`uwrange.points` maps its match back.
+    point is mapped to raw right pixels by
+    :func:`~uwrange.calib.rectification.unrectify_points` (the inverse of the model's forward
+    law); only points inside the rectified image, which the matcher searches, are kept.
     """
     u, v = _check_uv(left_uv, calib.image_size)
     if not (math.isfinite(min_distance_m) and 0 < min_distance_m < max_distance_m):
@@ -108,10 +107,10 @@ def epipolar_curve(calib: StereoCalibration, rect: Rectification, left_uv,
     sign = -1.0 if rect.right_is_left else 1.0
     xr = xl - sign * disparity
     w, h = calib.image_size
-    # Only rectified points inside the table have a raw source (outside, remap gives 0).
+    # Only the rectified image is searched by the matcher: the curve shows that part.
     ok = np.isfinite(depth) & (xr >= 0) & (xr <= w - 1) & (0 <= yl <= h - 1)
-    raw = _rectified_to_raw(rect, np.stack([xr[ok], np.full(int(ok.sum()), yl)], axis=1),
-                            "right")
+    raw = unrectify_points(np.stack([xr[ok], np.full(int(ok.sum()), yl)], axis=1), calib,
+                           "right")
     inside = np.all(np.isfinite(raw), axis=1) & (raw[:, 0] >= -0.5) & (raw[:, 0] <= w - 0.5) \
         & (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5)
     depth = depth[ok]

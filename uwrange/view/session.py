@@ -396,7 +396,7 @@ class ViewSession:
         NoTargetError
             Nothing measurable there (the pipeline's reason).
         """
-        from uwrange.pipeline.run import RoiSource
+        from uwrange.pipeline.request import MeasureRequest, TargetSource
 
         uv = _pixels([left_uv], "at", allow_none=False)[0]
         w, h = self.calibration.image_size
@@ -406,9 +406,10 @@ class ViewSession:
         index, left, right, _, _ = self.frame(position)
         pipeline = self._target_pipeline()
         with self._measure_lock:
-            result = pipeline.measure_pair(left, right, source=RoiSource("target-at", seed_uv=uv))
+            result = pipeline.measure_pair(
+                left, right, MeasureRequest(source=TargetSource("target-at", seed_uv=uv)))
         return {"frame": index, "at": list(uv), "target": result.targets[0].to_dict(),
-                "outline": _outline(result.target_masks[0], pipeline.rectification)}
+                "outline": _outline(result.target_masks[0], self.calibration)}
 
     def _target_pipeline(self):
         """The :class:`~uwrange.pipeline.run.Pipeline` of "click a target", built once."""
@@ -430,9 +431,9 @@ class ViewSession:
         self.store.delete(ident)
 
 
-def _outline(mask_rect: np.ndarray, rect) -> list[list[list[float]]]:
+def _outline(mask_rect: np.ndarray, calib) -> list[list[list[float]]]:
     """Outer contours of a rectified-frame mask as raw left polygons (1.5 px simplified)."""
-    from uwrange.points.api import _rectified_to_raw  # the matcher's own inverse map
+    from uwrange.calib.rectification import unrectify_points
 
     contours, _ = cv2.findContours(np.ascontiguousarray(mask_rect, np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
@@ -440,7 +441,8 @@ def _outline(mask_rect: np.ndarray, rect) -> list[list[list[float]]]:
     for contour in contours:
         simple = cv2.approxPolyDP(contour, 1.5, True).reshape(-1, 2).astype(np.float64)
         if len(simple) >= 3:
-            polygons.append(np.round(_rectified_to_raw(rect, simple, "left"), 2).tolist())
+            raw = unrectify_points(simple, calib, "left")
+            polygons.append(np.round(raw[np.all(np.isfinite(raw), axis=1)], 2).tolist())
     return polygons
 
 
