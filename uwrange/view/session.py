@@ -100,9 +100,7 @@ class ViewSession:
         source = self._open(every=every, start=start, stop=stop)
         self.source_kind = source.kind
         self.description = source.describe()
-        self.frame_indices: tuple[int, ...] = tuple(source.indices())
-        if not self.frame_indices:
-            raise InputError(f"expected at least one stereo pair, got none from {source.describe()}")
+        self.frame_indices: tuple[int, ...] = tuple(source.indices())  # never empty: open_source
         self._frames: OrderedDict[int, tuple] = OrderedDict()
         self._grey: OrderedDict[int, tuple] = OrderedDict()
         self._frame_lock = threading.Lock()
