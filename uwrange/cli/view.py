@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import distance_m
+from uwrange.cli.options import distance_m, examples
 
 __all__ = ["view"]
 
@@ -18,10 +18,9 @@ __all__ = ["view"]
 DEFAULT_OUT = "uwrange_view"
 
 
-@click.command("view", epilog="""\b
-Examples:
-  uwrange view left.jpg right.jpg --calib water_calib.yaml
-  uwrange view dive/left dive/right --calib c.yaml --out dive_lengths --no-browser""")
+@click.command("view", epilog=examples(
+    "uwrange view left.jpg right.jpg --calib water_calib.yaml",
+    "uwrange view dive/left dive/right --calib c.yaml --out dive_lengths --no-browser"))
 @click.argument("left", type=click.Path(path_type=Path))
 @click.argument("right", type=click.Path(path_type=Path), required=False)
 @click.option("--calib", "calib", type=click.Path(path_type=Path),
