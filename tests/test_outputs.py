@@ -198,6 +198,24 @@ def test_write_colormaps_read_back(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
+def test_depth_colormap_dims_what_is_outside_the_target(tmp_path):
+    """With ``focus`` the colour range is the target's, and the window's background is drawn
+    at a quarter of its brightness (the target's own pixels are as without it)."""
+    depth = np.tile(np.linspace(0.5, 3.0, 80, dtype=np.float32), (60, 1))
+    focus = np.zeros(depth.shape, bool)
+    focus[:, 20:40] = True
+    write_depth_colormap(tmp_path / "plain.png", depth, vmin=float(depth[0, 20]),
+                         vmax=float(depth[0, 39]))
+    write_depth_colormap(tmp_path / "focus.png", depth, focus=focus)
+    plain = cv2.imread(str(tmp_path / "plain.png"))[-60:, :80].astype(int)
+    dimmed = cv2.imread(str(tmp_path / "focus.png"))[-60:, :80].astype(int)
+    np.testing.assert_array_equal(dimmed[focus], plain[focus])
+    np.testing.assert_array_equal(dimmed[~focus], plain[~focus] // 4)
+    with pytest.raises(InputError, match="focus mask of shape"):
+        write_depth_colormap(tmp_path / "bad.png", depth, focus=focus[:, :10])
+    assert not (tmp_path / "bad.png").exists()
+
+
 def test_mask_png_values(tmp_path):
     mask = np.zeros((5, 6), bool)
     mask[1:3, 2:5] = True

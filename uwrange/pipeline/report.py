@@ -251,7 +251,8 @@ def _write_measure_files(m: Measurement, out: Path) -> None:
                   sizes_m=[t.size_m if all(map(math.isfinite, t.size_m)) else None
                            for t in result.targets])
     write_disparity_colormap(out / "disparity.png", result.disparity_px)
-    write_depth_colormap(out / "depth_color.png", depth)
+    write_depth_colormap(out / "depth_color.png", depth, focus=result.target_union
+                         if result.target_union.any() else None)
     write_depth_png_mm(out / "depth_mm.png", depth)
     write_depth_npy(out / "depth.npy", depth)
     write_mask_png(out / "mask.png", result.target_union)

@@ -190,6 +190,7 @@ def write_depth_colormap(
     *,
     vmin: float | None = None,
     vmax: float | None = None,
+    focus: np.ndarray | None = None,
 ) -> Path:
     """Write a depth map as a colour PNG with a colour bar in metres (near = red).
 
@@ -200,7 +201,11 @@ def write_depth_colormap(
     depth_m : ndarray, shape (H, W)
         Depth Z, metres, NaN = invalid (black).
     vmin, vmax : float, optional
-        Colour range in metres; default the finite minimum / maximum.
+        Colour range in metres; default the finite minimum / maximum (of ``focus`` when
+        given).
+    focus : ndarray of bool, shape (H, W), optional
+        The pixels that matter (the targets): the rest is drawn at a quarter of its
+        brightness, so that a crop window's background does not compete with the target.
 
     Returns
     -------
@@ -210,8 +215,21 @@ def write_depth_colormap(
     Raises
     ------
     InputError
-        If the map is not a numeric (H, W) array, or the file cannot be written.
+        If the map is not a numeric (H, W) array, ``focus`` is not of its shape, or the file
+        cannot be written.
     """
+    depth_m = np.asarray(depth_m)
+    if focus is not None:
+        focus = np.asarray(focus, bool)
+        if focus.shape != depth_m.shape[:2]:
+            raise InputError(f"expected a focus mask of shape {depth_m.shape[:2]}, got {focus.shape}")
+        inside = depth_m[focus & np.isfinite(depth_m)]
+        if inside.size and vmin is None and vmax is None:
+            vmin, vmax = float(inside.min()), float(inside.max())
     image = render_colormap(depth_m, quantity="depth Z", units="m", vmin=vmin, vmax=vmax,
                             reverse=True)
+    if focus is not None:
+        h, w = focus.shape
+        block = image[image.shape[0] - h:, :w]  # the map's block (render_colormap's Returns)
+        block[~focus] = (block[~focus].astype(np.uint16) // 4).astype(np.uint8)
     return write_png(path, image)

@@ -182,6 +182,13 @@ def _read_png(path: str | os.PathLike, what: str) -> bytes:
     return data
 
 
+def _fixed(value: Any, digits: int, suffix: str = "") -> str:
+    """A number for people: ``digits`` decimals and a unit suffix, ``-`` when missing."""
+    if value is None or not math.isfinite(float(value)):
+        return "-"
+    return f"{float(value):.{digits}f}{suffix}"
+
+
 def _mm(value: Any) -> str:
     return "-" if value is None or not math.isfinite(float(value)) else f"{1000 * float(value):.1f}"
 
@@ -221,18 +228,18 @@ def measurement_page(doc: Mapping[str, Any], *, images: Mapping[str, str | os.Pa
         ("left image", str(doc.get("left", "-"))), ("right image", str(doc.get("right", "-"))),
         ("calibration", str(cal.get("path") or "(in memory)")),
         ("medium / refraction model", f"{cal.get('medium')} / {cal.get('refraction_model')}"),
-        ("focal length (px)", cal.get("focal_px")),
+        ("focal length (px)", _fixed(cal.get("focal_px"), 1)),
         ("baseline (mm)", _mm(cal.get("baseline_m"))),
         ("matching", str(doc.get("matching", "-"))),
-        ("matched area (% of image)", 100 * float(doc.get("matched_area_fraction", math.nan))),
-        ("speed-up vs full frame", doc.get("speedup")),
+        ("matched area (% of image)", _fixed(100 * float(doc.get("matched_area_fraction", math.nan)), 1)),
+        ("speed-up vs full frame", _fixed(doc.get("speedup"), 2, "x")),
     ))
     rows = []
     for t in doc["targets"]:
         size = t.get("size_m") or [math.nan, math.nan]
         rows.append((t.get("id"), _mm(t.get("depth_m")), _mm(t.get("uncertainty_m")),
                      _mm(t.get("range_m")), f"{_mm(size[0])} x {_mm(size[1])}",
-                     100 * float(t.get("valid_fraction", math.nan)), t.get("valid_px"),
+                     _fixed(100 * float(t.get("valid_fraction", math.nan)), 1), t.get("valid_px"),
                      "yes" if t.get("reliable") else "no", t.get("reason") or ""))
     targets = Table(("target", "depth (mm)", "+- (mm, 95 %)", "range (mm)", "size (mm)",
                      "valid (%)", "valid px", "reliable", "reason"), tuple(rows))
