@@ -139,6 +139,30 @@ def test_videos_paired_by_index_lossless_and_timed(tmp_path):
     assert [f.index for f in open_source(lv, rv, every=4)] == [0, 4]
 
 
+@pytest.mark.parametrize("offset", [2, -2])
+def test_free_running_videos_paired_with_an_offset(tmp_path, offset):
+    """Right frame i + offset shows left frame i: one scene (frames s_0..s_11) filmed by two
+    cameras started apart, the right one 2 frames earlier (offset 2: right frame j is s_j) or
+    2 frames later (offset -2: right frame j is s_(j+4)), the videos of different lengths."""
+    scene = _frames(12, 3)
+    left = scene[2:10]                                   # left frame i is s_(i+2)
+    right = scene[2 - offset:11]                         # right frame j is s_(j+2-offset)
+    lv, rv = _write_video(tmp_path / "l.avi", left), _write_video(tmp_path / "r.avi", right)
+    with pytest.raises(InputError, match="same number of frames"):
+        open_source(lv, rv)                              # unequal, and no offset given
+    got = list(open_source(lv, rv, offset_frames=offset))
+    first = max(0, -offset)
+    assert got[0].index == first and got[0].time_s == pytest.approx(first / 10)
+    for f in got:
+        assert np.array_equal(f.left, left[f.index]) and np.array_equal(f.right, left[f.index])
+    assert len(got) == min(len(left), len(right) - offset) - first
+    with pytest.raises(InputError, match="frames in common"):
+        open_source(lv, rv, offset_frames=40)
+    d = _write_dir(tmp_path / "L", "left", left[:2])
+    with pytest.raises(InputError, match="two videos"):
+        open_source(d, _write_dir(tmp_path / "R", "right", left[:2]), offset_frames=1)
+
+
 def test_video_errors(tmp_path):
     lv = _write_video(tmp_path / "l.avi", _frames(6))
     short = _write_video(tmp_path / "short.avi", _frames(5))

@@ -21,7 +21,9 @@ from uwrange.cli.options import (
     examples,
     json_option,
     number_list,
+    offset_option,
     output_folder,
+    resolve_offset,
     segmenter_options,
 )
 from uwrange.errors import InputError
@@ -72,6 +74,7 @@ __all__ = ["measure"]
 @json_option("Print the result JSON on stdout (a sequence: one JSON line per pair).")
 @click.option("--side-by-side", is_flag=True,
               help="LEFT is one image, folder, glob or video whose frames hold left|right halves; no RIGHT.")
+@offset_option()
 @click.option("--every", type=int, default=1, show_default=True, help="Sequences: keep every N-th frame.")
 @click.option("--start", help="Sequences: first frame index, or time in seconds for videos (12.5s).")
 @click.option("--stop", help="Sequences: stop before this frame index or time (12.5s).")
@@ -89,7 +92,7 @@ __all__ = ["measure"]
 def measure(left, right, calib, config_path, model, card, mask_path, roi_box, target_at, refine_mask,
             full_frame, targets,
             min_distance, max_distance, matcher, block_size, variant, point, compare_full,
-            out_dir, as_json, side_by_side, every, start, stop, jobs, scheduler, dask_workers,
+            out_dir, as_json, side_by_side, offset, every, start, stop, jobs, scheduler, dask_workers,
             on_error, save_frames, smooth, quiet) -> None:
     """Measure the distance, position and size of the target in a stereo pair LEFT RIGHT.
 
@@ -134,12 +137,12 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
     if not single:
         return _measure_sequence(
             left, right, config, resolve_calibration(calib, config.calibration, cwd), request,
-            out_dir=out_dir, as_json=as_json, side_by_side=side_by_side, every=every,
+            out_dir=out_dir, as_json=as_json, side_by_side=side_by_side, offset=offset, every=every,
             start=start, stop=stop, jobs=jobs, scheduler=scheduler, dask_workers=dask_workers,
             on_error=on_error, save_frames=save_frames, smooth=smooth, quiet=quiet)
     sequence_only = {"--every": every != 1, "--start": start is not None, "--stop": stop is not None,
                      "--jobs": jobs != 1, "--scheduler": scheduler is not None,
-                     "--save-frames": save_frames, "--smooth": smooth}
+                     "--save-frames": save_frames, "--smooth": smooth, "--offset": offset is not None}
     if used := [k for k, v in sequence_only.items() if v]:
         raise InputError(f"expected a sequence (folders, globs or videos) for {', '.join(used)}, "
                          "got two image files; drop the option or pass folders")
@@ -174,7 +177,8 @@ def _frame_line(r) -> str:
     return f"frame {r.frame}{when}: " + ("; ".join(parts) if parts else "no target")
 
 
-def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_json, side_by_side, every, start, stop, jobs,
+def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_json, side_by_side,
+                      offset, every, start, stop, jobs,
                       scheduler, dask_workers, on_error, save_frames, smooth, quiet) -> None:
     """Measure a sequence: stream results to stdout and ``--out`` as they come."""
     import json
@@ -188,7 +192,8 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
 
     if save_frames and out_dir is None:
         raise InputError("expected --out DIR with --save-frames, got none")
-    frames = open_source(left, right, side_by_side=side_by_side, every=every, start=start, stop=stop)
+    frames = open_source(left, right, side_by_side=side_by_side, every=every, start=start,
+                         stop=stop, offset_frames=resolve_offset(offset, left, right, quiet=quiet))
     pipeline = Pipeline(calibration, config)
     if scheduler is not None:
         import logging

@@ -18,7 +18,7 @@ import click
 __all__ = ["json_option", "echo_json", "number_list", "parse_numbers", "name_list",
            "check_output_path", "output_folder", "output_file", "water_index", "distance_m",
            "segmenter_options", "card_option", "board_options", "water_index_option",
-           "glass_thickness_option", "examples"]
+           "glass_thickness_option", "examples", "offset_option", "resolve_offset"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -216,3 +216,46 @@ def examples(*lines: str) -> str:
     ``\\b`` keeps click from re-wrapping the lines.
     """
     return "\b\nExamples:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def offset_option() -> Callable:
+    """``--offset FRAMES|auto``: two free-running videos' offset (right frame i + offset shows
+    left frame i), as ``uwrange sync`` measures it; ``auto`` measures it first."""
+    def parse(ctx: click.Context, param: click.Parameter, value: str | None):
+        if value is None or value == "auto":
+            return value
+        try:
+            number = float(value)
+        except ValueError:
+            raise click.BadParameter(f"expected --offset as a number of frames or 'auto', got "
+                                     f"{value!r}") from None
+        if not math.isfinite(number):
+            raise click.BadParameter(f"expected --offset as a finite number of frames, got {value!r}")
+        return number
+    return click.option("--offset", "offset", default=None, callback=parse,
+                        help="Two free-running videos: right frame i + OFFSET shows left frame i "
+                             "(uwrange sync); 'auto' measures it first. Rounded to a whole frame.")
+
+
+def resolve_offset(offset: float | str | None, left, right, *, quiet: bool = False) -> int:
+    """The whole-frame offset of ``--offset`` (0 when not given), measured when ``auto``.
+
+    A fractional offset is rounded, and said so on stderr: frames are paired whole.
+    """
+    if offset is None:
+        return 0
+    if offset == "auto":
+        from uwrange.sync.run import sync_videos
+
+        if right is None:
+            raise click.BadParameter("expected two videos LEFT RIGHT with --offset auto")
+        result = sync_videos(left, right)
+        offset = result.offset_frames
+        if not quiet:
+            click.echo(f"offset: right frame i + {offset:+.2f} shows left frame i "
+                       f"({result.method}, confidence {result.confidence:.2f})", err=True)
+    whole = int(round(offset))
+    if abs(offset - whole) > 0.05 and not quiet:
+        click.echo(f"uwrange: warning: --offset {offset:g} rounded to {whole} frames (pairs are "
+                   "whole frames)", err=True)
+    return whole

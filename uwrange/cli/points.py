@@ -22,7 +22,9 @@ from uwrange.cli.options import (
     examples,
     json_option,
     number_list,
+    offset_option,
     output_folder,
+    resolve_offset,
 )
 from uwrange.errors import InputError, NoTargetError
 from uwrange.points.files import POINTS_FILE_FORMATS
@@ -72,6 +74,7 @@ def _common(command):
                      help="Pair of a sequence the --from/--to or --point pixels are in."),
         click.option("--side-by-side", is_flag=True,
                      help="LEFT's frames hold left|right halves; no RIGHT."),
+        offset_option(),
         click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
                      callback=output_folder,
                      help="Write the overlay, CSV, JSON Lines and result.json here (other "
@@ -108,7 +111,8 @@ def _setup(kw):
     if kw["side_by_side"] == (kw["right"] is not None):
         raise InputError("expected LEFT RIGHT, or one LEFT with --side-by-side, got "
                          + ("both" if kw["side_by_side"] else "LEFT only"))
-    source = open_source(kw["left"], kw["right"], side_by_side=kw["side_by_side"])
+    source = open_source(kw["left"], kw["right"], side_by_side=kw["side_by_side"],
+                         offset_frames=resolve_offset(kw["offset"], kw["left"], kw["right"]))
     return calib, StereoPoints(calib), (lo, hi), source
 
 

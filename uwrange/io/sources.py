@@ -336,11 +336,13 @@ class FrameSource:
 
     def __init__(self, kind: str, left: str, right: str | None, *, side_by_side: bool,
                  pairs: list[tuple[Path, Path | None]] | None, total_frames: int | None,
-                 fps: float | None, every: int, start: int, stop: int | None) -> None:
+                 fps: float | None, every: int, start: int, stop: int | None,
+                 offset_frames: int = 0) -> None:
         self.kind, self.left, self.right, self.side_by_side = kind, left, right, side_by_side
         self._pairs = pairs
         self.total_frames, self.fps = total_frames, fps
         self.every, self.start, self.stop = every, start, stop
+        self.offset_frames = offset_frames
 
     # ------------------------------------------------------------------ selection
     def indices(self) -> range:
@@ -405,6 +407,12 @@ class FrameSource:
             else self.stop
         try:
             index, failures = 0, 0
+            # A right video that started later (offset < 0) has no partner for the first left
+            # frames; one that started earlier (offset > 0) has frames before left frame 0.
+            for cap, skip in zip(caps, (max(0, -self.offset_frames), max(0, self.offset_frames))):
+                for _ in range(skip):
+                    cap.grab()
+            index = max(0, -self.offset_frames)
             while end is None or index < end:
                 wanted = self._wanted(index)
                 images, failed = [], None
@@ -462,7 +470,7 @@ class FrameSource:
 
 def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None, *,
                 side_by_side: bool = False, every: int = 1, start: str | int | None = None,
-                stop: str | int | None = None) -> FrameSource:
+                stop: str | int | None = None, offset_frames: int = 0) -> FrameSource:
     """Open a stream of stereo pairs from what LEFT and RIGHT name (module docstring).
 
     Parameters
@@ -476,6 +484,11 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
         Keep every N-th frame (>= 1).
     start, stop : str or int, optional
         Frame index (``120``) or, for videos, seconds (``"12.5s"``); ``stop`` exclusive.
+    offset_frames : int
+        Two free-running videos: right frame ``i + offset_frames`` shows what left frame ``i``
+        shows (``uwrange sync``). Left frame ``i`` is paired with that right frame, over the
+        frames both videos have (their counts may then differ); frame indices and times are
+        the left video's.
 
     Returns
     -------
@@ -486,7 +499,8 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
     ------
     InputError
         Mixed kinds, no images, unequal counts or unmatched names (the first few listed),
-        videos with different frame counts, bad ``every``/``start``/``stop``.
+        videos with different frame counts (without an offset), bad ``every``/``start``/``stop``,
+        an offset for anything but two videos, or one that leaves no common frame.
     ImageError
         A video OpenCV cannot open.
     """
@@ -510,6 +524,10 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
             raise InputError(f"expected LEFT and RIGHT of the same kind, got a {kind} ({left_s}) "
                              f"and a {rkind} ({right_s}); give two folders, two globs, two "
                              "videos or two images")
+    if offset_frames and (kind != "video" or right_s is None):
+        raise InputError(f"expected two videos (LEFT and RIGHT) with --offset, got a {kind}"
+                         f"{' with --side-by-side' if side_by_side else ''}: an offset pairs "
+                         "frames of two free-running cameras")
     fps = None
     pairs: list[tuple[Path, Path | None]] | None = None
     if kind == "video":
@@ -518,7 +536,12 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
         if right_s is not None:
             cap_r, total_r, _ = _open_video(right_s)
             cap_r.release()
-            if total != total_r:
+            if offset_frames and total is not None and total_r is not None:
+                total = min(total, total_r - offset_frames)  # left frames with a right partner
+                if total <= max(0, -offset_frames):
+                    raise InputError(f"expected an --offset that leaves frames in common, got "
+                                     f"{offset_frames} for videos of {total_r} right frames")
+            elif total != total_r:
                 raise InputError(f"expected two videos with the same number of frames, got "
                                  f"{total} in {left_s} and {total_r} in {right_s} (frames are "
                                  "paired by index); trim the longer one")
@@ -533,6 +556,7 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
             pairs = list(_pair_files(left_files, _list_images(right_s, kind), left_s, right_s))
         total = len(pairs)
     first = 0 if start_pos is None else start_pos.to_frame(fps, "--start")
+    first = max(first, -offset_frames)  # left frames before the right video began
     end = None if stop_pos is None else stop_pos.to_frame(fps, "--stop")
     if end is not None and end <= first:
         raise InputError(f"expected --stop after --start, got frames {first}..{end}")
@@ -540,4 +564,5 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
         raise InputError(f"expected --start before the end of the sequence ({total} frames), "
                          f"got frame {first}")
     return FrameSource(kind, left_s, right_s, side_by_side=side_by_side, pairs=pairs,
-                       total_frames=total, fps=fps, every=every, start=first, stop=end)
+                       total_frames=total, fps=fps, every=every, start=first, stop=end,
+                       offset_frames=offset_frames)
