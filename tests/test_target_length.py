@@ -1,4 +1,4 @@
-"""The automatic length and width of a segmented target (uwrange.points.target_length), on
+"""The automatic length and width of a segmented target (uwrange.stereo.target_length), on
 rendered objects of known size: the renderer's truth depth gives each pixel's 3D point."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from uwrange.errors import InputError, NoTargetError
-from uwrange.points.target_length import MIN_POINTS, target_length
+from uwrange.stereo.target_length import MIN_POINTS, target_length
 from uwrange.synth.geometry import Cylinder, Plane
 from uwrange.synth.lengths import Ellipsoid
 from uwrange.synth.render import Scene, render_truth
@@ -120,3 +120,34 @@ def test_json_record(rig_rays):
     doc = r.to_json()
     assert doc["length_m"] == r.length_m and doc["lower_bound"] is False
     assert len(doc["ends_px"]) == 2 and len(doc["width_ends_xyz_m"][0]) == 3
+
+
+def test_measure_reports_the_pipe_s_axis_and_diameter():
+    """`measure` on water_0.80 (truth mask): the pipe leaves the image, so its length is a
+    lower bound; its axis is the rendered cylinder's within 2 degrees and its width (the
+    diameter, 100 mm) within 3 % (the silhouette is fattened by the matcher's block at the
+    outline; measured +1.6 %). A large target is sampled on a grid (here every 3rd pixel)."""
+    import json
+
+    from uwrange.bench.truth import read_truth, rig_from_truth, truth_calibration
+    from uwrange.io.images import read_image
+    from uwrange.pipeline.config import RunConfig
+    from uwrange.pipeline.request import MeasureRequest, TargetSource
+    from uwrange.pipeline.run import Pipeline
+
+    from conftest import CALIB_DATA, require
+
+    d = require(CALIB_DATA / "scenes" / "water_0.80")
+    truth = read_truth(d)
+    p = Pipeline(truth_calibration(rig_from_truth(truth)), RunConfig(min_distance_m=0.3,
+                                                                     max_distance_m=3.0))
+    res = p.measure_pair(read_image(d / "left.jpg"), read_image(d / "right.jpg"),
+                         MeasureRequest(source=TargetSource("mask", mask_path=d / "target_mask.png")))
+    (length,) = res.target_lengths
+    pipe = next(o for o in json.loads((d / "truth.json").read_text())["scene"]["objects"]
+                if o.get("is_target"))
+    cos = abs(float(np.dot(length.axis, pipe["axis"])))
+    assert np.degrees(np.arccos(min(1.0, cos))) < 2.0
+    assert length.lower_bound and length.length_m > 0.5
+    assert abs(length.width_m / (2 * pipe["radius"]) - 1) < 0.03
+    assert all(0 <= u < 1280 and 0 <= v < 960 for u, v in length.ends_px)

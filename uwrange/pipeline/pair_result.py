@@ -63,6 +63,10 @@ class PairResult:
         With ``--target-at``: the seed and the route taken.
     half_resolution_groups : int
         Window groups matched on the halved pair (:mod:`uwrange.stereo.window_groups`).
+    target_lengths : tuple of TargetLength or None
+        Per target, its length along its major axis and its width across it at the middle
+        (:func:`uwrange.stereo.target_length.target_length`; ends in the physical left camera
+        frame and in rectified pixels); None where too few pixels have a depth.
     confidences : tuple of float
         Per target of the model, its mean target probability; empty for a user's targets.
     object_evidence : tuple of dict
@@ -91,6 +95,7 @@ class PairResult:
     half_resolution_groups: int = 0
     object_evidence: tuple[dict, ...] = ()
     confidences: tuple[float, ...] = ()
+    target_lengths: tuple = ()
 
     @cached_property
     def rectified_left(self) -> np.ndarray:

@@ -89,6 +89,8 @@ def result_document(m: Measurement) -> dict[str, Any]:
         d["object_evidence"] = evidence  # is it an object? (stereo/objectness.py)
     for d, confidence in zip(doc["targets"], result.confidences):  # the model's blobs
         d["confidence"] = round(confidence, 4)
+    for d, length in zip(doc["targets"], result.target_lengths):  # stereo/target_length.py
+        d["target_length"] = None if length is None else length.to_json()
     if result.vertical_residual is not None:  # the rectified rows line up? (stereo/epipolar.py)
         vr = result.vertical_residual
         doc["rectification_vertical_error_px"] = vr.offset_px
@@ -237,13 +239,22 @@ def _overlay_flag(reason: str | None) -> str:
     return " (unreliable)"
 
 
+def _length_text(length) -> str:
+    """``, L 593+ mm`` (``+``: a lower bound, the target leaves the image) for a label."""
+    if length is None:
+        return ""
+    return f", L {1000 * length.length_m:.0f}{'+' if length.lower_bound else ''} mm"
+
+
 def _write_measure_files(m: Measurement, out: Path) -> None:
     """Every output file but ``result.json``, into the folder ``out``."""
     result = m.result
     depth = result.depth_m
-    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + ("" if t.reliable else _overlay_flag(t.reason))
+    lengths = list(result.target_lengths) + [None] * (len(result.targets) - len(result.target_lengths))
+    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + _length_text(length)
+              + ("" if t.reliable else _overlay_flag(t.reason))
               if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
-              for i, t in enumerate(result.targets)]
+              for i, (t, length) in enumerate(zip(result.targets, lengths))]
     write_overlay(out / "overlay.png", result.rectified_left, result.target_masks, labels,
                   title="uwrange measure",
                   uncertainties_m=[t.uncertainty_m if math.isfinite(t.uncertainty_m) else None

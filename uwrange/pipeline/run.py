@@ -20,6 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from uwrange.calib.file import read_calibration
@@ -33,7 +34,7 @@ from uwrange.calib.rectification import (
 )
 from uwrange.calib.remap import rectify_reduced, rectify_region, reduced_maps
 from uwrange.calib.uncertainty import error_model_for
-from uwrange.errors import ImageError, InputError, ModelError
+from uwrange.errors import ImageError, InputError, ModelError, NoTargetError
 from uwrange.io.images import read_image, to_gray
 from uwrange.pipeline.acquire import (
     COARSE_SCALE,
@@ -62,7 +63,14 @@ from uwrange.stereo.matching import (
     match_stereo,
 )
 from uwrange.stereo.objectness import ObjectEvidence, object_evidence
-from uwrange.stereo.ranging import PointMeasurement, TargetMeasurement, measure_target, range_point
+from uwrange.stereo.target_length import TargetLength, target_length
+from uwrange.stereo.ranging import (
+    PointMeasurement,
+    TargetMeasurement,
+    measure_target,
+    range_point,
+    target_points_m,
+)
 from uwrange.stereo.roi import Window, crop_window, merge_windows
 from uwrange.stereo.subpixel import refine_target
 from uwrange.stereo.triangulate import RaytraceTriangulator
@@ -82,6 +90,10 @@ RoiSource = TargetSource
 #: the first are marked unreliable (periodic texture; the measured values behind it:
 #: docs/matching.md, "Constants").
 AMBIGUOUS_FRACTION = 0.25
+
+#: Most pixels of a target that its automatic length is computed from (a larger target is
+#: sampled on a coarser grid: docs/matching.md, "Constants").
+TARGET_LENGTH_SAMPLES = 20_000
 
 
 class WindowPlan(str, enum.Enum):
@@ -263,6 +275,7 @@ class Pipeline:
         with timer.stage("range"):
             measured = self.range_targets(match, found.masks)
             point = None if point_rect is None else self._range_point(match, point_rect)
+            lengths = [self._target_length(match, m) for m in found.masks]
         measured = self._flag_ambiguous(measured, fractions)
         measured = self._flag_not_objects(measured, evidence)
         measured = self._flag_unsure(measured, found.confidences)
@@ -281,7 +294,8 @@ class Pipeline:
                           vertical_residual=residual, ambiguous_fractions=tuple(fractions),
                           target_at=found.target_at, half_resolution_groups=halved,
                           object_evidence=tuple(e.to_dict() for e in evidence),
-                          confidences=tuple(found.confidences or ()))
+                          confidences=tuple(found.confidences or ()),
+                          target_lengths=tuple(lengths))
 
     # ------------------------------------------------------------------ stages
     def _check_pair(self, left: np.ndarray, right: np.ndarray) -> None:
@@ -492,6 +506,36 @@ class Pipeline:
                                disparity_noise_px=self._noise_px(match, m),
                                error_model=self.error_model, triangulator=self.triangulator)
                 for m in masks]
+
+    def _target_length(self, match: StereoMatch, mask: np.ndarray) -> TargetLength | None:
+        """A target's length along its major axis and its width across it at the middle
+        (:func:`uwrange.stereo.target_length.target_length`), from its own 3D points; None
+        when too few of its pixels have a depth.
+
+        A large target is sampled on a grid of every ``s``-th pixel, ``s`` the smallest stride
+        that leaves at most :data:`TARGET_LENGTH_SAMPLES` pixels (the extremes then move by
+        under ``s`` pixels' footprint); the grid covers the target's box grown by ``s`` pixels,
+        so that the mask touches the grid's border only where it touches the image's (the
+        length is then a lower bound).
+        """
+        h, w = mask.shape
+        s = max(1, math.ceil(math.sqrt(int(mask.sum()) / TARGET_LENGTH_SAMPLES)))
+        x, y, bw, bh = cv2.boundingRect(mask.astype(np.uint8))
+        x0, y0 = max(0, (x - s) // s * s), max(0, (y - s) // s * s)
+        x1, y1 = min(w, x + bw + s), min(h, y + bh + s)
+        grid = mask[y0:y1:s, x0:x1:s]
+        sampled = np.zeros_like(mask)
+        sampled[y0:y1:s, x0:x1:s] = grid
+        xyz, (rows, cols) = target_points_m(match.disparity_px, sampled, self.geometry)
+        points = np.full(grid.shape + (3,), np.nan)
+        points[(rows - y0) // s, (cols - x0) // s] = xyz
+        try:
+            found = target_length(grid, points)
+        except NoTargetError:
+            return None
+        to_image = lambda px: tuple((x0 + s * u, y0 + s * v) for u, v in px)  # noqa: E731
+        return replace(found, ends_px=to_image(found.ends_px),
+                       width_ends_px=to_image(found.width_ends_px))
 
     def _range_point(self, match: StereoMatch, point_rect: tuple[float, float]) -> PointMeasurement:
         """The selected point: its noise from the left-right disagreement of the whole match,

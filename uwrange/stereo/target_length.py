@@ -72,10 +72,24 @@ class TargetLength:
                 "points_used": self.points_used}
 
 
+#: The outlier thresholds (medians) are taken on at most this many of the points, evenly
+#: strided: a median of 20 000 samples is within about 1 % of the whole set's, at a tenth of
+#: the cost on a large near target (150 000 pixels).
+_MEDIAN_SAMPLES = 20_000
+
+
 def _principal_axis(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mean and the direction of largest spread: the top eigenvector of the 3x3 scatter
+    matrix (the first right singular vector of the centred points, in one pass over them)."""
     centre = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - centre, full_matrices=False)
-    return centre, vt[0]
+    q = p - centre
+    _, vectors = np.linalg.eigh(q.T @ q)
+    return centre, vectors[:, -1]
+
+
+def _median(values: np.ndarray) -> float:
+    step = max(1, values.size // _MEDIAN_SAMPLES)
+    return float(np.median(values[::step]))
 
 
 def _tuple(v) -> tuple[float, ...]:
@@ -145,15 +159,17 @@ def target_length(mask: np.ndarray, points_m: np.ndarray, *, middle_band: float 
     # silhouette would otherwise pull the first axis along the line of sight), then the ones
     # far off the axis line.
     z = p[:, 2]
-    z_mad = 1.4826 * float(np.median(np.abs(z - np.median(z))))
-    keep = np.abs(z - np.median(z)) <= outlier_k * max(z_mad, 1e-6)
+    z_med = _median(z)
+    z_mad = 1.4826 * _median(np.abs(z - z_med))
+    keep = np.abs(z - z_med) <= outlier_k * max(z_mad, 1e-6)
     if keep.sum() < MIN_POINTS:
         keep = np.ones(p.shape[0], dtype=bool)
     centre, axis = _principal_axis(p[keep])
     for _ in range(iterations):
         q = p - centre
-        off_axis = np.linalg.norm(q - np.outer(q @ axis, axis), axis=1)
-        limit = outlier_k * max(float(np.median(off_axis[keep])), 1e-9)
+        along = q @ axis
+        off_axis = np.sqrt(np.maximum(np.einsum("ij,ij->i", q, q) - along * along, 0.0))
+        limit = outlier_k * max(_median(off_axis[keep]), 1e-9)
         new_keep = off_axis <= limit
         if new_keep.sum() < MIN_POINTS or np.array_equal(new_keep, keep):
             break
