@@ -20,10 +20,11 @@ from uwrange.calib.model import WATER_INDEX_RANGE
 
 __all__ = ["json_option", "echo_json", "number_list", "parse_numbers",
            "check_output_path", "output_folder", "output_file", "WATER_INDEX", "DISTANCE",
-           "guarded", "path_roles", "Quantity", "Length", "Count", "NameList", "exclusive",
+           "guarded", "path_roles", "distance_m", "water_index", "name_list", "Quantity",
+           "Length", "Count", "NameList", "exclusive",
            "option_table", "JOBS", "GLASS_THICKNESS", "PORT_DISTANCE", "GLASS_INDEX",
            "segmenter_options", "card_option", "board_options", "water_index_option",
-           "glass_thickness_option", "examples"]
+           "glass_thickness_option", "examples", "offset_option", "resolve_offset"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -395,7 +396,7 @@ def exclusive(*groups: tuple[str, ...], why: str) -> Callable:
 
 def _type_text(param: click.Parameter) -> tuple[str, str]:
     """(type, accepted values) of a parameter, in words, for the table of options."""
-    t = param.type
+    t = _CALLBACK_TYPES.get(param.callback, param.type)
     if isinstance(t, Quantity):
         return type(t).__name__.lower(), t.range_text()
     if isinstance(t, NameList):
@@ -440,8 +441,8 @@ def option_table() -> str:
                 continue
             opt = max(param.opts, key=len) if isinstance(param, click.Option) else \
                 param.human_readable_name
-            if isinstance(param.type, Quantity):
-                t = param.type
+            if isinstance(_CALLBACK_TYPES.get(param.callback, param.type), Quantity):
+                t = _CALLBACK_TYPES.get(param.callback, param.type)
                 check = f"expected {t.what} {t.range_text()}" + (f"; {t.hint}" if t.hint else "")
             elif kind.startswith("output"):
                 check = "an input of the run; an existing file without --force"
@@ -478,6 +479,28 @@ WATER_INDEX = Quantity("a water index", "", *WATER_INDEX_RANGE,
 DISTANCE = Quantity("a positive distance", "m", 0.0, None, lo_open=True)
 GLASS_INDEX = Quantity("a port glass index", "", 1.3, 2.0,
                        hint="acrylic 1.49, BK7 1.52, sapphire 1.77")
+
+
+def distance_m(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """A click callback for options declared ``type=float``: :data:`DISTANCE`'s check."""
+    return None if value is None else DISTANCE.convert(value, param, ctx)
+
+
+def water_index(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """A click callback for options declared ``type=float``: :data:`WATER_INDEX`'s check."""
+    return None if value is None else WATER_INDEX.convert(value, param, ctx)
+
+
+def name_list(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple[str, ...] | None:
+    """A click callback: ``"a, b,,c"`` -> ``("a", "b", "c")`` (names not checked: use
+    :class:`NameList` where the names form a closed set)."""
+    if value is None:
+        return None
+    return tuple(v.strip() for v in value.split(",") if v.strip())
+
+
+#: Callbacks that check a plain float like a type (for the table of options).
+_CALLBACK_TYPES = {distance_m: DISTANCE, water_index: WATER_INDEX}
 
 
 # ------------------------------------------------------------------ options shared by commands
@@ -536,3 +559,46 @@ def examples(*lines: str) -> str:
     ``\\b`` keeps click from re-wrapping the lines.
     """
     return "\b\nExamples:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def offset_option() -> Callable:
+    """``--offset FRAMES|auto``: two free-running videos' offset (right frame i + offset shows
+    left frame i), as ``uwrange sync`` measures it; ``auto`` measures it first."""
+    def parse(ctx: click.Context, param: click.Parameter, value: str | None):
+        if value is None or value == "auto":
+            return value
+        try:
+            number = float(value)
+        except ValueError:
+            raise click.BadParameter(f"expected --offset as a number of frames or 'auto', got "
+                                     f"{value!r}") from None
+        if not math.isfinite(number):
+            raise click.BadParameter(f"expected --offset as a finite number of frames, got {value!r}")
+        return number
+    return click.option("--offset", "offset", default=None, callback=parse,
+                        help="Two free-running videos: right frame i + OFFSET shows left frame i "
+                             "(uwrange sync); 'auto' measures it first. Rounded to a whole frame.")
+
+
+def resolve_offset(offset: float | str | None, left, right, *, quiet: bool = False) -> int:
+    """The whole-frame offset of ``--offset`` (0 when not given), measured when ``auto``.
+
+    A fractional offset is rounded, and said so on stderr: frames are paired whole.
+    """
+    if offset is None:
+        return 0
+    if offset == "auto":
+        from uwrange.sync.run import sync_videos
+
+        if right is None:
+            raise click.BadParameter("expected two videos LEFT RIGHT with --offset auto")
+        result = sync_videos(left, right)
+        offset = result.offset_frames
+        if not quiet:
+            click.echo(f"offset: right frame i + {offset:+.2f} shows left frame i "
+                       f"({result.method}, confidence {result.confidence:.2f})", err=True)
+    whole = int(round(offset))
+    if abs(offset - whole) > 0.05 and not quiet:
+        click.echo(f"uwrange: warning: --offset {offset:g} rounded to {whole} frames (pairs are "
+                   "whole frames)", err=True)
+    return whole

@@ -87,6 +87,10 @@ def result_document(m: Measurement) -> dict[str, Any]:
         d["ambiguous_fraction"] = fraction  # periodic texture (stereo/ambiguity.py)
     for d, evidence in zip(doc["targets"], result.object_evidence):  # the model's blobs
         d["object_evidence"] = evidence  # is it an object? (stereo/objectness.py)
+    for d, confidence in zip(doc["targets"], result.confidences):  # the model's blobs
+        d["confidence"] = round(confidence, 4)
+    for d, length in zip(doc["targets"], result.target_lengths):  # stereo/target_length.py
+        d["target_length"] = None if length is None else length.to_json()
     if result.vertical_residual is not None:  # the rectified rows line up? (stereo/epipolar.py)
         vr = result.vertical_residual
         doc["rectification_vertical_error_px"] = vr.offset_px
@@ -220,13 +224,37 @@ def write_measure_outputs(m: Measurement, out_dir: str | Path) -> Measurement:
     return written
 
 
+#: The overlay's short word for why a target is not reliable, by the start of its reason (the
+#: summary and the JSON carry the whole reason).
+_SHORT_REASONS = (("not shown to be an object", "not an object"),
+                  ("the model is not sure", "model unsure"),
+                  ("periodic texture", "periodic texture"))
+
+
+def _overlay_flag(reason: str | None) -> str:
+    """`` (why)`` for an unreliable target's overlay label."""
+    for start, word in _SHORT_REASONS:
+        if reason and reason.startswith(start):
+            return f" ({word})"
+    return " (unreliable)"
+
+
+def _length_text(length) -> str:
+    """``, L 593+ mm`` (``+``: a lower bound, the target leaves the image) for a label."""
+    if length is None:
+        return ""
+    return f", L {1000 * length.length_m:.0f}{'+' if length.lower_bound else ''} mm"
+
+
 def _write_measure_files(m: Measurement, out: Path) -> None:
     """Every output file but ``result.json``, into the folder ``out``."""
     result = m.result
     depth = result.depth_m
-    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + ("" if t.reliable else " (unreliable)")
+    lengths = list(result.target_lengths) + [None] * (len(result.targets) - len(result.target_lengths))
+    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + _length_text(length)
+              + ("" if t.reliable else _overlay_flag(t.reason))
               if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
-              for i, t in enumerate(result.targets)]
+              for i, (t, length) in enumerate(zip(result.targets, lengths))]
     write_overlay(out / "overlay.png", result.rectified_left, result.target_masks, labels,
                   title="uwrange measure",
                   uncertainties_m=[t.uncertainty_m if math.isfinite(t.uncertainty_m) else None
@@ -234,7 +262,8 @@ def _write_measure_files(m: Measurement, out: Path) -> None:
                   sizes_m=[t.size_m if all(map(math.isfinite, t.size_m)) else None
                            for t in result.targets])
     write_disparity_colormap(out / "disparity.png", result.disparity_px)
-    write_depth_colormap(out / "depth_color.png", depth)
+    write_depth_colormap(out / "depth_color.png", depth, focus=result.target_union
+                         if result.target_union.any() else None)
     write_depth_png_mm(out / "depth_mm.png", depth)
     write_depth_npy(out / "depth.npy", depth)
     write_mask_png(out / "mask.png", result.target_union)
