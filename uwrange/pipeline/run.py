@@ -62,7 +62,7 @@ from uwrange.stereo.matching import (
     estimate_disparity_range_reduced,
     match_stereo,
 )
-from uwrange.stereo.objectness import ObjectEvidence, object_evidence
+from uwrange.stereo.objectness import GAP_PX, RING_PX, ObjectEvidence, object_evidence
 from uwrange.stereo.target_length import TargetLength, target_length
 from uwrange.stereo.ranging import (
     PointMeasurement,
@@ -339,15 +339,21 @@ class Pipeline:
                 or not self.config.segmentation.object_test):
             return []
         small_gl, small_gr = view.small_gray
+        small = found.small((small_gl.shape[1], small_gl.shape[0]))
         # The matcher the object test was measured with: OpenCV's own left-right check only
         # (a mirrored pass invalidates the occlusion band at the very steps it looks for).
         coarse = replace(self.matcher, lr_check=False)
         with timer.stage("match"):
-            d = coarse_disparity(small_gl, small_gr, coarse, COARSE_SCALE)
+            # Only around the blobs: their ring (GAP_PX + RING_PX outside) and 2 px more.
+            boxes = np.array([cv2.boundingRect(m.astype(np.uint8)) for m in small])
+            x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()
+            x1, y1 = (boxes[:, 0] + boxes[:, 2]).max(), (boxes[:, 1] + boxes[:, 3]).max()
+            d = coarse_disparity(small_gl, small_gr, coarse, COARSE_SCALE,
+                                 margin_px=GAP_PX + RING_PX + 2,
+                                 box=(int(x0), int(y0), int(x1 - x0), int(y1 - y0)))
         with timer.stage("segment"):
             block = coarse_config(coarse, COARSE_SCALE).block_size
-            return [object_evidence(m, d, small_gl, block_px=block)
-                    for m in found.small((small_gl.shape[1], small_gl.shape[0]))]
+            return [object_evidence(m, d, small_gl, block_px=block) for m in small]
 
     @staticmethod
     def _flag_not_objects(measured: list[TargetMeasurement], evidence: list[ObjectEvidence]

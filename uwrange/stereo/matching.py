@@ -927,7 +927,8 @@ def estimate_disparity_noise_from_roughness_px(
 
 
 def coarse_disparity(left_small: np.ndarray, right_small: np.ndarray, matcher: MatcherConfig,
-                     scale: int, *, margin_px: int = 0) -> np.ndarray:
+                     scale: int, *, margin_px: int = 0,
+                     box: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """The coarse disparity of a whole 1/``scale``-size rectified pair, coarse px, NaN invalid.
 
     Parameters
@@ -942,6 +943,9 @@ def coarse_disparity(left_small: np.ndarray, right_small: np.ndarray, matcher: M
         The reduction :math:`s`.
     margin_px : int, optional
         Context of the one window, coarse px.
+    box : tuple of int, optional
+        ``(x, y, w, h)``, coarse px: match only this box (and ``margin_px`` around it); NaN
+        elsewhere. Default the whole frame.
 
     Returns
     -------
@@ -952,7 +956,8 @@ def coarse_disparity(left_small: np.ndarray, right_small: np.ndarray, matcher: M
     h, w = left_small.shape[:2]
     coarse = coarse_config(matcher, scale)
     try:
-        window = crop_window((0, 0, w, h), image_size_wh=(w, h), min_disparity=coarse.min_disparity,
+        window = crop_window(box or (0, 0, w, h), image_size_wh=(w, h),
+                             min_disparity=coarse.min_disparity,
                              num_disparities=coarse.num_disparities, margin_px=margin_px, shifted=True)
     except InputError:
         return np.full((h, w), np.nan, np.float32)
