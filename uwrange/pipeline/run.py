@@ -46,6 +46,12 @@ from uwrange.pipeline.acquire import (
 )
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.pair_result import COMPUTE_STAGES, PairResult
+from uwrange.pipeline.reliability import (
+    flag_ambiguous,
+    flag_not_objects,
+    flag_unsure,
+    object_evidence_of,
+)
 from uwrange.pipeline.request import MeasureRequest, SourceKind, TargetSource
 from uwrange.pipeline.variants import VARIANTS, apply_variant
 from uwrange.stereo.ambiguity import ambiguous_fraction
@@ -55,14 +61,12 @@ from uwrange.stereo.matching import (
     MatcherConfig,
     StereoMatch,
     coarse_config,
-    coarse_disparity,
     disparity_search_range,
     estimate_disparity_noise_from_roughness_px,
     estimate_disparity_noise_px,
     estimate_disparity_range_reduced,
     match_stereo,
 )
-from uwrange.stereo.objectness import GAP_PX, RING_PX, ObjectEvidence, object_evidence
 from uwrange.stereo.target_length import TargetLength, target_length
 from uwrange.stereo.ranging import (
     PointMeasurement,
@@ -85,11 +89,6 @@ __all__ = ["Pipeline", "WindowPlan", "MeasureRequest", "TargetSource", "SourceKi
 
 #: The former name of :class:`TargetSource` (kept for scripts written against version 0.2).
 RoiSource = TargetSource
-
-#: Targets where more of the sampled pixels than this have a second cost minimum as deep as
-#: the first are marked unreliable (periodic texture; the measured values behind it:
-#: docs/matching.md, "Constants").
-AMBIGUOUS_FRACTION = 0.25
 
 #: Most pixels of a target that its automatic length is computed from (a larger target is
 #: sampled on a coarser grid: docs/matching.md, "Constants").
@@ -262,7 +261,7 @@ class Pipeline:
         found = acquire_targets(self, request.source, view, timer)
         if found.targets and self._checks_by_geometry(request.source):
             found = check_by_geometry(self, found, view, timer)
-        evidence = self._object_evidence(request.source, found, view, timer)
+        evidence = object_evidence_of(self, request.source, found, view, timer)
         matched = self._matched_pair(view, request.variant, found, timer)
         point_rect = self.point_rectified(request.point_uv)
         windows, ranges, fractions = self._plan_windows(plan, matched, found, point_rect, timer)
@@ -276,9 +275,9 @@ class Pipeline:
             measured = self.range_targets(match, found.masks)
             point = None if point_rect is None else self._range_point(match, point_rect)
             lengths = [self._target_length(match, m) for m in found.masks]
-        measured = self._flag_ambiguous(measured, fractions)
-        measured = self._flag_not_objects(measured, evidence)
-        measured = self._flag_unsure(measured, found.confidences)
+        measured = flag_ambiguous(measured, fractions)
+        measured = flag_not_objects(measured, evidence)
+        measured = flag_unsure(measured, found.confidences, self.config.segmentation.min_confidence)
         measured, warnings = self._finish(residual, measured)
         union = found.union if found.union is not None and found.geometric_check is None else (
             np.any(found.masks, axis=0) if found.targets
@@ -329,53 +328,6 @@ class Pipeline:
         if source.kind is SourceKind.MODEL:
             return self.config.segmentation.refine_mask
         return source.kind is not SourceKind.NONE and source.check_by_geometry
-
-    def _object_evidence(self, source: TargetSource, found: Targets, view: CoarseView,
-                         timer: StageTimer) -> list[ObjectEvidence]:
-        """Stage 2b, the model's blobs only: is each an object, or a piece of the surface
-        behind it? (:func:`uwrange.stereo.objectness.object_evidence` on one coarse match of
-        the whole coarse pair; empty when the test is off or the targets are the user's.)"""
-        if (source.kind is not SourceKind.MODEL or not found.targets
-                or not self.config.segmentation.object_test):
-            return []
-        small_gl, small_gr = view.small_gray
-        small = found.small((small_gl.shape[1], small_gl.shape[0]))
-        # The matcher the object test was measured with: OpenCV's own left-right check only
-        # (a mirrored pass invalidates the occlusion band at the very steps it looks for).
-        coarse = replace(self.matcher, lr_check=False)
-        with timer.stage("match"):
-            # Only around the blobs: their ring (GAP_PX + RING_PX outside) and 2 px more.
-            boxes = np.array([cv2.boundingRect(m.astype(np.uint8)) for m in small])
-            x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()
-            x1, y1 = (boxes[:, 0] + boxes[:, 2]).max(), (boxes[:, 1] + boxes[:, 3]).max()
-            d = coarse_disparity(small_gl, small_gr, coarse, COARSE_SCALE,
-                                 margin_px=GAP_PX + RING_PX + 2,
-                                 box=(int(x0), int(y0), int(x1 - x0), int(y1 - y0)))
-        with timer.stage("segment"):
-            block = coarse_config(coarse, COARSE_SCALE).block_size
-            return [object_evidence(m, d, small_gl, block_px=block) for m in small]
-
-    @staticmethod
-    def _flag_not_objects(measured: list[TargetMeasurement], evidence: list[ObjectEvidence]
-                          ) -> list[TargetMeasurement]:
-        """Targets the stereo pair does not show to be objects, marked unreliable, saying why
-        and what to do."""
-        return [m if ev.is_object or not m.reliable else replace(m, reliable=False, reason=(
-                    f"not shown to be an object: {ev.reason} (point at the target with "
-                    "--target-at u,v, give --roi x,y,w,h, or teach the model your targets: "
-                    "uwrange train)"))
-                for m, ev in zip(measured, evidence)] + measured[len(evidence):]
-
-    def _flag_unsure(self, measured: list[TargetMeasurement], confidences: list[float] | None
-                     ) -> list[TargetMeasurement]:
-        """The model's blobs it is not sure of (``segmentation.min_confidence``), unreliable."""
-        floor = self.config.segmentation.min_confidence
-        if not confidences:
-            return measured
-        return [m if c >= floor or not m.reliable else replace(m, reliable=False, reason=(
-                    f"the model is not sure this is a target (confidence {c:.3f}, under "
-                    f"{floor:g}): confirm it with --target-at u,v or --roi x,y,w,h"))
-                for m, c in zip(measured, confidences)] + measured[len(confidences):]
 
     def _matched_pair(self, view: CoarseView, variant: str, found: Targets, timer: StageTimer
                       ) -> CoarseView:
@@ -550,17 +502,6 @@ class Pipeline:
                  if match.lr_difference_px is not None else SUBPIXEL_FLOOR_PX)
         return range_point(match.disparity_px, point_rect[0], point_rect[1], self.geometry,
                            disparity_noise_px=noise)
-
-    @staticmethod
-    def _flag_ambiguous(measured: list[TargetMeasurement], fractions: list[float]
-                        ) -> list[TargetMeasurement]:
-        """Targets whose coarse pass saw periodic texture, marked unreliable."""
-        return [replace(m, reliable=False, reason=(
-                    f"periodic texture: {100 * f:.0f} % of the target's pixels match as well at a "
-                    "second disparity, so the depth may be a period off (narrow "
-                    "--min-distance/--max-distance around the expected range)"))
-                if f > AMBIGUOUS_FRACTION else m
-                for m, f in zip(measured, fractions)] + measured[len(fractions):]
 
     def _finish(self, residual: VerticalResidual, measured: list[TargetMeasurement]
                 ) -> tuple[list[TargetMeasurement], list[str]]:
