@@ -277,7 +277,9 @@ class Pipeline:
             lengths = [self._target_length(match, m) for m in found.masks]
         measured = flag_ambiguous(measured, fractions)
         measured = flag_not_objects(measured, evidence)
-        measured = flag_unsure(measured, found.confidences, self.config.segmentation.min_confidence)
+        if view.full is None:  # the floor holds for the model run on the coarse pair (see config)
+            measured = flag_unsure(measured, found.confidences,
+                                   self.config.segmentation.min_confidence)
         measured, warnings = self._finish(residual, measured)
         union = found.union if found.union is not None and found.geometric_check is None else (
             np.any(found.masks, axis=0) if found.targets
