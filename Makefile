@@ -17,13 +17,14 @@ venv: $(STAMP)
 
 # The main job on the bundled data: calibrate the rig in water, then range the pipe at 0.8 m
 # (segmentation with the bundled ONNX model, SGBM only inside the target, full-frame comparison).
+# --force: the demo replaces its own earlier outputs in $(DEMO_OUT) when run again.
 DEMO_SCENE := calib_data/scenes/water_0.80
 demo: $(STAMP)
 	$(BIN)/uwrange calibrate calib_data/water --corners 10x7 --square 22mm --medium water \
-		--water-index 1.34 -o $(DEMO_OUT)/water_calib.yaml --report-dir $(DEMO_OUT)/calib_report
+		--water-index 1.34 -o $(DEMO_OUT)/water_calib.yaml --report-dir $(DEMO_OUT)/calib_report --force
 	$(BIN)/uwrange measure $(DEMO_SCENE)/left.jpg $(DEMO_SCENE)/right.jpg \
 		--calib $(DEMO_OUT)/water_calib.yaml --min-distance 0.3 --max-distance 3 \
-		--compare-full --out $(DEMO_OUT)/measure
+		--compare-full --out $(DEMO_OUT)/measure --force
 	@echo "truth: $$(python3 -c 'import json;t=json.load(open("$(DEMO_SCENE)/truth.json"))["target"];print("median depth %.1f mm" % (1000*t["median_depth_m"]))')"
 	@echo "pictures and result.json in $(DEMO_OUT)/measure, calibration report in $(DEMO_OUT)/calib_report"
 
