@@ -65,6 +65,24 @@ def test_overlay_extra_lengths_checked():
         draw_overlay(image, [np.ones((40, 40))], ["a"], uncertainties_m=[])
     with pytest.raises(InputError, match="one size per mask"):
         draw_overlay(image, [np.ones((40, 40))], ["a"], sizes_m=[(1, 2), (3, 4)])
+    with pytest.raises(InputError, match="one suffix per mask"):
+        draw_overlay(image, [np.ones((40, 40))], ["a"], suffixes=[])
+
+
+def test_overlay_suffix_goes_last():
+    """A target's suffix (its length, why it is unreliable) follows its distance, ± and size,
+    so the ± stays next to the distance it belongs to: the label grows by the suffix only."""
+    image = np.zeros((200, 400), np.uint8)
+    mask = np.zeros((200, 400), bool)
+    mask[60:160, 100:300] = True
+    kw = dict(uncertainties_m=[0.004], sizes_m=[(0.127, 0.539)])
+
+    def label_px(img):  # the label box is filled in the target's colour (palette 0, yellow)
+        return int((img == (0, 255, 255)).all(axis=2).sum())
+
+    plain = draw_overlay(image, [mask], ["#1 809 mm"], **kw)
+    longer = draw_overlay(image, [mask], ["#1 809 mm"], suffixes=[", L 593+ mm"], **kw)
+    assert label_px(longer) > label_px(plain)
 
 
 class _Tty(io.StringIO):

@@ -251,16 +251,16 @@ def _write_measure_files(m: Measurement, out: Path) -> None:
     result = m.result
     depth = result.depth_m
     lengths = list(result.target_lengths) + [None] * (len(result.targets) - len(result.target_lengths))
-    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" + _length_text(length)
-              + ("" if t.reliable else _overlay_flag(t.reason))
-              if math.isfinite(t.depth_m) else f"#{i + 1} no depth"
-              for i, (t, length) in enumerate(zip(result.targets, lengths))]
+    labels = [f"#{i + 1} {1000 * t.depth_m:.0f} mm" if math.isfinite(t.depth_m)
+              else f"#{i + 1} no depth" for i, t in enumerate(result.targets)]
+    suffixes = [_length_text(length) + ("" if t.reliable else _overlay_flag(t.reason))
+                for t, length in zip(result.targets, lengths)]
     write_overlay(out / "overlay.png", result.rectified_left, result.target_masks, labels,
                   title="uwrange measure",
                   uncertainties_m=[t.uncertainty_m if math.isfinite(t.uncertainty_m) else None
                                    for t in result.targets],
                   sizes_m=[t.size_m if all(map(math.isfinite, t.size_m)) else None
-                           for t in result.targets])
+                           for t in result.targets], suffixes=suffixes)
     write_disparity_colormap(out / "disparity.png", result.disparity_px)
     write_depth_colormap(out / "depth_color.png", depth, focus=result.target_union
                          if result.target_union.any() else None)

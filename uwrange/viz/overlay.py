@@ -147,6 +147,7 @@ def draw_overlay(
     title: str | None = None,
     uncertainties_m: Sequence[float | None] | None = None,
     sizes_m: Sequence[Sequence[float] | None] | None = None,
+    suffixes: Sequence[str] | None = None,
 ) -> np.ndarray:
     """Draw target contours and one label per target (e.g. its distance) on an image.
 
@@ -165,6 +166,8 @@ def draw_overlay(
         One-sigma depth uncertainty per target: appended as ``±12 mm`` (NaN/None: left out).
     sizes_m : sequence of (float, float), optional
         Target width and height per target: appended as ``, 340 x 120 mm``.
+    suffixes : sequence of str, optional
+        Text appended last, per target (e.g. its length, or why it is not reliable).
 
     Returns
     -------
@@ -182,7 +185,7 @@ def draw_overlay(
     if len(masks) != len(labels):
         raise InputError(f"expected one label per mask, got {len(masks)} masks and "
                          f"{len(labels)} labels")
-    for name, extra in (("uncertainty", uncertainties_m), ("size", sizes_m)):
+    for name, extra in (("uncertainty", uncertainties_m), ("size", sizes_m), ("suffix", suffixes)):
         if extra is not None and len(extra) != len(masks):
             raise InputError(f"expected one {name} per mask, got {len(extra)} for "
                              f"{len(masks)} masks")
@@ -202,6 +205,7 @@ def draw_overlay(
         cv2.drawContours(out, contours, -1, colour, line_px, cv2.LINE_AA)
         full = _label_text(text, None if uncertainties_m is None else uncertainties_m[k],
                            None if sizes_m is None else sizes_m[k])
+        full += "" if suffixes is None else suffixes[k]
         anchors.append(cv2.boundingRect(binary))
         texts.append(full)
         colours.append(colour)
@@ -341,6 +345,7 @@ def write_overlay(
     title: str | None = None,
     uncertainties_m: Sequence[float | None] | None = None,
     sizes_m: Sequence[Sequence[float] | None] | None = None,
+    suffixes: Sequence[str] | None = None,
 ) -> Path:
     """Draw an overlay with :func:`draw_overlay` and write it as PNG, atomically.
 
@@ -348,7 +353,7 @@ def write_overlay(
     ----------
     path : str or path-like
         Output PNG.
-    image, masks, labels, title, uncertainties_m, sizes_m
+    image, masks, labels, title, uncertainties_m, sizes_m, suffixes
         As in :func:`draw_overlay`.
 
     Returns
@@ -362,4 +367,5 @@ def write_overlay(
         As :func:`draw_overlay`, or if the file cannot be written.
     """
     return write_png(path, draw_overlay(image, masks, labels, title=title,
-                                        uncertainties_m=uncertainties_m, sizes_m=sizes_m))
+                                        uncertainties_m=uncertainties_m, sizes_m=sizes_m,
+                                        suffixes=suffixes))
