@@ -84,14 +84,16 @@ def _pixels(values, name: str, size_wh: tuple[int, int], *, allow_nan_rows: bool
         raise InputError(f"expected {name} of shape (N, 2), got {uv.shape}")
     w, h = size_wh
     for i, (u, v) in enumerate(uv):
+        # Which point, for people: "point 1 of 2" (a length's from end) rather than a row.
+        which = f" (point {i + 1} of {len(uv)})" if len(uv) > 1 else ""
         if allow_nan_rows and math.isnan(u) and math.isnan(v):
             continue
         if not (math.isfinite(u) and math.isfinite(v)):
-            raise InputError(f"expected finite pixel coordinates in {name}, got ({u}, {v}) "
-                             f"at row {i}")
+            raise InputError(f"expected finite pixel coordinates in {name}{which}, got "
+                             f"({u}, {v})")
         if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
-            raise InputError(f"expected {name} inside the {w}x{h} image, got ({u:g}, {v:g}) at "
-                             f"row {i}")
+            raise InputError(f"expected {name}{which} inside the {w}x{h} image, got "
+                             f"({u:g}, {v:g}): pixels of the raw image, u to the right, v down")
     return uv
 
 
