@@ -9,6 +9,7 @@ with JSON Lines on stdout (``--json``), ``results.csv``/``results.jsonl``/``rang
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -166,6 +167,25 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
         raise error
 
 
+def _quiet_dask_logs() -> None:
+    """Dask logs lost workers, connection retries and their tracebacks on stderr; the run
+    says what matters in one line. Its configuration gives some loggers their own levels
+    (applied when ``distributed`` is imported), so each is set, not only the parent; the
+    worker processes of a LocalCluster read it from the environment (a user's own setting
+    of ``DASK_LOGGING__DISTRIBUTED`` wins)."""
+    import importlib
+    import logging
+
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "critical")
+    try:
+        importlib.import_module("distributed")  # applies Dask's logging configuration first
+    except ImportError:
+        return  # the run refuses without it, in one line
+    names = [n for n in logging.root.manager.loggerDict if n.split(".")[0] == "distributed"]
+    for name in ("distributed", "tornado", "asyncio", *names):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
 def _frame_line(r) -> str:
     """One line per pair for people (millimetres)."""
     when = f" t={r.time_s:.2f}s" if r.time_s is not None else ""
@@ -202,10 +222,7 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
                          stop=stop, offset_frames=resolve_offset(offset, left, right, quiet=quiet))
     pipeline = Pipeline(calibration, config)
     if scheduler is not None:
-        import logging
-
-        # Dask logs connection retries on stderr; the error below says it in one line.
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        _quiet_dask_logs()
     results = measure_sequence(
         frames, pipeline, request=request, on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
         dask_workers=dask_workers,

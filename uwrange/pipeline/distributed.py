@@ -11,9 +11,12 @@ they write into the output folder, which must then be on a file system they shar
 
 from __future__ import annotations
 
+import asyncio
+import time
+from concurrent.futures import CancelledError
 from typing import Any
 
-from uwrange.errors import InputError
+from uwrange.errors import EnvironmentFault, InputError
 from uwrange.io.sources import Frame
 from uwrange.pipeline.workers import (
     MeasureOptions,
@@ -56,6 +59,53 @@ def _plugin_class():
             pipeline_for(self.spec)
 
     return PipelinePlugin
+
+
+def _lost(address: str, index: int, exc: BaseException) -> EnvironmentFault:
+    """The one line a run ends with when its Dask scheduler went away."""
+    return EnvironmentFault(
+        f"expected the Dask scheduler at {address} to stay up, lost it at frame {index} "
+        f"({type(exc).__name__}): every earlier frame is in the results; start it again and "
+        f"resume with --start {index}")
+
+
+#: What a Dask future raises when its worker or its scheduler went away.
+_LOST = (CancelledError, asyncio.CancelledError, OSError, TimeoutError)
+
+
+class _DaskResult:
+    """A Dask future of one frame that survives its worker's death.
+
+    A worker that dies takes the frame's scattered data with it, so the frame is submitted
+    again (twice at most; then it is reported failed, named, and the run goes on). A lost
+    scheduler ends the run as :class:`EnvironmentFault` (exit 3), every earlier frame kept.
+    """
+
+    def __init__(self, executor: DaskExecutor, options: MeasureOptions, frame: Frame) -> None:
+        self.executor, self.options, self.frame = executor, options, frame
+        self.future = executor._submit(options, frame)
+
+    def result(self) -> SequenceResult:
+        f = self.frame
+        for attempt in range(3):
+            try:
+                return self.future.result()
+            except _LOST as exc:
+                if not self.executor.connected():
+                    raise _lost(self.executor.address, f.index, exc) from None
+                if attempt == 2:
+                    return SequenceResult(f.index, f.time_s, f.left_label, f.right_label,
+                                          error=EnvironmentFault(
+                                              f"frame {f.index}: its Dask worker died three "
+                                              f"times measuring it ({type(exc).__name__})"))
+                self.future = self.executor._submit(self.options, f)
+        raise AssertionError("unreachable")
+
+    def cancel(self) -> Any:
+        try:
+            return self.future.cancel()
+        except Exception:  # the client is already gone: nothing left to cancel
+            return False
 
 
 class DaskExecutor:
@@ -103,6 +153,7 @@ class DaskExecutor:
                              f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}); start one with "
                              "'dask scheduler' and 'dask worker ADDRESS' (docs/sequences.md), or "
                              "use --scheduler local") from None
+        self.address = "a LocalCluster" if scheduler == "local" else scheduler
         workers = self.client.scheduler_info().get("workers", {})
         self.n_workers = max(len(workers), 1)
         try:
@@ -112,11 +163,36 @@ class DaskExecutor:
             raise InputError(f"expected every Dask worker to load the calibration and model, "
                              f"got: {exc}") from None
 
-    def submit(self, options: MeasureOptions, frame: Frame):
-        """Queue one pair; returns a Dask future whose ``.result()`` is a SequenceResult."""
-        # scatter: the arrays go to a worker as data, not inside the task graph.
-        data = self.client.scatter(frame, hash=False)
-        return self.client.submit(_dask_task, self.spec, options, data, pure=False)
+    def submit(self, options: MeasureOptions, frame: Frame) -> _DaskResult:
+        """Queue one pair; returns a future whose ``.result()`` is a SequenceResult.
+
+        Raises
+        ------
+        EnvironmentFault
+            The scheduler went away (here, or from ``.result()``).
+        """
+        try:
+            return _DaskResult(self, options, frame)
+        except _LOST as exc:
+            raise _lost(self.address, frame.index, exc) from None
+
+    def _submit(self, options: MeasureOptions, frame: Frame) -> Any:
+        """Scatter the frame to a worker and submit its task; a worker that died before the
+        scheduler noticed is tried again (three times, half a second apart)."""
+        for attempt in range(3):
+            try:
+                # scatter: the arrays go to a worker as data, not inside the task graph.
+                data = self.client.scatter(frame, hash=False)
+                return self.client.submit(_dask_task, self.spec, options, data, pure=False)
+            except _LOST:
+                if attempt == 2 or not self.connected():
+                    raise
+                time.sleep(0.5)
+        raise AssertionError("unreachable")
+
+    def connected(self) -> bool:
+        """Is the client still connected to its scheduler?"""
+        return getattr(self.client, "status", None) == "running"
 
     def _close_cluster(self) -> None:
         if self._cluster is not None:
@@ -124,8 +200,12 @@ class DaskExecutor:
             self._cluster = None
 
     def close(self) -> None:
-        """Disconnect (and stop a LocalCluster this executor started)."""
+        """Disconnect (and stop a LocalCluster this executor started); a scheduler already
+        gone is no error here (the run's own error, if any, is the one to report)."""
         client = getattr(self, "client", None)
         if client is not None:
-            client.close()
+            try:
+                client.close(timeout=CONNECT_TIMEOUT_S)
+            except _LOST:
+                pass
         self._close_cluster()
