@@ -18,25 +18,14 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-from uwrange.calib.file import write_calibration
-from uwrange.synth.bundle import write_scene
-from uwrange.synth.rig import default_rig
-from uwrange.synth.scenes import PipeSceneSpec
-from uwrange.synth.truth import truth_water_calibration
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fault_common import sequence_folders  # noqa: E402
 
 N = int(sys.argv[1])
-root = Path(tempfile.mkdtemp(prefix="fault-dask-"))
-rig = default_rig((160, 120), medium_index=1.34)
-write_scene(root / "s", rig, PipeSceneSpec(0.8, "clear", seed=1), supersample=1)
-calib = write_calibration(truth_water_calibration(rig), root / "calib.yaml")
-for side in ("left", "right"):
-    (root / side).mkdir()
-    for k in range(N):
-        os.link(root / "s" / f"{side}.jpg", root / side / f"f{k:04d}.jpg")
+root, calib = sequence_folders(N, "fault-dask-")
 BIN = Path(sys.executable).parent
 
 
