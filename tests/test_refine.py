@@ -317,6 +317,10 @@ class _DamagedSegmenter:
         tm = self.real.target_mask(image, classes, **options)
         return tm if self.kind is None else replace(tm, mask=_damage(tm.mask, self.kind))
 
+    def target_scores(self, image, classes, **options):  # what measure calls (confidences)
+        ts = self.real.target_scores(image, classes, **options)
+        return ts if self.kind is None else replace(ts, mask=_damage(ts.mask, self.kind))
+
 
 @pytest.fixture(scope="module")
 def model_case():
