@@ -72,8 +72,8 @@ from uwrange.stereo.ranging import (
     PointMeasurement,
     TargetMeasurement,
     measure_target,
+    points_of_pixels,
     range_point,
-    target_points_m,
 )
 from uwrange.stereo.roi import Window, crop_window, merge_windows
 from uwrange.stereo.subpixel import refine_target
@@ -479,16 +479,17 @@ class Pipeline:
         length is then a lower bound).
         """
         h, w = mask.shape
-        s = max(1, math.ceil(math.sqrt(int(mask.sum()) / TARGET_LENGTH_SAMPLES)))
-        x, y, bw, bh = cv2.boundingRect(mask.astype(np.uint8))
+        x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
+        s = max(1, math.ceil(math.sqrt(int(np.count_nonzero(mask[y:y + bh, x:x + bw]))
+                                       / TARGET_LENGTH_SAMPLES)))
         x0, y0 = max(0, (x - s) // s * s), max(0, (y - s) // s * s)
         x1, y1 = min(w, x + bw + s), min(h, y + bh + s)
         grid = mask[y0:y1:s, x0:x1:s]
-        sampled = np.zeros_like(mask)
-        sampled[y0:y1:s, x0:x1:s] = grid
-        xyz, (rows, cols) = target_points_m(match.disparity_px, sampled, self.geometry)
+        rows, cols = np.nonzero(grid)
+        u, v = (x0 + s * cols).astype(np.float64), (y0 + s * rows).astype(np.float64)
+        disparity = match.disparity_px[y0:y1:s, x0:x1:s][rows, cols].astype(np.float64)
         points = np.full(grid.shape + (3,), np.nan)
-        points[(rows - y0) // s, (cols - x0) // s] = xyz
+        points[rows, cols] = points_of_pixels(u, v, disparity, self.geometry)
         try:
             found = target_length(grid, points)
         except NoTargetError:

@@ -29,6 +29,7 @@ __all__ = [
     "depth_from_disparity",
     "depth_uncertainty_m",
     "points_from_disparity",
+    "points_of_pixels",
     "target_points_m",
     "measure_target",
     "range_point",
@@ -228,11 +229,15 @@ def _point_components(
     return tuple(r[i, 0] * x + r[i, 1] * y + r[i, 2] * z for i in range(3))
 
 
-def _points(
+def points_of_pixels(
     u: np.ndarray, v: np.ndarray, disp_px: np.ndarray, geometry: RectifiedGeometry
 ) -> np.ndarray:
-    """``(..., 3)`` points for pixels ``(u, v)`` with disparities ``disp_px``."""
+    """``(..., 3)`` points, m, of rectified pixels ``(u, v)`` with disparities ``disp_px``
+    (the frame of :func:`points_from_disparity`; NaN where a disparity is)."""
     return np.stack(_point_components(u, v, disp_px, geometry), axis=-1)
+
+
+_points = points_of_pixels
 
 
 def points_from_disparity(disp_px: np.ndarray, geometry: RectifiedGeometry) -> np.ndarray:
