@@ -102,6 +102,12 @@ class Targets:
     def masks(self) -> list[np.ndarray]:
         return [t.mask for t in self.targets]
 
+    def union_mask(self, shape_hw: tuple[int, int]) -> np.ndarray:
+        """The target mask (H, W) bool: as acquired, else the union of the targets."""
+        if self.union is not None:
+            return self.union
+        return np.any(self.masks, axis=0) if self.targets else np.zeros(shape_hw, bool)
+
     def small(self, small_size_wh: tuple[int, int]) -> list[np.ndarray]:
         """The 1/4-size masks, made from the full ones (area average >= 0.5) when needed."""
         if self.small_masks is None:
@@ -216,7 +222,6 @@ def acquire_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
             return _model_blobs_small(pipeline, view.left_small())
     with timer.stage("segment"):
         mask = user_mask(pipeline, source)
-    with timer.stage("segment"):
         found = Targets(_split(mask, seg.min_area_px))
         hs, ws = view.small_gray[0].shape[:2]
         found.small((ws, hs))

@@ -64,35 +64,42 @@ def object_evidence_of(pipeline: Pipeline, source: TargetSource, found: Targets,
         return [object_evidence(m, d, small_gl, block_px=block) for m in small]
 
 
+def _unreliable(measured: list[TargetMeasurement], reasons: list[str | None], *,
+                first_reason_wins: bool = True) -> list[TargetMeasurement]:
+    """``measured`` with each target whose reason is given marked unreliable for it; with
+    ``first_reason_wins`` a target already unreliable keeps its own reason. Targets past the
+    end of ``reasons`` are unchanged."""
+    return [replace(m, reliable=False, reason=r)
+            if r and (m.reliable or not first_reason_wins) else m
+            for m, r in zip(measured, reasons)] + measured[len(reasons):]
+
+
 def flag_ambiguous(measured: list[TargetMeasurement], fractions: list[float]
                    ) -> list[TargetMeasurement]:
     """Targets whose coarse pass saw periodic texture (more than :data:`AMBIGUOUS_FRACTION`
     of their pixels match as well at a second disparity), unreliable."""
-    return [replace(m, reliable=False, reason=(
-                f"periodic texture: {100 * f:.0f} % of the target's pixels match as well at a "
-                "second disparity, so the depth may be a period off (narrow "
-                "--min-distance/--max-distance around the expected range)"))
-            if f > AMBIGUOUS_FRACTION else m
-            for m, f in zip(measured, fractions)] + measured[len(fractions):]
+    return _unreliable(measured, [
+        f"periodic texture: {100 * f:.0f} % of the target's pixels match as well at a second "
+        "disparity, so the depth may be a period off (narrow --min-distance/--max-distance "
+        "around the expected range)" if f > AMBIGUOUS_FRACTION else None for f in fractions],
+        first_reason_wins=False)  # a period off is the reason that matters most
 
 
 def flag_not_objects(measured: list[TargetMeasurement], evidence: list[ObjectEvidence]
                      ) -> list[TargetMeasurement]:
     """Targets the stereo pair does not show to be objects, unreliable, saying why and what
     to do."""
-    return [m if ev.is_object or not m.reliable else replace(m, reliable=False, reason=(
-                f"not shown to be an object: {ev.reason} (point at the target with "
-                "--target-at u,v, give --roi x,y,w,h, or teach the model your targets: "
-                "uwrange train)"))
-            for m, ev in zip(measured, evidence)] + measured[len(evidence):]
+    return _unreliable(measured, [
+        None if ev.is_object else
+        f"not shown to be an object: {ev.reason} (point at the target with --target-at u,v, "
+        "give --roi x,y,w,h, or teach the model your targets: uwrange train)"
+        for ev in evidence])
 
 
 def flag_unsure(measured: list[TargetMeasurement], confidences: list[float] | None,
                 floor: float) -> list[TargetMeasurement]:
     """The model's blobs whose mean target probability is under ``floor``, unreliable."""
-    if not confidences:
-        return measured
-    return [m if c >= floor or not m.reliable else replace(m, reliable=False, reason=(
-                f"the model is not sure this is a target (confidence {c:.3f}, under "
-                f"{floor:g}): confirm it with --target-at u,v or --roi x,y,w,h"))
-            for m, c in zip(measured, confidences)] + measured[len(confidences):]
+    return _unreliable(measured, [
+        None if c >= floor else
+        f"the model is not sure this is a target (confidence {c:.3f}, under {floor:g}): "
+        "confirm it with --target-at u,v or --roi x,y,w,h" for c in confidences or ()])

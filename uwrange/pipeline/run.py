@@ -281,14 +281,13 @@ class Pipeline:
             measured = flag_unsure(measured, found.confidences,
                                    self.config.segmentation.min_confidence)
         measured, warnings = self._finish(residual, measured)
-        union = found.union if found.union is not None and found.geometric_check is None else (
-            np.any(found.masks, axis=0) if found.targets
-            else np.zeros(self.calibration.image_size[::-1], bool))
+        union = found.union_mask(self.calibration.image_size[::-1])
         left_image = view.full[0] if view.full is not None else (
             lambda: rectify_region(left, self.rectification.map_left, slice(None), slice(None)))
         return PairResult(targets=measured, target_masks=found.masks,
                           disparity_px=match.disparity_px, windows=match.windows,
-                          timing_ms=timer.timing_ms, left_image=left_image, target_union=union,
+                          timing_ms=timer.timing_ms, left_image=left_image,
+                          target_union=union,
                           matcher=matcher, geometry=self.geometry,
                           window_ranges=tuple(match.window_ranges), point=point,
                           warnings=tuple(warnings), geometric_check=found.geometric_check,
@@ -348,7 +347,7 @@ class Pipeline:
         with timer.stage("segment"):
             right_mask = self.segmenter.target_mask(rect_r, self.target_classes(),
                                                     min_area_px=seg.min_area_px).mask
-            left_mask = found.union if found.union is not None else np.any(found.masks, axis=0)
+            left_mask = found.union_mask(rect_l.shape[:2])
             gray_l = to_gray(apply_variant(rect_l, left_mask, variant))
             gray_r = to_gray(apply_variant(rect_r, right_mask, variant))
         small = (_reduce(gray_l, COARSE_SCALE), _reduce(gray_r, COARSE_SCALE))
