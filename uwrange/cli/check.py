@@ -6,9 +6,9 @@ from __future__ import annotations
 import click
 
 from uwrange.cli.options import (
-    Count,
     Quantity,
     echo_json,
+    frame_selection_options,
     guarded,
     json_option,
     number_list,
@@ -31,10 +31,7 @@ Examples:
 @click.argument("left", type=click.Path())
 @click.argument("right", type=click.Path(), required=False)
 @click.option("--side-by-side", is_flag=True, help="LEFT holds both halves of each frame.")
-@click.option("--every", type=Count("a frame step", lo=1), default=1, show_default=True,
-              help="Keep every N-th frame.")
-@click.option("--start", help="First frame index, or time in seconds for videos (12.5s).")
-@click.option("--stop", help="Frame index or time to stop before.")
+@frame_selection_options()
 @click.option("--chart", type=click.Path(dir_okay=False), default=None, callback=output_file,
               help="Write the residual over the image and its histogram as a PNG.")
 @click.option("--max-turn-rms", type=LIMIT_PX, default=None,

@@ -17,11 +17,11 @@ import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
 from uwrange.cli.options import (
-    DISTANCE,
-    JOBS,
     Count,
+    JOBS,
     echo_json,
     examples,
+    frame_selection_options,
     guarded,
     json_option,
     number_list,
@@ -29,9 +29,10 @@ from uwrange.cli.options import (
     output_folder,
     resolve_offset,
     segmenter_options,
+    working_range_options,
 )
 from uwrange.errors import InputError
-from uwrange.pipeline.config import RUN_CONFIG_NAME, RunConfig
+from uwrange.pipeline.config import RUN_CONFIG_NAME
 from uwrange.pipeline.variants import VARIANTS
 from uwrange.stereo.matching import MATCHER_MODES
 
@@ -63,10 +64,7 @@ __all__ = ["measure"]
                    "drop leaks, grow partial masks (the model's masks; with --mask/--roi theirs).")
 @click.option("--full-frame", is_flag=True, help="Match the whole frame (no ROI crop): the paper's baseline.")
 @click.option("--target", "targets", multiple=True, help="Target class of the model (repeatable).")
-@click.option("--min-distance", type=DISTANCE,
-              help=f"Nearest working distance, m (default {RunConfig.min_distance_m:g}).")
-@click.option("--max-distance", type=DISTANCE,
-              help=f"Farthest working distance, m (default {RunConfig.max_distance_m:g}).")
+@working_range_options()
 @click.option("--matcher", type=click.Choice(MATCHER_MODES), help="Stereo matcher (default sgbm3way).")
 @click.option("--block-size", type=Count("a matcher block size in px", lo=1, hi=255),
               help="Matcher block size, px (odd).")
@@ -81,10 +79,7 @@ __all__ = ["measure"]
 @click.option("--side-by-side", is_flag=True,
               help="LEFT is one image, folder, glob or video whose frames hold left|right halves; no RIGHT.")
 @offset_option()
-@click.option("--every", type=Count("a frame step", lo=1), default=1, show_default=True,
-              help="Sequences: keep every N-th frame.")
-@click.option("--start", help="Sequences: first frame index, or time in seconds for videos (12.5s).")
-@click.option("--stop", help="Sequences: stop before this frame index or time (12.5s).")
+@frame_selection_options()
 @click.option("--jobs", type=JOBS, default=1, show_default=True,
               help="Sequences: worker processes, each with its own pipeline and model.")
 @click.option("--scheduler", help="Sequences: Dask scheduler tcp://HOST:8786, or 'local' (needs uwrange[distributed]).")

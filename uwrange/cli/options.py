@@ -24,7 +24,8 @@ __all__ = ["json_option", "echo_json", "number_list", "parse_numbers",
            "Length", "Count", "NameList", "exclusive",
            "option_table", "JOBS", "GLASS_THICKNESS", "PORT_DISTANCE", "GLASS_INDEX",
            "segmenter_options", "card_option", "board_options", "water_index_option",
-           "glass_thickness_option", "examples", "offset_option", "resolve_offset"]
+           "glass_thickness_option", "examples", "offset_option", "resolve_offset", "frame_selection_options",
+           "working_range_options"]
 
 
 def json_option(help_text: str = "Print the result as JSON on stdout.") -> Callable:
@@ -602,3 +603,34 @@ def resolve_offset(offset: float | str | None, left, right, *, quiet: bool = Fal
         click.echo(f"uwrange: warning: --offset {offset:g} rounded to {whole} frames (pairs are "
                    "whole frames)", err=True)
     return whole
+
+
+def frame_selection_options() -> Callable:
+    """``--every N``, ``--start F|Ts`` and ``--stop F|Ts``: which frames of a sequence
+    (measure, check, view), as :func:`uwrange.io.sources.open_source` takes them."""
+    def decorate(f: Callable) -> Callable:
+        f = click.option("--stop", help="Sequences: stop before this frame index or time "
+                                        "(12.5s).")(f)
+        f = click.option("--start", help="Sequences: first frame index, or time in seconds "
+                                         "for videos (12.5s).")(f)
+        return click.option("--every", type=Count("a frame step", lo=1), default=1,
+                            show_default=True, help="Sequences: keep every N-th frame.")(f)
+    return decorate
+
+
+def working_range_options(search: str = "") -> Callable:
+    """``--min-distance`` and ``--max-distance`` (metres, :data:`DISTANCE`): the working range,
+    default the run config's (measure, length, points, view). ``search`` says what the range
+    is searched for, in the help."""
+    from uwrange.pipeline.config import RunConfig
+
+    lo, hi = RunConfig.min_distance_m, RunConfig.max_distance_m
+
+    def decorate(f: Callable) -> Callable:
+        f = click.option("--max-distance", type=DISTANCE,
+                         help=f"Farthest working distance, m (default: the run config's, else "
+                              f"{hi:g}).")(f)
+        return click.option("--min-distance", type=DISTANCE,
+                            help=f"Nearest working distance, m{search} (default: the run "
+                                 f"config's, else {lo:g}).")(f)
+    return decorate

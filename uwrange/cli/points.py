@@ -17,17 +17,17 @@ import click
 
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE
 from uwrange.cli.options import (
-    DISTANCE,
     Count,
     Quantity,
     echo_json,
-    guarded,
     examples,
+    guarded,
     json_option,
     number_list,
     offset_option,
     output_folder,
     resolve_offset,
+    working_range_options,
 )
 from uwrange.errors import InputError, NoTargetError
 from uwrange.points.files import POINTS_FILE_FORMATS
@@ -53,11 +53,7 @@ def _common(command):
                           f"./{DEFAULT_CALIBRATION_FILE}."),
         click.option("--config", "config_path", type=click.Path(path_type=Path),
                      help="YAML run config (its calibration and working distances)."),
-        click.option("--min-distance", type=DISTANCE,
-                     help="Nearest working distance, m: the right point is searched in this "
-                          "range (default: the run config's, as measure)."),
-        click.option("--max-distance", type=DISTANCE,
-                     help="Farthest working distance, m (default: the run config's)."),
+        working_range_options(": the right point is searched in this range"),
         click.option("--click-noise", type=Quantity("a click noise", "px", 0.0, 50.0),
                      default=0.5, show_default=True,
                      help="One sigma of a clicked pixel per coordinate, px."),

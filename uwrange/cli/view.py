@@ -10,7 +10,12 @@ from pathlib import Path
 
 import click
 
-from uwrange.cli.options import Count, Quantity, distance_m, examples
+from uwrange.cli.options import (
+    Quantity,
+    examples,
+    frame_selection_options,
+    working_range_options,
+)
 
 __all__ = ["view"]
 
@@ -32,19 +37,12 @@ DEFAULT_OUT = "uwrange_view"
                    "its measurements are measured again when it exists (the job goes on).")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help="YAML run config (its calibration and working distances).")
-@click.option("--min-distance", type=float, callback=distance_m,
-              help="Nearest depth searched for a match, m (default: the run config's, as "
-                   "measure and length).")
-@click.option("--max-distance", type=float, callback=distance_m,
-              help="Farthest depth searched for a match, m (default: the run config's).")
+@working_range_options(": a match is searched in this range")
 @click.option("--click-noise", type=Quantity("a click noise", "px", 0.0, 50.0), default=0.5,
               show_default=True,
               help="Localisation noise (1 sigma) of a point placed by hand, px.")
 @click.option("--side-by-side", is_flag=True, help="One LEFT whose frames hold both halves.")
-@click.option("--every", type=Count("a frame step", lo=1), default=1, show_default=True,
-              help="Sequences: every N-th frame.")
-@click.option("--start", help="Sequences: first frame index, or time in seconds for videos (12.5s).")
-@click.option("--stop", help="Sequences: stop before this frame index or time.")
+@frame_selection_options()
 @click.option("--host", default="127.0.0.1", show_default=True,
               help="Address to listen on; anything but 127.0.0.1 lets other machines in "
                    "(with the token).")
