@@ -31,7 +31,7 @@ if TYPE_CHECKING:
     from uwrange.pipeline.run import Pipeline
 
 __all__ = ["COARSE_SCALE", "CoarseView", "Targets", "acquire_targets", "check_by_geometry",
-           "seed_targets", "user_mask"]
+           "reduce_image", "seed_targets", "user_mask"]
 
 #: Reduction of the coarse rectified pair (the segmenter's input on the windowed plan, the
 #: coarse disparity pass, the rectification check).
@@ -66,7 +66,7 @@ class CoarseView:
     def left_small(self) -> np.ndarray:
         """The 1/4-size colour left image (made from the full one when needed)."""
         if self.small_left is None:
-            self.small_left = _reduce(self.full[0], COARSE_SCALE)
+            self.small_left = reduce_image(self.full[0], COARSE_SCALE)
         return self.small_left
 
 
@@ -115,8 +115,9 @@ class Targets:
         return self.small_masks
 
 
-def _reduce(image: np.ndarray, s: int) -> np.ndarray:
-    """An image reduced by ``s`` (area average), cut to whole coarse pixels."""
+def reduce_image(image: np.ndarray, s: int) -> np.ndarray:
+    """An image (H, W[, C]) reduced by ``s`` (area average), cut to whole coarse pixels:
+    the coarse pair of the full-resolution routes."""
     h, w = image.shape[0] // s, image.shape[1] // s
     return cv2.resize(image[: h * s, : w * s], (w, h), interpolation=cv2.INTER_AREA)
 

@@ -83,13 +83,11 @@ class SegmentOptions:
     is the user's word and is not tested.
 
     ``min_confidence``: a blob of the model whose mean target probability is under this is
-    measured but not reliable (0 turns it off). 0.97 is the highest blob confidence on half of
-    the real photographs with no target (the other half: none of 29 blobs reached it; every
-    true rendered target 0.973 or more: docs/objectness.md). It applies where it was
-    measured, to the model run on the 1/4-size rectified image (the default per-target plan);
-    the reference routes that segment the full-resolution image (``--full-frame``, a variant,
-    ``adaptive_range: false``) report the confidence without the floor (there the farthest
-    bundled target reads 0.957).
+    measured but not reliable (0 turns it off). It applies where it was chosen, to the model
+    run on the 1/4-size rectified image (the default per-target plan); the reference routes
+    that segment the full-resolution image (``--full-frame``, a variant, ``adaptive_range:
+    false``) report the confidence without the floor, because the same targets read lower
+    there (how 0.97 was chosen and tested: docs/objectness.md, "In measure").
     """
 
     min_area_px: int = 400

@@ -178,7 +178,6 @@ def fit_surface(u: np.ndarray, v: np.ndarray, d: np.ndarray, *, tau: float,
     cov = np.cov(np.vstack([u[inl] - cu, v[inl] - cv])) if inl.sum() > 2 else np.eye(2)
     evals, evecs = np.linalg.eigh(cov)
     major = evecs[:, 1]
-    ratio = float(np.sqrt(max(evals[0], 0) / max(evals[1], 1e-9)))
     t = (u - cu) * major[0] + (v - cv) * major[1]
     s = -(u - cu) * major[1] + (v - cv) * major[0]
     # PCA tilts the axis of a cut-off piece (a parallelogram) towards its cut; the centres of

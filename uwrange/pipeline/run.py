@@ -40,7 +40,7 @@ from uwrange.pipeline.acquire import (
     COARSE_SCALE,
     CoarseView,
     Targets,
-    _reduce,
+    reduce_image,
     acquire_targets,
     check_by_geometry,
 )
@@ -320,7 +320,7 @@ class Pipeline:
             rect_l, rect_r = self.rectification.rectify_pair(left, right)
         gray = (to_gray(rect_l), to_gray(rect_r))
         with timer.stage("match"):
-            small = (_reduce(gray[0], s), _reduce(gray[1], s))
+            small = (reduce_image(gray[0], s), reduce_image(gray[1], s))
         return CoarseView(small, full=(rect_l, rect_r), full_gray=gray)
 
     def _checks_by_geometry(self, source: TargetSource) -> bool:
@@ -350,7 +350,7 @@ class Pipeline:
             left_mask = found.union_mask(rect_l.shape[:2])
             gray_l = to_gray(apply_variant(rect_l, left_mask, variant))
             gray_r = to_gray(apply_variant(rect_r, right_mask, variant))
-        small = (_reduce(gray_l, COARSE_SCALE), _reduce(gray_r, COARSE_SCALE))
+        small = (reduce_image(gray_l, COARSE_SCALE), reduce_image(gray_r, COARSE_SCALE))
         return CoarseView(small, full=(gray_l, gray_r))
 
     def _plan_windows(self, plan: WindowPlan, matched: CoarseView, found: Targets,

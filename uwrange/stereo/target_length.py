@@ -73,8 +73,7 @@ class TargetLength:
 
 
 #: The outlier thresholds (medians) are taken on at most this many of the points, evenly
-#: strided: a median of 20 000 samples is within about 1 % of the whole set's, at a tenth of
-#: the cost on a large near target (150 000 pixels).
+#: strided (docs/matching.md, "Constants").
 _MEDIAN_SAMPLES = 20_000
 
 
