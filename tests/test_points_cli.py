@@ -211,3 +211,27 @@ def test_help_ends_with_examples():
         res = CliRunner().invoke(main, [command, "--help"])
         assert res.exit_code == 0 and "Examples:" in res.stdout
         assert res.stdout.index("Examples:") > res.stdout.index("--help")
+
+
+def test_a_coco_keypoints_file(case, tmp_path):
+    u = case["uv"]
+    f = tmp_path / "person_keypoints.json"
+    f.write_text(json.dumps({
+        "images": [{"id": 1, "file_name": "left.png", "width": 640, "height": 480}],
+        "categories": [{"id": 1, "name": "panel", "keypoints": ["a", "b"], "skeleton": [[1, 2]]}],
+        "annotations": [
+            {"id": 5, "image_id": 1, "category_id": 1, "num_keypoints": 2,
+             "keypoints": [*u[2], 2, *u[3], 2]},
+            {"id": 6, "image_id": 1, "category_id": 1, "num_keypoints": 1,
+             "keypoints": [*u[0], 2, *u[1], 1]}]}))
+    res = _run(case, "length", "--points", f, "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    (m,) = doc["lengths"]
+    truth = np.linalg.norm(case["xyz"][2] - case["xyz"][3])
+    assert m["label"] == "5:panel:a-b" and abs(m["length_m"] - truth) < 0.005 * truth
+    assert len(doc["errors"]) == 1 and "annotation 2:" in doc["errors"][0]
+    res = _run(case, "points", "--points", f, "--json")
+    assert res.exit_code == 0, res.output
+    assert [p["label"] for p in json.loads(res.stdout)["points"]] == ["5:panel:a", "5:panel:b",
+                                                                     "6:panel:a"]

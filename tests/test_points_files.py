@@ -83,7 +83,7 @@ def test_points_csv(tmp_path):
     ("", "auto", "header \\(none\\)"),
     ("frame,label,from_u,from_v,to_u,to_v\n0,a,x,1,2,3\n", "auto", "at least one readable length"),
     ("# only comments\n", "viame", "at least one readable length"),
-    ("frame,label,from_u,from_v,to_u,to_v\n", "coco", "format in"),
+    ("frame,label,from_u,from_v,to_u,to_v\n", "cvat", "format in"),
 ])
 def test_bad_points_files_raise(tmp_path, text, fmt, message):
     f = tmp_path / "bad.csv"
@@ -184,4 +184,72 @@ def test_labelme_without_points_raises_for_points(tmp_path):
     f = tmp_path / "a.json"
     f.write_text(json.dumps({"shapes": [LABELME["shapes"][0]]}))
     with pytest.raises(InputError, match="at least one point shape"):
+        read_point_rows(f)
+
+
+def _coco(annotations, **extra):
+    """A COCO keypoints document as CVAT / Label Studio export it (person_keypoints layout)."""
+    return {"info": {"description": "dive 3"}, "licenses": [],
+            "images": [{"id": 7, "file_name": "left_0002.png", "width": 640, "height": 480},
+                       {"id": 3, "file_name": "left_0001.png", "width": 640, "height": 480}],
+            "categories": [{"id": 1, "name": "fish", "supercategory": "animal",
+                            "keypoints": ["snout", "fork", "eye"], "skeleton": [[1, 2]]},
+                           {"id": 2, "name": "bar", "keypoints": ["a", "b"]},
+                           {"id": 5, "name": "rock"}],
+            "annotations": annotations, **extra}
+
+
+COCO_ANNOTATIONS = [
+    {"id": 11, "image_id": 3, "category_id": 1, "bbox": [90, 120, 150, 30], "area": 4500,
+     "iscrowd": 0, "num_keypoints": 3, "keypoints": [100.5, 130, 2, 230, 140.25, 2, 110, 128, 2]},
+    {"id": 12, "image_id": 7, "category_id": 2, "num_keypoints": 2,
+     "keypoints": [10, 20, 2, 30, 40, 2]},
+    {"id": 13, "image_id": 3, "category_id": 1, "num_keypoints": 2,
+     "keypoints": [10, 20, 2, 30, 40, 1, 0, 0, 0]},
+    {"id": 14, "image_id": 3, "category_id": 5, "bbox": [1, 2, 3, 4], "segmentation": []},
+    {"id": 15, "image_id": 3, "category_id": 2, "keypoints": [10, 20, 2]},
+    {"id": 16, "image_id": 99, "category_id": 2, "keypoints": [10, 20, 2, 30, 40, 2]},
+    {"id": 17, "image_id": 7, "category_id": 2, "keypoints": [10, "x", 2, 30, 40, 2]},
+]
+
+
+def test_coco_keypoints_skeleton_edges_are_lengths_and_bad_ones_reported(tmp_path):
+    f = tmp_path / "person_keypoints_dive.json"
+    f.write_text(json.dumps(_coco(COCO_ANNOTATIONS)))
+    rows, errors = read_length_rows(f)          # auto: a JSON document with annotations
+    # Frames by image id: id 3 is frame 0, id 7 frame 1; a two-keypoint category without a
+    # skeleton is its pair; the box-only category (rock) is passed over.
+    assert [(r.where, r.frame, r.label, r.from_uv, r.to_uv) for r in rows] == [
+        ("annotation 1", 0, "11:fish:snout-fork", (100.5, 130.0), (230.0, 140.25)),
+        ("annotation 2", 1, "12:bar:a-b", (10.0, 20.0), (30.0, 40.0))]
+    assert [str(e) for e in errors] == [
+        "annotation 3: expected visible keypoints (v = 2), got fork with v = 1",
+        "annotation 5: expected 6 keypoint values (x, y, v for a, b), got 3",
+        "annotation 6: expected an image_id of the document's images, got 99",
+        "annotation 7: expected a number in column a y, got 'x'"]
+    points, perrors = read_point_rows(f)
+    assert [p.label for p in points][:4] == ["11:fish:snout", "11:fish:fork", "11:fish:eye",
+                                             "12:bar:a"]
+    # v = 0 (not labelled) is not asked for; v = 1 (labelled, hidden) is reported.
+    assert "13:fish:snout" in [p.label for p in points] and "13:fish:eye" not in [
+        p.label for p in points]
+    assert "annotation 3: expected keypoint fork visible (v = 2), got v = 1" in map(str, perrors)
+
+
+@pytest.mark.parametrize("doc, message", [
+    ({"annotations": 3}, "an 'annotations' list"),
+    ({"annotations": [], "categories": {}}, "a 'categories' list"),
+    (_coco([COCO_ANNOTATIONS[2]]), "at least one readable length .*v = 1"),
+])
+def test_bad_coco_files_raise(tmp_path, doc, message):
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=message):
+        read_length_rows(f, fmt="coco")
+
+
+def test_coco_without_keypoints_raises_for_points(tmp_path):
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps(_coco([COCO_ANNOTATIONS[3]])))
+    with pytest.raises(InputError, match="at least one keypoint"):
         read_point_rows(f)

@@ -254,8 +254,8 @@ def _write_outputs(out_dir: Path, kind: str, images: dict, rows, drawn, doc: dic
               help="The --to end in the right image (else found).")
 @click.option("--points", "points_file", type=click.Path(path_type=Path),
               help="A points file of many lengths: uwrange CSV (frame,label,from_u,from_v,to_u,"
-                   "to_v[,from_right_u,...]), VIAME/DIVE CSV (head/tail keypoints) or LabelMe "
-                   "JSON (line shapes).")
+                   "to_v[,from_right_u,...]), VIAME/DIVE CSV (head/tail keypoints), LabelMe "
+                   "JSON (line shapes) or COCO keypoints JSON (skeleton edges).")
 @click.option("--points-format", type=click.Choice(POINTS_FILE_FORMATS), default="auto",
               show_default=True, help="Format of --points.")
 @_common
@@ -334,8 +334,8 @@ def _finish(kind, doc, docs, kw, images, rows, drawn, lines, *, measured: bool) 
 @click.option("--right", "right_uv", multiple=True,
               help="Its raw right pixel u,v (repeatable, one per --point; else found).")
 @click.option("--points", "points_file", type=click.Path(path_type=Path),
-              help="A points file: CSV frame,label,u,v[,right_u,right_v], or LabelMe JSON "
-                   "(point shapes).")
+              help="A points file: CSV frame,label,u,v[,right_u,right_v], LabelMe JSON "
+                   "(point shapes) or COCO keypoints JSON (visible keypoints).")
 @_common
 def points(point_uv, right_uv, points_file, **kw) -> None:
     """3D points (physical left camera frame) of left-image pixels of LEFT RIGHT."""

@@ -1,4 +1,5 @@
-"""Points files in (uwrange CSV, VIAME/DIVE CSV, LabelMe JSON), results files out (CSV, JSON Lines).
+"""Points files in (uwrange CSV, VIAME/DIVE CSV, LabelMe JSON, COCO keypoints JSON), results
+files out (CSV, JSON Lines).
 
 Read:
 
@@ -13,6 +14,17 @@ Read:
   ``track_id,image_or_video_id,frame_id,tl_x,tl_y,br_x,br_y,confidence,length,species,
   confidence,...,(kp) head X Y,(kp) tail X Y``; each detection with both a head and a tail
   keypoint is one length (label ``track_id:species``); ``#`` lines are comments.
+* **COCO keypoints JSON** (lengths or points): a document with ``images``, ``annotations``
+  and ``categories`` (COCO's person-keypoints format, as CVAT, Label Studio and
+  Roboflow export it). Each annotation's ``keypoints`` is ``[x1, y1, v1, x2, y2, v2, ...]``
+  in the order of its category's ``keypoints`` names, with the visibility ``v`` (0: not
+  labelled, 1: labelled but not visible, 2: visible). Lengths: each edge of the category's
+  ``skeleton`` (1-based keypoint pairs; a category of exactly two keypoints and no skeleton:
+  the pair), labelled ``annotation_id:category:from-to``; points: each labelled keypoint,
+  ``annotation_id:category:name``. An end that is not labelled or not visible (v < 2) is a
+  bad row: a guessed position has no right-image match. ``frame`` is the image's index in
+  ``images`` ordered by ``id`` (one image: frame 0). Coordinates are taken as pixel indices
+  (pixel centres at integers), as Detectron2 reads COCO keypoints.
 
 A row that cannot be read is reported (:class:`RowError`, with its line number) and the
 others are read: one typo must not cost a dive's measurements. A file that is no points file
@@ -42,7 +54,7 @@ __all__ = ["POINTS_FILE_FORMATS", "LengthRow", "PointRow", "RowError", "read_len
            "LENGTH_CSV_COLUMNS", "POINT_CSV_COLUMNS"]
 
 #: Formats of :func:`read_length_rows`.
-POINTS_FILE_FORMATS = ("auto", "csv", "viame", "labelme")
+POINTS_FILE_FORMATS = ("auto", "csv", "viame", "labelme", "coco")
 
 _LENGTH_REQUIRED = ("frame", "label", "from_u", "from_v", "to_u", "to_v")
 _LENGTH_RIGHT = ("from_right_u", "from_right_v", "to_right_u", "to_right_v")
@@ -195,10 +207,10 @@ def read_length_rows(path: str | os.PathLike, *, fmt: str = "auto"
     Parameters
     ----------
     path : str or path-like
-    fmt : {"auto", "csv", "viame", "labelme"}, optional
-        ``auto``: LabelMe for a JSON object with ``shapes``; VIAME/DIVE when the first data
-        line is not a uwrange header and the file holds ``(kp)`` keypoints; else the uwrange
-        CSV.
+    fmt : {"auto", "csv", "viame", "labelme", "coco"}, optional
+        ``auto``: COCO for a JSON object with ``annotations``, LabelMe for another JSON
+        object; VIAME/DIVE when the first data line is not a uwrange header and the file
+        holds ``(kp)`` keypoints; else the uwrange CSV.
 
     Returns
     -------
@@ -214,7 +226,9 @@ def read_length_rows(path: str | os.PathLike, *, fmt: str = "auto"
     if fmt not in POINTS_FILE_FORMATS:
         raise InputError(f"expected a points file format in {POINTS_FILE_FORMATS}, got {fmt!r}")
     text = _read_text(path)
-    if fmt == "labelme" or (fmt == "auto" and _looks_json(text)):
+    if fmt == "coco" or (fmt == "auto" and _looks_coco(text)):
+        rows, errors = _coco_rows(text, path, "line")
+    elif fmt == "labelme" or (fmt == "auto" and _looks_json(text)):
         rows, errors = _labelme_rows(text, path, "line")
     elif fmt == "viame" or (fmt == "auto" and _looks_viame(text)):
         rows, errors = _viame_rows(text)
@@ -272,8 +286,8 @@ def _viame_rows(text: str) -> tuple[list[LengthRow], list[RowError]]:
 
 
 def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowError]]:
-    """The points of a uwrange points CSV (``frame,label,u,v[,right_u,right_v]``) or of a
-    LabelMe JSON (its ``point`` shapes).
+    """The points of a uwrange points CSV (``frame,label,u,v[,right_u,right_v]``), a LabelMe
+    JSON (its ``point`` shapes) or a COCO keypoints JSON (its labelled keypoints).
 
     Raises
     ------
@@ -282,10 +296,12 @@ def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowEr
     """
     text = _read_text(path)
     if _looks_json(text):
-        out, errors = _labelme_rows(text, path, "point")
+        coco = _looks_coco(text)
+        out, errors = (_coco_rows if coco else _labelme_rows)(text, path, "point")
         if not out:
-            raise InputError(f"expected at least one point shape in {os.fsdecode(path)}, got "
-                             f"none")
+            detail = f" ({errors[0]})" if errors else ""
+            raise InputError(f"expected at least one {'keypoint' if coco else 'point shape'} "
+                             f"in {os.fsdecode(path)}, got none{detail}")
         return out, errors
     rows, lines = _csv_rows(text, _POINT_REQUIRED, path)
     out, errors = [], []
@@ -308,14 +324,125 @@ def _looks_json(text: str) -> bool:
     return text.lstrip().startswith("{")
 
 
+def _looks_coco(text: str) -> bool:
+    if not _looks_json(text):
+        return False
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError:
+        return False
+    return isinstance(doc, dict) and "annotations" in doc
+
+
+def _json_document(text: str, path, what: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"expected a {what} JSON document at {os.fsdecode(path)}, got invalid "
+                         f"JSON ({exc.msg} at line {exc.lineno})") from None
+
+
+def _coco_categories(doc: dict, path) -> dict:
+    """``{id: (name, keypoint names, skeleton edges (0-based))}`` of a COCO document."""
+    cats = doc.get("categories")
+    if not isinstance(cats, list):
+        raise InputError(f"expected a COCO keypoints JSON with a 'categories' list at "
+                         f"{os.fsdecode(path)}, got {type(cats).__name__}")
+    out = {}
+    for c in cats:
+        if not isinstance(c, dict) or not isinstance(c.get("keypoints"), list):
+            continue            # a category without keypoints (boxes, masks) has no lengths
+        names = [str(k) for k in c["keypoints"]]
+        skeleton = c.get("skeleton") or ([[1, 2]] if len(names) == 2 else [])
+        edges = []
+        for e in skeleton:
+            if (isinstance(e, list) and len(e) == 2 and all(isinstance(k, int) for k in e)
+                    and all(1 <= k <= len(names) for k in e)):
+                edges.append((e[0] - 1, e[1] - 1))
+        out[c.get("id")] = (str(c.get("name") or c.get("id")), names, edges)
+    return out
+
+
+def _coco_rows(text: str, path, kind: str) -> tuple[list, list[RowError]]:
+    """Skeleton edges as :class:`LengthRow` (``kind="line"``) or labelled keypoints as
+    :class:`PointRow` of a COCO keypoints document; numbered by annotation (from 1)."""
+    doc = _json_document(text, path, "COCO keypoints")
+    anns = doc.get("annotations") if isinstance(doc, dict) else None
+    if not isinstance(anns, list):
+        raise InputError(f"expected a COCO keypoints JSON with an 'annotations' list at "
+                         f"{os.fsdecode(path)}, got another document")
+    cats = _coco_categories(doc, path)
+    images = doc.get("images") if isinstance(doc.get("images"), list) else []
+    ids = sorted({im.get("id") for im in images if isinstance(im, dict)},
+                 key=lambda x: (str(type(x)), x))
+    frames = {image_id: k for k, image_id in enumerate(ids)}
+    out, errors = [], []
+    for k, ann in enumerate(anns, start=1):
+        if not isinstance(ann, dict):
+            errors.append(RowError(k, f"expected an annotation object, got "
+                                      f"{type(ann).__name__}", "annotation"))
+            continue
+        cat = cats.get(ann.get("category_id"))
+        if cat is None or "keypoints" not in ann:
+            continue            # a box or mask annotation, or one of another category
+        name, kp_names, edges = cat
+        try:
+            frame = _coco_frame(ann.get("image_id"), frames)
+            kps = ann["keypoints"]
+            if not (isinstance(kps, list) and len(kps) == 3 * len(kp_names)):
+                raise ValueError(f"expected {3 * len(kp_names)} keypoint values (x, y, v for "
+                                 f"{', '.join(kp_names)}), got "
+                                 f"{len(kps) if isinstance(kps, list) else type(kps).__name__}")
+            uv, vis = [], []
+            for j, kp in enumerate(kp_names):
+                x, y, v = kps[3 * j:3 * j + 3]
+                uv.append((_number(str(x), f"{kp} x"), _number(str(y), f"{kp} y")))
+                vis.append(v)
+        except ValueError as exc:
+            errors.append(RowError(k, str(exc), "annotation"))
+            continue
+        prefix = f"{ann.get('id', k)}:{name}"
+        if kind == "line":
+            if not edges:
+                errors.append(RowError(k, f"expected a skeleton (or two keypoints) in category "
+                                          f"{name!r}, got {len(kp_names)} keypoints and none",
+                                       "annotation"))
+            for a, b in edges:
+                hidden = [kp_names[j] for j in (a, b) if vis[j] != 2]
+                if hidden:
+                    errors.append(RowError(k, f"expected visible keypoints (v = 2), got "
+                                              f"{', '.join(hidden)} with v = "
+                                              f"{', '.join(str(vis[kp_names.index(h)]) for h in hidden)}",
+                                           "annotation"))
+                    continue
+                out.append(LengthRow(line=k, frame=frame,
+                                     label=f"{prefix}:{kp_names[a]}-{kp_names[b]}",
+                                     from_uv=uv[a], to_uv=uv[b], unit="annotation"))
+        else:
+            for j, kp in enumerate(kp_names):
+                if vis[j] == 0:
+                    continue    # not labelled: not asked for
+                if vis[j] != 2:
+                    errors.append(RowError(k, f"expected keypoint {kp} visible (v = 2), got "
+                                              f"v = {vis[j]}", "annotation"))
+                    continue
+                out.append(PointRow(line=k, frame=frame, label=f"{prefix}:{kp}", uv=uv[j],
+                                    unit="annotation"))
+    return out, errors
+
+
+def _coco_frame(image_id, frames: dict) -> int:
+    if not frames:
+        return 0
+    if image_id not in frames:
+        raise ValueError(f"expected an image_id of the document's images, got {image_id!r}")
+    return frames[image_id]
+
+
 def _labelme_rows(text: str, path, kind: str) -> tuple[list, list[RowError]]:
     """``line`` shapes as :class:`LengthRow` (``kind="line"``) or ``point`` shapes as
     :class:`PointRow` of a LabelMe document; numbered by shape (from 1)."""
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"expected a LabelMe JSON document at {os.fsdecode(path)}, got invalid "
-                         f"JSON ({exc.msg} at line {exc.lineno})") from None
+    doc = _json_document(text, path, "LabelMe")
     shapes = doc.get("shapes") if isinstance(doc, dict) else None
     if not isinstance(shapes, list):
         raise InputError(f"expected a LabelMe JSON with a 'shapes' list at {os.fsdecode(path)}, "
