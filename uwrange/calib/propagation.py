@@ -50,15 +50,16 @@ _SIDES = ("left", "right")
 def _values(calib: StereoCalibration) -> dict[str, float]:
     """The global parameters of the refractive adjustment (:data:`GLOBAL_PARAMETERS`), by
     name, from a calibration."""
-    v = {"n_w": float(calib.water_index)}
+    v = {"n_w": float(calib.water_index or 1.0)}
     rvec = cv2.Rodrigues(np.asarray(calib.R, np.float64))[0].ravel()
     v |= dict(zip(("rx", "ry", "rz"), map(float, rvec)))
     v |= dict(zip(("Tx", "Ty", "Tz"), map(float, np.asarray(calib.T, np.float64).ravel())))
     for side in _SIDES:
-        port: FlatPort = getattr(calib, f"port_{side}")
-        tx, ty = tilt_from_port_normal(port.normal_vec)
-        v |= {f"d_{side}": port.distance_m, f"t_{side}": port.thickness_m,
-              f"tilt_x_{side}": float(tx), f"tilt_y_{side}": float(ty)}
+        port: FlatPort | None = getattr(calib, f"port_{side}")
+        if port is not None:
+            tx, ty = tilt_from_port_normal(port.normal_vec)
+            v |= {f"d_{side}": port.distance_m, f"t_{side}": port.thickness_m,
+                  f"tilt_x_{side}": float(tx), f"tilt_y_{side}": float(ty)}
         K = np.asarray(getattr(calib, f"K_{side}"), np.float64)
         dist = np.zeros(5)
         d = np.asarray(getattr(calib, f"dist_{side}"), np.float64).ravel()
@@ -123,14 +124,19 @@ def _depth(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndar
 
 def _points(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndarray,
             raw_right: np.ndarray) -> np.ndarray:
-    """Closest points (N, 3) of the water rays of raw pixel pairs (N, 2), left camera frame."""
-    glass = float(calib.port_glass_index or calib.port_left.glass_index)
-    n_w = values["n_w"]
+    """Closest points (N, 3) of the scene rays of raw pixel pairs (N, 2), left camera frame
+    (traced through the ports where the calibration has them)."""
     rays = []
     for side, px in (("left", raw_left), ("right", raw_right)):
         K, D = _lens(values, side, calib)
         a = normalised_to_rays(pixels_to_normalised(px.reshape(-1, 2), K, D))
-        rays.append(trace_to_water(a, _port(values, side, glass), n_w))
+        if calib.port_left is None:
+            # A pinhole calibration (in air, or in water: ``watercal``): the lens's rays
+            # are the scene's, from the camera centre.
+            rays.append((np.zeros_like(a), a))
+        else:
+            glass = float(calib.port_glass_index or calib.port_left.glass_index)
+            rays.append(trace_to_water(a, _port(values, side, glass), values["n_w"]))
     (o1, d1), (o2, d2) = rays
     R = cv2.Rodrigues(np.array([values["rx"], values["ry"], values["rz"]]))[0]
     T = np.array([values["Tx"], values["Ty"], values["Tz"]])

@@ -46,6 +46,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from uwrange.calib.covariance import with_fixed_lens_covariance
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
@@ -669,6 +670,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         per_view_rms_px=per_view, view_names=views.names, source=source,
         port_left=ports["left"], port_right=ports["right"], parameter_names=gnames,
         parameter_covariance=gcov)
+    if not lenses_free:
+        # The fixed lenses' own error, where the air file states it, is carried into the file.
+        calib = with_fixed_lens_covariance(calib, air)
     epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
     calib = calib.replace(epipolar_error_px=epi)
     warnings = list(views.warnings)
@@ -692,7 +696,9 @@ def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extri
         # The covariance treats the fixed lenses as exact: with a bare-lens calibration a
         # 0.07 % error in f moved d by 1 mm against a stated 0.56 mm (docs/refractive-calibration.md).
         notes.append("lens models (K, dist) fixed from the air calibration; the standard "
-                     "deviations take them as exact (a 0.1 % error in f moves d by about 1 mm)")
+                     "deviations take them as exact (a 0.1 % error in f moves d by about 1 mm)"
+                     + ("; the file carries the air calibration's lens covariance"
+                        if air.parameter_names else ""))
     else:
         notes.append("lens models estimated in water with n_w fixed (n_w and f_air are "
                      "degenerate: f_water = n_w f_air)")

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from uwrange.calib.covariance import stereo_covariance
 from uwrange.calib.uncertainty import BUDGET_DISTANCES_M, calibration_budget_m
 from uwrange.errors import InputError
 from uwrange.io.atomic import atomic_write
@@ -187,65 +188,17 @@ def stereo_parameter_std(result: "CalibrationResult") -> dict[str, np.ndarray | 
 
     Notes
     -----
-    The stereo bundle adjustment minimises the squared residuals ``r(p)`` of both cameras'
-    corners over ``p`` = both lenses (fx, fy, cx, cy, distortion), the rig (rotation vector,
-    T) and one board pose per view, as ``cv2.stereoCalibrate`` does. With independent corner
-    noise of variance s^2 the parameter covariance is (Gauss-Newton, as OpenCV's
-    ``calibrateCameraExtended`` computes it for one camera)
-
-        C = s^2 (J^T J)^-1,   s^2 = r^T r / (m - n),
-
-    with J the m x n Jacobian (central differences here, relative step 1e-6). The baseline's
-    variance is ``g^T C_T g`` with ``g = T / |T|``. Only valid near the optimum and for
-    well-posed data; a singular ``J^T J`` gives NaN.
+    The diagonal of :func:`uwrange.calib.covariance.stereo_covariance` (``C = s^2 (J^T J)^-1``
+    over both lenses, the rig and the board poses). The baseline's variance is
+    ``g^T C_T g`` with ``g = T / |T|``. Only valid near the optimum and for well-posed data;
+    a singular ``J^T J`` gives NaN.
     """
     c = result.calibration
     objs = [result.views.object_points(k, np.float64) for k in range(len(result.views.names))]
     rv, tv = board_poses(result)
-    det = np.concatenate([np.concatenate([np.asarray(l, float).reshape(-1, 2),
-                                          np.asarray(r, float).reshape(-1, 2)])
-                          for l, r in zip(result.views.left_px, result.views.right_px)]).ravel()
-    nd = c.dist_left.size
-
-    def lens(K, D):
-        return np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], D])
-
-    p0 = np.concatenate([lens(c.K_left, c.dist_left), lens(c.K_right, c.dist_right),
-                         cv2.Rodrigues(c.R)[0].ravel(), c.T,
-                         np.concatenate([np.concatenate([r, t]) for r, t in zip(rv, tv)])])
-    nl = 4 + nd
-
-    def unpack(q):
-        def km(v):
-            return np.array([[v[0], 0, v[2]], [0, v[1], v[3]], [0, 0, 1.0]]), v[4:4 + nd]
-        return km(q[:nl]), km(q[nl:2 * nl]), q[2 * nl:2 * nl + 3], q[2 * nl + 3:2 * nl + 6]
-
-    def predict(q):
-        (K1, D1), (K2, D2), rR, T = unpack(q)
-        poses = q[2 * nl + 6:].reshape(-1, 6)
-        out = []
-        for obj, pose in zip(objs, poses):
-            r, t = pose[:3].reshape(3, 1), pose[3:].reshape(3, 1)
-            r2, t2 = cv2.composeRT(r, t, rR.reshape(3, 1), T.reshape(3, 1))[:2]
-            out.append(_project(obj, r, t, K1, D1))
-            out.append(_project(obj, r2, t2, K2, D2))
-        return np.concatenate(out).ravel()
-
-    resid = det - predict(p0)
-    m, n = resid.size, p0.size
-    J = np.empty((m, n))
-    for j in range(n):
-        h = 1e-6 * max(abs(p0[j]), 1e-2)
-        qp, qm = p0.copy(), p0.copy()
-        qp[j] += h
-        qm[j] -= h
-        J[:, j] = (predict(qp) - predict(qm)) / (2 * h)
-    s2 = float(resid @ resid) / max(m - n, 1)
-    try:
-        cov = s2 * np.linalg.inv(J.T @ J)
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    except np.linalg.LinAlgError:
-        cov, std = np.full((n, n), np.nan), np.full(n, np.nan)
+    cov, nl, s2 = stereo_covariance(c, objs, list(result.views.left_px),
+                                    list(result.views.right_px), rv, tv)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     g = c.T / max(np.linalg.norm(c.T), 1e-300)
     cT = cov[2 * nl + 3:2 * nl + 6, 2 * nl + 3:2 * nl + 6]
     return {"left": std[:nl], "right": std[nl:2 * nl], "rvec": std[2 * nl:2 * nl + 3],

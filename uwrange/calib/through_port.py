@@ -120,8 +120,14 @@ def remove_port_plate(result: CalibrationResult, *, glass_thickness_m: float,
     R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, views.image_size,
                                        refraction_model="none", alpha=alpha)
     per_view, rms = reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))
+    # The bare lenses' covariance replaces the plain calibration's (lens_and_pose is named
+    # as uwrange.calib.covariance.STEREO_PARAMETER_NAMES).
+    pos = {int(i): k for k, i in enumerate(np.flatnonzero(free))}
+    k = [pos[PARAMETER_INDEX[name]] for name in lens_and_pose]
     calib = start.replace(K_left=K1, dist_left=D1, K_right=K2, dist_right=D2, R=R, T=T,
                           R1=R1, R2=R2, P1=P1, P2=P2, Q=Q, rms_px=rms, per_view_rms_px=per_view,
+                          parameter_names=tuple(lens_and_pose),
+                          parameter_covariance=np.asarray(cov)[np.ix_(k, k)],
                           source=f"{start.source} through {glass_thickness_m * 1e3:g} mm ports "
                                  f"(n_g {glass_index:g}): plate removed")
     epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)

@@ -39,6 +39,7 @@ from uwrange.calib.board import (
     sharpness,
     suggest_pattern_size,
 )
+from uwrange.calib.covariance import stereo_covariance, stereo_parameter_block
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.errors import BoardNotFoundError, CalibrationError, ImageError, InputError
@@ -580,7 +581,14 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
                 "right": float(np.sqrt(np.mean(pv[:, 1] ** 2))), "stereo": float(rms_s)},
         per_view_rms_px=per_view, view_names=current.names, source=source)
     epi_rms, epi_max = epipolar_error_px(list(current.left_px), list(current.right_px), calib)
-    calib = calib.replace(epipolar_error_px=epi_rms)
+    # The parameters' covariance goes into the file: the points' and lengths' intervals
+    # propagate it (uwrange.points.precision) instead of a rule-of-thumb scale error.
+    cov, n_lens, _ = stereo_covariance(
+        calib, [current.object_points(k, np.float64) for k in range(len(current.names))],
+        list(current.left_px), list(current.right_px), list(rvecs), list(tvecs))
+    names, block = stereo_parameter_block(cov, n_lens)
+    calib = calib.replace(epipolar_error_px=epi_rms, parameter_names=names,
+                          parameter_covariance=block)
     cov_l = coverage(list(current.left_px), current.image_size)
     cov_r = coverage(list(current.right_px), current.image_size)
     warnings = list(views.warnings)

@@ -27,7 +27,14 @@ from uwrange.calib.rectification import Rectification, build_rectification, unre
 from uwrange.errors import InputError
 from uwrange.io.images import to_gray
 from uwrange.points.finder import DEFAULT_PATCH_PX, find_right_point
-from uwrange.points.precision import half_width_m, length_sigma_m, point_precision
+from uwrange.points.precision import (
+    UNCERTAINTY_FROM_COVARIANCE,
+    UNCERTAINTY_FROM_ERROR_MODEL,
+    half_width_m,
+    has_covariance,
+    length_sigma_m,
+    point_precision,
+)
 from uwrange.points.results import LengthMeasurement, PointMeasurement
 from uwrange.points.rules import AcceptanceRules, Checks, length_reasons, point_reasons
 from uwrange.points.triangulate import PointTriangulator
@@ -211,6 +218,8 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
                         point_precision(tri, lp_raw[okp], lp[okp], rp_raw[okp], rp[okp],
                                         xyz[okp], ~given[okp], match_cov[okp], click_noise_px)):
             prec[i] = p
+    basis = (UNCERTAINTY_FROM_COVARIANCE if has_covariance(calibration)
+             else UNCERTAINTY_FROM_ERROR_MODEL)
     out = []
     for i in range(n):
         m = matches[i]
@@ -234,7 +243,7 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
             epipolar_residual_px=epi,
             xyz_cov_m2=tuple(tuple(float(x) for x in row) for row in cov),
             uncertainty_m=half_width_m(float(np.sqrt(lam))) if lam >= 0 else float("nan"),
-            checks=Checks.of(reasons)))
+            uncertainty_basis=basis, checks=Checks.of(reasons)))
     return out, prec
 
 
@@ -290,7 +299,8 @@ def measure_length(left, right, calibration: StereoCalibration, from_uv, to_uv, 
                              end_reasons=(p0.checks.reasons, p1.checks.reasons), rules=rules)
     return LengthMeasurement(ends=(p0, p1), length_m=length, length_uncertainty_m=u95,
                              uncertainty_confidence=0.95, direction_deg=direction,
-                             checks=Checks.of(reasons), label=label)
+                             checks=Checks.of(reasons), label=label,
+                             uncertainty_basis=p0.uncertainty_basis)
 
 
 def _prepared(calibration: StereoCalibration, prepared: StereoPoints | None) -> StereoPoints:

@@ -22,9 +22,11 @@ A point :math:`X = F(\\mathbf{p}_l, \\mathbf{p}_r)` of its two rectified pixels
   :math:`\\Sigma_m` already), with :math:`j_d = \\partial X / \\partial d`; a scale error
   :math:`s`; an offset :math:`o` along the axis.
 * Where the calibration file carries its parameter covariance :math:`\\Sigma_\\theta` (the
-  refractive adjustment), :math:`J_\\theta = \\partial X / \\partial \\theta`
-  (:func:`uwrange.calib.propagation.raw_points_jacobian`); the rules of thumb above are then
-  replaced as the depth's are (``error_model_for``: no scale term, 0.5 mm offset).
+  refractive adjustment's, with the fixed air lenses' where that file had one; a Zhang
+  calibration's, :mod:`uwrange.calib.covariance`), :math:`J_\\theta = \\partial X /
+  \\partial \\theta` (:func:`uwrange.calib.propagation.raw_points_jacobian`); the bias and
+  scale rules of thumb are then dropped (the covariance stands for them) and the model's
+  offset stays (:func:`has_covariance`).
 
 A length :math:`L = |X_1 - X_2|` with :math:`g = (X_1 - X_2) / L`: the ends' localisation is
 independent, the systematic terms are common to both ends (an offset moves both alike and
@@ -49,6 +51,7 @@ import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.propagation import raw_points_jacobian
+from uwrange.calib.refractive import GLOBAL_PARAMETERS
 from uwrange.calib.uncertainty import (
     CONFIDENCE_95_Z,
     SUBPIXEL_RESIDUAL_PX,
@@ -56,7 +59,13 @@ from uwrange.calib.uncertainty import (
 )
 from uwrange.points.triangulate import PointTriangulator
 
-__all__ = ["PointPrecision", "point_precision", "length_sigma_m", "half_width_m"]
+__all__ = ["PointPrecision", "point_precision", "length_sigma_m", "half_width_m",
+           "has_covariance", "UNCERTAINTY_FROM_COVARIANCE", "UNCERTAINTY_FROM_ERROR_MODEL"]
+
+#: ``uncertainty_basis`` of a result whose calibration file carries its covariance.
+UNCERTAINTY_FROM_COVARIANCE = "calibration covariance"
+#: ... and of one whose file does not (the depth error model's rules of thumb).
+UNCERTAINTY_FROM_ERROR_MODEL = "error model (no covariance in the calibration file)"
 
 #: Step of the numerical Jacobians, px (the triangulation is smooth at this scale).
 _STEP_PX = 0.05
@@ -154,9 +163,13 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
     c2 = click_noise_px ** 2
     model = error_model_for(calib, subpixel=True)
     bias_px = max(model.disparity_bias_px ** 2 - SUBPIXEL_RESIDUAL_PX ** 2, 0.0) ** 0.5
+    scale_rel = model.scale_rel
     cal_jac = np.zeros((n, 3, 0))
-    if model.propagate_from is not None:
+    if has_covariance(calib):
         cal_jac = raw_points_jacobian(calib, raw_left, raw_right)
+        # The covariance stands for the reprojection residual (the bias beyond the matcher's
+        # floor) and the scale error; the model's offset (what it leaves out) stays.
+        bias_px, scale_rel = 0.0, 0.0
     cov_theta = np.asarray(calib.parameter_covariance) if cal_jac.shape[2] else np.zeros((0, 0))
     out = []
     ez = np.array([0.0, 0.0, 1.0])
@@ -171,10 +184,26 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
         bias = -jr[i][:, 0] * bias_px             # a right pixel moved by +1 is d - 1
         x = xyz_m[i]
         cal = cal_jac[i] @ cov_theta @ cal_jac[i].T if cal_jac.shape[2] else np.zeros((3, 3))
-        cov = loc + np.outer(bias, bias) + model.scale_rel ** 2 * np.outer(x, x) \
+        cov = loc + np.outer(bias, bias) + scale_rel ** 2 * np.outer(x, x) \
             + model.offset_m ** 2 * np.outer(ez, ez) + cal
-        out.append(PointPrecision(cov, loc, bias, cal_jac[i], model.scale_rel, model.offset_m))
+        out.append(PointPrecision(cov, loc, bias, cal_jac[i], scale_rel, model.offset_m))
     return out
+
+
+def has_covariance(calib: StereoCalibration) -> bool:
+    """True when the intervals propagate the calibration file's own parameter covariance.
+
+    A refractive (``raytrace``) file's (its adjustment; the fixed lenses' where the air file
+    had one, :func:`uwrange.calib.covariance.with_fixed_lens_covariance`) and a Zhang file's
+    (``none``, ``watercal``: :func:`uwrange.calib.covariance.stereo_covariance`). Files
+    without one (made before, or by other tools) get the error model's rules of thumb.
+    """
+    names = calib.parameter_names
+    if calib.prerectified or not names or not set(names) <= set(GLOBAL_PARAMETERS):
+        return False
+    if calib.refraction_model == "raytrace":
+        return calib.port_left is not None
+    return calib.refraction_model in ("none", "watercal")
 
 
 def length_sigma_m(a: PointPrecision, b: PointPrecision, xyz_a: np.ndarray, xyz_b: np.ndarray,

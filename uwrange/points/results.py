@@ -45,6 +45,10 @@ class PointMeasurement:
         95 % half-width along the covariance's longest axis.
     uncertainty_confidence : float
         0.95.
+    uncertainty_basis : str
+        What the interval propagates: the calibration file's parameter covariance, or (a file
+        without one) the depth error model's rules of thumb
+        (:data:`uwrange.points.precision.UNCERTAINTY_FROM_COVARIANCE` / ``_ERROR_MODEL``).
     checks : Checks
     """
 
@@ -63,6 +67,7 @@ class PointMeasurement:
     checks: Checks
     lr_error_px: float | None = None
     uncertainty_confidence: float = 0.95
+    uncertainty_basis: str = ""
 
     @property
     def measured(self) -> bool:
@@ -84,6 +89,8 @@ class LengthMeasurement:
         95 % half-width (:func:`uwrange.points.precision.length_sigma_m`).
     uncertainty_confidence : float
         0.95.
+    uncertainty_basis : str
+        As :class:`PointMeasurement`'s.
     direction_deg : float
         Angle of the length to the image plane, degrees: ``asin(|dz| / L)`` (0 = parallel).
     checks : Checks
@@ -99,6 +106,7 @@ class LengthMeasurement:
     direction_deg: float
     checks: Checks
     label: str | None = None
+    uncertainty_basis: str = ""
 
 
 def _num(value):
@@ -115,10 +123,10 @@ def _pair(values):
 #: Keys of :func:`point_to_json`, in order.
 POINT_KEYS = ("left_uv", "right_uv", "right_found", "xyz_m", "depth_m", "range_m", "miss_m",
               "match_score", "ambiguity", "lr_error_px", "epipolar_residual_px", "xyz_cov_m2",
-              "uncertainty_m", "uncertainty_confidence", "checks")
+              "uncertainty_m", "uncertainty_confidence", "uncertainty_basis", "checks")
 #: Keys of :func:`length_to_json`, in order.
 LENGTH_KEYS = ("label", "length_m", "length_uncertainty_m", "uncertainty_confidence",
-               "direction_deg", "checks", "ends")
+               "uncertainty_basis", "direction_deg", "checks", "ends")
 
 
 def _checks(c: Checks) -> dict:
@@ -135,7 +143,8 @@ def point_to_json(m: PointMeasurement) -> dict:
         "lr_error_px": _num(m.lr_error_px), "epipolar_residual_px": _num(m.epipolar_residual_px),
         "xyz_cov_m2": [_pair(row) for row in m.xyz_cov_m2],
         "uncertainty_m": _num(m.uncertainty_m),
-        "uncertainty_confidence": m.uncertainty_confidence, "checks": _checks(m.checks),
+        "uncertainty_confidence": m.uncertainty_confidence,
+        "uncertainty_basis": m.uncertainty_basis, "checks": _checks(m.checks),
     }
 
 
@@ -145,6 +154,7 @@ def length_to_json(m: LengthMeasurement) -> dict:
         "label": m.label, "length_m": _num(m.length_m),
         "length_uncertainty_m": _num(m.length_uncertainty_m),
         "uncertainty_confidence": m.uncertainty_confidence,
+        "uncertainty_basis": m.uncertainty_basis,
         "direction_deg": _num(m.direction_deg), "checks": _checks(m.checks),
         "ends": [point_to_json(e) for e in m.ends],
     }
