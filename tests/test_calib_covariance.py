@@ -14,7 +14,8 @@ from test_report import D_TRUE, K_TRUE, R_TRUE, T_TRUE, synthetic_views
 from uwrange.calib.covariance import (
     LENS_PARAMETER_NAMES,
     STEREO_PARAMETER_NAMES,
-    with_fixed_lens_covariance,
+    fixed_lens_covariance,
+    two_stage_covariance,
 )
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.propagation import raw_points_jacobian
@@ -77,17 +78,60 @@ def test_propagated_length_sigma_matches_the_spread_over_repeated_calibrations()
     assert 0.07 < _length_and_sigma(quiet.calibration)[1] / sigmas[0] < 0.14
 
 
-def test_a_fixed_lens_covariance_is_carried_block_diagonally():
+def test_two_stage_covariance_is_the_spread_of_an_estimate_with_held_parameters():
+    """A linear model y = A theta + B lambda + noise, fitted for theta with lambda held at a
+    value drawn from its own covariance: over 4000 seeded draws the spread of the estimate
+    and its covariance with the held value are the formula's (to the sampling error, 5 %)."""
+    rng = np.random.default_rng(3)
+    A, B = rng.normal(size=(40, 3)), rng.normal(size=(40, 2))
+    theta, lam, sigma = np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.7]), 0.1
+    cov_lam = np.array([[0.04, 0.01], [0.01, 0.02]])
+    cov_free = sigma ** 2 * np.linalg.inv(A.T @ A)
+    joint = two_stage_covariance(A, cov_free, B, cov_lam)
+    draws = []
+    for _ in range(4000):
+        held = rng.multivariate_normal(lam, cov_lam)
+        y = A @ theta + B @ lam + rng.normal(0, sigma, 40)
+        est = np.linalg.lstsq(A, y - B @ held, rcond=None)[0]
+        draws.append(np.concatenate([est, held]))
+    sample = np.cov(np.array(draws).T)
+    np.testing.assert_allclose(np.diag(sample), np.diag(joint), rtol=0.05)
+    np.testing.assert_allclose(sample[:3, 3:], joint[:3, 3:], atol=0.05 * np.sqrt(
+        np.outer(np.diag(joint)[:3], np.diag(joint)[3:])).max())
+    # Held parameters the fit can absorb shrink nothing: their own block is theirs.
+    np.testing.assert_array_equal(joint[3:, 3:], cov_lam)
+
+
+def test_fixed_lens_covariance_is_the_air_files_block_or_none():
     air = calibrate_views(synthetic_views(0.2, seed=1, n_views=8), prune_k=None).calibration
-    own = ("n_w", "d_left")
-    refr = dataclasses.replace(air, parameter_names=own, parameter_covariance=np.diag([1e-8, 4e-8]))
-    out = with_fixed_lens_covariance(refr, air)
-    assert out.parameter_names == own + LENS_PARAMETER_NAMES
-    cov = out.parameter_covariance
-    np.testing.assert_array_equal(cov[:2, :2], refr.parameter_covariance)
-    assert not cov[:2, 2:].any()
     k = [STEREO_PARAMETER_NAMES.index(n) for n in LENS_PARAMETER_NAMES]
-    np.testing.assert_array_equal(cov[2:, 2:], air.parameter_covariance[np.ix_(k, k)])
+    np.testing.assert_array_equal(fixed_lens_covariance(air, LENS_PARAMETER_NAMES),
+                                  air.parameter_covariance[np.ix_(k, k)])
     # An air file without a covariance: the lenses stay exact, as before.
     bare = dataclasses.replace(air, parameter_names=(), parameter_covariance=np.zeros((0, 0)))
-    assert with_fixed_lens_covariance(refr, bare) is refr
+    assert fixed_lens_covariance(bare, LENS_PARAMETER_NAMES) is None
+
+
+def test_a_pinhole_files_covariance_replaces_the_scale_rule_and_keeps_its_residual():
+    """With its covariance a Zhang file's points carry J Sigma J^T and no 0.1 % scale rule;
+    the rectification residual (the refraction a pinhole cannot represent) stays as the
+    common disparity bias. Without one (an old file) the rules of thumb are as before."""
+    from uwrange.points.precision import point_precision
+
+    c = calibrate_views(synthetic_views(0.2, seed=4, n_views=8), prune_k=None).calibration
+    left, right = _raw_pixels()
+    for calib, n_params, scale in ((c, len(STEREO_PARAMETER_NAMES), 0.0),
+                                   (dataclasses.replace(c, parameter_names=(),
+                                                        parameter_covariance=np.zeros((0, 0))),
+                                    0, 0.001)):
+        tri = PointTriangulator(calib)
+        rl, rr = tri.rectify(left, "left"), tri.rectify(right, "right")
+        xyz, _ = tri.from_rectified(rl, rr)
+        precs = point_precision(tri, left, rl, right, rr, xyz, np.zeros(2, bool),
+                                np.zeros((2, 2, 2)), 0.0)
+        assert all(p.calib_jac.shape == (3, n_params) and p.scale_rel == scale for p in precs)
+        assert all(np.linalg.norm(p.bias_dir_m) > 0 for p in precs)
+        # The depth variance holds the propagated covariance where there is one.
+        if n_params:
+            cal = precs[0].calib_jac @ calib.parameter_covariance @ precs[0].calib_jac.T
+            assert precs[0].cov_m2[2, 2] >= cal[2, 2] > 0

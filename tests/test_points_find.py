@@ -237,3 +237,18 @@ def test_triangulator_raises_on_bad_shapes():
     tri = PointTriangulator(pc.radial_calibration())
     with pytest.raises(InputError, match="two \\(N, 2\\) arrays"):
         tri.from_rectified(np.zeros((3, 2)), np.zeros((2, 2)))
+
+
+def test_correlated_residuals_widen_the_match_covariance():
+    """White residuals (independent pixels) leave the fit's covariance as it is (the lag-one
+    correlation of 15x15 normal draws is 0 +- 0.07, so the factor stays within 1.4); a smooth
+    residual pattern (what a curved, foreshortened patch leaves) widens it many times."""
+    from uwrange.points.finder import _correlation_inflation
+
+    rng = np.random.default_rng(0)
+    white = [_correlation_inflation(rng.normal(size=(15, 15))) for _ in range(50)]
+    assert min(white) >= 1.0 and np.median(white) < 1.2 and max(white) < 1.4
+    y, x = np.mgrid[0:15, 0:15]
+    smooth = np.sin(x / 4.0) + np.cos(y / 5.0) + 0.05 * rng.normal(size=(15, 15))
+    assert _correlation_inflation(smooth) > 10
+    assert _correlation_inflation(smooth) == pytest.approx((1.9 / 0.1) ** 2)   # rho at 0.9

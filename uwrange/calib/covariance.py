@@ -22,7 +22,7 @@ import numpy as np
 from uwrange.calib.model import StereoCalibration
 
 __all__ = ["stereo_covariance", "stereo_parameter_block", "STEREO_PARAMETER_NAMES",
-           "LENS_PARAMETER_NAMES", "with_fixed_lens_covariance"]
+           "LENS_PARAMETER_NAMES", "two_stage_covariance", "fixed_lens_covariance"]
 
 #: One lens's parameters in the file's names (the five standard distortion coefficients).
 _LENS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -39,8 +39,8 @@ def _project(obj, rvec, tvec, K, D) -> np.ndarray:
 
 def stereo_covariance(calib: StereoCalibration, objects: list[np.ndarray],
                       left_px: list[np.ndarray], right_px: list[np.ndarray],
-                      board_rvecs: list[np.ndarray], board_tvecs: list[np.ndarray]
-                      ) -> tuple[np.ndarray, int, float]:
+                      board_rvecs: list[np.ndarray], board_tvecs: list[np.ndarray], *,
+                      cluster_robust: bool = False) -> tuple[np.ndarray, int, float]:
     """The covariance of a stereo calibration's joint solution, from its Jacobian.
 
     Parameters
@@ -63,6 +63,8 @@ def stereo_covariance(calib: StereoCalibration, objects: list[np.ndarray],
         Parameters per lens (4 + the number of distortion coefficients).
     sigma2_px2 : float
         The residual variance used, :math:`s^2`.
+    cluster_robust : bool, optional
+        Scale ``cov`` by the views' design effect (see Notes), at least 1.
 
     Notes
     -----
@@ -77,7 +79,18 @@ def stereo_covariance(calib: StereoCalibration, objects: list[np.ndarray],
 
     with :math:`J` the :math:`m \\times n` Jacobian (central differences, relative step
     1e-6). The covariance of any subset of the parameters is its block of :math:`C` (the board
-    poses marginalised). Only valid near the optimum and for well-posed data. Reference:
+    poses marginalised).
+
+    That assumes every corner's error independent of the others'. Corners of one view share
+    its blur, lighting and perspective, and their errors are correlated; then the spread of
+    the views' own scores :math:`g_v = J_v^T r_v` is what the data really carry, the
+    cluster-robust (sandwich) covariance :math:`C_R = (J^T J)^{-1} \\frac{V}{V-1}
+    \\sum_v g_v g_v^T (J^T J)^{-1}` over :math:`V` views (Liang & Zeger, Biometrika 73,
+    1986). With few views :math:`C_R` is rank-deficient, so ``cluster_robust`` keeps
+    :math:`C`'s shape and scales it by the design effect (Kish, Survey Sampling, 1965): the
+    mean of :math:`C_{R,kk} / C_{kk}` over the lens and rig parameters, at least 1.
+
+    Only valid near the optimum and for well-posed data. Reference:
     Hartley & Zisserman, Multiple View Geometry, 2nd ed., §5.2.3 (covariance of an ML estimate).
     """
     nd = calib.dist_left.size
@@ -121,10 +134,22 @@ def stereo_covariance(calib: StereoCalibration, objects: list[np.ndarray],
         J[:, j] = (predict(qp) - predict(qm)) / (2 * h)
     s2 = float(resid @ resid) / max(m - n, 1)
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        inv = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
-        cov = np.full((n, n), np.nan)
-    return cov, nl, s2
+        return np.full((n, n), np.nan), nl, s2
+    cov = s2 * inv
+    if not cluster_robust:
+        return cov, nl, s2
+    # Each view's score J_v^T r_v; their spread is the information the views really give
+    # when a view's corner errors are correlated (one blur, one lighting, one pose).
+    sizes = [4 * np.asarray(a).reshape(-1, 2).shape[0] for a in left_px]
+    bounds = np.cumsum([0, *sizes])
+    scores = np.stack([J[a:b].T @ resid[a:b] for a, b in zip(bounds[:-1], bounds[1:])])
+    g = scores.shape[0]
+    robust = inv @ (scores.T @ scores * g / max(g - 1, 1)) @ inv
+    rig = np.arange(2 * nl + 6)
+    ratio = np.diag(robust)[rig] / np.maximum(np.diag(cov)[rig], 1e-300)
+    return cov * max(1.0, float(np.mean(ratio))), nl, s2
 
 
 def stereo_parameter_block(cov: np.ndarray, n_lens: int) -> tuple[tuple[str, ...], np.ndarray]:
@@ -141,41 +166,59 @@ def stereo_parameter_block(cov: np.ndarray, n_lens: int) -> tuple[tuple[str, ...
     return STEREO_PARAMETER_NAMES, 0.5 * (block + block.T)
 
 
-def with_fixed_lens_covariance(calib: StereoCalibration, air: StereoCalibration
-                               ) -> StereoCalibration:
-    """A calibration that held ``air``'s lenses fixed, with their covariance carried along.
+def two_stage_covariance(jac_free: np.ndarray, cov_free: np.ndarray, jac_fixed: np.ndarray,
+                         cov_fixed: np.ndarray) -> np.ndarray:
+    """The joint covariance of an estimate made with some parameters held at uncertain values.
 
     Parameters
     ----------
-    calib : StereoCalibration
-        The refractive calibration: its covariance is over the adjusted parameters only.
-    air : StereoCalibration
-        The air calibration its lenses came from.
+    jac_free : ndarray, shape (m, p)
+        The residuals' Jacobian by the estimated parameters at the solution.
+    cov_free : ndarray, shape (p, p)
+        Their covariance as the estimate states it (the held ones taken as exact).
+    jac_fixed : ndarray, shape (m, q)
+        The residuals' Jacobian by the held parameters, at the same solution.
+    cov_fixed : ndarray, shape (q, q)
+        The held parameters' own covariance (from where they came).
 
     Returns
     -------
-    StereoCalibration
-        ``calib`` with the air file's lens parameters (:data:`LENS_PARAMETER_NAMES`, where the
-        air file has them and ``calib`` does not) appended to ``parameter_names`` and their
-        block of the air covariance added block-diagonally; ``calib`` itself where the air
-        file carries no covariance (then the lenses are taken as exact, as before).
+    ndarray, shape (p + q, p + q)
+        Over ``[free, fixed]``.
 
     Notes
     -----
-    Block-diagonal: the adjusted parameters' correlation with the lens errors is not known
-    (the adjustment held the lenses fixed). Propagated at fixed adjusted parameters, a lens
-    error moves every point as if the port could not absorb part of it, which it partly
-    does: the interval errs on the wide side.
+    At the least-squares solution :math:`\\hat\\theta(\\lambda)` a change of the held
+    :math:`\\lambda` moves the estimate by :math:`S = \\partial \\hat\\theta / \\partial \\lambda
+    = -(J_\\theta^T J_\\theta)^{-1} J_\\theta^T J_\\lambda` (the adjustment absorbs what it
+    can), so to first order
+
+    .. math::
+
+        \\mathrm{Cov}\\begin{pmatrix}\\hat\\theta\\\\ \\lambda\\end{pmatrix} =
+        \\begin{pmatrix}\\Sigma_\\theta + S \\Sigma_\\lambda S^T & S \\Sigma_\\lambda\\\\
+        \\Sigma_\\lambda S^T & \\Sigma_\\lambda\\end{pmatrix}
+
+    (the two-step estimator's covariance, Murphy & Topel, J. Bus. Econ. Stat. 3, 1985).
+    Propagated to a point through both, a lens error and the port's compensation of it
+    partly cancel, as they do in the data.
     """
-    names = list(air.parameter_names)
-    add = [n for n in LENS_PARAMETER_NAMES if n in names and n not in calib.parameter_names]
-    if not add:
-        return calib
-    ia = [names.index(n) for n in add]
-    lens_cov = np.asarray(air.parameter_covariance, np.float64)[np.ix_(ia, ia)]
-    p = len(calib.parameter_names)
-    cov = np.zeros((p + len(add),) * 2)
-    cov[:p, :p] = calib.parameter_covariance
-    cov[p:, p:] = lens_cov
-    return calib.replace(parameter_names=tuple(calib.parameter_names) + tuple(add),
-                         parameter_covariance=cov)
+    A = np.asarray(jac_free, np.float64)
+    S = -np.linalg.pinv(A.T @ A) @ (A.T @ np.asarray(jac_fixed, np.float64))
+    cl = np.asarray(cov_fixed, np.float64)
+    p, q = S.shape
+    out = np.zeros((p + q, p + q))
+    out[:p, :p] = np.asarray(cov_free, np.float64) + S @ cl @ S.T
+    out[:p, p:] = S @ cl
+    out[p:, :p] = (S @ cl).T
+    out[p:, p:] = cl
+    return 0.5 * (out + out.T)
+
+
+def fixed_lens_covariance(air: StereoCalibration, names: tuple[str, ...]) -> np.ndarray | None:
+    """The air file's covariance of ``names`` (lens parameters), or None where it has none."""
+    have = list(air.parameter_names)
+    if not names or not all(n in have for n in names):
+        return None
+    k = [have.index(n) for n in names]
+    return np.asarray(air.parameter_covariance, np.float64)[np.ix_(k, k)]

@@ -38,6 +38,7 @@ Oceanography 15-16, 2016.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -46,7 +47,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uwrange.calib.covariance import with_fixed_lens_covariance
+from uwrange.calib.covariance import fixed_lens_covariance, two_stage_covariance
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
@@ -632,6 +633,10 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             f"expected physical port and water values, got {got}: a given --water-index or "
             "--glass-thickness may be wrong (leave it out to estimate it), or the views do not "
             "constrain the port: add tilted views near the image corners")
+    if not lenses_free:
+        # The fixed lenses' own error, where the air file states it, goes into the file with
+        # what the adjustment's parameters do to absorb it.
+        gnames, gcov = _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air)
     notes = _notes(None if air_from_views else air, air_views, water_index, glass_thickness_m,
                    estimate_tilt, estimate_extrinsics, correlations, air_views_bare=air_views_bare)
     # Residuals and the calibration.
@@ -670,9 +675,6 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         per_view_rms_px=per_view, view_names=views.names, source=source,
         port_left=ports["left"], port_right=ports["right"], parameter_names=gnames,
         parameter_covariance=gcov)
-    if not lenses_free:
-        # The fixed lenses' own error, where the air file states it, is carried into the file.
-        calib = with_fixed_lens_covariance(calib, air)
     epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
     calib = calib.replace(epipolar_error_px=epi)
     warnings = list(views.warnings)
@@ -683,6 +685,31 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     return RefractiveCalibrationResult(calib, estimates, correlations, rms, per_view, views,
                                        pose_arr[:, :3].copy(), pose_arr[:, 3:].copy(),
                                        tuple(notes), int(sol.nfev), tuple(warnings))
+
+
+def _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air):
+    """``gnames, gcov`` extended by the held lenses (:func:`two_stage_covariance`), or as they
+    are where the air file carries no lens covariance."""
+    lens = tuple(f"{p}_{side}" for side in _SIDES for p in INTRINSIC_PARAMETERS)
+    cov_lens = fixed_lens_covariance(air, lens)
+    if cov_lens is None:
+        return gnames, gcov
+    idx = np.array([PARAMETER_INDEX[n] for n in lens])
+    mask = np.zeros(problem.free.size, bool)
+    mask[idx] = True
+    held = dataclasses.replace(problem, free=mask, base=full)
+    x0 = full[idx]
+    steps = 0.5 * np.sqrt(np.maximum(np.diag(cov_lens), 1e-30))   # half a sigma: the data's scale
+    jac_lens = np.empty((sol.fun.size, idx.size))
+    for k, h in enumerate(steps):
+        dx = np.zeros(idx.size)
+        dx[k] = h
+        jac_lens[:, k] = (held.residuals(x0 + dx) - held.residuals(x0 - dx)) / (2 * h)
+    jac = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
+    joint = two_stage_covariance(jac, cov, jac_lens, cov_lens)
+    pos = {int(i): k for k, i in enumerate(np.flatnonzero(problem.free))}
+    keep = [pos[i] for i in gfree] + list(range(jac.shape[1], jac.shape[1] + idx.size))
+    return tuple(gnames) + lens, joint[np.ix_(keep, keep)]
 
 
 def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extrinsics,

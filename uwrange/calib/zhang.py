@@ -585,7 +585,8 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
     # propagate it (uwrange.points.precision) instead of a rule-of-thumb scale error.
     cov, n_lens, _ = stereo_covariance(
         calib, [current.object_points(k, np.float64) for k in range(len(current.names))],
-        list(current.left_px), list(current.right_px), list(rvecs), list(tvecs))
+        list(current.left_px), list(current.right_px), list(rvecs), list(tvecs),
+        cluster_robust=True)
     names, block = stereo_parameter_block(cov, n_lens)
     calib = calib.replace(epipolar_error_px=epi_rms, parameter_names=names,
                           parameter_covariance=block)

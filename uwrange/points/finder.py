@@ -48,6 +48,10 @@ _CONVERGED_PX = 1e-3
 #: The sub-pixel fit may move this far from the parabola's estimate, px; farther, it diverged.
 _MAX_REFINE_PX = 1.0
 
+#: Largest lag-one correlation of the fit's residuals that widens its covariance (a
+#: residual made of one smooth pattern: at most 19x the variance per axis).
+_MAX_RHO = 0.9
+
 #: Largest disparity gradient across the patch the fit may reach, px per px (0.5: a surface
 #: at about 80 degrees to the image at 0.6 m with the bundled rig; beyond, it diverged).
 _MAX_WARP = 0.5
@@ -69,8 +73,9 @@ class RightMatch:
         ``|u_back - u_left|`` of the left-right check, px (NaN when not run).
     cov_px2 : tuple of tuple of float
         2x2 covariance of ``(u, v)`` of the match, rectified px^2: the fit's
-        :math:`s^2 (G^T G)^{-1}` plus the interpolation floor :data:`SUBPIXEL_RESIDUAL_PX`
-        squared on each axis.
+        :math:`s^2 (G^T G)^{-1}`, widened where its residuals are correlated
+        (:func:`_correlation_inflation`), plus the interpolation floor
+        :data:`SUBPIXEL_RESIDUAL_PX` squared on each axis.
     texture_dn : float
         Standard deviation of the left patch, grey levels.
     reason : str or None
@@ -237,8 +242,33 @@ def _refine(gray_r: np.ndarray, maps_r, template: np.ndarray, offs: np.ndarray,
     rn = _normalised(r).ravel()
     e = t - rn
     dof = max(t.size - free - 2, 1)          # position, warp, gain and offset
-    cov = float(e @ e) / dof * np.linalg.inv(G.T @ G)
+    cov = float(e @ e) / dof * np.linalg.inv(G.T @ G) * _correlation_inflation(
+        e.reshape(offs.size, offs.size))
     return float(p[0]), float(p[1]), float(rn @ t), cov[:2, :2]
+
+
+def _lag_one(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a - a.mean(), b - b.mean()
+    den = float(np.sqrt((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum()) / den if den > 0 else 0.0
+
+
+def _correlation_inflation(residual: np.ndarray) -> float:
+    """How much more the fit's variance is when its residuals are correlated, >= 1.
+
+    The fit's :math:`s^2 (G^T G)^{-1}` counts every pixel of the patch as an independent
+    sample. Where the two views of the patch differ by more than a shift and a horizontal
+    warp (a curved surface seen obliquely, a foreshortened texture) the residual is a smooth
+    pattern, not noise, and neighbouring pixels carry the same information. For residuals
+    with lag-one correlations :math:`\\rho_x, \\rho_y` along the patch's rows and columns
+    (separable first-order autoregressive) the effective number of samples is
+    :math:`n (1 - \\rho_x)(1 - \\rho_y) / ((1 + \\rho_x)(1 + \\rho_y))`, so the variance
+    grows by the inverse of that factor (Bayley & Hammersley, J. R. Stat. Soc. B 8, 1946;
+    the correlations are taken in [0, :data:`_MAX_RHO`]).
+    """
+    rx = min(max(_lag_one(residual[:, 1:], residual[:, :-1]), 0.0), _MAX_RHO)
+    ry = min(max(_lag_one(residual[1:, :], residual[:-1, :]), 0.0), _MAX_RHO)
+    return (1 + rx) * (1 + ry) / ((1 - rx) * (1 - ry))
 
 
 def find_right_point(left: np.ndarray, right: np.ndarray, rect: Rectification,

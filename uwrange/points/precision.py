@@ -24,9 +24,12 @@ A point :math:`X = F(\\mathbf{p}_l, \\mathbf{p}_r)` of its two rectified pixels
 * Where the calibration file carries its parameter covariance :math:`\\Sigma_\\theta` (the
   refractive adjustment's, with the fixed air lenses' where that file had one; a Zhang
   calibration's, :mod:`uwrange.calib.covariance`), :math:`J_\\theta = \\partial X /
-  \\partial \\theta` (:func:`uwrange.calib.propagation.raw_points_jacobian`); the bias and
-  scale rules of thumb are then dropped (the covariance stands for them) and the model's
-  offset stays (:func:`has_covariance`).
+  \\partial \\theta` (:func:`uwrange.calib.propagation.raw_points_jacobian`); the scale rule
+  of thumb is then dropped (the covariance stands for it), the model's offset stays, and so
+  does the bias of a pinhole model (``none``, ``watercal``): its rectification residual
+  stands for the refraction it cannot represent, which no parameter covariance holds
+  (measured: docs/lengths-accuracy.md). For ``raytrace`` the bias is dropped as well
+  (:func:`has_covariance`).
 
 A length :math:`L = |X_1 - X_2|` with :math:`g = (X_1 - X_2) / L`: the ends' localisation is
 independent, the systematic terms are common to both ends (an offset moves both alike and
@@ -167,9 +170,12 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
     cal_jac = np.zeros((n, 3, 0))
     if has_covariance(calib):
         cal_jac = raw_points_jacobian(calib, raw_left, raw_right)
-        # The covariance stands for the reprojection residual (the bias beyond the matcher's
-        # floor) and the scale error; the model's offset (what it leaves out) stays.
-        bias_px, scale_rel = 0.0, 0.0
+        # The covariance stands for the scale error; the model's offset (what it leaves out)
+        # stays, and so does a pinhole model's rectification residual: the refraction it
+        # cannot represent (docs/lengths-accuracy.md).
+        scale_rel = 0.0
+        if calib.refraction_model == "raytrace":
+            bias_px = 0.0
     cov_theta = np.asarray(calib.parameter_covariance) if cal_jac.shape[2] else np.zeros((0, 0))
     out = []
     ez = np.array([0.0, 0.0, 1.0])
