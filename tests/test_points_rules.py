@@ -41,6 +41,8 @@ def test_field_defaults():
     ({"match_score": 0.5}, "weak match"),
     ({"lr_error_px": 1.5}, "left-right check failed"),
     ({"lr_error_px": math.nan}, "left-right check failed"),
+    ({"match_sigma_px": 0.31}, "poorly conditioned match: its one-sigma along the epipolar "
+                               "line is 0.31 px"),
     ({"match_score": None, "ambiguity": None, "lr_error_px": None,
       "epipolar_residual_px": -2.5}, "-2.50 px off the epipolar line"),
     ({"range_m": math.nan}, "do not meet in front of the cameras"),
@@ -53,7 +55,7 @@ def test_each_point_rule_rejects_with_its_reason(kw, fragment):
 
 def test_a_point_inside_every_threshold_is_accepted():
     assert _point(range_m=7.99, miss_m=0.0199, ambiguity=0.9, match_score=0.6,
-                  lr_error_px=1.0) == []
+                  lr_error_px=1.0, match_sigma_px=0.25) == []
     assert _point(match_score=None, ambiguity=None, lr_error_px=None,
                   epipolar_residual_px=1.99) == []
 

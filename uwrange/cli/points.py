@@ -86,6 +86,11 @@ def _common(command):
                                                   -1.0, 1.0),
                      default=_R.min_match_score, show_default=True,
                      help="Reject a found match below this normalised correlation."),
+        click.option("--max-match-sigma", type=_limit("a match sigma limit (max_match_sigma_px)",
+                                                      "px"),
+                     default=_R.max_match_sigma_px, show_default=True,
+                     help="Reject a found match whose one-sigma along the epipolar line "
+                          "exceeds this, raw px."),
         click.option("--frame", type=Count("a frame index", lo=0), default=0, show_default=True,
                      help="Pair of a sequence the --from/--to or --point pixels are in."),
         click.option("--side-by-side", is_flag=True,
@@ -107,7 +112,7 @@ def _rules(kw) -> AcceptanceRules:
         max_range_m=kw["max_range"], max_miss_m=kw["max_miss"],
         max_precision_ratio=kw["max_precision"], max_direction_deg=kw["max_direction"],
         max_epipolar_px=kw["max_epipolar"], max_ambiguity=kw["max_ambiguity"],
-        min_match_score=kw["min_score"])
+        min_match_score=kw["min_score"], max_match_sigma_px=kw["max_match_sigma"])
 
 
 def _setup(kw):

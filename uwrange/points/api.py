@@ -204,8 +204,16 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
             match_cov[i] = np.asarray(m.cov_px2)
     rp_raw = rp_given.copy()
     found_ok = np.array([m is not None and m.found for m in matches])
+    match_sigma = np.full(n, np.nan)
     if found_ok.any():
         rp_raw[found_ok] = unrectify_points(rp[found_ok], calibration, "right")
+        # The match's sigma along the row in raw right-image px (the rule's unit for every
+        # model: rectified px of a refractive file are n_w times larger).
+        half = np.array([0.5, 0.0])
+        raw_per_rect = np.linalg.norm(
+            unrectify_points(rp[found_ok] + half, calibration, "right")
+            - unrectify_points(rp[found_ok] - half, calibration, "right"), axis=1)
+        match_sigma[found_ok] = np.sqrt(match_cov[found_ok, 0, 0]) * raw_per_rect
     ok = np.isfinite(rp[:, 0])
     xyz = np.full((n, 3), np.nan)
     miss = np.full(n, np.nan)
@@ -232,7 +240,8 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
             match_score=None if m is None else m.score,
             ambiguity=None if m is None else m.ambiguity,
             lr_error_px=None if m is None else m.lr_error_px,
-            epipolar_residual_px=epi, no_match=None if m is None else m.reason, rules=rules)
+            epipolar_residual_px=epi, no_match=None if m is None else m.reason, rules=rules,
+            match_sigma_px=None if m is None or not m.found else float(match_sigma[i]))
         out.append(PointMeasurement(
             left_uv=tuple(float(x) for x in lp_raw[i]),
             right_uv=tuple(float(x) for x in rp_raw[i]), right_found=m is not None,
@@ -240,6 +249,7 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
             miss_m=float(miss[i]), match_score=None if m is None else float(m.score),
             ambiguity=None if m is None else float(m.ambiguity),
             lr_error_px=None if m is None else float(m.lr_error_px),
+            match_sigma_px=None if m is None else float(match_sigma[i]),
             epipolar_residual_px=epi,
             xyz_cov_m2=tuple(tuple(float(x) for x in row) for row in cov),
             uncertainty_m=half_width_m(float(np.sqrt(lam))) if lam >= 0 else float("nan"),

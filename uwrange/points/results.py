@@ -36,6 +36,9 @@ class PointMeasurement:
         Normalised correlation of the found match and runner-up / peak (None if given).
     lr_error_px : float or None
         Left-right inconsistency of a found match, px (None if given).
+    match_sigma_px : float or None
+        One sigma of a found match along the epipolar line, raw right-image px (None if
+        given; NaN when no match).
     epipolar_residual_px : float or None
         Given right point: its rectified row minus the left point's, in raw right-image
         pixels (the distance of the click from the epipolar line; None if found).
@@ -66,6 +69,7 @@ class PointMeasurement:
     uncertainty_m: float
     checks: Checks
     lr_error_px: float | None = None
+    match_sigma_px: float | None = None
     uncertainty_confidence: float = 0.95
     uncertainty_basis: str = ""
 
@@ -122,7 +126,8 @@ def _pair(values):
 
 #: Keys of :func:`point_to_json`, in order.
 POINT_KEYS = ("left_uv", "right_uv", "right_found", "xyz_m", "depth_m", "range_m", "miss_m",
-              "match_score", "ambiguity", "lr_error_px", "epipolar_residual_px", "xyz_cov_m2",
+              "match_score", "ambiguity", "lr_error_px", "match_sigma_px", "epipolar_residual_px",
+              "xyz_cov_m2",
               "uncertainty_m", "uncertainty_confidence", "uncertainty_basis", "checks")
 #: Keys of :func:`length_to_json`, in order.
 LENGTH_KEYS = ("label", "length_m", "length_uncertainty_m", "uncertainty_confidence",
@@ -140,7 +145,8 @@ def point_to_json(m: PointMeasurement) -> dict:
         "right_found": bool(m.right_found), "xyz_m": _pair(m.xyz_m),
         "depth_m": _num(m.depth_m), "range_m": _num(m.range_m), "miss_m": _num(m.miss_m),
         "match_score": _num(m.match_score), "ambiguity": _num(m.ambiguity),
-        "lr_error_px": _num(m.lr_error_px), "epipolar_residual_px": _num(m.epipolar_residual_px),
+        "lr_error_px": _num(m.lr_error_px), "match_sigma_px": _num(m.match_sigma_px),
+        "epipolar_residual_px": _num(m.epipolar_residual_px),
         "xyz_cov_m2": [_pair(row) for row in m.xyz_cov_m2],
         "uncertainty_m": _num(m.uncertainty_m),
         "uncertainty_confidence": m.uncertainty_confidence,

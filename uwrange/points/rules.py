@@ -46,6 +46,12 @@ class AcceptanceRules:
         does not look like the left one (occluded, specular, out of the field of view).
     max_lr_px : float
         Largest left-right inconsistency of a found match, px (1 px).
+    max_match_sigma_px : float
+        Largest one-sigma of a found match along the epipolar line, in raw right-image px
+        (0.25 px): the fit's covariance, widened where its residual is correlated
+        (:func:`uwrange.points.finder.find_right_point`). Above it the two views of the patch
+        differ by more than a shift and a warp (a curved surface seen obliquely) and the
+        match may be off by more than its interval says (docs/lengths-accuracy.md).
     min_texture_dn : float
         Smallest grey-level standard deviation of the left patch for a search (2 grey
         levels, a little above the sensor noise of the rendered scenes, 1.5).
@@ -59,6 +65,7 @@ class AcceptanceRules:
     max_ambiguity: float = 0.9
     min_match_score: float = 0.6
     max_lr_px: float = 1.0
+    max_match_sigma_px: float = 0.25
     min_texture_dn: float = 2.0
 
     def __post_init__(self) -> None:
@@ -95,14 +102,14 @@ class Checks:
 def point_reasons(*, range_m: float, miss_m: float, match_score: float | None,
                   ambiguity: float | None, lr_error_px: float | None,
                   epipolar_residual_px: float | None, no_match: str | None,
-                  rules: AcceptanceRules) -> list[str]:
+                  rules: AcceptanceRules, match_sigma_px: float | None = None) -> list[str]:
     """The failed rules of one point, as sentences.
 
     Parameters
     ----------
     range_m, miss_m : float
         The point's range and its rays' miss distance (NaN when not triangulated).
-    match_score, ambiguity, lr_error_px : float or None
+    match_score, ambiguity, lr_error_px, match_sigma_px : float or None
         Of a found right point (None for a given one).
     epipolar_residual_px : float or None
         Of a given right point (None for a found one).
@@ -131,6 +138,11 @@ def point_reasons(*, range_m: float, miss_m: float, match_score: float | None,
     if lr_error_px is not None and not (lr_error_px <= rules.max_lr_px):
         out.append(f"left-right check failed: the right patch matches back {lr_error_px:.1f} px "
                    f"from the left point (more than {rules.max_lr_px:g} px)")
+    if match_sigma_px is not None and match_sigma_px > rules.max_match_sigma_px:
+        out.append(f"poorly conditioned match: its one-sigma along the epipolar line is "
+                   f"{match_sigma_px:.2f} px (more than {rules.max_match_sigma_px:g} px; the "
+                   "two views of the patch differ, e.g. a curved surface seen obliquely); "
+                   "give the right point")
     if not math.isfinite(range_m):
         out.append("the two rays do not meet in front of the cameras")
         return out
