@@ -51,6 +51,9 @@ def test_length_json_has_the_issues_schema_and_the_true_length(case):
     assert abs(m["length_m"] - truth) < 0.005 * truth and m["checks"]["accepted"]
     assert m["uncertainty_confidence"] == 0.95 and 0 < m["length_uncertainty_m"] < 0.02 * truth
     assert all(e["right_found"] and e["match_score"] > 0.9 for e in m["ends"])
+    # The rig's true calibration carries no covariance: the error model's terms, said so.
+    assert m["uncertainty_basis"] == "error model (no covariance in the calibration file)"
+    assert all(0 < e["match_sigma_px"] < 0.25 for e in m["ends"])
 
 
 def test_length_out_folder_keeps_other_files(case, tmp_path):
