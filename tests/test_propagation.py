@@ -98,3 +98,33 @@ def test_propagation_refuses_calibrations_without_a_covariance_or_with_unknown_p
     renamed = dataclasses.replace(c, parameter_names=("focus",) + c.parameter_names[1:])
     with pytest.raises(InputError, match="unknown focus"):
         calibration_depth_sigma_m(renamed, 640.0, 480.0, 100.0)
+
+
+def test_fixed_air_lenses_with_a_covariance_widen_the_depth_sigma_less_than_alone():
+    """An air file with a lens covariance (0.5 px on f and c, as calib_data/air's): the
+    refractive file names the lenses too, keeps their block, and the depth sigma of a 1 m
+    match grows, but by less than the lens error alone would move it, because the port's
+    distance absorbs part of a focal error (two_stage_covariance)."""
+    from uwrange.calib.covariance import LENS_PARAMETER_NAMES
+
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    lens_var = np.array([0.25, 0.25, 0.25, 0.25, 1e-6, 1e-6, 1e-8, 1e-8, 1e-6] * 2)
+    air_cov = dataclasses.replace(air, parameter_names=LENS_PARAMETER_NAMES,
+                                  parameter_covariance=np.diag(lens_var))
+    views = exact_views(BOARD, truth, 0.1, seed=5)
+    plain = calibrate_refractive(views, air=air, glass_thickness_m=0.008).calibration
+    carried = calibrate_refractive(views, air=air_cov, glass_thickness_m=0.008).calibration
+    assert carried.parameter_names == plain.parameter_names + LENS_PARAMETER_NAMES
+    k = len(plain.parameter_names)
+    np.testing.assert_allclose(carried.parameter_covariance[k:, k:], np.diag(lens_var))
+    raw_l, raw_r = raw_pixels_of_rectified(plain, *_match_at(plain, 1.0))
+    s_plain = raw_depth_sigma_m(plain, raw_l, raw_r)
+    s_carried = raw_depth_sigma_m(carried, raw_l, raw_r)
+    # The lenses alone, the adjustment held where it is (no compensation).
+    block = np.zeros_like(carried.parameter_covariance)
+    block[:k, :k] = plain.parameter_covariance
+    block[k:, k:] = np.diag(lens_var)
+    s_block = raw_depth_sigma_m(dataclasses.replace(carried, parameter_covariance=block),
+                                raw_l, raw_r)
+    assert s_plain < s_carried < s_block

@@ -207,8 +207,8 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
     match_sigma = np.full(n, np.nan)
     if found_ok.any():
         rp_raw[found_ok] = unrectify_points(rp[found_ok], calibration, "right")
-        # The match's sigma along the row in raw right-image px (the rule's unit for every
-        # model: rectified px of a refractive file are n_w times larger).
+        # The match's sigma along the row in raw right-image px: the rule's unit for every
+        # model (a refractive file's rectified pixels are not the raw image's).
         half = np.array([0.5, 0.0])
         raw_per_rect = np.linalg.norm(
             unrectify_points(rp[found_ok] + half, calibration, "right")
