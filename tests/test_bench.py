@@ -85,10 +85,15 @@ def test_report_and_plots_from_a_document(tmp_path):
     # the scene table (speed against the OpenCV glue) in the text report and the HTML page
     doc["speed"]["scenes"] = [{"scene": "water_0.30", "targets": 1, "roi": {"total": stage},
                                "glue": {"total": dict(stage, median=47.0)}, "speedup_total": 4.7,
-                               "speedup_vs_checked": 9.1, "depth_rel_diff_vs_glue": [0.0002]}]
-    assert "4.70x" in format_report(doc)
+                               "speedup_vs_checked": 9.1, "depth_rel_diff_vs_glue": [0.0002],
+                               "medium": "water",
+                               "accuracy": {"truth_m": 0.3, "fast_error_pct": 0.04,
+                                            "full_error_pct": 0.01, "difference_points": 0.03,
+                                            "target_pct": 0.25, "passed": True}}]
+    text = format_report(doc)
+    assert "4.70x" in text and "+0.030" in text and "pass" in text and "passed on 1 of 1" in text
     page = bench_page(doc, plots=written)
-    assert "4.70x" in page and "+0.020 %" in page and page.count("data:image/png;base64,") == 3
+    assert "4.70x" in page and "+0.020 %" in page and "(+0.030) pass" in page and page.count("data:image/png;base64,") == 3
     with pytest.raises(InputError, match="bench document"):
         bench_page({})
 
@@ -145,7 +150,14 @@ def test_bench_calib_times_scene_folders_against_the_glue(tiny_scenes, tmp_path)
     # within 0.05 % on the bundled scenes); speed-ups are ratios of medians, only positive here.
     assert abs(row["depth_rel_diff_vs_glue"][0]) < 5e-4
     assert row["speedup_total"] > 0 and math.isfinite(row["speedup_total"])
-    assert "uwrange ROI vs the OpenCV glue" in format_report(doc)
+    # The rendered folder has its truth: the accuracy rule is judged (the rig's own
+    # calibration, 0.6 m: both routes within a fraction of a percent of the truth).
+    acc = row["accuracy"]
+    assert acc["truth_m"] == pytest.approx(0.6, rel=0.05) and acc["target_pct"] == 0.25
+    assert acc["full_error_pct"] < 1.0 and acc["fast_error_pct"] < 1.0
+    assert acc["difference_points"] == pytest.approx(acc["fast_error_pct"] - acc["full_error_pct"])
+    text = format_report(doc)
+    assert "uwrange ROI vs the OpenCV glue" in text and "accuracy rule" in text
 
 
 @pytest.mark.parametrize("args, words", [

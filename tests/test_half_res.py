@@ -48,3 +48,62 @@ def test_near_target_matched_at_half_resolution_keeps_the_full_resolution_median
     half, full = half_res.targets[0], full_res.targets[0]
     assert abs(half.depth_m / full.depth_m - 1) < 5e-4
     assert half.valid_fraction == pytest.approx(full.valid_fraction, abs=0.01)
+
+
+def test_rows_averaged_in_pairs_keep_the_truth():
+    """water_0.55 (disparities from about 124 px) with the renderer's calibration without its
+    port (Z = f B / d: no re-fit, so no half-resolution match): the group is matched with its
+    rows averaged in pairs, and the median depth stays within 0.05 % of the full-row match and
+    of the truth (measured with the in-water calibration: 0.036 -> 0.039 % off the truth,
+    docs/matching.md "Fewer rows")."""
+    from dataclasses import replace
+
+    from uwrange.synth.truth import truth_water_calibration
+
+    d = require(CALIB_DATA / "scenes" / "water_0.55")
+    truth = read_truth(d)
+    calib = replace(truth_water_calibration(rig_from_truth(truth)), port_distance_m=None)
+    p = Pipeline(calib, RunConfig())
+    assert not p.subpixel and p.half_rows_from_px == 48
+    left, right = read_image(d / "left.jpg"), read_image(d / "right.jpg")
+    request = MeasureRequest(source=TargetSource("mask", mask_path=d / "target_mask.png"))
+    half_rows = p.measure_pair(left, right, request)
+    assert half_rows.half_rows_groups == 1 and half_rows.half_resolution_groups == 0
+    p.half_rows_from_px = None
+    full_rows = p.measure_pair(left, right, request)
+    assert full_rows.half_rows_groups == 0
+    half, full = half_rows.targets[0].depth_m, full_rows.targets[0].depth_m
+    assert abs(half / full - 1) < 5e-4
+    assert abs(half / truth["target"]["median_depth_m"] - 1) < 2.5e-3
+    assert half_rows.targets[0].valid_fraction == pytest.approx(full_rows.targets[0].valid_fraction,
+                                                                abs=0.02)
+
+
+def test_half_rows_match_fills_only_its_windows_and_both_rows_of_a_pair():
+    """A shifted texture: every window pixel gets the true shift, both rows of a pair alike,
+    and nothing outside the windows."""
+    import numpy as np
+
+    from uwrange.stereo.matching import MatcherConfig
+    from uwrange.stereo.window_groups import match_at_half_rows
+
+    rng = np.random.default_rng(3)
+    right = (rng.random((121, 240)) * 255).astype(np.uint8)
+    right = cv2_blur(right)
+    left = np.roll(right, 20, axis=1)   # disparity 20 px everywhere
+    win = Window(100, 31, 200, 91)      # odd top row: the pair average starts a row above
+    m = match_at_half_rows(left, right, MatcherConfig(block_size=5, min_disparity=0,
+                                                      num_disparities=16),
+                           [win], [(8, 32)])
+    inside = m.disparity_px[win.slices]
+    assert np.isnan(m.disparity_px[:31]).all() and np.isnan(m.disparity_px[91:]).all()
+    assert np.isnan(m.disparity_px[:, :100]).all() and np.isnan(m.disparity_px[:, 200:]).all()
+    core = inside[4:-4, 48:-4]          # past the crop's unmatched left N columns
+    assert np.nanmedian(np.abs(core - 20)) < 0.1 and np.isfinite(core).mean() > 0.9
+    assert np.array_equal(m.disparity_px[32:90:2], m.disparity_px[33:91:2], equal_nan=True)
+
+
+def cv2_blur(img):
+    import cv2
+
+    return cv2.GaussianBlur(img, (5, 5), 1.0)

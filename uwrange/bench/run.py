@@ -99,7 +99,8 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
             doc["speed"] = speed(root, calibs["in-water calibration (paper)"], config, options,
                                  progress=progress)
             doc["speed"]["scenes"] = scene_speeds(
-                root, {"water": calibs["in-water calibration (paper)"], "air": calibs["air calibration"]},
+                root, {"water": calibs["in-water calibration (paper)"], "air": calibs["air calibration"],
+                       "refractive": refractive_calibration(root, work, progress=progress)},
                 config, options.repeats, progress=progress)
     if "datasets" in options.sections:
         from uwrange.bench.evaluate import evaluate_dataset
@@ -120,6 +121,20 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
         doc["lengths"] = lengths_section(lengths_scenes(root, work, progress=progress), calibs,
                                          progress=progress)
     return doc
+
+
+def refractive_calibration(root: Path, work: Path, *, progress: Progress | None = None):
+    """The refractive calibration of ``root/water`` (``raytrace``, the lengths section's):
+    ``work/water_refractive.yaml`` when an earlier run left it there, else calibrated now
+    (:func:`uwrange.bench.lengths.lengths_calibrations`, a few minutes)."""
+    from uwrange.calib.file import read_calibration
+
+    path = work / "water_refractive.yaml"
+    if path.is_file():
+        return read_calibration(path)
+    from uwrange.bench.lengths import lengths_calibrations
+
+    return lengths_calibrations(root, work, progress=progress)["refractive (raytrace)"]
 
 
 def _folder_bench(root: Path, options: BenchOptions, doc: dict[str, Any],
@@ -218,17 +233,7 @@ def format_report(doc: dict[str, Any]) -> str:
             lines.append(f"  {100 * r['target_area_fraction']:5.1f}% -> {100 * r['matched_area_fraction']:5.1f}%"
                          f"  {r['match_ms']['median']:8.1f} ms  {r['speedup']:5.2f}x")
     if sp and sp.get("scenes"):
-        lines.append(f"\nEvery scene of {sp.get('scenes_root', 'calib_data/scenes')}, "
-                     f"{sp.get('scenes_source', 'bundled model')}, 3-way SGBM, compute ms (median): "
-                     "uwrange ROI vs the OpenCV glue")
-        lines.append(f"{'scene':<20}{'targets':>8}{'ROI':>9}{'glue':>9}{'speed-up':>10}"
-                     f"{'vs checked':>12}{'depth vs glue':>15}")
-        for r in sp["scenes"]:
-            diff = r["depth_rel_diff_vs_glue"]
-            lines.append(f"{r['scene']:<20}{r['targets']:>8}{r['roi']['total']['median']:9.1f}"
-                         f"{r['glue']['total']['median']:9.1f}{r['speedup_total']:9.2f}x"
-                         f"{r['speedup_vs_checked']:11.2f}x"
-                         f"{(_fmt_pct(diff[0]) if diff else '   n/a'):>15}")
+        lines += _scene_speed_table(sp)
     if doc.get("datasets_table"):
         lines.append("\nDataset accuracy (full-frame SGBM 3-way, truth calibration for rendered scenes)")
         lines.append(doc["datasets_table"])
@@ -237,6 +242,39 @@ def format_report(doc: dict[str, Any]) -> str:
 
         lines += format_lengths(doc["lengths"])
     return "\n".join(lines)
+
+
+def _scene_speed_table(sp: dict[str, Any]) -> list[str]:
+    """The per-scene speed table with the accuracy rule beside it, and its summary lines."""
+    lines = [f"\nEvery scene of {sp.get('scenes_root', 'calib_data/scenes')}, "
+             f"{sp.get('scenes_source', 'bundled model')}, 3-way SGBM, compute ms (median): "
+             "uwrange ROI vs the OpenCV glue; accuracy rule on the truth mask (|error| %)",
+             f"{'scene':<20}{'calibration':<12}{'targets':>8}{'ROI':>9}{'glue':>9}{'speed-up':>10}"
+             f"{'vs checked':>12}{'depth vs glue':>15}{'fast':>8}{'full':>8}{'diff':>8}"
+             f"{'rule':>6}"]
+    for r in sp["scenes"]:
+        diff = r["depth_rel_diff_vs_glue"]
+        acc = r.get("accuracy")
+        rule = ("" if acc is None else f"{acc['fast_error_pct']:8.3f}{acc['full_error_pct']:8.3f}"
+                f"{acc['difference_points']:+8.3f}{'pass' if acc['passed'] else 'FAIL':>6}")
+        lines.append(f"{r['scene']:<20}{r.get('medium', ''):<12}{r['targets']:>8}"
+                     f"{r['roi']['total']['median']:9.1f}"
+                     f"{r['glue']['total']['median']:9.1f}{r['speedup_total']:9.2f}x"
+                     f"{r['speedup_vs_checked']:11.2f}x"
+                     f"{(_fmt_pct(diff[0]) if diff else '   n/a'):>15}{rule}")
+    for medium in dict.fromkeys(r.get("medium", "") for r in sp["scenes"]):
+        sel = [r for r in sp["scenes"] if r.get("medium", "") == medium]
+        ups = [r["speedup_total"] for r in sel]
+        judged = [r["accuracy"] for r in sel if r.get("accuracy")]
+        lines.append(f"{medium or 'all'}: speed-up {min(ups):.2f}-{max(ups):.2f}x, median "
+                     f"{median_and_spread(ups).median:.2f}x, >= 5x on {sum(u >= 5 for u in ups)} "
+                     f"of {len(ups)}" + (f"; accuracy rule passed on "
+                                         f"{sum(a['passed'] for a in judged)} of {len(judged)}"
+                                         if judged else ""))
+    lines.append("(fast / full = |depth error| % vs the truth of the windowed path / full-frame "
+                 "matching, same calibration, truth mask; diff in points; rule: diff <= 0.05 and "
+                 "within 0.25 % to 1 m / 0.5 % to 3 m where the full frame is)")
+    return lines
 
 
 def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:

@@ -14,6 +14,7 @@ import numpy as np
 from uwrange.bench.reference import direct_opencv_sgbm
 from uwrange.bench.options import BenchOptions, Progress
 from uwrange.bench.paper import _segmenter_or_none, _source
+from uwrange.bench.speed_accuracy import accuracy_of
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import DatasetError
 from uwrange.io.images import read_image, to_gray
@@ -103,12 +104,14 @@ def opencv_glue(left: np.ndarray, right: np.ndarray, p: Pipeline, masks: list[np
 
 
 def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: TargetSource,
-              repeats: int) -> dict[str, Any]:
+              repeats: int, folder: Path | None = None) -> dict[str, Any]:
     """Median compute times of the ROI pipeline, the OpenCV glue and our checked full frame.
 
     Compute = rectify + segment + match + range (loading and writing are the same work in
     every variant). The three are run interleaved, ``repeats`` times after a warm-up, so a
-    busy machine slows them alike; the speed-ups are ratios of medians from one run.
+    busy machine slows them alike; the speed-ups are ratios of medians from one run. With a
+    rendered scene ``folder`` (its truth and truth mask), the row's ``accuracy`` is the
+    accuracy rule (:func:`uwrange.bench.speed_accuracy.accuracy_of`; None without a truth).
     """
     roi_runs, glue_runs, full_runs, fraction = [], [], [], math.nan
     for k in range(repeats + 1):  # the first run is the warm-up
@@ -131,17 +134,20 @@ def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: TargetSo
             "speedup_vs_checked": full_med["total"]["median"] / roi_med["total"]["median"],
             "speedup_match": glue_med["match"]["median"] / roi_med["match"]["median"],
             "depth_rel_diff_vs_glue": [(a - b) / b if b else math.nan
-                                       for a, b in zip(roi_rect, glue_depths)]}
+                                       for a, b in zip(roi_rect, glue_depths)],
+            "accuracy": None if folder is None else accuracy_of(p, left, right, folder)}
 
 
 def scene_speeds(root: Path, calibs: dict[str, StereoCalibration], config: RunConfig,
                  repeats: int, *, progress: Progress | None = None) -> list[dict[str, Any]]:
     """:func:`_speed_of` with the bundled model on every bundled scene (3-way SGBM).
 
-    Water scenes use the water calibration, air scenes the air one.
+    Air scenes use ``calibs["air"]``; water scenes ``calibs["water"]`` (the in-water
+    pinhole calibration) and, when given, ``calibs["refractive"]`` too (one row each).
     """
     scenes = sorted(d for d in (root / "scenes").iterdir() if (d / "left.jpg").is_file())
-    return _timed_scenes(scenes, lambda d: ("air" if d.name.startswith("air") else "water"),
+    water_routes = [r for r in ("water", "refractive") if r in calibs]
+    return _timed_scenes(scenes, lambda d: (["air"] if d.name.startswith("air") else water_routes),
                          calibs, config, repeats, progress)
 
 
@@ -171,7 +177,7 @@ def folder_speeds(root: Path, calib: StereoCalibration, config: RunConfig, repea
         if missing:
             raise DatasetError(f"expected target_mask.png in every scene folder, missing in "
                                f"{', '.join(missing[:3])}: add the masks or leave out --masks")
-    return _timed_scenes(scenes, lambda d: "calibration", {"calibration": calib}, config,
+    return _timed_scenes(scenes, lambda d: ["calibration"], {"calibration": calib}, config,
                          repeats, progress, use_masks=use_masks)
 
 
@@ -184,24 +190,27 @@ def _pair(folder: Path) -> tuple[Path, Path] | None:
     return None
 
 
-def _timed_scenes(scenes: list[Path], medium_of, calibs: dict[str, StereoCalibration],
+def _timed_scenes(scenes: list[Path], routes_of, calibs: dict[str, StereoCalibration],
                   config: RunConfig, repeats: int, progress: Progress | None, *,
                   use_masks: bool = False) -> list[dict[str, Any]]:
-    """One :func:`_speed_of` row per scene folder, with the calibration ``calibs[medium_of(d)]``."""
+    """One :func:`_speed_of` row per scene folder and calibration ``calibs[r]``, ``r`` in
+    ``routes_of(folder)`` (the row's ``medium``), with the accuracy rule where the folder
+    has its truth."""
     segmenter = None if use_masks else _segmenter_or_none(config)
     pipelines: dict[str, Pipeline] = {}
     rows = []
     for k, folder in enumerate(scenes, start=1):
-        if progress:
-            progress(f"speed: scene {folder.name} ({k}/{len(scenes)})")
-        medium = medium_of(folder)
-        if medium not in pipelines:
-            pipelines[medium] = Pipeline(calibs[medium], config, segmenter=segmenter)
         left_path, right_path = _pair(folder)
         left, right = read_image(left_path), read_image(right_path)
-        row = _speed_of(pipelines[medium], left, right, _source(folder, segmenter), repeats)
-        rows.append({"scene": folder.name, "medium": medium,
-                     "image_size": [int(left.shape[1]), int(left.shape[0])], **row})
+        for medium in routes_of(folder):
+            if progress:
+                progress(f"speed: scene {folder.name}, {medium} ({k}/{len(scenes)})")
+            if medium not in pipelines:
+                pipelines[medium] = Pipeline(calibs[medium], config, segmenter=segmenter)
+            row = _speed_of(pipelines[medium], left, right, _source(folder, segmenter), repeats,
+                            folder=folder)
+            rows.append({"scene": folder.name, "medium": medium,
+                         "image_size": [int(left.shape[1]), int(left.shape[0])], **row})
     return rows
 
 

@@ -78,7 +78,11 @@ from uwrange.stereo.ranging import (
 from uwrange.stereo.roi import Window, crop_window, merge_windows
 from uwrange.stereo.subpixel import refine_target
 from uwrange.stereo.triangulate import RaytraceTriangulator
-from uwrange.stereo.window_groups import HALF_RES_MIN_DISPARITY_PX, match_window_groups
+from uwrange.stereo.window_groups import (
+    HALF_RES_MIN_DISPARITY_PX,
+    HALF_ROWS_MIN_DISPARITY_PX,
+    match_window_groups,
+)
 from uwrange.timing import StageTimer
 
 if TYPE_CHECKING:  # onnxruntime is imported only when a model is used (not for --roi/--mask)
@@ -165,6 +169,9 @@ class Pipeline:
         #: Window groups whose ranges start at this disparity (px) or more are matched at half
         #: resolution when the sub-pixel re-fit follows (None: never; docs/matching.md).
         self.half_resolution_from_px: int | None = HALF_RES_MIN_DISPARITY_PX
+        #: Window groups whose ranges start at this disparity (px) or more, and not matched at
+        #: half resolution, are matched with their rows averaged in pairs (None: never).
+        self.half_rows_from_px: int | None = HALF_ROWS_MIN_DISPARITY_PX
         self._maps_half = (reduced_maps(r.map_left, r.image_size, 2),
                            reduced_maps(r.map_right, r.image_size, 2))
         self._setup_ms = 1000 * (time.perf_counter() - t0)
@@ -268,7 +275,8 @@ class Pipeline:
         matcher = self._matcher_for(plan)
         gray_l, gray_r = self._rectify_windows(left, right, matched, windows, ranges, timer)
         with timer.stage("match"):
-            match, halved = self._match(plan, matcher, gray_l, gray_r, windows, ranges)
+            match, halved, half_rows = self._match(plan, matcher, gray_l, gray_r, windows,
+                                                   ranges)
             if plan is not WindowPlan.PER_TARGET or windows:
                 self._refit_subpixel(match, found.masks, gray_l, gray_r)
         with timer.stage("range"):
@@ -293,6 +301,7 @@ class Pipeline:
                           warnings=tuple(warnings), geometric_check=found.geometric_check,
                           vertical_residual=residual, ambiguous_fractions=tuple(fractions),
                           target_at=found.target_at, half_resolution_groups=halved,
+                          half_rows_groups=half_rows,
                           object_evidence=tuple(e.to_dict() for e in evidence),
                           confidences=tuple(found.confidences or ()),
                           target_lengths=tuple(lengths))
@@ -427,19 +436,22 @@ class Pipeline:
 
     def _match(self, plan: WindowPlan, matcher: MatcherConfig, gray_l: np.ndarray,
                gray_r: np.ndarray, windows: list[Window], ranges: list
-               ) -> tuple[StereoMatch, int]:
+               ) -> tuple[StereoMatch, int, int]:
         """Stage 5: SGBM on the plan's windows (NaN = invalid); the window groups matched at
-        half resolution (the per-target plan only, when the re-fit follows)."""
+        half resolution (the per-target plan only, when the re-fit follows) and with their
+        rows averaged in pairs (the per-target plan only)."""
         if plan is WindowPlan.FULL_FRAME:
-            return match_stereo(gray_l, gray_r, matcher), 0
+            return match_stereo(gray_l, gray_r, matcher), 0, 0
         if not windows:
-            return StereoMatch(np.full(gray_l.shape[:2], np.nan, np.float32), None, ()), 0
+            return StereoMatch(np.full(gray_l.shape[:2], np.nan, np.float32), None, ()), 0, 0
         if plan is WindowPlan.MERGED:
-            return match_stereo(gray_l, gray_r, matcher, windows=windows, window_ranges=ranges), 0
+            return (match_stereo(gray_l, gray_r, matcher, windows=windows, window_ranges=ranges),
+                    0, 0)
         grouped = match_window_groups(
             gray_l, gray_r, matcher, windows, ranges,
-            half_resolution_from_px=self.half_resolution_from_px if self.subpixel else None)
-        return grouped.match, grouped.half_resolution_groups
+            half_resolution_from_px=self.half_resolution_from_px if self.subpixel else None,
+            half_rows_from_px=self.half_rows_from_px)
+        return grouped.match, grouped.half_resolution_groups, grouped.half_rows_groups
 
     def _refit_subpixel(self, match: StereoMatch, masks: list[np.ndarray], gray_l: np.ndarray,
                         gray_r: np.ndarray) -> None:

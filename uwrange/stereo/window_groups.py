@@ -1,4 +1,4 @@
-"""Matching many shifted crop windows: grouped by cost, near groups at half resolution.
+"""Matching many shifted crop windows: grouped by cost, near groups at reduced resolution.
 
 The windowed path of :mod:`uwrange.pipeline.run` hands every target's shifted crop window
 (:func:`uwrange.stereo.roi.crop_window`) with its own disparity range to
@@ -6,8 +6,10 @@ The windowed path of :mod:`uwrange.pipeline.run` hands every target's shifted cr
 crop costs no more than the two apart (:func:`sgbm_cost`); a group whose whole range starts
 at a large disparity may be matched on the halved pair (:func:`match_at_half_resolution`),
 which the caller must then re-fit at full resolution
-(:func:`uwrange.stereo.subpixel.refine_target`). Why the threshold is where it is:
-``docs/matching.md`` ("Window groups and half resolution").
+(:func:`uwrange.stereo.subpixel.refine_target`), and a group whose range starts at a
+moderate disparity with its rows averaged in pairs (:func:`match_at_half_rows`: every column
+kept). Why the thresholds are where they are: ``docs/matching.md`` ("Window groups and half
+resolution", "Fewer rows").
 """
 
 from __future__ import annotations
@@ -22,12 +24,17 @@ from uwrange.stereo.matching import MatcherConfig, StereoMatch, match_stereo
 from uwrange.stereo.roi import Window, merge_ranged_windows
 from uwrange.stereo.subpixel import upsample_disparity
 
-__all__ = ["HALF_RES_MIN_DISPARITY_PX", "GroupedMatch", "half_ranges", "half_fits",
-           "match_at_half_resolution", "match_window_groups", "sgbm_cost"]
+__all__ = ["HALF_RES_MIN_DISPARITY_PX", "HALF_ROWS_MIN_DISPARITY_PX", "GroupedMatch", "half_ranges", "half_fits",
+           "match_at_half_resolution", "match_at_half_rows", "match_window_groups", "sgbm_cost"]
 
 #: A window group whose whole disparity range lies at or above this (px) may be matched at
 #: half resolution, when its disparities are re-fitted at full resolution afterwards.
 HALF_RES_MIN_DISPARITY_PX = 128
+
+#: A window group whose whole disparity range lies at or above this (px) and that is not
+#: matched at half resolution is matched with its rows averaged in pairs
+#: (:func:`match_at_half_rows`); measured against the truth in docs/matching.md.
+HALF_ROWS_MIN_DISPARITY_PX = 48
 
 
 @dataclass(frozen=True)
@@ -42,10 +49,13 @@ class GroupedMatch:
     half_resolution_groups : int
         How many groups were matched on the halved pair (0 when none; then no re-fit is
         needed for the half-pixel step).
+    half_rows_groups : int
+        How many groups were matched with their rows averaged in pairs.
     """
 
     match: StereoMatch
     half_resolution_groups: int = 0
+    half_rows_groups: int = 0
 
 
 def sgbm_cost(window: Window, num_disparities: int) -> float:
@@ -127,6 +137,55 @@ def match_at_half_resolution(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Ma
     return StereoMatch(out, None, tuple(windows), tuple(ranges))
 
 
+def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
+                       windows: list[Window], ranges: list[tuple[int, int]]) -> StereoMatch:
+    """Match full-resolution windows on the pair with its rows averaged in pairs.
+
+    Parameters
+    ----------
+    gray_l, gray_r : ndarray
+        The rectified grey pair (H, W) uint8 at full resolution.
+    matcher : MatcherConfig
+        Matcher settings (block size, mode); the ranges come from ``ranges``.
+    windows : list of Window
+        Full-resolution left crops (shifted crops, :func:`uwrange.stereo.roi.crop_window`).
+    ranges : list of (int, int)
+        ``(min_disparity, num_disparities)`` of each window, full-resolution px (unchanged:
+        the columns are not reduced).
+
+    Returns
+    -------
+    StereoMatch
+        Disparities (H, W) at full resolution inside ``windows`` only, NaN elsewhere; both
+        rows of a pair carry the disparity of their average.
+
+    Notes
+    -----
+    Rectified rows are epipolar lines: a disparity is a shift along a row, so averaging
+    rows 2k and 2k+1 of both images (``cv2.INTER_AREA`` to (W, H/2)) halves the pixels SGBM
+    matches while every column, and with it SGBM's 1/16 px disparity step, is kept. The
+    price is vertical detail: a disparity is then that of a block twice as tall
+    (docs/matching.md, "Fewer rows").
+    """
+    h, w = gray_l.shape[:2]
+    y0 = min(v.y0 for v in windows) // 2 * 2
+    half = min(-(-(max(v.y1 for v in windows) - y0) // 2), (h - y0) // 2)
+    y1 = y0 + 2 * half
+    hl = cv2.resize(gray_l[y0:y1], (w, half), interpolation=cv2.INTER_AREA)
+    hr = cv2.resize(gray_r[y0:y1], (w, half), interpolation=cv2.INTER_AREA)
+    half_windows = []
+    for v in windows:
+        top = min(half - 1, (v.y0 - y0) // 2)
+        half_windows.append(Window(v.x0, top, v.x1, max(top + 1, min(half, -(-(v.y1 - y0) // 2)))))
+    m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=ranges)
+    full = np.full((h, w), np.nan, np.float32)
+    full[y0:y1] = np.repeat(m.disparity_px, 2, axis=0)
+    out = np.full((h, w), np.nan, np.float32)
+    for v in windows:
+        out[v.slices] = full[v.slices]
+    return StereoMatch(out, None, tuple(windows), tuple(ranges))
+
+
 def _groups(windows: list[Window], ranges: list[tuple[int, int]], image_size_wh: tuple[int, int]
             ) -> list[tuple[list[Window], list[tuple[int, int]]]]:
     """Overlapping windows joined while the joined crop costs no more than the parts apart."""
@@ -153,7 +212,8 @@ def _groups(windows: list[Window], ranges: list[tuple[int, int]], image_size_wh:
 
 def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
                         windows: list[Window], ranges: list[tuple[int, int]], *,
-                        half_resolution_from_px: int | None = None) -> GroupedMatch:
+                        half_resolution_from_px: int | None = None,
+                        half_rows_from_px: int | None = None) -> GroupedMatch:
     """Match shifted crop windows, each with its own range, merging only where it is cheaper.
 
     Parameters
@@ -170,6 +230,10 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
         Match a group on the halved pair (:func:`match_at_half_resolution`) when its ranges
         all start at this disparity or more and its half crops fit (:func:`half_fits`); None:
         every group at full resolution. The caller must re-fit such groups.
+    half_rows_from_px : int, optional
+        Match a group not halved so with its rows averaged in pairs
+        (:func:`match_at_half_rows`) when its ranges all start at this disparity or more;
+        None: never.
 
     Returns
     -------
@@ -187,13 +251,17 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
     groups = _groups(windows, ranges, (gray_l.shape[1], gray_l.shape[0]))
     groups.sort(key=lambda g: sum(w.width * w.height for w in g[0]))
     disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
-    done_windows, done_ranges, halved = [], [], 0
+    done_windows, done_ranges, halved, half_rows = [], [], 0, 0
     for group_windows, group_ranges in groups:
         if (half_resolution_from_px is not None
                 and min(d0 for d0, _ in group_ranges) >= half_resolution_from_px
                 and half_fits(group_windows, group_ranges)):
             m = match_at_half_resolution(gray_l, gray_r, matcher, group_windows, group_ranges)
             halved += 1
+        elif (half_rows_from_px is not None
+                and min(d0 for d0, _ in group_ranges) >= half_rows_from_px):
+            m = match_at_half_rows(gray_l, gray_r, matcher, group_windows, group_ranges)
+            half_rows += 1
         else:
             m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
                              window_ranges=group_ranges)
@@ -203,4 +271,4 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
         done_windows += m.windows
         done_ranges += m.window_ranges
     return GroupedMatch(StereoMatch(disparity, None, tuple(done_windows), tuple(done_ranges)),
-                        halved)
+                        halved, half_rows)

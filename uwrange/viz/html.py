@@ -261,6 +261,14 @@ def measurement_page(doc: Mapping[str, Any], *, images: Mapping[str, str | os.Pa
     return build_page(title, [s for s in sections if s is not None], subtitle=subtitle)
 
 
+def _accuracy_cell(acc: Mapping[str, Any] | None) -> str:
+    """``fast % / full % (diff) pass`` of a speed row's accuracy rule; empty without one."""
+    if not acc:
+        return ""
+    return (f"{acc['fast_error_pct']:.3f} / {acc['full_error_pct']:.3f} % "
+            f"({acc['difference_points']:+.3f}) {'pass' if acc['passed'] else 'FAIL'}")
+
+
 def bench_page(doc: Mapping[str, Any], *, plots: Sequence[str | os.PathLike] = ()) -> str:
     """The HTML page of a ``uwrange bench`` run: environment, speed per scene, plots.
 
@@ -287,17 +295,23 @@ def bench_page(doc: Mapping[str, Any], *, plots: Sequence[str | os.PathLike] = (
                                                      tuple((k, v) for k, v in env.items())),))]
     scenes = (doc.get("speed") or {}).get("scenes") or []
     if scenes:
-        rows = tuple((r["scene"], r["targets"], f"{r['roi']['total']['median']:.0f}",
+        rows = tuple((r["scene"], r.get("medium", ""), r["targets"],
+                      f"{r['roi']['total']['median']:.0f}",
                       f"{r['glue']['total']['median']:.0f}", f"{r['speedup_total']:.2f}x",
                       f"{r['speedup_vs_checked']:.2f}x",
-                      " ".join(f"{100 * d:+.3f} %" for d in r["depth_rel_diff_vs_glue"]))
+                      " ".join(f"{100 * d:+.3f} %" for d in r["depth_rel_diff_vs_glue"]),
+                      _accuracy_cell(r.get("accuracy")))
                      for r in scenes)
         sections.append(Section(
             "Speed against the plain OpenCV glue",
             paragraphs=("Compute ms (rectify + segment + match + range), median of the repeats; "
-                        "glue: rectify both images, one full-frame SGBM, median depth.",),
-            tables=(Table(("scene", "targets", "uwrange ms", "glue ms", "speed-up",
-                           "vs checked full frame", "depth vs glue"), rows),)))
+                        "glue: rectify both images, one full-frame SGBM, median depth. "
+                        "Accuracy rule: |depth error| vs the truth (truth mask) of uwrange's "
+                        "path / of full-frame matching with the same calibration; it passes "
+                        "within 0.05 points and the distance's target where the full frame "
+                        "meets it.",),
+            tables=(Table(("scene", "calibration", "targets", "uwrange ms", "glue ms", "speed-up",
+                           "vs checked full frame", "depth vs glue", "accuracy rule"), rows),)))
     if plots:
         sections.append(Section("Plots", images=tuple(
             Image(_read_png(p, Path(p).stem), caption=Path(p).stem) for p in plots)))
