@@ -582,9 +582,15 @@ def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.
         # A pixel whose rays have no air ray (NaN) keeps its single-viewpoint depth.
         return pts, np.where(np.isfinite(pts[:, 2]), pts[:, 2], z[idx])
 
-    centre = float(np.median(z))
     picked = np.arange(0, z.size, max(1, z.size // _RAYTRACE_SAMPLES))
     sample_pts, sample_z = trace(picked)
+    finite = np.all(np.isfinite(sample_pts), axis=1)
+    sample_out = sample_pts[finite] if finite.any() else sample_pts
+    sample_out = (sample_out[:, 0], sample_out[:, 1], sample_out[:, 2])
+    narrow = _narrow_band_median(trace, z, picked, sample_z, rows[keep], cols[keep])
+    if narrow is not None:
+        return narrow, sample_out
+    centre = float(np.median(z))
     exact = z.copy()
     exact[picked] = sample_z
     gap = float(np.max(np.abs(sample_z - z[picked]) / np.abs(z[picked])))
@@ -599,9 +605,63 @@ def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.
             rest = np.setdiff1d(np.arange(z.size), np.union1d(band, picked), assume_unique=True)
             if rest.size:
                 _, exact[rest] = trace(rest)
-    finite = np.all(np.isfinite(sample_pts), axis=1)
-    sample_pts = sample_pts[finite] if finite.any() else sample_pts
-    return float(np.median(exact)), (sample_pts[:, 0], sample_pts[:, 1], sample_pts[:, 2])
+    return float(np.median(exact)), sample_out
+
+
+#: Smallest relative half-width of the narrow band of :func:`_narrow_band_median`.
+_NARROW_BAND_MIN = 2e-4
+
+
+def _narrow_band_median(trace, z: np.ndarray, picked: np.ndarray, sample_z: np.ndarray,
+                        rows: np.ndarray, cols: np.ndarray) -> float | None:
+    """The exact median from a narrow band around a predicted exact depth; None when the
+    prediction is not good enough to decide it.
+
+    The ratio of the exact to the single-viewpoint depth, :math:`r = Z_e / Z`, varies
+    smoothly over the image and with depth (the ports bend rays by the same law everywhere).
+    It is fitted on the traced sample by least squares in :math:`1, u, v, u^2, v^2, u v,
+    1 / Z`, which predicts every pixel's exact depth :math:`\\hat Z_e = Z \\hat r`. With e the
+    sample's largest relative residual, only the pixels within
+    :math:`h = \\max(4 e, 2 \\cdot 10^{-4})` of the predicted median are traced; where every one
+    of them is predicted within h / 2 (the check of the wide band), a pixel outside the band
+    cannot cross the median, so the median is that of tracing every pixel.
+    """
+    ok = np.isfinite(sample_z) & np.isfinite(z[picked])
+    if np.count_nonzero(ok) < 64 or z.size <= 4 * picked.size:
+        return None
+    scale = float(max(np.max(cols), np.max(rows), 1))
+
+    def terms(idx):
+        u, v = cols[idx] / scale, rows[idx] / scale
+        return [np.ones(u.size), u, v, u * u, v * v, u * v, 1.0 / z[idx]]
+
+    def model(idx, coef):  # term by term: no (N, 7) product on multi-threaded BLAS
+        return sum(c * t for c, t in zip(coef, terms(idx)))
+
+    sample = picked[ok]
+    ratio = sample_z[ok] / z[sample]
+    # The normal equations by element-wise sums: lstsq and matrix products go to
+    # multi-threaded BLAS, which costs tens of ms on two busy cores (docs/costs.md).
+    t = terms(sample)
+    normal = np.array([[float(np.sum(a * b)) for b in t] for a in t])
+    try:
+        coef = np.linalg.solve(normal, np.array([float(np.sum(a * ratio)) for a in t]))
+    except np.linalg.LinAlgError:  # a degenerate sample (one row, one depth)
+        return None
+    residual = float(np.max(np.abs(model(sample, coef) - ratio) / ratio))
+    half = max(4.0 * residual, _NARROW_BAND_MIN)
+    predicted = z * model(np.arange(z.size), coef)
+    predicted[picked] = sample_z
+    centre = float(np.median(predicted))
+    band = np.setdiff1d(np.flatnonzero(np.abs(predicted - centre) <= half * abs(centre)), picked,
+                        assume_unique=True)
+    if not band.size:
+        return None
+    predicted_band = predicted[band]
+    _, predicted[band] = trace(band)
+    if float(np.max(np.abs(predicted[band] - predicted_band) / np.abs(predicted_band))) > 0.5 * half:
+        return None
+    return float(np.median(predicted))
 
 
 def range_point(

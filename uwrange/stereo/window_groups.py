@@ -130,7 +130,14 @@ def match_at_half_resolution(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Ma
                            max(v.y0 // 2 + 1, min(h // 2, -(-v.y1 // 2))))
                     for v, (_, n), (_, hn) in zip(windows, ranges, halved)]
     m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=halved)
-    full = upsample_disparity(m.disparity_px, 2, (h, w))
+    # Upsampled over the windows' bounding box only (even-aligned, so each full pixel still
+    # takes the half pixel it lies in): the rest of the map is NaN anyway.
+    y0, x0 = min(v.y0 for v in windows) // 2, min(v.x0 for v in windows) // 2
+    y1, x1 = -(-max(v.y1 for v in windows) // 2), -(-max(v.x1 for v in windows) // 2)
+    box = m.disparity_px[y0:y1, x0:x1]
+    full = np.full((h, w), np.nan, np.float32)
+    up = upsample_disparity(box, 2, (2 * box.shape[0], 2 * box.shape[1]))
+    full[2 * y0:2 * y0 + up.shape[0], 2 * x0:2 * x0 + up.shape[1]] = up[:h - 2 * y0, :w - 2 * x0]
     out = np.full((h, w), np.nan, np.float32)
     for v in windows:  # only the windows asked for (a half crop may reach a pixel further)
         out[v.slices] = full[v.slices]
