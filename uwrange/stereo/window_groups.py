@@ -150,15 +150,10 @@ def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherC
 
     Parameters
     ----------
-    gray_l, gray_r : ndarray
-        The rectified grey pair (H, W) uint8 at full resolution.
-    matcher : MatcherConfig
-        Matcher settings (block size, mode); the ranges come from ``ranges``.
-    windows : list of Window
-        Full-resolution left crops (shifted crops, :func:`uwrange.stereo.roi.crop_window`).
-    ranges : list of (int, int)
-        ``(min_disparity, num_disparities)`` of each window, full-resolution px (unchanged:
-        the columns are not reduced).
+    gray_l, gray_r, matcher, windows, ranges
+        As for :func:`match_at_half_resolution`: the full-resolution grey pair, the
+        matcher settings, the shifted left crops and their full-resolution ``(d0, N)``
+        ranges (matched as they are: the columns are not reduced).
 
     Returns
     -------
