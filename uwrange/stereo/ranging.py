@@ -631,26 +631,30 @@ def _narrow_band_median(trace, z: np.ndarray, picked: np.ndarray, sample_z: np.n
         return None
     scale = float(max(np.max(cols), np.max(rows), 1))
 
-    def terms(idx):
-        u, v = cols[idx] / scale, rows[idx] / scale
-        return [np.ones(u.size), u, v, u * u, v * v, u * v, 1.0 / z[idx]]
+    def terms(u, v, depth):
+        return [np.ones(u.size), u, v, u * u, v * v, u * v, 1.0 / depth]
 
-    def model(idx, coef):  # term by term: no (N, 7) product on multi-threaded BLAS
-        return sum(c * t for c, t in zip(coef, terms(idx)))
+    def model(u, v, depth, c):  # Horner form, element-wise: no (N, 7) product on BLAS
+        return c[0] + u * (c[1] + c[3] * u + c[5] * v) + v * (c[2] + c[4] * v) + c[6] / depth
 
     sample = picked[ok]
-    ratio = sample_z[ok] / z[sample]
+    su, sv, sz = cols[sample] / scale, rows[sample] / scale, z[sample]
+    ratio = sample_z[ok] / sz
     # The normal equations by element-wise sums: lstsq and matrix products go to
     # multi-threaded BLAS, which costs tens of ms on two busy cores (docs/costs.md).
-    t = terms(sample)
+    t = terms(su, sv, sz)
     normal = np.array([[float(np.sum(a * b)) for b in t] for a in t])
     try:
         coef = np.linalg.solve(normal, np.array([float(np.sum(a * ratio)) for a in t]))
     except np.linalg.LinAlgError:  # a degenerate sample (one row, one depth)
         return None
-    residual = float(np.max(np.abs(model(sample, coef) - ratio) / ratio))
+    residual = float(np.max(np.abs(model(su, sv, sz, coef) - ratio) / ratio))
     half = max(4.0 * residual, _NARROW_BAND_MIN)
-    predicted = z * model(np.arange(z.size), coef)
+    # Every pixel's prediction in float32: its 1e-7 rounding is far inside the band, and the
+    # pixels that decide the median are traced in float64.
+    z32 = z.astype(np.float32)
+    predicted = (z32 * model((cols / scale).astype(np.float32), (rows / scale).astype(np.float32),
+                             z32, coef.astype(np.float32))).astype(np.float64)
     predicted[picked] = sample_z
     centre = float(np.median(predicted))
     band = np.setdiff1d(np.flatnonzero(np.abs(predicted - centre) <= half * abs(centre)), picked,
