@@ -323,3 +323,40 @@ def test_measure_target_with_raytrace_is_the_median_of_tracing_every_pixel(tilt_
     assert abs(svp.depth_m / truth - 1) > 2 * abs(m.depth_m / truth - 1)
     # Position and size from the traced sample: the plane's centre and its 2-98 % width.
     assert m.centroid_m[2] == m.depth_m and m.reliable
+
+
+def test_narrow_band_is_taken_and_gives_the_median_of_tracing_every_pixel(monkeypatch):
+    """With the right port tilted by 1 deg the exact / single-viewpoint ratio still varies
+    smoothly: the narrow band decides the median, which is that of tracing every pixel."""
+    import uwrange.stereo.ranging as ranging
+    from uwrange.calib.rectification import build_rectification
+
+    calib, tri, disp, mask, _ = _raytrace_scene(1.0)
+    found = []
+    real = ranging._narrow_band_median
+    monkeypatch.setattr(ranging, "_narrow_band_median",
+                        lambda *a, **k: found.append(real(*a, **k)) or found[-1])
+    m = measure_target(disp, mask, build_rectification(calib).geometry, disparity_noise_px=0.1,
+                       triangulator=tri)
+    rows, cols = np.nonzero(mask)
+    every = tri.points(cols.astype(float), rows.astype(float), disp[rows, cols])[:, 2]
+    assert found and found[0] is not None
+    assert m.depth_m == float(np.median(every))
+
+
+def test_narrow_band_gives_up_where_the_traced_band_disagrees_with_the_prediction():
+    """A band whose traced depths are 1 % off the fitted prediction cannot decide the median:
+    None (the wide band of RAYTRACE_BAND is traced instead)."""
+    from uwrange.stereo.ranging import _narrow_band_median
+
+    rng = np.random.default_rng(5)
+    n = 40_000
+    rows, cols = rng.integers(0, 960, n), rng.integers(0, 1280, n)
+    z = rng.uniform(0.9, 1.1, n)
+    picked = np.arange(0, n, 10)
+    sample_z = z[picked] * 1.003   # a ratio the model fits exactly
+    good = lambda idx: (None, z[idx] * 1.003)  # noqa: E731
+    off = lambda idx: (None, z[idx] * 1.003 * 1.01)  # noqa: E731
+    median = _narrow_band_median(good, z, picked, sample_z, rows, cols)
+    assert median == pytest.approx(float(np.median(z * 1.003)), rel=1e-12)
+    assert _narrow_band_median(off, z, picked, sample_z, rows, cols) is None
