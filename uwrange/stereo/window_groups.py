@@ -173,15 +173,20 @@ def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherC
     y0 = min(v.y0 for v in windows) // 2 * 2
     half = min(-(-(max(v.y1 for v in windows) - y0) // 2), (h - y0) // 2)
     y1 = y0 + 2 * half
-    hl = cv2.resize(gray_l[y0:y1], (w, half), interpolation=cv2.INTER_AREA)
-    hr = cv2.resize(gray_r[y0:y1], (w, half), interpolation=cv2.INTER_AREA)
+    # Only the columns SGBM reads: each left crop and its right crop, d0 further left (a
+    # negative range is matched in place and reaches -d0 to the right: stereo/roi.py).
+    x0 = max(0, min(v.x0 - max(d0, 0) for v, (d0, _) in zip(windows, ranges)))
+    x1 = min(w, max(v.x1 - min(d0, 0) for v, (d0, _) in zip(windows, ranges)))
+    hl = cv2.resize(gray_l[y0:y1, x0:x1], (x1 - x0, half), interpolation=cv2.INTER_AREA)
+    hr = cv2.resize(gray_r[y0:y1, x0:x1], (x1 - x0, half), interpolation=cv2.INTER_AREA)
     half_windows = []
     for v in windows:
         top = min(half - 1, (v.y0 - y0) // 2)
-        half_windows.append(Window(v.x0, top, v.x1, max(top + 1, min(half, -(-(v.y1 - y0) // 2)))))
+        half_windows.append(Window(v.x0 - x0, top, v.x1 - x0,
+                                   max(top + 1, min(half, -(-(v.y1 - y0) // 2)))))
     m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=ranges)
     full = np.full((h, w), np.nan, np.float32)
-    full[y0:y1] = np.repeat(m.disparity_px, 2, axis=0)
+    full[y0:y1, x0:x1] = np.repeat(m.disparity_px, 2, axis=0)
     out = np.full((h, w), np.nan, np.float32)
     for v in windows:
         out[v.slices] = full[v.slices]
