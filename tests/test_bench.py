@@ -182,3 +182,14 @@ def test_bench_calib_needs_scene_folders_and_their_masks(tiny_scenes, tmp_path):
         (bare / f"{side}.jpg").write_bytes((root / "water_0.60" / f"{side}.jpg").read_bytes())
     res = CliRunner().invoke(main, ["bench", str(bare.parent), "--calib", str(calib), "--masks"])
     assert res.exit_code == 2 and "expected target_mask.png in every scene folder" in res.output
+
+
+def test_refractive_calibration_of_the_speed_section_reuses_the_work_folder_s(tiny_scenes, tmp_path):
+    """An earlier run's water_refractive.yaml is read, not calibrated again (minutes)."""
+    from uwrange.bench.run import refractive_calibration
+
+    _, rig = tiny_scenes
+    path = _calibration_file(rig, tmp_path / "water_refractive.yaml")
+    calib = refractive_calibration(tmp_path / "no-such-data", tmp_path)
+    assert calib.image_size == (320, 240)
+    assert path.is_file()
