@@ -1,4 +1,4 @@
-"""Matching many shifted crop windows: grouped by cost, near groups at half resolution.
+"""Matching many shifted crop windows: grouped by cost, near groups at reduced resolution.
 
 The windowed path of :mod:`uwrange.pipeline.run` hands every target's shifted crop window
 (:func:`uwrange.stereo.roi.crop_window`) with its own disparity range to
@@ -6,8 +6,10 @@ The windowed path of :mod:`uwrange.pipeline.run` hands every target's shifted cr
 crop costs no more than the two apart (:func:`sgbm_cost`); a group whose whole range starts
 at a large disparity may be matched on the halved pair (:func:`match_at_half_resolution`),
 which the caller must then re-fit at full resolution
-(:func:`uwrange.stereo.subpixel.refine_target`). Why the threshold is where it is:
-``docs/matching.md`` ("Window groups and half resolution").
+(:func:`uwrange.stereo.subpixel.refine_target`), and a group whose range starts at a
+moderate disparity with its rows averaged in pairs (:func:`match_at_half_rows`: every column
+kept). Why the thresholds are where they are: ``docs/matching.md`` ("Window groups and half
+resolution", "Fewer rows").
 """
 
 from __future__ import annotations
@@ -22,12 +24,17 @@ from uwrange.stereo.matching import MatcherConfig, StereoMatch, match_stereo
 from uwrange.stereo.roi import Window, merge_ranged_windows
 from uwrange.stereo.subpixel import upsample_disparity
 
-__all__ = ["HALF_RES_MIN_DISPARITY_PX", "GroupedMatch", "half_ranges", "half_fits",
-           "match_at_half_resolution", "match_window_groups", "sgbm_cost"]
+__all__ = ["HALF_RES_MIN_DISPARITY_PX", "HALF_ROWS_MIN_DISPARITY_PX", "GroupedMatch", "half_ranges", "half_fits",
+           "match_at_half_resolution", "match_at_half_rows", "match_window_groups", "sgbm_cost"]
 
 #: A window group whose whole disparity range lies at or above this (px) may be matched at
 #: half resolution, when its disparities are re-fitted at full resolution afterwards.
 HALF_RES_MIN_DISPARITY_PX = 128
+
+#: A window group whose whole disparity range lies at or above this (px) and that is not
+#: matched at half resolution is matched with its rows averaged in pairs
+#: (:func:`match_at_half_rows`); measured against the truth in docs/matching.md.
+HALF_ROWS_MIN_DISPARITY_PX = 48
 
 
 @dataclass(frozen=True)
@@ -42,10 +49,13 @@ class GroupedMatch:
     half_resolution_groups : int
         How many groups were matched on the halved pair (0 when none; then no re-fit is
         needed for the half-pixel step).
+    half_rows_groups : int
+        How many groups were matched with their rows averaged in pairs.
     """
 
     match: StereoMatch
     half_resolution_groups: int = 0
+    half_rows_groups: int = 0
 
 
 def sgbm_cost(window: Window, num_disparities: int) -> float:
@@ -120,9 +130,65 @@ def match_at_half_resolution(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Ma
                            max(v.y0 // 2 + 1, min(h // 2, -(-v.y1 // 2))))
                     for v, (_, n), (_, hn) in zip(windows, ranges, halved)]
     m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=halved)
-    full = upsample_disparity(m.disparity_px, 2, (h, w))
+    # Upsampled over the windows' bounding box only (even-aligned, so each full pixel still
+    # takes the half pixel it lies in): the rest of the map is NaN anyway.
+    y0, x0 = min(v.y0 for v in windows) // 2, min(v.x0 for v in windows) // 2
+    y1, x1 = -(-max(v.y1 for v in windows) // 2), -(-max(v.x1 for v in windows) // 2)
+    box = m.disparity_px[y0:y1, x0:x1]
+    full = np.full((h, w), np.nan, np.float32)
+    up = upsample_disparity(box, 2, (2 * box.shape[0], 2 * box.shape[1]))
+    full[2 * y0:2 * y0 + up.shape[0], 2 * x0:2 * x0 + up.shape[1]] = up[:h - 2 * y0, :w - 2 * x0]
     out = np.full((h, w), np.nan, np.float32)
     for v in windows:  # only the windows asked for (a half crop may reach a pixel further)
+        out[v.slices] = full[v.slices]
+    return StereoMatch(out, None, tuple(windows), tuple(ranges))
+
+
+def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
+                       windows: list[Window], ranges: list[tuple[int, int]]) -> StereoMatch:
+    """Match full-resolution windows on the pair with its rows averaged in pairs.
+
+    Parameters
+    ----------
+    gray_l, gray_r, matcher, windows, ranges
+        As for :func:`match_at_half_resolution`: the full-resolution grey pair, the
+        matcher settings, the shifted left crops and their full-resolution ``(d0, N)``
+        ranges (matched as they are: the columns are not reduced).
+
+    Returns
+    -------
+    StereoMatch
+        Disparities (H, W) at full resolution inside ``windows`` only, NaN elsewhere; both
+        rows of a pair carry the disparity of their average.
+
+    Notes
+    -----
+    Rectified rows are epipolar lines: a disparity is a shift along a row, so averaging
+    rows 2k and 2k+1 of both images (``cv2.INTER_AREA`` to (W, H/2)) halves the pixels SGBM
+    matches while every column, and with it SGBM's 1/16 px disparity step, is kept. The
+    price is vertical detail: a disparity is then that of a block twice as tall
+    (docs/matching.md, "Fewer rows").
+    """
+    h, w = gray_l.shape[:2]
+    y0 = min(v.y0 for v in windows) // 2 * 2
+    half = min(-(-(max(v.y1 for v in windows) - y0) // 2), (h - y0) // 2)
+    y1 = y0 + 2 * half
+    # Only the columns SGBM reads: each left crop and its right crop, d0 further left (a
+    # negative range is matched in place and reaches -d0 to the right: stereo/roi.py).
+    x0 = max(0, min(v.x0 - max(d0, 0) for v, (d0, _) in zip(windows, ranges)))
+    x1 = min(w, max(v.x1 - min(d0, 0) for v, (d0, _) in zip(windows, ranges)))
+    hl = cv2.resize(gray_l[y0:y1, x0:x1], (x1 - x0, half), interpolation=cv2.INTER_AREA)
+    hr = cv2.resize(gray_r[y0:y1, x0:x1], (x1 - x0, half), interpolation=cv2.INTER_AREA)
+    half_windows = []
+    for v in windows:
+        top = min(half - 1, (v.y0 - y0) // 2)
+        half_windows.append(Window(v.x0 - x0, top, v.x1 - x0,
+                                   max(top + 1, min(half, -(-(v.y1 - y0) // 2)))))
+    m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=ranges)
+    full = np.full((h, w), np.nan, np.float32)
+    full[y0:y1, x0:x1] = np.repeat(m.disparity_px, 2, axis=0)
+    out = np.full((h, w), np.nan, np.float32)
+    for v in windows:
         out[v.slices] = full[v.slices]
     return StereoMatch(out, None, tuple(windows), tuple(ranges))
 
@@ -153,7 +219,8 @@ def _groups(windows: list[Window], ranges: list[tuple[int, int]], image_size_wh:
 
 def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
                         windows: list[Window], ranges: list[tuple[int, int]], *,
-                        half_resolution_from_px: int | None = None) -> GroupedMatch:
+                        half_resolution_from_px: int | None = None,
+                        half_rows_from_px: int | None = None) -> GroupedMatch:
     """Match shifted crop windows, each with its own range, merging only where it is cheaper.
 
     Parameters
@@ -170,6 +237,10 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
         Match a group on the halved pair (:func:`match_at_half_resolution`) when its ranges
         all start at this disparity or more and its half crops fit (:func:`half_fits`); None:
         every group at full resolution. The caller must re-fit such groups.
+    half_rows_from_px : int, optional
+        Match a group not halved so with its rows averaged in pairs
+        (:func:`match_at_half_rows`) when its ranges all start at this disparity or more;
+        None: never.
 
     Returns
     -------
@@ -187,13 +258,17 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
     groups = _groups(windows, ranges, (gray_l.shape[1], gray_l.shape[0]))
     groups.sort(key=lambda g: sum(w.width * w.height for w in g[0]))
     disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
-    done_windows, done_ranges, halved = [], [], 0
+    done_windows, done_ranges, halved, half_rows = [], [], 0, 0
     for group_windows, group_ranges in groups:
         if (half_resolution_from_px is not None
                 and min(d0 for d0, _ in group_ranges) >= half_resolution_from_px
                 and half_fits(group_windows, group_ranges)):
             m = match_at_half_resolution(gray_l, gray_r, matcher, group_windows, group_ranges)
             halved += 1
+        elif (half_rows_from_px is not None
+                and min(d0 for d0, _ in group_ranges) >= half_rows_from_px):
+            m = match_at_half_rows(gray_l, gray_r, matcher, group_windows, group_ranges)
+            half_rows += 1
         else:
             m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
                              window_ranges=group_ranges)
@@ -203,4 +278,4 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
         done_windows += m.windows
         done_ranges += m.window_ranges
     return GroupedMatch(StereoMatch(disparity, None, tuple(done_windows), tuple(done_ranges)),
-                        halved)
+                        halved, half_rows)
