@@ -181,9 +181,9 @@ def scene_folders(*roots: Path) -> list[Path]:
     return out
 
 
-def _scene_pipeline(folder: Path) -> Pipeline:
+def _scene_pipeline(folder: Path, model: Path | None = None) -> Pipeline:
     calib = truth_calibration(rig_from_truth(read_truth(folder)))
-    return Pipeline(calib, RunConfig(min_distance_m=0.25, max_distance_m=5.0))
+    return Pipeline(calib, RunConfig(min_distance_m=0.25, max_distance_m=5.0, model=model))
 
 
 def _patches(region: np.ndarray, rng: np.random.Generator, count: int) -> list[np.ndarray]:
@@ -309,13 +309,15 @@ def chessboard_calibration(folder: Path, cache: Path) -> Path:
     return out
 
 
-def real_pairs(shared: Path, cache: Path) -> list[tuple[str, str, Pipeline, Path, Path]]:
-    """``(set, image, pipeline, left, right)`` of the 16 real pairs without a target."""
+def real_pairs(shared: Path, cache: Path, model: Path | None = None
+               ) -> list[tuple[str, str, Pipeline, Path, Path]]:
+    """``(set, image, pipeline, left, right)`` of the 16 real pairs without a target
+    (segmented by ``model``, the bundled one when None)."""
     out = []
     chess = shared / "opencv-stereo-chessboard"
     if chess.is_dir():
         pipe = Pipeline(read_calibration(chessboard_calibration(chess, cache)),
-                        RunConfig(min_distance_m=0.15, max_distance_m=5.0))
+                        RunConfig(min_distance_m=0.15, max_distance_m=5.0, model=model))
         for left in sorted(chess.glob("left*.jpg")):
             out.append(("opencv-chessboard", left.name, pipe, left,
                         chess / left.name.replace("left", "right")))
@@ -328,7 +330,7 @@ def real_pairs(shared: Path, cache: Path) -> list[tuple[str, str, Pipeline, Path
         f = 3740.0 / 3
         K = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
         pipe = Pipeline(prerectified_calibration(K, K, 0.16, (w, h), source="Middlebury 2006"),
-                        RunConfig(min_distance_m=1.2, max_distance_m=40.0))
+                        RunConfig(min_distance_m=1.2, max_distance_m=40.0, model=model))
         out.append(("middlebury2006", scene, pipe, folder / "left.png", folder / "right.png"))
     return out
 
@@ -360,12 +362,13 @@ def _confusion(cases: list[Case]) -> list[dict]:
 
 
 def report(calib_scenes: Path, heldout: Path | None, shared: Path | None, cache: Path, *,
-           repeats: int = 5) -> dict:
-    """Every measurement of the module docstring, as one JSON-ready document."""
+           repeats: int = 5, model: Path | None = None, distractors: bool = True) -> dict:
+    """Every measurement of the module docstring, as one JSON-ready document (the model's
+    blobs from ``model``, the bundled one when None; ``distractors=False`` skips 2.)."""
     cases: list[Case] = []
     timings: list[dict] = []
     for folder in scene_folders(calib_scenes, *( [heldout] if heldout else [])):
-        pipe = _scene_pipeline(folder)
+        pipe = _scene_pipeline(folder, model)
         left, right = read_image(folder / "left.jpg"), read_image(folder / "right.jpg")
         truth = read_image(folder / "target_mask.png", mode="gray") > 0
         set_name = "bundled" if folder.parent == calib_scenes else "held-out"
@@ -373,11 +376,12 @@ def report(calib_scenes: Path, heldout: Path | None, shared: Path | None, cache:
                                truth_mask=truth)
         cases += got
         timings.append(t)
-    got, t = distractor_cases(cache)
-    cases += got
-    timings += t
+    if distractors:
+        got, t = distractor_cases(cache)
+        cases += got
+        timings += t
     if shared is not None:
-        for set_name, image, pipe, lp, rp in real_pairs(shared, cache):
+        for set_name, image, pipe, lp, rp in real_pairs(shared, cache, model):
             got, t = evaluate_pair(pipe, read_image(lp), read_image(rp), set_name=set_name,
                                    image=image)
             cases += got
@@ -469,11 +473,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cache", type=Path, default=root / "build" / "objectness")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--model", type=Path, default=None,
+                   help="segment with this ONNX model (card beside it) instead of the bundled one")
+    p.add_argument("--no-distractors", action="store_true",
+                   help="skip the rendered distractor scenes (they do not depend on the model)")
     a = p.parse_args(argv)
     if not a.scenes.is_dir():
         raise DatasetError(f"expected a folder of rendered scenes, got {a.scenes}")
     a.cache.mkdir(parents=True, exist_ok=True)
-    doc = report(a.scenes, a.heldout, a.shared, a.cache, repeats=a.repeats)
+    doc = report(a.scenes, a.heldout, a.shared, a.cache, repeats=a.repeats, model=a.model,
+                 distractors=not a.no_distractors)
     print(_markdown(doc))
     if a.json is not None:
         with atomic_write(a.json) as f:

@@ -18,6 +18,11 @@
    every marked pixel is a false positive) the mean share marked and the count of photographs
    with more than 1 % marked; on SUIM (never trained on) the IoU of the man-made classes
    robots/instruments (RO, colour code 100) and wrecks (WR, 011) wherever present.
+4. **Real stereo photographs without a target** (``--stereo``, the ``../shared/data`` folder):
+   the left images of OpenCV's 13 chessboard pairs and of Middlebury 2006 Aloe, Baby and
+   Bowling (an office, a person, plants, a board: no pipe in any). Per image what
+   ``uwrange segment`` reports: the share marked, the blobs and their mean confidence; and how
+   many images the model fires on (at least one blob). None of them is trained on.
 
 The report is printed as Markdown and, with ``--json``, written as one JSON document.
 """
@@ -34,13 +39,15 @@ import numpy as np
 from uwrange.errors import DatasetError
 from uwrange.io.atomic import atomic_write
 from uwrange.io.images import read_image
+from uwrange.segment.files import segment_files
 from uwrange.segment.onnx import Segmenter
 from uwrange.training.composite import find_backgrounds, split_backgrounds
 from uwrange.training.evaluate import iou, score_scenes
 from uwrange.training.samples import render_samples
 
 __all__ = ["LAB_TEST_SEED_OFFSET", "SUIM_CLASSES", "TEST_SEED_OFFSET", "heldout_report",
-           "real_photo_scores", "rendered_test_scores", "suim_class_mask"]
+           "real_photo_scores", "real_stereo_scores", "rendered_test_scores", "stereo_left_images",
+           "suim_class_mask"]
 
 #: First seed of the random-scene test split (never trained or validated on).
 TEST_SEED_OFFSET = 3_000_000
@@ -114,8 +121,46 @@ def real_photo_scores(segmenter: Segmenter, real_root: Path | None, suim_root: P
     return out
 
 
+def stereo_left_images(shared: Path) -> list[Path]:
+    """The left images of the real stereo pairs without a target under ``shared`` (sorted:
+    OpenCV's chessboard ``left*.jpg``, then Middlebury 2006 ``Aloe``, ``Baby``, ``Bowling``)."""
+    files = sorted((shared / "opencv-stereo-chessboard").glob("left*.jpg"))
+    files += [f for f in (shared / "middlebury2006" / s / "left.png"
+                          for s in ("Aloe", "Baby", "Bowling")) if f.is_file()]
+    return files
+
+
+def real_stereo_scores(segmenter: Segmenter, shared: Path) -> dict:
+    """What ``uwrange segment`` reports on :func:`stereo_left_images` (module docstring, 4).
+
+    Raises
+    ------
+    DatasetError
+        No such image under ``shared``.
+    """
+    files = stereo_left_images(shared)
+    if not files:
+        raise DatasetError(f"expected the OpenCV chessboard or Middlebury 2006 left images under "
+                           f"{shared}, got none")
+    rows = []
+    # One file per call: Middlebury's left images share a name.
+    for rep in (r for f in files for r in segment_files([f], segmenter, ["target"])):
+        name = rep.image.parent.name if rep.image.name == "left.png" else rep.image.stem
+        rows.append({"image": name, "marked_percent": round(100 * rep.target_fraction, 2),
+                     "blobs": len(rep.blobs),
+                     "confidences": [round(b.mean_confidence, 3) for b in rep.blobs]})
+    conf = [c for r in rows for c in r["confidences"]]
+    return {"images": len(rows), "fired": sum(r["blobs"] > 0 for r in rows),
+            "mean_marked_percent": round(float(np.mean([r["marked_percent"] for r in rows])), 2),
+            "blobs": len(conf),
+            "mean_blob_confidence": round(float(np.mean(conf)), 3) if conf else None,
+            "max_blob_confidence": round(float(np.max(conf)), 3) if conf else None,
+            "per_image": rows}
+
+
 def heldout_report(model: Path, *, scenes: Path | None, real_root: Path | None,
-                   suim_root: Path | None, n_random: int, n_lab: int, workers: int = 2) -> dict:
+                   suim_root: Path | None, n_random: int, n_lab: int, workers: int = 2,
+                   stereo_root: Path | None = None) -> dict:
     """Every held-out number of one model (see the module docstring)."""
     seg = Segmenter(model)
     report: dict = {"model": str(model),
@@ -123,6 +168,8 @@ def heldout_report(model: Path, *, scenes: Path | None, real_root: Path | None,
     if scenes is not None:
         report["calib_scenes"] = {s.name: round(s.iou, 4) for s in score_scenes(scenes, seg)}
     report |= real_photo_scores(seg, real_root, suim_root)
+    if stereo_root is not None:
+        report["stereo_negatives"] = real_stereo_scores(seg, stereo_root)
     return report
 
 
@@ -142,6 +189,14 @@ def _markdown(report: dict) -> str:
     for row in report.get("suim", []):
         lines.append(f"- SUIM {row['image']}: " + ", ".join(f"{k} {v}" for k, v in row.items()
                                                             if k != "image"))
+    if "stereo_negatives" in report:
+        n = report["stereo_negatives"]
+        lines += ["", f"real stereo left images (no target): fires on {n['fired']} of "
+                      f"{n['images']}, {n['mean_marked_percent']} % marked on average, "
+                      f"{n['blobs']} blobs, mean confidence {n['mean_blob_confidence']}, highest "
+                      f"{n['max_blob_confidence']}"]
+        lines += [f"- {r['image']}: {r['marked_percent']} %, {r['blobs']} blobs "
+                  f"{r['confidences']}" for r in n["per_image"]]
     return "\n".join(lines)
 
 
@@ -156,12 +211,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--suim", type=Path, default=None, help="suim-samples folder")
     p.add_argument("--random", type=int, default=400, help="random test scenes")
     p.add_argument("--lab", type=int, default=100, help="lab test scenes")
+    p.add_argument("--stereo", type=Path, default=None,
+                   help="../shared/data: the real stereo left images without a target")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="also write the report here")
     args = p.parse_args(argv)
     report = heldout_report(args.model, scenes=args.scenes, real_root=args.real,
                             suim_root=args.suim, n_random=args.random, n_lab=args.lab,
-                            workers=args.workers)
+                            workers=args.workers, stereo_root=args.stereo)
     print(_markdown(report), flush=True)
     if args.json is not None:
         with atomic_write(args.json) as fh:

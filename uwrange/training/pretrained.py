@@ -42,6 +42,8 @@ from uwrange.training.composite import (
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 from uwrange.training.efficientnet import load_lite0_weights
 from uwrange.training.export import export_model
+from uwrange.training.inair import VALIDATION_SEED_OFFSET as INAIR_VALIDATION_SEED_OFFSET
+from uwrange.training.inair import make_inair_composites
 from uwrange.training.samples import CLASSES, LAB_VALIDATION_SEED_OFFSET
 from uwrange.training.samples import (
     VALIDATION_SEED_OFFSET as RENDERED_VALIDATION_SEED_OFFSET,
@@ -100,6 +102,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--min-blob-margin", type=float, default=0.0,
                    help="the card's output.min_blob_margin (drop blobs whose mean logit margin "
                         "is below it; chosen on the validation splits, docs/model-card.md)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="start from this uwrange ONNX export (fine-tuning; batch norms frozen, "
+                        "as they are folded in the export) instead of the ImageNet encoder")
+    p.add_argument("--inair-images", type=int, default=0,
+                   help="composites on in-air / tank backgrounds added (uwrange.training.inair, "
+                        "seeds 0 .. N-1)")
+    p.add_argument("--inair-val-images", type=int, default=0,
+                   help="held-out in-air composites validated on (seeds from "
+                        "uwrange.training.inair.VALIDATION_SEED_OFFSET)")
+    p.add_argument("--inair-photos", type=Path, nargs="*", default=[],
+                   help="real in-air photographs among the training in-air backgrounds")
+    p.add_argument("--inair-val-photos", type=Path, nargs="*", default=[],
+                   help="real in-air photographs among the validation ones (other files)")
     p.add_argument("--export-checkpoint", type=Path, default=None,
                    help="only export this best-so-far checkpoint of an interrupted run (its "
                         "history is in it; the data record is rebuilt from the same arguments)")
@@ -137,15 +152,35 @@ def main(argv: Sequence[str] | None = None) -> None:
                                          size_wh=size)
     n_composites = len(images)
     rendered, extra_val = _rendered_splits(args, size)
+    if args.inair_images:
+        rendered.append(make_inair_composites(range(args.inair_images), size_wh=size,
+                                              photos=_photos(args.inair_photos)))
+    if args.inair_val_images:
+        extra_val["inair"] = make_inair_composites(
+            range(INAIR_VALIDATION_SEED_OFFSET, INAIR_VALIDATION_SEED_OFFSET
+                  + args.inair_val_images), size_wh=size, photos=_photos(args.inair_val_photos))
     for r_images, r_labels in rendered:
         images, labels = np.concatenate([images, r_images]), np.concatenate([labels, r_labels])
     make_min = (time.perf_counter() - t0) / 60
     print(f"made {n_composites} + {len(v_images)} composites ({len(train_bg)} / {len(val_bg)} "
           f"backgrounds) and {len(images) - n_composites} rendered training scenes in "
           f"{make_min:.1f} min", flush=True)
-    config = DeepLabConfig(num_classes=len(CLASSES), backbone="efficientnet-lite0",
-                           encoder_last_block=args.last_block, aspp_channels=96, decoder_channels=64)
-    model, record = build_pretrained(config)
+    if args.init is not None:
+        from uwrange.training.finetune import sha256_of
+        from uwrange.training.from_onnx import load_onnx_deeplab
+
+        model, start_card = load_onnx_deeplab(args.init)
+        config = model.config
+        start = {"model": str(args.init), "sha256": sha256_of(args.init),
+                 "version_description": start_card.info.get("description"),
+                 "validation_iou": start_card.info.get("validation_iou")}
+        encoder = start_card.info.get("pretrained_encoder")
+        record = {"dropped": []}
+    else:
+        config = DeepLabConfig(num_classes=len(CLASSES), backbone="efficientnet-lite0",
+                               encoder_last_block=args.last_block, aspp_channels=96,
+                               decoder_channels=64)
+        model, record = build_pretrained(config)
     x, y = to_tensors(images, labels, size)
     xv, yv = to_tensors(v_images, v_labels, size)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -153,14 +188,32 @@ def main(argv: Sequence[str] | None = None) -> None:
                                lr=args.lr, seed=args.seed, max_minutes=args.max_minutes,
                                checkpoint=args.out.with_suffix(".pt"), init_state=model.state_dict(),
                                checkpoint_meta={"input_size": list(size), "classes": list(CLASSES)},
-                               extra_val={k: to_tensors(*v, size) for k, v in extra_val.items()})
+                               extra_val={k: to_tensors(*v, size) for k, v in extra_val.items()},
+                               freeze_bn=args.init is not None)
     info = _info(args, argv, record, root, train_bg, val_bg, n_composites, len(v_images),
                  make_min, history, size)
+    if args.init is not None:
+        info["pretrained_encoder"] = encoder
+        info["fine_tuned_from"] = start
     best = history["epochs"][history["best_epoch"] - 1]
     card = export_model(net, args.out, input_size_wh=size, classes=CLASSES, info=info,
                         min_blob_margin=args.min_blob_margin)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB); validation IoU "
           f"{best['val_iou']}; speed at 1280x960 {card.info['speed_ms']}", flush=True)
+
+
+def _photos(paths: Sequence[Path]) -> list[np.ndarray]:
+    """The photographs as BGR uint8; float TIFFs (Middlebury 2003's RGB pairs, 0-255) rounded."""
+    from uwrange.errors import DatasetError
+    from uwrange.io.images import read_image
+
+    out = []
+    for f in paths:
+        im = read_image(f, mode="unchanged", what="an in-air photograph", error=DatasetError)
+        if im.ndim != 3 or im.shape[2] != 3:
+            raise DatasetError(f"expected a colour in-air photograph at {f}, got shape {im.shape}")
+        out.append(np.clip(np.rint(im), 0, 255).astype(np.uint8) if im.dtype != np.uint8 else im)
+    return out
 
 
 def _rendered_splits(args, size: tuple[int, int]) -> tuple[list, dict]:
@@ -214,6 +267,13 @@ def _info(args, argv, record, root, train_bg, val_bg, n_train, n_val, make_min, 
             "lab_val_images": args.lab_val_images,
             "rendered_source": "uwrange.training.samples random_scene / lab_scene (same seeds and "
                                "held-out offsets as uwrange.training.train)",
+            "inair_images": args.inair_images,
+            "inair_val_images": args.inair_val_images,
+            "inair_source": "uwrange.training.inair: procedural walls, tiles, boards, offices, "
+                            "plants, people and tank walls (half without a target), seeds 0 .. "
+                            "N-1, validation from 2 500 000",
+            "inair_photos": [str(f) for f in args.inair_photos],
+            "inair_val_photos": [str(f) for f in args.inair_val_photos],
             "image_size": list(size), "make_minutes": None if make_min is None else round(make_min, 1),
         },
         "training": {"epochs_run": len(history["epochs"]), "best_epoch": history["best_epoch"],

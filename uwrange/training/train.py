@@ -39,6 +39,7 @@ from uwrange.segment.onnx import image_to_tensor
 from uwrange.training.deeplab import DeepLabConfig, DeepLabV3Plus
 from uwrange.training.evaluate import iou
 from uwrange.training.export import export_model, make_card
+from uwrange.training.from_onnx import freeze_batch_norm
 from uwrange.training.samples import (
     AIR_FRACTION,
     CLASSES,
@@ -162,8 +163,8 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
                 config: DeepLabConfig, epochs: int, batch: int, lr: float, seed: int,
                 max_minutes: float, checkpoint: Path | None = None,
                 init_state: dict | None = None, checkpoint_meta: dict | None = None,
-                extra_val: Mapping[str, tuple[torch.Tensor, torch.Tensor]] | None = None
-                ) -> tuple[DeepLabV3Plus, dict]:
+                extra_val: Mapping[str, tuple[torch.Tensor, torch.Tensor]] | None = None,
+                freeze_bn: bool = False) -> tuple[DeepLabV3Plus, dict]:
     """Train with AdamW and a one-cycle schedule; keep the best validation epoch.
 
     Parameters
@@ -194,6 +195,10 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
         Further validation splits by name (``"lab"``: the lab scenes, ``"composite"``: targets
         on held-out real photographs); the best epoch is then chosen on the IoU of all splits
         together (``all_val_iou``), and each split's IoU is recorded as ``<name>_val_iou``.
+    freeze_bn : bool, optional
+        Keep every batch norm in eval mode (:func:`uwrange.training.from_onnx.freeze_batch_norm`):
+        needed when ``init_state`` comes from an ONNX export, whose batch norms are folded
+        into the convolutions (identity statistics that batch statistics would overwrite).
 
     Returns
     -------
@@ -222,6 +227,8 @@ def train_model(x: torch.Tensor, y: torch.Tensor, xv: torch.Tensor, yv: torch.Te
     t0 = time.perf_counter()
     for epoch in range(1, epochs + 1):
         model.train()
+        if freeze_bn:
+            freeze_batch_norm(model)
         order = torch.randperm(len(x), generator=gen)
         losses = []
         for i in range(0, len(x), batch):
