@@ -330,6 +330,27 @@ def test_fine_tuning_starts_from_the_given_weights():
         main(["--out", "unused.onnx", "--air-fraction", "1.5"])
 
 
+def test_freeze_bn_keeps_the_running_statistics():
+    """An ONNX export's batch norms are folded (identity statistics): fine-tuning it must not
+    replace them with batch statistics; without freeze_bn they move."""
+    from uwrange.training.train import to_tensors, train_model
+
+    rng = np.random.default_rng(2)
+    x, y = to_tensors(rng.integers(0, 255, (4, 32, 32, 3), dtype=np.uint8),
+                      (rng.random((4, 32, 32)) > 0.5).astype(np.uint8), (32, 32))
+    cfg = DeepLabConfig(num_classes=2, width=0.35, aspp_channels=16, low_level_channels=8,
+                        decoder_channels=16)
+    torch.manual_seed(6)
+    start = {k: v.clone() for k, v in DeepLabV3Plus(cfg).state_dict().items()}
+    stats = [k for k in start if k.endswith(("running_mean", "running_var"))]
+    frozen, _ = train_model(x, y, x, y, config=cfg, epochs=1, batch=4, lr=1e-3, seed=0,
+                            max_minutes=5, init_state=start, freeze_bn=True)
+    moving, _ = train_model(x, y, x, y, config=cfg, epochs=1, batch=4, lr=1e-3, seed=0,
+                            max_minutes=5, init_state=start)
+    assert stats and all(torch.equal(frozen.state_dict()[k], start[k]) for k in stats)
+    assert not all(torch.equal(moving.state_dict()[k], start[k]) for k in stats)
+
+
 def test_render_sample_redraws_unanswerable_scenes():
     """Targets the model cannot see (under 0.2 % of the image) or that fill it are re-drawn."""
     from uwrange.training.samples import render_sample
