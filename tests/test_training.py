@@ -310,14 +310,22 @@ def test_air_fraction_sets_the_medium_mix():
     assert "air" not in {random_scene(seed, air_fraction=0.0).water for seed in range(10)}
 
 
-def test_fine_tuning_starts_from_the_given_weights():
-    from uwrange.training.train import main, to_tensors, train_model
+def _noise_task(seed):
+    """Four random 32x32 images with random labels and a tiny network's config."""
+    from uwrange.training.train import to_tensors
 
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(seed)
     x, y = to_tensors(rng.integers(0, 255, (4, 32, 32, 3), dtype=np.uint8),
                       (rng.random((4, 32, 32)) > 0.5).astype(np.uint8), (32, 32))
     cfg = DeepLabConfig(num_classes=2, width=0.35, aspp_channels=16, low_level_channels=8,
                         decoder_channels=16)
+    return x, y, cfg
+
+
+def test_fine_tuning_starts_from_the_given_weights():
+    from uwrange.training.train import main, train_model
+
+    x, y, cfg = _noise_task(1)
     torch.manual_seed(5)
     start = {k: v.clone() for k, v in DeepLabV3Plus(cfg).state_dict().items()}
     # A vanishing learning rate: the weights stay the initial ones (batch-norm running
@@ -333,13 +341,9 @@ def test_fine_tuning_starts_from_the_given_weights():
 def test_freeze_bn_keeps_the_running_statistics():
     """An ONNX export's batch norms are folded (identity statistics): fine-tuning it must not
     replace them with batch statistics; without freeze_bn they move."""
-    from uwrange.training.train import to_tensors, train_model
+    from uwrange.training.train import train_model
 
-    rng = np.random.default_rng(2)
-    x, y = to_tensors(rng.integers(0, 255, (4, 32, 32, 3), dtype=np.uint8),
-                      (rng.random((4, 32, 32)) > 0.5).astype(np.uint8), (32, 32))
-    cfg = DeepLabConfig(num_classes=2, width=0.35, aspp_channels=16, low_level_channels=8,
-                        decoder_channels=16)
+    x, y, cfg = _noise_task(2)
     torch.manual_seed(6)
     start = {k: v.clone() for k, v in DeepLabV3Plus(cfg).state_dict().items()}
     stats = [k for k in start if k.endswith(("running_mean", "running_var"))]
