@@ -65,3 +65,32 @@ def test_dataset_iou_weighs_pixels_not_images():
     small_p = np.zeros((10, 10), bool)       # 0 / 1
     assert abs(_dataset_iou([big_p, small_p], [big_t, small_t]) - 90 / 101) < 1e-12
     assert _dataset_iou([small_t & False], [small_t & False]) == 1.0
+
+
+def test_stereo_negatives_list_and_count(tmp_path):
+    """The 16-image layout of ../shared/data rebuilt with flat grey images: every image is
+    listed in order and the bundled model marks nothing on a flat image (fires on 0)."""
+    import cv2
+    import pytest
+
+    from uwrange.errors import DatasetError
+    from uwrange.models import DEFAULT_MODEL_PATH
+    from uwrange.segment.onnx import Segmenter
+    from uwrange.training.heldout import real_stereo_scores, stereo_left_images
+
+    with pytest.raises(DatasetError, match="expected the OpenCV chessboard"):
+        real_stereo_scores(Segmenter(DEFAULT_MODEL_PATH), tmp_path)
+    grey = np.full((240, 320, 3), 128, np.uint8)
+    (tmp_path / "opencv-stereo-chessboard").mkdir()
+    for name in ("left02.jpg", "left01.jpg", "right01.jpg"):
+        cv2.imwrite(str(tmp_path / "opencv-stereo-chessboard" / name), grey)
+    (tmp_path / "middlebury2006" / "Baby").mkdir(parents=True)
+    cv2.imwrite(str(tmp_path / "middlebury2006" / "Baby" / "left.png"), grey)
+    files = stereo_left_images(tmp_path)
+    assert [f.relative_to(tmp_path).as_posix() for f in files] == [
+        "opencv-stereo-chessboard/left01.jpg", "opencv-stereo-chessboard/left02.jpg",
+        "middlebury2006/Baby/left.png"]
+    got = real_stereo_scores(Segmenter(DEFAULT_MODEL_PATH), tmp_path)
+    assert got["images"] == 3 and got["fired"] == 0 and got["blobs"] == 0
+    assert [r["image"] for r in got["per_image"]] == ["left01", "left02", "Baby"]
+    assert got["mean_marked_percent"] == 0.0 and got["mean_blob_confidence"] is None
