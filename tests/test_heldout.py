@@ -94,3 +94,17 @@ def test_stereo_negatives_list_and_count(tmp_path):
     assert got["images"] == 3 and got["fired"] == 0 and got["blobs"] == 0
     assert [r["image"] for r in got["per_image"]] == ["left01", "left02", "Baby"]
     assert got["mean_marked_percent"] == 0.0 and got["mean_blob_confidence"] is None
+
+
+def test_test_split_cache_gives_back_the_same_samples(tmp_path):
+    """A second model's report reads the rendered test split back: same images, labels, tags."""
+    from uwrange.training.heldout import test_samples
+
+    first = test_samples(2, 1, workers=1, cache=tmp_path)
+    (cached,) = tmp_path.glob("test-v*-3000000-2-3500000-1.npz")
+    again = test_samples(2, 1, workers=1, cache=tmp_path)
+    assert [s.seed for s in again] == [3_000_000, 3_000_001, 3_500_000]
+    assert [s.tags for s in again] == [s.tags for s in first] and "lab" in again[2].tags
+    assert all(np.array_equal(a.image, b.image) and np.array_equal(a.labels, b.labels)
+               for a, b in zip(first, again))
+    assert cached.stat().st_size > 0

@@ -43,11 +43,11 @@ from uwrange.segment.files import segment_files
 from uwrange.segment.onnx import Segmenter
 from uwrange.training.composite import find_backgrounds, split_backgrounds
 from uwrange.training.evaluate import iou, score_scenes
-from uwrange.training.samples import render_samples
+from uwrange.training.samples import DATASET_VERSION, Sample, render_samples
 
 __all__ = ["LAB_TEST_SEED_OFFSET", "SUIM_CLASSES", "TEST_SEED_OFFSET", "heldout_report",
            "real_photo_scores", "real_stereo_scores", "rendered_test_scores", "stereo_left_images",
-           "suim_class_mask"]
+           "suim_class_mask", "test_samples"]
 
 #: First seed of the random-scene test split (never trained or validated on).
 TEST_SEED_OFFSET = 3_000_000
@@ -65,12 +65,37 @@ def _dataset_iou(preds: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> f
     return 1.0 if union == 0 else inter / union
 
 
-def rendered_test_scores(segmenter: Segmenter, n_random: int, n_lab: int, *, workers: int = 2
-                         ) -> dict:
-    """IoU on the rendered test split, overall and per subset (see the module docstring)."""
+def test_samples(n_random: int, n_lab: int, *, workers: int = 2, cache: Path | None = None
+                 ) -> list[Sample]:
+    """The rendered test split (module docstring, 1.), from ``cache`` when it holds it.
+
+    The cache file (``.npz``: images, labels, seeds and each sample's tags) is named by the
+    generator version and the split's size, so a changed generator never reuses it.
+    """
+    path = None if cache is None else cache / (f"test-v{DATASET_VERSION}-{TEST_SEED_OFFSET}-"
+                                               f"{n_random}-{LAB_TEST_SEED_OFFSET}-{n_lab}.npz")
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            tags = json.loads(str(z["tags"]))
+            return [Sample(im, lab, int(seed), tuple(t))
+                    for im, lab, seed, t in zip(z["images"], z["labels"], z["seeds"], tags)]
     args = ([(TEST_SEED_OFFSET + i, (320, 240), None, "random") for i in range(n_random)]
             + [(LAB_TEST_SEED_OFFSET + i, (320, 240), None, "lab") for i in range(n_lab)])
     samples = render_samples(args, workers)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(path) as fh:
+            np.savez_compressed(fh, images=np.stack([s.image for s in samples]),
+                                labels=np.stack([s.labels for s in samples]),
+                                seeds=np.array([s.seed for s in samples], np.int64),
+                                tags=np.array(json.dumps([list(s.tags) for s in samples])))
+    return samples
+
+
+def rendered_test_scores(segmenter: Segmenter, n_random: int, n_lab: int, *, workers: int = 2,
+                         cache: Path | None = None) -> dict:
+    """IoU on the rendered test split, overall and per subset (see the module docstring)."""
+    samples = test_samples(n_random, n_lab, workers=workers, cache=cache)
     preds = [segmenter.target_mask(s.image, "target").mask for s in samples]
     truths = [s.labels == 1 for s in samples]
     subsets = {"all": list(range(len(samples)))}
@@ -160,11 +185,12 @@ def real_stereo_scores(segmenter: Segmenter, shared: Path) -> dict:
 
 def heldout_report(model: Path, *, scenes: Path | None, real_root: Path | None,
                    suim_root: Path | None, n_random: int, n_lab: int, workers: int = 2,
-                   stereo_root: Path | None = None) -> dict:
+                   stereo_root: Path | None = None, cache: Path | None = None) -> dict:
     """Every held-out number of one model (see the module docstring)."""
     seg = Segmenter(model)
     report: dict = {"model": str(model),
-                    "rendered_test": rendered_test_scores(seg, n_random, n_lab, workers=workers)}
+                    "rendered_test": rendered_test_scores(seg, n_random, n_lab, workers=workers,
+                                                          cache=cache)}
     if scenes is not None:
         report["calib_scenes"] = {s.name: round(s.iou, 4) for s in score_scenes(scenes, seg)}
     report |= real_photo_scores(seg, real_root, suim_root)
@@ -215,10 +241,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                    help="../shared/data: the real stereo left images without a target")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="also write the report here")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="keep the rendered test split here (a second model reuses it)")
     args = p.parse_args(argv)
     report = heldout_report(args.model, scenes=args.scenes, real_root=args.real,
                             suim_root=args.suim, n_random=args.random, n_lab=args.lab,
-                            workers=args.workers, stereo_root=args.stereo)
+                            workers=args.workers, stereo_root=args.stereo, cache=args.cache)
     print(_markdown(report), flush=True)
     if args.json is not None:
         with atomic_write(args.json) as fh:
