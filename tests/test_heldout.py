@@ -96,15 +96,29 @@ def test_stereo_negatives_list_and_count(tmp_path):
     assert got["mean_marked_percent"] == 0.0 and got["mean_blob_confidence"] is None
 
 
-def test_test_split_cache_gives_back_the_same_samples(tmp_path):
-    """A second model's report reads the rendered test split back: same images, labels, tags."""
-    from uwrange.training.heldout import test_samples
+def test_test_split_cache_gives_back_the_same_samples(tmp_path, monkeypatch):
+    """A second model's report reads the rendered test split back: same images, labels, tags,
+    seeds; the renderer runs once. (Samples are built here from their seeds so the test does
+    not spend seconds rendering; render_samples itself is tested in test_training.py.)"""
+    import uwrange.training.heldout as heldout
+    from uwrange.training.samples import Sample
 
-    first = test_samples(2, 1, workers=1, cache=tmp_path)
+    calls = []
+
+    def fake_render(args, workers):
+        calls.append(len(args))
+        return [Sample(np.full((240, 320, 3), seed % 251, np.uint8),
+                       (np.arange(240 * 320).reshape(240, 320) % (2 + k) == 0).astype(np.uint8),
+                       seed, ("lab",) if family == "lab" else ("air", "horizontal")[: k + 1])
+                for k, (seed, _, _, family) in enumerate(args)]
+
+    monkeypatch.setattr(heldout, "render_samples", fake_render)
+    first = heldout.test_samples(2, 1, workers=1, cache=tmp_path)
     (cached,) = tmp_path.glob("test-v*-3000000-2-3500000-1.npz")
-    again = test_samples(2, 1, workers=1, cache=tmp_path)
+    again = heldout.test_samples(2, 1, workers=1, cache=tmp_path)
+    assert calls == [3]
     assert [s.seed for s in again] == [3_000_000, 3_000_001, 3_500_000]
-    assert [s.tags for s in again] == [s.tags for s in first] and "lab" in again[2].tags
+    assert [s.tags for s in again] == [("air",), ("air", "horizontal"), ("lab",)]
     assert all(np.array_equal(a.image, b.image) and np.array_equal(a.labels, b.labels)
                for a, b in zip(first, again))
     assert cached.stat().st_size > 0
