@@ -133,13 +133,19 @@ def main(argv: Sequence[str] | None = None) -> None:
         from uwrange.training.export import load_checkpoint
 
         net, meta = load_checkpoint(args.export_checkpoint)
-        _, record = build_pretrained(net.config)
+        if args.init is not None:
+            _, encoder, start = _init_start(args.init)
+            record = {"dropped": []}
+        else:
+            _, record = build_pretrained(net.config)
         history = dict(meta["history"])
         history["minutes"] = history["epochs"][-1]["minutes"]
         info = _info(args, argv, record, root, train_bg, val_bg, args.train_images,
                      args.val_images, None, history, size)
         info["training"]["interrupted"] = ("exported from the best-so-far checkpoint after the "
                                            "run was stopped (time limit)")
+        if args.init is not None:
+            info["pretrained_encoder"], info["fine_tuned_from"] = encoder, start
         card = export_model(net, args.out, input_size_wh=size, classes=CLASSES, info=info,
                             min_blob_margin=args.min_blob_margin)
         print(f"wrote {args.out}; validation IoU {info['validation_iou']}; speed "
@@ -166,15 +172,8 @@ def main(argv: Sequence[str] | None = None) -> None:
           f"backgrounds) and {len(images) - n_composites} rendered training scenes in "
           f"{make_min:.1f} min", flush=True)
     if args.init is not None:
-        from uwrange.training.finetune import sha256_of
-        from uwrange.training.from_onnx import load_onnx_deeplab
-
-        model, start_card = load_onnx_deeplab(args.init)
+        model, encoder, start = _init_start(args.init)
         config = model.config
-        start = {"model": str(args.init), "sha256": sha256_of(args.init),
-                 "version_description": start_card.info.get("description"),
-                 "validation_iou": start_card.info.get("validation_iou")}
-        encoder = start_card.info.get("pretrained_encoder")
         record = {"dropped": []}
     else:
         config = DeepLabConfig(num_classes=len(CLASSES), backbone="efficientnet-lite0",
@@ -200,6 +199,19 @@ def main(argv: Sequence[str] | None = None) -> None:
                         min_blob_margin=args.min_blob_margin)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB); validation IoU "
           f"{best['val_iou']}; speed at 1280x960 {card.info['speed_ms']}", flush=True)
+
+
+def _init_start(init: Path):
+    """The network of a uwrange ONNX export to fine-tune, its card's encoder record and what
+    the new card's ``fine_tuned_from`` states."""
+    from uwrange.training.finetune import sha256_of
+    from uwrange.training.from_onnx import load_onnx_deeplab
+
+    model, card = load_onnx_deeplab(init)
+    start = {"model": str(init), "sha256": sha256_of(init),
+             "version_description": card.info.get("description"),
+             "validation_iou": card.info.get("validation_iou")}
+    return model, card.info.get("pretrained_encoder"), start
 
 
 def _photos(paths: Sequence[Path]) -> list[np.ndarray]:
