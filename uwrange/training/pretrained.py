@@ -17,6 +17,14 @@
    :func:`uwrange.training.export.export_model` writes ONNX + card, the card recording the
    weights' source and SHA-256, the data and the splits.
 
+Two additions (``docs/model-card.md``, "Tried, not shipped"): ``--inair-images`` /
+``--inair-val-images`` add composites on the in-air and tank backgrounds of
+:mod:`uwrange.training.inair` (training seeds ``0 .. n-1``, validation seeds from
+:data:`uwrange.training.inair.VALIDATION_SEED_OFFSET`; real in-air photographs by file with
+``--inair-photos`` / ``--inair-val-photos``), and ``--init MODEL.onnx`` fine-tunes a uwrange
+export instead of starting from the ImageNet encoder (its batch norms are folded into the
+convolutions by the export, so they stay frozen).
+
 This module never writes into ``uwrange/models/``: a model replaces the shipped one only
 after it beats it on every held-out split and every ``calib_data`` scene
 (``docs/model-card.md``).
