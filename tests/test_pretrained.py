@@ -166,3 +166,18 @@ def test_pretrained_cli_refuses_a_negative_blob_margin_and_the_shipped_folder(tm
     with pytest.raises(InputError, match="outside uwrange/models"):
         main(["--backgrounds", str(tmp_path), "--out", str(DEFAULT_MODEL_PATH)])
     assert list(tmp_path.iterdir()) == []
+
+
+def test_inair_photos_read_float_tiffs_and_refuse_grey(tmp_path):
+    """Middlebury 2003's RGB views are float32 TIFFs holding 0-255: read as uint8 BGR."""
+    from uwrange.training.pretrained import _photos
+
+    img = np.zeros((20, 30, 3), np.float32)
+    img[..., 2] = 200.4  # red, in BGR order
+    cv2.imwrite(str(tmp_path / "f.tif"), img)
+    (got,) = _photos([tmp_path / "f.tif"])
+    assert got.dtype == np.uint8 and got.shape == (20, 30, 3)
+    assert got[0, 0].tolist() == [0, 0, 200]
+    cv2.imwrite(str(tmp_path / "g.png"), np.zeros((20, 30), np.uint8))
+    with pytest.raises(DatasetError, match="expected a colour in-air photograph"):
+        _photos([tmp_path / "g.png"])
