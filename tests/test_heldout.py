@@ -65,3 +65,60 @@ def test_dataset_iou_weighs_pixels_not_images():
     small_p = np.zeros((10, 10), bool)       # 0 / 1
     assert abs(_dataset_iou([big_p, small_p], [big_t, small_t]) - 90 / 101) < 1e-12
     assert _dataset_iou([small_t & False], [small_t & False]) == 1.0
+
+
+def test_stereo_negatives_list_and_count(tmp_path):
+    """The 16-image layout of ../shared/data rebuilt with flat grey images: every image is
+    listed in order and the bundled model marks nothing on a flat image (fires on 0)."""
+    import cv2
+    import pytest
+
+    from uwrange.errors import DatasetError
+    from uwrange.models import DEFAULT_MODEL_PATH
+    from uwrange.segment.onnx import Segmenter
+    from uwrange.training.heldout import real_stereo_scores, stereo_left_images
+
+    with pytest.raises(DatasetError, match="expected the OpenCV chessboard"):
+        real_stereo_scores(Segmenter(DEFAULT_MODEL_PATH), tmp_path)
+    grey = np.full((240, 320, 3), 128, np.uint8)
+    (tmp_path / "opencv-stereo-chessboard").mkdir()
+    for name in ("left02.jpg", "left01.jpg", "right01.jpg"):
+        cv2.imwrite(str(tmp_path / "opencv-stereo-chessboard" / name), grey)
+    (tmp_path / "middlebury2006" / "Baby").mkdir(parents=True)
+    cv2.imwrite(str(tmp_path / "middlebury2006" / "Baby" / "left.png"), grey)
+    files = stereo_left_images(tmp_path)
+    assert [f.relative_to(tmp_path).as_posix() for f in files] == [
+        "opencv-stereo-chessboard/left01.jpg", "opencv-stereo-chessboard/left02.jpg",
+        "middlebury2006/Baby/left.png"]
+    got = real_stereo_scores(Segmenter(DEFAULT_MODEL_PATH), tmp_path)
+    assert got["images"] == 3 and got["fired"] == 0 and got["blobs"] == 0
+    assert [r["image"] for r in got["per_image"]] == ["left01", "left02", "Baby"]
+    assert got["mean_marked_percent"] == 0.0 and got["mean_blob_confidence"] is None
+
+
+def test_test_split_cache_gives_back_the_same_samples(tmp_path, monkeypatch):
+    """A second model's report reads the rendered test split back: same images, labels, tags,
+    seeds; the renderer runs once. (Samples are built here from their seeds so the test does
+    not spend seconds rendering; render_samples itself is tested in test_training.py.)"""
+    import uwrange.training.heldout as heldout
+    from uwrange.training.samples import Sample
+
+    calls = []
+
+    def fake_render(args, workers):
+        calls.append(len(args))
+        return [Sample(np.full((240, 320, 3), seed % 251, np.uint8),
+                       (np.arange(240 * 320).reshape(240, 320) % (2 + k) == 0).astype(np.uint8),
+                       seed, ("lab",) if family == "lab" else ("air", "horizontal")[: k + 1])
+                for k, (seed, _, _, family) in enumerate(args)]
+
+    monkeypatch.setattr(heldout, "render_samples", fake_render)
+    first = heldout.test_samples(2, 1, workers=1, cache=tmp_path)
+    (cached,) = tmp_path.glob("test-v*-3000000-2-3500000-1.npz")
+    again = heldout.test_samples(2, 1, workers=1, cache=tmp_path)
+    assert calls == [3]
+    assert [s.seed for s in again] == [3_000_000, 3_000_001, 3_500_000]
+    assert [s.tags for s in again] == [("air",), ("air", "horizontal"), ("lab",)]
+    assert all(np.array_equal(a.image, b.image) and np.array_equal(a.labels, b.labels)
+               for a, b in zip(first, again))
+    assert cached.stat().st_size > 0
