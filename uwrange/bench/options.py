@@ -18,8 +18,9 @@ class BenchOptions:
     repeats : timed runs per configuration (after one warm-up); medians are reported.
     modes : matcher modes of the speed section.
     speed_scene : scene of the speed section (1280x960).
-    sections : subset of ('paper', 'speed', 'datasets', 'lengths'); 'lengths' (rendering and
-        three calibrations, several minutes) runs only when named.
+    sections : subset of ('paper', 'speed', 'datasets', 'lengths', 'stream'); 'lengths'
+        (rendering and three calibrations, several minutes) and 'stream' (a 48-frame folder
+        stream against the glue) run only when named.
     scenes_calibration : a calibration file: time every scene folder of the dataset folder
         with it against the OpenCV glue (``bench --calib``), and nothing else.
     use_masks : with ``scenes_calibration``, the folders' ``target_mask.png`` as targets

@@ -10,6 +10,9 @@ Sections (each a plain dict in the report, JSON-ready):
   error and time; plus our ROI pipeline and the refraction models as extra rows.
 - ``speed``: per-stage medians (and IQR) over repeats after a warm-up, ROI vs full frame, per
   matcher mode, and match time vs target area fraction; ratios are computed within one run.
+- ``stream`` (only when asked for): a 48-frame folder stream of the water scenes through the
+  sequence path and through the OpenCV glue, one process, frames per second
+  (:mod:`uwrange.bench.stream`).
 - ``datasets``: disparity and depth metrics on datasets with ground truth
   (:mod:`uwrange.bench.evaluate`).
 - ``lengths`` (only when asked for): rendered known lengths measured by uwrange (left points
@@ -90,7 +93,7 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
         return _folder_bench(root, options, doc, progress)
     config = RunConfig(min_distance_m=options.min_distance_m, max_distance_m=options.max_distance_m,
                        matcher=MatchOptions())
-    if bundled and ({"paper", "speed"} & set(options.sections)):
+    if bundled and ({"paper", "speed", "stream"} & set(options.sections)):
         calibs, summary = prepare_calibrations(root, work, progress=progress)
         doc["calibration"] = summary
         if "paper" in options.sections:
@@ -102,6 +105,11 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
                 root, {"water": calibs["in-water calibration (paper)"], "air": calibs["air calibration"],
                        "refractive": refractive_calibration(root, work, progress=progress)},
                 config, options.repeats, progress=progress)
+        if "stream" in options.sections:
+            from uwrange.bench.stream import stream_section
+
+            doc["stream"] = stream_section(root, calibs["in-water calibration (paper)"], config,
+                                           work, repeats=options.repeats, progress=progress)
     if "datasets" in options.sections:
         from uwrange.bench.evaluate import evaluate_dataset
 
@@ -234,6 +242,10 @@ def format_report(doc: dict[str, Any]) -> str:
                          f"  {r['match_ms']['median']:8.1f} ms  {r['speedup']:5.2f}x")
     if sp and sp.get("scenes"):
         lines += _scene_speed_table(sp)
+    if doc.get("stream"):
+        from uwrange.bench.stream import format_stream
+
+        lines += format_stream(doc["stream"])
     if doc.get("datasets_table"):
         lines.append("\nDataset accuracy (full-frame SGBM 3-way, truth calibration for rendered scenes)")
         lines.append(doc["datasets_table"])

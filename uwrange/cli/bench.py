@@ -25,12 +25,14 @@ def _expected_steps(root: Path, options) -> int:
         return sum(1 for p in root.iterdir() if p.is_dir())
     bundled = all((root / d).is_dir() for d in ("air", "water", "scenes"))
     n = 0
-    if bundled and {"paper", "speed"} & set(options.sections):
+    if bundled and {"paper", "speed", "stream"} & set(options.sections):
         n += 2
         if "paper" in options.sections:
             n += sum(1 for p in (root / "scenes").iterdir() if (p / "truth.json").is_file())
         if "speed" in options.sections:
             n += len(options.modes)
+        if "stream" in options.sections:
+            n += options.repeats
     if bundled and "lengths" in options.sections:
         # three calibrations, the rendered set (when calib_data has no lengths/), its scenes
         n += 3 + (0 if (root / "lengths").is_dir() else 14) + 14
@@ -47,9 +49,10 @@ def _expected_steps(root: Path, options) -> int:
 @click.option("--modes", default="sgbm3way,sgbm,bm", show_default=True,
               type=NameList(MATCHER_MODES, "matcher modes"),
               help="Matcher modes of the speed section (comma-separated; hh and hh4 are slow).")
-@click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets", "lengths"]),
+@click.option("--section", "sections", multiple=True, type=click.Choice(["paper", "speed", "datasets", "lengths", "stream"]),
               help="Run only these sections (repeatable); default paper, speed and datasets "
-                   "(lengths: rendered known lengths, uwrange against the OpenCV glue, only "
+                   "(lengths: rendered known lengths, uwrange against the OpenCV glue; stream: "
+                   "a 48-frame folder stream's frames per second against the glue; both only "
                    "when named).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               callback=output_folder, help="Write bench.json, plots and the calibrations here.")

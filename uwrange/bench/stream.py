@@ -1,0 +1,199 @@
+"""Frames per second of a folder stream: uwrange's sequence path against the OpenCV glue.
+
+One process runs both over the same frames: :func:`uwrange.pipeline.sequence.measure_sequence`
+on the folders (read, rectify, segment, match, range and the JSON document of every pair),
+and the glue script (:func:`uwrange.bench.speed.opencv_glue`: read, remap, one full-frame
+SGBM, median Z = f B / d over each target's mask; the masks are uwrange's, given to the glue
+for free). The passes alternate, ``repeats`` times each after one warm-up pair each, so a
+busy machine slows them alike.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uwrange.bench.options import Progress
+from uwrange.bench.speed import _pair, opencv_glue
+from uwrange.errors import DatasetError
+from uwrange.io.images import read_image
+from uwrange.io.sources import open_source
+from uwrange.pipeline.request import MeasureRequest
+from uwrange.pipeline.run import Pipeline
+from uwrange.pipeline.sequence import measure_sequence
+
+__all__ = ["stream_folder", "stream_speed", "stream_section"]
+
+
+def stream_folder(scenes: list[Path], n_frames: int, out: Path) -> list[str]:
+    """Write ``out/left`` and ``out/right``: frame ``k`` is scene ``scenes[k % len(scenes)]``.
+
+    Files are hard links where the file system allows, else copies.
+
+    Returns
+    -------
+    list of str
+        The scene name of each frame.
+
+    Raises
+    ------
+    DatasetError
+        No scenes, a scene folder without its pair, or ``n_frames < 1``.
+    """
+    if not scenes or n_frames < 1:
+        raise DatasetError(f"expected at least one scene folder and one frame, got "
+                           f"{len(scenes)} scenes and {n_frames} frames")
+    pairs = []
+    for folder in scenes:
+        pair = _pair(folder)
+        if pair is None:
+            raise DatasetError(f"expected left.jpg and right.jpg (or .png) in {folder}, found none")
+        pairs.append(pair)
+    names = []
+    for side in (0, 1):
+        (out / ("left", "right")[side]).mkdir(parents=True, exist_ok=True)
+    for k in range(n_frames):
+        i = k % len(scenes)
+        for side, src in enumerate(pairs[i]):
+            dst = out / ("left", "right")[side] / f"f{k:04d}{src.suffix}"
+            try:
+                os.link(src, dst)
+            except OSError:
+                shutil.copyfile(src, dst)
+        names.append(scenes[i].name)
+    return names
+
+
+def _uwrange_pass(pipeline: Pipeline, folder: Path, request: MeasureRequest
+                  ) -> tuple[float, list[list[np.ndarray]], list[list[float]]]:
+    """One streamed pass: wall seconds, each frame's target masks and rectified-axis depths."""
+    source = open_source(folder / "left", folder / "right")
+    masks, depths = [], []
+    t0 = time.perf_counter()
+    for r in measure_sequence(source, pipeline, request=request, on_error="stop"):
+        res = r.measurement.result
+        masks.append(res.target_masks)
+        # The glue's depth is along the rectified axis: ours on the same axis.
+        depths.append([float(np.nanmedian(res.depth_m[m])) if m.any() else math.nan
+                       for m in res.target_masks])
+    return time.perf_counter() - t0, masks, depths
+
+
+def _glue_pass(pipeline: Pipeline, folder: Path, masks: list[list[np.ndarray]]
+               ) -> tuple[float, list[list[float]]]:
+    """The glue script over the same frames (reading included): wall seconds, depths."""
+    lefts = sorted((folder / "left").iterdir())
+    rights = sorted((folder / "right").iterdir())
+    depths = []
+    t0 = time.perf_counter()
+    for lp, rp, m in zip(lefts, rights, masks):
+        depths.append(opencv_glue(read_image(lp), read_image(rp), pipeline, m)[0])
+    return time.perf_counter() - t0, depths
+
+
+def stream_speed(scenes: list[Path], pipeline: Pipeline, work: Path, *, n_frames: int = 48,
+                 repeats: int = 1, request: MeasureRequest = MeasureRequest(),
+                 progress: Progress | None = None) -> dict[str, Any]:
+    """Frames per second of uwrange's sequence path and of the glue over one folder stream.
+
+    Parameters
+    ----------
+    scenes : list of Path
+        Scene folders (``left.jpg``/``right.jpg`` of the calibrated size), cycled to
+        ``n_frames`` frames in ``work/stream``.
+    pipeline : Pipeline
+        Calibration, configuration and model, built once (as ``uwrange measure`` on a folder).
+    work : Path
+        Where the frame folders are written (replaced if there).
+    n_frames, repeats : int
+        Frames of the stream; timed passes of each, alternating, after a warm-up pair each.
+    request : MeasureRequest
+        Where the targets come from (default: the model).
+
+    Returns
+    -------
+    dict
+        ``frames``, ``image_size``, ``uwrange_fps`` and ``glue_fps`` (frames over the median
+        pass time), ``speedup`` (their ratio), per pass seconds, and the depth agreement:
+        ``depth_rel_diff_vs_glue`` (per frame, the largest target's (ours - glue) / glue) with
+        its ``max_abs`` and ``median_abs``, and ``frames_without_target``.
+
+    Raises
+    ------
+    DatasetError
+        See :func:`stream_folder`.
+    """
+    folder = work / "stream"
+    if folder.exists():
+        shutil.rmtree(folder)
+    names = stream_folder(scenes, n_frames, folder)
+    first = _pair(scenes[0])
+    left0 = read_image(first[0])
+    # Warm-up: the model session, OpenCV's first-call costs, the page cache.
+    warm = pipeline.measure_pair(left0, read_image(first[1]), request)
+    opencv_glue(left0, read_image(first[1]), pipeline, warm.target_masks)
+    ours_s, glue_s = [], []
+    for k in range(repeats):
+        if progress:
+            progress(f"stream: {n_frames} frames, pass {k + 1}/{repeats}")
+        t, masks, ours = _uwrange_pass(pipeline, folder, request)
+        ours_s.append(t)
+        t, glue = _glue_pass(pipeline, folder, masks)
+        glue_s.append(t)
+    diffs = []
+    for o, g in zip(ours, glue):
+        # The largest target is the first (targets are sorted by area).
+        diffs.append((o[0] - g[0]) / g[0] if o and g and g[0] else math.nan)
+    finite = np.abs([d for d in diffs if math.isfinite(d)])
+    ours_med, glue_med = float(np.median(ours_s)), float(np.median(glue_s))
+    return {"frames": n_frames, "scenes": names,
+            "image_size": [int(left0.shape[1]), int(left0.shape[0])], "repeats": repeats,
+            "uwrange_s": ours_s, "glue_s": glue_s,
+            "uwrange_fps": n_frames / ours_med, "glue_fps": n_frames / glue_med,
+            "speedup": glue_med / ours_med,
+            "depth_rel_diff_vs_glue": diffs,
+            "depth_rel_diff_max_abs": float(finite.max()) if finite.size else math.nan,
+            "depth_rel_diff_median_abs": float(np.median(finite)) if finite.size else math.nan,
+            "frames_without_target": sum(not o for o in ours)}
+
+
+def stream_section(root: Path, calib, config, work: Path, *, n_frames: int = 48, repeats: int = 1,
+                   progress: Progress | None = None) -> dict[str, Any]:
+    """The bench's ``stream`` item: the bundled water scenes (``root/scenes/water_*``) cycled
+    to ``n_frames`` frames, with the in-water calibration ``calib`` and the bundled model
+    (the truth masks when there is no model file: :func:`uwrange.bench.paper._source`).
+
+    Raises
+    ------
+    DatasetError
+        No water scene under ``root/scenes``.
+    """
+    from uwrange.bench.paper import _segmenter_or_none, _source
+
+    scenes = sorted(d for d in (root / "scenes").glob("water_*") if _pair(d) is not None)
+    if not scenes:
+        raise DatasetError(f"expected water_* scene folders under {root / 'scenes'}, found none")
+    segmenter = _segmenter_or_none(config)
+    request = MeasureRequest(source=_source(scenes[0], segmenter))
+    if segmenter is None:
+        scenes = scenes[:1]  # one truth mask fits one scene only
+    return stream_speed(scenes, Pipeline(calib, config, segmenter=segmenter), work,
+                        n_frames=n_frames, repeats=repeats, request=request, progress=progress)
+
+
+def format_stream(row: dict[str, Any]) -> list[str]:
+    """The stream item's lines of the terminal report."""
+    w, h = row["image_size"]
+    return [f"\nStream: {row['frames']} frames from a folder ({w}x{h}), one process, median of "
+            f"{row['repeats']} pass(es) after a warm-up pair",
+            f"uwrange {row['uwrange_fps']:.2f} fps, OpenCV glue {row['glue_fps']:.2f} fps: "
+            f"{row['speedup']:.2f}x; largest target's depth vs the glue: median "
+            f"{100 * row['depth_rel_diff_median_abs']:.3f} %, max "
+            f"{100 * row['depth_rel_diff_max_abs']:.3f} %, "
+            f"{row['frames_without_target']} frame(s) without a target"]
