@@ -52,6 +52,7 @@ def test_stream_speed_measures_every_frame_as_the_glue_does(two_scenes, tmp_path
     request = MeasureRequest(source=TargetSource("mask", mask_path=scenes[0] / "target_mask.png"))
     row = stream_speed(scenes[:1], pipeline, tmp_path, n_frames=4, request=request)
     assert row["frames"] == 4 and row["image_size"] == [320, 240]
+    assert list(tmp_path.iterdir()) == []  # the frame folders are removed afterwards
     assert row["frames_without_target"] == 0 and len(row["depth_rel_diff_vs_glue"]) == 4
     # Same matcher, range and mask as the glue (docs/benchmarks.md: within 0.05 % on the
     # bundled scenes); timings are only checked to be positive and finite.

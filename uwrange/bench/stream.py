@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -106,11 +107,11 @@ def stream_speed(scenes: list[Path], pipeline: Pipeline, work: Path, *, n_frames
     ----------
     scenes : list of Path
         Scene folders (``left.jpg``/``right.jpg`` of the calibrated size), cycled to
-        ``n_frames`` frames in ``work/stream``.
+        ``n_frames`` frames.
     pipeline : Pipeline
         Calibration, configuration and model, built once (as ``uwrange measure`` on a folder).
     work : Path
-        Where the frame folders are written (replaced if there).
+        A folder for the frame folders (a temporary sub-folder, removed afterwards).
     n_frames, repeats : int
         Frames of the stream; timed passes of each, alternating, after a warm-up pair each.
     request : MeasureRequest
@@ -129,23 +130,26 @@ def stream_speed(scenes: list[Path], pipeline: Pipeline, work: Path, *, n_frames
     DatasetError
         See :func:`stream_folder`.
     """
-    folder = work / "stream"
-    if folder.exists():
-        shutil.rmtree(folder)
-    names = stream_folder(scenes, n_frames, folder)
-    first = _pair(scenes[0])
-    left0 = read_image(first[0])
-    # Warm-up: the model session, OpenCV's first-call costs, the page cache.
-    warm = pipeline.measure_pair(left0, read_image(first[1]), request)
-    opencv_glue(left0, read_image(first[1]), pipeline, warm.target_masks)
-    ours_s, glue_s = [], []
-    for k in range(repeats):
-        if progress:
-            progress(f"stream: {n_frames} frames, pass {k + 1}/{repeats}")
-        t, masks, ours = _uwrange_pass(pipeline, folder, request)
-        ours_s.append(t)
-        t, glue = _glue_pass(pipeline, folder, masks)
-        glue_s.append(t)
+    # A fresh folder of links, removed afterwards: nothing of the user's is replaced.
+    work.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix="stream-", dir=work))
+    try:
+        names = stream_folder(scenes, n_frames, folder)
+        first = _pair(scenes[0])
+        left0 = read_image(first[0])
+        # Warm-up: the model session, OpenCV's first-call costs, the page cache.
+        warm = pipeline.measure_pair(left0, read_image(first[1]), request)
+        opencv_glue(left0, read_image(first[1]), pipeline, warm.target_masks)
+        ours_s, glue_s = [], []
+        for k in range(repeats):
+            if progress:
+                progress(f"stream: {n_frames} frames, pass {k + 1}/{repeats}")
+            t, masks, ours = _uwrange_pass(pipeline, folder, request)
+            ours_s.append(t)
+            t, glue = _glue_pass(pipeline, folder, masks)
+            glue_s.append(t)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
     diffs = []
     for o, g in zip(ours, glue):
         # The largest target is the first (targets are sorted by area).

@@ -70,7 +70,9 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, calib_path, use_masks,
     evaluates disparity/depth metrics; on any other folder (Middlebury, KITTI or rendered
     layout) it evaluates the metrics only. With --calib it times your own scenes (one folder
     per pair) against the OpenCV glue. --section lengths measures rendered known lengths
-    (scale bars, fish-like bodies) with uwrange and with the plain OpenCV glue.
+    (scale bars, fish-like bodies) with uwrange and with the plain OpenCV glue;
+    --section stream times a 48-frame folder stream of the water scenes (frames per second,
+    uwrange's sequence path against the glue in one process).
 
     \b
     Examples:
