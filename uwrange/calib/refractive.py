@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -48,6 +48,7 @@ import numpy as np
 
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
+from uwrange.calib.priors import UNDETERMINED_RATIO, HousingPriors
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.calib.zhang import (
     StereoViews,
@@ -70,7 +71,7 @@ from uwrange.optics.refraction import (
 __all__ = ["RefractiveCalibrationResult", "calibrate_refractive", "run_refractive_calibration",
            "format_refractive_summary", "GLOBAL_PARAMETERS", "INTRINSIC_PARAMETERS",
            "PARAMETER_INDEX", "N_GLOBAL", "AdjustmentProblem", "adjust", "reprojection_rms",
-           "parameter_estimates", "rig_of", "lens_parameters", "pnp_poses"]
+           "parameter_estimates", "rig_of", "lens_parameters", "pnp_poses", "covariance"]
 
 _SIDES = ("left", "right")
 #: Per-camera lens parameters of the adjustment (OpenCV's first five distortion terms).
@@ -81,6 +82,7 @@ GLOBAL_PARAMETERS = (
     + tuple(f"{p}_{s}" for s in _SIDES for p in ("d", "t", "tilt_x", "tilt_y"))
     + ("rx", "ry", "rz", "Tx", "Ty", "Tz")
     + tuple(f"{p}_{s}" for s in _SIDES for p in INTRINSIC_PARAMETERS)
+    + ("n_g",)
 )
 #: The public parameter layout: a global parameter's index in the full vector. The full vector
 #: is the :data:`N_GLOBAL` globals, then 6 per view (rotation vector, translation: board to
@@ -90,7 +92,7 @@ N_GLOBAL = len(GLOBAL_PARAMETERS)
 #: Physical ranges (metres, rad), checked on the solution: outside them the views did not
 #: constrain the parameter.
 _BOUNDS = {"n_w": (1.30, 1.40), "d": (0.0, 0.2), "t": (0.0, 0.1), "tilt_x": (-0.35, 0.35),
-           "tilt_y": (-0.35, 0.35)}
+           "tilt_y": (-0.35, 0.35), "n_g": (1.3, 2.0)}
 #: Correlations above this are reported as a trade-off the views cannot resolve.
 CORRELATION_WARN = 0.95
 
@@ -136,6 +138,23 @@ class AdjustmentProblem:
     base: np.ndarray                # full vector (globals then 6 per view)
     in_water: np.ndarray            # (V,) bool: board seen in water (else in air)
     bare_air: bool = False          # the air views were taken with the ports off
+    # Priors (uwrange.calib.priors): full-vector indices, means and standard deviations,
+    # weighted by the corners' noise prior_scale_px so that one prior weighs as one
+    # observation of its sd.
+    prior_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    prior_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    prior_sd: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    prior_scale_px: float = 0.1
+
+    @property
+    def n_data(self) -> int:
+        """Number of corner residuals (the priors' follow them)."""
+        return 2 * self.n_views * self.obj.shape[0] * 2
+
+    def glass(self, g: np.ndarray) -> float:
+        """The glass index: the estimated one when free, else :attr:`glass_index`."""
+        i = PARAMETER_INDEX["n_g"]
+        return float(g[i]) if self.free[i] else self.glass_index
 
     @property
     def n_views(self) -> int:
@@ -170,7 +189,7 @@ class AdjustmentProblem:
             for rows, outer in ported:
                 if rows.any():
                     a[rows] = project_through_port(Xc[rows], normal, g[PARAMETER_INDEX[f"d_{side}"]],
-                                                   g[PARAMETER_INDEX[f"t_{side}"]], self.glass_index, outer)
+                                                   g[PARAMETER_INDEX[f"t_{side}"]], self.glass(g), outer)
             K, D = _camera_matrix(g, side)
             with np.errstate(invalid="ignore", divide="ignore"):
                 xy = a[:, :2] / a[:, 2:3]
@@ -182,8 +201,10 @@ class AdjustmentProblem:
         return out[0], out[1]
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        pl, pr = self.project(self.full(x))
-        return np.concatenate([(pl - self.obs[0]).ravel(), (pr - self.obs[1]).ravel()])
+        full = self.full(x)
+        pl, pr = self.project(full)
+        prior = self.prior_scale_px * (full[self.prior_index] - self.prior_mean) / self.prior_sd
+        return np.concatenate([(pl - self.obs[0]).ravel(), (pr - self.obs[1]).ravel(), prior])
 
     def sparsity(self):
         from scipy.sparse import lil_matrix
@@ -193,10 +214,13 @@ class AdjustmentProblem:
         m = 2 * self.n_views * per_view
         cols = np.flatnonzero(self.free)
         col_of = {int(c): i for i, c in enumerate(cols)}
-        S = lil_matrix((m, len(cols)), dtype=np.int8)
+        S = lil_matrix((m + self.prior_index.size, len(cols)), dtype=np.int8)
+        for row, i in enumerate(self.prior_index):
+            if int(i) in col_of:
+                S[m + row, col_of[int(i)]] = 1
         for k, side in enumerate(_SIDES):
             ports = tuple(f"{p}_{side}" for p in ("d", "t", "tilt_x", "tilt_y"))
-            uses = ["n_w", *ports]
+            uses = ["n_w", "n_g", *ports]
             uses += [f"{p}_{side}" for p in INTRINSIC_PARAMETERS]
             if side == "right":
                 uses += ["rx", "ry", "rz", "Tx", "Ty", "Tz"]
@@ -312,10 +336,25 @@ def adjust(problem: AdjustmentProblem, *, loss: str = "linear", loss_scale_px: f
     if not np.all(np.isfinite(sol.fun)):
         raise CalibrationError("expected the refractive bundle adjustment to converge, got "
                                "non-finite residuals; check the views and the air calibration")
-    m, p = sol.fun.size, sol.x.size
-    s2 = float(sol.fun @ sol.fun) / max(m - p, 1)
+    return sol, covariance(problem, sol)
+
+
+def covariance(problem: AdjustmentProblem, sol) -> np.ndarray:
+    """``(J_d^T J_d / s^2 + J_p^T J_p / s_p^2)^-1`` over the free parameters.
+
+    ``J_d`` is the corners' Jacobian, ``s^2 = |r_d|^2 / (m - p + P)`` their residual variance
+    (``m`` corner residuals, ``p`` free parameters, ``P`` priors), ``J_p`` the priors' rows,
+    whose weight ``s_p`` (:attr:`AdjustmentProblem.prior_scale_px`) makes them
+    ``1/sd`` each: without priors this is ``s^2 (J^T J)^-1``.
+    """
+    m, p, n_prior = problem.n_data, sol.x.size, problem.prior_index.size
+    r = sol.fun[:m]
+    s2 = float(r @ r) / max(m - p + n_prior, 1)
     J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    return sol, np.linalg.pinv(J.T @ J) * s2
+    info = J[:m].T @ J[:m] / s2
+    if n_prior:
+        info += J[m:].T @ J[m:] / problem.prior_scale_px ** 2
+    return np.linalg.pinv(info)
 
 
 def reprojection_rms(res: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -462,6 +501,146 @@ def _init_from_water_zhang(views: StereoViews, n_w: float, port0: FlatPort
     return g, np.concatenate(poses)
 
 
+def _fixed_housing(housing: HousingPriors, glass_thickness_m: float | None,
+                   glass_index: float) -> tuple[float | None, float]:
+    """The fixed glass thickness and index, from ``housing`` where it holds them fixed.
+
+    Raises
+    ------
+    InputError
+        The thickness is given twice (``glass_thickness_m`` and a housing prior).
+    """
+    t = housing.glass_thickness
+    if t is not None and glass_thickness_m is not None:
+        raise InputError(f"expected the glass thickness once, got {glass_thickness_m * 1e3:g} mm "
+                         f"and a housing prior of {t.value * 1e3:g} mm")
+    if t is not None and t.fixed:
+        glass_thickness_m = t.value
+    if housing.glass_index is not None:
+        glass_index = housing.glass_index.value
+    return glass_thickness_m, float(glass_index)
+
+
+def _prior_terms(housing: HousingPriors, air: StereoCalibration | None, air_lens_sd: dict | None,
+                 free: np.ndarray) -> dict:
+    """The prior rows (:class:`AdjustmentProblem` keywords) of the free parameters: the
+    housing's toleranced values and, with ``air``, its lenses at ``air_lens_sd``."""
+    rows = []
+    for key, prior in (("d", housing.port_distance), ("t", housing.glass_thickness)):
+        if prior is not None and not prior.fixed:
+            rows += [(f"{key}_{side}", prior.value, prior.sd) for side in _SIDES]
+    if housing.glass_index is not None and not housing.glass_index.fixed:
+        rows.append(("n_g", housing.glass_index.value, housing.glass_index.sd))
+    if air is not None:
+        g = lens_parameters(air)
+        rows += [(f"{p}_{side}", float(g[PARAMETER_INDEX[f"{p}_{side}"]]), float(air_lens_sd[p]))
+                 for side in _SIDES for p in INTRINSIC_PARAMETERS]
+    rows = [r for r in rows if free[PARAMETER_INDEX[r[0]]]]
+    if not rows:
+        return {}
+    return {"prior_index": np.array([PARAMETER_INDEX[n] for n, _, _ in rows]),
+            "prior_mean": np.array([m for _, m, _ in rows], float),
+            "prior_sd": np.array([sd for _, _, sd in rows], float)}
+
+
+def _bound(i: int) -> tuple[float, float]:
+    """Physical range (:data:`_BOUNDS`) of global parameter ``i``; unbounded if none."""
+    name = GLOBAL_PARAMETERS[i]
+    return _BOUNDS.get(name, _BOUNDS.get(name.rsplit("_", 1)[0], (-np.inf, np.inf)))
+
+
+def _outside(full: np.ndarray, free: np.ndarray) -> list[int]:
+    """Free global parameters outside their physical range (:data:`_BOUNDS`)."""
+    return [int(i) for i in np.flatnonzero(free[:N_GLOBAL])
+            if not _bound(int(i))[0] <= full[i] <= _bound(int(i))[1]]
+
+
+def _staged_start(problem: AdjustmentProblem, starts_m: tuple[float, ...]
+                  ) -> tuple[AdjustmentProblem, list[str]]:
+    """First stage: the lenses, the glass and the tilts held, the port distances, n_w, the
+    extrinsics and the poses adjusted, from each start distance until one ends inside the
+    physical range. Returns the problem started from that solution (weighing its priors
+    by that stage's corner noise) and a note.
+
+    The lenses held, d is seen through the caustic without the lens' trade-offs, so this
+    stage lands near the physical solution where a start at a wrong d lets the full
+    adjustment wander (docs/refractive-calibration.md).
+    """
+    stage = problem.free.copy()
+    held = [f"{p}_{s}" for s in _SIDES for p in INTRINSIC_PARAMETERS + ("t", "tilt_x", "tilt_y")]
+    for name in held + ["n_g"]:
+        stage[PARAMETER_INDEX[name]] = False
+    if not any(stage[PARAMETER_INDEX[f"d_{s}"]] for s in _SIDES):
+        return problem, []
+    tried = []
+    for d in starts_m:
+        base = problem.base.copy()
+        for side in _SIDES:
+            if problem.free[PARAMETER_INDEX[f"d_{side}"]]:
+                base[PARAMETER_INDEX[f"d_{side}"]] = d
+        first = replace(problem, free=stage, base=base)
+        sol, _ = adjust(first)
+        full = first.full(sol.x)
+        tried.append(d)
+        if not _outside(full, stage):
+            r = sol.fun[:first.n_data]
+            s_px = float(np.sqrt(r @ r / max(r.size - sol.x.size, 1)))
+            note = (f"staged solve: port distances and n_w first with the lenses held (start "
+                    f"d {d * 1e3:g} mm" + (f", after {len(tried) - 1} start(s) that left the "
+                                             f"physical range" if len(tried) > 1 else "") + ")")
+            return replace(problem, base=full, prior_scale_px=max(s_px, 0.02)), [note]
+    return problem, [f"staged solve: no start ({', '.join(f'{d * 1e3:g}' for d in tried)} mm) "
+                     "stayed in the physical range with the lenses held; adjusted from the "
+                     "first"]
+
+
+def _prior_notes(problem: AdjustmentProblem, estimates: dict) -> list[str]:
+    """Which toleranced quantities the views determined and which their prior held."""
+    notes, lens = [], []
+    for i, mean, sd in zip(problem.prior_index, problem.prior_mean, problem.prior_sd):
+        name = GLOBAL_PARAMETERS[int(i)]
+        value, std = estimates[name]
+        if name.split("_")[0] in INTRINSIC_PARAMETERS:
+            lens.append((std or 0.0) / sd)
+            continue
+        held = std is not None and std > UNDETERMINED_RATIO * sd
+        notes.append(f"{name} {_physical(name, value)} +- {_physical(name, std or 0.0)} against "
+                     f"its prior {_physical(name, mean)} +- {_physical(name, sd)}: "
+                     + ("not determined by the views, held at its prior (its width is in the "
+                        "standard deviations)" if held else "determined by the views"))
+    if lens:
+        notes.append(f"lens models re-fitted with the air calibration as a prior; the water "
+                     f"views narrowed their tolerances to {min(lens):.2f}-{max(lens):.2f} of "
+                     "the prior's")
+    return notes
+
+
+def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_bare: bool,
+             housing: HousingPriors, glass_thickness_m, water_index) -> str:
+    """The message of a solution outside the physical range: what was wrong, and which input
+    would make the adjustment work."""
+    got = ", ".join(f"{GLOBAL_PARAMETERS[i]} = {_physical(GLOBAL_PARAMETERS[i], full[i])} "
+                    f"(range {_physical(GLOBAL_PARAMETERS[i], _bound(i)[0])} to "
+                    f"{_physical(GLOBAL_PARAMETERS[i], _bound(i)[1])})" for i in outside)
+    fixes = []
+    if water_index is not None:
+        fixes.append(f"the given --water-index {water_index:g} may be wrong (leave it out to "
+                     "estimate it)")
+    if glass_thickness_m is None and housing.glass_thickness is None:
+        fixes.append("give the glass thickness from the housing's datasheet "
+                     "(--glass-thickness 8mm, or 8mm+-0.5mm): d and t are told apart only by "
+                     "the caustic")
+    if housing.port_distance is None:
+        fixes.append("give the port distance with its tolerance (--port-distance 10mm+-3mm)")
+    if air_views is None or not air_views_bare:
+        fixes.append("add board views in air with the ports off (--air-views DIR "
+                     "--air-views-bare): held or through-port lenses' small errors at the image "
+                     "edges move d by millimetres")
+    fixes.append("add tilted water views with the board near the image corners")
+    return (f"expected physical port and water values, got {got}; to make it work: "
+            + "; ".join(fixes))
+
+
 def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = None,
                          air_views: StereoViews | None = None, air_views_bare: bool = False,
                          water_index: float | None = None, glass_thickness_m: float | None = None,
@@ -469,7 +648,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                          estimate_extrinsics: bool = True, initial_distance_m: float = 0.010,
                          initial_thickness_m: float = 0.010, initial_water_index: float = 1.337,
                          loss: str = "linear", loss_scale_px: float = 0.3,
-                         alpha: float = 0.0, source: str = "uwrange calibrate --refractive"
+                         alpha: float = 0.0, source: str = "uwrange calibrate --refractive",
+                         housing: HousingPriors | None = None, air_lens_sd: dict | None = None,
+                         extra_starts_m: tuple[float, ...] = (0.003, 0.03)
                          ) -> RefractiveCalibrationResult:
     """Estimate the flat ports (and n_w) of a stereo rig from in-water board views.
 
@@ -510,6 +691,19 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         Rectification free scaling.
     source : str, optional
         Recorded in the calibration.
+    housing : HousingPriors, optional
+        The datasheet's port distance, glass thickness and glass index: each fixed (a
+        :class:`~uwrange.calib.priors.Prior` without ``sd``) or a weighted prior
+        (:mod:`uwrange.calib.priors`); a fixed thickness is ``glass_thickness_m``, a fixed
+        index ``glass_index`` (give either, not both).
+    air_lens_sd : dict, optional
+        With ``air`` and no ``air_views``: the air calibration's lenses become priors of these
+        standard deviations (``{"fx": px, ..., "k3": ...}``, keys of
+        :data:`INTRINSIC_PARAMETERS`; e.g. :data:`~uwrange.calib.priors.DEFAULT_LENS_SD`)
+        and are re-fitted with the water views, instead of held exact (None).
+    extra_starts_m : tuple of float, optional
+        Further port distances to start the first stage from when the first start ends
+        outside the physical range.
 
     Returns
     -------
@@ -547,14 +741,22 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     if len(views.names) < 3:
         raise CalibrationError(f"expected at least 3 in-water views with the board in both "
                                f"images, got {len(views.names)}; take more views")
+    if air_lens_sd is not None and set(air_lens_sd) != set(INTRINSIC_PARAMETERS):
+        raise InputError(f"expected lens tolerances for {', '.join(INTRINSIC_PARAMETERS)}, got "
+                         f"{', '.join(sorted(air_lens_sd))}")
     if air is not None and tuple(air.image_size) != tuple(views.image_size):
         raise InputError(f"expected the air calibration's image size {air.image_size}, got "
                          f"views of {views.image_size}")
     for set_views in (views,) if air_views is None else (views, air_views):
         _check_corners(set_views)
+    housing = HousingPriors() if housing is None else housing
+    glass_thickness_m, glass_index = _fixed_housing(housing, glass_thickness_m, glass_index)
     n_w0 = initial_water_index if water_index is None else float(water_index)
     t0 = initial_thickness_m if glass_thickness_m is None else float(glass_thickness_m)
-    port0 = FlatPort(initial_distance_m, t0, glass_index)
+    if housing.glass_thickness is not None and glass_thickness_m is None:
+        t0 = housing.glass_thickness.value
+    d0 = initial_distance_m if housing.port_distance is None else housing.port_distance.value
+    port0 = FlatPort(d0, t0, glass_index)
     if air is None and air_views is not None:
         air = calibrate_views(air_views, medium="air", prune_k=None, min_views=3).calibration
         air_from_views = True
@@ -575,19 +777,23 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         in_water = np.concatenate([in_water, np.zeros(len(air_views.names), bool)])
         all_left += list(air_views.left_px)
         all_right += list(air_views.right_px)
-    lenses_free = air is None or air_views is not None
+    lens_prior = air is not None and air_views is None and air_lens_sd is not None
+    lenses_free = air is None or air_views is not None or lens_prior
     g[PARAMETER_INDEX["n_w"]] = n_w0
+    g[PARAMETER_INDEX["n_g"]] = glass_index
     for side in _SIDES:
-        g[PARAMETER_INDEX[f"d_{side}"]] = initial_distance_m
+        g[PARAMETER_INDEX[f"d_{side}"]] = d0
         g[PARAMETER_INDEX[f"t_{side}"]] = t0
     base = np.concatenate([g, poses])
     free = np.ones(base.size, bool)
-    fixed = set()
+    fixed = {"n_g"} if housing.glass_index is None or housing.glass_index.fixed else set()
     if water_index is not None:
         fixed.add("n_w")
     for side in _SIDES:
         if glass_thickness_m is not None:
             fixed.add(f"t_{side}")
+        if housing.port_distance is not None and housing.port_distance.fixed:
+            fixed.add(f"d_{side}")
         if not estimate_tilt:
             fixed.update({f"tilt_x_{side}", f"tilt_y_{side}"})
         if not lenses_free:
@@ -596,11 +802,18 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         fixed.update({"rx", "ry", "rz", "Tx", "Ty", "Tz"})
     for name in fixed:
         free[PARAMETER_INDEX[name]] = False
+    priors = _prior_terms(housing, air if lens_prior else None, air_lens_sd, free)
     obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
                 for corners in (all_left, all_right))
-    problem = AdjustmentProblem(views.board.object_points(np.float64), obs, float(glass_index), free, base,
-                       in_water, bare_air=air_views_bare)
+    problem = AdjustmentProblem(views.board.object_points(np.float64), obs, float(glass_index), free,
+                       base, in_water, bare_air=air_views_bare, **priors)
+    problem, stage_notes = _staged_start(problem, (d0,) + tuple(extra_starts_m))
     sol, cov = adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
+    # The priors weigh by the corners' noise: re-weigh once if the first stage misjudged it.
+    s_px = float(np.sqrt(np.mean(sol.fun[:problem.n_data] ** 2)))
+    if priors and abs(s_px / problem.prior_scale_px - 1.0) > 0.3:
+        problem = replace(problem, base=problem.full(sol.x), prior_scale_px=s_px)
+        sol, cov = adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
     full = problem.full(sol.x)
     free_idx = np.flatnonzero(free)
     gfree = [i for i in free_idx if i < N_GLOBAL]
@@ -616,29 +829,23 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         for b in range(a + 1, len(gnames)):
             if abs(corr[a, b]) >= CORRELATION_WARN:
                 correlations[(gnames[a], gnames[b])] = float(corr[a, b])
-    lo = np.full(base.size, -np.inf)
-    hi = np.full(base.size, np.inf)
-    for name, i in PARAMETER_INDEX.items():
-        key = name if name in _BOUNDS else name.rsplit("_", 1)[0]
-        if key in _BOUNDS:
-            lo[i], hi[i] = _BOUNDS[key]
-    outside = [i for i in np.flatnonzero(free[:N_GLOBAL]) if not lo[i] <= full[i] <= hi[i]]
+    outside = _outside(full, free)
     if outside:
-        got = ", ".join(f"{GLOBAL_PARAMETERS[i]} = {_physical(GLOBAL_PARAMETERS[i], full[i])} "
-                        f"(range {_physical(GLOBAL_PARAMETERS[i], lo[i])} to "
-                        f"{_physical(GLOBAL_PARAMETERS[i], hi[i])})" for i in outside)
-        raise CalibrationError(
-            f"expected physical port and water values, got {got}: a given --water-index or "
-            "--glass-thickness may be wrong (leave it out to estimate it), or the views do not "
-            "constrain the port: add tilted views near the image corners")
+        raise CalibrationError(_refusal(full, outside, air=air, air_views=air_views,
+                                        air_views_bare=air_views_bare, housing=housing,
+                                        glass_thickness_m=glass_thickness_m,
+                                        water_index=water_index))
     notes = _notes(None if air_from_views else air, air_views, water_index, glass_thickness_m,
-                   estimate_tilt, estimate_extrinsics, correlations, air_views_bare=air_views_bare)
+                   estimate_tilt, estimate_extrinsics, correlations, air_views_bare=air_views_bare,
+                   lens_prior=lens_prior, housing=housing)
+    notes += stage_notes + _prior_notes(problem, estimates)
     # Residuals and the calibration.
-    res_all = sol.fun.reshape(2, in_water.size, -1, 2)
+    res_all = sol.fun[:problem.n_data].reshape(2, in_water.size, -1, 2)
     per_view, rms = reprojection_rms(res_all[:, in_water])
     if air_views is not None:
         rms["air_stereo"] = float(np.sqrt(np.mean(np.sum(res_all[:, ~in_water] ** 2, axis=3))))
     gfull = full[:N_GLOBAL]
+    glass_index = problem.glass(gfull)
     ports = {side: FlatPort(float(gfull[PARAMETER_INDEX[f"d_{side}"]]), float(gfull[PARAMETER_INDEX[f"t_{side}"]]),
                             glass_index,
                             tuple(port_normal_from_tilt(gfull[PARAMETER_INDEX[f"tilt_x_{side}"]],
@@ -682,12 +889,16 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
 
 
 def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extrinsics,
-           correlations, *, air_views_bare=False) -> list[str]:
+           correlations, *, air_views_bare=False, lens_prior=False, housing=None) -> list[str]:
+    housing = HousingPriors() if housing is None else housing
     notes = []
     if air_views is not None:
         notes.append(f"lens models estimated jointly with {len(air_views.names)} air views "
                      + ("of the bare lenses (ports off)" if air_views_bare
                         else "through the same ports"))
+    elif air is not None and lens_prior:
+        notes.append("lens models (K, dist) started from the air calibration and re-fitted "
+                     "with it as a prior (tolerances: the note below)")
     elif air is not None:
         # The covariance treats the fixed lenses as exact: with a bare-lens calibration a
         # 0.07 % error in f moved d by 1 mm against a stated 0.56 mm (docs/refractive-calibration.md).
@@ -701,14 +912,15 @@ def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extri
     if thickness is not None:
         notes.append(f"glass thickness fixed at {thickness * 1e3:.2f} mm (d and t trade off "
                      "through Delta = (n_w-1) d + (n_w/n_g-1) t; only the caustic separates them)")
-    else:
+    elif housing.glass_thickness is None:
         notes.append("glass thickness estimated: d and t are told apart only by the caustic, "
                      "expect a strong d-t correlation; give --glass-thickness when known")
     if not estimate_tilt:
         notes.append("ports assumed aligned (tilt not estimated)")
     if not estimate_extrinsics:
         notes.append("extrinsics R, T fixed from the air calibration")
-    notes.append("glass index fixed (not observable)")
+    if housing.glass_index is None or housing.glass_index.fixed:
+        notes.append("glass index fixed (not observable)")
     for (a, b), rho in correlations.items():
         notes.append(f"{a} and {b} are strongly correlated (rho {rho:+.3f}): the views do not "
                      "separate them")

@@ -38,8 +38,9 @@ from uwrange.synth.scenes import PipeSceneSpec
 __all__ = ["synth"]
 
 
-def _rig(medium: str, water_index: float, width: int, height: int, *, bare: bool = False):
-    rig = default_rig((width, height))
+def _rig(medium: str, water_index: float, width: int, height: int, *, bare: bool = False,
+         rig_file=None):
+    rig = default_rig((width, height)) if rig_file is None else rig_file.scaled((width, height))
     if bare:  # the cameras out of their housings: the lenses alone (``--air-calib``'s input)
         rig = replace(rig, port_left=None, port_right=None)
     return rig if medium == "air" else rig.in_medium(water_index)
@@ -52,9 +53,24 @@ _size_options = [
                  help="Image height in px."),
     # A Quantity, not click.FloatRange: FloatRange lets a NaN through (NaN < 1.0 is False).
     click.option("--water-index", type=Quantity("a medium index", "", 1.0, 1.8),
-                 default=WATER_INDEX,
-                 show_default=True, help="Refractive index of the water."),
+                 default=None, help=f"Refractive index of the water [default: the --rig "
+                                    f"file's, else {WATER_INDEX:g}]."),
+    click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+                 help="Rig description (YAML: focal_px, principal_point, distortion k1 k2 k3 "
+                      "p1 p2, baseline_m, port_distance_m, glass_thickness_m, glass_index, "
+                      "water_index; docs/synth.md) instead of the bundled rig."),
 ]
+
+
+def _rig_and_water(rig_path, water_index, width, height):
+    """(rig from --rig or None, water index): --water-index, else the file's, else the default.
+    """
+    if rig_path is None:
+        return None, WATER_INDEX if water_index is None else water_index
+    from uwrange.synth.rig import read_rig_spec
+
+    rig, file_water = read_rig_spec(rig_path)
+    return rig, file_water if water_index is None else water_index
 
 
 def _with_size_options(fn):
@@ -72,7 +88,8 @@ def synth() -> None:
 
 @synth.command("calib", epilog=examples(
     "uwrange synth calib my_calib --medium water --views 23",
-    "uwrange synth calib bare_air --medium air --bare"))
+    "uwrange synth calib bare_air --medium air --bare",
+    "uwrange synth calib rig2_water --rig rig2.yaml --views 16"))
 @guarded(whole_folder=True)
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--medium", type=click.Choice(["air", "water"]), default="water", show_default=True)
@@ -84,7 +101,7 @@ def synth() -> None:
                    "before the housing goes on: the lens for `calibrate --air-calib`).")
 @_with_size_options
 def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height,
-              water_index) -> None:
+              water_index, rig_path) -> None:
     """Render a checkerboard calibration set (stereo views + truth.json) into OUT_DIR."""
     from uwrange.calib.board import BoardSpec, parse_corners, parse_length
 
@@ -93,7 +110,8 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height
                                "works in air: add --medium air")
     cols, rows = parse_corners(corners)
     board = BoardSpec(cols, rows, parse_length(square))
-    rig = _rig(medium, water_index, width, height, bare=bare)
+    rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
+    rig = _rig(medium, water_index, width, height, bare=bare, rig_file=rig_file)
     with click.progressbar(length=views, label="rendering views", file=click.get_text_stream("stderr")) as bar:
         write_calibration_set(out_dir, rig, board=board, n_views=views, seed=seed,
                               progress=lambda _label: bar.update(1))
@@ -114,16 +132,20 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height
               help="Where the pipe appears: fractions of width,height of the left image.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @_with_size_options
-def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_index) -> None:
+def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_index,
+              rig_path) -> None:
     """Render a pipe target scene (pair + depth, ids, mask, truth.json) into OUT_DIR."""
     spec = PipeSceneSpec(distance_m, water, aim_px=aim_px, seed=seed)
-    rig = _rig("air" if water == "air" else "water", water_index, width, height)
+    rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
+    rig = _rig("air" if water == "air" else "water", water_index, width, height,
+               rig_file=rig_file)
     write_scene(out_dir, rig, spec)
     click.echo(f"wrote scene ({water}, {distance_m:g} m) to {out_dir}")
 
 
 @synth.command("dataset", epilog=examples(
-    "uwrange synth dataset --force calib_copy"))
+    "uwrange synth dataset --force calib_copy",
+    "uwrange synth dataset other_rig --rig rig.yaml --views 16"))
 @guarded()
 @click.argument("root", type=click.Path(file_okay=False, path_type=Path),
                 callback=output_folder)
@@ -131,14 +153,22 @@ def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_ind
 @click.option("--scene", "scenes", multiple=True, type=click.Choice(sorted(BUNDLED_SCENES)),
               help="Only these bundled scenes (repeatable); default all.")
 @click.option("--no-calibration", is_flag=True, help="Skip the air/water calibration sets.")
-def dataset_cmd(root, views, scenes, no_calibration) -> None:
-    """Regenerate the bundled calib_data (air/, water/, scenes/) deterministically."""
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help="Render this rig description (as `synth calib --rig`) instead of the "
+                   "bundled rig; air_bare/ (the lenses without ports) is added.")
+def dataset_cmd(root, views, scenes, no_calibration, rig_path) -> None:
+    """Regenerate the bundled calib_data (air/, water/, scenes/) deterministically.
+
+    With --rig, the same layout for another rig (and air_bare/, its bare-lens views).
+    """
+    rig_file, water_index = _rig_and_water(rig_path, None, 0, 0)
     names = list(scenes) or list(BUNDLED_SCENES)
-    total = (0 if no_calibration else 2 * views) + len(names)
+    total = (0 if no_calibration else (2 if rig_path is None else 3) * views) + len(names)
     with click.progressbar(length=total, label="rendering calib_data",
                            file=click.get_text_stream("stderr")) as bar:
         build_calib_data(root, n_views=views, scenes=names, calibration=not no_calibration,
-                         progress=lambda _label: bar.update(1))
+                         progress=lambda _label: bar.update(1), rig=rig_file,
+                         water_index=water_index)
     click.echo(f"wrote {root}")
 
 
@@ -173,7 +203,7 @@ def _kinds(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str,
               help="Seed of lengths, rolls and positions (another seed: a held-out set).")
 @_with_size_options
 def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, width, height,
-                water_index) -> None:
+                water_index, rig_path) -> None:
     """Render scenes of objects of known length (pairs + truth.json with the end points).
 
     Each OUT_DIR/<kind>_<distance>/ has left.jpg, right.jpg, depth.png, ids.png,
@@ -186,7 +216,8 @@ def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, width, hei
       uwrange synth lengths held_out --distance 1,3 --kind bar --seed 7
     """
     specs = length_set_specs(distances_m, kinds, angles_deg, water, seed)
-    rig = _rig("water", water_index, width, height)
+    rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
+    rig = _rig("water", water_index, width, height, rig_file=rig_file)
     with click.progressbar(length=len(specs), label="rendering length scenes",
                            file=click.get_text_stream("stderr")) as bar:
         write_length_set(out_dir, rig, specs, progress=lambda _label: bar.update(1))

@@ -12,6 +12,7 @@ Layouts (read back by :mod:`uwrange.bench.datasets`):
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from collections.abc import Callable
 from pathlib import Path
 
@@ -218,19 +219,26 @@ def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, sup
 
 
 def build_calib_data(root: str | Path, *, n_views: int = 23, scenes: list[str] | None = None,
-                     calibration: bool = True, progress: Progress | None = None) -> Path:
+                     calibration: bool = True, progress: Progress | None = None,
+                     rig: StereoRig | None = None, water_index: float = WATER_INDEX) -> Path:
     """Regenerate the bundled ``calib_data`` deterministically (``make data``).
 
     Writes ``air/`` and ``water/`` calibration sets of the same rig and ports (board 10x7 inner
     corners, 22 mm squares, water index :data:`WATER_INDEX`) and ``scenes/<name>/`` for
-    :data:`BUNDLED_SCENES` (or the subset ``scenes``).
+    :data:`BUNDLED_SCENES` (or the subset ``scenes``). With ``rig`` (in air, ports on; e.g.
+    :func:`uwrange.synth.rig.read_rig_spec`), that rig in ``water_index`` instead, and
+    ``air_bare/``: its lenses without the ports (seed 3).
     """
     root = Path(root)
-    rig_air = default_rig()
-    rig_water = rig_air.in_medium(WATER_INDEX)
+    rig_air = default_rig() if rig is None else rig.in_medium(1.0)
+    rig_water = rig_air.in_medium(water_index)
     if calibration:
         write_calibration_set(root / "air", rig_air, n_views=n_views, seed=1, progress=progress)
         write_calibration_set(root / "water", rig_water, n_views=n_views, seed=2, progress=progress)
+        if rig is not None:
+            write_calibration_set(root / "air_bare", replace(rig_air, port_left=None,
+                                                             port_right=None),
+                                  n_views=n_views, seed=3, progress=progress)
     names = list(BUNDLED_SCENES) if scenes is None else scenes
     for name in names:
         if name not in BUNDLED_SCENES:

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from uwrange.errors import InputError
+from uwrange.errors import InputError, os_error
 from uwrange.optics.camera import (
     normalised_to_pixels,
     normalised_to_rays,
@@ -19,7 +19,8 @@ from uwrange.optics.camera import (
 )
 from uwrange.optics.refraction import FlatPort, project_to_air, trace_to_water
 
-__all__ = ["CameraIntrinsics", "StereoRig", "default_rig", "rig_from_dict", "subpixel_offsets"]
+__all__ = ["CameraIntrinsics", "StereoRig", "default_rig", "rig_from_dict", "rig_from_spec",
+           "read_rig_spec", "subpixel_offsets"]
 
 
 @dataclass(frozen=True)
@@ -245,6 +246,127 @@ def default_rig(image_size: tuple[int, int] = (1280, 960), *, medium_index: floa
     port = FlatPort(0.005, 0.008, 1.52) if with_ports else None
     rig = StereoRig(left, right, R, T, port, port, float(medium_index), name="uwrange-default-1280x960")
     return rig if tuple(image_size) == base_size else rig.scaled(tuple(image_size))
+
+
+#: Keys of a rig description (:func:`rig_from_spec`); ``right`` may override the lens keys.
+RIG_SPEC_KEYS = ("name", "image_size", "focal_px", "principal_point", "distortion", "baseline_m",
+                 "rotation_rad", "port_distance_m", "glass_thickness_m", "glass_index",
+                 "water_index", "right")
+_LENS_KEYS = ("focal_px", "principal_point", "distortion")
+_DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
+
+
+def _spec_number(data: dict, key: str, default: float, lo: float, hi: float) -> float:
+    value = data.get(key, default)
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"expected a number for rig key {key!r}, got {value!r}") from None
+    if not (np.isfinite(value) and lo <= value <= hi):
+        raise InputError(f"expected rig key {key!r} in [{lo:g}, {hi:g}], got {value!r}")
+    return value
+
+
+def _spec_numbers(data: dict, key: str, default, count: int) -> np.ndarray:
+    value = data.get(key, default)
+    value = [value] * count if np.isscalar(value) and count > 1 else value
+    try:
+        arr = np.asarray(value, dtype=np.float64).reshape(count)
+    except (TypeError, ValueError):
+        raise InputError(f"expected {count} numbers for rig key {key!r}, got {value!r}") from None
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"expected finite numbers for rig key {key!r}, got {value!r}")
+    return arr
+
+
+def _spec_lens(data: dict, size: tuple[int, int]) -> CameraIntrinsics:
+    fx, fy = _spec_numbers(data, "focal_px", None, 2)
+    if not (fx > 0 and fy > 0):
+        raise InputError(f"expected a positive focal_px, got {data.get('focal_px')!r}")
+    cx, cy = _spec_numbers(data, "principal_point", [(size[0] - 1) / 2, (size[1] - 1) / 2], 2)
+    dist = data.get("distortion", {}) or {}
+    if not isinstance(dist, dict) or set(dist) - set(_DISTORTION_KEYS):
+        raise InputError(f"expected distortion as a mapping of {', '.join(_DISTORTION_KEYS)}, "
+                         f"got {dist!r}")
+    D = np.array([_spec_number(dist, k, 0.0, -10.0, 10.0) for k in _DISTORTION_KEYS])
+    return CameraIntrinsics(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), D, size)
+
+
+def rig_from_spec(data: dict) -> StereoRig:
+    """A rig from a short description (the ``synth --rig`` file), in air, ports on.
+
+    Parameters
+    ----------
+    data : dict
+        ``focal_px`` (one number or ``[fx, fy]``, required), ``image_size`` ``[w, h]``
+        (default 1280x960), ``principal_point`` ``[cx, cy]`` (default the image centre),
+        ``distortion`` ``{k1, k2, k3, p1, p2}`` (default 0), ``baseline_m`` (default 0.06;
+        the right camera at ``+x``), ``rotation_rad`` ``[rx, ry, rz]`` (Rodrigues vector of
+        ``R``, default 0), ``port_distance_m`` (default 0.005), ``glass_thickness_m`` (default
+        0.008), ``glass_index`` (default 1.52), ``water_index`` (default 1.34, the index of
+        :meth:`StereoRig.in_medium` for water renders), ``name``, and ``right``: the lens keys
+        of the right camera where they differ from the left's.
+
+    Returns
+    -------
+    StereoRig
+        ``medium_index`` 1.0; ``rig_water_index(data)`` gives the water.
+
+    Raises
+    ------
+    InputError
+        An unknown key, a missing focal length or a value out of range.
+    """
+    if not isinstance(data, dict):
+        raise InputError(f"expected a rig description (a mapping), got {type(data).__name__}")
+    unknown = set(data) - set(RIG_SPEC_KEYS)
+    if unknown:
+        raise InputError(f"expected rig keys from {', '.join(RIG_SPEC_KEYS)}, got "
+                         f"{', '.join(sorted(unknown))}")
+    if "focal_px" not in data:
+        raise InputError("expected focal_px in the rig description, got none")
+    w, h = (int(v) for v in _spec_numbers(data, "image_size", [1280, 960], 2))
+    if w < 16 or h < 16:
+        raise InputError(f"expected an image_size of at least 16x16 px, got {w}x{h}")
+    left = _spec_lens(data, (w, h))
+    right_over = data.get("right", {}) or {}
+    if not isinstance(right_over, dict) or set(right_over) - set(_LENS_KEYS):
+        raise InputError(f"expected right as a mapping of {', '.join(_LENS_KEYS)}, got "
+                         f"{right_over!r}")
+    right = _spec_lens({**{k: data[k] for k in _LENS_KEYS if k in data}, **right_over}, (w, h))
+    baseline = _spec_number(data, "baseline_m", 0.06, MIN_BASELINE_M, 2.0)
+    R = _rotation(*_spec_numbers(data, "rotation_rad", [0.0, 0.0, 0.0], 3))
+    port = FlatPort(_spec_number(data, "port_distance_m", 0.005, 0.0, 0.2),
+                    _spec_number(data, "glass_thickness_m", 0.008, 0.0, 0.1),
+                    _spec_number(data, "glass_index", 1.52, 1.3, 2.0))
+    rig_water_index(data)
+    return StereoRig(left, right, R, -R @ np.array([baseline, 0.0, 0.0]), port, port, 1.0,
+                     name=str(data.get("name", "rig")))
+
+
+def rig_water_index(data: dict) -> float:
+    """The ``water_index`` of a rig description (default 1.34, the bundled water)."""
+    return _spec_number(data, "water_index", 1.34, 1.0, 1.8)
+
+
+def read_rig_spec(path) -> tuple[StereoRig, float]:
+    """``(rig in air, water index)`` of a rig description file (YAML or JSON).
+
+    Raises
+    ------
+    InputError
+        The file cannot be read or parsed, or :func:`rig_from_spec` refuses it.
+    """
+    import yaml
+
+    try:
+        data = yaml.safe_load(open(path, encoding="utf-8").read())
+    except OSError as exc:
+        raise os_error(exc, "reading", path) from exc
+    except yaml.YAMLError as exc:
+        raise InputError(f"expected a YAML rig file, got one that does not parse: {path} "
+                         f"({str(exc).splitlines()[0]})") from None
+    return rig_from_spec(data), rig_water_index(data)
 
 
 def subpixel_offsets(samples_per_axis: int) -> np.ndarray:
