@@ -61,7 +61,7 @@ class HousingPriors:
 _PM = re.compile(r"^(.*?)\s*(?:\+-|\+/-|±)\s*(.*)$")
 
 
-def parse_prior(text: str, parse_value) -> Prior:
+def parse_prior(text: str, parse_value, parse_sd=None) -> Prior:
     """``"10mm+-3mm"`` (also ``+/-``, ``±``) or ``"10mm"`` into a :class:`Prior`.
 
     Parameters
@@ -69,6 +69,9 @@ def parse_prior(text: str, parse_value) -> Prior:
     text : str
     parse_value : callable
         Converts one part (``"10mm"``) into a number, raising :class:`InputError`.
+    parse_sd : callable, optional
+        Converts the tolerance (default ``parse_value``): a tolerance need not lie in the
+        value's range.
 
     Raises
     ------
@@ -78,7 +81,8 @@ def parse_prior(text: str, parse_value) -> Prior:
     match = _PM.match(str(text).strip())
     if match is None:
         return Prior(float(parse_value(str(text).strip())))
-    value, sd = parse_value(match.group(1)), parse_value(match.group(2))
+    value = parse_value(match.group(1))
+    sd = (parse_value if parse_sd is None else parse_sd)(match.group(2))
     if not sd > 0:
         raise InputError(f"expected a positive tolerance after +-, got {text!r}")
     return Prior(float(value), float(sd))

@@ -937,7 +937,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                side_by_side: bool = False, frame_glob: str = "*",
                                estimate_tilt: bool = True,
                                progress: Callable[[int, int], None] | None = None,
-                               workers: int = 1) -> RefractiveCalibrationResult:
+                               workers: int = 1, housing: HousingPriors | None = None,
+                               air_lens_sd: dict | None = None) -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
     Everything is computed before the file is written (atomically).
@@ -955,7 +956,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
         (adjusted jointly, lens models estimated; see :func:`calibrate_refractive`).
     air_views_bare : bool, optional
         The ``air_views`` were taken with the ports off (see :func:`calibrate_refractive`).
-    water_index, glass_thickness_m, glass_index, estimate_tilt
+    water_index, glass_thickness_m, glass_index, estimate_tilt, housing, air_lens_sd
         See :func:`calibrate_refractive`.
 
     Returns
@@ -975,7 +976,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     result = calibrate_refractive(
         views, air=air, air_views=dry, air_views_bare=air_views_bare, water_index=water_index,
         glass_thickness_m=glass_thickness_m,
-        glass_index=glass_index, estimate_tilt=estimate_tilt,
+        glass_index=glass_index, estimate_tilt=estimate_tilt, housing=housing,
+        air_lens_sd=air_lens_sd,
         source=f"uwrange calibrate {Path(folder).name} --refractive "
                f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
     write_calibration(result.calibration, output)

@@ -24,9 +24,11 @@ from uwrange.calib.zhang import (
 from uwrange.cli.options import (
     GLASS_INDEX,
     JOBS,
+    GLASS_THICKNESS,
     PORT_DISTANCE,
     Count,
     Quantity,
+    Toleranced,
     board_options,
     echo_json,
     examples,
@@ -96,7 +98,13 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="With --medium water: estimate the flat ports (distance, tilt), the water "
                    "index and the extrinsics by refractive bundle adjustment (model raytrace).")
 @click.option("--air-calib", type=click.Path(dir_okay=False), default=None,
-              help="--refractive: in-air calibration of the rig (its lens models are kept).")
+              help="--refractive: in-air calibration of the rig (its lens models start the "
+                   "adjustment and are its prior; see --air-lenses).")
+@click.option("--air-lenses", type=click.Choice(["prior", "exact"]), default="prior",
+              show_default=True,
+              help="--refractive --air-calib: re-fit the lenses with the file as a prior "
+                   "(stated default tolerances: fx, fy, cx, cy 2 px, k1 0.005, k2 and k3 0.02, "
+                   "p1 and p2 0.0005), or hold them exact.")
 @click.option("--air-views", type=click.Path(file_okay=False), default=None,
               help="--refractive: folder of in-air board pairs through the same ports "
                    "(adjusted jointly; lens models estimated).")
@@ -107,16 +115,22 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="With --medium air: the views were taken through the housing's flat ports "
                    "of --glass-thickness; the plate is taken out and the file holds the bare "
                    "lenses (for refract or --air-calib).")
-@glass_thickness_option("--refractive: port thickness, e.g. 8mm (estimated when not given); "
-                        "--through-port: the ports' glass.")
-@click.option("--glass-index", type=GLASS_INDEX, default=1.52, show_default=True,
-              help="--refractive: port glass index.")
+@click.option("--port-distance", type=Toleranced(PORT_DISTANCE), default=None,
+              help="--refractive: the housing's port distance (pupil to inner glass), fixed "
+                   "(10mm) or a prior with its tolerance (10mm+-3mm); estimated freely when "
+                   "not given.")
+@click.option("--glass-thickness", type=Toleranced(GLASS_THICKNESS), default=None,
+              help="--refractive: port thickness, fixed (8mm) or a prior (8mm+-0.5mm); "
+                   "estimated freely when not given. --through-port: the ports' glass (fixed).")
+@click.option("--glass-index", type=Toleranced(GLASS_INDEX), default=None,
+              help="Port glass index, fixed (1.49) or, with --refractive, a prior "
+                   "(1.49+-0.01) [default: 1.52, fixed].")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
 def calibrate(sources, offset_frames, every, max_views, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
-              refractive, air_calib, air_views, air_views_bare, through_port, glass_thickness,
-              glass_index, no_tilt, as_json):
+              refractive, air_calib, air_lenses, air_views, air_views_bare, through_port,
+              port_distance, glass_thickness, glass_index, no_tilt, as_json):
     """Stereo-calibrate from chessboard (or ChArUco) image pairs in a FOLDER, or from two videos.
 
     SOURCES: a folder of left/right images, or LEFT_VIDEO RIGHT_VIDEO of a board waved in
@@ -142,9 +156,10 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
         raise click.BadParameter(f"expected a folder of board images, got the file {folder} "
                                  "(two videos are given as LEFT_VIDEO RIGHT_VIDEO)",
                                  param_hint="SOURCES")
-    refractive_flags = refractive or air_calib or air_views or air_views_bare or no_tilt
+    refractive_flags = (refractive or air_calib or air_views or air_views_bare or no_tilt
+                        or port_distance)
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
-                                  refractive_flags)
+                                  refractive_flags, glass_index)
     if (refractive_flags or through_port) and board.__class__ is not BoardSpec:
         from uwrange.errors import InputError
 
@@ -154,7 +169,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
                               air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
-                              as_json)
+                              as_json, port_distance, air_lenses)
         return
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
@@ -163,7 +178,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
             distortion_model=distortion, prune_k=None if no_prune else prune_k,
             min_views=min_views, water_index=water_index, report_dir=report_dir,
             progress=progress, workers=jobs, through_port_glass_m=plate_m,
-            glass_index=glass_index)
+            glass_index=1.52 if glass_index is None else glass_index.value)
     _print_result(result, output, as_json, format_summary)
 
 
@@ -210,12 +225,18 @@ def _board(corners, square, board):
     return BoardSpec(cols, rows, parse_length(square))
 
 
-def _through_port_glass(through_port, medium, glass_thickness, distortion, refractive_flags):
+def _through_port_glass(through_port, medium, glass_thickness, distortion, refractive_flags,
+                        glass_index=None):
     """``--through-port``'s glass thickness (m), None without it; refuses what cannot go with it."""
     from uwrange.errors import InputError
 
     if not through_port:
         return None
+    for name, prior in (("--glass-thickness", glass_thickness), ("--glass-index", glass_index)):
+        if prior is not None and not prior.fixed:
+            raise InputError(f"expected a plain {name} with --through-port (the plate is "
+                             f"modelled as given), got a tolerance: {prior.value:g} +- "
+                             f"{prior.sd:g}")
     if medium != "air" or refractive_flags:
         raise InputError("expected --through-port with --medium air and without the "
                          "--refractive options (it calibrates the bare lenses in air)")
@@ -225,28 +246,31 @@ def _through_port_glass(through_port, medium, glass_thickness, distortion, refra
     if distortion != "standard":
         raise InputError(f"expected --distortion standard with --through-port, got "
                          f"{distortion}: the plate model holds 5 coefficients per lens")
-    return glass_thickness
+    return glass_thickness.value
 
 
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                           frame_glob, output, water_index, jobs, refractive, air_calib,
                           air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
-                          as_json):
+                          as_json, port_distance=None, air_lenses="prior"):
     # Imported here: scipy loads only for a refractive calibration.
+    from uwrange.calib.priors import DEFAULT_LENS_SD, HousingPriors
     from uwrange.calib.refractive import format_refractive_summary, run_refractive_calibration
     from uwrange.errors import InputError
 
     if not refractive or medium != "water":
         raise InputError("expected --refractive with --medium water for --air-calib, "
-                         "--air-views, --air-views-bare, --glass-thickness or --no-tilt, got "
+                         "--air-views, --air-views-bare, --port-distance, --glass-thickness or "
+                         "--no-tilt, got "
                          f"{'--refractive' if refractive else 'no --refractive'} and --medium {medium}")
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_refractive_calibration(
             folder, board, output=output, air_calib=air_calib, air_views=air_views,
             air_views_bare=air_views_bare,
             water_index=water_index,
-            glass_thickness_m=glass_thickness,
-            glass_index=glass_index, left_glob=left_glob, right_glob=right_glob,
+            housing=HousingPriors(port_distance, glass_thickness, glass_index),
+            air_lens_sd=DEFAULT_LENS_SD if air_lenses == "prior" else None,
+            left_glob=left_glob, right_glob=right_glob,
             side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
             progress=progress, workers=jobs)
     _print_result(result, output, as_json, format_refractive_summary)

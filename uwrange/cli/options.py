@@ -23,6 +23,7 @@ __all__ = ["json_option", "echo_json", "number_list", "parse_numbers",
            "guarded", "path_roles", "distance_m", "water_index", "name_list", "Quantity",
            "Length", "Count", "NameList", "exclusive",
            "option_table", "JOBS", "GLASS_THICKNESS", "PORT_DISTANCE", "GLASS_INDEX",
+           "Toleranced",
            "segmenter_options", "card_option", "board_options", "water_index_option",
            "glass_thickness_option", "examples", "offset_option", "resolve_offset", "frame_selection_options",
            "working_range_options"]
@@ -334,6 +335,48 @@ class Length(Quantity):
             self.fail(str(exc), param, ctx)
         self.check(metres, param, ctx, shown=value)
         return metres
+
+
+class Toleranced(Quantity):
+    """A quantity of type ``base`` with an optional tolerance, ``10mm+-3mm`` (also ``+/-``,
+    ``±``): a :class:`uwrange.calib.priors.Prior`, held fixed when no tolerance is typed."""
+
+    def __init__(self, base: Quantity) -> None:
+        super().__init__(base.what, base.unit, base.lo, base.hi, lo_open=base.lo_open,
+                         hi_open=base.hi_open, hint=base.hint)
+        self.base = base
+        self.name = f"{base.name}[+-tolerance]"
+
+    def range_text(self) -> str:
+        return f"{self.base.range_text()}, optionally +- a positive tolerance"
+
+    def convert(self, value: Any, param, ctx):
+        from uwrange.calib.priors import Prior, parse_prior
+        from uwrange.errors import InputError
+
+        if value is None or isinstance(value, Prior):
+            return value
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return Prior(self.base.convert(value, param, ctx))
+
+        def value_part(text):
+            return self.base.convert(text, param, ctx)
+
+        def sd_part(text):
+            if isinstance(self.base, Length):
+                from uwrange.calib.board import parse_length
+
+                return parse_length(text)
+            number = self.base._number(text, param, ctx)
+            if not (math.isfinite(number) and number > 0):
+                raise InputError(f"expected a positive finite tolerance, got {text!r}")
+            return number
+
+        try:
+            return parse_prior(str(value), value_part, sd_part)
+        except InputError as exc:
+            self.fail(f"{exc} (for {self.what}: a value such as {self.base.range_text()}, "
+                      "optionally +- its tolerance)", param, ctx)
 
 
 class NameList(click.ParamType):
