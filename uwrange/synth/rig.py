@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from uwrange.errors import InputError, os_error
+from uwrange.errors import InputError
 from uwrange.optics.camera import (
     normalised_to_pixels,
     normalised_to_rays,
@@ -362,7 +362,7 @@ def read_rig_spec(path) -> tuple[StereoRig, float]:
     try:
         data = yaml.safe_load(open(path, encoding="utf-8").read())
     except OSError as exc:
-        raise os_error(exc, "reading", path) from exc
+        raise InputError(f"expected a readable rig file, got {path}: {exc.strerror}") from None
     except yaml.YAMLError as exc:
         raise InputError(f"expected a YAML rig file, got one that does not parse: {path} "
                          f"({str(exc).splitlines()[0]})") from None

@@ -1,0 +1,106 @@
+"""Every refractive calibration route on a rendered rig, and its ranging with truth masks.
+
+Usage (from the repository root, renders first; docs/refractive-calibration.md):
+
+    uwrange synth dataset RIG_DIR --rig rig.yaml --views 16 \\
+        --scene water_0.30 --scene water_0.90 --scene water_3.00
+    python docs/examples/refractive_routes.py RIG_DIR rig.yaml OUT.json [ROUTE ...]
+
+Writes one JSON record per route: d and n_w (estimate, stated sd, truth), the refusal message
+if any, and the median depth error of each scene's target (truth mask) with `measure`.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+BOARD = ["--corners", "10x7", "--square", "22mm"]
+
+
+def cli(*args):
+    run = subprocess.run([sys.executable, "-m", "uwrange", *map(str, args)], capture_output=True,
+                         text=True)
+    return run.returncode, run.stdout, run.stderr.strip().splitlines()[-1:] or [""]
+
+
+def routes(root: Path, spec: dict, work: Path) -> dict:
+    t = f"{spec['glass_thickness_m'] * 1e3:g}mm"
+    n_g = f"{spec['glass_index']:g}"
+    d = f"{spec['port_distance_m'] * 1e3:g}mm"
+    bare = work / "bare.yaml"
+    air = ["--air-calib", bare]
+    joint = ["--air-views", root / "air_bare", "--air-views-bare"]
+    return {
+        "air-calib exact, t free": air + ["--air-lenses", "exact", "--glass-index", n_g],
+        "air-calib exact, t given": air + ["--air-lenses", "exact", "--glass-thickness", t,
+                                           "--glass-index", n_g],
+        "air-calib prior, t free": air + ["--glass-index", n_g],
+        "air-calib prior, t given": air + ["--glass-thickness", t, "--glass-index", n_g],
+        "air-calib prior, housing priors": air + ["--glass-thickness", t + "+-0.5mm",
+                                                  "--glass-index", n_g + "+-0.01",
+                                                  "--port-distance", "10mm+-3mm"],
+        "air-calib prior, d prior from datasheet": air + ["--glass-thickness", t,
+                                                          "--glass-index", n_g,
+                                                          "--port-distance", d + "+-1mm"],
+        "joint bare, t free": joint + ["--glass-index", n_g],
+        "joint bare, t given": joint + ["--glass-thickness", t, "--glass-index", n_g],
+        "joint bare, housing priors": joint + ["--glass-thickness", t + "+-0.5mm",
+                                               "--glass-index", n_g + "+-0.01",
+                                               "--port-distance", "10mm+-3mm"],
+        "joint through-port, t given": ["--air-views", root / "air", "--glass-thickness", t,
+                                        "--glass-index", n_g],
+    }
+
+
+def main(root, rig_file, out, *only):
+    root, out = Path(root), Path(out)
+    spec = yaml.safe_load(Path(rig_file).read_text())
+    work = out.with_suffix("")
+    work.mkdir(parents=True, exist_ok=True)
+    bare = work / "bare.yaml"
+    if not bare.exists():
+        rc, _, err = cli("calibrate", root / "air_bare", *BOARD, "-o", bare)
+        assert rc == 0, err
+    records = json.loads(out.read_text()) if out.exists() else {}
+    for name, args in routes(root, spec, work).items():
+        if only and name not in only:
+            continue
+        calib = work / (name.replace(" ", "_").replace(",", "") + ".yaml")
+        calib.unlink(missing_ok=True)
+        rc, stdout, err = cli("calibrate", root / "water", *BOARD, "--medium", "water",
+                              "--refractive", *args, "-o", calib, "--json")
+        rec = {"args": [str(a) for a in args], "rc": rc}
+        if rc != 0:
+            rec["refused"] = err[0]
+        else:
+            doc = json.loads(stdout)
+            rec["n_w"] = [doc["water_index"]["value"], doc["water_index"]["std"],
+                          spec["water_index"]]
+            rec["d"] = {s: [doc["ports"][s]["d"]["value"], doc["ports"][s]["d"]["std"],
+                            spec["port_distance_m"]] for s in ("left", "right")}
+            rec["t"] = {s: [doc["ports"][s]["t"]["value"], doc["ports"][s]["t"]["std"]]
+                        for s in ("left", "right")}
+            rec["notes"] = doc["notes"]
+            rec["ranging_pct"] = {}
+            for scene in sorted((root / "scenes").iterdir()):
+                truth = json.loads((scene / "truth.json").read_text())["target"]
+                rc2, so, err2 = cli("measure", scene / "left.jpg", scene / "right.jpg",
+                                    "--calib", calib, "--mask", scene / "target_mask.png",
+                                    "--min-distance", "0.25", "--max-distance", "3.5", "--json")
+                try:
+                    z = json.loads(so.splitlines()[-1])["targets"][0]["distance_m"]
+                    rec["ranging_pct"][scene.name] = 100 * (z / truth["median_depth_m"] - 1)
+                except (IndexError, KeyError, ValueError):
+                    rec["ranging_pct"][scene.name] = f"failed: {err2[0]}"
+        records[name] = rec
+        out.write_text(json.dumps(records, indent=1))
+        print(name, json.dumps({k: v for k, v in rec.items() if k not in ("notes", "args")}),
+              flush=True)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
