@@ -219,3 +219,16 @@ def test_synth_calib_renders_the_described_rig(tmp_path):
     np.testing.assert_allclose(truth["views"][0]["corners_left_px"],
                                rig_from_spec(SPEC).in_medium(1.337).project("left", world),
                                atol=1e-9)
+
+
+@pytest.mark.slow  # one adjustment of 6 views and the pose fit of 3 (13 s, loaded)
+def test_views_left_out_reproject_as_well_as_the_fit_on_exact_corners():
+    truth, views = _water(9, 0.05, seed=1)
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    res = calibrate_refractive(views, air=air, glass_thickness_m=0.008, held_out_every=3)
+    msg = format_refractive_summary(res)
+    assert len(res.views.names) == 6, msg
+    assert 0.05 < res.rms_px["held_out"] < 0.1, msg           # 0.05 px per axis = 0.071 px
+    assert "held-out check: 3 water views" in msg and not res.warnings, msg
+    with pytest.raises(InputError, match="held-out step of at least 2"):
+        calibrate_refractive(views, air=air, glass_thickness_m=0.008, held_out_every=5)

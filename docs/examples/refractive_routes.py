@@ -66,13 +66,19 @@ def main(root, rig_file, out, *only):
         rc, _, err = cli("calibrate", root / "air_bare", *BOARD, "-o", bare)
         assert rc == 0, err
     records = json.loads(out.read_text()) if out.exists() else {}
-    for name, args in routes(root, spec, work).items():
-        if only and name not in only:
-            continue
+    table = routes(root, spec, work)
+    for name in only or table:
+        args = table[name]
         calib = work / (name.replace(" ", "_").replace(",", "") + ".yaml")
-        calib.unlink(missing_ok=True)
-        rc, stdout, err = cli("calibrate", root / "water", *BOARD, "--medium", "water",
-                              "--refractive", *args, "-o", calib, "--json")
+        summary = calib.with_suffix(".json")
+        if calib.exists() and summary.exists():      # calibrated before: range only
+            rc, stdout, err = 0, summary.read_text(), [""]
+        else:
+            calib.unlink(missing_ok=True)
+            rc, stdout, err = cli("calibrate", root / "water", *BOARD, "--medium", "water",
+                                  "--refractive", *args, "-o", calib, "--json")
+            if rc == 0:
+                summary.write_text(stdout)
         rec = {"args": [str(a) for a in args], "rc": rc}
         if rc != 0:
             rec["refused"] = err[0]
@@ -92,7 +98,7 @@ def main(root, rig_file, out, *only):
                                     "--calib", calib, "--mask", scene / "target_mask.png",
                                     "--min-distance", "0.25", "--max-distance", "3.5", "--json")
                 try:
-                    z = json.loads(so.splitlines()[-1])["targets"][0]["distance_m"]
+                    z = json.loads(so.splitlines()[-1])["targets"][0]["depth_m"]
                     rec["ranging_pct"][scene.name] = 100 * (z / truth["median_depth_m"] - 1)
                 except (IndexError, KeyError, ValueError):
                     rec["ranging_pct"][scene.name] = f"failed: {err2[0]}"

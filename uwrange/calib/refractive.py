@@ -26,7 +26,15 @@ What the data can and cannot tell (docs/optics.md §1.4, §1.5, §6.3):
 * **Port tilt and principal point** trade off when the intrinsics are free (a tilt moves the
   image by about ``n_w f (1 - 1/n_w) alpha``); with the air intrinsics fixed the tilt is seen
   through the asymmetric distortion it adds.
-* The glass index n_g is not estimated (its effect is ``dDelta/dn_g``, far below the noise).
+* The glass index n_g is not estimated (its effect is ``dDelta/dn_g``, far below the noise)
+  unless it is given with a tolerance.
+
+What the housing's datasheet says (port distance, glass thickness, glass index) and an air
+calibration's lenses enter as priors with tolerances (:mod:`uwrange.calib.priors`): weighted
+residuals, so their widths are in the stated standard deviations, and a quantity the views
+do not determine is held at its prior (and the notes say so). The solve is staged: the port
+distances, n_w, the extrinsics and the poses first with the lenses held (from several start
+distances until one stays in the physical range), then everything free.
 
 References
 ----------
@@ -594,6 +602,23 @@ def _staged_start(problem: AdjustmentProblem, starts_m: tuple[float, ...]
                      "first"]
 
 
+def _held_out_rms(g: np.ndarray, views: StereoViews, glass_index: float, n_w: float) -> float:
+    """Stereo RMS (px) of ``views`` reprojected with the global vector ``g``, only their
+    board poses fitted."""
+    port = FlatPort(0.5 * (g[PARAMETER_INDEX["d_left"]] + g[PARAMETER_INDEX["d_right"]]),
+                    0.5 * (g[PARAMETER_INDEX["t_left"]] + g[PARAMETER_INDEX["t_right"]]),
+                    glass_index)
+    base = np.concatenate([g, pnp_poses(views, g, n_w, port)])
+    free = np.zeros(base.size, bool)
+    free[N_GLOBAL:] = True
+    obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
+                for corners in (views.left_px, views.right_px))
+    problem = AdjustmentProblem(views.board.object_points(np.float64), obs, glass_index, free,
+                                base, np.ones(len(views.names), bool))
+    sol, _ = adjust(problem)
+    return reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))[1]["stereo"]
+
+
 def _prior_notes(problem: AdjustmentProblem, estimates: dict) -> list[str]:
     """Which toleranced quantities the views determined and which their prior held."""
     notes, lens = [], []
@@ -650,8 +675,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                          loss: str = "linear", loss_scale_px: float = 0.3,
                          alpha: float = 0.0, source: str = "uwrange calibrate --refractive",
                          housing: HousingPriors | None = None, air_lens_sd: dict | None = None,
-                         extra_starts_m: tuple[float, ...] = (0.003, 0.03)
-                         ) -> RefractiveCalibrationResult:
+                         extra_starts_m: tuple[float, ...] = (0.003, 0.03),
+                         held_out_every: int = 0) -> RefractiveCalibrationResult:
     """Estimate the flat ports (and n_w) of a stereo rig from in-water board views.
 
     Parameters
@@ -704,6 +729,10 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     extra_starts_m : tuple of float, optional
         Further port distances to start the first stage from when the first start ends
         outside the physical range.
+    held_out_every : int, optional
+        Leave every k-th water view out of the adjustment and reproject its corners with the
+        result (only its board pose fitted): ``rms_px["held_out"]``, a note, and a warning
+        when it is over twice the fit's (0: no check).
 
     Returns
     -------
@@ -749,6 +778,14 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                          f"views of {views.image_size}")
     for set_views in (views,) if air_views is None else (views, air_views):
         _check_corners(set_views)
+    held_out = None
+    if held_out_every:
+        if held_out_every < 2 or len(views.names) < 2 * held_out_every:
+            raise InputError(f"expected a held-out step of at least 2 and at least twice as "
+                             f"many views, got every {held_out_every} of {len(views.names)}")
+        k = held_out_every
+        held_out = views.subset([i for i in range(len(views.names)) if i % k == k - 1])
+        views = views.subset([i for i in range(len(views.names)) if i % k != k - 1])
     housing = HousingPriors() if housing is None else housing
     glass_thickness_m, glass_index = _fixed_housing(housing, glass_thickness_m, glass_index)
     n_w0 = initial_water_index if water_index is None else float(water_index)
@@ -879,6 +916,15 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
     calib = calib.replace(epipolar_error_px=epi)
     warnings = list(views.warnings)
+    if held_out is not None:
+        rms["held_out"] = _held_out_rms(gfull, held_out, glass_index, n_w)
+        notes.append(f"held-out check: {len(held_out.names)} water views left out of the "
+                     f"adjustment reproject at {rms['held_out']:.3f} px RMS (the fit's "
+                     f"{rms['stereo']:.3f} px)")
+        if rms["held_out"] > 2.0 * rms["stereo"] + 0.05:
+            warnings.append(f"the views left out reproject at {rms['held_out']:.2f} px against "
+                            f"the fit's {rms['stereo']:.2f} px: the calibration does not "
+                            "generalise; add views over the whole image")
     if rms["stereo"] > 1.0:
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
                         "a term is missing (tilt not estimated?) or some corners are wrong")
@@ -938,7 +984,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                estimate_tilt: bool = True,
                                progress: Callable[[int, int], None] | None = None,
                                workers: int = 1, housing: HousingPriors | None = None,
-                               air_lens_sd: dict | None = None) -> RefractiveCalibrationResult:
+                               air_lens_sd: dict | None = None, held_out_every: int = 0
+                               ) -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
     Everything is computed before the file is written (atomically).
@@ -957,6 +1004,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     air_views_bare : bool, optional
         The ``air_views`` were taken with the ports off (see :func:`calibrate_refractive`).
     water_index, glass_thickness_m, glass_index, estimate_tilt, housing, air_lens_sd
+    held_out_every
         See :func:`calibrate_refractive`.
 
     Returns
@@ -977,7 +1025,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
         views, air=air, air_views=dry, air_views_bare=air_views_bare, water_index=water_index,
         glass_thickness_m=glass_thickness_m,
         glass_index=glass_index, estimate_tilt=estimate_tilt, housing=housing,
-        air_lens_sd=air_lens_sd,
+        air_lens_sd=air_lens_sd, held_out_every=held_out_every,
         source=f"uwrange calibrate {Path(folder).name} --refractive "
                f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
     write_calibration(result.calibration, output)

@@ -55,7 +55,10 @@ __all__ = ["calibrate", "refract", "calib_compare"]
     "uwrange calibrate calib_data/water --corners 10x7 --square 22mm --medium water "
     "--water-index 1.34 -o water.yaml --report-dir report",
     "uwrange calibrate left.mp4 right.mp4 --offset 3 --board "
-    "charuco:8x6,square=30mm,marker=22mm,dict=DICT_5X5_100 -o rig.yaml"))
+    "charuco:8x6,square=30mm,marker=22mm,dict=DICT_5X5_100 -o rig.yaml",
+    "uwrange calibrate water/ --corners 10x7 --square 22mm --medium water --refractive "
+    "--air-views air_bare/ --air-views-bare --glass-thickness 8mm+-0.5mm "
+    "--port-distance 10mm+-3mm -o water.yaml"))
 @guarded()
 @click.argument("sources", nargs=-1, required=True, type=click.Path())
 @click.option("--offset", "offset_frames", type=Quantity("a frame offset", "frames"),
@@ -125,12 +128,16 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.option("--glass-index", type=Toleranced(GLASS_INDEX), default=None,
               help="Port glass index, fixed (1.49) or, with --refractive, a prior "
                    "(1.49+-0.01) [default: 1.52, fixed].")
+@click.option("--check-held-out", "held_out_every", type=Count("a held-out step", lo=0),
+              default=0, show_default=True,
+              help="--refractive: leave every N-th water view out of the adjustment and report "
+                   "how its corners reproject (0: none).")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
 @json_option("Print the JSON summary on stdout.")
 def calibrate(sources, offset_frames, every, max_views, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
               refractive, air_calib, air_lenses, air_views, air_views_bare, through_port,
-              port_distance, glass_thickness, glass_index, no_tilt, as_json):
+              port_distance, glass_thickness, glass_index, held_out_every, no_tilt, as_json):
     """Stereo-calibrate from chessboard (or ChArUco) image pairs in a FOLDER, or from two videos.
 
     SOURCES: a folder of left/right images, or LEFT_VIDEO RIGHT_VIDEO of a board waved in
@@ -157,7 +164,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
                                  "(two videos are given as LEFT_VIDEO RIGHT_VIDEO)",
                                  param_hint="SOURCES")
     refractive_flags = (refractive or air_calib or air_views or air_views_bare or no_tilt
-                        or port_distance)
+                        or port_distance or held_out_every)
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
                                   refractive_flags, glass_index)
     if (refractive_flags or through_port) and board.__class__ is not BoardSpec:
@@ -169,7 +176,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
                               air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
-                              as_json, port_distance, air_lenses)
+                              as_json, port_distance, air_lenses, held_out_every)
         return
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
@@ -252,7 +259,7 @@ def _through_port_glass(through_port, medium, glass_thickness, distortion, refra
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                           frame_glob, output, water_index, jobs, refractive, air_calib,
                           air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
-                          as_json, port_distance=None, air_lenses="prior"):
+                          as_json, port_distance=None, air_lenses="prior", held_out_every=0):
     # Imported here: scipy loads only for a refractive calibration.
     from uwrange.calib.priors import DEFAULT_LENS_SD, HousingPriors
     from uwrange.calib.refractive import format_refractive_summary, run_refractive_calibration
@@ -270,6 +277,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
             water_index=water_index,
             housing=HousingPriors(port_distance, glass_thickness, glass_index),
             air_lens_sd=DEFAULT_LENS_SD if air_lenses == "prior" else None,
+            held_out_every=held_out_every,
             left_glob=left_glob, right_glob=right_glob,
             side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
             progress=progress, workers=jobs)
