@@ -50,7 +50,8 @@ _SIDES = ("left", "right")
 def _values(calib: StereoCalibration) -> dict[str, float]:
     """The global parameters of the refractive adjustment (:data:`GLOBAL_PARAMETERS`), by
     name, from a calibration."""
-    v = {"n_w": float(calib.water_index)}
+    v = {"n_w": float(calib.water_index),
+         "n_g": float(calib.port_glass_index or calib.port_left.glass_index)}
     rvec = cv2.Rodrigues(np.asarray(calib.R, np.float64))[0].ravel()
     v |= dict(zip(("rx", "ry", "rz"), map(float, rvec)))
     v |= dict(zip(("Tx", "Ty", "Tz"), map(float, np.asarray(calib.T, np.float64).ravel())))
@@ -124,7 +125,7 @@ def _depth(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndar
 def _points(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndarray,
             raw_right: np.ndarray) -> np.ndarray:
     """Closest points (N, 3) of the water rays of raw pixel pairs (N, 2), left camera frame."""
-    glass = float(calib.port_glass_index or calib.port_left.glass_index)
+    glass = values["n_g"]      # estimated by the adjustment when given with a tolerance
     n_w = values["n_w"]
     rays = []
     for side, px in (("left", raw_left), ("right", raw_right)):

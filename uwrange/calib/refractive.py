@@ -103,6 +103,9 @@ _BOUNDS = {"n_w": (1.30, 1.40), "d": (0.0, 0.2), "t": (0.0, 0.1), "tilt_x": (-0.
            "tilt_y": (-0.35, 0.35), "n_g": (1.3, 2.0)}
 #: Correlations above this are reported as a trade-off the views cannot resolve.
 CORRELATION_WARN = 0.95
+#: Stated sd of a port distance above which the calibration warns that d is not determined
+#: to 1 mm at 2 sd (the ranging can still hold: docs/refractive-calibration.md).
+PORT_SD_WARN_M = 0.0005
 
 
 def _physical(name: str, value: float) -> str:
@@ -925,6 +928,18 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             warnings.append(f"the views left out reproject at {rms['held_out']:.2f} px against "
                             f"the fit's {rms['stereo']:.2f} px: the calibration does not "
                             "generalise; add views over the whole image")
+    loose = [side for side in _SIDES if (estimates[f"d_{side}"][1] or 0.0) > PORT_SD_WARN_M]
+    if loose:
+        worst = max(estimates[f"d_{side}"][1] for side in loose)
+        warnings.append(
+            f"the port distance is determined only to +- {worst * 1e3:.1f} mm (1 sd) by these "
+            "views; to narrow it: "
+            + ("" if air_views is not None and air_views_bare else
+               "add board views in air with the ports off (--air-views DIR --air-views-bare); ")
+            + ("" if housing.port_distance is not None else
+               "give the housing's port distance with its tolerance (--port-distance "
+               "10mm+-1mm); ")
+            + "add tilted water views with the board near the image corners")
     if rms["stereo"] > 1.0:
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
                         "a term is missing (tilt not estimated?) or some corners are wrong")
