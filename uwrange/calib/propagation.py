@@ -51,6 +51,9 @@ def _values(calib: StereoCalibration) -> dict[str, float]:
     """The global parameters of the refractive adjustment (:data:`GLOBAL_PARAMETERS`), by
     name, from a calibration."""
     v = {"n_w": float(calib.water_index or 1.0)}
+    if calib.port_left is not None:
+        # The glass index is a parameter of the adjustment when given with a tolerance.
+        v["n_g"] = float(calib.port_glass_index or calib.port_left.glass_index)
     rvec = cv2.Rodrigues(np.asarray(calib.R, np.float64))[0].ravel()
     v |= dict(zip(("rx", "ry", "rz"), map(float, rvec)))
     v |= dict(zip(("Tx", "Ty", "Tz"), map(float, np.asarray(calib.T, np.float64).ravel())))
@@ -135,8 +138,7 @@ def _points(values: dict[str, float], calib: StereoCalibration, raw_left: np.nda
             # are the scene's, from the camera centre.
             rays.append((np.zeros_like(a), a))
         else:
-            glass = float(calib.port_glass_index or calib.port_left.glass_index)
-            rays.append(trace_to_water(a, _port(values, side, glass), values["n_w"]))
+            rays.append(trace_to_water(a, _port(values, side, values["n_g"]), values["n_w"]))
     (o1, d1), (o2, d2) = rays
     R = cv2.Rodrigues(np.array([values["rx"], values["ry"], values["rz"]]))[0]
     T = np.array([values["Tx"], values["Ty"], values["Tz"]])
