@@ -229,6 +229,8 @@ def test_views_left_out_reproject_as_well_as_the_fit_on_exact_corners():
     msg = format_refractive_summary(res)
     assert len(res.views.names) == 6, msg
     assert 0.05 < res.rms_px["held_out"] < 0.1, msg           # 0.05 px per axis = 0.071 px
-    assert "held-out check: 3 water views" in msg and not res.warnings, msg
+    # No held-out warning (the port distance's width may warn: 6 views leave it at 0.8 mm).
+    assert "held-out check: 3 water views" in msg, msg
+    assert not [w for w in res.warnings if "views left out" in w], msg
     with pytest.raises(InputError, match="held-out step of at least 2"):
         calibrate_refractive(views, air=air, glass_thickness_m=0.008, held_out_every=5)

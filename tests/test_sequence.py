@@ -322,7 +322,8 @@ def test_cli_ctrl_c_leaves_valid_files(seq, tmp_path):
     r = seq["root"]
     left, right = tmp_path / "L", tmp_path / "R"
     left.mkdir(), right.mkdir()
-    for i in range(12):  # 12 frames: long enough to interrupt after two
+    n_frames = 60  # long enough to interrupt after two on a fast machine (12 was not)
+    for i in range(n_frames):
         os.link(r / "left" / f"left_{i % N:03d}.png", left / f"left_{i:03d}.png")
         os.link(r / "right" / f"right_{i % N:03d}.png", right / f"right_{i:03d}.png")
     out = tmp_path / "o"
@@ -342,4 +343,4 @@ def test_cli_ctrl_c_leaves_valid_files(seq, tmp_path):
     docs = [json.loads(x) for x in jsonl.read_text().splitlines()]  # every line whole
     with open(out / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert 2 <= len(docs) < 12 and [int(x["frame"]) for x in rows] == [d["frame"] for d in docs]
+    assert 2 <= len(docs) < n_frames and [int(x["frame"]) for x in rows] == [d["frame"] for d in docs]
