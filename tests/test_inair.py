@@ -1,6 +1,5 @@
 """In-air and tank-like backgrounds for the composites (uwrange.training.inair)."""
 
-import cv2
 import numpy as np
 import pytest
 

@@ -6,7 +6,6 @@ Known answers: calib_data/water's renderer geometry (d = 5 mm, t = 8 mm, n_g = 1
 n_w = 1.34) seen through exact corners plus stated noise.
 """
 
-import dataclasses
 import json
 
 import numpy as np

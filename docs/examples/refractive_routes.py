@@ -15,7 +15,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 BOARD = ["--corners", "10x7", "--square", "22mm"]
