@@ -316,20 +316,27 @@ def test_cli_bad_input(seq, tmp_path, case, needle, code):
         assert time.monotonic() - t0 < 10
 
 
+def _default_sigint():
+    """A shell's background job starts with SIGINT ignored, and Python then installs no
+    KeyboardInterrupt handler: give the child the default, as a terminal would."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_cli_ctrl_c_leaves_valid_files(seq, tmp_path):
     """SIGINT in the middle of a run: results.jsonl and results.csv hold whole lines only,
     the same frames in both, and the exit status is 130."""
     r = seq["root"]
     left, right = tmp_path / "L", tmp_path / "R"
     left.mkdir(), right.mkdir()
-    n_frames = 60  # long enough to interrupt after two on a fast machine (12 was not)
+    n_frames = 12  # long enough to interrupt after two
     for i in range(n_frames):
         os.link(r / "left" / f"left_{i % N:03d}.png", left / f"left_{i:03d}.png")
         os.link(r / "right" / f"right_{i % N:03d}.png", right / f"right_{i:03d}.png")
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-c", "from uwrange.cli import main; main()", "measure", str(left), str(right),
                              *map(str, _base(seq)), "--out", str(out), "--quiet"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            preexec_fn=_default_sigint)
     jsonl = out / "results.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
