@@ -24,8 +24,9 @@ from uwrange.stereo.matching import MatcherConfig, StereoMatch, match_stereo
 from uwrange.stereo.roi import Window, merge_ranged_windows
 from uwrange.stereo.subpixel import upsample_disparity
 
-__all__ = ["HALF_RES_MIN_DISPARITY_PX", "HALF_ROWS_MIN_DISPARITY_PX", "GroupedMatch", "half_ranges", "half_fits",
-           "match_at_half_resolution", "match_at_half_rows", "match_window_groups", "sgbm_cost"]
+__all__ = ["HALF_RES_MIN_DISPARITY_PX", "HALF_ROWS_MIN_DISPARITY_PX", "GroupedMatch",
+           "half_ranges", "half_fits", "match_at_half_resolution", "match_at_half_rows",
+           "match_window_groups", "sgbm_cost"]
 
 #: A window group whose whole disparity range lies at or above this (px) may be matched at
 #: half resolution, when its disparities are re-fitted at full resolution afterwards.
@@ -138,10 +139,7 @@ def match_at_half_resolution(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Ma
     full = np.full((h, w), np.nan, np.float32)
     up = upsample_disparity(box, 2, (2 * box.shape[0], 2 * box.shape[1]))
     full[2 * y0:2 * y0 + up.shape[0], 2 * x0:2 * x0 + up.shape[1]] = up[:h - 2 * y0, :w - 2 * x0]
-    out = np.full((h, w), np.nan, np.float32)
-    for v in windows:  # only the windows asked for (a half crop may reach a pixel further)
-        out[v.slices] = full[v.slices]
-    return StereoMatch(out, None, tuple(windows), tuple(ranges))
+    return _inside_windows(full, windows, ranges)
 
 
 def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
@@ -187,7 +185,14 @@ def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherC
     m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=ranges)
     full = np.full((h, w), np.nan, np.float32)
     full[y0:y1, x0:x1] = np.repeat(m.disparity_px, 2, axis=0)
-    out = np.full((h, w), np.nan, np.float32)
+    return _inside_windows(full, windows, ranges)
+
+
+def _inside_windows(full: np.ndarray, windows: list[Window], ranges: list[tuple[int, int]]
+                    ) -> StereoMatch:
+    """A reduced match brought back to full resolution, kept inside the windows asked for
+    only (a reduced crop may reach a pixel further)."""
+    out = np.full(full.shape, np.nan, np.float32)
     for v in windows:
         out[v.slices] = full[v.slices]
     return StereoMatch(out, None, tuple(windows), tuple(ranges))
@@ -260,13 +265,12 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
     disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
     done_windows, done_ranges, halved, half_rows = [], [], 0, 0
     for group_windows, group_ranges in groups:
-        if (half_resolution_from_px is not None
-                and min(d0 for d0, _ in group_ranges) >= half_resolution_from_px
+        range_start_px = min(d0 for d0, _ in group_ranges)
+        if (half_resolution_from_px is not None and range_start_px >= half_resolution_from_px
                 and half_fits(group_windows, group_ranges)):
             m = match_at_half_resolution(gray_l, gray_r, matcher, group_windows, group_ranges)
             halved += 1
-        elif (half_rows_from_px is not None
-                and min(d0 for d0, _ in group_ranges) >= half_rows_from_px):
+        elif half_rows_from_px is not None and range_start_px >= half_rows_from_px:
             m = match_at_half_rows(gray_l, gray_r, matcher, group_windows, group_ranges)
             half_rows += 1
         else:
