@@ -126,24 +126,44 @@ def _depth(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndar
 
 
 def _points(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndarray,
-            raw_right: np.ndarray) -> np.ndarray:
+            raw_right: np.ndarray, cache: dict | None = None) -> np.ndarray:
     """Closest points (N, 3) of the scene rays of raw pixel pairs (N, 2), left camera frame
-    (traced through the ports where the calibration has them)."""
-    rays = []
-    for side, px in (("left", raw_left), ("right", raw_right)):
-        K, D = _lens(values, side, calib)
-        a = normalised_to_rays(pixels_to_normalised(px.reshape(-1, 2), K, D))
-        if calib.port_left is None:
-            # A pinhole calibration (in air, or in water: ``watercal``): the lens's rays
-            # are the scene's, from the camera centre.
-            rays.append((np.zeros_like(a), a))
-        else:
-            rays.append(trace_to_water(a, _port(values, side, values["n_g"]), values["n_w"]))
+    (traced through the ports where the calibration has them).
+
+    ``cache`` (one per pixel set) keeps each side's lens rays and scene rays by the values
+    they depend on: a perturbed parameter of one side leaves the other side's rays, and a
+    perturbed port or index the lens's, as they were (the same arithmetic, not repeated).
+    """
+    cache = {} if cache is None else cache
+    rays = [_scene_rays(values, calib, side, px, cache)
+            for side, px in (("left", raw_left), ("right", raw_right))]
     (o1, d1), (o2, d2) = rays
     R = cv2.Rodrigues(np.array([values["rx"], values["ry"], values["rz"]]))[0]
     T = np.array([values["Tx"], values["Ty"], values["Tz"]])
     o2, d2 = (o2 - T) @ R, d2 @ R                 # x_left = R^T (x_right - T)
     return closest_points_of_rays(o1, d1, o2, d2)[0]
+
+
+def _scene_rays(values: dict[str, float], calib: StereoCalibration, side: str, px: np.ndarray,
+                cache: dict) -> tuple[np.ndarray, np.ndarray]:
+    """One side's scene rays (origins, unit directions), memoised in ``cache``."""
+    lens_key = (side,) + tuple(values[f"{p}_{side}"] for p in INTRINSIC_PARAMETERS)
+    ported = calib.port_left is not None
+    key = lens_key + ((values[f"d_{side}"], values[f"t_{side}"], values[f"tilt_x_{side}"],
+                       values[f"tilt_y_{side}"], values["n_w"], values["n_g"]) if ported else ())
+    if key in cache:
+        return cache[key]
+    if ("lens",) + lens_key not in cache:
+        K, D = _lens(values, side, calib)
+        cache[("lens",) + lens_key] = normalised_to_rays(pixels_to_normalised(px.reshape(-1, 2),
+                                                                              K, D))
+    a = cache[("lens",) + lens_key]
+    # A pinhole calibration (in air, or in water: ``watercal``): the lens's rays are the
+    # scene's, from the camera centre.
+    out = (trace_to_water(a, _port(values, side, values["n_g"]), values["n_w"]) if ported
+           else (np.zeros_like(a), a))
+    cache[key] = out
+    return out
 
 
 def raw_points_jacobian(calib: StereoCalibration, raw_left_px: np.ndarray,
@@ -173,7 +193,8 @@ def raw_points_jacobian(calib: StereoCalibration, raw_left_px: np.ndarray,
     raw_r = np.asarray(raw_right_px, np.float64).reshape(-1, 2)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     jac = np.zeros((raw_l.shape[0], 3, len(names)))
-    x0 = _points(base, calib, raw_l, raw_r)
+    cache: dict = {}
+    x0 = _points(base, calib, raw_l, raw_r, cache)
     for i, name in enumerate(names):
         if std[i] == 0.0:
             continue
@@ -183,7 +204,7 @@ def raw_points_jacobian(calib: StereoCalibration, raw_left_px: np.ndarray,
             moved = dict(base)
             moved[name] += step
             try:
-                ends.append((step, _points(moved, calib, raw_l, raw_r)))
+                ends.append((step, _points(moved, calib, raw_l, raw_r, cache)))
             except InputError:  # a port distance or thickness stepped below 0: one-sided
                 continue
         if len(ends) == 2:
