@@ -136,10 +136,9 @@ def match_at_half_resolution(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Ma
     y0, x0 = min(v.y0 for v in windows) // 2, min(v.x0 for v in windows) // 2
     y1, x1 = -(-max(v.y1 for v in windows) // 2), -(-max(v.x1 for v in windows) // 2)
     box = m.disparity_px[y0:y1, x0:x1]
-    full = np.full((h, w), np.nan, np.float32)
     up = upsample_disparity(box, 2, (2 * box.shape[0], 2 * box.shape[1]))
-    full[2 * y0:2 * y0 + up.shape[0], 2 * x0:2 * x0 + up.shape[1]] = up[:h - 2 * y0, :w - 2 * x0]
-    return _inside_windows(full, windows, ranges)
+    return _inside_windows(up[:h - 2 * y0, :w - 2 * x0], (2 * y0, 2 * x0), (h, w), windows,
+                           ranges)
 
 
 def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
@@ -183,18 +182,23 @@ def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherC
         half_windows.append(Window(v.x0 - x0, top, v.x1 - x0,
                                    max(top + 1, min(half, -(-(v.y1 - y0) // 2)))))
     m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=ranges)
-    full = np.full((h, w), np.nan, np.float32)
-    full[y0:y1, x0:x1] = np.repeat(m.disparity_px, 2, axis=0)
-    return _inside_windows(full, windows, ranges)
+    return _inside_windows(np.repeat(m.disparity_px, 2, axis=0), (y0, x0), (h, w), windows,
+                           ranges)
 
 
-def _inside_windows(full: np.ndarray, windows: list[Window], ranges: list[tuple[int, int]]
-                    ) -> StereoMatch:
-    """A reduced match brought back to full resolution, kept inside the windows asked for
-    only (a reduced crop may reach a pixel further)."""
-    out = np.full(full.shape, np.nan, np.float32)
+def _inside_windows(box: np.ndarray, origin_yx: tuple[int, int], shape_hw: tuple[int, int],
+                    windows: list[Window], ranges: list[tuple[int, int]]) -> StereoMatch:
+    """A reduced match brought back to full resolution (``box``, its top-left pixel at
+    ``origin_yx`` of the full (H, W) map), kept inside the windows asked for only (a reduced
+    crop may reach a pixel further); NaN elsewhere."""
+    out = np.full(shape_hw, np.nan, np.float32)
+    oy, ox = origin_yx
     for v in windows:
-        out[v.slices] = full[v.slices]
+        # The window's part that the box covers (the box may stop short of the image edge).
+        y0, y1 = max(v.y0, oy), min(v.y1, oy + box.shape[0])
+        x0, x1 = max(v.x0, ox), min(v.x1, ox + box.shape[1])
+        if y1 > y0 and x1 > x0:
+            out[y0:y1, x0:x1] = box[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
     return StereoMatch(out, None, tuple(windows), tuple(ranges))
 
 
@@ -262,7 +266,7 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
     """
     groups = _groups(windows, ranges, (gray_l.shape[1], gray_l.shape[0]))
     groups.sort(key=lambda g: sum(w.width * w.height for w in g[0]))
-    disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
+    disparity = None
     done_windows, done_ranges, halved, half_rows = [], [], 0, 0
     for group_windows, group_ranges in groups:
         range_start_px = min(d0 for d0, _ in group_ranges)
@@ -276,10 +280,15 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
         else:
             m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
                              window_ranges=group_ranges)
-        for w in m.windows:
-            block = m.disparity_px[w.slices]
-            disparity[w.slices] = np.where(np.isfinite(block), block, disparity[w.slices])
+        if disparity is None:  # NaN outside its windows already: the first group's map is kept
+            disparity = m.disparity_px
+        else:
+            for w in m.windows:
+                block = m.disparity_px[w.slices]
+                disparity[w.slices] = np.where(np.isfinite(block), block, disparity[w.slices])
         done_windows += m.windows
         done_ranges += m.window_ranges
+    if disparity is None:
+        disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
     return GroupedMatch(StereoMatch(disparity, None, tuple(done_windows), tuple(done_ranges)),
                         halved, half_rows)
