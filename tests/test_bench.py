@@ -158,6 +158,14 @@ def test_bench_calib_times_scene_folders_against_the_glue(tiny_scenes, tmp_path)
     assert acc["difference_points"] == pytest.approx(acc["fast_error_pct"] - acc["full_error_pct"])
     text = format_report(doc)
     assert "uwrange ROI vs the OpenCV glue" in text and "accuracy rule" in text
+    # --out writes the scene table's chart (the bundled section's other charts need parts
+    # this route does not make)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["bench", str(root), "--calib", str(calib), "--masks",
+                                    "--repeats", "1", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert (out / "time_per_stage_scenes.png").is_file() and (out / "bench.json").is_file()
+    assert not (out / "area_vs_time.png").exists()
 
 
 @pytest.mark.parametrize("args, words", [

@@ -311,11 +311,12 @@ def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
         written.append(write_png(out / f"error_vs_distance_{medium}.png", line_chart(
             series, title=f"Relative error of the target distance, {medium} (truth mask)",
             xlabel="true distance (m)", ylabel="error (%)", zero_line=True, size_wh=(1000, 520))))
-    sp = doc.get("speed")
-    if sp:
+    sp = doc.get("speed") or {}
+    # The bundled speed section has every part; ``bench DIR --calib`` only the scene table.
+    modes = sp.get("modes_truth_mask") or sp.get("modes")
+    if modes:
         stages = list(COMPUTE_STAGES)
         groups, series = [], {s: [] for s in stages}
-        modes = sp.get("modes_truth_mask") or sp["modes"]
         for mode, m in modes.items():
             for kind in ("roi", "full_frame"):
                 groups.append(f"{mode} {'ROI' if kind == 'roi' else 'full'}")
@@ -325,8 +326,9 @@ def write_plots(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
             groups, series, ylabel="ms",
             title=f"Time per stage, median ms ({sp['scene']}, "
                   f"{'truth mask' if sp.get('modes_truth_mask') else sp.get('roi_source', 'model')})")))
-        if sp.get("scenes"):
-            written.append(write_png(out / "time_per_stage_scenes.png", scene_stage_chart(sp["scenes"])))
+    if sp.get("scenes"):
+        written.append(write_png(out / "time_per_stage_scenes.png", scene_stage_chart(sp["scenes"])))
+    if sp.get("area_sweep"):
         sweep = sp["area_sweep"]
         written.append(write_png(out / "area_vs_time.png", line_chart(
             {"match (3-way)": ([100 * r["target_area_fraction"] for r in sweep],
