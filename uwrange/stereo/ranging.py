@@ -14,6 +14,7 @@ uncertainty model are explained in ``docs/matching.md``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import cv2
@@ -382,6 +383,7 @@ def measure_target(
     depth_gate_m: tuple[float, float] | None = None,
     error_model: DepthErrorModel | None = None,
     triangulator=None,
+    disparity_step_px: float | None = None,
 ) -> TargetMeasurement:
     """Robust depth, range, position, size and uncertainty of one target.
 
@@ -416,6 +418,11 @@ def measure_target(
         Exact ray triangulation through the ports (:mod:`uwrange.stereo.triangulate`):
         the pixels that set the median depth and the statistics' sample are triangulated
         by it instead of :math:`Z = f B / (d + d_o) - \\Delta` (see Notes).
+    disparity_step_px : float, optional
+        The step the disparities come in (SGBM: 1/16 px; None: continuous, e.g. re-fitted).
+        With a step the depth is the median of the pixels' depths as intervals rather than
+        points (:func:`interval_median`), so that it does not jump by a whole step when a
+        few pixels change level (ignored with a ``triangulator``).
 
     Returns
     -------
@@ -487,6 +494,17 @@ def measure_target(
     # costs no more than a small one. A partition per statistic, no (N, 3) sorts.
     if triangulator is None:
         depth = float(np.median(z))
+        if disparity_step_px:
+            # |dZ/dd| = Z_v^2 A / (f B) for the affine depth of _camera_depth_on_grid, with
+            # Z_v A = Z + r22 Delta; A is within 1 % of 1, which a quantisation width can
+            # ignore.
+            fb = geometry.focal_px * geometry.baseline_m
+            shift = geometry.centre_shift_m
+
+            def half(zs):
+                return (0.5 * disparity_step_px / fb) * (zs + shift) ** 2
+
+            depth = interval_median(z, half, depth)
         # A regular sub-grid of the box: evenly spread pixels, and no index array of every
         # pixel.
         step = max(1, math.ceil(math.sqrt(valid_px / _STATS_SAMPLES)))
@@ -555,6 +573,65 @@ def measure_target(
         disparity_noise_m=noise_m,
         uncertainty_confidence=confidence,
     )
+
+
+def interval_median(values: np.ndarray, half_width: Callable[[np.ndarray], np.ndarray],
+                    median: float | None = None) -> float:
+    """The median of values each known only to within a half-width.
+
+    Parameters
+    ----------
+    values : ndarray, shape (N,)
+        The values (e.g. the depths of pixels whose disparities come in whole steps).
+    half_width : callable
+        The half-width h > 0 of each value, as a function of the values (evaluated only on
+        those near the median): the true value is taken as uniform on
+        :math:`[x_i - h_i, x_i + h_i]` (quantisation: the grouped-data model). It must
+        vary slowly with the value (as a depth's quantisation width, :math:`\\propto Z^2`,
+        does): no value beyond a few half-widths of the median may reach it.
+    median : float, optional
+        ``np.median(values)`` when the caller has it.
+
+    Returns
+    -------
+    float
+        m with :math:`\\sum_i F_i(m) = N / 2`, :math:`F_i` the uniform distribution
+        function of value i: the median of the mixture.
+
+    Notes
+    -----
+    The ordinary median of quantised values sits on a level and moves by a whole step when a
+    few values change level; this one moves continuously. With :math:`\\tilde x` the
+    ordinary median and H the largest half-width near it, the solution lies in
+    :math:`[\\tilde x - 2H, \\tilde x + 2H]`, and only values within 3H of
+    :math:`\\tilde x` contribute fractions there, so bisection runs on those alone (the
+    grouped median: Kendall & Stuart, *The Advanced Theory of Statistics*, vol. 1, §2.9).
+    """
+    x = np.asarray(values)  # float32 depths stay float32 for the selection (no copy)
+    m0 = float(np.median(x)) if median is None else float(median)
+    reach = 3.3 * float(half_width(np.array([m0]))[0])
+    if not (reach > 0 and math.isfinite(reach)):
+        return m0
+    while True:
+        near = np.abs(x - m0) < reach
+        xs = x[near].astype(np.float64)
+        hs = np.asarray(half_width(xs), np.float64)
+        big = max(float(np.max(hs)) if hs.size else 0.0, reach / 3.3)
+        if 3.0 * big <= reach:
+            break
+        reach = 3.3 * big  # a wider half-width near the median: take more values in
+    below = int(np.count_nonzero(x <= m0 - reach))
+    start = xs - hs
+    inv_width = 0.5 / np.maximum(hs, 1e-12 * big)
+    want = 0.5 * x.size - below
+    lo, hi = m0 - 2.0 * big, m0 + 2.0 * big
+    for _ in range(24):  # (4 H) / 2^24: far below any depth's precision
+        mid = 0.5 * (lo + hi)
+        if float(np.sum(np.clip((mid - start) * inv_width, 0.0, 1.0))) < want:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 #: Relative depth band around the median that :func:`measure_target` triangulates exactly.
