@@ -135,3 +135,42 @@ def test_a_pinhole_files_covariance_replaces_the_scale_rule_and_keeps_its_residu
         if n_params:
             cal = precs[0].calib_jac @ calib.parameter_covariance @ precs[0].calib_jac.T
             assert precs[0].cov_m2[2, 2] >= cal[2, 2] > 0
+
+
+def test_an_in_water_pinhole_splits_its_residual_into_a_common_and_an_own_part():
+    """A ``watercal`` file with its covariance: the stereo RMS r becomes a disparity error
+    common to the ends (k_b r) and one of each end's own (k_e r), both along the line of
+    sight j_d = -dX/dp_r,u; an air pinhole keeps the whole residual common and nothing own."""
+    from uwrange.points.precision import (
+        WATERCAL_COMMON_PER_RMS,
+        WATERCAL_OWN_PER_RMS,
+        length_sigma_m,
+        point_precision,
+    )
+
+    air = calibrate_views(synthetic_views(0.2, seed=4, n_views=8), prune_k=None).calibration
+    rms = float(air.rms_px["stereo"])
+    assert rms > 0
+    left, right = _raw_pixels()
+    sizes = {}
+    for calib in (air, dataclasses.replace(air, refraction_model="watercal", medium="water")):
+        tri = PointTriangulator(calib)
+        rl, rr = tri.rectify(left, "left"), tri.rectify(right, "right")
+        xyz, _ = tri.from_rectified(rl, rr)
+        precs = point_precision(tri, left, rl, right, rr, xyz, np.zeros(2, bool),
+                                np.zeros((2, 2, 2)), 0.0)
+        sizes[calib.refraction_model] = [(np.linalg.norm(p.bias_dir_m),
+                                          np.linalg.norm(p.own_dir_m)) for p in precs]
+        if calib.refraction_model == "watercal":
+            a, b = precs
+            with_own = length_sigma_m(a, b, xyz[0], xyz[1], calib.parameter_covariance)
+            no_own = length_sigma_m(dataclasses.replace(a, own_dir_m=np.zeros(3)),
+                                    dataclasses.replace(b, own_dir_m=np.zeros(3)),
+                                    xyz[0], xyz[1], calib.parameter_covariance)
+            g = (xyz[0] - xyz[1]) / np.linalg.norm(xyz[0] - xyz[1])
+            assert with_own ** 2 - no_own ** 2 == pytest.approx(
+                float(g @ a.own_dir_m) ** 2 + float(g @ b.own_dir_m) ** 2, rel=1e-9)
+    for (bias_air, own_air), (bias_w, own_w) in zip(sizes["none"], sizes["watercal"]):
+        assert own_air == 0
+        assert bias_w == pytest.approx(WATERCAL_COMMON_PER_RMS * bias_air, rel=1e-9)
+        assert own_w == pytest.approx(WATERCAL_OWN_PER_RMS * bias_air, rel=1e-9)

@@ -5,7 +5,7 @@ A point :math:`X = F(\\mathbf{p}_l, \\mathbf{p}_r)` of its two rectified pixels
 
 .. math::
 
-    C_X = C_{loc} + \\sigma_b^2\\, j_d j_d^T + s^2 X X^T + o^2 e_z e_z^T
+    C_X = C_{loc} + (\\sigma_b^2 + \\sigma_e^2)\\, j_d j_d^T + s^2 X X^T + o^2 e_z e_z^T
           + J_\\theta \\Sigma_\\theta J_\\theta^T
 
 * :math:`C_{loc}`, the localisation of its pixels. A clicked pixel has ``click_noise_px``
@@ -30,6 +30,13 @@ A point :math:`X = F(\\mathbf{p}_l, \\mathbf{p}_r)` of its two rectified pixels
   stands for the refraction it cannot represent, which no parameter covariance holds
   (measured: docs/lengths-accuracy.md). For ``raytrace`` the bias is dropped as well
   (:func:`has_covariance`).
+* A pinhole calibrated in water (``watercal``, with its covariance) splits that residual
+  :math:`r` (the stereo RMS) in two: the refraction it cannot represent changes across the
+  image, so the two ends of a length see disparity errors that are partly common,
+  :math:`\\sigma_b = k_b r`, and partly their own, :math:`\\sigma_e = k_e r`, independent
+  between the ends (:data:`WATERCAL_COMMON_PER_RMS`, :data:`WATERCAL_OWN_PER_RMS`). The common
+  part scales a length; the own parts reach it through each end's line of sight, so they
+  grow with the length's angle to the image plane, as the measured errors do.
 
 A length :math:`L = |X_1 - X_2|` with :math:`g = (X_1 - X_2) / L`: the ends' localisation is
 independent, the systematic terms are common to both ends (an offset moves both alike and
@@ -39,6 +46,7 @@ cancels; the scale scales the length; the bias and the calibration act through
 .. math::
 
     \\sigma_L^2 = g^T (C_{loc,1} + C_{loc,2}) g + \\sigma_b^2 (g^T (j_{d,1} - j_{d,2}))^2
+        + \\sigma_e^2 ((g^T j_{d,1})^2 + (g^T j_{d,2})^2)
         + (s L)^2 + g^T (J_{\\theta,1} - J_{\\theta,2}) \\Sigma_\\theta (\\ldots)^T g
 
 and the 95 % half-width is :math:`1.96\\,\\sigma` (normal errors). Reference: JCGM 100:2008
@@ -48,7 +56,7 @@ calibration term.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -63,12 +71,20 @@ from uwrange.calib.uncertainty import (
 from uwrange.points.triangulate import PointTriangulator
 
 __all__ = ["PointPrecision", "point_precision", "length_sigma_m", "half_width_m",
-           "has_covariance", "UNCERTAINTY_FROM_COVARIANCE", "UNCERTAINTY_FROM_ERROR_MODEL"]
+           "has_covariance", "UNCERTAINTY_FROM_COVARIANCE", "UNCERTAINTY_FROM_ERROR_MODEL",
+           "WATERCAL_COMMON_PER_RMS", "WATERCAL_OWN_PER_RMS"]
 
 #: ``uncertainty_basis`` of a result whose calibration file carries its covariance.
 UNCERTAINTY_FROM_COVARIANCE = "calibration covariance"
 #: ... and of one whose file does not (the depth error model's rules of thumb).
 UNCERTAINTY_FROM_ERROR_MODEL = "error model (no covariance in the calibration file)"
+
+#: An in-water pinhole's disparity error common to the two ends of a length, and each end's
+#: own, in units of the file's stereo RMS (the residual at the boards' distances, which
+#: measures how far the pinhole is from the port's refraction). Maximum-likelihood fit to
+#: the errors of rendered lengths with both ends given (docs/lengths-accuracy.md).
+WATERCAL_COMMON_PER_RMS = 0.17
+WATERCAL_OWN_PER_RMS = 0.38
 
 #: Step of the numerical Jacobians, px (the triangulation is smooth at this scale).
 _STEP_PX = 0.05
@@ -86,6 +102,8 @@ class PointPrecision:
         Localisation part :math:`C_{loc}`.
     bias_dir_m : ndarray, shape (3,)
         :math:`\\sigma_b j_d`, the common disparity bias's effect.
+    own_dir_m : ndarray, shape (3,)
+        :math:`\\sigma_e j_d`, the point's own disparity error (zero but for ``watercal``).
     calib_jac : ndarray, shape (3, P)
         :math:`J_\\theta` (P = 0 without a covariance in the file).
     scale_rel, offset_m : float
@@ -98,6 +116,7 @@ class PointPrecision:
     calib_jac: np.ndarray
     scale_rel: float
     offset_m: float
+    own_dir_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def _jacobian_rect(tri: PointTriangulator, lp: np.ndarray, rp: np.ndarray
@@ -167,6 +186,7 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
     model = error_model_for(calib, subpixel=True)
     bias_px = max(model.disparity_bias_px ** 2 - SUBPIXEL_RESIDUAL_PX ** 2, 0.0) ** 0.5
     scale_rel = model.scale_rel
+    own_px = 0.0
     cal_jac = np.zeros((n, 3, 0))
     if has_covariance(calib):
         cal_jac = raw_points_jacobian(calib, raw_left, raw_right)
@@ -176,6 +196,9 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
         scale_rel = 0.0
         if calib.refraction_model == "raytrace":
             bias_px = 0.0
+        elif calib.refraction_model == "watercal":
+            own_px = WATERCAL_OWN_PER_RMS * bias_px
+            bias_px = WATERCAL_COMMON_PER_RMS * bias_px
     cov_theta = np.asarray(calib.parameter_covariance) if cal_jac.shape[2] else np.zeros((0, 0))
     out = []
     ez = np.array([0.0, 0.0, 1.0])
@@ -188,11 +211,12 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
             sr = c2 * ar[i] @ ar[i].T
             loc = jl[i] @ sl @ jl[i].T + jr[i] @ sr @ jr[i].T
         bias = -jr[i][:, 0] * bias_px             # a right pixel moved by +1 is d - 1
+        own = -jr[i][:, 0] * own_px
         x = xyz_m[i]
         cal = cal_jac[i] @ cov_theta @ cal_jac[i].T if cal_jac.shape[2] else np.zeros((3, 3))
-        cov = loc + np.outer(bias, bias) + scale_rel ** 2 * np.outer(x, x) \
+        cov = loc + np.outer(bias, bias) + np.outer(own, own) + scale_rel ** 2 * np.outer(x, x) \
             + model.offset_m ** 2 * np.outer(ez, ez) + cal
-        out.append(PointPrecision(cov, loc, bias, cal_jac[i], scale_rel, model.offset_m))
+        out.append(PointPrecision(cov, loc, bias, cal_jac[i], scale_rel, model.offset_m, own))
     return out
 
 
@@ -222,6 +246,7 @@ def length_sigma_m(a: PointPrecision, b: PointPrecision, xyz_a: np.ndarray, xyz_
     g = diff / length
     var = g @ (a.loc_cov_m2 + b.loc_cov_m2) @ g
     var += float(g @ (a.bias_dir_m - b.bias_dir_m)) ** 2
+    var += float(g @ a.own_dir_m) ** 2 + float(g @ b.own_dir_m) ** 2
     var += (a.scale_rel * length) ** 2
     if a.calib_jac.shape[1]:
         jg = g @ (a.calib_jac - b.calib_jac)
