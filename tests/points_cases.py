@@ -117,3 +117,19 @@ def board_case() -> dict:
     return {"dir": d, "left": pair.left, "right": pair.right, "corners_world": corners,
             "corners_left": rig().project("left", corners),
             "corners_right": rig().project("right", corners)}
+
+
+@lru_cache(maxsize=None)
+def edge_case() -> dict:
+    """A dark rust panel (160 x 160 mm) at 0.5 m in front of a bright concrete wall at 0.9 m,
+    both facing the rig, 640x480: points a few pixels inside the panel's outline have
+    patches that straddle a depth edge (the wall's disparity is 37 px smaller)."""
+    front = Plane(1, "rust", point=np.array([0.0, 0.0, 0.5]), normal=np.array([0.0, 0.0, -1.0]),
+                  u_axis=np.array([1.0, 0.0, 0.0]), half_size=(0.08, 0.08), is_target=True,
+                  name="front")
+    back = Plane(2, "concrete", point=np.array([0.0, 0.0, 0.9]),
+                 normal=np.array([0.0, 0.0, -1.0]), u_axis=np.array([1.0, 0.0, 0.0]),
+                 half_size=(1.0, 1.0), name="wall")
+    pair = render_stereo(rig(), Scene([front, back], water="clear", ambient=0.6),
+                         supersample=1, seed=3)
+    return {"left": pair.left, "right": pair.right, "depth": pair.depth_m, "ids": pair.ids}

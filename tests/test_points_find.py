@@ -252,3 +252,72 @@ def test_correlated_residuals_widen_the_match_covariance():
     smooth = np.sin(x / 4.0) + np.cos(y / 5.0) + 0.05 * rng.normal(size=(15, 15))
     assert _correlation_inflation(smooth) > 10
     assert _correlation_inflation(smooth) == pytest.approx((1.9 / 0.1) ** 2)   # rho at 0.9
+
+
+@pytest.mark.slow
+def test_matches_at_a_depth_edge_stay_sub_pixel_and_state_their_error():
+    """Points 3-4 px inside a panel's outline, the wall 0.4 m behind: a quarter of each
+    patch sees the wall at another disparity. The found right points stay within 0.6 px of
+    their exact projection (median under 0.2 px; measured 0.12 and 0.43 px on 72 points) and
+    at least 80 % of them lie within their own 1.96 sigma (measured 94 %; the layered fit's
+    covariance holds its difference from the plain one). About 10 s: the render."""
+    case = pc.edge_case()
+    prep = pc.prepared("radial")
+    inside = case["ids"] == 1
+    rows = np.nonzero(inside.any(axis=1))[0]
+    uv = []
+    for v in range(rows.min() + 12, rows.max() - 12, 10):
+        cols = np.nonzero(inside[v])[0]
+        uv += [(cols.min() + inset, v) for inset in (3, 4)]
+        uv += [(cols.max() - inset, v) for inset in (3, 4)]
+    uv = np.array(uv, np.float64)
+    _, right = pc.truth_points(uv, case["depth"])
+    found = measure_points(case["left"], case["right"], prep.calibration, uv,
+                           min_distance_m=0.3, max_distance_m=3, click_noise_px=0.0,
+                           prepared=prep)
+    err = np.array([p.right_uv[0] for p in found]) - right[:, 0]
+    sigma = np.array([p.match_sigma_px for p in found])
+    assert np.all(np.isfinite(err)) and len(err) >= 60
+    assert np.median(np.abs(err)) < 0.2 and np.max(np.abs(err)) < 0.6
+    assert np.mean(np.abs(err) <= 1.96 * sigma) >= 0.8
+
+
+def test_the_depth_edge_test_splits_by_grey_level_and_needs_two_surfaces(panel):
+    """Otsu's threshold of a two-level patch lies between the levels; a patch wholly on the
+    textured panel (one surface) has no second layer at another disparity."""
+    from uwrange.points import finder
+
+    two = np.full((15, 15), 40.0)
+    two[:, 9:] = 200.0
+    assert 40.0 < finder._otsu_threshold(two) < 200.0
+    prep = pc.prepared("radial")
+    rect = prep.rectification
+    u, v = prep.triangulator.rectify(panel["uv"][:1], "left")[0]
+    gl = finder._gray32(panel["left"], rect, "left")
+    gr = finder._gray32(panel["right"], rect, "right")
+    offs = np.arange(-7, 8, dtype=np.float64)
+    gu, gv = np.meshgrid(offs, offs)
+    template = finder.sample_rectified(gl, rect.map_left, (gu + u).astype(np.float32),
+                                       (gv + v).astype(np.float32))
+    cu = np.arange(u - 150, u - 5).astype(np.float64)
+    su = (cu[0] + np.arange(-7, cu.size + 7)).astype(np.float32)
+    strip = finder.sample_rectified(gr, rect.map_right,
+                                    np.broadcast_to(su, (15, su.size)).copy(),
+                                    np.broadcast_to((offs + v)[:, None], (15, su.size))
+                                    .astype(np.float32).copy())
+    assert finder._front_layer(template, strip, cu, u, 1.0) is None
+
+
+def test_a_found_match_carries_the_floor_its_fit_cannot_see(panel):
+    """Each axis of a found match's covariance holds at least MATCH_FLOOR_PX squared (what
+    interpolation and the images' sampling add beyond the fit's own residual)."""
+    from uwrange.points.finder import MATCH_FLOOR_PX
+
+    prep = pc.prepared("radial")
+    rect = prep.rectification
+    uv = prep.triangulator.rectify(panel["uv"][:3], "left")
+    lo, hi = prep.disparity_range_px(0.3, 3.0)
+    for u, v in uv:
+        m = find_right_point(panel["left"], panel["right"], rect, (u, v), (lo, hi))
+        assert m.found
+        assert m.cov_px2[0][0] >= MATCH_FLOOR_PX ** 2 and m.cov_px2[1][1] >= MATCH_FLOOR_PX ** 2

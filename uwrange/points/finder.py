@@ -28,15 +28,22 @@ import cv2
 import numpy as np
 
 from uwrange.calib.rectification import Rectification
-from uwrange.calib.uncertainty import SUBPIXEL_RESIDUAL_PX
 from uwrange.errors import InputError
 from uwrange.io.images import to_gray
 
-__all__ = ["DEFAULT_PATCH_PX", "RightMatch", "find_right_point", "sample_rectified"]
+__all__ = ["DEFAULT_PATCH_PX", "MATCH_FLOOR_PX", "RightMatch", "find_right_point",
+           "sample_rectified"]
 
 #: Side of the correlation patch, px (odd). 15 px holds enough texture on the rendered
 #: scenes and real chessboard pairs at 1280x960; ends of thin objects may need less.
 DEFAULT_PATCH_PX = 15
+
+#: What a found match's own covariance does not see (bicubic interpolation, compression,
+#: the renderer's or the sensor's sampling), one sigma per axis, rectified px. Set so that
+#: 95 % of the found ends of the rendered development set lie within 1.96 sigma of their
+#: truth along the row (docs/lengths-accuracy.md); 0.05 px, the re-fit's residual of
+#: ``measure`` (:data:`uwrange.calib.uncertainty.SUBPIXEL_RESIDUAL_PX`), held 91 %.
+MATCH_FLOOR_PX = 0.07
 
 #: Disparities closer than this to the best peak belong to it (not a runner-up), px.
 _SEPARATION_PX = 2
@@ -83,7 +90,7 @@ class RightMatch:
         2x2 covariance of ``(u, v)`` of the match, rectified px^2: the fit's
         :math:`s^2 (G^T G)^{-1}`, widened where its residuals are correlated
         (:func:`_correlation_inflation`), plus the interpolation floor
-        :data:`SUBPIXEL_RESIDUAL_PX` squared on each axis.
+        :data:`MATCH_FLOOR_PX` squared on each axis.
     texture_dn : float
         Standard deviation of the left patch, grey levels.
     reason : str or None
@@ -342,9 +349,15 @@ def _front_fit(gray_r, maps_r, template, strip, offs, cu, ul, vl, sign, plain):
     if layer is None or abs(layer[1] - plain[0]) > _LAYER_SEPARATION_PX:
         return plain
     weights, u_front = layer
-    return (_refine(gray_r, maps_r, template, offs, u_front, vl, weights=weights)
-            or _refine(gray_r, maps_r, template, offs, u_front, vl, warp=False, weights=weights)
-            or plain)
+    front = (_refine(gray_r, maps_r, template, offs, u_front, vl, weights=weights)
+             or _refine(gray_r, maps_r, template, offs, u_front, vl, warp=False, weights=weights))
+    if front is None:
+        return plain
+    # The two fits are two models of the patch (one surface, or two); their difference is
+    # how much the choice matters, kept as a variance along the row.
+    cov = np.array(front[3], np.float64)
+    cov[0, 0] += (front[0] - plain[0]) ** 2
+    return front[0], front[1], front[2], cov
 
 
 def _lag_one(a: np.ndarray, b: np.ndarray) -> float:
@@ -460,7 +473,7 @@ def find_right_point(left: np.ndarray, right: np.ndarray, rect: Rectification,
                      "across the patch, or the patch leaves the right image)", texture)
     refined = _front_fit(gr, mr, template, strip, offs, cu, ul, vl, sign, refined)
     ur, vr, score, cov = refined
-    cov = cov + np.eye(2) * SUBPIXEL_RESIDUAL_PX ** 2
+    cov = cov + np.eye(2) * MATCH_FLOOR_PX ** 2
     lr = _left_right(gl, ml, gr, mr, offs, ur, vr, ul, ds, sign)
     return RightMatch((ur, vr), score, ambiguity, lr,
                       tuple(tuple(float(x) for x in row) for row in cov), texture)
