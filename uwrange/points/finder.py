@@ -14,7 +14,10 @@ that the working range (``--min-distance`` .. ``--max-distance``) bounds. The fi
    then a Gauss-Newton fit of the normalised patches' 2-D shift and horizontal warp (the
    disparity's gradient on a slanted surface; Lucas-Kanade, Baker & Matthews 2004) with
    bicubic sampling, which also gives the match's covariance;
-5. matches the found right patch back along the left row (left-right consistency).
+5. where the patch straddles a depth edge (an object's outline against its background: its
+   two grey-level halves match at disparities more than 2 px apart), fits again on the
+   nearer half alone (:func:`_front_fit`);
+6. matches the found right patch back along the left row (left-right consistency).
 
 A textureless patch (water, a flat painted surface) has no match at all. Everything is in
 rectified pixels; :mod:`uwrange.points.api` maps to and from raw pixels.
@@ -41,8 +44,7 @@ DEFAULT_PATCH_PX = 15
 #: What a found match's own covariance does not see (bicubic interpolation, compression,
 #: the renderer's or the sensor's sampling), one sigma per axis, rectified px. Set so that
 #: 95 % of the found ends of the rendered development set lie within 1.96 sigma of their
-#: truth along the row (docs/lengths-accuracy.md); 0.05 px, the re-fit's residual of
-#: ``measure`` (:data:`uwrange.calib.uncertainty.SUBPIXEL_RESIDUAL_PX`), held 91 %.
+#: truth along the row (docs/lengths-accuracy.md).
 MATCH_FLOOR_PX = 0.07
 
 #: Disparities closer than this to the best peak belong to it (not a runner-up), px.
