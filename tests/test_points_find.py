@@ -259,8 +259,8 @@ def test_matches_at_a_depth_edge_stay_sub_pixel_and_state_their_error():
     """Points 3-4 px inside a panel's outline, the wall 0.4 m behind: a quarter of each
     patch sees the wall at another disparity. The found right points stay within 0.6 px of
     their exact projection (median under 0.2 px; measured 0.12 and 0.43 px on 72 points) and
-    at least 80 % of them lie within their own 1.96 sigma (measured 94 %; the layered fit's
-    covariance holds its difference from the plain one). About 10 s: the render."""
+    at least 80 % of them lie within their own 1.96 sigma (measured 99 %, with the 0.07 px
+    floor). About 10 s: the render."""
     case = pc.edge_case()
     prep = pc.prepared("radial")
     inside = case["ids"] == 1
@@ -280,32 +280,6 @@ def test_matches_at_a_depth_edge_stay_sub_pixel_and_state_their_error():
     assert np.all(np.isfinite(err)) and len(err) >= 60
     assert np.median(np.abs(err)) < 0.2 and np.max(np.abs(err)) < 0.6
     assert np.mean(np.abs(err) <= 1.96 * sigma) >= 0.8
-
-
-def test_the_depth_edge_test_splits_by_grey_level_and_needs_two_surfaces(panel):
-    """Otsu's threshold of a two-level patch lies between the levels; a patch wholly on the
-    textured panel (one surface) has no second layer at another disparity."""
-    from uwrange.points import finder
-
-    two = np.full((15, 15), 40.0)
-    two[:, 9:] = 200.0
-    assert 40.0 < finder._otsu_threshold(two) < 200.0
-    prep = pc.prepared("radial")
-    rect = prep.rectification
-    u, v = prep.triangulator.rectify(panel["uv"][:1], "left")[0]
-    gl = finder._gray32(panel["left"], rect, "left")
-    gr = finder._gray32(panel["right"], rect, "right")
-    offs = np.arange(-7, 8, dtype=np.float64)
-    gu, gv = np.meshgrid(offs, offs)
-    template = finder.sample_rectified(gl, rect.map_left, (gu + u).astype(np.float32),
-                                       (gv + v).astype(np.float32))
-    cu = np.arange(u - 150, u - 5).astype(np.float64)
-    su = (cu[0] + np.arange(-7, cu.size + 7)).astype(np.float32)
-    strip = finder.sample_rectified(gr, rect.map_right,
-                                    np.broadcast_to(su, (15, su.size)).copy(),
-                                    np.broadcast_to((offs + v)[:, None], (15, su.size))
-                                    .astype(np.float32).copy())
-    assert finder._front_layer(template, strip, cu, u, 1.0) is None
 
 
 def test_a_found_match_carries_the_floor_its_fit_cannot_see(panel):

@@ -14,10 +14,7 @@ that the working range (``--min-distance`` .. ``--max-distance``) bounds. The fi
    then a Gauss-Newton fit of the normalised patches' 2-D shift and horizontal warp (the
    disparity's gradient on a slanted surface; Lucas-Kanade, Baker & Matthews 2004) with
    bicubic sampling, which also gives the match's covariance;
-5. where the patch straddles a depth edge (an object's outline against its background: its
-   two grey-level halves match at disparities more than 2 px apart), fits again on the
-   nearer half alone (:func:`_front_fit`);
-6. matches the found right patch back along the left row (left-right consistency).
+5. matches the found right patch back along the left row (left-right consistency).
 
 A textureless patch (water, a flat painted surface) has no match at all. Everything is in
 rectified pixels; :mod:`uwrange.points.api` maps to and from raw pixels.
@@ -60,14 +57,6 @@ _MAX_REFINE_PX = 1.0
 #: Largest lag-one correlation of the fit's residuals that widens its covariance (a
 #: residual made of one smooth pattern: at most 19x the variance per axis).
 _MAX_RHO = 0.9
-
-#: The depth-edge test (:func:`_front_layer`): each grey-level layer holds at least this
-#: share of the patch.
-_MIN_LAYER_SHARE = 0.15
-#: Layers whose best disparities differ by more than this are at different depths, px.
-_LAYER_SEPARATION_PX = 2
-#: A layer's own correlation peak must reach this to count.
-_LAYER_MIN_NCC = 0.5
 
 #: Largest disparity gradient across the patch the fit may reach, px per px (0.5: a surface
 #: at about 80 degrees to the image at 0.6 m with the bundled rig; beyond, it diverged).
@@ -179,16 +168,13 @@ def _parabola(c_minus: float, c0: float, c_plus: float) -> float:
     return 0.0 if den >= 0 else float(np.clip(0.5 * (c_minus - c_plus) / den, -0.5, 0.5))
 
 
-def _inside(strip: np.ndarray, p: int) -> np.ndarray:
-    """Which (P, P) windows of a strip lie wholly inside the image (no NaN sample)."""
-    valid = np.isfinite(strip).all(axis=0).astype(np.int64)
-    return np.convolve(valid, np.ones(p, np.int64), mode="valid") == p
-
-
 def _ncc_curve(template: np.ndarray, strip: np.ndarray) -> np.ndarray:
     """:func:`_ncc_row` with -inf at windows that reach outside the image (NaN samples)."""
+    p = template.shape[1]
+    valid = np.isfinite(strip).all(axis=0).astype(np.int64)
+    inside = np.convolve(valid, np.ones(p, np.int64), mode="valid") == p
     ncc = _ncc_row(template, np.nan_to_num(strip))
-    return np.where(_inside(strip, template.shape[1]), ncc, -np.inf)
+    return np.where(inside, ncc, -np.inf)
 
 
 def _runner_up(ncc: np.ndarray, best: int) -> float:
@@ -202,17 +188,8 @@ def _runner_up(ncc: np.ndarray, best: int) -> float:
     return float(ncc[cand].max()) if cand.size else float("-inf")
 
 
-def _normalised_weighted(patch: np.ndarray, sqrt_w: np.ndarray) -> np.ndarray:
-    """Zero weighted mean, unit weighted norm, times the weights' square roots (flattened)."""
-    x = patch.ravel().astype(np.float64)
-    w = sqrt_w * sqrt_w
-    z = x - float(w @ x) / float(w.sum())
-    n = float(np.sqrt(w @ (z * z)))
-    return sqrt_w * z / max(n, 1e-9)
-
-
 def _refine(gray_r: np.ndarray, maps_r, template: np.ndarray, offs: np.ndarray,
-            u0: float, v0: float, *, warp: bool = True, weights: np.ndarray | None = None
+            u0: float, v0: float, *, warp: bool = True
             ) -> tuple[float, float, float, np.ndarray] | None:
     """Gauss-Newton fit of the right patch's position and horizontal warp onto the left one.
 
@@ -221,19 +198,14 @@ def _refine(gray_r: np.ndarray, maps_r, template: np.ndarray, offs: np.ndarray,
     ``(a, b)`` (a slanted surface: without it a patch whose texture is not centred is matched
     at the disparity of its texture's centroid, measured 0.4 % of depth at 30 degrees). The
     residual is that of the normalised patches (zero mean, unit norm: gain and offset free);
-    the Jacobian by central differences. With ``weights`` (one per patch pixel, in [0, 1])
-    the means, norms and residuals are weighted (weighted least squares).
+    the Jacobian by central differences.
 
     Returns ``(u, v, ncc, cov (2, 2))``, the covariance of ``(u, v)``
-    (:math:`s^2 (G^T G)^{-1}`, its upper-left block, with :math:`s^2 = e^T e / (\\sum w - k)`
-    for the k = 4 or 6 fitted values: shift, warp, gain and offset), or None when the patch
-    leaves the image, the fit is singular or it runs away. ``warp=False`` fits the shift
-    alone (a, b = 0).
+    (:math:`s^2 (G^T G)^{-1}`, its upper-left block), or None when the patch leaves the image,
+    the fit is singular or it runs away. ``warp=False`` fits the shift alone (a, b = 0).
     """
     free = 4 if warp else 2
-    sqrt_w = np.ones(offs.size * offs.size) if weights is None else \
-        np.sqrt(np.clip(np.asarray(weights, np.float64).ravel(), 0.0, 1.0))
-    t = _normalised_weighted(template, sqrt_w)
+    t = _normalised(template).ravel()
     p = np.array([u0, v0, 0.0, 0.0])
     steps = np.array([0.25, 0.25, 0.02, 0.02])
     gu, gv = offs[None, :].repeat(offs.size, 0), offs[:, None].repeat(offs.size, 1)
@@ -250,8 +222,7 @@ def _refine(gray_r: np.ndarray, maps_r, template: np.ndarray, offs: np.ndarray,
             hi, lo = patch(q + dq), patch(q - dq)
             if not (np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
                 return None
-            cols.append((_normalised_weighted(hi, sqrt_w) - _normalised_weighted(lo, sqrt_w))
-                        / (2 * steps[k]))
+            cols.append((_normalised(hi).ravel() - _normalised(lo).ravel()) / (2 * steps[k]))
         return np.stack(cols, axis=1)
 
     for _ in range(_ITERATIONS):
@@ -263,7 +234,7 @@ def _refine(gray_r: np.ndarray, maps_r, template: np.ndarray, offs: np.ndarray,
         if np.linalg.cond(JtJ) > 1e10:
             return None
         step = np.zeros(4)
-        step[:free] = np.linalg.solve(JtJ, G.T @ (t - _normalised_weighted(r0, sqrt_w)))
+        step[:free] = np.linalg.solve(JtJ, G.T @ (t - _normalised(r0).ravel()))
         p = p + step
         if abs(p[0] - u0) > _MAX_REFINE_PX or abs(p[1] - v0) > _MAX_REFINE_PX or \
                 max(abs(p[2]), abs(p[3])) > _MAX_WARP:
@@ -274,92 +245,12 @@ def _refine(gray_r: np.ndarray, maps_r, template: np.ndarray, offs: np.ndarray,
     G = jacobian(p)
     if G is None or not np.all(np.isfinite(r)):
         return None
-    rn = _normalised_weighted(r, sqrt_w)
+    rn = _normalised(r).ravel()
     e = t - rn
-    dof = max(float((sqrt_w * sqrt_w).sum()) - free - 2, 1.0)  # position, warp, gain, offset
+    dof = max(t.size - free - 2, 1)          # position, warp, gain and offset
     cov = float(e @ e) / dof * np.linalg.inv(G.T @ G) * _correlation_inflation(
         e.reshape(offs.size, offs.size))
     return float(p[0]), float(p[1]), float(rn @ t), cov[:2, :2]
-
-
-def _otsu_threshold(values: np.ndarray) -> float:
-    """Otsu's threshold of grey values (the split that maximises the between-class variance)."""
-    v = np.sort(values.ravel().astype(np.float64))
-    n = v.size
-    csum = np.cumsum(v)
-    k = np.arange(1, n)
-    m0 = csum[:-1] / k
-    m1 = (csum[-1] - csum[:-1]) / (n - k)
-    between = k * (n - k) * (m0 - m1) ** 2
-    i = int(np.argmax(between))
-    return float(0.5 * (v[i] + v[i + 1]))
-
-
-def _masked_ncc_curve(template: np.ndarray, strip: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """NCC of the template's masked pixels with every window of the strip (-inf outside)."""
-    p = template.shape[1]
-    sw = mask.astype(np.float64).ravel()
-    windows = np.moveaxis(np.lib.stride_tricks.sliding_window_view(np.nan_to_num(strip), p,
-                                                                   axis=1), 1, 0)
-    win = windows.reshape(windows.shape[0], -1).astype(np.float64)
-    w = sw * sw
-    z = win - (win @ w)[:, None] / w.sum()
-    zn = sw[None, :] * z / np.maximum(np.sqrt((z * z) @ w), 1e-9)[:, None]
-    ncc = zn @ _normalised_weighted(template, sw)
-    return np.where(_inside(strip, p), ncc, -np.inf)
-
-
-def _front_layer(template: np.ndarray, strip: np.ndarray, cu: np.ndarray, ul: float,
-                 sign: float) -> tuple[np.ndarray, float] | None:
-    """The patch's nearer layer where it straddles a depth edge, else None.
-
-    The patch's pixels are split in two by grey level (Otsu); each half is correlated along
-    the right row on its own. Where their best disparities differ by more than
-    :data:`_LAYER_SEPARATION_PX` the patch holds two surfaces at different depths (an
-    object's outline against its background): the clicked end belongs to the nearer one
-    (the larger disparity: it occludes the other). Returns that layer's pixels as weights
-    and its integer-plus-parabola match, the right u.
-    """
-    thr = _otsu_threshold(template)
-    layers = [template <= thr, template > thr]
-    if min(float(m.mean()) for m in layers) < _MIN_LAYER_SHARE:
-        return None
-    found = []
-    for m in layers:
-        ncc = _masked_ncc_curve(template, strip, m)
-        k = int(np.argmax(ncc))
-        if not (ncc[k] > _LAYER_MIN_NCC and 0 < k < ncc.size - 1
-                and np.isfinite(ncc[k - 1] + ncc[k + 1])):
-            return None
-        found.append((k, cu[k] + _parabola(ncc[k - 1], ncc[k], ncc[k + 1])))
-    if abs(found[0][0] - found[1][0]) <= _LAYER_SEPARATION_PX:
-        return None
-    disparity = [sign * (ul - u) for _, u in found]
-    front = int(np.argmax(disparity))
-    return layers[front].astype(np.float64), float(found[front][1])
-
-
-def _front_fit(gray_r, maps_r, template, strip, offs, cu, ul, vl, sign, plain):
-    """The fit on the patch's nearer layer alone where the patch straddles a depth edge.
-
-    Only where the plain fit already sits on that layer (within
-    :data:`_LAYER_SEPARATION_PX`): the other layer's pixels then pull it, but it is the same
-    surface; elsewhere (the nearer layer's own peak is a false match) the plain fit stands,
-    as it does when the layered fit fails.
-    """
-    layer = _front_layer(template, strip, cu, ul, sign)
-    if layer is None or abs(layer[1] - plain[0]) > _LAYER_SEPARATION_PX:
-        return plain
-    weights, u_front = layer
-    front = (_refine(gray_r, maps_r, template, offs, u_front, vl, weights=weights)
-             or _refine(gray_r, maps_r, template, offs, u_front, vl, warp=False, weights=weights))
-    if front is None:
-        return plain
-    # The two fits are two models of the patch (one surface, or two); their difference is
-    # how much the choice matters, kept as a variance along the row.
-    cov = np.array(front[3], np.float64)
-    cov[0, 0] += (front[0] - plain[0]) ** 2
-    return front[0], front[1], front[2], cov
 
 
 def _lag_one(a: np.ndarray, b: np.ndarray) -> float:
@@ -473,7 +364,6 @@ def find_right_point(left: np.ndarray, right: np.ndarray, rect: Rectification,
     if refined is None:
         return _none("the sub-pixel fit of the match did not converge (too little texture "
                      "across the patch, or the patch leaves the right image)", texture)
-    refined = _front_fit(gr, mr, template, strip, offs, cu, ul, vl, sign, refined)
     ur, vr, score, cov = refined
     cov = cov + np.eye(2) * MATCH_FLOOR_PX ** 2
     lr = _left_right(gl, ml, gr, mr, offs, ur, vr, ul, ds, sign)
