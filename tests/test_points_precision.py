@@ -52,8 +52,8 @@ def test_clicked_in_both_images_the_interval_holds_the_truth_95_percent(panel):
 @pytest.mark.slow  # 80 draws with the right points found: 5-10 s on 2 shared cores
 def test_found_right_points_the_interval_holds_the_truth(panel):
     """Left clicks with 0.5 px of noise, right points found: 2 lengths x 40 draws. Measured:
-    coverage 0.95 and 0.90, spread 1.02 and 1.06 of the predicted sigma; the interval is
-    0.75-0.9 % of the length (the same clicks, but the right point follows the left one)."""
+    coverage 0.95 and 0.93, spread 0.95 and 0.92 of the predicted sigma; the interval is
+    0.8-1.0 % of the length (the same clicks, but the right point follows the left one)."""
     rng = np.random.default_rng(11)
     inside, ratio = [], []
     for i, j in PAIRS:
