@@ -151,14 +151,6 @@ def test_bad_frame_skip_or_stop(seq, pipeline, tmp_path, reference):
         measure_sequence(open_source(left, right), pipeline, jobs=0)
     with pytest.raises(InputError, match="either --jobs or --scheduler"):
         measure_sequence(open_source(left, right), pipeline, jobs=2, scheduler="local")
-    with pytest.raises(InputError, match="read_ahead_frames >= 0, got -1"):
-        measure_sequence(open_source(left, right), pipeline, read_ahead_frames=-1)
-    # read in turn or ahead on a thread: the same results
-    for ahead in (0, 2):
-        again = list(measure_sequence(open_source(left, right), pipeline,
-                                      request=MeasureRequest(source=src), read_ahead_frames=ahead))
-        assert [x.frame for x in again] == [0, 1, 2, 3]
-        assert again[3].targets[0]["depth_m"] == reference[3].targets[0]["depth_m"]
 
 
 def test_writer_files(seq, reference, tmp_path):

@@ -30,7 +30,6 @@ from typing import Any
 
 from uwrange.errors import EnvironmentFault, InputError, NoTargetError, UwrangeError
 from uwrange.io import guard
-from uwrange.io.read_ahead import read_ahead
 from uwrange.io.sources import Frame, FrameError, FrameSource
 from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline
@@ -255,7 +254,7 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
                      smoother: SmootherConfig | bool | None = None,
                      frames_dir: str | Path | None = None, jobs: int = 1,
                      scheduler: str | None = None, dask_workers: int = 2,
-                     dask_processes: bool = True, read_ahead_frames: int = 1
+                     dask_processes: bool = True
                      ) -> Iterator[SequenceResult]:
     """Measure every pair of ``source``, yielding results in frame order as they come.
 
@@ -284,9 +283,6 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
         A Dask scheduler address (``tcp://host:8786``) or ``"local"`` (a LocalCluster of
         ``dask_workers`` workers, processes unless ``dask_processes`` is False); needs the
         ``distributed`` extra.
-    read_ahead_frames : int
-        In this process (``jobs=1``): pairs read and decoded on a thread ahead of the one
-        being measured (:func:`uwrange.io.read_ahead.read_ahead`; 0: read in turn).
 
     Yields
     ------
@@ -295,7 +291,7 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     Raises
     ------
     InputError
-        Bad ``on_error``/``jobs``/``read_ahead_frames``, both ``jobs > 1`` and ``scheduler``, or a ``frames_dir``
+        Bad ``on_error``/``jobs``, both ``jobs > 1`` and ``scheduler``, or a ``frames_dir``
         the run may not write (:func:`uwrange.io.guard.claim_folder`).
     UwrangeError
         With ``on_error="stop"``: the first pair's error.
@@ -304,8 +300,6 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
         raise InputError(f"expected on_error in {ON_ERROR}, got {on_error!r}")
     if jobs < 1:
         raise InputError(f"expected --jobs >= 1, got {jobs}")
-    if read_ahead_frames < 0:
-        raise InputError(f"expected read_ahead_frames >= 0, got {read_ahead_frames}")
     if jobs > 1 and scheduler is not None:
         raise InputError("expected either --jobs or --scheduler, got both: --jobs runs "
                          "processes on this machine, --scheduler on a Dask cluster")
@@ -315,14 +309,12 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     # Checked now, run lazily: the workers (and a cluster) start on the first next().
     return _stream(source, pipeline, MeasureOptions(
         request, None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
-        jobs=jobs, scheduler=scheduler, dask_workers=dask_workers, dask_processes=dask_processes,
-        read_ahead_frames=read_ahead_frames)
+        jobs=jobs, scheduler=scheduler, dask_workers=dask_workers, dask_processes=dask_processes)
 
 
 def _stream(source: FrameSource, pipeline: Pipeline, options: MeasureOptions, *, on_error: str,
             smoother: SmootherConfig | bool | None, jobs: int, scheduler: str | None,
-            dask_workers: int, dask_processes: bool, read_ahead_frames: int
-            ) -> Iterator[SequenceResult]:
+            dask_workers: int, dask_processes: bool) -> Iterator[SequenceResult]:
     tracker = None
     if smoother:
         tracker = DepthTracker(smoother if isinstance(smoother, SmootherConfig) else SmootherConfig())
@@ -342,8 +334,6 @@ def _stream(source: FrameSource, pipeline: Pipeline, options: MeasureOptions, *,
     else:
         if options.uses_model:
             _ = pipeline.segmenter  # set-up, not the first pair's work
-        if read_ahead_frames:
-            frames = read_ahead(frames, read_ahead_frames)
         results = _ordered(frames, lambda f: _Done(measure_frame(pipeline, f, options)), 1)
 
         def close() -> None:
