@@ -47,13 +47,22 @@ MODEL_DIR ?= build/model
 SHARED_DATA ?= ../shared/data
 model: $(STAMP)
 	$(BIN)/pip install -q -e '.[train]'
+	# version 0.3: from the ImageNet encoder (about 70 min on 2 cores)
 	$(BIN)/python -m uwrange.training.pretrained --backgrounds $(SHARED_DATA)/real-underwater \
-		--out $(MODEL_DIR)/uwrange-pipe-deeplabv3p.onnx --train-images 1400 --val-images 150 \
+		--out $(MODEL_DIR)/v03/uwrange-pipe-deeplabv3p.onnx --train-images 1400 --val-images 150 \
 		--rendered-images 1400 --lab-images 1000 --rendered-val-images 200 --lab-val-images 100 \
 		--epochs 8 --lr 1e-3 --max-minutes 95 --min-blob-margin 1.5
+	# version 0.4 (shipped): 0.3 fine-tuned with the in-air and tank negatives added (about 65 min)
+	$(BIN)/python -m uwrange.training.pretrained --backgrounds $(SHARED_DATA)/real-underwater \
+		--out $(MODEL_DIR)/uwrange-pipe-deeplabv3p.onnx --init $(MODEL_DIR)/v03/uwrange-pipe-deeplabv3p.onnx \
+		--train-images 1400 --val-images 150 --rendered-images 1400 --lab-images 1000 \
+		--rendered-val-images 200 --lab-val-images 100 --inair-images 700 --inair-val-images 150 \
+		--inair-photos $(SHARED_DATA)/middlebury2003-cones/Cones_left_rgb.tif \
+		--inair-val-photos $(SHARED_DATA)/middlebury2003-cones/Cones_right_rgb.tif \
+		--epochs 3 --lr 2e-4 --max-minutes 75 --min-blob-margin 1.5
 	$(BIN)/python -m uwrange.training.heldout --model $(MODEL_DIR)/uwrange-pipe-deeplabv3p.onnx \
 		--real $(SHARED_DATA)/real-underwater --suim $(SHARED_DATA)/suim-samples \
-		--json $(MODEL_DIR)/heldout.json
+		--stereo $(SHARED_DATA) --json $(MODEL_DIR)/heldout.json
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
