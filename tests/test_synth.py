@@ -11,7 +11,7 @@ from conftest import CALIB_DATA, require
 from uwrange.calib.board import BoardSpec
 from uwrange.cli import main
 from uwrange.errors import InputError
-from uwrange.synth.calibset import board_corners_world, sample_board_poses
+from uwrange.synth.calibset import BoardPose, board_corners_world, sample_board_poses
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_stereo
 from uwrange.synth.rig import default_rig, rig_from_dict
@@ -111,6 +111,33 @@ def test_board_poses_stay_inside_both_images():
             assert np.all((uv >= 0) & (uv < [640, 480]))
 
 
+def _centre_depth_m(spec, pose):
+    centre_local = np.array([(spec.cols - 1) * spec.square_m / 2, (spec.rows - 1) * spec.square_m / 2, 0])
+    return float((np.asarray(pose.R) @ centre_local + np.asarray(pose.t))[2])
+
+
+def test_board_poses_follow_the_asked_distances_and_tilt():
+    """Farther, more tilted views: the board centre's depth and the tilt stay in the asked range.
+
+    The centre is put on the ray of an image point at ``dist`` along z from the ray's origin
+    (in water, the port's outer face, a few cm at most from the camera), so its depth is
+    within [near, far + 0.05 m]; the tilt is drawn as a rotation vector whose x and y parts
+    are uniform in +-max_tilt, which cv2.Rodrigues gives back exactly.
+    """
+    rig = default_rig((640, 480), medium_index=1.34)
+    spec = BoardSpec()
+    poses = sample_board_poses(rig, spec, 12, seed=4, distance_range_m=(0.9, 1.5),
+                               max_tilt_deg=45.0)
+    depths = [_centre_depth_m(spec, p) for p in poses]
+    assert min(depths) >= 0.9 and max(depths) <= 1.55
+    assert max(depths) > 1.3  # the range is used, not only its near end
+    tilts = np.rad2deg([np.abs(cv2.Rodrigues(np.asarray(p.R))[0].ravel()[:2]).max() for p in poses])
+    assert tilts.max() <= 45.0 + 1e-9 and tilts.max() > 38.0  # beyond the default's 38 deg
+    flat = sample_board_poses(rig, spec, 3, seed=4, distance_range_m=(0.9, 1.5), max_tilt_deg=0.0)
+    for pose in flat:
+        assert np.allclose(cv2.Rodrigues(np.asarray(pose.R))[0].ravel()[:2], 0.0)
+
+
 def test_bad_synth_input():
     with pytest.raises(InputError, match="distance"):
         PipeSceneSpec(-1.0)
@@ -126,6 +153,14 @@ def test_bad_synth_input():
         pipe_scene(default_rig((64, 48)), PipeSceneSpec(1.0, "clear"))
     with pytest.raises(InputError, match="too large"):
         sample_board_poses(default_rig((320, 240)), BoardSpec(10, 7, 0.2), 1, seed=0, max_tries=20)
+    with pytest.raises(InputError, match="0 < near < far"):
+        sample_board_poses(default_rig((320, 240)), BoardSpec(), 1, seed=0,
+                           distance_range_m=(1.5, 0.7))
+    with pytest.raises(InputError, match="0 < near < far"):
+        sample_board_poses(default_rig((320, 240)), BoardSpec(), 1, seed=0,
+                           distance_range_m=(0.0, 0.7))
+    with pytest.raises(InputError, match="tilt within 0-80 deg"):
+        sample_board_poses(default_rig((320, 240)), BoardSpec(), 1, seed=0, max_tilt_deg=85.0)
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -136,6 +171,9 @@ def test_bad_synth_input():
     (["synth", "calib", "OUT", "--views", "0"], "--views"),
     (["synth", "calib", "OUT", "--square", "-5mm", "--views", "1"], "length"),
     (["synth", "calib", "OUT", "--bare", "--views", "1"], "--medium air"),
+    (["synth", "calib", "OUT", "--views", "1", "--distance-range", "1.5,0.7"], "near < far"),
+    (["synth", "calib", "OUT", "--views", "1", "--distance-range", "1"], "--distance-range"),
+    (["synth", "calib", "OUT", "--views", "1", "--max-tilt", "90"], "board tilt"),
 ])
 def test_cli_bad_input_one_line(tmp_path, args, needle):
     args = [str(tmp_path / "out") if a == "OUT" else a for a in args]
@@ -154,6 +192,19 @@ def test_cli_renders_a_small_scene(tmp_path):
     assert truth["target"]["nominal_distance_m"] == 0.6
     depth = cv2.imread(str(tmp_path / "s" / "depth.png"), cv2.IMREAD_UNCHANGED)
     assert depth.dtype == np.uint16 and depth.shape == (120, 160)
+
+
+def test_cli_renders_views_at_the_asked_distances(tmp_path):
+    res = CliRunner().invoke(main, ["synth", "calib", str(tmp_path / "c"), "--medium", "air",
+                                    "--views", "2", "--width", "160", "--height", "120",
+                                    "--distance-range", "1.0,1.4", "--max-tilt", "45"])
+    assert res.exit_code == 0, res.output
+    truth = json.loads((tmp_path / "c" / "truth.json").read_text())
+    spec = BoardSpec()
+    for view in truth["views"]:
+        pose = BoardPose(np.asarray(view["pose"]["R"]), np.asarray(view["pose"]["t"]))
+        # In air the rays start at the centre of projection: the depth is the drawn distance.
+        assert 1.0 - 1e-9 <= _centre_depth_m(spec, pose) <= 1.4 + 1e-9
 
 
 def test_cli_renders_a_bare_lens_set(tmp_path):

@@ -25,6 +25,7 @@ from uwrange.synth.bundle import (
     write_length_set,
     write_scene,
 )
+from uwrange.synth.calibset import check_pose_spread
 from uwrange.synth.lengths import (
     DEFAULT_ANGLES_DEG,
     DEFAULT_DISTANCES_M,
@@ -89,7 +90,8 @@ def synth() -> None:
 @synth.command("calib", epilog=examples(
     "uwrange synth calib my_calib --medium water --views 23",
     "uwrange synth calib bare_air --medium air --bare",
-    "uwrange synth calib rig2_water --rig rig2.yaml --views 16"))
+    "uwrange synth calib rig2_water --rig rig2.yaml --views 16",
+    "uwrange synth calib far_tilted --views 12 --distance-range 0.7,1.5 --max-tilt 45"))
 @guarded(whole_folder=True)
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--medium", type=click.Choice(["air", "water"]), default="water", show_default=True)
@@ -99,9 +101,14 @@ def synth() -> None:
 @click.option("--bare", is_flag=True,
               help="The cameras without their ports (a bare-lens set in air, as calibrated "
                    "before the housing goes on: the lens for `calibrate --air-calib`).")
+@click.option("--distance-range", "distance_range_m", default=None, callback=number_list(2),
+              help="Board distances NEAR,FAR in m [water 0.45,1.0; air 0.38,0.85].")
+@click.option("--max-tilt", "max_tilt_deg", type=Quantity("a board tilt", "deg", 0.0, 80.0),
+              default=38.0, show_default=True,
+              help="Largest board tilt about the camera's x and y axes, degrees.")
 @_with_size_options
-def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height,
-              water_index, rig_path) -> None:
+def calib_cmd(out_dir, medium, views, corners, square, seed, bare, distance_range_m,
+              max_tilt_deg, width, height, water_index, rig_path) -> None:
     """Render a checkerboard calibration set (stereo views + truth.json) into OUT_DIR."""
     from uwrange.calib.board import BoardSpec, parse_corners, parse_length
 
@@ -112,8 +119,11 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, width, height
     board = BoardSpec(cols, rows, parse_length(square))
     rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
     rig = _rig(medium, water_index, width, height, bare=bare, rig_file=rig_file)
+    if distance_range_m is not None:  # refused before the progress bar starts
+        check_pose_spread(distance_range_m, max_tilt_deg)
     with click.progressbar(length=views, label="rendering views", file=click.get_text_stream("stderr")) as bar:
         write_calibration_set(out_dir, rig, board=board, n_views=views, seed=seed,
+                              distance_range_m=distance_range_m, max_tilt_deg=max_tilt_deg,
                               progress=lambda _label: bar.update(1))
     click.echo(f"wrote {views} stereo views to {out_dir}")
 

@@ -118,7 +118,9 @@ def _cut_pose(rig: StereoRig, board: BoardSpec, pose, k: int):
 
 def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSpec = BoardSpec(),
                           n_views: int = 23, seed: int = 0, supersample: int = 2,
-                          progress: Progress | None = None, partial_views: int = 0) -> Path:
+                          progress: Progress | None = None, partial_views: int = 0,
+                          distance_range_m: tuple[float, float] | None = None,
+                          max_tilt_deg: float = 38.0) -> Path:
     """Render ``n_views`` stereo views of a checkerboard and write them with their truth.
 
     A :class:`~uwrange.calib.charuco.CharucoSpec` board is rendered as its ChArUco print;
@@ -139,16 +141,29 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
         Number of views, pose seed, anti-aliasing samples per pixel axis.
     progress : callable, optional
         Called with a label after each view.
+    partial_views : int
+        ChArUco views cut by the image border, added to ``n_views``.
+    distance_range_m : (float, float), optional
+        Range of the board's distance, m [0.45-1.0 in water, 0.38-0.85 in air].
+    max_tilt_deg : float
+        Largest board tilt about the camera's x and y axes, degrees.
 
     Returns
     -------
     Path
         ``out_dir``.
+
+    Raises
+    ------
+    InputError
+        From :func:`~uwrange.synth.calibset.sample_board_poses` (a distance range or tilt
+        out of range, no pose that fits), or partial views asked of a chessboard.
     """
     out_dir = Path(out_dir)
     # In water the field of view is ~25 % narrower: the same board needs to be farther away.
-    distances = (0.45, 1.0) if rig.in_water else (0.38, 0.85)
-    poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances)
+    distances = distance_range_m or ((0.45, 1.0) if rig.in_water else (0.38, 0.85))
+    poses = sample_board_poses(rig, board, n_views, seed=seed, distance_range_m=distances,
+                               max_tilt_deg=max_tilt_deg)
     water = "clear" if rig.in_water else "air"
     print_image = None
     from uwrange.calib.charuco import CharucoSpec

@@ -19,7 +19,8 @@ from uwrange.synth.geometry import Plane
 from uwrange.synth.render import BoardTexture, Scene
 from uwrange.synth.rig import StereoRig
 
-__all__ = ["BoardPose", "board_scene", "board_corners_world", "sample_board_poses", "shifted_pose"]
+__all__ = ["BoardPose", "board_scene", "board_corners_world", "check_pose_spread",
+           "sample_board_poses", "shifted_pose"]
 
 
 #: White border around the printed squares, in squares.
@@ -82,6 +83,22 @@ def _inside(uv: np.ndarray, size_wh: tuple[int, int], margin_px: float) -> bool:
                 and np.all(uv[:, 1] <= size_wh[1] - 1 - margin_px))
 
 
+def check_pose_spread(distance_range_m: tuple[float, float], max_tilt_deg: float) -> None:
+    """Refuse a board distance range that is not ``0 < near < far`` or a tilt outside 0-80 deg.
+
+    Raises
+    ------
+    InputError
+        Either is out of range.
+    """
+    near_m, far_m = distance_range_m
+    if not 0.0 < near_m < far_m:
+        raise InputError(f"expected a board distance range 0 < near < far in m, got "
+                         f"{near_m:g} to {far_m:g}")
+    if not 0.0 <= max_tilt_deg <= 80.0:
+        raise InputError(f"expected a largest board tilt within 0-80 deg, got {max_tilt_deg:g}")
+
+
 def sample_board_poses(rig: StereoRig, spec: BoardSpec, n_views: int, *, seed: int,
                        distance_range_m: tuple[float, float] = (0.38, 0.85),
                        max_tilt_deg: float = 38.0, margin_px: float = 12.0,
@@ -92,14 +109,39 @@ def sample_board_poses(rig: StereoRig, spec: BoardSpec, n_views: int, *, seed: i
     (so the corners cover the image edges, where distortion is largest), at a random distance
     and tilt, and is kept only if the whole printed board projects inside both images.
 
+    Parameters
+    ----------
+    rig : StereoRig
+        The rig in the medium of the views.
+    spec : BoardSpec
+        Inner corners and square size.
+    n_views, seed : int
+        Number of poses, random seed.
+    distance_range_m : (float, float)
+        Range of the board centre's depth z, m (uniform).
+    max_tilt_deg : float
+        Largest rotation of the board about the camera's x and y axes, degrees (uniform in
+        +-this; the roll about z is within +-0.3 rad).
+    margin_px : float
+        Smallest gap between the printed board and the image border, px.
+    max_tries : int
+        Random poses tried per view before giving up.
+
+    Returns
+    -------
+    list of BoardPose
+        ``n_views`` poses.
+
     Raises
     ------
     InputError
-        If ``n_views < 1`` or no valid pose is found for some view (board too large for the
+        If ``n_views < 1``, the distance range is not ``0 < near < far``, the tilt is outside
+        0-80 degrees, or no valid pose is found for some view (board too large for the
         distance range).
     """
     if n_views < 1:
         raise InputError(f"expected at least 1 view, got {n_views}")
+    check_pose_spread(distance_range_m, max_tilt_deg)
     rng = np.random.default_rng(seed)
     w, h = rig.left.image_size
     g = int(np.ceil(np.sqrt(n_views)))
