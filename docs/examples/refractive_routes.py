@@ -33,13 +33,21 @@ def routes(root: Path, spec: dict, work: Path) -> dict:
     bare = work / "bare.yaml"
     air = ["--air-calib", bare]
     joint = ["--air-views", root / "air_bare", "--air-views-bare"]
+    # The housing's datasheet: glass within 0.5 mm and 0.01, the port within 3 mm of the
+    # rig's own value ("10 mm port prior": the same 10 +- 3 mm on every rig, wrong but for A).
+    datasheet = ["--glass-thickness", t + "+-0.5mm", "--glass-index", n_g + "+-0.01",
+                 "--port-distance", d + "+-3mm"]
     return {
+        "air-calib prior, datasheet priors": air + datasheet,
+        "joint bare, datasheet priors": joint + datasheet,
+        "air-calib prior, t free, datasheet d": air + ["--glass-index", n_g,
+                                                       "--port-distance", d + "+-3mm"],
         "air-calib exact, t free": air + ["--air-lenses", "exact", "--glass-index", n_g],
         "air-calib exact, t given": air + ["--air-lenses", "exact", "--glass-thickness", t,
                                            "--glass-index", n_g],
         "air-calib prior, t free": air + ["--glass-index", n_g],
         "air-calib prior, t given": air + ["--glass-thickness", t, "--glass-index", n_g],
-        "air-calib prior, housing priors": air + ["--glass-thickness", t + "+-0.5mm",
+        "air-calib prior, 10 mm port prior": air + ["--glass-thickness", t + "+-0.5mm",
                                                   "--glass-index", n_g + "+-0.01",
                                                   "--port-distance", "10mm+-3mm"],
         "air-calib prior, d prior from datasheet": air + ["--glass-thickness", t,
@@ -47,7 +55,7 @@ def routes(root: Path, spec: dict, work: Path) -> dict:
                                                           "--port-distance", d + "+-1mm"],
         "joint bare, t free": joint + ["--glass-index", n_g],
         "joint bare, t given": joint + ["--glass-thickness", t, "--glass-index", n_g],
-        "joint bare, housing priors": joint + ["--glass-thickness", t + "+-0.5mm",
+        "joint bare, 10 mm port prior": joint + ["--glass-thickness", t + "+-0.5mm",
                                                "--glass-index", n_g + "+-0.01",
                                                "--port-distance", "10mm+-3mm"],
         "joint through-port, t given": ["--air-views", root / "air", "--glass-thickness", t,
