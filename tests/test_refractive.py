@@ -516,6 +516,22 @@ def test_bare_lens_air_views_fix_the_lenses_and_the_water_views_the_port():
     assert abs(wrong.estimates["d_left"][0] - 0.005) > 1e-3, format_refractive_summary(wrong)
 
 
+def test_an_air_view_with_wrong_corners_is_named_in_a_warning():
+    """Bare-lens air views with 0.1 px noise, one of them with three corners 6 px off (what
+    the corner detector did on two small boards of a rendered rig): the joint adjustment names
+    that view, and only it, with its RMS, and says to remove it."""
+    water, bare = exact_views(BOARD, _truth(), 0.1, seed=1), _bare_air_views(0.1, seed=2)
+    left = list(bare.left_px)
+    left[4] = left[4].copy()
+    left[4][[0, 1, 2]] += [6.0, 0.0]
+    bare = dataclasses.replace(bare, left_px=tuple(left))
+    res = calibrate_refractive(water, air_views=bare, air_views_bare=True, glass_thickness_m=0.008)
+    named = [w for w in res.warnings if w.startswith("air views reproject far worse")]
+    assert len(named) == 1, res.warnings
+    assert "a04 (" in named[0] and "remove them from the --air-views folder" in named[0]
+    assert not any(f"a{i:02d} (" in named[0] for i in range(len(bare.names)) if i != 4)
+
+
 def test_bare_air_views_need_air_views():
     with pytest.raises(InputError, match="--air-views with --air-views-bare"):
         calibrate_refractive(exact_views(BOARD, _truth()), air_views_bare=True, water_index=1.34)

@@ -63,9 +63,11 @@ from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.calib.zhang import (
     StereoViews,
     _check_left_is_left,
+    DEFAULT_PRUNE_K,
     calibrate_views,
     detect_views,
     find_image_pairs,
+    outlier_views,
 )
 from uwrange.errors import CalibrationError, InputError
 from uwrange.optics.camera import normalised_to_pixels, pixels_to_normalised
@@ -888,8 +890,10 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     # Residuals and the calibration.
     res_all = sol.fun[:problem.n_data].reshape(2, in_water.size, -1, 2)
     per_view, rms = reprojection_rms(res_all[:, in_water])
+    air_outliers = ""
     if air_views is not None:
         rms["air_stereo"] = float(np.sqrt(np.mean(np.sum(res_all[:, ~in_water] ** 2, axis=3))))
+        air_outliers = _air_outlier_warning(air_views, res_all[:, ~in_water])
     gfull = full[:N_GLOBAL]
     glass_index = problem.glass(gfull)
     ports = {side: FlatPort(float(gfull[PARAMETER_INDEX[f"d_{side}"]]), float(gfull[PARAMETER_INDEX[f"t_{side}"]]),
@@ -924,7 +928,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         parameter_covariance=gcov)
     epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
     calib = calib.replace(epipolar_error_px=epi)
-    warnings = list(views.warnings)
+    warnings = list(views.warnings) + ([air_outliers] if air_outliers else [])
     if held_out is not None:
         rms["held_out"] = _held_out_rms(gfull, held_out, glass_index, n_w)
         notes.append(f"held-out check: {len(held_out.names)} water views left out of the "
@@ -953,6 +957,26 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     return RefractiveCalibrationResult(calib, estimates, correlations, rms, per_view, views,
                                        pose_arr[:, :3].copy(), pose_arr[:, 3:].copy(),
                                        tuple(notes), int(sol.nfev), tuple(warnings))
+
+
+def _air_outlier_warning(air_views: StereoViews, res_air: np.ndarray) -> str:
+    """A warning naming the air views that reproject far worse than the others ('' if none).
+
+    The air views are not pruned (every view the user gave is adjusted), but in a joint fit
+    their corners fix the lenses and so the port distance: on a rendered rig, two bare-lens
+    views whose corner detector put some corners 4-6 px off moved d by 0.3 mm
+    (docs/refractive-calibration.md). The test is ``calibrate``'s outlier rule.
+    """
+    per_view, _ = reprojection_rms(res_air)
+    bad = np.flatnonzero(outlier_views(tuple(per_view.T)))
+    if not bad.size:
+        return ""
+    worst = ", ".join(f"{air_views.names[i]} ({per_view[i, :2].max():.2f} px)" for i in bad)
+    return (f"air views reproject far worse than the others (over {DEFAULT_PRUNE_K:g} x the "
+            f"median view's {float(np.median(per_view[:, :2])):.2f} px in one camera): {worst}; "
+            "their corners are "
+            "most likely wrong and pull the lenses and the port distance: remove them from "
+            "the --air-views folder and calibrate again")
 
 
 def _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air):

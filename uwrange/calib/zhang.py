@@ -60,6 +60,7 @@ __all__ = [
     "find_image_pairs",
     "detect_views",
     "calibrate_views",
+    "outlier_views",
     "compare_air_water",
     "run_calibration",
 ]
@@ -479,6 +480,29 @@ def check_calibration_options(*, distortion_model: str, medium: str, prune_k: fl
         raise InputError(f"expected min_views >= 3 (Zhang needs 3 views), got {min_views}")
 
 
+def outlier_views(per_view_rms_px, prune_k: float = DEFAULT_PRUNE_K,
+                  prune_floor_px: float = DEFAULT_PRUNE_FLOOR_PX) -> np.ndarray:
+    """Which views are outliers: RMS above ``prune_k`` x the median in any of the columns.
+
+    Parameters
+    ----------
+    per_view_rms_px : sequence of ndarray, each shape (V,)
+        Per-view RMS, px (e.g. left, right, stereo).
+    prune_k : float
+        Multiple of each column's median above which a view is an outlier.
+    prune_floor_px : float
+        Views under this RMS are never outliers.
+
+    Returns
+    -------
+    ndarray of bool, shape (V,)
+    """
+    bad = np.zeros(len(per_view_rms_px[0]), bool)
+    for err in per_view_rms_px:
+        bad |= np.asarray(err) > max(prune_k * float(np.median(err)), prune_floor_px)
+    return bad
+
+
 def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
                     prune_k: float | None = DEFAULT_PRUNE_K,
                     prune_floor_px: float = DEFAULT_PRUNE_FLOOR_PX,
@@ -544,10 +568,7 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
         es = _stereo_view_rms(pv)
         if prune_k is None:
             break
-        bad = np.zeros(len(es), bool)
-        for err, label in ((e1, "left"), (e2, "right"), (es, "stereo")):
-            thr = max(prune_k * float(np.median(err)), prune_floor_px)
-            bad |= err > thr
+        bad = outlier_views((e1, e2, es), prune_k, prune_floor_px)
         if not bad.any():
             break
         order = [i for i in np.argsort(-es) if bad[i]]
