@@ -145,8 +145,22 @@ def test_a_refusal_names_the_inputs_that_would_make_it_work():
     text = str(info.value)
     for words in ("--water-index 1.3 may be wrong", "--glass-thickness 8mm",
                   "--port-distance 10mm+-3mm", "--air-views DIR --air-views-bare",
-                  "near the image corners"):
+                  "near the image corners, some farther away (to 1.5 m)"):
         assert words in text, text
+
+
+def test_a_loose_port_distance_warns_with_what_narrows_it():
+    """Six views with 0.1 px noise and held lenses leave d to about +-10 mm: the calibration is
+    written with a warning naming the bare-lens air views, the port prior and the farther,
+    tilted corner views (docs/refractive-calibration.md measures what they narrow)."""
+    truth, views = _water(6, 0.1, seed=3)
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    res = calibrate_refractive(views, air=air, glass_thickness_m=0.008, air_lens_sd=DEFAULT_LENS_SD)
+    loose = [w for w in res.warnings if w.startswith("the port distance is determined only")]
+    assert len(loose) == 1 and res.estimates["d_left"][1] > 0.0005, res.warnings
+    for words in ("--air-views DIR --air-views-bare", "--port-distance",
+                  "tilted up to 45 degrees", "near the image corners, some farther away (to 1.5 m)"):
+        assert words in loose[0], loose[0]
 
 
 # ---------------------------------------------------------------- rig description files

@@ -647,6 +647,13 @@ def _prior_notes(problem: AdjustmentProblem, estimates: dict) -> list[str]:
     return notes
 
 
+#: What more water views narrow d best (measured on three rendered rigs: 12 views tilted up
+#: to 45 degrees at 0.7-1.5 m added to 16 at 0.45-1 m narrowed d's sd by a quarter to a
+#: third; docs/refractive-calibration.md).
+MORE_VIEWS_HINT = ("add water views tilted up to 45 degrees with the board near the image "
+                   "corners, some farther away (to 1.5 m) so that it fits there")
+
+
 def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_bare: bool,
              housing: HousingPriors, glass_thickness_m, water_index) -> str:
     """The message of a solution outside the physical range: what was wrong, and which input
@@ -668,7 +675,7 @@ def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_
         fixes.append("add board views in air with the ports off (--air-views DIR "
                      "--air-views-bare): held or through-port lenses' small errors at the image "
                      "edges move d by millimetres")
-    fixes.append("add tilted water views with the board near the image corners")
+    fixes.append(MORE_VIEWS_HINT)
     return (f"expected physical port and water values, got {got}; to make it work: "
             + "; ".join(fixes))
 
@@ -949,7 +956,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             + ("" if housing.port_distance is not None else
                "give the housing's port distance with its tolerance (--port-distance "
                "10mm+-1mm); ")
-            + "add tilted water views with the board near the image corners")
+            + MORE_VIEWS_HINT)
     if rms["stereo"] > 1.0:
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
                         "a term is missing (tilt not estimated?) or some corners are wrong")
