@@ -11,7 +11,11 @@ from conftest import CALIB_DATA, require
 from uwrange.calib.board import BoardSpec
 from uwrange.cli import main
 from uwrange.errors import InputError
-from uwrange.synth.calibset import BoardPose, board_corners_world, sample_board_poses
+from uwrange.synth.calibset import (
+    BoardPose,
+    board_corners_world,
+    sample_board_poses,
+)
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_stereo
 from uwrange.synth.rig import default_rig, rig_from_dict

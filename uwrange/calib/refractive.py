@@ -61,9 +61,9 @@ from uwrange.calib.model import StereoCalibration
 from uwrange.calib.priors import UNDETERMINED_RATIO, HousingPriors
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.calib.zhang import (
+    DEFAULT_PRUNE_K,
     StereoViews,
     _check_left_is_left,
-    DEFAULT_PRUNE_K,
     calibrate_views,
     detect_views,
     find_image_pairs,
@@ -981,9 +981,8 @@ def _air_outlier_warning(air_views: StereoViews, res_air: np.ndarray) -> str:
     worst = ", ".join(f"{air_views.names[i]} ({per_view[i, :2].max():.2f} px)" for i in bad)
     return (f"air views reproject far worse than the others (over {DEFAULT_PRUNE_K:g} x the "
             f"median view's {float(np.median(per_view[:, :2])):.2f} px in one camera): {worst}; "
-            "their corners are "
-            "most likely wrong and pull the lenses and the port distance: remove them from "
-            "the --air-views folder and calibrate again")
+            "their corners are most likely wrong and pull the lenses and the port distance: "
+            "remove them from the --air-views folder and calibrate again")
 
 
 def _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air):
