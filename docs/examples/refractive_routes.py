@@ -6,6 +6,11 @@ Usage (from the repository root, renders first; docs/refractive-calibration.md):
         --scene water_0.30 --scene water_0.90 --scene water_3.00
     python docs/examples/refractive_routes.py RIG_DIR rig.yaml OUT.json [ROUTE ...]
 
+For the 28-view sets of the doc, render 12 more per set with `uwrange synth calib --rig rig.yaml
+--views 12 --max-tilt 45` (water: `--distance-range 0.7,1.5 --seed 12`; bare lenses: `--medium
+air --bare --distance-range 0.35,0.9 --seed 13`) and link them into RIG_DIR/water and
+RIG_DIR/air_bare as pairs 17-28.
+
 Writes one JSON record per route: d and n_w (estimate, stated sd, truth), the refusal message
 if any, and the median depth error of each scene's target (truth mask) with `measure`.
 """
