@@ -61,11 +61,13 @@ from uwrange.calib.model import StereoCalibration
 from uwrange.calib.priors import UNDETERMINED_RATIO, HousingPriors
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
 from uwrange.calib.zhang import (
+    DEFAULT_PRUNE_K,
     StereoViews,
     _check_left_is_left,
     calibrate_views,
     detect_views,
     find_image_pairs,
+    outlier_views,
 )
 from uwrange.errors import CalibrationError, InputError
 from uwrange.optics.camera import normalised_to_pixels, pixels_to_normalised
@@ -645,6 +647,13 @@ def _prior_notes(problem: AdjustmentProblem, estimates: dict) -> list[str]:
     return notes
 
 
+#: What more water views narrow d best (measured on three rendered rigs: 12 views tilted up
+#: to 45 degrees at 0.7-1.5 m added to 16 at 0.45-1 m narrowed d's sd by a quarter to a
+#: third; docs/refractive-calibration.md).
+MORE_VIEWS_HINT = ("add water views tilted up to 45 degrees with the board near the image "
+                   "corners, some farther away (to 1.5 m) so that it fits there")
+
+
 def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_bare: bool,
              housing: HousingPriors, glass_thickness_m, water_index) -> str:
     """The message of a solution outside the physical range: what was wrong, and which input
@@ -666,7 +675,7 @@ def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_
         fixes.append("add board views in air with the ports off (--air-views DIR "
                      "--air-views-bare): held or through-port lenses' small errors at the image "
                      "edges move d by millimetres")
-    fixes.append("add tilted water views with the board near the image corners")
+    fixes.append(MORE_VIEWS_HINT)
     return (f"expected physical port and water values, got {got}; to make it work: "
             + "; ".join(fixes))
 
@@ -888,8 +897,10 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     # Residuals and the calibration.
     res_all = sol.fun[:problem.n_data].reshape(2, in_water.size, -1, 2)
     per_view, rms = reprojection_rms(res_all[:, in_water])
+    air_outliers = ""
     if air_views is not None:
         rms["air_stereo"] = float(np.sqrt(np.mean(np.sum(res_all[:, ~in_water] ** 2, axis=3))))
+        air_outliers = _air_outlier_warning(air_views, res_all[:, ~in_water])
     gfull = full[:N_GLOBAL]
     glass_index = problem.glass(gfull)
     ports = {side: FlatPort(float(gfull[PARAMETER_INDEX[f"d_{side}"]]), float(gfull[PARAMETER_INDEX[f"t_{side}"]]),
@@ -924,7 +935,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         parameter_covariance=gcov)
     epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
     calib = calib.replace(epipolar_error_px=epi)
-    warnings = list(views.warnings)
+    warnings = list(views.warnings) + ([air_outliers] if air_outliers else [])
     if held_out is not None:
         rms["held_out"] = _held_out_rms(gfull, held_out, glass_index, n_w)
         notes.append(f"held-out check: {len(held_out.names)} water views left out of the "
@@ -945,7 +956,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             + ("" if housing.port_distance is not None else
                "give the housing's port distance with its tolerance (--port-distance "
                "10mm+-1mm); ")
-            + "add tilted water views with the board near the image corners")
+            + MORE_VIEWS_HINT)
     if rms["stereo"] > 1.0:
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
                         "a term is missing (tilt not estimated?) or some corners are wrong")
@@ -953,6 +964,25 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     return RefractiveCalibrationResult(calib, estimates, correlations, rms, per_view, views,
                                        pose_arr[:, :3].copy(), pose_arr[:, 3:].copy(),
                                        tuple(notes), int(sol.nfev), tuple(warnings))
+
+
+def _air_outlier_warning(air_views: StereoViews, res_air: np.ndarray) -> str:
+    """A warning naming the air views that reproject far worse than the others ('' if none).
+
+    The air views are not pruned (every view the user gave is adjusted), but in a joint fit
+    their corners fix the lenses and so the port distance: on a rendered rig, two bare-lens
+    views whose corner detector put some corners 4-6 px off moved d by 0.3 mm
+    (docs/refractive-calibration.md). The test is ``calibrate``'s outlier rule.
+    """
+    per_view, _ = reprojection_rms(res_air)
+    bad = np.flatnonzero(outlier_views(tuple(per_view.T)))
+    if not bad.size:
+        return ""
+    worst = ", ".join(f"{air_views.names[i]} ({per_view[i, :2].max():.2f} px)" for i in bad)
+    return (f"air views reproject far worse than the others (over {DEFAULT_PRUNE_K:g} x the "
+            f"median view's {float(np.median(per_view[:, :2])):.2f} px in one camera): {worst}; "
+            "their corners are most likely wrong and pull the lenses and the port distance: "
+            "remove them from the --air-views folder and calibrate again")
 
 
 def _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air):
