@@ -55,8 +55,9 @@ def test_a_blob_under_the_confidence_floor_is_measured_but_unreliable():
 def test_real_chessboard_pairs_give_no_reliable_target():
     """OpenCV's real chessboard pairs (an office, no target), with OpenCV's own published
     calibration read by `uwrange import`'s reader: the model fires on walls and a monitor,
-    and no blob comes out reliable; with the confidence floor off, the object test alone
-    still refuses blobs, saying why."""
+    and no blob comes out reliable; with the confidence floor off, the object test still
+    calls some of them surfaces, and every blob that run keeps is one the object test calls an
+    object (it stands proud of what is behind it: there the floor is what refuses it)."""
     from uwrange.calib.imports import import_calibration
 
     folder = require(SHARED_DATA / "opencv-stereo-chessboard")
@@ -66,13 +67,19 @@ def test_real_chessboard_pairs_give_no_reliable_target():
     geometry_only = Pipeline(calib, RunConfig(min_distance_m=0.15, max_distance_m=5.0,
                                               segmentation=SegmentOptions(min_confidence=0.0)),
                              segmenter=both.segmenter)
-    refused_by_geometry = 0
-    for name in ("left01.jpg", "left03.jpg", "left08.jpg"):
+    surfaces = 0
+    for name in ("left01.jpg", "left03.jpg", "left07.jpg"):
         left, right = read_image(folder / name), read_image(folder / name.replace("left", "right"))
         res = both.measure_pair(left, right, MeasureRequest())
         assert res.targets, f"{name}: the model no longer fires here; pick another pair"
         assert not any(t.reliable for t in res.targets), name
+        assert all("the model is not sure" in t.reason or "periodic" in t.reason
+                   or "valid target pixels" in t.reason for t in res.targets), name
         alone = geometry_only.measure_pair(left, right, MeasureRequest())
-        refused_by_geometry += sum("not shown to be an object" in (t.reason or "")
-                                   for t in alone.targets)
-    assert refused_by_geometry >= 1  # measured: 2 of the 15 blobs of these three pairs
+        verdicts = [e["verdict"] for e in alone.object_evidence]
+        assert len(verdicts) == len(alone.targets)
+        surfaces += verdicts.count("surface")
+        assert all(v == "object" for t, v in zip(alone.targets, verdicts) if t.reliable), name
+    # measured with version 0.4 of the model: 2 surfaces among the 6 blobs of these pairs
+    # (left03 and left07: walls behind the board)
+    assert surfaces >= 1
