@@ -605,7 +605,7 @@ def interval_median(values: np.ndarray, half_width: Callable[[np.ndarray], np.nd
     ordinary median and H the largest half-width near it, the solution lies in
     :math:`[\\tilde x - 2H, \\tilde x + 2H]`, and only values within 3H of
     :math:`\\tilde x` contribute fractions there, so bisection runs on those alone (the
-    grouped median: Kendall & Stuart, *The Advanced Theory of Statistics*, vol. 1, §2.9).
+    median of grouped data, as in Kendall & Stuart, *The Advanced Theory of Statistics*, vol. 1).
     """
     x = np.asarray(values)  # float32 depths stay float32 for the selection (no copy)
     m0 = float(np.median(x)) if median is None else float(median)
