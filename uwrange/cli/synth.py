@@ -90,8 +90,7 @@ def synth() -> None:
 @synth.command("calib", epilog=examples(
     "uwrange synth calib my_calib --medium water --views 23",
     "uwrange synth calib bare_air --medium air --bare",
-    "uwrange synth calib rig2_water --rig rig2.yaml --views 16",
-    "uwrange synth calib far_tilted --views 12 --distance-range 0.7,1.5 --max-tilt 45"))
+    "uwrange synth calib rig2_far --rig rig2.yaml --views 12 --distance-range 0.7,1.5 --max-tilt 45"))
 @guarded(whole_folder=True)
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--medium", type=click.Choice(["air", "water"]), default="water", show_default=True)
