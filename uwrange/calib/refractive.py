@@ -647,9 +647,8 @@ def _prior_notes(problem: AdjustmentProblem, estimates: dict) -> list[str]:
     return notes
 
 
-#: What more water views narrow d best (measured on three rendered rigs: 12 views tilted up
-#: to 45 degrees at 0.7-1.5 m added to 16 at 0.45-1 m narrowed d's sd by a quarter to a
-#: third; docs/refractive-calibration.md).
+#: The water views that narrow d: tilted, near the corners, some farther (the measurement
+#: behind it: docs/refractive-calibration.md, 28-view sets).
 MORE_VIEWS_HINT = ("add water views tilted up to 45 degrees with the board near the image "
                    "corners, some farther away (to 1.5 m) so that it fits there")
 
@@ -970,9 +969,8 @@ def _air_outlier_warning(air_views: StereoViews, res_air: np.ndarray) -> str:
     """A warning naming the air views that reproject far worse than the others ('' if none).
 
     The air views are not pruned (every view the user gave is adjusted), but in a joint fit
-    their corners fix the lenses and so the port distance: on a rendered rig, two bare-lens
-    views whose corner detector put some corners 4-6 px off moved d by 0.3 mm
-    (docs/refractive-calibration.md). The test is ``calibrate``'s outlier rule.
+    their corners fix the lenses and so the port distance, so wrong corners there move d
+    (measured: docs/refractive-calibration.md). The test is ``calibrate``'s outlier rule.
     """
     per_view, _ = reprojection_rms(res_air)
     bad = np.flatnonzero(outlier_views(tuple(per_view.T)))

@@ -173,9 +173,6 @@ class Pipeline:
         #: Window groups whose ranges start at this disparity (px) or more, and not matched at
         #: half resolution, are matched with their rows averaged in pairs (None: never).
         self.half_rows_from_px: int | None = HALF_ROWS_MIN_DISPARITY_PX
-        #: Without the sub-pixel re-fit, each target's depth is the median of its pixels'
-        #: depths taken as intervals of SGBM's disparity step (False: as points).
-        self.interval_median = True
         self._maps_half = (reduced_maps(r.map_left, r.image_size, 2),
                            reduced_maps(r.map_right, r.image_size, 2))
         self._setup_ms = 1000 * (time.perf_counter() - t0)
@@ -479,7 +476,7 @@ class Pipeline:
         gate = (self.config.min_distance_m, self.config.max_distance_m)
         # Without the re-fit the disparities come in SGBM's 1/16 px steps: the median of the
         # depths as intervals, not points (stereo/ranging.interval_median).
-        step = None if self.subpixel or not self.interval_median else DISPARITY_STEP_PX
+        step = None if self.subpixel else DISPARITY_STEP_PX
         return [measure_target(match.disparity_px, m, self.geometry, depth_gate_m=gate,
                                disparity_noise_px=self._noise_px(match, m),
                                error_model=self.error_model, triangulator=self.triangulator,

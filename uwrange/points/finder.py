@@ -39,9 +39,9 @@ __all__ = ["DEFAULT_PATCH_PX", "MATCH_FLOOR_PX", "RightMatch", "find_right_point
 DEFAULT_PATCH_PX = 15
 
 #: What a found match's own covariance does not see (bicubic interpolation, compression,
-#: the renderer's or the sensor's sampling), one sigma per axis, rectified px. With it about
-#: 95 % of the found ends of the rendered development set lie within 1.96 sigma of their
-#: truth along the row (docs/lengths-accuracy.md).
+#: the renderer's or the sensor's sampling), one sigma per axis, rectified px: chosen so
+#: that 95 % of the found ends of the rendered development set lie within 1.96 sigma of
+#: their truth along the row (docs/lengths-accuracy.md).
 MATCH_FLOOR_PX = 0.07
 
 #: Disparities closer than this to the best peak belong to it (not a runner-up), px.
