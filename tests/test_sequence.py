@@ -78,7 +78,8 @@ def _depths(results):
 @pytest.fixture(scope="module")
 def reference(seq, pipeline):
     r = seq["root"]
-    results = list(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"]))))
+    # Every frame on its own (no carry-over): the reference the other routes must equal.
+    results = list(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"])), full_every=1))
     return results
 
 
@@ -98,7 +99,11 @@ def test_videos_and_side_by_side_give_identical_depths(seq, pipeline, reference)
     r, src = seq["root"], TargetSource("mask", mask_path=seq["mask"])
     two = list(measure_sequence(open_source(r / "left.avi", r / "right.avi"), pipeline, request=MeasureRequest(source=src)))
     sbs = list(measure_sequence(open_source(r / "sbs.avi", side_by_side=True), pipeline, request=MeasureRequest(source=src)))
-    assert _depths(two) == _depths(reference) == _depths(sbs)  # bit-identical: FFV1 is lossless
+    assert _depths(two) == _depths(sbs)  # bit-identical: FFV1 is lossless
+    # Carried over from frame to frame (the default in one process): a carried range may
+    # move SGBM's values by a 1/16 px step on some pixels; far below the depth's uncertainty.
+    for (f1, a), (f2, b) in zip(_depths(two), _depths(reference)):
+        assert f1 == f2 and a == pytest.approx(b, rel=1e-4)
     assert [x.time_s for x in two] == pytest.approx([i / 10 for i in range(N)])
     assert two[0].left.endswith("left.avi") and sbs[0].right.endswith("sbs.avi")
 
@@ -139,7 +144,8 @@ def test_bad_frame_skip_or_stop(seq, pipeline, tmp_path, reference):
     got = list(measure_sequence(open_source(left, right), pipeline, request=MeasureRequest(source=src), on_error="skip"))
     assert [x.frame for x in got] == [0, 1, 2, 3]
     assert got[2].error is not None and "frame 2" in str(got[2].error) and "right_002.png" in str(got[2].error)
-    assert got[3].targets[0]["depth_m"] == reference[3].targets[0]["depth_m"]
+    # Frame 3 carried over from frame 1 (frame 2 failed): within a 1/16 px step's effect.
+    assert got[3].targets[0]["depth_m"] == pytest.approx(reference[3].targets[0]["depth_m"], rel=1e-4)
     seen = []
     with pytest.raises(ImageError, match="frame 2"):
         for x in measure_sequence(open_source(left, right), pipeline, request=MeasureRequest(source=src), on_error="stop"):
@@ -237,7 +243,7 @@ def test_cli_sequence_json_lines_and_out(seq, reference, tmp_path):
     r = seq["root"]
     out = tmp_path / "o"
     res = _run([r / "sbs.avi", "--side-by-side", *_base(seq), "--json", "--out", out, "--smooth",
-                "--quiet", "--save-frames", "--every", "2"])
+                "--quiet", "--save-frames", "--every", "2", "--full-every", "1"])
     assert res.exit_code == 0, res.output
     docs = [json.loads(x) for x in res.stdout.splitlines()]
     assert [d["frame"] for d in docs] == [0, 2]

@@ -19,7 +19,8 @@ from uwrange.synth.calibset import (
 from uwrange.synth.geometry import Box, Cylinder, Plane, Sphere
 from uwrange.synth.render import Scene, render_stereo
 from uwrange.synth.rig import default_rig, rig_from_dict
-from uwrange.synth.scenes import PipeSceneSpec, pipe_scene, random_target_scene
+from uwrange.synth.bundle import write_sequence
+from uwrange.synth.scenes import PipeSceneSpec, pipe_scene, random_target_scene, sequence_specs
 from uwrange.synth.textures import MATERIALS, material_albedo
 
 ORIGIN = np.zeros((1, 3))
@@ -165,6 +166,12 @@ def test_bad_synth_input():
                            distance_range_m=(0.0, 0.7))
     with pytest.raises(InputError, match="tilt within 0-80 deg"):
         sample_board_poses(default_rig((320, 240)), BoardSpec(), 1, seed=0, max_tilt_deg=85.0)
+    with pytest.raises(InputError, match="at least 2 frames"):
+        sequence_specs(PipeSceneSpec(1.0), frames=1, to_distance_m=1.0, to_aim_px=(0.5, 0.5))
+    with pytest.raises(InputError, match="target distance in 0.15-20 m"):
+        PipeSceneSpec(1.0, background_distance_m=30.0)
+    with pytest.raises(InputError, match="at least one frame"):
+        write_sequence("never_written", default_rig((64, 48)), [])
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -178,6 +185,9 @@ def test_bad_synth_input():
     (["synth", "calib", "OUT", "--views", "1", "--distance-range", "1.5,0.7"], "near < far"),
     (["synth", "calib", "OUT", "--views", "1", "--distance-range", "1"], "--distance-range"),
     (["synth", "calib", "OUT", "--views", "1", "--max-tilt", "90"], "board tilt"),
+    (["synth", "sequence", "OUT", "--distance", "1", "--frames", "1"], "--frames"),
+    (["synth", "sequence", "OUT", "--distance", "1", "--to-distance", "9"], "distance"),
+    (["synth", "sequence", "OUT", "--distance", "1", "--to-aim", "0.5,1.5"], "aim"),
 ])
 def test_cli_bad_input_one_line(tmp_path, args, needle):
     args = [str(tmp_path / "out") if a == "OUT" else a for a in args]
@@ -320,3 +330,26 @@ def test_plain_opencv_recovers_air_focal_and_water_ratio(plain_opencv_calibratio
     for k in ("K1", "K2"):
         ratio = water[k][0, 0] / air[k][0, 0]
         assert abs(ratio / n_w - 1) < 0.005, ratio
+
+
+def test_cli_renders_a_moving_sequence(tmp_path):
+    """Three frames of a pipe moving from 0.6 to 0.7 m and across the image, before one
+    background: a folder stream and each frame's truth."""
+    res = CliRunner().invoke(main, ["synth", "sequence", str(tmp_path / "q"), "--frames", "3",
+                                    "--distance", "0.6", "--to-distance", "0.7",
+                                    "--aim", "0.4,0.5", "--to-aim", "0.6,0.5",
+                                    "--width", "160", "--height", "120"])
+    assert res.exit_code == 0, res.output
+    q = tmp_path / "q"
+    assert sorted(p.name for p in (q / "left").iterdir()) == ["f0000.jpg", "f0001.jpg", "f0002.jpg"]
+    assert len(list((q / "right").iterdir())) == 3
+    truths = [json.loads((q / "frames" / f"f{k:04d}" / "truth.json").read_text()) for k in range(3)]
+    assert [t["target"]["nominal_distance_m"] for t in truths] == pytest.approx([0.6, 0.65, 0.7])
+    # The pipe moves right in the image; the seabed stays where it is.
+    xs = [t["target"]["bbox_left_px"][0] for t in truths]
+    assert xs[0] < xs[1] < xs[2]
+    seabeds = [[o for o in t["scene"]["objects"] if o.get("name") == "seabed"][0] for t in truths]
+    assert seabeds[0] == seabeds[1] == seabeds[2]
+    assert truths[0]["scene"]["spec"]["background_distance_m"] == pytest.approx(0.65)
+    first = cv2.imread(str(q / "left" / "f0000.jpg"))
+    assert np.array_equal(first, cv2.imread(str(q / "frames" / "f0000" / "left.jpg")))

@@ -11,7 +11,6 @@ busy machine slows them alike.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import tempfile
 import time
@@ -23,6 +22,7 @@ import numpy as np
 from uwrange.bench.options import Progress
 from uwrange.bench.speed import _pair, opencv_glue
 from uwrange.errors import DatasetError
+from uwrange.io.atomic import link_or_copy
 from uwrange.io.images import read_image
 from uwrange.io.sources import open_source
 from uwrange.pipeline.request import MeasureRequest
@@ -63,10 +63,7 @@ def stream_folder(scenes: list[Path], n_frames: int, out: Path) -> list[str]:
         i = k % len(scenes)
         for side, src in enumerate(pairs[i]):
             dst = out / ("left", "right")[side] / f"f{k:04d}{src.suffix}"
-            try:
-                os.link(src, dst)
-            except OSError:
-                shutil.copyfile(src, dst)
+            link_or_copy(src, dst)
         names.append(scenes[i].name)
     return names
 

@@ -24,6 +24,7 @@ from uwrange.synth.bundle import (
     write_calibration_set,
     write_length_set,
     write_scene,
+    write_sequence,
 )
 from uwrange.synth.calibset import check_pose_spread
 from uwrange.synth.lengths import (
@@ -34,7 +35,7 @@ from uwrange.synth.lengths import (
 )
 from uwrange.synth.medium import WATER_TYPES
 from uwrange.synth.rig import default_rig
-from uwrange.synth.scenes import PipeSceneSpec
+from uwrange.synth.scenes import PipeSceneSpec, sequence_specs
 
 __all__ = ["synth"]
 
@@ -127,14 +128,16 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, distance_rang
     click.echo(f"wrote {views} stereo views to {out_dir}")
 
 
+_DISTANCE = Quantity("a target distance", "m", 0.0, 6.5, lo_open=True,
+                     hint="the depth truth PNG holds 0-6.55 m")
+
+
 @synth.command("scene", epilog=examples(
     "uwrange synth scene my_scene --distance 1.2"))
 @guarded(whole_folder=True)
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
-@click.option("--distance", "distance_m", type=Quantity("a target distance", "m", 0.0, 6.5,
-                                                      lo_open=True,
-                                                      hint="the depth truth PNG holds 0-6.55 m"),
-              required=True, help="Target distance in m.")
+@click.option("--distance", "distance_m", type=_DISTANCE, required=True,
+              help="Target distance in m.")
 @click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
               help="Water type, or 'air'.")
 @click.option("--aim", "aim_px", default="0.5,0.5", show_default=True, callback=number_list(2),
@@ -150,6 +153,44 @@ def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_ind
                rig_file=rig_file)
     write_scene(out_dir, rig, spec)
     click.echo(f"wrote scene ({water}, {distance_m:g} m) to {out_dir}")
+
+
+@synth.command("sequence", epilog=examples(
+    "uwrange synth sequence my_seq --frames 48 --distance 0.8 --to-distance 1.0 "
+    "--aim 0.4,0.5 --to-aim 0.6,0.55"))
+@guarded(whole_folder=True)
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
+@click.option("--frames", type=click.IntRange(2, 10000), default=48, show_default=True,
+              help="Frames of the sequence.")
+@click.option("--distance", "distance_m", type=_DISTANCE, required=True,
+              help="Target distance in the first frame, m.")
+@click.option("--to-distance", "to_distance_m", type=_DISTANCE, default=None,
+              help="Target distance in the last frame, m [default: --distance].")
+@click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
+              help="Water type, or 'air'.")
+@click.option("--aim", "aim_px", default="0.5,0.5", show_default=True, callback=number_list(2),
+              help="Where the pipe appears in the first frame: fractions of width,height.")
+@click.option("--to-aim", "to_aim_px", default=None, callback=number_list(2),
+              help="Where it appears in the last frame [default: --aim].")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Background; frame k's image noise is seeded seed + k.")
+@_with_size_options
+def sequence_cmd(out_dir, frames, distance_m, to_distance_m, water, aim_px, to_aim_px, seed,
+                 width, height, water_index, rig_path) -> None:
+    """Render a pipe moving before a fixed background: a folder stream (left/, right/) and
+    each frame's truth (frames/fNNNN/: depth, ids, mask, truth.json) in OUT_DIR."""
+    start = PipeSceneSpec(distance_m, water, aim_px=aim_px, seed=seed)
+    specs = sequence_specs(start, frames=frames,
+                           to_distance_m=distance_m if to_distance_m is None else to_distance_m,
+                           to_aim_px=aim_px if to_aim_px is None else to_aim_px)
+    rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
+    rig = _rig("air" if water == "air" else "water", water_index, width, height,
+               rig_file=rig_file)
+    with click.progressbar(length=frames, label="rendering frames",
+                           file=click.get_text_stream("stderr")) as bar:
+        write_sequence(out_dir, rig, specs, progress=lambda _label: bar.update(1))
+    click.echo(f"wrote {frames} frames ({water}, {specs[0].distance_m:g}-{specs[-1].distance_m:g} m)"
+               f" to {out_dir}")
 
 
 @synth.command("dataset", epilog=examples(

@@ -33,7 +33,7 @@ from typing import IO
 from uwrange.errors import InputError, UwrangeError, os_error
 from uwrange.io import guard
 
-__all__ = ['atomic_write', 'atomic_path', 'atomic_folder', 'atomic_update']
+__all__ = ['atomic_write', 'atomic_path', 'atomic_folder', 'atomic_update', 'link_or_copy']
 
 
 @contextmanager
@@ -404,3 +404,12 @@ def atomic_update(path: str | os.PathLike, *, last: tuple[str, ...] = ("result.j
             raise
     finally:
         lock.unlink(missing_ok=True)
+
+
+def link_or_copy(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """``dst`` as a hard link to ``src`` where the file system allows one, else a copy (a
+    folder of frames made from files that already exist, without doubling the disk used)."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)

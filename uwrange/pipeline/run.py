@@ -44,6 +44,7 @@ from uwrange.pipeline.acquire import (
     acquire_targets,
     check_by_geometry,
 )
+from uwrange.pipeline.carry import EDGE_SHARE, CarriedTarget, FrameCarry, edge_share
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.pair_result import COMPUTE_STAGES, PairResult
 from uwrange.pipeline.reliability import (
@@ -231,7 +232,8 @@ class Pipeline:
 
     def measure_pair(self, left: np.ndarray, right: np.ndarray,
                      request: MeasureRequest = MeasureRequest(), *,
-                     timer: StageTimer | None = None) -> PairResult:
+                     timer: StageTimer | None = None,
+                     carry: FrameCarry | None = None) -> PairResult:
         """Measure the targets of one raw stereo pair (BGR or grey, calibrated size).
 
         Parameters
@@ -242,6 +244,11 @@ class Pipeline:
             Where the targets come from, the variant, the selected point, the full frame.
         timer : StageTimer, optional
             To continue timing (the CLI times loading too).
+        carry : FrameCarry, optional
+            A stream's carry-over (:mod:`uwrange.pipeline.carry`): what the last frame found
+            is reused where it still holds, and this frame's findings are kept in it. Used on
+            the per-target plan with the original images and no selected point; ignored
+            otherwise.
 
         Returns
         -------
@@ -263,16 +270,25 @@ class Pipeline:
         timer = timer or StageTimer()
         self._check_pair(left, right)
         plan = self.window_plan(request)
+        if carry is not None and not self._carries(plan, request):
+            carry = None
+        ready = carry is not None and carry.ready
         view = self._rectify_coarse(left, right, plan, request.variant, timer)
         with timer.stage("match"):  # does the calibration still fit the rig?
-            residual = self._vertical_residual(*view.small_gray)
+            residual = carry.residual if ready else self._vertical_residual(*view.small_gray)
         found = acquire_targets(self, request.source, view, timer)
         if found.targets and self._checks_by_geometry(request.source):
             found = check_by_geometry(self, found, view, timer)
-        evidence = object_evidence_of(self, request.source, found, view, timer)
+        small_size = view.small_gray[0].shape[::-1]
+        carried = carry.matches(found.small(small_size)) if ready else [None] * len(found.targets)
+        if carried and all(c is not None and c.evidence is not None for c in carried):
+            evidence = [c.evidence for c in carried]
+        else:
+            evidence = object_evidence_of(self, request.source, found, view, timer)
         matched = self._matched_pair(view, request.variant, found, timer)
         point_rect = self.point_rectified(request.point_uv)
-        windows, ranges, fractions = self._plan_windows(plan, matched, found, point_rect, timer)
+        windows, ranges, fractions = self._plan_windows(plan, matched, found, point_rect, timer,
+                                                        carried=carried)
         matcher = self._matcher_for(plan)
         gray_l, gray_r = self._rectify_windows(left, right, matched, windows, ranges, timer)
         with timer.stage("match"):
@@ -280,6 +296,16 @@ class Pipeline:
                                                    ranges)
             if plan is not WindowPlan.PER_TARGET or windows:
                 self._refit_subpixel(match, found.masks, gray_l, gray_r)
+        if not _carried_ranges_hold(match, found.masks, carried):
+            carry.fallbacks += 1
+            carry.forget()
+            return self.measure_pair(left, right, request, timer=timer, carry=carry)
+        if carry is not None:
+            n = len(found.targets)
+            carry.remember(residual=residual, small_masks=found.small(small_size),
+                           disparities_px=[match.disparity_px[m] for m in found.masks],
+                           fractions=fractions or [None] * n, evidence=evidence or [None] * n,
+                           matcher=self.matcher, carried=ready)
         with timer.stage("range"):
             measured = self.range_targets(match, found.masks)
             point = None if point_rect is None else self._range_point(match, point_rect)
@@ -333,6 +359,13 @@ class Pipeline:
             small = (reduce_image(gray[0], s), reduce_image(gray[1], s))
         return CoarseView(small, full=(rect_l, rect_r), full_gray=gray)
 
+    @staticmethod
+    def _carries(plan: WindowPlan, request: MeasureRequest) -> bool:
+        """May a stream's carry-over serve this request? The per-target plan on the original
+        images, without a selected point or a seed pixel (each frame finds its own)."""
+        return (plan is WindowPlan.PER_TARGET and request.variant == "original"
+                and request.point_uv is None and request.source.kind is not SourceKind.TARGET_AT)
+
     def _checks_by_geometry(self, source: TargetSource) -> bool:
         """Is the geometric mask check asked? The model's masks: by the config; a user's mask,
         box or seed only when the request asks too (a user's mask stays as given by default)."""
@@ -364,10 +397,12 @@ class Pipeline:
         return CoarseView(small, full=(gray_l, gray_r))
 
     def _plan_windows(self, plan: WindowPlan, matched: CoarseView, found: Targets,
-                      point_rect: tuple[float, float] | None, timer: StageTimer
+                      point_rect: tuple[float, float] | None, timer: StageTimer, *,
+                      carried: list[CarriedTarget | None] | None = None
                       ) -> tuple[list[Window], list[tuple[int, int] | None], list[float]]:
         """Stage 3: the windows to match at full resolution, their ranges, and per target the
-        share of ambiguous pixels (the per-target plan's coarse pass measures it)."""
+        share of ambiguous pixels (the per-target plan's coarse pass measures it; a target
+        carried from the last frame of a stream keeps its range and share)."""
         if plan is WindowPlan.FULL_FRAME:
             return [], [], []
         size = self.calibration.image_size
@@ -391,7 +426,12 @@ class Pipeline:
             # OpenCV's own left-right check (disp12MaxDiff) only: the mirrored coarse pass
             # doubles the coarse cost for no change in range (docs/matching.md, "Constants").
             coarse_matcher = replace(self.matcher, lr_check=False)
-            for t, m_small in zip(found.targets, small_masks):
+            for t, m_small, c in zip(found.targets, small_masks,
+                                     carried or [None] * len(found.targets)):
+                if c is not None and c.ambiguous_fraction is not None:
+                    fractions.append(c.ambiguous_fraction)
+                    boxes.append((t.bbox, c.disparity_range))
+                    continue
                 fractions.append(ambiguous_fraction(small_gl, small_gr, m_small,
                                                     coarse.min_disparity, coarse.num_disparities))
                 # A coarse disparity is good to about one coarse pixel (s px); the 4 px keep
@@ -590,6 +630,14 @@ class Pipeline:
                           disparity_px=match.disparity_px, windows=match.windows,
                           timing_ms=timer.timing_ms, left_image=rect_l, target_union=union,
                           matcher=matcher, geometry=self.geometry)
+
+
+def _carried_ranges_hold(match: StereoMatch, masks: list[np.ndarray],
+                         carried: list[CarriedTarget | None]) -> bool:
+    """Did every carried target's disparities stay inside its carried range (at most
+    :data:`~uwrange.pipeline.carry.EDGE_SHARE` of its pixels at an edge)?"""
+    return all(c is None or edge_share(match.disparity_px[m], c.disparity_range) <= EDGE_SHARE
+               for c, m in zip(carried, masks))
 
 
 def _clamp_to_image(lo: int, n: int, width_px: int, config: RunConfig

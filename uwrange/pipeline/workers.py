@@ -19,6 +19,7 @@ from typing import Any
 from uwrange.calib.model import StereoCalibration
 from uwrange.errors import UwrangeError
 from uwrange.io.sources import Frame
+from uwrange.pipeline.carry import FrameCarry
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.report import result_document, write_measure_outputs
 from uwrange.pipeline.result import Measurement, describe
@@ -129,16 +130,19 @@ class SequenceResult:
 
 
 def measure_frame(pipeline: Pipeline, frame: Frame, options: MeasureOptions, *,
-                  keep_measurement: bool = True) -> SequenceResult:
+                  keep_measurement: bool = True, carry: FrameCarry | None = None
+                  ) -> SequenceResult:
     """Measure one frame of a sequence; bad input becomes the result's ``error``.
 
-    Raises only on bugs: every :class:`UwrangeError` is caught and reported with the frame
-    index and its files.
+    ``carry``: the stream's carry-over (:mod:`uwrange.pipeline.carry`), in-process streams
+    only. Raises only on bugs: every :class:`UwrangeError` is caught and reported with the
+    frame index and its files.
     """
     try:
         timer = StageTimer()
         request = options.request
-        result = pipeline.measure_pair(frame.left, frame.right, request, timer=timer)
+        result = pipeline.measure_pair(frame.left, frame.right, request, timer=timer,
+                                       carry=carry)
         if request.compare_full:
             result = replace(result, full_frame=pipeline.measure_full_frame(
                 frame.left, frame.right, result.target_masks))

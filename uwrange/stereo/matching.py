@@ -36,6 +36,7 @@ __all__ = [
     "LR_ERROR_SCALE",
     "MatcherConfig",
     "coarse_disparity",
+    "range_covering",
     "StereoMatch",
     "disparity_search_range",
     "fixed_point_to_px",
@@ -755,10 +756,23 @@ def estimate_disparity_range_reduced(
     if values.size < min_valid_px:
         return configured
     p_low, p_high = np.percentile(values.astype(np.float64), [low_percentile, high_percentile])
-    first = max(math.floor(scale * p_low - margin_px), config.min_disparity)
-    last = min(math.ceil(scale * p_high + margin_px), config.max_disparity)
+    found = range_covering(scale * p_low, scale * p_high, config, margin_px=margin_px)
+    return configured if found is None else found
+
+
+def range_covering(low_px: float, high_px: float, config: MatcherConfig, *,
+                   margin_px: float) -> tuple[int, int] | None:
+    """The SGBM range ``(first, count)`` that holds ``[low_px, high_px]`` with ``margin_px``
+    on each side, inside the configured working range.
+
+    ``count`` is a multiple of 16 (SGBM's) at most the configured one, and the range is moved
+    back inside the working range where its rounding reaches past the end. None when the
+    interval lies wholly outside the working range.
+    """
+    first = max(math.floor(low_px - margin_px), config.min_disparity)
+    last = min(math.ceil(high_px + margin_px), config.max_disparity)
     if last < first:
-        return configured
+        return None
     count = min(16 * math.ceil((last - first + 1) / 16), config.num_disparities)
     first = max(config.min_disparity, min(first, config.min_disparity + config.num_disparities
                                           - count))

@@ -22,7 +22,7 @@ import numpy as np
 from uwrange import __version__
 from uwrange.calib.board import BoardSpec
 from uwrange.errors import ImageError, InputError, os_error
-from uwrange.io.atomic import atomic_folder
+from uwrange.io.atomic import atomic_folder, link_or_copy
 from uwrange.io.images import to_gray
 from uwrange.synth.calibset import (
     board_corners_world,
@@ -41,7 +41,7 @@ from uwrange.synth.render import render_stereo
 from uwrange.synth.rig import StereoRig, default_rig
 from uwrange.synth.scenes import PipeSceneSpec, pipe_scene
 
-__all__ = ["write_calibration_set", "write_scene", "write_length_scene", "write_length_set",
+__all__ = ["write_calibration_set", "write_scene", "write_sequence", "write_length_scene", "write_length_set",
            "build_calib_data", "BUNDLED_SCENES",
            "DEPTH_UNIT_M", "WATER_INDEX", "TRUTH_FORMAT"]
 
@@ -204,33 +204,71 @@ def write_calibration_set(out_dir: str | Path, rig: StereoRig, *, board: BoardSp
 
 
 def write_scene(out_dir: str | Path, rig: StereoRig, spec: PipeSceneSpec, *, supersample: int = 2,
-                noise_sigma: float = 1.5) -> Path:
-    """Render a pipe scene and write the pair and its ground truth (see module docstring)."""
+                noise_sigma: float = 1.5, noise_seed: int | None = None) -> Path:
+    """Render a pipe scene and write the pair and its ground truth (see module docstring);
+    the image noise is drawn with ``noise_seed`` (default the spec's seed)."""
     out_dir = Path(out_dir)
     # The folder is checked (and a refusal raised) before the render, not after it.
     with atomic_folder(out_dir, replace=True) as tmp:
-        scene = pipe_scene(rig, spec)
-        pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma,
-                             seed=spec.seed)
-        _imwrite(tmp / "left.jpg", pair.left)
-        _imwrite(tmp / "right.jpg", pair.right)
-        _write_depth_ids(tmp, pair)
-        z = pair.depth_m[pair.target_mask]
-        ys, xs = np.nonzero(pair.target_mask)
-        target = {
-            "id": 1, "name": "pipe",
-            "nominal_distance_m": spec.distance_m,
-            "median_depth_m": float(np.median(z)) if z.size else None,
-            "min_depth_m": float(np.min(z)) if z.size else None,
-            "area_fraction": float(pair.target_mask.mean()),
-            "bbox_left_px": [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1),
-                             int(ys.max() - ys.min() + 1)] if z.size else None,
-        }
-        truth = {**_header(rig, "scene"), "water_type": spec.water, "depth_png_unit_m": DEPTH_UNIT_M,
-                 "depth_definition": "Z along the optical axis of the physical (unrectified) left camera",
-                 "target": target, "scene": scene.describe()}
-        (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
+        _render_scene_into(tmp, rig, spec, supersample=supersample, noise_sigma=noise_sigma,
+                           noise_seed=spec.seed if noise_seed is None else noise_seed)
     return out_dir
+
+
+def write_sequence(out_dir: str | Path, rig: StereoRig, specs: list[PipeSceneSpec], *,
+                   progress: Progress | None = None) -> Path:
+    """Render a moving-target sequence: ``left/fNNNN.jpg`` and ``right/fNNNN.jpg`` (a folder
+    stream ``uwrange measure`` reads), and each frame's truth in ``frames/fNNNN/`` (the pair
+    as hard links or copies, ``depth.png``, ``ids.png``, ``target_mask.png``, ``truth.json``,
+    as :func:`write_scene`). Frame ``k``'s image noise is seeded ``seed + k``.
+
+    Raises
+    ------
+    InputError
+        No frames (``specs`` empty).
+    """
+    if not specs:
+        raise InputError("expected at least one frame to render, got none")
+    out_dir = Path(out_dir)
+    with atomic_folder(out_dir, replace=True) as tmp:
+        for side in ("left", "right"):
+            (tmp / side).mkdir()
+        for k, spec in enumerate(specs):
+            frame = tmp / "frames" / f"f{k:04d}"
+            frame.mkdir(parents=True)
+            _render_scene_into(frame, rig, spec, supersample=2, noise_sigma=1.5,
+                               noise_seed=spec.seed + k)
+            for side in ("left", "right"):
+                link_or_copy(frame / f"{side}.jpg", tmp / side / f"f{k:04d}.jpg")
+            if progress:
+                progress(f"frame {k + 1}/{len(specs)}")
+    return out_dir
+
+
+def _render_scene_into(tmp: Path, rig: StereoRig, spec: PipeSceneSpec, *, supersample: int,
+                       noise_sigma: float, noise_seed: int) -> None:
+    """Render ``spec`` and write its pair, depth, ids, mask and ``truth.json`` into ``tmp``."""
+    scene = pipe_scene(rig, spec)
+    pair = render_stereo(rig, scene, supersample=supersample, noise_sigma=noise_sigma,
+                         seed=noise_seed)
+    _imwrite(tmp / "left.jpg", pair.left)
+    _imwrite(tmp / "right.jpg", pair.right)
+    _write_depth_ids(tmp, pair)
+    z = pair.depth_m[pair.target_mask]
+    ys, xs = np.nonzero(pair.target_mask)
+    target = {
+        "id": 1, "name": "pipe",
+        "nominal_distance_m": spec.distance_m,
+        "median_depth_m": float(np.median(z)) if z.size else None,
+        "min_depth_m": float(np.min(z)) if z.size else None,
+        "area_fraction": float(pair.target_mask.mean()),
+        "bbox_left_px": [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1),
+                         int(ys.max() - ys.min() + 1)] if z.size else None,
+    }
+    truth = {**_header(rig, "scene"), "water_type": spec.water, "depth_png_unit_m": DEPTH_UNIT_M,
+             "depth_definition": "Z along the optical axis of the physical (unrectified) left camera",
+             "target": target, "scene": scene.describe()}
+    (tmp / "truth.json").write_text(json.dumps(truth, indent=1))
 
 
 def build_calib_data(root: str | Path, *, n_views: int = 23, scenes: list[str] | None = None,

@@ -7,7 +7,7 @@ the nominal distance along the optical axis.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -17,7 +17,7 @@ from uwrange.synth.geometry import Box, Cylinder, Plane, SceneObject, Sphere
 from uwrange.synth.render import Scene
 from uwrange.synth.rig import StereoRig
 
-__all__ = ["PipeSceneSpec", "pipe_scene", "random_target_scene", "TARGET_ID"]
+__all__ = ["PipeSceneSpec", "pipe_scene", "random_target_scene", "sequence_specs", "TARGET_ID"]
 
 #: Object id of the target in every builder's scene.
 TARGET_ID = 1
@@ -41,6 +41,9 @@ class PipeSceneSpec:
         Lean of the pipe axis from vertical, in the image plane.
     seed : int
         Seed of the distractor placement.
+    background_distance_m : float, optional
+        The distance the seabed, wall and distractors are placed for (default
+        ``distance_m``): a sequence holds it fixed while the pipe moves.
     """
 
     distance_m: float
@@ -50,14 +53,21 @@ class PipeSceneSpec:
     length_m: float = 1.6
     tilt_deg: float = 6.0
     seed: int = 0
+    background_distance_m: float | None = None
 
     def __post_init__(self) -> None:
-        if not 0.15 <= self.distance_m <= 20.0:
-            raise InputError(f"expected a target distance in 0.15-20 m, got {self.distance_m!r}")
+        for d in (self.distance_m, self.background_m):
+            if not 0.15 <= d <= 20.0:
+                raise InputError(f"expected a target distance in 0.15-20 m, got {d!r}")
         if self.radius_m <= 0 or self.length_m <= 0:
             raise InputError(f"expected a pipe radius and length > 0, got {self.radius_m!r}, {self.length_m!r}")
         if not all(0.0 <= a <= 1.0 for a in self.aim_px):
             raise InputError(f"expected aim_px fractions in [0, 1], got {self.aim_px!r}")
+
+    @property
+    def background_m(self) -> float:
+        """The distance the background is placed for."""
+        return self.distance_m if self.background_distance_m is None else self.background_distance_m
 
 
 def _aim_point(rig: StereoRig, frac_uv: tuple[float, float], depth_m: float) -> np.ndarray:
@@ -90,11 +100,11 @@ def pipe_scene(rig: StereoRig, spec: PipeSceneSpec) -> Scene:
         Cylinder(TARGET_ID, "metal" if in_air else "rust", centre=axis_centre, axis=axis,
                  radius=spec.radius_m, length=spec.length_m, is_target=True, name="pipe"),
     ]
-    floor_y = 0.55 + 0.1 * spec.distance_m
+    floor_y = 0.55 + 0.1 * spec.background_m
     objects.append(Plane(2, "concrete" if in_air else "sand", point=np.array([0.0, floor_y, 0.0]),
                          normal=np.array([0.0, -1.0, 0.0]), u_axis=np.array([0.8, 0.0, 0.6]),
                          name="floor" if in_air else "seabed"))
-    back_z = spec.distance_m + 1.2 + 0.3 * spec.distance_m
+    back_z = spec.background_m + 1.2 + 0.3 * spec.background_m
     if in_air:
         objects.append(Plane(3, "wall", point=np.array([0.0, 0.0, back_z]),
                              normal=np.array([0.0, 0.0, -1.0]), u_axis=np.array([1.0, 0.0, 0.0]),
@@ -102,18 +112,43 @@ def pipe_scene(rig: StereoRig, spec: PipeSceneSpec) -> Scene:
     # Distractors behind the target: rocks and a subsea box, placed reproducibly.
     for k in range(3):
         x = rng.uniform(-0.6, 0.6) * back_z * 0.5
-        r = rng.uniform(0.08, 0.2) * (0.5 + 0.3 * spec.distance_m)
+        r = rng.uniform(0.08, 0.2) * (0.5 + 0.3 * spec.background_m)
         objects.append(Sphere(4 + k, "rock", centre=np.array([x, floor_y - 0.4 * r, back_z * rng.uniform(0.8, 1.1)]),
                               radius=r, name=f"rock{k}"))
     box_rot = cv2.Rodrigues(np.array([0.0, rng.uniform(-0.6, 0.6), 0.0]))[0]
     objects.append(Box(8, "yellow" if not in_air else "wall",
                        centre=np.array([rng.choice([-1, 1]) * 0.35 * back_z, floor_y - 0.15, back_z * 0.95]),
                        rotation=box_rot, half_sizes=np.array([0.25, 0.15, 0.2]), name="box"))
-    return Scene(objects, water=spec.water, lamp=0.0,
-                 meta={"spec": {"distance_m": spec.distance_m, "water": spec.water,
-                                "aim_px": list(spec.aim_px), "radius_m": spec.radius_m,
-                                "length_m": spec.length_m, "tilt_deg": spec.tilt_deg,
-                                "seed": spec.seed}})
+    described = {"distance_m": spec.distance_m, "water": spec.water,
+                 "aim_px": list(spec.aim_px), "radius_m": spec.radius_m,
+                 "length_m": spec.length_m, "tilt_deg": spec.tilt_deg, "seed": spec.seed}
+    if spec.background_distance_m is not None:
+        described["background_distance_m"] = spec.background_distance_m
+    return Scene(objects, water=spec.water, lamp=0.0, meta={"spec": described})
+
+
+def sequence_specs(start: PipeSceneSpec, *, frames: int, to_distance_m: float,
+                   to_aim_px: tuple[float, float]) -> list[PipeSceneSpec]:
+    """The frames of a pipe moving in a straight line before a fixed background.
+
+    Frame ``k`` of ``n`` has the distance and aim ``start + (end - start) k / (n - 1)``; every
+    frame keeps ``start``'s pipe, water, seed and a background placed for the mean distance.
+
+    Raises
+    ------
+    InputError
+        ``frames < 2``, or an end distance or aim out of range (as :class:`PipeSceneSpec`).
+    """
+    if frames < 2:
+        raise InputError(f"expected at least 2 frames in a sequence, got {frames}")
+    background = 0.5 * (start.distance_m + to_distance_m)
+    specs = []
+    for k in range(frames):
+        a = k / (frames - 1)
+        aim = tuple(float(p + (q - p) * a) for p, q in zip(start.aim_px, to_aim_px))
+        specs.append(replace(start, distance_m=start.distance_m + (to_distance_m - start.distance_m) * a,
+                             aim_px=aim, background_distance_m=background))
+    return specs
 
 
 def random_target_scene(rig: StereoRig, seed: int) -> Scene:
