@@ -67,3 +67,68 @@ def test_stream_section_needs_water_scenes(tmp_path):
     (tmp_path / "scenes" / "air_0.50").mkdir(parents=True)
     with pytest.raises(DatasetError, match="expected water_\\* scene folders"):
         stream_section(tmp_path, None, RunConfig(), tmp_path / "work")
+
+
+# --------------------------------------------------------------- a rendered moving sequence
+
+@pytest.fixture(scope="module")
+def moving(tmp_path_factory):
+    """Four frames (320x240) of a pipe moving from 0.6 to 0.66 m across the image, the rig's
+    true in-water calibration."""
+    from uwrange.calib.file import write_calibration
+    from uwrange.synth.bundle import write_sequence
+    from uwrange.synth.scenes import sequence_specs
+
+    root = tmp_path_factory.mktemp("moving")
+    rig = default_rig((320, 240), medium_index=1.34)
+    specs = sequence_specs(PipeSceneSpec(0.6, "clear", aim_px=(0.45, 0.5), seed=5), frames=4,
+                           to_distance_m=0.66, to_aim_px=(0.55, 0.5))
+    write_sequence(root / "seq", rig, specs)
+    calib = write_calibration(truth_water_calibration(rig), root / "calib.yaml")
+    return root / "seq", calib
+
+
+def test_sequence_bench_judges_every_route_by_the_truth(moving):
+    from uwrange.bench.stream import format_sequence, is_sequence_folder, sequence_stream
+
+    seq, calib = moving
+    assert is_sequence_folder(seq) and not is_sequence_folder(seq / "frames")
+    p = Pipeline(calib, RunConfig(min_distance_m=0.3, max_distance_m=2.0))
+    row = sequence_stream(seq, p, full_every=4)  # the bundled model's targets
+    assert row["frames"] == 4 and set(row["routes"]) == {"carry", "tracked", "own", "glue"}
+    carry, tracked, own = (row["routes"][k] for k in ("carry", "tracked", "own"))
+    assert carry["carry"]["carried_frames"] == 3 and own["carry"]["carried_frames"] == 0
+    assert tracked["carry"]["tracked_frames"] == 2  # frames 1 and 3; 2 is the model's
+    # Measured: the carried and own routes 0.025 % median |error|, rule 4 of 4 (the tracked
+    # one 0.086 %, 3 of 4: reported, not asserted); 0.25 % is the accuracy target to 1 m.
+    for route in (carry, own):
+        assert len(route["accuracy"]) == 4 and route["rule_passed"] == 4
+        assert route["median_error_pct"] < 0.25
+    assert tracked["median_error_pct"] < 0.5
+    assert row["speedup"] > 0 and all(r["fps"] > 0 for r in row["routes"].values())
+    text = "\n".join(format_sequence(row))
+    assert "every frame on its own" in text and "rule 4 of 4" in text
+
+
+def test_bench_cli_on_a_sequence_and_its_refusal(moving, tmp_path):
+    import json
+    import shutil
+
+    from click.testing import CliRunner
+
+    from uwrange.cli import main
+
+    seq, calib = moving
+    res = CliRunner().invoke(main, ["bench", str(seq), "--calib", str(calib), "--repeats", "1",
+                                    "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["sequence"]["frames"] == 4 and "speed" not in doc
+    broken = tmp_path / "broken"
+    shutil.copytree(seq, broken)
+    (broken / "frames" / "f0002" / "truth.json").unlink()
+    res = CliRunner().invoke(main, ["bench", str(broken), "--calib", str(calib), "--repeats", "1"])
+    assert res.exit_code == 2 and "truth.json" in res.output and "synth sequence" in res.output
+    shutil.rmtree(broken / "frames" / "f0003")
+    res = CliRunner().invoke(main, ["bench", str(broken), "--calib", str(calib), "--repeats", "1"])
+    assert res.exit_code == 2 and "one frames/ folder per left image" in res.output

@@ -42,7 +42,7 @@ from uwrange.bench.speed import folder_speeds, scene_speeds, speed
 from uwrange.bench.truth import _scene_truth_m
 from uwrange.errors import DatasetError
 from uwrange.pipeline.config import MatchOptions, RunConfig
-from uwrange.pipeline.run import COMPUTE_STAGES
+from uwrange.pipeline.run import COMPUTE_STAGES, Pipeline
 from uwrange.timing import median_and_spread
 
 __all__ = ['run_bench', 'environment', 'format_report', 'write_plots', 'BENCH_FORMAT']
@@ -154,6 +154,12 @@ def _folder_bench(root: Path, options: BenchOptions, doc: dict[str, Any],
                        matcher=MatchOptions())
     calib = read_calibration(options.scenes_calibration)
     doc["options"]["calibration"] = str(options.scenes_calibration)
+    from uwrange.bench.stream import is_sequence_folder, sequence_stream
+
+    if is_sequence_folder(root):
+        doc["sequence"] = sequence_stream(root, Pipeline(calib, config), repeats=options.repeats,
+                                          progress=progress)
+        return doc
     doc["speed"] = {"scenes_root": str(root),
                     "scenes_source": "target_mask.png" if options.use_masks else "bundled model",
                     "scenes": folder_speeds(root, calib, config, options.repeats,
@@ -246,6 +252,10 @@ def format_report(doc: dict[str, Any]) -> str:
         from uwrange.bench.stream import format_stream
 
         lines += format_stream(doc["stream"])
+    if doc.get("sequence"):
+        from uwrange.bench.stream import format_sequence
+
+        lines += format_sequence(doc["sequence"])
     if doc.get("datasets_table"):
         lines.append("\nDataset accuracy (full-frame SGBM 3-way, truth calibration for rendered scenes)")
         lines.append(doc["datasets_table"])

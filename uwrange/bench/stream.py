@@ -21,15 +21,18 @@ import numpy as np
 
 from uwrange.bench.options import Progress
 from uwrange.bench.speed import _pair, opencv_glue
+from uwrange.bench.truth import read_truth
 from uwrange.errors import DatasetError
 from uwrange.io.atomic import link_or_copy
 from uwrange.io.images import read_image
 from uwrange.io.sources import open_source
+from uwrange.pipeline.carry import FULL_EVERY, FrameCarry
 from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline
 from uwrange.pipeline.sequence import measure_sequence
 
-__all__ = ["stream_folder", "stream_speed", "stream_section"]
+__all__ = ["stream_folder", "stream_speed", "stream_section", "is_sequence_folder",
+           "sequence_stream", "format_sequence"]
 
 
 def stream_folder(scenes: list[Path], n_frames: int, out: Path) -> list[str]:
@@ -68,19 +71,23 @@ def stream_folder(scenes: list[Path], n_frames: int, out: Path) -> list[str]:
     return names
 
 
-def _uwrange_pass(pipeline: Pipeline, folder: Path, request: MeasureRequest
-                  ) -> tuple[float, list[list[np.ndarray]], list[list[float]]]:
-    """One streamed pass: wall seconds, each frame's target masks and rectified-axis depths."""
+def _uwrange_pass(pipeline: Pipeline, folder: Path, request: MeasureRequest, *,
+                  full_every: int = FULL_EVERY, carry: FrameCarry | None = None
+                  ) -> tuple[float, list[list[np.ndarray]], list[list[float]], list[float]]:
+    """One streamed pass: wall seconds, each frame's target masks and rectified-axis depths,
+    and each frame's first target's depth (physical left camera; NaN without one)."""
     source = open_source(folder / "left", folder / "right")
-    masks, depths = [], []
+    masks, depths, first = [], [], []
     t0 = time.perf_counter()
-    for r in measure_sequence(source, pipeline, request=request, on_error="stop"):
+    for r in measure_sequence(source, pipeline, request=request, on_error="stop",
+                              full_every=full_every, carry=carry):
         res = r.measurement.result
         masks.append(res.target_masks)
         # The glue's depth is along the rectified axis: ours on the same axis.
         depths.append([float(np.nanmedian(res.depth_m[m])) if m.any() else math.nan
                        for m in res.target_masks])
-    return time.perf_counter() - t0, masks, depths
+        first.append(res.targets[0].depth_m if res.targets else math.nan)
+    return time.perf_counter() - t0, masks, depths, first
 
 
 def _glue_pass(pipeline: Pipeline, folder: Path, masks: list[list[np.ndarray]]
@@ -141,7 +148,7 @@ def stream_speed(scenes: list[Path], pipeline: Pipeline, work: Path, *, n_frames
         for k in range(repeats):
             if progress:
                 progress(f"stream: {n_frames} frames, pass {k + 1}/{repeats}")
-            t, masks, ours = _uwrange_pass(pipeline, folder, request)
+            t, masks, ours, _ = _uwrange_pass(pipeline, folder, request)
             ours_s.append(t)
             t, glue = _glue_pass(pipeline, folder, masks)
             glue_s.append(t)
@@ -198,3 +205,119 @@ def format_stream(row: dict[str, Any]) -> list[str]:
             f"{100 * row['depth_rel_diff_median_abs']:.3f} %, max "
             f"{100 * row['depth_rel_diff_max_abs']:.3f} %, "
             f"{row['frames_without_target']} frame(s) without a target"]
+
+
+def is_sequence_folder(root: Path) -> bool:
+    """Is ``root`` a rendered sequence (``uwrange synth sequence``: ``left/``, ``right/`` and
+    ``frames/`` with each frame's truth)?"""
+    return all((root / d).is_dir() for d in ("left", "right", "frames"))
+
+
+def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
+                    request: MeasureRequest = MeasureRequest(), full_every: int = FULL_EVERY,
+                    tracked_segment_every: int = 2,
+                    progress: Progress | None = None) -> dict[str, Any]:
+    """A rendered moving-target sequence streamed as one process, with the truth as referee.
+
+    Four passes alternate ``repeats`` times after one warm-up pair each: uwrange with its
+    carry-over between frames (``full_every``, the default; :mod:`uwrange.pipeline.carry`),
+    the same with the model on every ``tracked_segment_every``-th frame only and its blobs
+    tracked between (``--segment-every``), uwrange with every frame on its own
+    (``--full-every 1``), and the glue script over the same frames (given the own pass's
+    masks). Each frame's depth (the first target's, physical left camera) is judged against
+    the frame's truth (``frames/fNNNN/truth.json``: ``target.median_depth_m``) by the
+    accuracy rule (:func:`uwrange.bench.speed_accuracy.judge`) against full-frame matching
+    with the masks the own pass found: what the carry-over reuses answers for itself.
+
+    Returns
+    -------
+    dict
+        ``frames``, ``image_size``, ``repeats``, ``full_every``, ``tracked_segment_every``,
+        per route (``carry``, ``tracked``, ``own``, ``glue``) its pass seconds and frames per
+        second in ``routes``, ``speedup`` (carry-over against the glue), and per route but
+        the glue its counters, median |error| %, the rule per frame (``accuracy``),
+        ``rule_passed`` and ``worst_difference_points``.
+
+    Raises
+    ------
+    DatasetError
+        A frame without its truth, or frame folders that do not match the stream.
+    """
+    from uwrange.bench.speed_accuracy import judge
+
+    frames = sorted(d for d in (root / "frames").iterdir() if d.is_dir())
+    lefts = sorted((root / "left").iterdir())
+    if not frames or len(frames) != len(lefts):
+        raise DatasetError(f"expected one frames/ folder per left image in {root}, got "
+                           f"{len(frames)} and {len(lefts)}: render it with uwrange synth sequence")
+    truths = []
+    for f in frames:
+        if not (f / "truth.json").is_file():
+            raise DatasetError(f"expected {f / 'truth.json'}: render the sequence with uwrange "
+                               "synth sequence")
+        truths.append(float(read_truth(f, require=("target.median_depth_m",))["target"]
+                            ["median_depth_m"]))
+    left0, right0 = read_image(lefts[0]), read_image(sorted((root / "right").iterdir())[0])
+    warm = pipeline.measure_pair(left0, right0, request)
+    opencv_glue(left0, right0, pipeline, warm.target_masks)
+    settings = {"carry": (full_every, 1), "tracked": (full_every, tracked_segment_every),
+                "own": (1, 1)}
+    seconds: dict[str, list[float]] = {k: [] for k in (*settings, "glue")}
+    depths: dict[str, list[float]] = {}
+    carries: dict[str, FrameCarry] = {}
+    for k in range(repeats):
+        if progress:
+            progress(f"sequence: {len(frames)} frames, pass {k + 1}/{repeats}")
+        for name, (every, segment) in settings.items():
+            carries[name] = FrameCarry(refresh_every=every, segment_every=segment)
+            t, masks, _, depths[name] = _uwrange_pass(pipeline, root, request,
+                                                      carry=carries[name])
+            seconds[name].append(t)
+        seconds["glue"].append(_glue_pass(pipeline, root, masks)[0])  # the own pass's masks
+    full = []
+    for f, m in zip(frames, masks):
+        res = pipeline.measure_full_frame(read_image(f / "left.jpg"), read_image(f / "right.jpg"),
+                                          m, checked=False)
+        full.append(res.targets[0].depth_m if res.targets else math.nan)
+    n = len(frames)
+    med = {key: float(np.median(v)) for key, v in seconds.items()}
+    routes: dict[str, Any] = {key: {"seconds": seconds[key], "fps": n / med[key]} for key in seconds}
+
+    def pct(z: float, truth: float) -> float:
+        return 100 * abs(z / truth - 1) if math.isfinite(z) else math.nan
+
+    for name in settings:
+        rows = [{"frame": k, **judge(pct(z, t), pct(zf, t), t)}
+                for k, (z, zf, t) in enumerate(zip(depths[name], full, truths))]
+        routes[name].update({
+            "carry": carries[name].summary(), "accuracy": rows,
+            "median_error_pct": float(np.nanmedian([r["fast_error_pct"] for r in rows])),
+            "rule_passed": sum(r["passed"] for r in rows),
+            "worst_difference_points": float(np.nanmax([r["difference_points"] for r in rows]))})
+    return {"frames": n, "image_size": [int(left0.shape[1]), int(left0.shape[0])],
+            "repeats": repeats, "full_every": full_every,
+            "tracked_segment_every": tracked_segment_every, "routes": routes,
+            "full_frame_median_error_pct": float(np.nanmedian([pct(z, t) for z, t in
+                                                                zip(full, truths)])),
+            "speedup": med["glue"] / med["carry"]}
+
+
+def format_sequence(row: dict[str, Any]) -> list[str]:
+    """The sequence item's lines of the terminal report."""
+    w, h = row["image_size"]
+    r = row["routes"]
+    glue = r["glue"]["fps"]
+    labels = {"carry": f"carry-over (full path every {row['full_every']} frames)",
+              "tracked": f"the same, model every {row['tracked_segment_every']} frames",
+              "own": "every frame on its own"}
+    lines = [f"\nSequence: {row['frames']} frames ({w}x{h}), one process, median of "
+             f"{row['repeats']} pass(es) after a warm-up pair; OpenCV glue {glue:.2f} fps; "
+             f"full frame |depth error| median {row['full_frame_median_error_pct']:.3f} %"]
+    for key, label in labels.items():
+        x = r[key]
+        lines.append(f"  {label:<44} {x['fps']:6.2f} fps {x['fps'] / glue:5.2f}x the glue; "
+                     f"|error| median {x['median_error_pct']:.3f} %, rule {x['rule_passed']} of "
+                     f"{row['frames']} (worst {x['worst_difference_points']:+.3f} points); "
+                     f"{x['carry']['carried_frames']} carried, {x['carry']['fallbacks']} again, "
+                     f"{x['carry']['tracked_frames']} tracked")
+    return lines

@@ -22,6 +22,8 @@ def _expected_steps(root: Path, options) -> int:
     mode, one for the dataset section; with --calib one per folder (for the ETA; the count
     only has to be close)."""
     if options.scenes_calibration is not None:
+        if all((root / d).is_dir() for d in ("left", "right", "frames")):
+            return options.repeats  # a rendered sequence: one message per pass
         return sum(1 for p in root.iterdir() if p.is_dir())
     bundled = all((root / d).is_dir() for d in ("air", "water", "scenes"))
     n = 0
@@ -69,7 +71,8 @@ def bench(dataset_dir, repeats, modes, sections, out_dir, calib_path, use_masks,
     Tables 3-4 with our refraction models as extra rows, times ROI vs full-frame matching and
     evaluates disparity/depth metrics; on any other folder (Middlebury, KITTI or rendered
     layout) it evaluates the metrics only. With --calib it times your own scenes (one folder
-    per pair) against the OpenCV glue. --section lengths measures rendered known lengths
+    per pair) against the OpenCV glue, or a rendered sequence (uwrange synth
+    sequence) streamed with and without the carry-over, judged by its truth. --section lengths measures rendered known lengths
     (scale bars, fish-like bodies) with uwrange and with the plain OpenCV glue;
     --section stream times a 48-frame folder stream of the water scenes (frames per second,
     uwrange's sequence path against the glue in one process).
