@@ -130,6 +130,15 @@ def calib_cmd(out_dir, medium, views, corners, square, seed, bare, distance_rang
 
 _DISTANCE = Quantity("a target distance", "m", 0.0, 6.5, lo_open=True,
                      hint="the depth truth PNG holds 0-6.55 m")
+_water_option = click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear",
+                             show_default=True, help="Water type, or 'air'.")
+
+
+def _scene_rig(water: str, water_index, width: int, height: int, rig_path):
+    """The rig of a target scene: in air for ``water='air'``, else in the water index."""
+    rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
+    return _rig("air" if water == "air" else "water", water_index, width, height,
+                rig_file=rig_file)
 
 
 @synth.command("scene", epilog=examples(
@@ -138,8 +147,7 @@ _DISTANCE = Quantity("a target distance", "m", 0.0, 6.5, lo_open=True,
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path), callback=output_folder)
 @click.option("--distance", "distance_m", type=_DISTANCE, required=True,
               help="Target distance in m.")
-@click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
-              help="Water type, or 'air'.")
+@_water_option
 @click.option("--aim", "aim_px", default="0.5,0.5", show_default=True, callback=number_list(2),
               help="Where the pipe appears: fractions of width,height of the left image.")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -148,9 +156,7 @@ def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_ind
               rig_path) -> None:
     """Render a pipe target scene (pair + depth, ids, mask, truth.json) into OUT_DIR."""
     spec = PipeSceneSpec(distance_m, water, aim_px=aim_px, seed=seed)
-    rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
-    rig = _rig("air" if water == "air" else "water", water_index, width, height,
-               rig_file=rig_file)
+    rig = _scene_rig(water, water_index, width, height, rig_path)
     write_scene(out_dir, rig, spec)
     click.echo(f"wrote scene ({water}, {distance_m:g} m) to {out_dir}")
 
@@ -166,8 +172,7 @@ def scene_cmd(out_dir, distance_m, water, aim_px, seed, width, height, water_ind
               help="Target distance in the first frame, m.")
 @click.option("--to-distance", "to_distance_m", type=_DISTANCE, default=None,
               help="Target distance in the last frame, m [default: --distance].")
-@click.option("--water", type=click.Choice(sorted(WATER_TYPES)), default="clear", show_default=True,
-              help="Water type, or 'air'.")
+@_water_option
 @click.option("--aim", "aim_px", default="0.5,0.5", show_default=True, callback=number_list(2),
               help="Where the pipe appears in the first frame: fractions of width,height.")
 @click.option("--to-aim", "to_aim_px", default=None, callback=number_list(2),
@@ -183,9 +188,7 @@ def sequence_cmd(out_dir, frames, distance_m, to_distance_m, water, aim_px, to_a
     specs = sequence_specs(start, frames=frames,
                            to_distance_m=distance_m if to_distance_m is None else to_distance_m,
                            to_aim_px=aim_px if to_aim_px is None else to_aim_px)
-    rig_file, water_index = _rig_and_water(rig_path, water_index, width, height)
-    rig = _rig("air" if water == "air" else "water", water_index, width, height,
-               rig_file=rig_file)
+    rig = _scene_rig(water, water_index, width, height, rig_path)
     with click.progressbar(length=frames, label="rendering frames",
                            file=click.get_text_stream("stderr")) as bar:
         write_sequence(out_dir, rig, specs, progress=lambda _label: bar.update(1))
