@@ -120,6 +120,16 @@ def test_a_carried_range_that_misses_falls_back(scene, pipeline, pair):
                       carry.targets[0].disparity_range) <= EDGE_SHARE
 
 
+def test_a_grey_right_image_measures_as_the_colour_one(scene, pipeline, pair):
+    from uwrange.io.images import to_gray
+
+    own = pipeline.measure_pair(*pair, _request(scene))
+    grey = pipeline.measure_pair(pair[0], to_gray(pair[1]), _request(scene))
+    assert grey.targets[0].depth_m == own.targets[0].depth_m  # the matcher reads grey anyway
+    with pytest.raises(Exception, match="same size"):
+        pipeline.measure_pair(pair[0], to_gray(pair[1])[:-2], _request(scene))
+
+
 def test_not_used_for_full_frame_or_a_point(scene, pipeline, pair):
     carry = FrameCarry()
     pipeline.measure_pair(*pair, MeasureRequest(source=_request(scene).source, full_frame=True),

@@ -63,6 +63,19 @@ def test_folders_matched_by_name_and_thinned(tmp_path):
     assert [f.index for f in thin] == [1, 3, 5] and len(thin) == 3
 
 
+def test_right_images_in_grey(tmp_path):
+    """``right_gray``: the right images decoded in grey (the matcher's input), the left ones in
+    colour; a grey PNG decode is the luma of the colour one within a grey level."""
+    left, right = _frames(2, 3), _frames(2, 4)
+    ld = _write_dir(tmp_path / "L", "left", left)
+    rd = _write_dir(tmp_path / "R", "right", right)
+    for f in open_source(ld, rd, right_gray=True):
+        assert f.left.shape == (H, W, 3) and f.right.shape == (H, W)
+        luma = cv2.cvtColor(right[f.index], cv2.COLOR_BGR2GRAY).astype(int)
+        assert np.abs(f.right.astype(int) - luma).max() <= 1
+    assert open_source(ld, rd).right_gray is False
+
+
 def test_glob_sources(tmp_path):
     _write_dir(tmp_path, "left", _frames(3, 1))
     _write_dir(tmp_path, "right", _frames(3, 2))

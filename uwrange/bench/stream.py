@@ -76,7 +76,8 @@ def _uwrange_pass(pipeline: Pipeline, folder: Path, request: MeasureRequest, *,
                   ) -> tuple[float, list[list[np.ndarray]], list[list[float]], list[float]]:
     """One streamed pass: wall seconds, each frame's target masks and rectified-axis depths,
     and each frame's first target's depth (physical left camera; NaN without one)."""
-    source = open_source(folder / "left", folder / "right")
+    # Read as `uwrange measure` reads a folder stream (the right images in grey).
+    source = open_source(folder / "left", folder / "right", right_gray=not request.right_in_colour)
     masks, depths, first = [], [], []
     t0 = time.perf_counter()
     for r in measure_sequence(source, pipeline, request=request, on_error="stop",

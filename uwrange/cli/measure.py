@@ -226,7 +226,8 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
     if save_frames and out_dir is None:
         raise InputError("expected --out DIR with --save-frames, got none")
     frames = open_source(left, right, side_by_side=side_by_side, every=every, start=start,
-                         stop=stop, offset_frames=resolve_offset(offset, left, right, quiet=quiet))
+                         stop=stop, offset_frames=resolve_offset(offset, left, right, quiet=quiet),
+                         right_gray=not request.right_in_colour)
     pipeline = Pipeline(calibration, config)
     if scheduler is not None:
         _quiet_dask_logs()

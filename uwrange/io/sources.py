@@ -372,13 +372,16 @@ class FrameSource:
         Frame rate of a video source.
     total_frames : int or None
         Frames in the full sequence (None when a video does not say).
+    right_gray : bool
+        Image files: the right images are decoded in grey (:func:`open_source`).
     """
 
     def __init__(self, kind: str, left: str, right: str | None, *, side_by_side: bool,
                  pairs: list[tuple[Path, Path | None]] | None, total_frames: int | None,
                  fps: float | None, every: int, start: int, stop: int | None,
-                 offset_frames: int = 0) -> None:
+                 offset_frames: int = 0, right_gray: bool = False) -> None:
         self.kind, self.left, self.right, self.side_by_side = kind, left, right, side_by_side
+        self.right_gray = right_gray
         self._pairs = pairs
         self.total_frames, self.fps = total_frames, fps
         self.every, self.start, self.stop = every, start, stop
@@ -429,7 +432,8 @@ class FrameSource:
                 if self.side_by_side:
                     left, right = _split(read_image(lp), str(lp))
                 else:
-                    left, right = read_image(lp), read_image(rp)
+                    left = read_image(lp)
+                    right = read_image(rp, mode="gray" if self.right_gray else "color")
             except ImageError as exc:
                 yield FrameError(index, None, str(lp), right_label,
                                  ImageError(f"frame {index}: {exc}"))
@@ -510,7 +514,8 @@ class FrameSource:
 
 def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None, *,
                 side_by_side: bool = False, every: int = 1, start: str | int | None = None,
-                stop: str | int | None = None, offset_frames: int = 0) -> FrameSource:
+                stop: str | int | None = None, offset_frames: int = 0,
+                right_gray: bool = False) -> FrameSource:
     """Open a stream of stereo pairs from what LEFT and RIGHT name (module docstring).
 
     Parameters
@@ -529,6 +534,10 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
         shows (``uwrange sync``). Left frame ``i`` is paired with that right frame, over the
         frames both videos have (their counts may then differ); frame indices and times are
         the left video's.
+    right_gray : bool
+        Image files (not side by side): decode the right images in grey, (H, W). What the
+        matcher needs of them, at about a third of the cost of decoding a colour JPEG; the
+        left images stay in colour (the segmenter's input).
 
     Returns
     -------
@@ -607,4 +616,4 @@ def open_source(left: str | os.PathLike, right: str | os.PathLike | None = None,
         refuse_same_pairs(pairs, contents=False, hint="LEFT and RIGHT name the same images")
     return FrameSource(kind, left_s, right_s, side_by_side=side_by_side, pairs=pairs,
                        total_frames=total, fps=fps, every=every, start=first, stop=end,
-                       offset_frames=offset_frames)
+                       offset_frames=offset_frames, right_gray=right_gray)

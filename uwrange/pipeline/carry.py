@@ -108,8 +108,8 @@ def track_shift_px(prev_gray: np.ndarray, gray: np.ndarray, mask: np.ndarray, *,
     Notes
     -----
     The target's own pixels (``mask``) of ``prev_gray`` are the template of a masked sum of
-    squared differences :math:`S(\delta) = \sum_{p \in M} (I_1(p + \delta) - I_0(p))^2`
-    over :math:`|\delta_x|, |\delta_y| \le` ``search_px`` (``cv2.matchTemplate``,
+    squared differences :math:`S(\\delta) = \\sum_{p \\in M} (I_1(p + \\delta) - I_0(p))^2`
+    over :math:`|\\delta_x|, |\\delta_y| \\le` ``search_px`` (``cv2.matchTemplate``,
     ``TM_SQDIFF`` with a mask: the background, which may stand still, has no say), refined
     to sub-pixel by a parabola through the minimum and its neighbours on each axis.
     """

@@ -141,3 +141,9 @@ class MeasureRequest:
     def uses_model(self) -> bool:
         """Does this request need the segmenter (its source, or a masked variant)?"""
         return self.source.uses_model or self.variant != "original"
+
+    @property
+    def right_in_colour(self) -> bool:
+        """Must the right image be read in colour? Only a masked variant segments it; the
+        matcher reads grey."""
+        return self.variant != "original"

@@ -239,7 +239,8 @@ class Pipeline:
         Parameters
         ----------
         left, right : ndarray
-            Raw images (H, W, 3) BGR or (H, W).
+            Raw images (H, W, 3) BGR or (H, W); the right one may be grey beside a colour left
+            one (the variants other than ``original`` segment it: colour there).
         request : MeasureRequest
             Where the targets come from, the variant, the selected point, the full frame.
         timer : StageTimer, optional
@@ -340,7 +341,8 @@ class Pipeline:
 
     # ------------------------------------------------------------------ stages
     def _check_pair(self, left: np.ndarray, right: np.ndarray) -> None:
-        if left.shape != right.shape:
+        # A grey right image beside a colour left one is fine: only the left is segmented.
+        if left.shape[:2] != right.shape[:2]:
             raise ImageError(f"expected left and right images of the same size, got "
                              f"{left.shape[1]}x{left.shape[0]} and {right.shape[1]}x{right.shape[0]}")
         w, h = self.calibration.image_size
