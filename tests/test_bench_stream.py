@@ -95,16 +95,14 @@ def test_sequence_bench_judges_every_route_by_the_truth(moving):
     assert is_sequence_folder(seq) and not is_sequence_folder(seq / "frames")
     p = Pipeline(calib, RunConfig(min_distance_m=0.3, max_distance_m=2.0))
     row = sequence_stream(seq, p, full_every=4)  # the bundled model's targets
-    assert row["frames"] == 4 and set(row["routes"]) == {"carry", "tracked", "own", "glue"}
-    carry, tracked, own = (row["routes"][k] for k in ("carry", "tracked", "own"))
+    assert row["frames"] == 4 and set(row["routes"]) == {"carry", "own", "glue"}
+    carry, own = row["routes"]["carry"], row["routes"]["own"]
     assert carry["carry"]["carried_frames"] == 3 and own["carry"]["carried_frames"] == 0
-    assert tracked["carry"]["tracked_frames"] == 2  # frames 1 and 3; 2 is the model's
-    # Measured: the carried and own routes 0.025 % median |error|, rule 4 of 4 (the tracked
-    # one 0.086 %, 3 of 4: reported, not asserted); 0.25 % is the accuracy target to 1 m.
+    # Measured: both routes 0.025 % median |error|, rule 4 of 4; 0.25 % is the accuracy
+    # target to 1 m.
     for route in (carry, own):
         assert len(route["accuracy"]) == 4 and route["rule_passed"] == 4
         assert route["median_error_pct"] < 0.25
-    assert tracked["median_error_pct"] < 0.5
     assert row["speedup"] > 0 and all(r["fps"] > 0 for r in row["routes"].values())
     text = "\n".join(format_sequence(row))
     assert "every frame on its own" in text and "rule 4 of 4" in text

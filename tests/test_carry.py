@@ -6,7 +6,6 @@ effect, skip the stages the carry-over replaces, and fall back to the full path 
 carried range does not hold.
 """
 
-import cv2
 import numpy as np
 import pytest
 
@@ -20,8 +19,6 @@ from uwrange.pipeline.carry import (
     FrameCarry,
     carried_margin_px,
     edge_share,
-    shift_mask,
-    track_shift_px,
 )
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.request import MeasureRequest, TargetSource
@@ -84,7 +81,7 @@ def test_matches_by_overlap_and_cadence():
     carry.remember(residual=object(), small_masks=[a], disparities_px=[d], fractions=[0.1],
                    evidence=[None], matcher=m, carried=True)
     assert not carry.ready and carry.matches([a]) == [None]  # the 3rd frame: the full path
-    assert carry.summary() == {"carried_frames": 2, "full_frames": 1, "fallbacks": 0, "tracked_frames": 0}
+    assert carry.summary() == {"carried_frames": 2, "full_frames": 1, "fallbacks": 0}
     carry.forget()
     assert carry.residual is None and carry.targets == []
 
@@ -100,7 +97,7 @@ def test_carried_frame_same_depth_fewer_stages(scene, pipeline, pair, monkeypatc
                         lambda *a, **k: calls.append(1) or real(*a, **k))
     second = pipeline.measure_pair(*pair, _request(scene), carry=carry)
     assert calls == []  # the coarse pass was skipped
-    assert carry.summary() == {"carried_frames": 1, "full_frames": 1, "fallbacks": 0, "tracked_frames": 0}
+    assert carry.summary() == {"carried_frames": 1, "full_frames": 1, "fallbacks": 0}
     assert second.targets[0].depth_m == pytest.approx(own.targets[0].depth_m, rel=2e-4)
     assert abs(second.targets[0].depth_m - scene["truth_m"]) / scene["truth_m"] < 0.01
 
@@ -134,7 +131,7 @@ def test_not_used_for_full_frame_or_a_point(scene, pipeline, pair):
     carry = FrameCarry()
     pipeline.measure_pair(*pair, MeasureRequest(source=_request(scene).source, full_frame=True),
                           carry=carry)
-    assert carry.summary() == {"carried_frames": 0, "full_frames": 0, "fallbacks": 0, "tracked_frames": 0}
+    assert carry.summary() == {"carried_frames": 0, "full_frames": 0, "fallbacks": 0}
 
 
 def test_sequence_full_every(scene, pipeline, tmp_path):
@@ -148,8 +145,8 @@ def test_sequence_full_every(scene, pipeline, tmp_path):
     got = list(measure_sequence(open_source(tmp_path / "left", tmp_path / "right"), pipeline,
                                 request=_request(scene), carry=carry))
     assert [r.frame for r in got] == [0, 1, 2]
-    assert carry.summary() == {"carried_frames": 1, "full_frames": 2, "fallbacks": 0, "tracked_frames": 0}
-    with pytest.raises(InputError, match="--full-every and --segment-every >= 1, got 0 and 1"):
+    assert carry.summary() == {"carried_frames": 1, "full_frames": 2, "fallbacks": 0}
+    with pytest.raises(InputError, match="--full-every >= 1, got 0"):
         measure_sequence(open_source(tmp_path / "left", tmp_path / "right"), pipeline,
                          full_every=0)
 
@@ -157,8 +154,6 @@ def test_sequence_full_every(scene, pipeline, tmp_path):
 @pytest.mark.parametrize("args, needle", [
     (["--full-every", "0"], "--full-every"),
     (["--full-every", "3"], "expected a sequence (folders, globs or videos) for --full-every"),
-    (["--segment-every", "0"], "--segment-every"),
-    (["--segment-every", "2"], "expected a sequence (folders, globs or videos) for --segment-every"),
 ])
 def test_cli_full_every_refusals(scene, args, needle):
     from click.testing import CliRunner
@@ -169,68 +164,3 @@ def test_cli_full_every_refusals(scene, args, needle):
                                     "--calib", str(scene["calib"]), "--mask", str(scene["mask"]),
                                     *args])
     assert res.exit_code == 2 and needle in res.output and "Traceback" not in res.output
-
-
-def test_track_shift_finds_a_moved_target_not_the_background():
-    """A textured disc moved by (2.4, -1.6) px over a background that stands still."""
-    rng = np.random.default_rng(3)
-    h, w = 80, 100
-    background = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 1.5)
-    texture = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 2.0)
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-
-    def frame(dx, dy):
-        moved = cv2.remap(texture, xx - dx, yy - dy, cv2.INTER_CUBIC)
-        inside = (xx - 50 - dx) ** 2 + (yy - 40 - dy) ** 2 < 15 ** 2
-        return np.where(inside, moved, background).astype(np.uint8), inside
-
-    prev, mask = frame(0.0, 0.0)
-    cur, _ = frame(2.4, -1.6)
-    dx, dy = track_shift_px(prev, cur, mask)
-    assert dx == pytest.approx(2.4, abs=0.25) and dy == pytest.approx(-1.6, abs=0.25)
-    # The parabola's vertex on an asymmetric cost is off by up to ~0.1 px; the full-size mask
-    # moves by whole pixels of 4x this (a shift under 0.125 px rounds to none).
-    assert track_shift_px(prev, prev, mask) == pytest.approx((0.0, 0.0), abs=0.12)
-    far, _ = frame(9.0, 0.0)  # beyond the search: no answer rather than a wrong one
-    assert track_shift_px(prev, far, mask) is None
-    other = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 2.0)
-    assert track_shift_px(prev, other.astype(np.uint8), mask) is None  # a changed target
-    edge = np.zeros((h, w), bool)
-    edge[0:5, 0:5] = True  # within the search's reach of the border: nothing to search with
-    assert track_shift_px(prev, cur, edge) is None
-
-
-def test_shift_mask():
-    m = np.zeros((5, 6), bool)
-    m[1:3, 1:3] = True
-    assert np.array_equal(shift_mask(m, 2, 1), np.roll(np.roll(m, 1, 0), 2, 1))
-    assert np.array_equal(shift_mask(m, -1, -1), np.roll(np.roll(m, -1, 0), -1, 1))
-    assert not shift_mask(m, 6, 0).any()  # moved out of the image
-
-
-def test_segment_every_tracks_the_model_blobs(calib_data):
-    """The bundled model's blob of a bundled scene (1280x960, its rig's true calibration),
-    carried to an identical next frame by its track (no model run) and measured to the same
-    depth; the frame after it is the model's again."""
-    from uwrange.synth.rig import default_rig
-    from uwrange.synth.truth import truth_water_calibration
-
-    scene = calib_data / "water_0.80"
-    p = Pipeline(truth_water_calibration(default_rig(medium_index=1.34)), RunConfig())
-    pair = read_image(scene / "left.jpg"), read_image(scene / "right.jpg")
-    own = p.measure_pair(*pair)
-    carry = FrameCarry(segment_every=2)
-    p.measure_pair(*pair, carry=carry)
-    calls = []
-    real = run_module.acquire_targets
-    try:
-        run_module.acquire_targets = lambda *a, **k: calls.append(1) or real(*a, **k)
-        second = p.measure_pair(*pair, carry=carry)
-        third = p.measure_pair(*pair, carry=carry)
-    finally:
-        run_module.acquire_targets = real
-    assert calls == [1]  # the second frame was tracked, the third segmented again
-    assert carry.tracked_frames == 1
-    assert np.array_equal(second.target_masks[0], own.target_masks[0])  # no motion, no shift
-    assert second.targets[0].depth_m == pytest.approx(own.targets[0].depth_m, rel=2e-4)
-    assert third.targets[0].depth_m == pytest.approx(own.targets[0].depth_m, rel=2e-4)

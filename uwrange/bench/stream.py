@@ -216,15 +216,12 @@ def is_sequence_folder(root: Path) -> bool:
 
 def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
                     request: MeasureRequest = MeasureRequest(), full_every: int = FULL_EVERY,
-                    tracked_segment_every: int = 2,
                     progress: Progress | None = None) -> dict[str, Any]:
     """A rendered moving-target sequence streamed as one process, with the truth as referee.
 
-    Four passes alternate ``repeats`` times after one warm-up pair each: uwrange with its
+    Three passes alternate ``repeats`` times after one warm-up pair each: uwrange with its
     carry-over between frames (``full_every``, the default; :mod:`uwrange.pipeline.carry`),
-    the same with the model on every ``tracked_segment_every``-th frame only and its blobs
-    tracked between (``--segment-every``), uwrange with every frame on its own
-    (``--full-every 1``), and the glue script over the same frames (given the own pass's
+    uwrange with every frame on its own (``--full-every 1``), and the glue script over the same frames (given the own pass's
     masks). Each frame's depth (the first target's, physical left camera) is judged against
     the frame's truth (``frames/fNNNN/truth.json``: ``target.median_depth_m``) by the
     accuracy rule (:func:`uwrange.bench.speed_accuracy.judge`) against full-frame matching
@@ -233,8 +230,8 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
     Returns
     -------
     dict
-        ``frames``, ``image_size``, ``repeats``, ``full_every``, ``tracked_segment_every``,
-        per route (``carry``, ``tracked``, ``own``, ``glue``) its pass seconds and frames per
+        ``frames``, ``image_size``, ``repeats``, ``full_every``,
+        per route (``carry``, ``own``, ``glue``) its pass seconds and frames per
         second in ``routes``, ``speedup`` (carry-over against the glue), and per route but
         the glue its counters, median |error| %, the rule per frame (``accuracy``),
         ``rule_passed`` and ``worst_difference_points``.
@@ -261,16 +258,15 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
     left0, right0 = read_image(lefts[0]), read_image(sorted((root / "right").iterdir())[0])
     warm = pipeline.measure_pair(left0, right0, request)
     opencv_glue(left0, right0, pipeline, warm.target_masks)
-    settings = {"carry": (full_every, 1), "tracked": (full_every, tracked_segment_every),
-                "own": (1, 1)}
+    settings = {"carry": full_every, "own": 1}
     seconds: dict[str, list[float]] = {k: [] for k in (*settings, "glue")}
     depths: dict[str, list[float]] = {}
     carries: dict[str, FrameCarry] = {}
     for k in range(repeats):
         if progress:
             progress(f"sequence: {len(frames)} frames, pass {k + 1}/{repeats}")
-        for name, (every, segment) in settings.items():
-            carries[name] = FrameCarry(refresh_every=every, segment_every=segment)
+        for name, every in settings.items():
+            carries[name] = FrameCarry(refresh_every=every)
             t, masks, _, depths[name] = _uwrange_pass(pipeline, root, request,
                                                       carry=carries[name])
             seconds[name].append(t)
@@ -296,8 +292,7 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
             "rule_passed": sum(r["passed"] for r in rows),
             "worst_difference_points": float(np.nanmax([r["difference_points"] for r in rows]))})
     return {"frames": n, "image_size": [int(left0.shape[1]), int(left0.shape[0])],
-            "repeats": repeats, "full_every": full_every,
-            "tracked_segment_every": tracked_segment_every, "routes": routes,
+            "repeats": repeats, "full_every": full_every, "routes": routes,
             "full_frame_median_error_pct": float(np.nanmedian([pct(z, t) for z, t in
                                                                 zip(full, truths)])),
             "speedup": med["glue"] / med["carry"]}
@@ -309,7 +304,6 @@ def format_sequence(row: dict[str, Any]) -> list[str]:
     r = row["routes"]
     glue = r["glue"]["fps"]
     labels = {"carry": f"carry-over (full path every {row['full_every']} frames)",
-              "tracked": f"the same, model every {row['tracked_segment_every']} frames",
               "own": "every frame on its own"}
     lines = [f"\nSequence: {row['frames']} frames ({w}x{h}), one process, median of "
              f"{row['repeats']} pass(es) after a warm-up pair; OpenCV glue {glue:.2f} fps; "
@@ -319,6 +313,6 @@ def format_sequence(row: dict[str, Any]) -> list[str]:
         lines.append(f"  {label:<44} {x['fps']:6.2f} fps {x['fps'] / glue:5.2f}x the glue; "
                      f"|error| median {x['median_error_pct']:.3f} %, rule {x['rule_passed']} of "
                      f"{row['frames']} (worst {x['worst_difference_points']:+.3f} points); "
-                     f"{x['carry']['carried_frames']} carried, {x['carry']['fallbacks']} again, "
-                     f"{x['carry']['tracked_frames']} tracked")
+                     f"{x['carry']['carried_frames']} carried, {x['carry']['fallbacks']} "
+                     "measured again")
     return lines

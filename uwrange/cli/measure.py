@@ -32,7 +32,7 @@ from uwrange.cli.options import (
     working_range_options,
 )
 from uwrange.errors import InputError
-from uwrange.pipeline.carry import FULL_EVERY, SEGMENT_EVERY
+from uwrange.pipeline.carry import FULL_EVERY
 from uwrange.pipeline.config import RUN_CONFIG_NAME
 from uwrange.pipeline.variants import VARIANTS
 from uwrange.stereo.matching import MATCHER_MODES
@@ -95,15 +95,12 @@ __all__ = ["measure"]
               help="Sequences in one process: every N-th frame is measured on its own; the frames "
                    "between reuse what the last one found where it still holds (the rectification "
                    "check, the object and texture tests, each target's disparity range). 1: none.")
-@click.option("--segment-every", type=click.IntRange(1), default=SEGMENT_EVERY, show_default=True,
-              help="Sequences in one process, with the model: it segments every N-th frame and the "
-                   "frames between track its blobs (faster, see docs/sequences.md for the accuracy).")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def measure(left, right, calib, config_path, model, card, mask_path, roi_box, target_at, refine_mask,
             full_frame, targets,
             min_distance, max_distance, matcher, block_size, variant, point, compare_full,
             out_dir, as_json, side_by_side, offset, every, start, stop, jobs, scheduler, dask_workers,
-            on_error, save_frames, smooth, full_every, segment_every, quiet) -> None:
+            on_error, save_frames, smooth, full_every, quiet) -> None:
     """Measure the distance, position and size of the target in a stereo pair LEFT RIGHT.
 
     LEFT and RIGHT may each be an image, a folder (pairs matched by file name), a quoted glob
@@ -150,12 +147,11 @@ def measure(left, right, calib, config_path, model, card, mask_path, roi_box, ta
             out_dir=out_dir, as_json=as_json, side_by_side=side_by_side, offset=offset, every=every,
             start=start, stop=stop, jobs=jobs, scheduler=scheduler, dask_workers=dask_workers,
             on_error=on_error, save_frames=save_frames, smooth=smooth, full_every=full_every,
-            segment_every=segment_every, quiet=quiet)
+            quiet=quiet)
     sequence_only = {"--every": every != 1, "--start": start is not None, "--stop": stop is not None,
                      "--jobs": jobs != 1, "--scheduler": scheduler is not None,
                      "--save-frames": save_frames, "--smooth": smooth, "--offset": offset is not None,
-                     "--full-every": full_every != FULL_EVERY,
-                     "--segment-every": segment_every != SEGMENT_EVERY}
+                     "--full-every": full_every != FULL_EVERY}
     if used := [k for k, v in sequence_only.items() if v]:
         raise InputError(f"expected a sequence (folders, globs or videos) for {', '.join(used)}, "
                          "got two image files; drop the option or pass folders")
@@ -212,7 +208,7 @@ def _frame_line(r) -> str:
 def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_json, side_by_side,
                       offset, every, start, stop, jobs,
                       scheduler, dask_workers, on_error, save_frames, smooth, full_every,
-                      segment_every, quiet) -> None:
+                      quiet) -> None:
     """Measure a sequence: stream results to stdout and ``--out`` as they come."""
     import json
 
@@ -233,7 +229,7 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
         _quiet_dask_logs()
     results = measure_sequence(
         frames, pipeline, request=request, on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
-        dask_workers=dask_workers, full_every=full_every, segment_every=segment_every,
+        dask_workers=dask_workers, full_every=full_every,
         frames_dir=None if not save_frames else Path(out_dir) / "frames")
     writer = SequenceWriter(out_dir) if out_dir is not None else None
     # On a terminal one line redrawn 4 times a second; in a log a line every 10 s.

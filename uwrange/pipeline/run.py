@@ -277,11 +277,7 @@ class Pipeline:
         view = self._rectify_coarse(left, right, plan, request.variant, timer)
         with timer.stage("match"):  # does the calibration still fit the rig?
             residual = carry.residual if ready else self._vertical_residual(*view.small_gray)
-        tracked = None
-        if ready and request.source.kind is SourceKind.MODEL:
-            with timer.stage("segment"):
-                tracked = carry.tracked_targets(view.small_gray[0])
-        found = tracked or acquire_targets(self, request.source, view, timer)
+        found = acquire_targets(self, request.source, view, timer)
         if found.targets and self._checks_by_geometry(request.source):
             found = check_by_geometry(self, found, view, timer)
         small_size = view.small_gray[0].shape[::-1]
@@ -310,8 +306,7 @@ class Pipeline:
             carry.remember(residual=residual, small_masks=found.small(small_size),
                            disparities_px=[match.disparity_px[m] for m in found.masks],
                            fractions=fractions or [None] * n, evidence=evidence or [None] * n,
-                           matcher=self.matcher, carried=ready, found=found,
-                           left_small=view.small_gray[0], tracked=tracked is not None)
+                           matcher=self.matcher, carried=ready)
         with timer.stage("range"):
             measured = self.range_targets(match, found.masks)
             point = None if point_rect is None else self._range_point(match, point_rect)

@@ -256,7 +256,7 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
                      frames_dir: str | Path | None = None, jobs: int = 1,
                      scheduler: str | None = None, dask_workers: int = 2,
                      dask_processes: bool = True, full_every: int = 1,
-                     segment_every: int = 1, carry: FrameCarry | None = None
+                     carry: FrameCarry | None = None
                      ) -> Iterator[SequenceResult]:
     """Measure every pair of ``source``, yielding results in frame order as they come.
 
@@ -289,12 +289,9 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
         In-process streams (``jobs=1``, no scheduler): every ``full_every``-th frame takes
         the full path, and those between reuse what the last frame found where it still holds
         (:mod:`uwrange.pipeline.carry`); 1 measures every frame on its own.
-    segment_every : int
-        With the carry-over: the model segments every ``segment_every``-th frame and the
-        frames between track its blobs (1: the model runs on every frame).
     carry : FrameCarry, optional
         The carry-over to use (to read its counters afterwards); default a new one of
-        ``full_every`` and ``segment_every``.
+        ``full_every``.
 
     Yields
     ------
@@ -312,9 +309,8 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
         raise InputError(f"expected on_error in {ON_ERROR}, got {on_error!r}")
     if jobs < 1:
         raise InputError(f"expected --jobs >= 1, got {jobs}")
-    if full_every < 1 or segment_every < 1:
-        raise InputError(f"expected --full-every and --segment-every >= 1, got {full_every} "
-                         f"and {segment_every}")
+    if full_every < 1:
+        raise InputError(f"expected --full-every >= 1, got {full_every}")
     if jobs > 1 and scheduler is not None:
         raise InputError("expected either --jobs or --scheduler, got both: --jobs runs "
                          "processes on this machine, --scheduler on a Dask cluster")
@@ -325,8 +321,7 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     return _stream(source, pipeline, MeasureOptions(
         request, None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
         jobs=jobs, scheduler=scheduler, dask_workers=dask_workers, dask_processes=dask_processes,
-        carry=carry if carry is not None else FrameCarry(refresh_every=full_every,
-                                                         segment_every=segment_every))
+        carry=carry if carry is not None else FrameCarry(refresh_every=full_every))
 
 
 def _stream(source: FrameSource, pipeline: Pipeline, options: MeasureOptions, *, on_error: str,
