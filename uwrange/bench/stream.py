@@ -274,7 +274,7 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
     full = []
     for f, m in zip(frames, masks):
         res = pipeline.measure_full_frame(read_image(f / "left.jpg"), read_image(f / "right.jpg"),
-                                          m, checked=False)
+                                          m, full_frame_plan=True)
         full.append(res.targets[0].depth_m if res.targets else math.nan)
     n = len(frames)
     med = {key: float(np.median(v)) for key, v in seconds.items()}

@@ -608,23 +608,29 @@ class Pipeline:
         return point_rect
 
     def measure_full_frame(self, left: np.ndarray, right: np.ndarray,
-                           masks: list[np.ndarray], *, checked: bool = False) -> PairResult:
+                           masks: list[np.ndarray], *, checked: bool = False,
+                           full_frame_plan: bool = False) -> PairResult:
         """The reference a user would write: rectify, match the full frame, range ``masks``.
 
         ``checked=False`` (the honest baseline, "the glue"): rectify both images, one
         full-frame SGBM over the same working range and block size with OpenCV's own
         left-right check, the median depth over each mask. ``checked=True``: the same with
-        our mirrored right-to-left pass (two full-frame SGBMs) and its noise estimate. No
-        segmentation (the masks are given), so the timing is rectify + match + range.
+        our mirrored right-to-left pass (two full-frame SGBMs) and its noise estimate.
+        ``full_frame_plan=True``: what ``measure --full-frame`` matches (the configured
+        matcher) with its sub-pixel re-fit where the calibration has one, on these masks: the
+        accuracy rule's reference (:mod:`uwrange.bench.speed_accuracy`). No segmentation
+        (the masks are given), so the timing is rectify + match + range.
         """
         self._check_pair(left, right)
-        matcher = replace(self.matcher, lr_check=checked)
+        matcher = self.matcher if full_frame_plan else replace(self.matcher, lr_check=checked)
         timer = StageTimer()
         with timer.stage("rectify"):
             rect_l, rect_r = self.rectification.rectify_pair(left, right)
             gray_l, gray_r = to_gray(rect_l), to_gray(rect_r)
         with timer.stage("match"):
             match = match_stereo(gray_l, gray_r, matcher)
+            if full_frame_plan:
+                self._refit_subpixel(match, masks, gray_l, gray_r)
         with timer.stage("range"):
             measured = self.range_targets(match, masks)
         union = np.any(masks, axis=0) if masks else np.zeros(gray_l.shape, bool)
