@@ -164,3 +164,24 @@ def test_cli_full_every_refusals(scene, args, needle):
                                     "--calib", str(scene["calib"]), "--mask", str(scene["mask"]),
                                     *args])
     assert res.exit_code == 2 and needle in res.output and "Traceback" not in res.output
+
+
+def test_cli_sequence_reports_the_carry_over(scene, tmp_path):
+    import os
+
+    from click.testing import CliRunner
+
+    from uwrange.cli import main
+
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        for k in range(3):
+            os.link(scene[side], tmp_path / side / f"f{k}.jpg")
+    args = ["measure", str(tmp_path / "left"), str(tmp_path / "right"), "--calib",
+            str(scene["calib"]), "--mask", str(scene["mask"]), "--min-distance", "0.4",
+            "--max-distance", "3"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    assert "carry-over: 2 of 3 frames reused the last frame's checks" in res.stderr
+    res = CliRunner().invoke(main, [*args, "--full-every", "1"])
+    assert res.exit_code == 0 and "carry-over" not in res.stderr

@@ -227,9 +227,12 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
     pipeline = Pipeline(calibration, config)
     if scheduler is not None:
         _quiet_dask_logs()
+    from uwrange.pipeline.carry import FrameCarry
+
+    carry = FrameCarry(refresh_every=full_every)
     results = measure_sequence(
         frames, pipeline, request=request, on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,
-        dask_workers=dask_workers, full_every=full_every,
+        dask_workers=dask_workers, carry=carry,
         frames_dir=None if not save_frames else Path(out_dir) / "frames")
     writer = SequenceWriter(out_dir) if out_dir is not None else None
     # On a terminal one line redrawn 4 times a second; in a log a line every 10 s.
@@ -261,5 +264,9 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
     if not quiet:
         progress.finish()
         click.echo(tally.summary(), err=True)
+        if carry.carried_frames:
+            click.echo(f"carry-over: {carry.carried_frames} of {tally.done} frames reused the last "
+                       f"frame's checks and ranges ({carry.fallbacks} measured again; "
+                       "--full-every 1 for none)", err=True)
     if (error := tally.failure()) is not None:
         raise error
