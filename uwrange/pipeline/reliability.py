@@ -36,16 +36,25 @@ AMBIGUOUS_FRACTION = 0.25
 
 
 def object_evidence_of(pipeline: Pipeline, source: TargetSource, found: Targets,
-                       view: CoarseView, timer: StageTimer) -> list[ObjectEvidence]:
+                       view: CoarseView, timer: StageTimer
+                       ) -> tuple[list[ObjectEvidence], np.ndarray | None]:
     """The model's blobs only: is each an object, or a piece of the surface behind it?
 
     :func:`uwrange.stereo.objectness.object_evidence` on one coarse match around the blobs
     and their ring; empty when ``segmentation.object_test`` is off or the targets are the
     user's (a mask, a box or a pixel is the user's word).
+
+    Returns
+    -------
+    evidence : list of ObjectEvidence
+        One per target (empty when the test does not run).
+    coarse_disparity_px : ndarray (h, w) or None
+        The coarse match the test ran on (coarse px, NaN outside the blobs' box and at the
+        ends of the range; the next stage reads each target's range from it), or None.
     """
     if (source.kind is not SourceKind.MODEL or not found.targets
             or not pipeline.config.segmentation.object_test):
-        return []
+        return [], None
     small_gl, small_gr = view.small_gray
     small = found.small((small_gl.shape[1], small_gl.shape[0]))
     # The matcher the object test was measured with: OpenCV's own left-right check only
@@ -61,7 +70,7 @@ def object_evidence_of(pipeline: Pipeline, source: TargetSource, found: Targets,
                              box=(int(x0), int(y0), int(x1 - x0), int(y1 - y0)))
     with timer.stage("segment"):
         block = coarse_config(coarse, COARSE_SCALE).block_size
-        return [object_evidence(m, d, small_gl, block_px=block) for m in small]
+        return [object_evidence(m, d, small_gl, block_px=block) for m in small], d
 
 
 def _unreliable(measured: list[TargetMeasurement], reasons: list[str | None], *,

@@ -68,6 +68,7 @@ from uwrange.stereo.matching import (
     estimate_disparity_noise_px,
     estimate_disparity_range_reduced,
     match_stereo,
+    range_of_coarse_values,
 )
 from uwrange.stereo.target_length import TargetLength, target_length
 from uwrange.stereo.ranging import (
@@ -282,14 +283,17 @@ class Pipeline:
             found = check_by_geometry(self, found, view, timer)
         small_size = view.small_gray[0].shape[::-1]
         carried = carry.matches(found.small(small_size)) if ready else [None] * len(found.targets)
+        coarse_map = None
         if carried and all(c is not None and c.evidence is not None for c in carried):
             evidence = [c.evidence for c in carried]
         else:
-            evidence = object_evidence_of(self, request.source, found, view, timer)
+            evidence, coarse_map = object_evidence_of(self, request.source, found, view, timer)
         matched = self._matched_pair(view, request.variant, found, timer)
         point_rect = self.point_rectified(request.point_uv)
         windows, ranges, fractions = self._plan_windows(plan, matched, found, point_rect, timer,
-                                                        carried=carried)
+                                                        carried=carried,
+                                                        coarse_map=coarse_map if matched is view
+                                                        else None)
         matcher = self._matcher_for(plan)
         gray_l, gray_r = self._rectify_windows(left, right, matched, windows, ranges, timer)
         with timer.stage("match"):
@@ -400,11 +404,14 @@ class Pipeline:
 
     def _plan_windows(self, plan: WindowPlan, matched: CoarseView, found: Targets,
                       point_rect: tuple[float, float] | None, timer: StageTimer, *,
-                      carried: list[CarriedTarget | None] | None = None
+                      carried: list[CarriedTarget | None] | None = None,
+                      coarse_map: np.ndarray | None = None
                       ) -> tuple[list[Window], list[tuple[int, int] | None], list[float]]:
         """Stage 3: the windows to match at full resolution, their ranges, and per target the
         share of ambiguous pixels (the per-target plan's coarse pass measures it; a target
-        carried from the last frame of a stream keeps its range and share)."""
+        carried from the last frame of a stream keeps its range and share). With the object
+        test's coarse match (``coarse_map``, the same matcher over the blobs' box) the ranges
+        are read from it instead of a coarse match of each target's own."""
         if plan is WindowPlan.FULL_FRAME:
             return [], [], []
         size = self.calibration.image_size
@@ -438,9 +445,13 @@ class Pipeline:
                                                     coarse.min_disparity, coarse.num_disparities))
                 # A coarse disparity is good to about one coarse pixel (s px); the 4 px keep
                 # the true values off the range's ends.
-                rng = estimate_disparity_range_reduced(
-                    small_gl, small_gr, m_small, coarse_matcher, scale=s, margin_px=2 * s + 4,
-                    fallback_to_configured=False)
+                if coarse_map is not None:
+                    rng = range_of_coarse_values(coarse_map[m_small], coarse_matcher, scale=s,
+                                                 margin_px=2 * s + 4)
+                else:
+                    rng = estimate_disparity_range_reduced(
+                        small_gl, small_gr, m_small, coarse_matcher, scale=s,
+                        margin_px=2 * s + 4, fallback_to_configured=False)
                 boxes.append((t.bbox, rng or whole))  # missed by the coarse pass: whole range
             if point_rect is not None:
                 boxes.append((self._point_box(point_rect), whole))

@@ -37,6 +37,7 @@ __all__ = [
     "MatcherConfig",
     "coarse_disparity",
     "range_covering",
+    "range_of_coarse_values",
     "StereoMatch",
     "disparity_search_range",
     "fixed_point_to_px",
@@ -753,11 +754,30 @@ def estimate_disparity_range_reduced(
     # Values at the ends of the coarse range are no measurement: OpenCV refines none there,
     # and a target outside the range or a flat region (all costs 0) lands there.
     values = values[(values > coarse.min_disparity) & (values < coarse.max_disparity)]
-    if values.size < min_valid_px:
-        return configured
-    p_low, p_high = np.percentile(values.astype(np.float64), [low_percentile, high_percentile])
-    found = range_covering(scale * p_low, scale * p_high, config, margin_px=margin_px)
+    found = range_of_coarse_values(values, config, scale=scale, margin_px=margin_px,
+                                   low_percentile=low_percentile,
+                                   high_percentile=high_percentile, min_valid_px=min_valid_px)
     return configured if found is None else found
+
+
+def range_of_coarse_values(values_px: np.ndarray, config: MatcherConfig, *, scale: int,
+                           margin_px: float, low_percentile: float = 2.0,
+                           high_percentile: float = 98.0, min_valid_px: int = 20
+                           ) -> tuple[int, int] | None:
+    """The full-resolution range of a target from its coarse disparities.
+
+    ``values_px`` are the target's coarse disparities (coarse px; NaN, and values at the ends
+    of the coarse range, already dropped or NaN). The range holds ``scale`` times their
+    ``low_percentile``-``high_percentile`` span with ``margin_px`` on each side
+    (:func:`range_covering`); None when fewer than ``min_valid_px`` are valid or the span
+    lies outside the working range.
+    """
+    values = np.asarray(values_px, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if values.size < min_valid_px:
+        return None
+    p_low, p_high = np.percentile(values, [low_percentile, high_percentile])
+    return range_covering(scale * p_low, scale * p_high, config, margin_px=margin_px)
 
 
 def range_covering(low_px: float, high_px: float, config: MatcherConfig, *,
