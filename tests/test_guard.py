@@ -390,6 +390,8 @@ CASES = {
     "length": _case_points("length"), "points": _case_points("points"),
     "synth calib": _case_synth("calib", ("--views", "1", "--width", "96", "--height", "72")),
     "synth scene": _case_synth("scene", ("--distance", "0.8", "--width", "96", "--height", "72")),
+    "synth sequence": _case_synth("sequence", ("--frames", "2", "--distance", "0.8", "--width",
+                                               "96", "--height", "72")),
     "synth dataset": None,  # its sub-folders: below
     "synth lengths": _case_synth("lengths", ("--distance", "0.5", "--angle", "0", "--kind",
                                              "bar", "--width", "96", "--height", "72")),
