@@ -256,6 +256,17 @@ def test_cli_bare_air_views_need_air_views_before_any_detection(tmp_path):
     assert not out.exists()
 
 
+def test_cli_keep_air_outliers_needs_air_views_before_any_detection(tmp_path):
+    out = tmp_path / "w.yaml"
+    result = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--corners", "10x7",
+                                       "--square", "22mm", "--medium", "water", "--refractive",
+                                       "--keep-air-outliers", "-o", str(out)])
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "--air-views with --keep-air-outliers" in lines[0]
+    assert not out.exists()
+
+
 # ---------------------------------------------------------------- raytrace triangulation
 
 
@@ -516,20 +527,38 @@ def test_bare_lens_air_views_fix_the_lenses_and_the_water_views_the_port():
     assert abs(wrong.estimates["d_left"][0] - 0.005) > 1e-3, format_refractive_summary(wrong)
 
 
-def test_an_air_view_with_wrong_corners_is_named_in_a_warning():
+def test_an_air_view_with_wrong_corners_is_dropped_and_named():
     """Bare-lens air views with 0.1 px noise, one of them with three corners 6 px off (what
-    the corner detector did on two small boards of a rendered rig): the joint adjustment names
-    that view, and only it, with its RMS, and says to remove it."""
+    the corner detector did on two small boards of a rendered rig): by default the joint
+    adjustment drops that view, and only it, names it with its RMS, and adjusts again without
+    it, which gives the same port as leaving the view out by hand (the same minimum, reached
+    from the first fit: within 1 um) and the air RMS of the clean views. With
+    ``prune_air_outliers=False`` every view is kept and the warning says to remove it."""
     water, bare = exact_views(BOARD, _truth(), 0.1, seed=1), _bare_air_views(0.1, seed=2)
     left = list(bare.left_px)
     left[4] = left[4].copy()
     left[4][[0, 1, 2]] += [6.0, 0.0]
-    bare = dataclasses.replace(bare, left_px=tuple(left))
-    res = calibrate_refractive(water, air_views=bare, air_views_bare=True, glass_thickness_m=0.008)
-    named = [w for w in res.warnings if w.startswith("air views reproject far worse")]
-    assert len(named) == 1, res.warnings
+    shifted = dataclasses.replace(bare, left_px=tuple(left))
+    n = len(bare.names)
+    res = calibrate_refractive(water, air_views=shifted, air_views_bare=True,
+                               glass_thickness_m=0.008)
+    named = [w for w in res.warnings if w.startswith("dropped 1 air view(s)")]
+    assert len(named) == 1 and "a04 (" in named[0] and "--keep-air-outliers" in named[0], \
+        res.warnings
+    assert not any(f"a{i:02d} (" in named[0] for i in range(n) if i != 4)
+    assert f"jointly with {n - 1} air views" in " ".join(res.notes)
+    by_hand = calibrate_refractive(water, air_views=bare.subset([i for i in range(n) if i != 4]),
+                                   air_views_bare=True, glass_thickness_m=0.008)
+    for side in ("left", "right"):
+        assert abs(res.estimates[f"d_{side}"][0] - by_hand.estimates[f"d_{side}"][0]) < 1e-6
+    assert abs(res.rms_px["air_stereo"] - by_hand.rms_px["air_stereo"]) < 1e-4
+    kept = calibrate_refractive(water, air_views=shifted, air_views_bare=True,
+                                glass_thickness_m=0.008, prune_air_outliers=False)
+    named = [w for w in kept.warnings if w.startswith("air views reproject far worse")]
+    assert len(named) == 1, kept.warnings
     assert "a04 (" in named[0] and "remove them from the --air-views folder" in named[0]
-    assert not any(f"a{i:02d} (" in named[0] for i in range(len(bare.names)) if i != 4)
+    assert f"jointly with {n} air views" in " ".join(kept.notes)
+    assert kept.rms_px["air_stereo"] > 1.2 * res.rms_px["air_stereo"]
 
 
 def test_bare_air_views_need_air_views():

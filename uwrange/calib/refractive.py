@@ -689,7 +689,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                          alpha: float = 0.0, source: str = "uwrange calibrate --refractive",
                          housing: HousingPriors | None = None, air_lens_sd: dict | None = None,
                          extra_starts_m: tuple[float, ...] = (0.003, 0.03),
-                         held_out_every: int = 0) -> RefractiveCalibrationResult:
+                         held_out_every: int = 0,
+                         prune_air_outliers: bool = True) -> RefractiveCalibrationResult:
     """Estimate the flat ports (and n_w) of a stereo rig from in-water board views.
 
     Parameters
@@ -746,6 +747,11 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         Leave every k-th water view out of the adjustment and reproject its corners with the
         result (only its board pose fitted): ``rms_px["held_out"]``, a note, and a warning
         when it is over twice the fit's (0: no check).
+    prune_air_outliers : bool, optional
+        With ``air_views``: drop the air views that reproject far worse than the others
+        (:func:`~uwrange.calib.zhang.outlier_views` on the joint fit's per-view RMS; their
+        corners are most likely wrong) and adjust again without them, once, keeping at least
+        3; a warning names what was dropped. False keeps every view and only warns.
 
     Returns
     -------
@@ -858,12 +864,22 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     problem = AdjustmentProblem(views.board.object_points(np.float64), obs, float(glass_index), free,
                        base, in_water, bare_air=air_views_bare, **priors)
     problem, stage_notes = _staged_start(problem, (d0,) + tuple(extra_starts_m))
-    sol, cov = adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
-    # The priors weigh by the corners' noise: re-weigh once if the first stage misjudged it.
-    s_px = float(np.sqrt(np.mean(sol.fun[:problem.n_data] ** 2)))
-    if priors and abs(s_px / problem.prior_scale_px - 1.0) > 0.3:
-        problem = replace(problem, base=problem.full(sol.x), prior_scale_px=s_px)
-        sol, cov = adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
+    problem, sol, cov = _adjust_reweighed(problem, bool(priors), loss, loss_scale_px)
+    dropped = ""
+    if air_views is not None and prune_air_outliers:
+        res_air = sol.fun[:problem.n_data].reshape(2, in_water.size, -1, 2)[:, ~in_water]
+        bad = _air_outliers(res_air)
+        if bad.size and len(air_views.names) - bad.size >= 3:
+            # Their wrong corners pull the lenses and so d (measured:
+            # docs/refractive-calibration.md): adjust again from here without them.
+            dropped = _air_outlier_text(air_views, res_air, bad, dropped=True)
+            keep_air = np.ones(len(air_views.names), bool)
+            keep_air[bad] = False
+            keep = np.concatenate([in_water[in_water], keep_air])
+            problem = _without_views(problem, sol.x, keep)
+            in_water = in_water[keep]
+            air_views = air_views.subset(np.flatnonzero(keep_air).tolist())
+            problem, sol, cov = _adjust_reweighed(problem, bool(priors), loss, loss_scale_px)
     full = problem.full(sol.x)
     free_idx = np.flatnonzero(free)
     gfree = [i for i in free_idx if i < N_GLOBAL]
@@ -899,7 +915,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     air_outliers = ""
     if air_views is not None:
         rms["air_stereo"] = float(np.sqrt(np.mean(np.sum(res_all[:, ~in_water] ** 2, axis=3))))
-        air_outliers = _air_outlier_warning(air_views, res_all[:, ~in_water])
+        bad = _air_outliers(res_all[:, ~in_water])
+        air_outliers = _air_outlier_text(air_views, res_all[:, ~in_water], bad) if bad.size else ""
     gfull = full[:N_GLOBAL]
     glass_index = problem.glass(gfull)
     ports = {side: FlatPort(float(gfull[PARAMETER_INDEX[f"d_{side}"]]), float(gfull[PARAMETER_INDEX[f"t_{side}"]]),
@@ -934,7 +951,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         parameter_covariance=gcov)
     epi, _ = epipolar_error_px(list(views.left_px), list(views.right_px), calib)
     calib = calib.replace(epipolar_error_px=epi)
-    warnings = list(views.warnings) + ([air_outliers] if air_outliers else [])
+    warnings = list(views.warnings) + [w for w in (dropped, air_outliers) if w]
     if held_out is not None:
         rms["held_out"] = _held_out_rms(gfull, held_out, glass_index, n_w)
         notes.append(f"held-out check: {len(held_out.names)} water views left out of the "
@@ -965,22 +982,56 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                                        tuple(notes), int(sol.nfev), tuple(warnings))
 
 
-def _air_outlier_warning(air_views: StereoViews, res_air: np.ndarray) -> str:
-    """A warning naming the air views that reproject far worse than the others ('' if none).
+def _adjust_reweighed(problem: AdjustmentProblem, priors: bool, loss: str, loss_scale_px: float):
+    """:func:`adjust`, then once more if the priors were weighed by a corner noise more than
+    30 % off the fit's (the priors weigh by it). Returns ``(problem, sol, cov)``."""
+    sol, cov = adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
+    s_px = float(np.sqrt(np.mean(sol.fun[:problem.n_data] ** 2)))
+    if priors and abs(s_px / problem.prior_scale_px - 1.0) > 0.3:
+        problem = replace(problem, base=problem.full(sol.x), prior_scale_px=s_px)
+        sol, cov = adjust(problem, loss=loss, loss_scale_px=loss_scale_px)
+    return problem, sol, cov
 
-    The air views are not pruned (every view the user gave is adjusted), but in a joint fit
-    their corners fix the lenses and so the port distance, so wrong corners there move d
-    (measured: docs/refractive-calibration.md). The test is ``calibrate``'s outlier rule.
+
+def _without_views(problem: AdjustmentProblem, x: np.ndarray, keep: np.ndarray
+                   ) -> AdjustmentProblem:
+    """``problem`` with only the views ``keep`` (bool, one per view), started from ``x``."""
+    full = problem.full(x)
+    poses = full[N_GLOBAL:].reshape(-1, 6)[keep].ravel()
+    free_poses = problem.free[N_GLOBAL:].reshape(-1, 6)[keep].ravel()
+    return replace(problem, obs=tuple(o[keep] for o in problem.obs),
+                   base=np.concatenate([full[:N_GLOBAL], poses]),
+                   free=np.concatenate([problem.free[:N_GLOBAL], free_poses]),
+                   in_water=problem.in_water[keep])
+
+
+def _air_outliers(res_air: np.ndarray) -> np.ndarray:
+    """Indices of the air views that reproject far worse than the others: ``calibrate``'s
+    outlier rule (:func:`~uwrange.calib.zhang.outlier_views`) on residuals ``(2, V, N, 2)``."""
+    per_view, _ = reprojection_rms(res_air)
+    return np.flatnonzero(outlier_views(tuple(per_view.T)))
+
+
+def _air_outlier_text(air_views: StereoViews, res_air: np.ndarray, bad: np.ndarray, *,
+                      dropped: bool = False) -> str:
+    """The warning naming the air views ``bad`` with their RMS: dropped (and adjusted again
+    without them), or kept, with what to do.
+
+    In a joint fit the air views' corners fix the lenses and so the port distance: wrong
+    corners there move d (measured: docs/refractive-calibration.md).
     """
     per_view, _ = reprojection_rms(res_air)
-    bad = np.flatnonzero(outlier_views(tuple(per_view.T)))
-    if not bad.size:
-        return ""
     worst = ", ".join(f"{air_views.names[i]} ({per_view[i, :2].max():.2f} px)" for i in bad)
-    return (f"air views reproject far worse than the others (over {DEFAULT_PRUNE_K:g} x the "
-            f"median view's {float(np.median(per_view[:, :2])):.2f} px in one camera): {worst}; "
-            "their corners are most likely wrong and pull the lenses and the port distance: "
-            "remove them from the --air-views folder and calibrate again")
+    rule = (f"over {DEFAULT_PRUNE_K:g} x the median view's "
+            f"{float(np.median(per_view[:, :2])):.2f} px in one camera")
+    if dropped:
+        return (f"dropped {bad.size} air view(s) that reprojected far worse than the others "
+                f"({rule}): {worst}; their corners are most likely wrong and pulled the lenses "
+                "and the port distance, so the adjustment was repeated without them "
+                "(--keep-air-outliers keeps every air view)")
+    return (f"air views reproject far worse than the others ({rule}): {worst}; their corners "
+            "are most likely wrong and pull the lenses and the port distance: remove them from "
+            "the --air-views folder and calibrate again")
 
 
 def _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air):
@@ -1060,8 +1111,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                estimate_tilt: bool = True,
                                progress: Callable[[int, int], None] | None = None,
                                workers: int = 1, housing: HousingPriors | None = None,
-                               air_lens_sd: dict | None = None, held_out_every: int = 0
-                               ) -> RefractiveCalibrationResult:
+                               air_lens_sd: dict | None = None, held_out_every: int = 0,
+                               prune_air_outliers: bool = True) -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
     Everything is computed before the file is written (atomically).
@@ -1080,7 +1131,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     air_views_bare : bool, optional
         The ``air_views`` were taken with the ports off (see :func:`calibrate_refractive`).
     water_index, glass_thickness_m, glass_index, estimate_tilt, housing, air_lens_sd
-    held_out_every
+    held_out_every, prune_air_outliers
         See :func:`calibrate_refractive`.
 
     Returns
@@ -1102,6 +1153,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
         glass_thickness_m=glass_thickness_m,
         glass_index=glass_index, estimate_tilt=estimate_tilt, housing=housing,
         air_lens_sd=air_lens_sd, held_out_every=held_out_every,
+        prune_air_outliers=prune_air_outliers,
         source=f"uwrange calibrate {Path(folder).name} --refractive "
                f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
     write_calibration(result.calibration, output)

@@ -114,6 +114,10 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @click.option("--air-views-bare", is_flag=True,
               help="--air-views were taken with the ports off (the bare lenses): they fix the "
                    "lenses, and the lens uncertainty enters the port's.")
+@click.option("--keep-air-outliers", is_flag=True,
+              help="--refractive --air-views: keep the air views that reproject far worse "
+                   "than the others (by default they are dropped, named in a warning, and the "
+                   "adjustment repeated without them).")
 @click.option("--through-port", is_flag=True,
               help="With --medium air: the views were taken through the housing's flat ports "
                    "of --glass-thickness; the plate is taken out and the file holds the bare "
@@ -136,8 +140,9 @@ __all__ = ["calibrate", "refract", "calib_compare"]
 @json_option("Print the JSON summary on stdout.")
 def calibrate(sources, offset_frames, every, max_views, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
-              refractive, air_calib, air_lenses, air_views, air_views_bare, through_port,
-              port_distance, glass_thickness, glass_index, held_out_every, no_tilt, as_json):
+              refractive, air_calib, air_lenses, air_views, air_views_bare, keep_air_outliers,
+              through_port, port_distance, glass_thickness, glass_index, held_out_every, no_tilt,
+              as_json):
     """Stereo-calibrate from chessboard (or ChArUco) image pairs in a FOLDER, or from two videos.
 
     SOURCES: a folder of left/right images, or LEFT_VIDEO RIGHT_VIDEO of a board waved in
@@ -164,7 +169,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
                                  "(two videos are given as LEFT_VIDEO RIGHT_VIDEO)",
                                  param_hint="SOURCES")
     refractive_flags = (refractive or air_calib or air_views or air_views_bare or no_tilt
-                        or port_distance or held_out_every)
+                        or port_distance or held_out_every or keep_air_outliers)
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
                                   refractive_flags, glass_index)
     if (refractive_flags or through_port) and board.__class__ is not BoardSpec:
@@ -176,7 +181,8 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
         _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                               frame_glob, output, water_index, jobs, refractive, air_calib,
                               air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
-                              as_json, port_distance, air_lenses, held_out_every)
+                              as_json, port_distance, air_lenses, held_out_every,
+                              keep_air_outliers)
         return
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
@@ -259,7 +265,8 @@ def _through_port_glass(through_port, medium, glass_thickness, distortion, refra
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                           frame_glob, output, water_index, jobs, refractive, air_calib,
                           air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
-                          as_json, port_distance=None, air_lenses="prior", held_out_every=0):
+                          as_json, port_distance=None, air_lenses="prior", held_out_every=0,
+                          keep_air_outliers=False):
     # Imported here: scipy loads only for a refractive calibration.
     from uwrange.calib.priors import DEFAULT_LENS_SD, HousingPriors
     from uwrange.calib.refractive import format_refractive_summary, run_refractive_calibration
@@ -270,6 +277,9 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
                          "--air-views, --air-views-bare, --port-distance, --glass-thickness or "
                          "--no-tilt, got "
                          f"{'--refractive' if refractive else 'no --refractive'} and --medium {medium}")
+    if keep_air_outliers and air_views is None:
+        raise InputError("expected --air-views with --keep-air-outliers (it keeps the air views "
+                         "that the joint adjustment would drop), got none")
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_refractive_calibration(
             folder, board, output=output, air_calib=air_calib, air_views=air_views,
@@ -277,7 +287,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
             water_index=water_index,
             housing=HousingPriors(port_distance, glass_thickness, glass_index),
             air_lens_sd=DEFAULT_LENS_SD if air_lenses == "prior" else None,
-            held_out_every=held_out_every,
+            held_out_every=held_out_every, prune_air_outliers=not keep_air_outliers,
             left_glob=left_glob, right_glob=right_glob,
             side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
             progress=progress, workers=jobs)
