@@ -45,6 +45,10 @@ def routes(root: Path, spec: dict, work: Path) -> dict:
     return {
         "air-calib prior, datasheet priors": air + datasheet,
         "joint bare, datasheet priors": joint + datasheet,
+        # The joint route drops the air views it finds far worse than the others; this keeps
+        # them (the route as it was before that default).
+        "joint bare, datasheet priors, keep air outliers": joint + datasheet
+        + ["--keep-air-outliers"],
         "air-calib prior, t free, datasheet d": air + ["--glass-index", n_g,
                                                        "--port-distance", d + "+-3mm"],
         "air-calib exact, t free": air + ["--air-lenses", "exact", "--glass-index", n_g],
