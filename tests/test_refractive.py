@@ -245,25 +245,15 @@ def test_cli_refractive_flags_need_refractive_and_water(tmp_path):
     assert "expected --refractive with --medium water" in result.output
 
 
-def test_cli_bare_air_views_need_air_views_before_any_detection(tmp_path):
+@pytest.mark.parametrize("flag", ["--air-views-bare", "--keep-air-outliers"])
+def test_cli_air_view_flags_need_air_views_before_any_detection(tmp_path, flag):
     out = tmp_path / "w.yaml"
     result = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--corners", "10x7",
                                        "--square", "22mm", "--medium", "water", "--refractive",
-                                       "--air-views-bare", "-o", str(out)])
+                                       flag, "-o", str(out)])
     assert result.exit_code == 2, result.output
     lines = result.output.strip().splitlines()
-    assert len(lines) == 1 and "--air-views with --air-views-bare" in lines[0]
-    assert not out.exists()
-
-
-def test_cli_keep_air_outliers_needs_air_views_before_any_detection(tmp_path):
-    out = tmp_path / "w.yaml"
-    result = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--corners", "10x7",
-                                       "--square", "22mm", "--medium", "water", "--refractive",
-                                       "--keep-air-outliers", "-o", str(out)])
-    assert result.exit_code == 2, result.output
-    lines = result.output.strip().splitlines()
-    assert len(lines) == 1 and "--air-views with --keep-air-outliers" in lines[0]
+    assert len(lines) == 1 and f"--air-views with {flag}" in lines[0]
     assert not out.exists()
 
 
