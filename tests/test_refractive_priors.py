@@ -127,6 +127,25 @@ def test_the_air_lenses_as_a_prior_absorb_an_air_calibrations_focal_error():
     assert "re-fitted with it as a prior" in " ".join(prior.notes)
 
 
+def test_the_air_extrinsics_as_a_prior_hold_tz_where_the_water_views_alone_do_not():
+    """With the extrinsics free in water, Tz trades with the right port's distance (a port
+    moves the camera's virtual centre by about (n_w - 1) d; docs/refractive-calibration.md
+    measures it on three rigs). Given the air calibration's extrinsics as a prior of 0.05 mm
+    and 0.1 mrad, the stated Tz sd is at most the prior's and the truth is within 2 of it;
+    without the prior the water views alone leave Tz at least twice as wide."""
+    truth, views = _water(8, 0.1, seed=4)
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    ext_sd = {"rx": 1e-4, "ry": 1e-4, "rz": 1e-4, "Tx": 5e-5, "Ty": 5e-5, "Tz": 5e-5}
+    free = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
+                                air_lens_sd=DEFAULT_LENS_SD)
+    held = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
+                                air_lens_sd=DEFAULT_LENS_SD, air_extrinsics_sd=ext_sd)
+    tz, sd = held.estimates["Tz"]
+    assert sd <= 5e-5 and abs(tz - float(np.ravel(air.T)[2])) < 2 * sd, \
+        format_refractive_summary(held)
+    assert free.estimates["Tz"][1] > 2 * sd, format_refractive_summary(free)
+
+
 def test_priors_refuse_a_thickness_given_twice_and_lens_tolerances_without_every_key():
     _, views = _water(3)
     with pytest.raises(InputError, match="glass thickness once"):
@@ -134,6 +153,8 @@ def test_priors_refuse_a_thickness_given_twice_and_lens_tolerances_without_every
                              housing=HousingPriors(glass_thickness=Prior(0.008, 0.001)))
     with pytest.raises(InputError, match="lens tolerances for fx"):
         calibrate_refractive(views, water_index=1.34, air_lens_sd={"fx": 1.0})
+    with pytest.raises(InputError, match="extrinsic tolerances for rx, ry, rz"):
+        calibrate_refractive(views, water_index=1.34, air_extrinsics_sd={"Tz": 1e-4})
 
 
 def test_a_refusal_names_the_inputs_that_would_make_it_work():

@@ -88,11 +88,13 @@ __all__ = ["RefractiveCalibrationResult", "calibrate_refractive", "run_refractiv
 _SIDES = ("left", "right")
 #: Per-camera lens parameters of the adjustment (OpenCV's first five distortion terms).
 INTRINSIC_PARAMETERS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+#: The stereo extrinsics: Rodrigues of R (rad) and T (m).
+EXTRINSIC_PARAMETERS = ("rx", "ry", "rz", "Tx", "Ty", "Tz")
 #: Names of the global (non-pose) parameters, in the order of the full parameter vector.
 GLOBAL_PARAMETERS = (
     ("n_w",)
     + tuple(f"{p}_{s}" for s in _SIDES for p in ("d", "t", "tilt_x", "tilt_y"))
-    + ("rx", "ry", "rz", "Tx", "Ty", "Tz")
+    + EXTRINSIC_PARAMETERS
     + tuple(f"{p}_{s}" for s in _SIDES for p in INTRINSIC_PARAMETERS)
     + ("n_g",)
 )
@@ -537,9 +539,10 @@ def _fixed_housing(housing: HousingPriors, glass_thickness_m: float | None,
 
 
 def _prior_terms(housing: HousingPriors, air: StereoCalibration | None, air_lens_sd: dict | None,
-                 free: np.ndarray) -> dict:
+                 free: np.ndarray, air_extrinsics_sd: dict | None = None) -> dict:
     """The prior rows (:class:`AdjustmentProblem` keywords) of the free parameters: the
-    housing's toleranced values and, with ``air``, its lenses at ``air_lens_sd``."""
+    housing's toleranced values and, with ``air``, its lenses at ``air_lens_sd`` and its
+    extrinsics at ``air_extrinsics_sd``."""
     rows = []
     for key, prior in (("d", housing.port_distance), ("t", housing.glass_thickness)):
         if prior is not None and not prior.fixed:
@@ -550,6 +553,9 @@ def _prior_terms(housing: HousingPriors, air: StereoCalibration | None, air_lens
         g = lens_parameters(air)
         rows += [(f"{p}_{side}", float(g[PARAMETER_INDEX[f"{p}_{side}"]]), float(air_lens_sd[p]))
                  for side in _SIDES for p in INTRINSIC_PARAMETERS]
+        if air_extrinsics_sd is not None:
+            rows += [(p, float(g[PARAMETER_INDEX[p]]), float(air_extrinsics_sd[p]))
+                     for p in EXTRINSIC_PARAMETERS]
     rows = [r for r in rows if free[PARAMETER_INDEX[r[0]]]]
     if not rows:
         return {}
@@ -690,7 +696,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                          housing: HousingPriors | None = None, air_lens_sd: dict | None = None,
                          extra_starts_m: tuple[float, ...] = (0.003, 0.03),
                          held_out_every: int = 0,
-                         prune_air_outliers: bool = True) -> RefractiveCalibrationResult:
+                         prune_air_outliers: bool = True,
+                         air_extrinsics_sd: dict | None = None) -> RefractiveCalibrationResult:
     """Estimate the flat ports (and n_w) of a stereo rig from in-water board views.
 
     Parameters
@@ -747,6 +754,10 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         Leave every k-th water view out of the adjustment and reproject its corners with the
         result (only its board pose fitted): ``rms_px["held_out"]``, a note, and a warning
         when it is over twice the fit's (0: no check).
+    air_extrinsics_sd : dict, optional
+        With ``air_lens_sd``: the air calibration's extrinsics become priors too, of these
+        standard deviations (``{"rx": rad, ..., "Tz": m}``, keys of
+        :data:`EXTRINSIC_PARAMETERS`), instead of free in water.
     prune_air_outliers : bool, optional
         With ``air_views``: drop the air views that reproject far worse than the others
         (:func:`~uwrange.calib.zhang.outlier_views` on the joint fit's per-view RMS; their
@@ -792,6 +803,13 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     if air_lens_sd is not None and set(air_lens_sd) != set(INTRINSIC_PARAMETERS):
         raise InputError(f"expected lens tolerances for {', '.join(INTRINSIC_PARAMETERS)}, got "
                          f"{', '.join(sorted(air_lens_sd))}")
+    if air_extrinsics_sd is not None and (air_lens_sd is None or air is None
+                                          or set(air_extrinsics_sd) != set(EXTRINSIC_PARAMETERS)):
+        raise InputError(f"expected extrinsic tolerances for {', '.join(EXTRINSIC_PARAMETERS)} "
+                         f"with an air calibration and its lens tolerances, got "
+                         f"{', '.join(sorted(air_extrinsics_sd)) or 'none'}"
+                         + ("" if air_lens_sd is not None and air is not None
+                            else " without them"))
     if air is not None and tuple(air.image_size) != tuple(views.image_size):
         raise InputError(f"expected the air calibration's image size {air.image_size}, got "
                          f"views of {views.image_size}")
@@ -858,7 +876,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         fixed.update({"rx", "ry", "rz", "Tx", "Ty", "Tz"})
     for name in fixed:
         free[PARAMETER_INDEX[name]] = False
-    priors = _prior_terms(housing, air if lens_prior else None, air_lens_sd, free)
+    priors = _prior_terms(housing, air if lens_prior else None, air_lens_sd, free,
+                          air_extrinsics_sd)
     obs = tuple(np.stack([np.asarray(c, np.float64) for c in corners])
                 for corners in (all_left, all_right))
     problem = AdjustmentProblem(views.board.object_points(np.float64), obs, float(glass_index), free,
@@ -1112,7 +1131,9 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                progress: Callable[[int, int], None] | None = None,
                                workers: int = 1, housing: HousingPriors | None = None,
                                air_lens_sd: dict | None = None, held_out_every: int = 0,
-                               prune_air_outliers: bool = True) -> RefractiveCalibrationResult:
+                               prune_air_outliers: bool = True,
+                               air_extrinsics_sd: dict | None = None
+                               ) -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
     Everything is computed before the file is written (atomically).
@@ -1131,7 +1152,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     air_views_bare : bool, optional
         The ``air_views`` were taken with the ports off (see :func:`calibrate_refractive`).
     water_index, glass_thickness_m, glass_index, estimate_tilt, housing, air_lens_sd
-    held_out_every, prune_air_outliers
+    held_out_every, prune_air_outliers, air_extrinsics_sd
         See :func:`calibrate_refractive`.
 
     Returns
@@ -1153,7 +1174,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
         glass_thickness_m=glass_thickness_m,
         glass_index=glass_index, estimate_tilt=estimate_tilt, housing=housing,
         air_lens_sd=air_lens_sd, held_out_every=held_out_every,
-        prune_air_outliers=prune_air_outliers,
+        prune_air_outliers=prune_air_outliers, air_extrinsics_sd=air_extrinsics_sd,
         source=f"uwrange calibrate {Path(folder).name} --refractive "
                f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
     write_calibration(result.calibration, output)
