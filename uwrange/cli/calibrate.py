@@ -274,8 +274,8 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
 
     if not refractive or medium != "water":
         raise InputError("expected --refractive with --medium water for --air-calib, "
-                         "--air-views, --air-views-bare, --port-distance, --glass-thickness or "
-                         "--no-tilt, got "
+                         "--air-views, --air-views-bare, --keep-air-outliers, --port-distance, "
+                         "--glass-thickness or --no-tilt, got "
                          f"{'--refractive' if refractive else 'no --refractive'} and --medium {medium}")
     if keep_air_outliers and air_views is None:
         raise InputError("expected --air-views with --keep-air-outliers (it keeps the air views "
