@@ -517,18 +517,21 @@ def test_bare_lens_air_views_fix_the_lenses_and_the_water_views_the_port():
     assert abs(wrong.estimates["d_left"][0] - 0.005) > 1e-3, format_refractive_summary(wrong)
 
 
-def test_an_air_view_with_wrong_corners_is_dropped_and_named():
-    """Bare-lens air views with 0.1 px noise, one of them with three corners 6 px off (what
-    the corner detector did on two small boards of a rendered rig): by default the joint
-    adjustment drops that view, and only it, names it with its RMS, and adjusts again without
-    it, which gives the same port as leaving the view out by hand (the same minimum, reached
-    from the first fit: within 1 um) and the air RMS of the clean views. With
-    ``prune_air_outliers=False`` every view is kept and the warning says to remove it."""
+def _air_views_one_with_wrong_corners():
+    """Exact water views and bare-lens air views with 0.1 px noise, view a04 with three
+    corners 6 px off (what the corner detector did on two small boards of a rendered rig)."""
     water, bare = exact_views(BOARD, _truth(), 0.1, seed=1), _bare_air_views(0.1, seed=2)
     left = list(bare.left_px)
     left[4] = left[4].copy()
     left[4][[0, 1, 2]] += [6.0, 0.0]
-    shifted = dataclasses.replace(bare, left_px=tuple(left))
+    return water, bare, dataclasses.replace(bare, left_px=tuple(left))
+
+
+def test_an_air_view_with_wrong_corners_is_dropped_and_named():
+    """By default the joint adjustment drops the view with wrong corners, and only it, names
+    it with its RMS, and adjusts again without it: the air RMS is then that of the clean
+    views' 0.1 px noise per axis (0.14 px per corner; measured 0.22 px with a04 kept)."""
+    water, bare, shifted = _air_views_one_with_wrong_corners()
     n = len(bare.names)
     res = calibrate_refractive(water, air_views=shifted, air_views_bare=True,
                                glass_thickness_m=0.008)
@@ -537,6 +540,18 @@ def test_an_air_view_with_wrong_corners_is_dropped_and_named():
         res.warnings
     assert not any(f"a{i:02d} (" in named[0] for i in range(n) if i != 4)
     assert f"jointly with {n - 1} air views" in " ".join(res.notes)
+    assert res.rms_px["air_stereo"] < 0.16, res.rms_px
+
+
+@pytest.mark.slow  # three joint adjustments (about 30 s on a quiet machine)
+def test_dropping_an_air_view_equals_leaving_it_out_and_keeping_it_only_warns():
+    """The drop reaches the minimum of the adjustment without that view (from the first fit:
+    d within 1 um of leaving the view out by hand); with ``prune_air_outliers=False`` every
+    view is kept and the warning says to remove it."""
+    water, bare, shifted = _air_views_one_with_wrong_corners()
+    n = len(bare.names)
+    res = calibrate_refractive(water, air_views=shifted, air_views_bare=True,
+                               glass_thickness_m=0.008)
     by_hand = calibrate_refractive(water, air_views=bare.subset([i for i in range(n) if i != 4]),
                                    air_views_bare=True, glass_thickness_m=0.008)
     for side in ("left", "right"):
