@@ -14,7 +14,7 @@ percentile) with :func:`carried_margin_px` on each side; when a target's new dis
 within :data:`EDGE_PX` of an end of its range on more than :data:`EDGE_SHARE` of its pixels
 (it moved out of the range), the frame is measured again on the full path. Every
 ``refresh_every``-th frame takes the full path too. The accuracy against the truth on moving
-sequences: ``docs/benchmarks.md``, "Sequences: the carry-over".
+sequences: ``docs/sequences.md``, "Carry-over between frames".
 """
 
 from __future__ import annotations
