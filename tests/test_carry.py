@@ -147,8 +147,7 @@ def test_sequence_full_every(scene, pipeline, tmp_path):
     assert [r.frame for r in got] == [0, 1, 2]
     assert carry.summary() == {"carried_frames": 1, "full_frames": 2, "fallbacks": 0}
     with pytest.raises(InputError, match="--full-every >= 1, got 0"):
-        measure_sequence(open_source(tmp_path / "left", tmp_path / "right"), pipeline,
-                         full_every=0)
+        FrameCarry(refresh_every=0)
 
 
 @pytest.mark.parametrize("args, needle", [

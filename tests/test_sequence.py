@@ -23,6 +23,7 @@ from uwrange.io.sources import open_source
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline, TargetSource
+from uwrange.pipeline.carry import FrameCarry
 from uwrange.pipeline.sequence import measure_sequence
 from uwrange.pipeline.sequence_outputs import CSV_COLUMNS, SequenceWriter
 from uwrange.pipeline.smoothing import CHI2_1DOF_99, DepthTracker, SmootherConfig
@@ -79,7 +80,7 @@ def _depths(results):
 def reference(seq, pipeline):
     r = seq["root"]
     # Every frame on its own (no carry-over): the reference the other routes must equal.
-    results = list(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"])), full_every=1))
+    results = list(measure_sequence(open_source(r / "left", r / "right"), pipeline, request=MeasureRequest(source=TargetSource("mask", mask_path=seq["mask"]))))
     return results
 
 
@@ -97,10 +98,10 @@ def test_folders_measured_against_truth(seq, reference):
 
 def test_videos_and_side_by_side_give_identical_depths(seq, pipeline, reference):
     r, src = seq["root"], TargetSource("mask", mask_path=seq["mask"])
-    two = list(measure_sequence(open_source(r / "left.avi", r / "right.avi"), pipeline, request=MeasureRequest(source=src)))
-    sbs = list(measure_sequence(open_source(r / "sbs.avi", side_by_side=True), pipeline, request=MeasureRequest(source=src)))
+    two = list(measure_sequence(open_source(r / "left.avi", r / "right.avi"), pipeline, request=MeasureRequest(source=src), carry=FrameCarry()))
+    sbs = list(measure_sequence(open_source(r / "sbs.avi", side_by_side=True), pipeline, request=MeasureRequest(source=src), carry=FrameCarry()))
     assert _depths(two) == _depths(sbs)  # bit-identical: FFV1 is lossless
-    # Carried over from frame to frame (the default in one process): a carried range may
+    # Carried over from frame to frame (as `measure` does in one process): a carried range may
     # move SGBM's values by a 1/16 px step on some pixels; far below the depth's uncertainty.
     for (f1, a), (f2, b) in zip(_depths(two), _depths(reference)):
         assert f1 == f2 and a == pytest.approx(b, rel=1e-4)
@@ -141,7 +142,7 @@ def test_bad_frame_skip_or_stop(seq, pipeline, tmp_path, reference):
     (right / "right_002.png").unlink()
     (right / "right_002.png").write_bytes(b"broken")
     src = TargetSource("mask", mask_path=seq["mask"])
-    got = list(measure_sequence(open_source(left, right), pipeline, request=MeasureRequest(source=src), on_error="skip"))
+    got = list(measure_sequence(open_source(left, right), pipeline, request=MeasureRequest(source=src), on_error="skip", carry=FrameCarry()))
     assert [x.frame for x in got] == [0, 1, 2, 3]
     assert got[2].error is not None and "frame 2" in str(got[2].error) and "right_002.png" in str(got[2].error)
     # Frame 3 carried over from frame 1 (frame 2 failed): within a 1/16 px step's effect.

@@ -21,8 +21,8 @@ from uwrange.bench.truth import TRUTH_FILE, read_truth
 from uwrange.pipeline.request import MeasureRequest, TargetSource
 from uwrange.pipeline.run import Pipeline
 
-__all__ = ["RULE_MARGIN_POINTS", "ACCURACY_TARGETS", "accuracy_target_pct", "judge",
-           "accuracy_of"]
+__all__ = ["RULE_MARGIN_POINTS", "ACCURACY_TARGETS", "accuracy_target_pct", "error_pct",
+           "judge", "accuracy_of"]
 
 #: How much larger (percentage points) the windowed path's |depth error| may be than the
 #: full frame's with the same calibration.
@@ -46,6 +46,11 @@ def accuracy_target_pct(truth_m: float) -> float:
         0.25 up to 1 m, 0.5 up to 3 m (:data:`ACCURACY_TARGETS`), else NaN (no target).
     """
     return next((pct for up_to, pct in ACCURACY_TARGETS if truth_m <= up_to), math.nan)
+
+
+def error_pct(depth_m: float, truth_m: float) -> float:
+    """Absolute relative depth error, %: ``100 |depth / truth - 1|``; NaN without a depth."""
+    return 100 * abs(depth_m / truth_m - 1) if math.isfinite(depth_m) else math.nan
 
 
 def judge(fast_error_pct: float, full_error_pct: float, truth_m: float) -> dict[str, Any]:
@@ -93,6 +98,5 @@ def accuracy_of(p: Pipeline, left: np.ndarray, right: np.ndarray, folder: Path
     errors = []
     for full_frame in (False, True):
         res = p.measure_pair(left, right, MeasureRequest(source=source, full_frame=full_frame))
-        depth = res.targets[0].depth_m if res.targets else math.nan
-        errors.append(100 * abs(depth / truth_m - 1) if math.isfinite(depth) else math.nan)
+        errors.append(error_pct(res.targets[0].depth_m if res.targets else math.nan, truth_m))
     return judge(errors[0], errors[1], truth_m)

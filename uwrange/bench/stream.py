@@ -71,17 +71,16 @@ def stream_folder(scenes: list[Path], n_frames: int, out: Path) -> list[str]:
     return names
 
 
-def _uwrange_pass(pipeline: Pipeline, folder: Path, request: MeasureRequest, *,
-                  full_every: int = FULL_EVERY, carry: FrameCarry | None = None
+def _uwrange_pass(pipeline: Pipeline, folder: Path, request: MeasureRequest, carry: FrameCarry
                   ) -> tuple[float, list[list[np.ndarray]], list[list[float]], list[float]]:
-    """One streamed pass: wall seconds, each frame's target masks and rectified-axis depths,
-    and each frame's first target's depth (physical left camera; NaN without one)."""
+    """One streamed pass with ``carry`` (as ``uwrange measure`` runs it): wall seconds, each
+    frame's target masks and rectified-axis depths, and each frame's first target's depth
+    (physical left camera; NaN without one)."""
     # Read as `uwrange measure` reads a folder stream (the right images in grey).
     source = open_source(folder / "left", folder / "right", right_gray=not request.right_in_colour)
     masks, depths, first = [], [], []
     t0 = time.perf_counter()
-    for r in measure_sequence(source, pipeline, request=request, on_error="stop",
-                              full_every=full_every, carry=carry):
+    for r in measure_sequence(source, pipeline, request=request, on_error="stop", carry=carry):
         res = r.measurement.result
         masks.append(res.target_masks)
         # The glue's depth is along the rectified axis: ours on the same axis.
@@ -149,7 +148,7 @@ def stream_speed(scenes: list[Path], pipeline: Pipeline, work: Path, *, n_frames
         for k in range(repeats):
             if progress:
                 progress(f"stream: {n_frames} frames, pass {k + 1}/{repeats}")
-            t, masks, ours, _ = _uwrange_pass(pipeline, folder, request)
+            t, masks, ours, _ = _uwrange_pass(pipeline, folder, request, FrameCarry())
             ours_s.append(t)
             t, glue = _glue_pass(pipeline, folder, masks)
             glue_s.append(t)
@@ -241,7 +240,7 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
     DatasetError
         A frame without its truth, or frame folders that do not match the stream.
     """
-    from uwrange.bench.speed_accuracy import judge
+    from uwrange.bench.speed_accuracy import error_pct, judge
 
     frames = sorted(d for d in (root / "frames").iterdir() if d.is_dir())
     lefts = sorted((root / "left").iterdir())
@@ -261,18 +260,19 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
     settings = {"carry": full_every, "own": 1}
     seconds: dict[str, list[float]] = {k: [] for k in (*settings, "glue")}
     depths: dict[str, list[float]] = {}
+    masks: dict[str, list[list[np.ndarray]]] = {}
     carries: dict[str, FrameCarry] = {}
     for k in range(repeats):
         if progress:
             progress(f"sequence: {len(frames)} frames, pass {k + 1}/{repeats}")
         for name, every in settings.items():
             carries[name] = FrameCarry(refresh_every=every)
-            t, masks, _, depths[name] = _uwrange_pass(pipeline, root, request,
-                                                      carry=carries[name])
+            t, masks[name], _, depths[name] = _uwrange_pass(pipeline, root, request,
+                                                            carries[name])
             seconds[name].append(t)
-        seconds["glue"].append(_glue_pass(pipeline, root, masks)[0])  # the own pass's masks
+        seconds["glue"].append(_glue_pass(pipeline, root, masks["own"])[0])
     full = []
-    for f, m in zip(frames, masks):
+    for f, m in zip(frames, masks["own"]):
         res = pipeline.measure_full_frame(read_image(f / "left.jpg"), read_image(f / "right.jpg"),
                                           m, full_frame_plan=True)
         full.append(res.targets[0].depth_m if res.targets else math.nan)
@@ -280,11 +280,8 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
     med = {key: float(np.median(v)) for key, v in seconds.items()}
     routes: dict[str, Any] = {key: {"seconds": seconds[key], "fps": n / med[key]} for key in seconds}
 
-    def pct(z: float, truth: float) -> float:
-        return 100 * abs(z / truth - 1) if math.isfinite(z) else math.nan
-
     for name in settings:
-        rows = [{"frame": k, **judge(pct(z, t), pct(zf, t), t)}
+        rows = [{"frame": k, **judge(error_pct(z, t), error_pct(zf, t), t)}
                 for k, (z, zf, t) in enumerate(zip(depths[name], full, truths))]
         routes[name].update({
             "carry": carries[name].summary(), "accuracy": rows,
@@ -293,7 +290,7 @@ def sequence_stream(root: Path, pipeline: Pipeline, *, repeats: int = 1,
             "worst_difference_points": float(np.nanmax([r["difference_points"] for r in rows]))})
     return {"frames": n, "image_size": [int(left0.shape[1]), int(left0.shape[0])],
             "repeats": repeats, "full_every": full_every, "routes": routes,
-            "full_frame_median_error_pct": float(np.nanmedian([pct(z, t) for z, t in
+            "full_frame_median_error_pct": float(np.nanmedian([error_pct(z, t) for z, t in
                                                                 zip(full, truths)])),
             "speedup": med["glue"] / med["carry"]}
 

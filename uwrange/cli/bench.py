@@ -22,7 +22,9 @@ def _expected_steps(root: Path, options) -> int:
     mode, one for the dataset section; with --calib one per folder (for the ETA; the count
     only has to be close)."""
     if options.scenes_calibration is not None:
-        if all((root / d).is_dir() for d in ("left", "right", "frames")):
+        from uwrange.bench.stream import is_sequence_folder
+
+        if is_sequence_folder(root):
             return options.repeats  # a rendered sequence: one message per pass
         return sum(1 for p in root.iterdir() if p.is_dir())
     bundled = all((root / d).is_dir() for d in ("air", "water", "scenes"))

@@ -32,7 +32,7 @@ from uwrange.cli.options import (
     working_range_options,
 )
 from uwrange.errors import InputError
-from uwrange.pipeline.carry import FULL_EVERY
+from uwrange.pipeline.carry import FULL_EVERY, FrameCarry
 from uwrange.pipeline.config import RUN_CONFIG_NAME
 from uwrange.pipeline.variants import VARIANTS
 from uwrange.stereo.matching import MATCHER_MODES
@@ -227,8 +227,6 @@ def _measure_sequence(left, right, config, calibration, request, *, out_dir, as_
     pipeline = Pipeline(calibration, config)
     if scheduler is not None:
         _quiet_dask_logs()
-    from uwrange.pipeline.carry import FrameCarry
-
     carry = FrameCarry(refresh_every=full_every)
     results = measure_sequence(
         frames, pipeline, request=request, on_error=on_error, smoother=smooth, jobs=jobs, scheduler=scheduler,

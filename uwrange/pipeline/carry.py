@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uwrange.errors import InputError
 from uwrange.stereo.epipolar import VerticalResidual
 from uwrange.stereo.matching import MatcherConfig, range_covering
 from uwrange.stereo.objectness import ObjectEvidence
@@ -97,6 +98,11 @@ class FrameCarry:
     ----------
     refresh_every : int
         Every this-many-th frame takes the full path (1: every frame, no carry-over).
+
+    Raises
+    ------
+    InputError
+        ``refresh_every < 1``.
     min_overlap : float
         Least intersection over union of a target's 1/4-size masks in two frames for it to
         count as the same target.
@@ -120,6 +126,10 @@ class FrameCarry:
     full_frames: int = 0
     fallbacks: int = 0
     _since_full: int = 0
+
+    def __post_init__(self) -> None:
+        if self.refresh_every < 1:
+            raise InputError(f"expected --full-every >= 1, got {self.refresh_every}")
 
     @property
     def ready(self) -> bool:
@@ -171,6 +181,13 @@ class FrameCarry:
         else:
             self.full_frames += 1
             self._since_full = 0
+
+    def ranges_hold(self, disparity_px: np.ndarray, masks: list[np.ndarray],
+                    carried: list[CarriedTarget | None]) -> bool:
+        """Did each carried target's new disparities (``disparity_px`` over its mask) stay
+        inside its carried range: at most :data:`EDGE_SHARE` of them at an edge?"""
+        return all(c is None or edge_share(disparity_px[m], c.disparity_range) <= EDGE_SHARE
+                   for c, m in zip(carried, masks))
 
     def forget(self) -> None:
         """Drop what was kept: the next frame takes the full path."""

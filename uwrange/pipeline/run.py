@@ -44,7 +44,7 @@ from uwrange.pipeline.acquire import (
     acquire_targets,
     check_by_geometry,
 )
-from uwrange.pipeline.carry import EDGE_SHARE, CarriedTarget, FrameCarry, edge_share
+from uwrange.pipeline.carry import CarriedTarget, FrameCarry
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.pair_result import COMPUTE_STAGES, PairResult
 from uwrange.pipeline.reliability import (
@@ -301,7 +301,7 @@ class Pipeline:
                                                    ranges)
             if plan is not WindowPlan.PER_TARGET or windows:
                 self._refit_subpixel(match, found.masks, gray_l, gray_r)
-        if not _carried_ranges_hold(match, found.masks, carried):
+        if ready and not carry.ranges_hold(match.disparity_px, found.masks, carried):
             carry.fallbacks += 1
             carry.forget()
             return self.measure_pair(left, right, request, timer=timer, carry=carry)
@@ -649,14 +649,6 @@ class Pipeline:
                           disparity_px=match.disparity_px, windows=match.windows,
                           timing_ms=timer.timing_ms, left_image=rect_l, target_union=union,
                           matcher=matcher, geometry=self.geometry)
-
-
-def _carried_ranges_hold(match: StereoMatch, masks: list[np.ndarray],
-                         carried: list[CarriedTarget | None]) -> bool:
-    """Did every carried target's disparities stay inside its carried range (at most
-    :data:`~uwrange.pipeline.carry.EDGE_SHARE` of its pixels at an edge)?"""
-    return all(c is None or edge_share(match.disparity_px[m], c.disparity_range) <= EDGE_SHARE
-               for c, m in zip(carried, masks))
 
 
 def _clamp_to_image(lo: int, n: int, width_px: int, config: RunConfig

@@ -255,8 +255,7 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
                      smoother: SmootherConfig | bool | None = None,
                      frames_dir: str | Path | None = None, jobs: int = 1,
                      scheduler: str | None = None, dask_workers: int = 2,
-                     dask_processes: bool = True, full_every: int = 1,
-                     carry: FrameCarry | None = None
+                     dask_processes: bool = True, carry: FrameCarry | None = None
                      ) -> Iterator[SequenceResult]:
     """Measure every pair of ``source``, yielding results in frame order as they come.
 
@@ -285,13 +284,10 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
         A Dask scheduler address (``tcp://host:8786``) or ``"local"`` (a LocalCluster of
         ``dask_workers`` workers, processes unless ``dask_processes`` is False); needs the
         ``distributed`` extra.
-    full_every : int
-        In-process streams (``jobs=1``, no scheduler): every ``full_every``-th frame takes
-        the full path, and those between reuse what the last frame found where it still holds
-        (:mod:`uwrange.pipeline.carry`); 1 measures every frame on its own.
     carry : FrameCarry, optional
-        The carry-over to use (to read its counters afterwards); default a new one of
-        ``full_every``.
+        In-process streams (``jobs=1``, no scheduler): the carry-over, with which the frames
+        reuse what the last one found where it still holds (:mod:`uwrange.pipeline.carry`;
+        read its counters afterwards). None measures every frame on its own.
 
     Yields
     ------
@@ -309,8 +305,6 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
         raise InputError(f"expected on_error in {ON_ERROR}, got {on_error!r}")
     if jobs < 1:
         raise InputError(f"expected --jobs >= 1, got {jobs}")
-    if full_every < 1:
-        raise InputError(f"expected --full-every >= 1, got {full_every}")
     if jobs > 1 and scheduler is not None:
         raise InputError("expected either --jobs or --scheduler, got both: --jobs runs "
                          "processes on this machine, --scheduler on a Dask cluster")
@@ -321,12 +315,12 @@ def measure_sequence(source: FrameSource, pipeline: Pipeline, *,
     return _stream(source, pipeline, MeasureOptions(
         request, None if frames_dir is None else Path(frames_dir)), on_error=on_error, smoother=smoother,
         jobs=jobs, scheduler=scheduler, dask_workers=dask_workers, dask_processes=dask_processes,
-        carry=carry if carry is not None else FrameCarry(refresh_every=full_every))
+        carry=carry)
 
 
 def _stream(source: FrameSource, pipeline: Pipeline, options: MeasureOptions, *, on_error: str,
             smoother: SmootherConfig | bool | None, jobs: int, scheduler: str | None,
-            dask_workers: int, dask_processes: bool, carry: FrameCarry
+            dask_workers: int, dask_processes: bool, carry: FrameCarry | None
             ) -> Iterator[SequenceResult]:
     tracker = None
     if smoother:
