@@ -23,6 +23,7 @@ import numpy as np
 from uwrange.calib.rectification import RectifiedGeometry
 from uwrange.calib.uncertainty import DepthErrorModel
 from uwrange.errors import InputError, NoTargetError
+from uwrange.stereo.occlusion import half_occluded_px, median_level
 
 __all__ = [
     "TargetMeasurement",
@@ -90,6 +91,9 @@ class TargetMeasurement:
         One sigma of the depth from the disparity noise and the median's sampling alone.
     uncertainty_confidence : float
         Confidence level of ``uncertainty_m`` (0.6827: one sigma; 0.95).
+    half_occluded_px : int
+        Unmatched target pixels counted as beyond the median depth: the strip of a receding
+        left flank that the right camera cannot see (:mod:`uwrange.stereo.occlusion`).
     """
 
     depth_m: float
@@ -107,6 +111,7 @@ class TargetMeasurement:
     reason: str
     disparity_noise_m: float = math.nan
     uncertainty_confidence: float = ONE_SIGMA
+    half_occluded_px: int = 0
 
     def to_dict(self) -> dict:
         """Plain Python types (lists for tuples, NaN kept), e.g. for JSON."""
@@ -488,12 +493,22 @@ def measure_target(
             nan, nan, nan, (nan, nan, nan), (nan, nan), nan, float(disparity_noise_px),
             0.0, 0, target_px, bbox, False, reason,
         )
-    # The depth is the median of every valid pixel. The other statistics (position, size,
-    # nearest point, spread) come from about _STATS_SAMPLES evenly spread pixels: their
-    # sampling error is then below 0.1 % of the target's extent, and a large near target
-    # costs no more than a small one. A partition per statistic, no (N, 3) sorts.
+    # The depth is the median of every target pixel: the valid ones, and the unmatched strip
+    # of a receding left flank that only the left camera sees (counted as beyond the median:
+    # stereo/occlusion.py). The other statistics (position, size, nearest point, spread) come
+    # from about _STATS_SAMPLES evenly spread pixels: their sampling error is then below 0.1 %
+    # of the target's extent, and a large near target costs no more than a small one. A
+    # partition per statistic, no (N, 3) sorts.
+    hidden = 0
+    if valid_px < target_px:
+        near, rough, far = np.percentile(z[::max(1, valid_px // _STATS_SAMPLES)], [2, 50, 98])
+        # d + d_o = f B / (Z + Delta) (the affine depth of _camera_depth_on_grid, within 1 %).
+        fb, shift = geometry.focal_px * geometry.baseline_m, geometry.centre_shift_m
+        spread_px = fb / (near + shift) - fb / (far + shift)
+        hidden = half_occluded_px(in_target, valid, z_box, float(rough), float(spread_px))
+    level = median_level(valid_px, hidden)
     if triangulator is None:
-        depth = float(np.median(z))
+        depth = _quantile(z, level)
         if disparity_step_px:
             # |dZ/dd| = Z_v^2 A / (f B) for the affine depth of _camera_depth_on_grid, with
             # Z_v A = Z + r22 Delta; A is within 1 % of 1, which a quantisation width can
@@ -504,7 +519,7 @@ def measure_target(
             def half(zs):
                 return (0.5 * disparity_step_px / fb) * (zs + shift) ** 2
 
-            depth = interval_median(z, half, depth)
+            depth = interval_median(z, half, depth, level=level)
         # A regular sub-grid of the box: evenly spread pixels, and no index array of every
         # pixel.
         step = max(1, math.ceil(math.sqrt(valid_px / _STATS_SAMPLES)))
@@ -524,7 +539,7 @@ def measure_target(
         target_d = np.asarray(disp_px)[box][rows, cols].astype(np.float64)
         depth, (xs, ys, zs) = _triangulated_depth(triangulator, z.astype(np.float64),
                                                   np.arange(z.size), rows + y0, cols + x0,
-                                                  target_d)
+                                                  target_d, level=level)
     centroid = np.array([np.median(xs), np.median(ys), depth])
     ranges = np.sqrt(xs * xs + ys * ys + zs * zs)
     low, high = np.percentile(xs, [2.0, 98.0]), np.percentile(ys, [2.0, 98.0])
@@ -572,12 +587,13 @@ def measure_target(
         reason=reason,
         disparity_noise_m=noise_m,
         uncertainty_confidence=confidence,
+        half_occluded_px=hidden,
     )
 
 
 def interval_median(values: np.ndarray, half_width: Callable[[np.ndarray], np.ndarray],
-                    median: float | None = None) -> float:
-    """The median of values each known only to within a half-width.
+                    median: float | None = None, *, level: float = 0.5) -> float:
+    """The median (or another quantile) of values each known only to within a half-width.
 
     Parameters
     ----------
@@ -590,13 +606,15 @@ def interval_median(values: np.ndarray, half_width: Callable[[np.ndarray], np.nd
         vary slowly with the value (as a depth's quantisation width, :math:`\\propto Z^2`,
         does): no value beyond a few half-widths of the median may reach it.
     median : float, optional
-        ``np.median(values)`` when the caller has it.
+        The ordinary ``level`` quantile of the values when the caller has it.
+    level : float, optional
+        The quantile level p in (0, 1); 0.5 is the median.
 
     Returns
     -------
     float
-        m with :math:`\\sum_i F_i(m) = N / 2`, :math:`F_i` the uniform distribution
-        function of value i: the median of the mixture.
+        m with :math:`\\sum_i F_i(m) = p N`, :math:`F_i` the uniform distribution
+        function of value i: the p-quantile of the mixture.
 
     Notes
     -----
@@ -608,7 +626,7 @@ def interval_median(values: np.ndarray, half_width: Callable[[np.ndarray], np.nd
     median of grouped data, as in Kendall & Stuart, *The Advanced Theory of Statistics*, vol. 1).
     """
     x = np.asarray(values)  # float32 depths stay float32 for the selection (no copy)
-    m0 = float(np.median(x)) if median is None else float(median)
+    m0 = _quantile(x, level) if median is None else float(median)
     reach = 3.3 * float(half_width(np.array([m0]))[0])
     if not (reach > 0 and math.isfinite(reach)):
         return m0
@@ -623,7 +641,7 @@ def interval_median(values: np.ndarray, half_width: Callable[[np.ndarray], np.nd
     below = int(np.count_nonzero(x <= m0 - reach))
     start = xs - hs
     inv_width = 0.5 / np.maximum(hs, 1e-12 * big)
-    want = 0.5 * x.size - below
+    want = level * x.size - below
     lo, hi = m0 - 2.0 * big, m0 + 2.0 * big
     for _ in range(24):  # (4 H) / 2^24: far below any depth's precision
         mid = 0.5 * (lo + hi)
@@ -642,9 +660,15 @@ RAYTRACE_BAND = 0.01
 _RAYTRACE_SAMPLES = 4000
 
 
+def _quantile(values: np.ndarray, level: float) -> float:
+    """The ``level`` quantile (linear interpolation); ``np.median`` itself at 0.5."""
+    return float(np.median(values) if level == 0.5 else np.quantile(values, level))
+
+
 def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.ndarray,
-                        cols: np.ndarray, target_d: np.ndarray):
-    """Median depth and the sample's ``(X, Y, Z)`` with the band and sample ray-traced.
+                        cols: np.ndarray, target_d: np.ndarray, *, level: float = 0.5):
+    """Median depth (the ``level`` quantile) and the sample's ``(X, Y, Z)`` with the band and
+    sample ray-traced.
 
     ``z``: single-viewpoint depths of the kept pixels (``keep``: their indices into
     ``rows``, ``cols``, ``target_d``). The sample is traced first; its largest relative
@@ -664,10 +688,11 @@ def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.
     finite = np.all(np.isfinite(sample_pts), axis=1)
     sample_out = sample_pts[finite] if finite.any() else sample_pts
     sample_out = (sample_out[:, 0], sample_out[:, 1], sample_out[:, 2])
-    narrow = _narrow_band_median(trace, z, picked, sample_z, rows[keep], cols[keep])
+    narrow = _narrow_band_median(trace, z, picked, sample_z, rows[keep], cols[keep],
+                                 level=level)
     if narrow is not None:
         return narrow, sample_out
-    centre = float(np.median(z))
+    centre = _quantile(z, level)
     exact = z.copy()
     exact[picked] = sample_z
     gap = float(np.max(np.abs(sample_z - z[picked]) / np.abs(z[picked])))
@@ -682,7 +707,7 @@ def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.
             rest = np.setdiff1d(np.arange(z.size), np.union1d(band, picked), assume_unique=True)
             if rest.size:
                 _, exact[rest] = trace(rest)
-    return float(np.median(exact)), sample_out
+    return _quantile(exact, level), sample_out
 
 
 #: Smallest relative half-width of the narrow band of :func:`_narrow_band_median`.
@@ -690,9 +715,10 @@ _NARROW_BAND_MIN = 2e-4
 
 
 def _narrow_band_median(trace, z: np.ndarray, picked: np.ndarray, sample_z: np.ndarray,
-                        rows: np.ndarray, cols: np.ndarray) -> float | None:
-    """The exact median from a narrow band around a predicted exact depth; None when the
-    prediction is not good enough to decide it.
+                        rows: np.ndarray, cols: np.ndarray, *, level: float = 0.5
+                        ) -> float | None:
+    """The exact median (``level`` quantile) from a narrow band around a predicted exact
+    depth; None when the prediction is not good enough to decide it.
 
     The ratio of the exact to the single-viewpoint depth, :math:`r = Z_e / Z`, varies
     smoothly over the image and with depth (the ports bend rays by the same law everywhere).
@@ -733,7 +759,7 @@ def _narrow_band_median(trace, z: np.ndarray, picked: np.ndarray, sample_z: np.n
     predicted = (z32 * model((cols / scale).astype(np.float32), (rows / scale).astype(np.float32),
                              z32, coef.astype(np.float32))).astype(np.float64)
     predicted[picked] = sample_z
-    centre = float(np.median(predicted))
+    centre = _quantile(predicted, level)
     band = np.setdiff1d(np.flatnonzero(np.abs(predicted - centre) <= half * abs(centre)), picked,
                         assume_unique=True)
     if not band.size:
@@ -742,7 +768,7 @@ def _narrow_band_median(trace, z: np.ndarray, picked: np.ndarray, sample_z: np.n
     _, predicted[band] = trace(band)
     if float(np.max(np.abs(predicted[band] - predicted_band) / np.abs(predicted_band))) > 0.5 * half:
         return None
-    return float(np.median(predicted))
+    return _quantile(predicted, level)
 
 
 def range_point(
