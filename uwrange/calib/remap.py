@@ -13,7 +13,21 @@ import numpy as np
 
 from uwrange.errors import InputError
 
-__all__ = ["reduced_maps", "rectify_reduced", "rectify_region"]
+__all__ = ["reduced_maps", "rectify_reduced", "rectify_region", "remap"]
+
+
+def remap(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
+          interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+    """``cv2.remap`` (constant border), with a 3-channel image remapped as 4 channels.
+
+    OpenCV's remap has vectorised paths for 1- and 4-channel images but not for 3-channel ones:
+    a 640 x 480 BGR image took 4.9 ms, the same as BGRA 1.05 ms, the result identical channel
+    by channel (docs/costs.md §5). The alpha channel added and dropped costs 0.1 ms there.
+    """
+    if image.ndim == 3 and image.shape[2] == 3:
+        out = cv2.remap(cv2.cvtColor(image, cv2.COLOR_BGR2BGRA), map_x, map_y, interpolation)
+        return cv2.cvtColor(out, cv2.COLOR_BGRA2BGR)
+    return cv2.remap(image, map_x, map_y, interpolation)
 
 
 def reduced_maps(maps: tuple[np.ndarray, np.ndarray] | None, image_size_wh: tuple[int, int],
@@ -98,7 +112,7 @@ def rectify_reduced(image: np.ndarray, maps_half: tuple[np.ndarray, np.ndarray] 
     half = cv2.resize(image[: half_size[1] * 2, : half_size[0] * 2], half_size,
                       interpolation=cv2.INTER_AREA)
     if maps_half is not None:
-        half = cv2.remap(half, maps_half[0], maps_half[1], cv2.INTER_LINEAR)
+        half = remap(half, maps_half[0], maps_half[1])
     if scale == 2:
         return half
     k = scale // 2
@@ -132,6 +146,5 @@ def rectify_region(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray] | None
     if maps is None:
         out[rows, cols] = image[rows, cols]
     else:
-        out[rows, cols] = cv2.remap(image, maps[0][rows, cols], maps[1][rows, cols],
-                                    cv2.INTER_LINEAR)
+        out[rows, cols] = remap(image, maps[0][rows, cols], maps[1][rows, cols])
     return out
