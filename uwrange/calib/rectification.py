@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from uwrange.calib.model import StereoCalibration
+from uwrange.calib.remap import remap
 from uwrange.errors import CalibrationError, InputError
 from uwrange.optics.camera import normalised_to_pixels, pixels_to_normalised
 from uwrange.optics.refraction import (
@@ -368,8 +369,8 @@ class Rectification:
                                  f"got {img.shape[1]}x{img.shape[0]}")
         if self.map_left is None:
             return left, right
-        return (cv2.remap(left, *self.map_left, interpolation),
-                cv2.remap(right, *self.map_right, interpolation))
+        return (remap(left, *self.map_left, interpolation),
+                remap(right, *self.map_right, interpolation))
 
 
 def _grid_maps(calib: StereoCalibration, side: str) -> tuple[np.ndarray, np.ndarray]:
