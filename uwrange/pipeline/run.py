@@ -70,7 +70,7 @@ from uwrange.stereo.matching import (
     match_stereo,
     range_of_coarse_values,
 )
-from uwrange.stereo.target_length import TargetLength, target_length
+from uwrange.stereo.target_length import TargetLength, length_of_points
 from uwrange.stereo.ranging import (
     PointMeasurement,
     TargetMeasurement,
@@ -538,34 +538,29 @@ class Pipeline:
 
     def _target_length(self, match: StereoMatch, mask: np.ndarray) -> TargetLength | None:
         """A target's length along its major axis and its width across it at the middle
-        (:func:`uwrange.stereo.target_length.target_length`), from its own 3D points; None
+        (:func:`uwrange.stereo.target_length.length_of_points`), from its own 3D points; None
         when too few of its pixels have a depth.
 
         A large target is sampled on a grid of every ``s``-th pixel, ``s`` the smallest stride
         that leaves at most :data:`TARGET_LENGTH_SAMPLES` pixels (the extremes then move by
-        under ``s`` pixels' footprint); the grid covers the target's box grown by ``s`` pixels,
-        so that the mask touches the grid's border only where it touches the image's (the
-        length is then a lower bound).
+        under ``s`` pixels' footprint); the length is a lower bound when the target's box
+        reaches the image border.
         """
         h, w = mask.shape
         x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
         s = max(1, math.ceil(math.sqrt(int(np.count_nonzero(mask[y:y + bh, x:x + bw]))
                                        / TARGET_LENGTH_SAMPLES)))
         x0, y0 = max(0, (x - s) // s * s), max(0, (y - s) // s * s)
-        x1, y1 = min(w, x + bw + s), min(h, y + bh + s)
-        grid = mask[y0:y1:s, x0:x1:s]
-        rows, cols = np.nonzero(grid)
+        rows, cols = np.nonzero(mask[y0:y + bh:s, x0:x + bw:s])
         u, v = (x0 + s * cols).astype(np.float64), (y0 + s * rows).astype(np.float64)
-        disparity = match.disparity_px[y0:y1:s, x0:x1:s][rows, cols].astype(np.float64)
-        points = np.full(grid.shape + (3,), np.nan)
-        points[rows, cols] = points_of_pixels(u, v, disparity, self.geometry)
+        disparity = match.disparity_px[v.astype(np.intp), u.astype(np.intp)].astype(np.float64)
+        points = points_of_pixels(u, v, disparity, self.geometry)
+        finite = np.all(np.isfinite(points), axis=1)
+        touches = x == 0 or y == 0 or x + bw == w or y + bh == h
         try:
-            found = target_length(grid, points)
+            return length_of_points(points[finite], u[finite], v[finite], lower_bound=touches)
         except NoTargetError:
             return None
-        to_image = lambda px: tuple((x0 + s * u, y0 + s * v) for u, v in px)  # noqa: E731
-        return replace(found, ends_px=to_image(found.ends_px),
-                       width_ends_px=to_image(found.width_ends_px))
 
     def _range_point(self, match: StereoMatch, point_rect: tuple[float, float]) -> PointMeasurement:
         """The selected point: its noise from the left-right disagreement of the whole match,

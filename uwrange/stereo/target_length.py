@@ -17,7 +17,7 @@ import numpy as np
 
 from uwrange.errors import InputError, NoTargetError
 
-__all__ = ["TargetLength", "target_length", "MIN_POINTS"]
+__all__ = ["TargetLength", "length_of_points", "target_length", "MIN_POINTS"]
 
 #: Fewest valid 3D points of a target for an axis and a width.
 MIN_POINTS = 20
@@ -144,16 +144,47 @@ def target_length(mask: np.ndarray, points_m: np.ndarray, *, middle_band: float 
     if m.ndim != 2 or pts.shape != m.shape + (3,):
         raise InputError(f"expected a mask (H, W) and points (H, W, 3), got shapes {m.shape} "
                          f"and {pts.shape}")
-    if not 0.0 < middle_band <= 1.0:
-        raise InputError(f"expected middle_band in (0, 1], got {middle_band!r}")
     m = m.astype(bool)
     valid = m & np.all(np.isfinite(pts), axis=2)
-    n_valid = int(valid.sum())
-    if n_valid < MIN_POINTS:
-        raise NoTargetError(f"expected at least {MIN_POINTS} target pixels with a 3D point, "
-                            f"got {n_valid}")
     vs, us = np.nonzero(valid)
-    p = pts[valid]
+    touches = bool(m[0, :].any() or m[-1, :].any() or m[:, 0].any() or m[:, -1].any())
+    return length_of_points(pts[valid], us, vs, lower_bound=touches, middle_band=middle_band,
+                            outlier_k=outlier_k, iterations=iterations)
+
+
+def length_of_points(points_m: np.ndarray, u_px: np.ndarray, v_px: np.ndarray, *,
+                     lower_bound: bool, middle_band: float = 0.1, outlier_k: float = 4.0,
+                     iterations: int = 3) -> TargetLength:
+    """:func:`target_length` of a target's valid 3D points, given with their pixels.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3) float
+        Finite 3D points, m.
+    u_px, v_px : ndarray (N,)
+        Their pixels (reported for the ends, in whatever frame they are given).
+    lower_bound : bool
+        Whether the target touches the image border.
+    middle_band, outlier_k, iterations
+        As for :func:`target_length`.
+
+    Returns
+    -------
+    TargetLength
+
+    Raises
+    ------
+    InputError
+        ``middle_band`` is not in (0, 1].
+    NoTargetError
+        Fewer than :data:`MIN_POINTS` points.
+    """
+    if not 0.0 < middle_band <= 1.0:
+        raise InputError(f"expected middle_band in (0, 1], got {middle_band!r}")
+    p, us, vs = np.asarray(points_m, dtype=np.float64), np.asarray(u_px), np.asarray(v_px)
+    if p.shape[0] < MIN_POINTS:
+        raise NoTargetError(f"expected at least {MIN_POINTS} target pixels with a 3D point, "
+                            f"got {p.shape[0]}")
     # First the points far off the target's depth (the background's disparity at the
     # silhouette would otherwise pull the first axis along the line of sight), then the ones
     # far off the axis line.
@@ -190,9 +221,8 @@ def target_length(mask: np.ndarray, points_m: np.ndarray, *, middle_band: float 
     else:
         w_lo = w_hi = lo
         width = float("nan")
-    touches = bool(m[0, :].any() or m[-1, :].any() or m[:, 0].any() or m[:, -1].any())
     return TargetLength(
-        length_m=length, lower_bound=touches,
+        length_m=length, lower_bound=bool(lower_bound),
         ends_xyz_m=(_tuple(p[lo]), _tuple(p[hi])),
         ends_px=((float(us[lo]), float(vs[lo])), (float(us[hi]), float(vs[hi]))),
         axis=_tuple(axis), width_m=width,
