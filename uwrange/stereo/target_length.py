@@ -171,13 +171,14 @@ def length_of_points(points_m: np.ndarray, u_px: np.ndarray, v_px: np.ndarray, *
     Returns
     -------
     TargetLength
+        Its ``ends_px`` and ``width_ends_px`` are among ``(u_px, v_px)``.
 
     Raises
     ------
     InputError
-        ``middle_band`` is not in (0, 1].
+        A ``middle_band`` outside (0, 1].
     NoTargetError
-        Fewer than :data:`MIN_POINTS` points.
+        Fewer points than :data:`MIN_POINTS`.
     """
     if not 0.0 < middle_band <= 1.0:
         raise InputError(f"expected middle_band in (0, 1], got {middle_band!r}")
