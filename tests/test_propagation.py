@@ -128,3 +128,26 @@ def test_fixed_air_lenses_with_a_covariance_widen_the_depth_sigma_less_than_alon
     s_block = raw_depth_sigma_m(dataclasses.replace(carried, parameter_covariance=block),
                                 raw_l, raw_r)
     assert s_plain < s_carried < s_block
+
+
+def test_the_batched_jacobian_is_each_parameter_s_own_central_difference():
+    """Every parameter set traced at once (calib/propagation._points_of_sets) gives, for each
+    parameter, the central difference of the one-set trace (_points) within 1e-9 m per
+    unit; a set with a negative port distance has no rays: _points refuses it."""
+    from uwrange.calib.propagation import _STEP_SIGMAS, _points, _values, raw_points_jacobian
+
+    c = _calibration(0.1, 4)
+    u, v, d = _match_at(c, 1.2, 500.0, 400.0)
+    raw_l, raw_r = raw_pixels_of_rectified(c, u, v, d)
+    raw_l, raw_r = np.array([raw_l, raw_l + 40.0]), np.array([raw_r, raw_r + 35.0])
+    jac = raw_points_jacobian(c, raw_l, raw_r)
+    base, std = _values(c), np.sqrt(np.diag(c.parameter_covariance))
+    for i, name in enumerate(c.parameter_names):
+        h = _STEP_SIGMAS * std[i]
+        plus, minus = dict(base), dict(base)
+        plus[name] += h
+        minus[name] -= h
+        expected = (_points(plus, c, raw_l, raw_r) - _points(minus, c, raw_l, raw_r)) / (2 * h)
+        np.testing.assert_allclose(jac[:, :, i], expected, atol=1e-9, err_msg=name)
+    with pytest.raises(InputError, match="expected rays through both ports"):
+        _points({**base, "d_left": -0.001}, c, raw_l, raw_r)

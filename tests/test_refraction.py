@@ -12,6 +12,7 @@ from uwrange.optics.refraction import (
     radial_taylor_coefficients,
     radial_virtual_from_air,
     refract,
+    trace_rows,
     trace_to_water,
     virtual_centre_shift_m,
 )
@@ -70,6 +71,36 @@ def test_total_internal_reflection_raises():
     v = normalised_to_rays(np.array([[3.0, 0.0]]))  # 71.6 deg in the dense medium
     with pytest.raises(InputError, match="total internal reflection"):
         refract(v, np.array([0.0, 0.0, 1.0]), 1.5, 1.0)
+
+
+def test_trace_rows_is_each_row_s_own_port_and_nan_where_it_has_no_way_through(air_rays):
+    """Every ray with a port and water of its own: each block of rows equals
+    trace_to_water with that block's port; a ray not pointing through its port and one
+    beyond the critical angle (leaving glass into air at 71.6 deg) give NaN rows, not an
+    error, while trace_to_water refuses both."""
+    _, a = air_rays
+    a = a[:300]
+    ports, waters = PORTS[:3], (1.333, 1.34, 1.0)
+
+    def stack(f):
+        return np.concatenate([np.full(a.shape[0], f(p, w)) for p, w in zip(ports, waters)])
+
+    normal = np.concatenate([np.repeat(p.normal_vec[None], a.shape[0], axis=0) for p in ports])
+    o, w = trace_rows(np.concatenate([a] * 3), normal, stack(lambda p, w: p.distance_m),
+                      stack(lambda p, w: p.thickness_m), stack(lambda p, w: p.glass_index),
+                      stack(lambda p, w: w))
+    for k, (port, water) in enumerate(zip(ports, waters)):
+        o_k, w_k = trace_to_water(a, port, water)
+        np.testing.assert_allclose(o[k * 300:(k + 1) * 300], o_k, atol=1e-15)
+        np.testing.assert_allclose(w[k * 300:(k + 1) * 300], w_k, atol=1e-15)
+    away = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]])
+    o, w = trace_rows(away, np.array([[0.0, 0.0, 1.0]] * 2), np.full(2, 0.005),
+                      np.full(2, 0.008), np.full(2, 1.52), np.full(2, 1.34))
+    assert np.isnan(o[0]).all() and np.isfinite(o[1]).all()
+    with pytest.raises(InputError, match="pointing through the port"):
+        trace_to_water(away, FlatPort(0.005, 0.008), 1.34)
+    steep = normalised_to_rays(np.array([[3.0, 0.0]]))
+    assert np.isnan(refract(steep, np.array([0.0, 0.0, 1.0]), 1.5, 1.0, strict=False)).all()
 
 
 @pytest.mark.parametrize("n_w", [1.333, 1.34])

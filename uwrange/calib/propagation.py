@@ -13,7 +13,7 @@ costs a measured target is first-order propagation through the exact triangulati
 
 with the target's two **raw** pixels :math:`\\mathbf{x}_l, \\mathbf{x}_r` held fixed (they are
 what the camera saw; the rectification is only the matcher's resampling). :math:`Z` traces
-each raw pixel through its lens (``K``, distortion), its port (:func:`trace_to_water`) and the
+each raw pixel through its lens (``K``, distortion), its port (:func:`trace_rows`) and the
 stereo pose, and takes the depth of the rays' closest points; :math:`J` is a central
 difference per parameter (steps of :data:`_STEP_SIGMAS` standard deviations, so each step is
 in the range the data constrain). This is what mrcal calls projection uncertainty, applied to
@@ -36,7 +36,7 @@ from uwrange.optics.refraction import (
     air_from_water_dirs,
     port_normal_from_tilt,
     tilt_from_port_normal,
-    trace_to_water,
+    trace_rows,
 )
 
 __all__ = ["calibration_depth_sigma_m", "raw_depth_m", "raw_depth_sigma_m",
@@ -83,12 +83,6 @@ def _lens(values: dict[str, float], side: str, calib: StereoCalibration
     return K, d
 
 
-def _port(values: dict[str, float], side: str, glass_index: float) -> FlatPort:
-    return FlatPort(values[f"d_{side}"], values[f"t_{side}"], glass_index,
-                    tuple(port_normal_from_tilt(values[f"tilt_x_{side}"],
-                                                values[f"tilt_y_{side}"])))
-
-
 def raw_pixels_of_rectified(calib: StereoCalibration, u_px: float, v_px: float,
                             disparity_px: float) -> tuple[np.ndarray, np.ndarray]:
     """The raw left and right pixels (2,) that a rectified match ``(u, v, d)`` came from.
@@ -126,44 +120,69 @@ def _depth(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndar
 
 
 def _points(values: dict[str, float], calib: StereoCalibration, raw_left: np.ndarray,
-            raw_right: np.ndarray, cache: dict | None = None) -> np.ndarray:
-    """Closest points (N, 3) of the scene rays of raw pixel pairs (N, 2), left camera frame
-    (traced through the ports where the calibration has them).
+            raw_right: np.ndarray) -> np.ndarray:
+    """Closest points (N, 3) of the scene rays of raw pixel pairs (N, 2), left camera frame.
 
-    ``cache`` (one per pixel set) keeps each side's lens rays and scene rays by the values
-    they depend on: a perturbed parameter of one side leaves the other side's rays, and a
-    perturbed port or index the lens's, as they were (the same arithmetic, not repeated).
+    Raises
+    ------
+    InputError
+        A ray has no way through its port with these values (a port distance or glass
+        thickness below 0, or beyond the critical angle).
     """
-    cache = {} if cache is None else cache
-    rays = [_scene_rays(values, calib, side, px, cache)
-            for side, px in (("left", raw_left), ("right", raw_right))]
+    points, ok = _points_of_sets([values], calib, raw_left, raw_right)
+    if not ok[0]:
+        raise InputError("expected rays through both ports, got none with these parameters "
+                         "(a port distance or glass thickness below 0, or beyond the critical "
+                         "angle)")
+    return points[0]
+
+
+def _points_of_sets(sets: list[dict[str, float]], calib: StereoCalibration,
+                    raw_left: np.ndarray, raw_right: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points (M, N, 3) of the scene rays of raw pixel pairs (N, 2) under each of M
+    parameter sets, and which sets have every ray through the ports (M,) bool.
+
+    All sets are traced at once (one array per quantity, a row per set and pixel): a set that
+    moves one side's lens leaves the other side's rays, and every set not moving a lens the
+    lens's, as they were (computed once per distinct lens).
+    """
+    m, n = len(sets), raw_left.shape[0]
+    ok = np.ones(m, dtype=bool)
+    rays = []
+    for side, px in (("left", raw_left), ("right", raw_right)):
+        lenses: dict[tuple, np.ndarray] = {}
+        air = np.empty((m, n, 3))
+        for i, values in enumerate(sets):
+            key = tuple(values[f"{p}_{side}"] for p in INTRINSIC_PARAMETERS)
+            if key not in lenses:
+                K, D = _lens(values, side, calib)
+                lenses[key] = normalised_to_rays(pixels_to_normalised(px.reshape(-1, 2), K, D))
+            air[i] = lenses[key]
+        if calib.port_left is None:
+            # A pinhole calibration (in air, or in water: ``watercal``): the lens's rays are
+            # the scene's, from the camera centre.
+            rays.append((np.zeros_like(air), air))
+            continue
+        col = {k: np.array([v[f"{k}_{side}"] for v in sets])
+               for k in ("d", "t", "tilt_x", "tilt_y")}
+        n_g, n_w = (np.array([v[k] for v in sets]) for k in ("n_g", "n_w"))
+        ok &= (col["d"] >= 0) & (col["t"] >= 0) & (n_g >= 1.0) & (n_g <= 3.0)
+        normal = np.stack(port_normal_from_tilt(col["tilt_x"], col["tilt_y"]), axis=-1)
+        each = lambda a: np.repeat(a, n, axis=0)  # noqa: E731 (one row per set and pixel)
+        origins, dirs = trace_rows(air.reshape(-1, 3), each(normal), each(col["d"]),
+                                   each(col["t"]), each(n_g), each(n_w))
+        rays.append((origins.reshape(m, n, 3), dirs.reshape(m, n, 3)))
     (o1, d1), (o2, d2) = rays
-    R = cv2.Rodrigues(np.array([values["rx"], values["ry"], values["rz"]]))[0]
-    T = np.array([values["Tx"], values["Ty"], values["Tz"]])
-    o2, d2 = (o2 - T) @ R, d2 @ R                 # x_left = R^T (x_right - T)
-    return closest_points_of_rays(o1, d1, o2, d2)[0]
-
-
-def _scene_rays(values: dict[str, float], calib: StereoCalibration, side: str, px: np.ndarray,
-                cache: dict) -> tuple[np.ndarray, np.ndarray]:
-    """One side's scene rays (origins, unit directions), memoised in ``cache``."""
-    lens_key = (side,) + tuple(values[f"{p}_{side}"] for p in INTRINSIC_PARAMETERS)
-    ported = calib.port_left is not None
-    key = lens_key + ((values[f"d_{side}"], values[f"t_{side}"], values[f"tilt_x_{side}"],
-                       values[f"tilt_y_{side}"], values["n_w"], values["n_g"]) if ported else ())
-    if key in cache:
-        return cache[key]
-    if ("lens",) + lens_key not in cache:
-        K, D = _lens(values, side, calib)
-        cache[("lens",) + lens_key] = normalised_to_rays(pixels_to_normalised(px.reshape(-1, 2),
-                                                                              K, D))
-    a = cache[("lens",) + lens_key]
-    # A pinhole calibration (in air, or in water: ``watercal``): the lens's rays are the
-    # scene's, from the camera centre.
-    out = (trace_to_water(a, _port(values, side, values["n_g"]), values["n_w"]) if ported
-           else (np.zeros_like(a), a))
-    cache[key] = out
-    return out
+    R = np.stack([cv2.Rodrigues(np.array([v["rx"], v["ry"], v["rz"]]))[0] for v in sets])
+    T = np.array([[v["Tx"], v["Ty"], v["Tz"]] for v in sets])
+    # x_left = R^T (x_right - T), row by row: (x - T) @ R.
+    o2 = np.einsum("mni,mij->mnj", o2 - T[:, None, :], R)
+    d2 = np.einsum("mni,mij->mnj", d2, R)
+    points = closest_points_of_rays(o1.reshape(-1, 3), d1.reshape(-1, 3), o2.reshape(-1, 3),
+                                    d2.reshape(-1, 3))[0].reshape(m, n, 3)
+    ok &= np.all(np.isfinite(points), axis=(1, 2))
+    return points, ok
 
 
 def raw_points_jacobian(calib: StereoCalibration, raw_left_px: np.ndarray,
@@ -193,24 +212,25 @@ def raw_points_jacobian(calib: StereoCalibration, raw_left_px: np.ndarray,
     raw_r = np.asarray(raw_right_px, np.float64).reshape(-1, 2)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     jac = np.zeros((raw_l.shape[0], 3, len(names)))
-    cache: dict = {}
-    x0 = _points(base, calib, raw_l, raw_r, cache)
-    for i, name in enumerate(names):
-        if std[i] == 0.0:
-            continue
-        h = _STEP_SIGMAS * std[i]
-        ends = []
-        for step in (h, -h):
+    free = [i for i in range(len(names)) if std[i] > 0.0]
+    steps = _STEP_SIGMAS * std
+    sets = [base]
+    for i in free:
+        for sign in (1.0, -1.0):
             moved = dict(base)
-            moved[name] += step
-            try:
-                ends.append((step, _points(moved, calib, raw_l, raw_r, cache)))
-            except InputError:  # a port distance or thickness stepped below 0: one-sided
-                continue
-        if len(ends) == 2:
-            jac[:, :, i] = (ends[0][1] - ends[1][1]) / (2 * h)
-        elif ends:
-            jac[:, :, i] = (ends[0][1] - x0) / ends[0][0]
+            moved[names[i]] += sign * steps[i]
+            sets.append(moved)
+    points, ok = _points_of_sets(sets, calib, raw_l, raw_r)
+    x0 = points[0]
+    for k, i in enumerate(free):
+        plus, minus = 1 + 2 * k, 2 + 2 * k
+        h = steps[i]
+        if ok[plus] and ok[minus]:
+            jac[:, :, i] = (points[plus] - points[minus]) / (2 * h)
+        elif ok[plus]:  # a port distance or thickness stepped below 0: one-sided
+            jac[:, :, i] = (points[plus] - x0) / h
+        elif ok[minus]:
+            jac[:, :, i] = (points[minus] - x0) / -h
     return jac
 
 

@@ -24,6 +24,7 @@ __all__ = [
     "FlatPort",
     "refract",
     "trace_to_water",
+    "trace_rows",
     "project_to_air",
     "project_through_port",
     "port_normal_from_tilt",
@@ -84,22 +85,30 @@ class FlatPort:
                    tuple(port_normal_from_tilt(tilt_x_rad, tilt_y_rad)))
 
 
-def refract(v: np.ndarray, normal: np.ndarray, n1: float, n2: float) -> np.ndarray:
+def refract(v: np.ndarray, normal: np.ndarray, n1: float, n2: float, *,
+            strict: bool = True) -> np.ndarray:
     """Vector form of Snell's law for unit directions crossing a plane interface.
 
     Parameters
     ----------
     v : ndarray, shape (N, 3)
         Unit propagation directions in the first medium, with ``v . normal > 0``.
-    normal : ndarray, shape (3,)
-        Unit interface normal oriented along the propagation.
-    n1, n2 : float
+    normal : ndarray, shape (3,) or (N, 3)
+        Unit interface normal oriented along the propagation (one per ray, or one for all).
+    n1, n2 : float or ndarray (N,)
         Indices of the first and second medium.
+    strict : bool, optional
+        Total internal reflection is an error (True) or gives NaN directions (False).
 
     Returns
     -------
     ndarray, shape (N, 3)
         Unit directions in the second medium.
+
+    Raises
+    ------
+    InputError
+        ``strict`` and a ray is totally reflected.
 
     Notes
     -----
@@ -108,12 +117,20 @@ def refract(v: np.ndarray, normal: np.ndarray, n1: float, n2: float) -> np.ndarr
     (docs/optics.md §1.2); it is reported as an error if it ever does.
     """
     eta = n1 / n2
-    c = v @ normal
+    c = _dot(v, normal)
     k = 1.0 - eta * eta * (1.0 - c * c)
     if np.any(k < 0):
-        raise InputError("total internal reflection: expected rays from the denser side to stay "
-                         "inside the critical angle")
-    return eta * v + (np.sqrt(k) - eta * c)[:, None] * normal[None, :]
+        if strict:
+            raise InputError("total internal reflection: expected rays from the denser side to "
+                             "stay inside the critical angle")
+        k = np.where(k < 0, np.nan, k)
+    scale = eta[:, None] if np.ndim(eta) else eta
+    return scale * v + (np.sqrt(k) - eta * c)[:, None] * np.atleast_2d(normal)
+
+
+def _dot(v: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Row-wise ``v . n`` for one normal (3,) or one per row (N, 3)."""
+    return v @ normal if np.ndim(normal) == 1 else np.einsum("ij,ij->i", v, normal)
 
 
 def trace_to_water(air_dirs: np.ndarray, port: FlatPort, outer_index: float
@@ -136,20 +153,55 @@ def trace_to_water(air_dirs: np.ndarray, port: FlatPort, outer_index: float
     dirs : ndarray, shape (N, 3)
         Unit directions in the outer medium.
 
+    Raises
+    ------
+    InputError
+        A ray does not point through the port, or is totally reflected.
+
     Notes
     -----
     ``P1 = d / (a.n) a``, ``g = refract(a, n, 1, n_g)``, ``P2 = P1 + t / (g.n) g``,
     ``w = refract(g, n, n_g, n_w)`` (docs/optics.md §1.2).
     """
-    a = np.asarray(air_dirs, dtype=np.float64)
-    n = port.normal_vec
-    cos_a = a @ n
+    return _trace(np.asarray(air_dirs, dtype=np.float64), port.normal_vec, port.distance_m,
+                  port.thickness_m, port.glass_index, outer_index, strict=True)
+
+
+def trace_rows(air_dirs: np.ndarray, normal: np.ndarray, distance_m: np.ndarray,
+               thickness_m: np.ndarray, glass_index: np.ndarray, outer_index: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`trace_to_water` with a port and an outer index of its own for every ray.
+
+    Parameters
+    ----------
+    air_dirs, normal : ndarray, shape (N, 3)
+        Unit air directions and each one's unit port normal.
+    distance_m, thickness_m, glass_index, outer_index : ndarray, shape (N,)
+        Each ray's port distance d, glass thickness t, glass index n_g and outer index n_w.
+
+    Returns
+    -------
+    origins, dirs : ndarray, shape (N, 3)
+        As :func:`trace_to_water`; NaN rows for rays with no way through their port (not
+        pointing through it, or beyond its critical angle), where that function raises.
+    """
+    return _trace(np.asarray(air_dirs, dtype=np.float64), np.asarray(normal, np.float64),
+                  np.asarray(distance_m, np.float64), np.asarray(thickness_m, np.float64),
+                  np.asarray(glass_index, np.float64), np.asarray(outer_index, np.float64),
+                  strict=False)
+
+
+def _trace(a, n, d, t, n_g, n_w, *, strict: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The trace of :func:`trace_to_water` (its Notes), for scalars or one value per ray."""
+    cos_a = _dot(a, n)
     if np.any(cos_a <= 0):
-        raise InputError("expected rays pointing through the port (a . normal > 0)")
-    p1 = (port.distance_m / cos_a)[:, None] * a
-    g = refract(a, n, 1.0, port.glass_index)
-    p2 = p1 + (port.thickness_m / (g @ n))[:, None] * g
-    w = refract(g, n, port.glass_index, outer_index)
+        if strict:
+            raise InputError("expected rays pointing through the port (a . normal > 0)")
+        cos_a = np.where(cos_a > 0, cos_a, np.nan)
+    p1 = (d / cos_a)[:, None] * a
+    g = refract(a, n, 1.0, n_g, strict=strict)
+    p2 = p1 + (t / _dot(g, n))[:, None] * g
+    w = refract(g, n, n_g, n_w, strict=strict)
     return p2, w
 
 
