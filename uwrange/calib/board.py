@@ -25,6 +25,8 @@ __all__ = [
     "parse_length",
     "to_gray",
     "detect_corners",
+    "refine_corners_saddle",
+    "CORNER_REFINEMENTS",
     "suggest_pattern_size",
     "align_corner_order",
     "sharpness",
@@ -42,6 +44,21 @@ CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
 
 _LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+
+#: What :func:`detect_corners` may do to the detector's corners: keep them, or refine each by
+#: a saddle-point fit (:func:`refine_corners_saddle`).
+CORNER_REFINEMENTS = ("none", "saddle")
+#: Gaussian pre-blur of the saddle-point fit, px (measured: 1.0 and 1.5 px equal within
+#: 0.005 px RMS on the rendered rigs; docs/refractive-calibration.md).
+SADDLE_BLUR_PX = 1.5
+#: Half-size of its window as a fraction of the corner spacing, px limits: the window stays
+#: inside the four squares that meet at the corner.
+SADDLE_WINDOW_FRACTION = 0.3
+SADDLE_WINDOW_PX = (3, 8)
+#: Smallest saddle curvature ``sqrt(-det H)`` accepted, grey levels per px^2: a board corner
+#: of 24 px squares and full contrast gives about 10, one of a fifth of that contrast 2; a flat
+#: or noise-only patch far less.
+SADDLE_MIN_CURVATURE = 0.1
 
 
 #: Largest accepted square side, m: a larger value is almost always millimetres given as metres
@@ -187,8 +204,108 @@ def _classic(gray: np.ndarray, pattern_size: tuple[int, int], *, fast: bool = Fa
     return refined.reshape(-1, 2).astype(np.float64)
 
 
+def _corner_spacing_px(corners_px: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray:
+    """Each corner's distance to its nearest grid neighbour, px, shape (N,)."""
+    cols, rows = pattern_size
+    grid = np.asarray(corners_px, np.float64).reshape(rows, cols, 2)
+    along = np.linalg.norm(np.diff(grid, axis=1), axis=2)
+    down = np.linalg.norm(np.diff(grid, axis=0), axis=2)
+    near = np.full((rows, cols), np.inf)
+    near[:, :-1] = np.minimum(near[:, :-1], along)
+    near[:, 1:] = np.minimum(near[:, 1:], along)
+    near[:-1, :] = np.minimum(near[:-1, :], down)
+    near[1:, :] = np.minimum(near[1:, :], down)
+    return near.ravel()
+
+
+def refine_corners_saddle(image: np.ndarray, corners_px: np.ndarray,
+                          pattern_size: tuple[int, int], *, blur_px: float = SADDLE_BLUR_PX,
+                          iterations: int = 6) -> np.ndarray:
+    """Refine chessboard corners to the saddle point of the blurred image around each.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3), uint8
+        The image the corners were found in.
+    corners_px : ndarray, shape (N, 2)
+        Corners from a detector, ``N = cols * rows`` in row-major order, within about a
+        pixel of the truth.
+    pattern_size : tuple of int
+        Inner corners ``(cols, rows)``.
+    blur_px : float, optional
+        Standard deviation of the Gaussian pre-blur, px.
+    iterations : int, optional
+        Most Newton steps per corner.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        Refined corners; a corner whose fit is not a clear saddle (``det H >= -0.01``, see
+        :data:`SADDLE_MIN_CURVATURE`), or moves more than half its window, keeps its input
+        position.
+
+    Raises
+    ------
+    InputError
+        If ``corners_px`` does not hold ``cols * rows`` points.
+
+    Notes
+    -----
+    Near an X-junction the blurred image ``I`` is a saddle: with ``(x, y)`` pixel offsets
+    from the current estimate, a weighted least-squares fit
+    ``I ~ a x^2 + b x y + c y^2 + d x + e y + f`` (Gaussian weights of standard deviation
+    ``h / 2`` over a ``(2h + 1)^2`` window, ``h`` = 0.3 of the corner spacing within 3-8 px)
+    has its stationary point at ``-H^-1 (d, e)`` with ``H = [[2a, b], [b, 2c]]``, a saddle
+    when ``det H < 0``; the estimate moves there and the fit is repeated. Two straight edges
+    crossing at any angle are symmetric under a half turn about their crossing, and so is the
+    blurred image, so the fit is unbiased under perspective, unlike ``findChessboardCornersSB``,
+    whose corners move towards the larger squares of a tilted board (measured on rendered
+    rigs: 0.01 px per px of the grid's second difference; docs/refractive-calibration.md).
+    Reference: Lucchese & Mitra, "Using saddle points for subpixel feature detection in
+    camera calibration targets", APCCAS 2002.
+    """
+    pts = np.asarray(corners_px, np.float64).reshape(-1, 2)
+    cols, rows = pattern_size
+    if pts.shape[0] != cols * rows:
+        raise InputError(f"expected {cols * rows} corners for a {cols}x{rows} board, got "
+                         f"{pts.shape[0]}")
+    blurred = cv2.GaussianBlur(to_gray(image).astype(np.float32), (0, 0), float(blur_px))
+    lo, hi = SADDLE_WINDOW_PX
+    halves = np.clip(np.round(SADDLE_WINDOW_FRACTION * _corner_spacing_px(pts, pattern_size)),
+                     lo, hi).astype(int)
+    solvers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    out = pts.copy()
+    for k, (start, half) in enumerate(zip(pts, halves)):
+        if half not in solvers:
+            yy, xx = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float64)
+            x, y = xx.ravel(), yy.ravel()
+            weight = np.exp(-(x * x + y * y) / (2.0 * (half / 2.0) ** 2))
+            design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
+            solvers[half] = (np.linalg.pinv(design * weight[:, None]), weight)
+        solve, weight = solvers[half]
+        side = 2 * half + 1
+        estimate = start.copy()
+        for _ in range(iterations):
+            patch = cv2.getRectSubPix(blurred, (side, side), (float(estimate[0]),
+                                                              float(estimate[1])))
+            a, b, c, d, e, _ = solve @ (patch.astype(np.float64).ravel() * weight)
+            hessian = np.array([[2.0 * a, b], [b, 2.0 * c]])
+            if -np.linalg.det(hessian) < SADDLE_MIN_CURVATURE ** 2:
+                estimate = start
+                break
+            step = np.linalg.solve(hessian, -np.array([d, e]))
+            estimate = estimate + step
+            if np.linalg.norm(estimate - start) > half / 2.0:
+                estimate = start
+                break
+            if np.linalg.norm(step) < 1e-3:
+                break
+        out[k] = estimate
+    return out
+
+
 def detect_corners(image: np.ndarray, pattern_size: tuple[int, int], *,
-                   fallback: bool = True) -> Detection:
+                   fallback: bool = True, refine: str = "none") -> Detection:
     """Find the inner chessboard corners in one image.
 
     Parameters
@@ -199,11 +316,19 @@ def detect_corners(image: np.ndarray, pattern_size: tuple[int, int], *,
         Inner corners ``(cols, rows)``.
     fallback : bool, optional
         Try the classic detector (+ ``cornerSubPix``) when the SB detector fails.
+    refine : str, optional
+        ``"none"`` keeps the detector's corners; ``"saddle"`` refines them by
+        :func:`refine_corners_saddle`.
 
     Returns
     -------
     Detection
         Corners (N, 2) or None, and which detector found them.
+
+    Raises
+    ------
+    InputError
+        If ``refine`` is not one of :data:`CORNER_REFINEMENTS`.
 
     Notes
     -----
@@ -211,15 +336,20 @@ def detect_corners(image: np.ndarray, pattern_size: tuple[int, int], *,
     and ACCURACY is tried first: it is more accurate and robust to blur and noise. The classic
     detector (Vezhnevets) with adaptive threshold is the fallback.
     """
+    if refine not in CORNER_REFINEMENTS:
+        raise InputError(f"expected a corner refinement in {', '.join(CORNER_REFINEMENTS)}, got "
+                         f"{refine!r}")
     gray = to_gray(image)
     ok, corners = cv2.findChessboardCornersSB(gray, tuple(pattern_size), flags=SB_FLAGS)
+    found, method = None, "none"
     if ok:
-        return Detection(corners.reshape(-1, 2).astype(np.float64), "sb")
-    if fallback:
+        found, method = corners.reshape(-1, 2).astype(np.float64), "sb"
+    elif fallback:
         found = _classic(gray, tuple(pattern_size))
-        if found is not None:
-            return Detection(found, "classic")
-    return Detection(None, "none")
+        method = "none" if found is None else "classic"
+    if found is not None and refine == "saddle":
+        found = refine_corners_saddle(gray, found, pattern_size)
+    return Detection(found, method)
 
 
 def suggest_pattern_size(images: list[np.ndarray], pattern_size: tuple[int, int]

@@ -1132,8 +1132,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                workers: int = 1, housing: HousingPriors | None = None,
                                air_lens_sd: dict | None = None, held_out_every: int = 0,
                                prune_air_outliers: bool = True,
-                               air_extrinsics_sd: dict | None = None
-                               ) -> RefractiveCalibrationResult:
+                               air_extrinsics_sd: dict | None = None,
+                               corner_refine: str = "none") -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
     Everything is computed before the file is written (atomically).
@@ -1154,6 +1154,9 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     water_index, glass_thickness_m, glass_index, estimate_tilt, housing, air_lens_sd
     held_out_every, prune_air_outliers, air_extrinsics_sd
         See :func:`calibrate_refractive`.
+    corner_refine : str, optional
+        ``"none"`` or ``"saddle"``, for the water and the air views
+        (:func:`~uwrange.calib.board.detect_corners`).
 
     Returns
     -------
@@ -1163,12 +1166,12 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     air = None if air_calib is None else read_calibration(air_calib)
     pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
                              side_by_side=side_by_side, frame_glob=frame_glob)
-    views = detect_views(pairs, board, progress=progress, workers=workers)
+    views = detect_views(pairs, board, progress=progress, workers=workers, refine=corner_refine)
     dry = None
     if air_views is not None:
         dry = detect_views(find_image_pairs(air_views, left_glob=left_glob, right_glob=right_glob,
                                             side_by_side=side_by_side, frame_glob=frame_glob),
-                           board, progress=progress, workers=workers)
+                           board, progress=progress, workers=workers, refine=corner_refine)
     result = calibrate_refractive(
         views, air=air, air_views=dry, air_views_bare=air_views_bare, water_index=water_index,
         glass_thickness_m=glass_thickness_m,

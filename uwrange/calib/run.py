@@ -37,7 +37,7 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
                     report_dir: str | os.PathLike | None = None,
                     progress: ProgressFn | None = None, workers: int = 1,
                     through_port_glass_m: float | None = None,
-                    glass_index: float = 1.52) -> CalibrationResult:
+                    glass_index: float = 1.52, corner_refine: str = "none") -> CalibrationResult:
     """Calibrate a stereo rig from a folder and write the calibration file (and report).
 
     Everything is computed before anything is written; the file is written atomically, so a
@@ -63,6 +63,8 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
         and the file holds the bare lenses.
     glass_index : float, optional
         The ports' n_g, with ``through_port_glass_m``.
+    corner_refine : str, optional
+        ``"none"`` or ``"saddle"`` (:func:`~uwrange.calib.board.detect_corners`).
 
     Returns
     -------
@@ -77,7 +79,7 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
                               prune_k=prune_k, min_views=min_views)
     pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
                              side_by_side=side_by_side, frame_glob=frame_glob)
-    views = detect_views(pairs, board, progress=progress, workers=workers)
+    views = detect_views(pairs, board, progress=progress, workers=workers, refine=corner_refine)
     result = calibrate_views(views, distortion_model=distortion_model, prune_k=prune_k,
                              min_views=min_views, medium=medium, water_index=water_index,
                              source=f"uwrange calibrate {Path(folder).name} "

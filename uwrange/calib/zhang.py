@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from uwrange.calib.board import (
+    CORNER_REFINEMENTS,
     BoardSpec,
     Coverage,
     align_corner_order,
@@ -301,14 +302,15 @@ def _read_pair(pair: ImagePair) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-def _detect_pair(pair: ImagePair, board: BoardSpec):
+def _detect_pair(pair: ImagePair, board: BoardSpec, refine: str = "none"):
     left, right = _read_pair(pair)
-    return left, right, detect_corners(left, board.pattern_size), detect_corners(
-        right, board.pattern_size)
+    return left, right, detect_corners(left, board.pattern_size, refine=refine), detect_corners(
+        right, board.pattern_size, refine=refine)
 
 
 def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
-                 progress: ProgressFn | None = None, workers: int = 1) -> StereoViews:
+                 progress: ProgressFn | None = None, workers: int = 1,
+                 refine: str = "none") -> StereoViews:
     """Detect the board in both images of every pair and check view quality.
 
     Parameters
@@ -319,6 +321,9 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
         Called as ``progress(done, total)`` after each pair.
     workers : int, optional
         Threads detecting pairs in parallel (OpenCV releases the GIL).
+    refine : str, optional
+        Chessboard corner refinement, ``"none"`` or ``"saddle"``
+        (:func:`~uwrange.calib.board.detect_corners`); a ChArUco board keeps its own.
 
     Returns
     -------
@@ -328,7 +333,7 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
     Raises
     ------
     InputError
-        If ``pairs`` is empty.
+        If ``pairs`` is empty, or ``refine`` is unknown.
     ImageError
         If an image is unreadable or the image sizes differ.
     BoardNotFoundError
@@ -338,6 +343,9 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
         raise InputError("expected at least one image pair, got none")
     if workers < 1:
         raise InputError(f"expected at least 1 worker, got {workers}")
+    if refine not in CORNER_REFINEMENTS:
+        raise InputError(f"expected a corner refinement in {', '.join(CORNER_REFINEMENTS)}, got "
+                         f"{refine!r}")
     from uwrange.calib.charuco import CharucoSpec
 
     if isinstance(board, CharucoSpec):
@@ -347,7 +355,7 @@ def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
     first_images = []
     found_any = False
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        results = pool.map(lambda p: _detect_pair(p, board), pairs)
+        results = pool.map(lambda p: _detect_pair(p, board, refine), pairs)
         detected = []
         for k, res in enumerate(results):
             detected.append(res)

@@ -10,7 +10,7 @@ import os
 
 import click
 
-from uwrange.calib.board import BoardSpec, parse_corners, parse_length
+from uwrange.calib.board import CORNER_REFINEMENTS, BoardSpec, parse_corners, parse_length
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE, read_calibration
 from uwrange.calib.report import format_summary
 from uwrange.calib.run import run_calibration
@@ -137,12 +137,16 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="--refractive: leave every N-th water view out of the adjustment and report "
                    "how its corners reproject (0: none).")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
+@click.option("--corner-refine", type=click.Choice(CORNER_REFINEMENTS), default="none",
+              show_default=True,
+              help="Chessboard corners as detected, or refined by a saddle-point fit (half "
+                   "the corner error on rendered boards; docs/calibration.md).")
 @json_option("Print the JSON summary on stdout.")
 def calibrate(sources, offset_frames, every, max_views, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
               refractive, air_calib, air_lenses, air_views, air_views_bare, keep_air_outliers,
               through_port, port_distance, glass_thickness, glass_index, held_out_every, no_tilt,
-              as_json):
+              corner_refine, as_json):
     """Stereo-calibrate from chessboard (or ChArUco) image pairs in a FOLDER, or from two videos.
 
     SOURCES: a folder of left/right images, or LEFT_VIDEO RIGHT_VIDEO of a board waved in
@@ -155,6 +159,13 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
       uwrange calibrate left.mp4 right.mp4 --offset 12.4 --corners 10x7 --square 22mm
     """
     board = _board(corners, square, board)
+    if corner_refine != "none" and (len(sources) == 2 or board.__class__ is not BoardSpec):
+        from uwrange.errors import InputError
+
+        raise InputError(f"expected a folder of chessboard pairs with --corner-refine "
+                         f"{corner_refine}, got "
+                         + ("two videos" if len(sources) == 2 else "a ChArUco --board")
+                         + ": it refines whole-chessboard detections only")
     if len(sources) == 2:
         _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
                           distortion, None if no_prune else prune_k, min_views, water_index,
@@ -182,7 +193,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
                               frame_glob, output, water_index, jobs, refractive, air_calib,
                               air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
                               as_json, port_distance, air_lenses, held_out_every,
-                              keep_air_outliers)
+                              keep_air_outliers, corner_refine)
         return
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
@@ -191,7 +202,8 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
             distortion_model=distortion, prune_k=None if no_prune else prune_k,
             min_views=min_views, water_index=water_index, report_dir=report_dir,
             progress=progress, workers=jobs, through_port_glass_m=plate_m,
-            glass_index=1.52 if glass_index is None else glass_index.value)
+            glass_index=1.52 if glass_index is None else glass_index.value,
+            corner_refine=corner_refine)
     _print_result(result, output, as_json, format_summary)
 
 
@@ -266,7 +278,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
                           frame_glob, output, water_index, jobs, refractive, air_calib,
                           air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
                           as_json, port_distance=None, air_lenses="prior", held_out_every=0,
-                          keep_air_outliers=False):
+                          keep_air_outliers=False, corner_refine="none"):
     # Imported here: scipy loads only for a refractive calibration.
     from uwrange.calib.priors import DEFAULT_LENS_SD, HousingPriors
     from uwrange.calib.refractive import format_refractive_summary, run_refractive_calibration
@@ -290,7 +302,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
             held_out_every=held_out_every, prune_air_outliers=not keep_air_outliers,
             left_glob=left_glob, right_glob=right_glob,
             side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
-            progress=progress, workers=jobs)
+            progress=progress, workers=jobs, corner_refine=corner_refine)
     _print_result(result, output, as_json, format_refractive_summary)
 
 
