@@ -27,6 +27,7 @@ __all__ = [
     "detect_corners",
     "refine_corners_saddle",
     "CORNER_REFINEMENTS",
+    "DEFAULT_CORNER_REFINE",
     "suggest_pattern_size",
     "align_corner_order",
     "sharpness",
@@ -48,6 +49,10 @@ _LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 #: What :func:`detect_corners` may do to the detector's corners: keep them, or refine each by
 #: a saddle-point fit (:func:`refine_corners_saddle`).
 CORNER_REFINEMENTS = ("none", "saddle")
+#: The refinement used unless one is asked for: the detector's corners. The saddle fit halves
+#: the corner error on rendered and real boards (docs/refractive-calibration.md) but is not
+#: yet measured on every route of the bundled rig.
+DEFAULT_CORNER_REFINE = "none"
 #: Gaussian pre-blur of the saddle-point fit, px (measured: 1.0 and 1.5 px equal within
 #: 0.005 px RMS on the rendered rigs; docs/refractive-calibration.md).
 SADDLE_BLUR_PX = 1.5
@@ -305,7 +310,7 @@ def refine_corners_saddle(image: np.ndarray, corners_px: np.ndarray,
 
 
 def detect_corners(image: np.ndarray, pattern_size: tuple[int, int], *,
-                   fallback: bool = True, refine: str = "none") -> Detection:
+                   fallback: bool = True, refine: str = DEFAULT_CORNER_REFINE) -> Detection:
     """Find the inner chessboard corners in one image.
 
     Parameters
@@ -318,7 +323,7 @@ def detect_corners(image: np.ndarray, pattern_size: tuple[int, int], *,
         Try the classic detector (+ ``cornerSubPix``) when the SB detector fails.
     refine : str, optional
         ``"none"`` keeps the detector's corners; ``"saddle"`` refines them by
-        :func:`refine_corners_saddle`.
+        :func:`refine_corners_saddle` [:data:`DEFAULT_CORNER_REFINE`].
 
     Returns
     -------

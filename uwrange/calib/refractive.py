@@ -55,6 +55,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from uwrange.calib.board import DEFAULT_CORNER_REFINE
 from uwrange.calib.covariance import fixed_lens_covariance, two_stage_covariance
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
@@ -1133,7 +1134,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                air_lens_sd: dict | None = None, held_out_every: int = 0,
                                prune_air_outliers: bool = True,
                                air_extrinsics_sd: dict | None = None,
-                               corner_refine: str = "none") -> RefractiveCalibrationResult:
+                               corner_refine: str = DEFAULT_CORNER_REFINE
+                               ) -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
     Everything is computed before the file is written (atomically).

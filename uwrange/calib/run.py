@@ -11,7 +11,7 @@ import dataclasses
 import os
 from pathlib import Path
 
-from uwrange.calib.board import BoardSpec
+from uwrange.calib.board import DEFAULT_CORNER_REFINE, BoardSpec
 from uwrange.calib.file import write_calibration
 from uwrange.calib.report import write_report
 from uwrange.calib.zhang import (
@@ -37,7 +37,8 @@ def run_calibration(folder: str | os.PathLike, board: BoardSpec, *,
                     report_dir: str | os.PathLike | None = None,
                     progress: ProgressFn | None = None, workers: int = 1,
                     through_port_glass_m: float | None = None,
-                    glass_index: float = 1.52, corner_refine: str = "none") -> CalibrationResult:
+                    glass_index: float = 1.52,
+                    corner_refine: str = DEFAULT_CORNER_REFINE) -> CalibrationResult:
     """Calibrate a stereo rig from a folder and write the calibration file (and report).
 
     Everything is computed before anything is written; the file is written atomically, so a

@@ -30,6 +30,7 @@ import numpy as np
 
 from uwrange.calib.board import (
     CORNER_REFINEMENTS,
+    DEFAULT_CORNER_REFINE,
     BoardSpec,
     Coverage,
     align_corner_order,
@@ -302,7 +303,7 @@ def _read_pair(pair: ImagePair) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-def _detect_pair(pair: ImagePair, board: BoardSpec, refine: str = "none"):
+def _detect_pair(pair: ImagePair, board: BoardSpec, refine: str = DEFAULT_CORNER_REFINE):
     left, right = _read_pair(pair)
     return left, right, detect_corners(left, board.pattern_size, refine=refine), detect_corners(
         right, board.pattern_size, refine=refine)
@@ -310,7 +311,7 @@ def _detect_pair(pair: ImagePair, board: BoardSpec, refine: str = "none"):
 
 def detect_views(pairs: list[ImagePair], board: BoardSpec, *,
                  progress: ProgressFn | None = None, workers: int = 1,
-                 refine: str = "none") -> StereoViews:
+                 refine: str = DEFAULT_CORNER_REFINE) -> StereoViews:
     """Detect the board in both images of every pair and check view quality.
 
     Parameters

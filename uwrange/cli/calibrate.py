@@ -10,7 +10,13 @@ import os
 
 import click
 
-from uwrange.calib.board import CORNER_REFINEMENTS, BoardSpec, parse_corners, parse_length
+from uwrange.calib.board import (
+    CORNER_REFINEMENTS,
+    DEFAULT_CORNER_REFINE,
+    BoardSpec,
+    parse_corners,
+    parse_length,
+)
 from uwrange.calib.file import DEFAULT_CALIBRATION_FILE, read_calibration
 from uwrange.calib.report import format_summary
 from uwrange.calib.run import run_calibration
@@ -137,10 +143,10 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="--refractive: leave every N-th water view out of the adjustment and report "
                    "how its corners reproject (0: none).")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
-@click.option("--corner-refine", type=click.Choice(CORNER_REFINEMENTS), default="none",
-              show_default=True,
-              help="Chessboard corners as detected, or refined by a saddle-point fit (half "
-                   "the corner error on rendered boards; docs/calibration.md).")
+@click.option("--corner-refine", type=click.Choice(CORNER_REFINEMENTS), default=None,
+              help="Chessboard corners as detected (none), or refined by a saddle-point fit "
+                   "(saddle: half the corner error on rendered and real boards; "
+                   f"docs/calibration.md) [default: {DEFAULT_CORNER_REFINE}].")
 @json_option("Print the JSON summary on stdout.")
 def calibrate(sources, offset_frames, every, max_views, corners, square, board, medium, left_glob, right_glob, side_by_side, frame_glob,
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
@@ -159,13 +165,14 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
       uwrange calibrate left.mp4 right.mp4 --offset 12.4 --corners 10x7 --square 22mm
     """
     board = _board(corners, square, board)
-    if corner_refine != "none" and (len(sources) == 2 or board.__class__ is not BoardSpec):
+    if corner_refine is not None and (len(sources) == 2 or board.__class__ is not BoardSpec):
         from uwrange.errors import InputError
 
         raise InputError(f"expected a folder of chessboard pairs with --corner-refine "
                          f"{corner_refine}, got "
                          + ("two videos" if len(sources) == 2 else "a ChArUco --board")
-                         + ": it refines whole-chessboard detections only")
+                         + ": it applies to whole-chessboard detections in a folder only")
+    corner_refine = corner_refine or DEFAULT_CORNER_REFINE
     if len(sources) == 2:
         _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
                           distortion, None if no_prune else prune_k, min_views, water_index,
