@@ -55,6 +55,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from uwrange.calib.board import DEFAULT_CORNER_REFINE
 from uwrange.calib.covariance import fixed_lens_covariance, two_stage_covariance
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
@@ -1132,7 +1133,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                workers: int = 1, housing: HousingPriors | None = None,
                                air_lens_sd: dict | None = None, held_out_every: int = 0,
                                prune_air_outliers: bool = True,
-                               air_extrinsics_sd: dict | None = None
+                               air_extrinsics_sd: dict | None = None,
+                               corner_refine: str = DEFAULT_CORNER_REFINE
                                ) -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
@@ -1154,6 +1156,9 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     water_index, glass_thickness_m, glass_index, estimate_tilt, housing, air_lens_sd
     held_out_every, prune_air_outliers, air_extrinsics_sd
         See :func:`calibrate_refractive`.
+    corner_refine : str, optional
+        ``"none"`` or ``"saddle"``, for the water and the air views
+        (:func:`~uwrange.calib.board.detect_corners`).
 
     Returns
     -------
@@ -1163,12 +1168,12 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     air = None if air_calib is None else read_calibration(air_calib)
     pairs = find_image_pairs(folder, left_glob=left_glob, right_glob=right_glob,
                              side_by_side=side_by_side, frame_glob=frame_glob)
-    views = detect_views(pairs, board, progress=progress, workers=workers)
+    views = detect_views(pairs, board, progress=progress, workers=workers, refine=corner_refine)
     dry = None
     if air_views is not None:
         dry = detect_views(find_image_pairs(air_views, left_glob=left_glob, right_glob=right_glob,
                                             side_by_side=side_by_side, frame_glob=frame_glob),
-                           board, progress=progress, workers=workers)
+                           board, progress=progress, workers=workers, refine=corner_refine)
     result = calibrate_refractive(
         views, air=air, air_views=dry, air_views_bare=air_views_bare, water_index=water_index,
         glass_thickness_m=glass_thickness_m,
