@@ -91,7 +91,8 @@ def test_detect_views_refuses_an_unknown_refinement(tmp_path):
 def test_detect_views_refines_both_images_of_every_pair(tmp_path):
     pairs = find_image_pairs(_pairs(tmp_path / "d", 2))
     board = BoardSpec(7, 5, 0.02)
-    plain, refined = detect_views(pairs, board), detect_views(pairs, board, refine="saddle")
+    plain = detect_views(pairs, board, refine="none")
+    refined = detect_views(pairs, board, refine="saddle")
     for pair, lp, rp, lr, rr in zip(pairs, plain.left_px, plain.right_px, refined.left_px,
                                     refined.right_px):
         left = cv2.imread(str(pair.left_path), cv2.IMREAD_GRAYSCALE)
@@ -115,14 +116,9 @@ def test_calibrate_real_chessboards_with_saddle_corners(tmp_path):
     assert summary["rms_px"]["stereo"] < 0.2
 
 
-@pytest.mark.parametrize("extra, what", [
-    (["--board", "charuco:7x5,square=40mm,marker=30mm,dict=DICT_4X4_50"], "a ChArUco --board"),
-    (["--corners", "7x5", "--square", "20mm"], "two videos"),
-])
-def test_saddle_refinement_is_refused_where_it_does_not_apply(tmp_path, extra, what):
+def test_saddle_refinement_is_refused_for_a_charuco_board(tmp_path):
     sources = [str(_pairs(tmp_path / "d", 1))]
-    if what == "two videos":
-        sources = [str(tmp_path / "l.mp4"), str(tmp_path / "r.mp4")]
+    extra = ["--board", "charuco:7x5,square=40mm,marker=30mm,dict=DICT_4X4_50"]
     r, files = _run(["calibrate", *sources, *extra, "--corner-refine", "saddle"], tmp_path)
-    _assert_clean_error(r, files, f"expected a folder of chessboard pairs with --corner-refine "
-                                  f"saddle, got {what}")
+    _assert_clean_error(r, files, "expected a chessboard (--corners/--square) with "
+                                  "--corner-refine saddle, got a ChArUco --board")

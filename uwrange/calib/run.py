@@ -108,8 +108,11 @@ def run_video_calibration(left_video: str | os.PathLike, right_video: str | os.P
                           prune_k: float | None = DEFAULT_PRUNE_K,
                           min_views: int = DEFAULT_MIN_VIEWS, water_index: float | None = None,
                           report_dir: str | os.PathLike | None = None,
-                          progress: ProgressFn | None = None):
+                          progress: ProgressFn | None = None,
+                          corner_refine: str = DEFAULT_CORNER_REFINE):
     """Calibrate from two videos of a waved board (:mod:`uwrange.calib.video`) and write the file.
+
+    ``corner_refine``: the chessboard corners' refinement (``board.CORNER_REFINEMENTS``).
 
     Returns
     -------
@@ -125,7 +128,8 @@ def run_video_calibration(left_video: str | os.PathLike, right_video: str | os.P
 
     views, selection = views_from_videos(left_video, right_video, board,
                                          offset_frames=offset_frames, every=every,
-                                         max_views=max_views, progress=progress)
+                                         max_views=max_views, progress=progress,
+                                         corner_refine=corner_refine)
     result = calibrate_views(views, distortion_model=distortion_model, prune_k=prune_k,
                              min_views=min_views, medium=medium, water_index=water_index,
                              source=f"uwrange calibrate {Path(left_video).name} "

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uwrange.calib.board import (
+    DEFAULT_CORNER_REFINE,
     BoardSpec,
     align_corner_order,
     board_area_fraction,
@@ -101,12 +102,14 @@ def _pairs(left: str, right: str, offset: int, every: int):
             yield i, to_gray(fl), to_gray(fr)
 
 
-def _detect(board: BoardSpec, left: np.ndarray, right: np.ndarray):
-    """``(left px, right px, ids or None)`` of the board in both frames, or None."""
+def _detect(board: BoardSpec, left: np.ndarray, right: np.ndarray, refine: str):
+    """``(left px, right px, ids or None)`` of the board in both frames, or None (a
+    chessboard's corners refined by ``refine``)."""
     if isinstance(board, CharucoSpec):
         common = common_corners(board, detect_charuco(left, board), detect_charuco(right, board))
         return None if isinstance(common, str) else (common[1], common[2], common[0])
-    dl, dr = detect_corners(left, board.pattern_size), detect_corners(right, board.pattern_size)
+    dl = detect_corners(left, board.pattern_size, refine=refine)
+    dr = detect_corners(right, board.pattern_size, refine=refine)
     if not (dl.found and dr.found):
         return None
     return dl.corners_px, align_corner_order(dl.corners_px, dr.corners_px), None
@@ -139,7 +142,8 @@ def _descriptor(board: BoardSpec, full: np.ndarray, size: tuple[int, int]) -> np
 def views_from_videos(left: str | os.PathLike, right: str | os.PathLike, board: BoardSpec, *,
                       offset_frames: float = 0.0, every: int = 1,
                       max_views: int = DEFAULT_MAX_VIEWS, redundant_px: float | None = None,
-                      progress=None) -> tuple[StereoViews, VideoSelection]:
+                      progress=None, corner_refine: str = DEFAULT_CORNER_REFINE
+                      ) -> tuple[StereoViews, VideoSelection]:
     """The calibration views of two videos (module docstring).
 
     Parameters
@@ -158,6 +162,9 @@ def views_from_videos(left: str | os.PathLike, right: str | os.PathLike, board: 
         diagonal.
     progress : callable, optional
         ``progress(done, total)`` per frame pair.
+    corner_refine : str, optional
+        A chessboard's corner refinement (``board.CORNER_REFINEMENTS``; ChArUco corners are
+        OpenCV's own).
 
     Returns
     -------
@@ -185,7 +192,7 @@ def views_from_videos(left: str | os.PathLike, right: str | os.PathLike, board: 
     total = None if n_l is None else max(0, (n_l - max(0, -offset)) // every)
     for i, fl, fr in _pairs(os.fspath(left), os.fspath(right), offset, every):
         read += 1
-        det = _detect(board, fl, fr)
+        det = _detect(board, fl, fr, corner_refine)
         if det is not None:
             pl, pr, ids = det
             found.append((i, pl, pr, ids, min(sharpness(fl, pl), sharpness(fr, pr))))

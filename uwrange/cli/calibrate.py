@@ -165,18 +165,17 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
       uwrange calibrate left.mp4 right.mp4 --offset 12.4 --corners 10x7 --square 22mm
     """
     board = _board(corners, square, board)
-    if corner_refine is not None and (len(sources) == 2 or board.__class__ is not BoardSpec):
+    if corner_refine is not None and board.__class__ is not BoardSpec:
         from uwrange.errors import InputError
 
-        raise InputError(f"expected a folder of chessboard pairs with --corner-refine "
-                         f"{corner_refine}, got "
-                         + ("two videos" if len(sources) == 2 else "a ChArUco --board")
-                         + ": it applies to whole-chessboard detections in a folder only")
+        raise InputError(f"expected a chessboard (--corners/--square) with --corner-refine "
+                         f"{corner_refine}, got a ChArUco --board: its corners are OpenCV's "
+                         "own interpolation")
     corner_refine = corner_refine or DEFAULT_CORNER_REFINE
     if len(sources) == 2:
         _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
                           distortion, None if no_prune else prune_k, min_views, water_index,
-                          report_dir, as_json)
+                          report_dir, as_json, corner_refine)
         return
     if len(sources) != 1:
         raise click.UsageError(f"expected a FOLDER or LEFT_VIDEO RIGHT_VIDEO, got "
@@ -215,7 +214,8 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
 
 
 def _calibrate_videos(sources, offset_frames, every, max_views, board, medium, output,
-                      distortion, prune_k, min_views, water_index, report_dir, as_json):
+                      distortion, prune_k, min_views, water_index, report_dir, as_json,
+                      corner_refine):
     from uwrange.calib.run import run_video_calibration
     from uwrange.io.sources import source_kind
 
@@ -229,7 +229,7 @@ def _calibrate_videos(sources, offset_frames, every, max_views, board, medium, o
             left, right, board, output=output, offset_frames=offset_frames, every=every,
             max_views=max_views, medium=medium, distortion_model=distortion, prune_k=prune_k,
             min_views=min_views, water_index=water_index, report_dir=report_dir,
-            progress=progress)
+            progress=progress, corner_refine=corner_refine)
     if as_json:
         echo_json({**result.summary(output), "video": selection.as_dict()}, indent=2)
     else:
