@@ -49,11 +49,12 @@ _LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 #: What :func:`detect_corners` may do to the detector's corners: keep them, or refine each by
 #: a saddle-point fit (:func:`refine_corners_saddle`).
 CORNER_REFINEMENTS = ("none", "saddle")
-#: The refinement used unless another is asked for: the saddle fit, which halves the corner
-#: error on rendered and real boards and is unbiased on tilted ones, where the SB detector's
-#: corners lean towards the larger squares (docs/refractive-calibration.md, "The common lens
-#: error is the corner detector's"; docs/calibration.md).
-DEFAULT_CORNER_REFINE = "saddle"
+#: The refinement used unless another is asked for: the detector's corners. The saddle fit
+#: halves the corner error on rendered and real boards and puts every rendered rig's joint
+#: refractive route within 1 mm, but it makes the bundled rig's air route (a set shot through
+#: the ports) and its `--air-calib` refractive route worse at 0.3-0.55 m (measured:
+#: docs/refractive-calibration.md, "The common lens error is the corner detector's").
+DEFAULT_CORNER_REFINE = "none"
 #: Gaussian pre-blur of the saddle-point fit, px (measured: 1.0 and 1.5 px equal within
 #: 0.005 px RMS on the rendered rigs; docs/refractive-calibration.md).
 SADDLE_BLUR_PX = 1.5
