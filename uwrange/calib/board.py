@@ -49,22 +49,18 @@ _LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 #: What :func:`detect_corners` may do to the detector's corners: keep them, or refine each by
 #: a saddle-point fit (:func:`refine_corners_saddle`).
 CORNER_REFINEMENTS = ("none", "saddle")
-#: The refinement used unless another is asked for: the detector's corners. The saddle fit
-#: halves the corner error on rendered and real boards and puts every rendered rig's joint
-#: refractive route within 1 mm, but it makes the bundled rig's air route (a set shot through
-#: the ports) and its `--air-calib` refractive route worse at 0.3-0.55 m (measured:
-#: docs/refractive-calibration.md, "The common lens error is the corner detector's").
+#: The refinement used unless another is asked for: the detector's corners (why the saddle
+#: fit is not the default, and every constant below: docs/refractive-calibration.md, "The
+#: common lens error is the corner detector's").
 DEFAULT_CORNER_REFINE = "none"
-#: Gaussian pre-blur of the saddle-point fit, px (measured: 1.0 and 1.5 px equal within
-#: 0.005 px RMS on the rendered rigs; docs/refractive-calibration.md).
+#: Gaussian pre-blur of the saddle-point fit, px.
 SADDLE_BLUR_PX = 1.5
 #: Half-size of its window as a fraction of the corner spacing, px limits: the window stays
 #: inside the four squares that meet at the corner.
 SADDLE_WINDOW_FRACTION = 0.3
 SADDLE_WINDOW_PX = (3, 8)
-#: Smallest saddle curvature ``sqrt(-det H)`` accepted, grey levels per px^2: a board corner
-#: of 24 px squares and full contrast gives about 10, one of a fifth of that contrast 2; a flat
-#: or noise-only patch far less.
+#: Smallest saddle curvature ``sqrt(-det H)`` accepted, grey levels per px^2: far below a
+#: board corner's, far above a flat or noise-only patch's.
 SADDLE_MIN_CURVATURE = 0.1
 
 

@@ -20,9 +20,9 @@ def remap(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
           interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """``cv2.remap`` (constant border), with a 3-channel image remapped as 4 channels.
 
-    OpenCV's remap has vectorised paths for 1- and 4-channel images but not for 3-channel ones:
-    a 640 x 480 BGR image took 4.9 ms, the same as BGRA 1.05 ms, the result identical channel
-    by channel (docs/costs.md §5). The alpha channel added and dropped costs 0.1 ms there.
+    OpenCV's remap has vectorised paths for 1- and 4-channel images but not for 3-channel ones,
+    and remaps each channel alike, so the result is identical channel by channel and faster
+    (measured in docs/costs.md §5).
     """
     if image.ndim == 3 and image.shape[2] == 3:
         out = cv2.remap(cv2.cvtColor(image, cv2.COLOR_BGR2BGRA), map_x, map_y, interpolation)

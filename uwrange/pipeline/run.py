@@ -550,11 +550,12 @@ class Pipeline:
         x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
         s = max(1, math.ceil(math.sqrt(int(np.count_nonzero(mask[y:y + bh, x:x + bw]))
                                        / TARGET_LENGTH_SAMPLES)))
-        x0, y0 = max(0, (x - s) // s * s), max(0, (y - s) // s * s)
+        x0, y0 = x // s * s, y // s * s  # the grid of multiples of s
         rows, cols = np.nonzero(mask[y0:y + bh:s, x0:x + bw:s])
-        u, v = (x0 + s * cols).astype(np.float64), (y0 + s * rows).astype(np.float64)
-        disparity = match.disparity_px[v.astype(np.intp), u.astype(np.intp)].astype(np.float64)
-        points = points_of_pixels(u, v, disparity, self.geometry)
+        iu, iv = x0 + s * cols, y0 + s * rows
+        u, v = iu.astype(np.float64), iv.astype(np.float64)
+        points = points_of_pixels(u, v, match.disparity_px[iv, iu].astype(np.float64),
+                                  self.geometry)
         finite = np.all(np.isfinite(points), axis=1)
         touches = x == 0 or y == 0 or x + bw == w or y + bh == h
         try:
