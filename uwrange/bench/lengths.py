@@ -226,10 +226,15 @@ def summarise_lengths(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def lengths_calibrations(root: Path, work_dir: Path, *, progress: Progress | None = None
                          ) -> dict[str, StereoCalibration]:
-    """The in-water Zhang calibration of ``root/water`` and the refractive one (``raytrace``,
-    lens from ``root/air``, glass thickness from the set's truth), as a user makes them;
-    calibration files already in ``work_dir`` (``water.yaml``, ``air.yaml``: the paper
-    section's) are reused."""
+    """The in-water Zhang calibration of ``root/water`` and the refractive one (``raytrace``),
+    as a user makes them.
+
+    The refractive one holds the bare lenses of ``root/air``: that set is shot through the
+    ports, so its plate is taken out first (``calibrate --through-port``,
+    :func:`uwrange.calib.through_port.remove_port_plate`) and the glass is not counted twice
+    (docs/calibration.md). Glass thickness and index from the set's truth. Calibration files
+    already in ``work_dir`` (``water.yaml``, ``air_bare.yaml``) are reused.
+    """
     from uwrange.calib.board import BoardSpec
     from uwrange.calib.file import read_calibration
     from uwrange.calib.refractive import run_refractive_calibration
@@ -238,19 +243,22 @@ def lengths_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
     board = BoardSpec(10, 7, 0.022)
     truth = read_truth(root / "water", require=("water_index", "rig.port_left"))
     n_w = float(truth["water_index"])
-    files = {m: work_dir / f"{m}.yaml" for m in ("air", "water")}
+    glass = truth["rig"]["port_left"]
+    thickness_m, n_g = float(glass["thickness_m"]), float(glass["glass_index"])
+    files = {"air": work_dir / "air_bare.yaml", "water": work_dir / "water.yaml"}
     for medium, path in files.items():
         if not path.is_file():
             if progress:
                 progress(f"calibrating {root / medium}")
             run_calibration(root / medium, board, output=path, medium=medium,
-                            water_index=n_w if medium == "water" else None, workers=2)
+                            water_index=n_w if medium == "water" else None, workers=2,
+                            through_port_glass_m=thickness_m if medium == "air" else None,
+                            glass_index=n_g)
     refractive = work_dir / "water_refractive.yaml"
     if progress:
         progress(f"refractive calibration of {root / 'water'}")
     run_refractive_calibration(root / "water", board, output=refractive, air_calib=files["air"],
-                               glass_thickness_m=float(truth["rig"]["port_left"]["thickness_m"]),
-                               workers=2)
+                               glass_thickness_m=thickness_m, glass_index=n_g, workers=2)
     return {"in-water calibration": read_calibration(files["water"]),
             "refractive (raytrace)": read_calibration(refractive)}
 

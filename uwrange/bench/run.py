@@ -102,7 +102,10 @@ def run_bench(root: str | Path, *, work_dir: str | Path, options: BenchOptions =
             doc["speed"] = speed(root, calibs["in-water calibration (paper)"], config, options,
                                  progress=progress)
             doc["speed"]["scenes"] = scene_speeds(
-                root, {"water": calibs["in-water calibration (paper)"], "air": calibs["air calibration"],
+                # The air scenes are shot through the ports: the plate's shift belongs in their
+                # calibration (docs/optics.md §1.4), as in Table 3's "+ port shift" column.
+                root, {"water": calibs["in-water calibration (paper)"],
+                       "air": calibs["air calibration + port shift"],
                        "refractive": refractive_calibration(root, work, progress=progress)},
                 config, options.repeats, progress=progress)
         if "stream" in options.sections:

@@ -49,10 +49,12 @@ _LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 #: What :func:`detect_corners` may do to the detector's corners: keep them, or refine each by
 #: a saddle-point fit (:func:`refine_corners_saddle`).
 CORNER_REFINEMENTS = ("none", "saddle")
-#: The refinement used unless another is asked for: the detector's corners (why the saddle
-#: fit is not the default, and every constant below: docs/refractive-calibration.md, "The
-#: common lens error is the corner detector's").
-DEFAULT_CORNER_REFINE = "none"
+#: The refinement used unless another is asked for: the saddle fit. It halves the corner error
+#: on rendered and real boards and is unbiased on tilted ones, where the SB detector's corners
+#: lean towards the larger squares; every route whose model fits its views reads closer to
+#: the truth with it (docs/refractive-calibration.md, "The common lens error is the corner
+#: detector's", and "Default again").
+DEFAULT_CORNER_REFINE = "saddle"
 #: Gaussian pre-blur of the saddle-point fit, px.
 SADDLE_BLUR_PX = 1.5
 #: Half-size of its window as a fraction of the corner spacing, px limits: the window stays
