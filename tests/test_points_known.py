@@ -82,22 +82,32 @@ def test_points_and_lengths_on_the_bundled_scenes(calibrations, name, point_tol,
 
 
 @pytest.mark.slow  # shares the calibrations of the test above
-def test_the_refractive_calibrations_covariance_is_propagated_into_a_length(calibrations):
-    """A 0.88 m length at 2 m with exact pixels (click noise 0): its interval is then the
-    calibration's alone (the raytrace error model: no scale term, the offset cancels in a
-    length). 400 calibrations drawn from the adjustment's covariance (seeded) and the same
-    raw pixels triangulated with each: measured, the lengths spread 0.43 mm for a
-    propagated sigma of 0.45 mm (0.97); the test allows 15 %."""
+def test_the_refractive_calibrations_covariance_is_propagated_into_a_length(calibrations,
+                                                                            monkeypatch):
+    """A 0.88 m length at 2 m with exact pixels (click noise 0) and no per-end disparity term
+    (``RAYTRACE_OWN_PER_RMS`` 0): its interval is then the calibration's alone (the raytrace
+    error model: no scale term, the offset cancels in a length). 400 calibrations drawn from
+    the adjustment's covariance (seeded) and the same raw pixels triangulated with each:
+    measured, the lengths spread 0.43 mm for a propagated sigma of 0.45 mm (0.97); the test
+    allows 15 %. The per-end term then adds a variance that grows as its constant squared."""
     from uwrange.calib.propagation import _points, _values
+    import uwrange.points.precision as precision
 
     s = _scene("water_2.00")
     prep = calibrations["raytrace"]
     c = prep.calibration
     i, j = 0, 1
-    m = measure_length(s["left"], s["right"], c, s["uv"][i], s["uv"][j],
-                       from_right_uv=s["right_uv"][i], to_right_uv=s["right_uv"][j],
-                       click_noise_px=0.0, prepared=prep)
-    sigma = m.length_uncertainty_m / 1.959964
+
+    def sigma_with(own_per_rms):
+        monkeypatch.setattr(precision, "RAYTRACE_OWN_PER_RMS", own_per_rms)
+        m = measure_length(s["left"], s["right"], c, s["uv"][i], s["uv"][j],
+                           from_right_uv=s["right_uv"][i], to_right_uv=s["right_uv"][j],
+                           click_noise_px=0.0, prepared=prep)
+        return m.length_uncertainty_m / 1.959964
+
+    v0, v1, v2 = (sigma_with(k) ** 2 for k in (0.0, 0.3, 0.6))
+    assert v1 > v0 and (v2 - v0) == pytest.approx(4.0 * (v1 - v0), rel=1e-6)
+    sigma = v0 ** 0.5
     assert sigma > 0
     base = _values(c)
     draws = np.random.default_rng(2).multivariate_normal(

@@ -18,7 +18,7 @@ from uwrange.calib.rectification import build_rectification, rectify_points
 from uwrange.calib.refractive import calibrate_refractive, format_refractive_summary
 from uwrange.calib.zhang import StereoViews, detect_views, find_image_pairs
 from uwrange.cli import main
-from uwrange.errors import CalibrationFileError, InputError
+from uwrange.errors import CalibrationError, CalibrationFileError, InputError
 from uwrange.optics.camera import normalised_to_rays
 from uwrange.optics.refraction import (
     FlatPort,
@@ -105,6 +105,24 @@ def test_noisy_corners_std_matches_the_actual_error():
     for side in ("left", "right"):
         d, sd = est[f"d_{side}"]
         assert abs(d - 0.005) < 3 * sd and 2e-4 < sd < 1.5e-3, msg
+
+
+def test_a_free_glass_thickness_the_views_do_not_determine_is_refused_and_the_fix_works():
+    """0.1 px of corner noise, the glass thickness neither given nor a prior: the adjustment
+    stays inside the physical range but with t +- 31-35 mm (1 sd, over THICKNESS_SD_REFUSE_M),
+    so it is refused, naming the input; given it (the message's fix), the ports come out
+    within 3 sd of the truth."""
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    views = exact_views(BOARD, truth, 0.1, seed=5)
+    with pytest.raises(CalibrationError, match="expected the views to determine the glass "
+                       "thickness, got t_left .* give the thickness from the housing's "
+                       "datasheet \\(--glass-thickness 8mm"):
+        calibrate_refractive(views, air=air)
+    est = calibrate_refractive(views, air=air, glass_thickness_m=0.008).estimates
+    for side in ("left", "right"):
+        d, sd = est[f"d_{side}"]
+        assert abs(d - 0.005) < 3 * sd
 
 
 @pytest.mark.slow

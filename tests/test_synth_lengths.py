@@ -131,6 +131,22 @@ def test_cli_renders_a_small_set(tmp_path):
     assert truth["scene"]["spec"]["seed"] == 5
 
 
+def test_cli_supersample_renders_the_same_scene_finer(tmp_path):
+    """--supersample 4 renders the same objects (same truth) with 16 rays a pixel: the images
+    differ only where a pixel holds an edge (the coverage is sampled finer)."""
+    common = ["--distance", "1", "--angle", "0", "--kind", "bar", "--width", "160",
+              "--height", "120", "--seed", "5"]
+    for n in ("2", "4"):
+        res = CliRunner().invoke(main, ["synth", "lengths", str(tmp_path / n), *common,
+                                        "--supersample", n])
+        assert res.exit_code == 0, res.output
+    a, b = (json.loads((tmp_path / n / "bar_1.00" / "truth.json").read_text()) for n in "24")
+    assert a["lengths"] == b["lengths"]
+    la, lb = (cv2.imread(str(tmp_path / n / "bar_1.00" / "left.jpg")).astype(int) for n in "24")
+    changed = np.abs(la - lb).max(axis=2) > 12
+    assert 0 < changed.mean() < 0.2
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--kind", "eel"], "--kind"),
     (["--distance", "1,x"], "--distance"),
@@ -138,6 +154,7 @@ def test_cli_renders_a_small_set(tmp_path):
     (["--distance", "50"], "distance"),
     (["--angle", "10,-5"], "angle"),
     (["--seed", "-3"], "seed"),
+    (["--supersample", "9"], "--supersample"),
 ])
 def test_cli_bad_input_one_line(tmp_path, args, needle):
     res = CliRunner().invoke(main, ["synth", "lengths", str(tmp_path / "out"), "--width", "160",

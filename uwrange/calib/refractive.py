@@ -113,6 +113,12 @@ CORRELATION_WARN = 0.95
 #: Stated sd of a port distance above which the calibration warns that d is not determined
 #: to 1 mm at 2 sd (the ranging can still hold: docs/refractive-calibration.md).
 PORT_SD_WARN_M = 0.0005
+#: Stated sd of a glass thickness estimated freely (neither given nor a prior) above which
+#: the views did not determine it and the calibration is refused: a quarter of a typical
+#: port's 8 mm. Measured with the saddle-point corners on three rendered rigs, t free: the
+#: solution stayed inside the physical range with t 38 +- 15 mm (true 8) and d 4 mm off,
+#: ranging +0.45 % at 0.3 m (docs/refractive-calibration.md, "Default again").
+THICKNESS_SD_REFUSE_M = 0.002
 
 
 def _physical(name: str, value: float) -> str:
@@ -686,6 +692,17 @@ def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_
             + "; ".join(fixes))
 
 
+def _thickness_refusal(loose: dict, estimates: dict) -> str:
+    """The message of a freely estimated glass thickness the views did not determine."""
+    got = ", ".join(f"t_{side} {_physical('t_', v)} +- {_physical('t_', sd)}"
+                    for side, (v, sd) in loose.items())
+    d = ", ".join(f"d_{side} {_physical('d_', estimates[f'd_{side}'][0])} +- "
+                  f"{_physical('d_', estimates[f'd_{side}'][1] or 0.0)}" for side in _SIDES)
+    return (f"expected the views to determine the glass thickness, got {got} (1 sd; with it "
+            f"{d}): d and t are told apart only by the caustic; give the thickness from the "
+            "housing's datasheet (--glass-thickness 8mm, or 8mm+-0.5mm)")
+
+
 def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = None,
                          air_views: StereoViews | None = None, air_views_bare: bool = False,
                          water_index: float | None = None, glass_thickness_m: float | None = None,
@@ -921,6 +938,11 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                                         air_views_bare=air_views_bare, housing=housing,
                                         glass_thickness_m=glass_thickness_m,
                                         water_index=water_index))
+    if glass_thickness_m is None and housing.glass_thickness is None:
+        loose_t = {side: estimates[f"t_{side}"] for side in _SIDES
+                   if (estimates[f"t_{side}"][1] or 0.0) > THICKNESS_SD_REFUSE_M}
+        if loose_t:
+            raise CalibrationError(_thickness_refusal(loose_t, estimates))
     if not lenses_free:
         # The fixed lenses' own error, where the air file states it, goes into the file with
         # what the adjustment's parameters do to absorb it.

@@ -254,8 +254,12 @@ def _kinds(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str,
               default="clear", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of lengths, rolls and positions (another seed: a held-out set).")
+@click.option("--supersample", type=click.IntRange(1, 8), default=2, show_default=True,
+              help="Rays per pixel axis (2: 4 rays a pixel). An edge parallel to the pixel "
+                   "columns moves in steps of 1/N px, which pulls a found end by up to "
+                   "1/(2N) px per image (docs/lengths-accuracy.md); 4 takes 4x as long.")
 @_with_size_options
-def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, width, height,
+def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, supersample, width, height,
                 water_index, rig_path) -> None:
     """Render scenes of objects of known length (pairs + truth.json with the end points).
 
@@ -273,7 +277,8 @@ def lengths_cmd(out_dir, distances_m, angles_deg, kinds, water, seed, width, hei
     rig = _rig("water", water_index, width, height, rig_file=rig_file)
     with click.progressbar(length=len(specs), label="rendering length scenes",
                            file=click.get_text_stream("stderr")) as bar:
-        write_length_set(out_dir, rig, specs, progress=lambda _label: bar.update(1))
+        write_length_set(out_dir, rig, specs, supersample=supersample,
+                         progress=lambda _label: bar.update(1))
     click.echo(f"wrote {len(specs)} length scenes to {out_dir}")
 
 

@@ -28,8 +28,9 @@ A point :math:`X = F(\\mathbf{p}_l, \\mathbf{p}_r)` of its two rectified pixels
   of thumb is then dropped (the covariance stands for it), the model's offset stays, and so
   does the bias of a pinhole model (``none``, ``watercal``): its rectification residual
   stands for the refraction it cannot represent, which no parameter covariance holds
-  (measured: docs/lengths-accuracy.md). For ``raytrace`` the bias is dropped as well
-  (:func:`has_covariance`).
+  (measured: docs/lengths-accuracy.md). For ``raytrace`` the common bias is dropped and
+  each end keeps a disparity error of its own, :data:`RAYTRACE_OWN_PER_RMS` times the
+  file's stereo RMS (:func:`has_covariance`).
 * A pinhole calibrated in water (``watercal``, with its covariance) splits that residual
   :math:`r` (the stereo RMS) in two: the refraction it cannot represent changes across the
   image, so the two ends of a length see disparity errors that are partly common,
@@ -82,9 +83,16 @@ UNCERTAINTY_FROM_ERROR_MODEL = "error model (no covariance in the calibration fi
 #: An in-water pinhole's disparity error common to the two ends of a length, and each end's
 #: own, in units of the file's stereo RMS (the residual at the boards' distances, which
 #: measures how far the pinhole is from the port's refraction). Maximum-likelihood fit to
-#: the errors of rendered lengths with both ends given (docs/lengths-accuracy.md).
-WATERCAL_COMMON_PER_RMS = 0.17
-WATERCAL_OWN_PER_RMS = 0.38
+#: the errors of rendered lengths with both ends given, calibrated with the default
+#: (saddle-point) corners (docs/lengths-accuracy.md; a file made with the detector's corners
+#: has twice the RMS and gets intervals about 1.5x wider than it needs).
+WATERCAL_COMMON_PER_RMS = 0.18
+WATERCAL_OWN_PER_RMS = 0.68
+#: The same two parts for a refractive (``raytrace``) file, in units of its stereo RMS: what
+#: its adjustment's covariance does not hold (the corners' own systematic error, which no
+#: view-to-view scatter shows). The same fit.
+RAYTRACE_COMMON_PER_RMS = 0.0
+RAYTRACE_OWN_PER_RMS = 0.30
 
 #: Step of the numerical Jacobians, px (the triangulation is smooth at this scale).
 _STEP_PX = 0.05
@@ -195,7 +203,9 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
         # cannot represent (docs/lengths-accuracy.md).
         scale_rel = 0.0
         if calib.refraction_model == "raytrace":
-            bias_px = 0.0
+            rms_px = float(calib.rms_px.get("stereo", 0.0) or 0.0)
+            own_px = RAYTRACE_OWN_PER_RMS * rms_px
+            bias_px = RAYTRACE_COMMON_PER_RMS * rms_px
         elif calib.refraction_model == "watercal":
             own_px = WATERCAL_OWN_PER_RMS * bias_px
             bias_px = WATERCAL_COMMON_PER_RMS * bias_px

@@ -349,7 +349,8 @@ def write_length_scene(out_dir: str | Path, rig: StereoRig, spec: LengthSceneSpe
 
 
 def write_length_set(root: str | Path, rig: StereoRig, specs: list[LengthSceneSpec] | None = None,
-                     *, seed: int = 0, progress: Progress | None = None) -> Path:
+                     *, seed: int = 0, supersample: int = 2, progress: Progress | None = None
+                     ) -> Path:
     """Render length scenes into ``root/<kind>_<distance>/``, the set whole or not at all.
 
     Parameters
@@ -363,6 +364,8 @@ def write_length_set(root: str | Path, rig: StereoRig, specs: list[LengthSceneSp
         0.5-5 m, bars and fish, six angles 0-60 degrees).
     seed : int, optional
         Seed of the default set.
+    supersample : int, optional
+        Rays per pixel axis (:func:`uwrange.synth.render.render_stereo`).
     progress : callable, optional
         Called with a label after each scene.
 
@@ -376,7 +379,8 @@ def write_length_set(root: str | Path, rig: StereoRig, specs: list[LengthSceneSp
     # The set appears whole (replacing an older one) or not at all.
     with atomic_folder(root, replace=True) as tmp:
         for spec in specs:
-            write_length_scene(tmp / f"{spec.kind}_{spec.distance_m:.2f}", rig, spec)
+            write_length_scene(tmp / f"{spec.kind}_{spec.distance_m:.2f}", rig, spec,
+                               supersample=supersample)
             if progress:
                 progress(f"{spec.kind} at {spec.distance_m:g} m")
     return root
