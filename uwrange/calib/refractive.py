@@ -114,10 +114,9 @@ CORRELATION_WARN = 0.95
 #: to 1 mm at 2 sd (the ranging can still hold: docs/refractive-calibration.md).
 PORT_SD_WARN_M = 0.0005
 #: Stated sd of a glass thickness estimated freely (neither given nor a prior) above which
-#: the views did not determine it and the calibration is refused: a quarter of a typical
-#: port's 8 mm. Measured with the saddle-point corners on three rendered rigs, t free: the
-#: solution stayed inside the physical range with t 38 +- 15 mm (true 8) and d 4 mm off,
-#: ranging +0.45 % at 0.3 m (docs/refractive-calibration.md, "Default again").
+#: the views did not determine it and the calibration is refused, even inside the physical
+#: range: a quarter of a typical port's 8 mm (what such solutions look like, measured:
+#: docs/refractive-calibration.md, "Default again").
 THICKNESS_SD_REFUSE_M = 0.002
 
 

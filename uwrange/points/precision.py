@@ -84,8 +84,8 @@ UNCERTAINTY_FROM_ERROR_MODEL = "error model (no covariance in the calibration fi
 #: own, in units of the file's stereo RMS (the residual at the boards' distances, which
 #: measures how far the pinhole is from the port's refraction). Maximum-likelihood fit to
 #: the errors of rendered lengths with both ends given, calibrated with the default
-#: (saddle-point) corners (docs/lengths-accuracy.md; a file made with the detector's corners
-#: has twice the RMS and gets intervals about 1.5x wider than it needs).
+#: (saddle-point) corners (docs/lengths-accuracy.md: a file made with the detector's corners
+#: has a larger RMS and gets wider intervals than it needs).
 WATERCAL_COMMON_PER_RMS = 0.18
 WATERCAL_OWN_PER_RMS = 0.68
 #: The same two parts for a refractive (``raytrace``) file, in units of its stereo RMS: what
