@@ -146,6 +146,21 @@ def test_the_air_extrinsics_as_a_prior_hold_tz_where_the_water_views_alone_do_no
     assert free.estimates["Tz"][1] > 2 * sd, format_refractive_summary(free)
 
 
+def test_a_loose_port_distance_warning_names_holding_the_air_lenses_only_when_they_are_a_prior():
+    """8 noisy water views leave d wider than PORT_SD_WARN_M: the warning names the inputs
+    that narrow it, and --air-lenses exact only where the lenses were a prior (measured on
+    four rendered rigs with the saddle corners: d within 0.2-1.2 mm held, 0.7-2.5 mm as a
+    prior; docs/refractive-calibration.md)."""
+    truth, views = _water(8, 0.1, seed=4)
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    prior = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
+                                 air_lens_sd=DEFAULT_LENS_SD)
+    loose = [w for w in prior.warnings if "port distance is determined only to" in w]
+    assert loose and "--air-lenses exact" in loose[0], prior.warnings
+    held = calibrate_refractive(views, air=air, glass_thickness_m=0.008)
+    assert not any("--air-lenses exact" in w for w in held.warnings), held.warnings
+
+
 def test_priors_refuse_a_thickness_given_twice_and_lens_tolerances_without_every_key():
     _, views = _water(3)
     with pytest.raises(InputError, match="glass thickness once"):

@@ -1013,6 +1013,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             + ("" if housing.port_distance is not None else
                "give the housing's port distance with its tolerance (--port-distance "
                "10mm+-1mm); ")
+            + ("hold the air calibration's lenses (--air-lenses exact) if it was made from "
+               "bare-lens views; " if lens_prior else "")
             + MORE_VIEWS_HINT)
     if rms["stereo"] > 1.0:
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
