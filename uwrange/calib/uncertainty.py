@@ -41,7 +41,7 @@ from uwrange.calib.model import StereoCalibration
 from uwrange.errors import InputError
 
 __all__ = ["DepthErrorModel", "error_model_for", "CONFIDENCE_95_Z", "calibration_budget_m",
-           "BUDGET_DISTANCES_M", "SUBPIXEL_RESIDUAL_PX"]
+           "BUDGET_DISTANCES_M", "SUBPIXEL_RESIDUAL_PX", "stereo_rms_px"]
 
 #: Two-sided 95 % quantile of the normal distribution.
 CONFIDENCE_95_Z = 1.959964
@@ -105,6 +105,13 @@ class DepthErrorModel:
         return CONFIDENCE_95_Z
 
 
+def stereo_rms_px(calibration: StereoCalibration) -> float:
+    """The calibration's stereo reprojection RMS, px; 0 where the file does not know it
+    (missing or NaN, e.g. a foreign file)."""
+    rms = float(calibration.rms_px.get("stereo", 0.0) or 0.0)
+    return rms if rms >= 0 else 0.0
+
+
 def error_model_for(calibration: StereoCalibration, *, subpixel: bool = False) -> DepthErrorModel:
     """The error model of a calibration, from its medium, refraction model and residuals.
 
@@ -119,9 +126,7 @@ def error_model_for(calibration: StereoCalibration, *, subpixel: bool = False) -
     -------
     DepthErrorModel
     """
-    stereo_rms = float(calibration.rms_px.get("stereo", 0.0) or 0.0)
-    if not stereo_rms >= 0:  # NaN: not known (e.g. a foreign file)
-        stereo_rms = 0.0
+    stereo_rms = stereo_rms_px(calibration)
     locking = SUBPIXEL_RESIDUAL_PX if subpixel else _PIXEL_LOCKING_PX
     model = calibration.refraction_model
     if (model == "raytrace" and not calibration.prerectified and calibration.parameter_names

@@ -68,6 +68,7 @@ from uwrange.calib.uncertainty import (
     CONFIDENCE_95_Z,
     SUBPIXEL_RESIDUAL_PX,
     error_model_for,
+    stereo_rms_px,
 )
 from uwrange.points.triangulate import PointTriangulator
 
@@ -203,7 +204,7 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
         # cannot represent (docs/lengths-accuracy.md).
         scale_rel = 0.0
         if calib.refraction_model == "raytrace":
-            rms_px = float(calib.rms_px.get("stereo", 0.0) or 0.0)
+            rms_px = stereo_rms_px(calib)
             own_px = RAYTRACE_OWN_PER_RMS * rms_px
             bias_px = RAYTRACE_COMMON_PER_RMS * rms_px
         elif calib.refraction_model == "watercal":

@@ -499,11 +499,11 @@ def measure_target(
     # from about _STATS_SAMPLES evenly spread pixels: their sampling error is then below 0.1 %
     # of the target's extent, and a large near target costs no more than a small one. A
     # partition per statistic, no (N, 3) sorts.
+    # d + d_o = f B / (Z + Delta): the affine depth of _camera_depth_on_grid, within 1 %.
+    fb, shift = geometry.focal_px * geometry.baseline_m, geometry.centre_shift_m
     hidden = 0
     if valid_px < target_px:
         near, rough, far = np.percentile(z[::max(1, valid_px // _STATS_SAMPLES)], [2, 50, 98])
-        # d + d_o = f B / (Z + Delta) (the affine depth of _camera_depth_on_grid, within 1 %).
-        fb, shift = geometry.focal_px * geometry.baseline_m, geometry.centre_shift_m
         spread_px = fb / (near + shift) - fb / (far + shift)
         hidden = half_occluded_px(in_target, valid, z_box, float(rough), float(spread_px))
     level = median_level(valid_px, hidden)
@@ -513,9 +513,6 @@ def measure_target(
             # |dZ/dd| = Z_v^2 A / (f B) for the affine depth of _camera_depth_on_grid, with
             # Z_v A = Z + r22 Delta; A is within 1 % of 1, which a quantisation width can
             # ignore.
-            fb = geometry.focal_px * geometry.baseline_m
-            shift = geometry.centre_shift_m
-
             def half(zs):
                 return (0.5 * disparity_step_px / fb) * (zs + shift) ** 2
 
