@@ -113,9 +113,18 @@ def test_fixed_air_lenses_with_a_covariance_widen_the_depth_sigma_less_than_alon
     air_cov = dataclasses.replace(air, parameter_names=LENS_PARAMETER_NAMES,
                                   parameter_covariance=np.diag(lens_var))
     views = exact_views(BOARD, truth, 0.1, seed=5)
-    plain = calibrate_refractive(views, air=air, glass_thickness_m=0.008).calibration
-    carried = calibrate_refractive(views, air=air_cov, glass_thickness_m=0.008).calibration
+    plain_result = calibrate_refractive(views, air=air, glass_thickness_m=0.008)
+    carried_result = calibrate_refractive(views, air=air_cov, glass_thickness_m=0.008)
+    plain, carried = plain_result.calibration, carried_result.calibration
     assert carried.parameter_names == plain.parameter_names + LENS_PARAMETER_NAMES
+    # The summary states the sd the file carries: the held lenses' error included.
+    for name in ("d_left", "d_right", "n_w"):
+        i = carried.parameter_names.index(name)
+        sd = carried_result.estimates[name][1]
+        assert sd == pytest.approx(np.sqrt(carried.parameter_covariance[i, i]), rel=1e-9)
+        assert sd > plain_result.estimates[name][1]
+        assert plain_result.estimates[name][1] == pytest.approx(
+            np.sqrt(plain.parameter_covariance[i, i]), rel=1e-9)
     k = len(plain.parameter_names)
     np.testing.assert_allclose(carried.parameter_covariance[k:, k:], np.diag(lens_var))
     raw_l, raw_r = raw_pixels_of_rectified(plain, *_match_at(plain, 1.0))

@@ -127,6 +127,33 @@ def test_the_air_lenses_as_a_prior_absorb_an_air_calibrations_focal_error():
     assert "re-fitted with it as a prior" in " ".join(prior.notes)
 
 
+@pytest.mark.parametrize("option, expected", [([], None),
+                                             (["--air-lenses", "exact"], None),
+                                             (["--air-lenses", "prior"], DEFAULT_LENS_SD)])
+def test_calibrate_holds_the_air_calib_lenses_unless_asked_for_a_prior(tmp_path, monkeypatch,
+                                                                      option, expected):
+    """`calibrate --refractive --air-calib` holds the file's lenses by default (with the
+    saddle corners they put d within 0.2-0.8 mm on three rendered rigs against 0.7-2.6 mm as
+    a prior, docs/refractive-calibration.md); --air-lenses prior re-fits them."""
+    import uwrange.calib.refractive as refractive
+
+    seen = {}
+
+    def record(*args, **kwargs):
+        seen.update(kwargs)
+        raise InputError("recorded")
+
+    monkeypatch.setattr(refractive, "run_refractive_calibration", record)
+    air = tmp_path / "air.yaml"
+    air.write_text("%YAML:1.0\n")
+    result = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--corners", "10x7",
+                                       "--square", "22mm", "--medium", "water", "--refractive",
+                                       "--air-calib", str(air), "--glass-thickness", "8mm",
+                                       *option, "-o", str(tmp_path / "c.yaml")])
+    assert result.exit_code == 2 and "recorded" in result.output, result.output
+    assert seen["air_lens_sd"] == expected
+
+
 def test_the_air_extrinsics_as_a_prior_hold_tz_where_the_water_views_alone_do_not():
     """With the extrinsics free in water, Tz trades with the right port's distance (a port
     moves the camera's virtual centre by about (n_w - 1) d; docs/refractive-calibration.md

@@ -36,32 +36,39 @@ def routes(root: Path, spec: dict, work: Path) -> dict:
     n_g = f"{spec['glass_index']:g}"
     d = f"{spec['port_distance_m'] * 1e3:g}mm"
     bare = work / "bare.yaml"
-    air = ["--air-calib", bare]
+    air = ["--air-calib", bare]                       # its lenses held (the default)
+    air_prior = air + ["--air-lenses", "prior"]        # re-fitted with the file as a prior
     joint = ["--air-views", root / "air_bare", "--air-views-bare"]
     # The housing's datasheet: glass within 0.5 mm and 0.01, the port within 3 mm of the
     # rig's own value ("10 mm port prior": the same 10 +- 3 mm on every rig, wrong but for A).
     datasheet = ["--glass-thickness", t + "+-0.5mm", "--glass-index", n_g + "+-0.01",
                  "--port-distance", d + "+-3mm"]
     return {
-        "air-calib prior, datasheet priors": air + datasheet,
+        "air-calib, datasheet priors": air + datasheet,
+        "air-calib prior, datasheet priors": air_prior + datasheet,
         "joint bare, datasheet priors": joint + datasheet,
         # The joint route drops the air views it finds far worse than the others; this keeps
         # them (the route as it was before that default).
         "joint bare, datasheet priors, keep air outliers": joint + datasheet
         + ["--keep-air-outliers"],
-        "air-calib prior, t free, datasheet d": air + ["--glass-index", n_g,
-                                                       "--port-distance", d + "+-3mm"],
+        "air-calib prior, t free, datasheet d": air_prior + ["--glass-index", n_g,
+                                                             "--port-distance", d + "+-3mm"],
         "air-calib exact, t free": air + ["--air-lenses", "exact", "--glass-index", n_g],
         "air-calib exact, t given": air + ["--air-lenses", "exact", "--glass-thickness", t,
                                            "--glass-index", n_g],
-        "air-calib prior, t free": air + ["--glass-index", n_g],
-        "air-calib prior, t given": air + ["--glass-thickness", t, "--glass-index", n_g],
-        "air-calib prior, 10 mm port prior": air + ["--glass-thickness", t + "+-0.5mm",
-                                                  "--glass-index", n_g + "+-0.01",
-                                                  "--port-distance", "10mm+-3mm"],
-        "air-calib prior, d prior from datasheet": air + ["--glass-thickness", t,
-                                                          "--glass-index", n_g,
-                                                          "--port-distance", d + "+-1mm"],
+        "air-calib, t free, datasheet d": air + ["--glass-index", n_g,
+                                                 "--port-distance", d + "+-3mm"],
+        "air-calib, 10 mm port prior": air + ["--glass-thickness", t + "+-0.5mm",
+                                              "--glass-index", n_g + "+-0.01",
+                                              "--port-distance", "10mm+-3mm"],
+        "air-calib prior, t free": air_prior + ["--glass-index", n_g],
+        "air-calib prior, t given": air_prior + ["--glass-thickness", t, "--glass-index", n_g],
+        "air-calib prior, 10 mm port prior": air_prior + ["--glass-thickness", t + "+-0.5mm",
+                                                          "--glass-index", n_g + "+-0.01",
+                                                          "--port-distance", "10mm+-3mm"],
+        "air-calib prior, d prior from datasheet": air_prior + ["--glass-thickness", t,
+                                                                "--glass-index", n_g,
+                                                                "--port-distance", d + "+-1mm"],
         "joint bare, t free": joint + ["--glass-index", n_g],
         "joint bare, t given": joint + ["--glass-thickness", t, "--glass-index", n_g],
         "joint bare, 10 mm port prior": joint + ["--glass-thickness", t + "+-0.5mm",

@@ -56,7 +56,7 @@ import cv2
 import numpy as np
 
 from uwrange.calib.board import DEFAULT_CORNER_REFINE
-from uwrange.calib.covariance import fixed_lens_covariance, two_stage_covariance
+from uwrange.calib.covariance import LENS_PARAMETER_NAMES, fixed_lens_covariance, two_stage_covariance
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.priors import UNDETERMINED_RATIO, HousingPriors
@@ -937,15 +937,17 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                                         air_views_bare=air_views_bare, housing=housing,
                                         glass_thickness_m=glass_thickness_m,
                                         water_index=water_index))
+    if not lenses_free:
+        # The fixed lenses' own error, where the air file states it, goes into the file with
+        # what the adjustment's parameters do to absorb it, and into every stated sd: the
+        # refusals and warnings below judge the port by what the file will carry.
+        gnames, gcov = _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air)
+        estimates = _stated_sd(estimates, gnames, gcov)
     if glass_thickness_m is None and housing.glass_thickness is None:
         loose_t = {side: estimates[f"t_{side}"] for side in _SIDES
                    if (estimates[f"t_{side}"][1] or 0.0) > THICKNESS_SD_REFUSE_M}
         if loose_t:
             raise CalibrationError(_thickness_refusal(loose_t, estimates))
-    if not lenses_free:
-        # The fixed lenses' own error, where the air file states it, goes into the file with
-        # what the adjustment's parameters do to absorb it.
-        gnames, gcov = _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air)
     notes = _notes(None if air_from_views else air, air_views, water_index, glass_thickness_m,
                    estimate_tilt, estimate_extrinsics, correlations, air_views_bare=air_views_bare,
                    lens_prior=lens_prior, housing=housing)
@@ -1102,6 +1104,21 @@ def _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air):
     return tuple(gnames) + lens, joint[np.ix_(keep, keep)]
 
 
+def _stated_sd(estimates: dict, names: tuple[str, ...], cov: np.ndarray) -> dict:
+    """``estimates`` with the sd of every estimated parameter in ``names`` from ``cov``.
+
+    With the lenses held, ``cov`` is the two-stage covariance (:func:`_with_lens_covariance`):
+    the adjustment's own sd plus what the air file's lens error moves the parameter by. Held
+    parameters keep ``None``.
+    """
+    out = dict(estimates)
+    for k, name in enumerate(names):
+        value, sd = estimates[name]
+        if sd is not None:
+            out[name] = (value, float(np.sqrt(max(cov[k, k], 0.0))))
+    return out
+
+
 def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extrinsics,
            correlations, *, air_views_bare=False, lens_prior=False, housing=None) -> list[str]:
     housing = HousingPriors() if housing is None else housing
@@ -1113,13 +1130,16 @@ def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extri
     elif air is not None and lens_prior:
         notes.append("lens models (K, dist) started from the air calibration and re-fitted "
                      "with it as a prior (tolerances: the note below)")
+    elif air is not None and fixed_lens_covariance(air, LENS_PARAMETER_NAMES) is not None:
+        notes.append("lens models (K, dist) held at the air calibration's; the standard "
+                     "deviations and the file carry its lens covariance (what its lens error "
+                     "moves every parameter by)")
     elif air is not None:
-        # The covariance treats the fixed lenses as exact: with a bare-lens calibration a
-        # 0.07 % error in f moved d by 1 mm against a stated 0.56 mm (docs/refractive-calibration.md).
-        notes.append("lens models (K, dist) fixed from the air calibration; the standard "
-                     "deviations take them as exact (a 0.1 % error in f moves d by about 1 mm)"
-                     + ("; the file carries the air calibration's lens covariance"
-                        if air.parameter_names else ""))
+        # Without a lens covariance the fixed lenses count as exact: with a bare-lens
+        # calibration a 0.07 % error in f moved d by 1 mm (docs/refractive-calibration.md).
+        notes.append("lens models (K, dist) held at the air calibration's; it carries no lens "
+                     "covariance, so the standard deviations take them as exact (a 0.1 % error "
+                     "in f moves d by about 1 mm)")
     else:
         notes.append("lens models estimated in water with n_w fixed (n_w and f_air are "
                      "degenerate: f_water = n_w f_air)")

@@ -108,12 +108,13 @@ __all__ = ["calibrate", "refract", "calib_compare"]
                    "index and the extrinsics by refractive bundle adjustment (model raytrace).")
 @click.option("--air-calib", type=click.Path(dir_okay=False), default=None,
               help="--refractive: in-air calibration of the rig (its lens models start the "
-                   "adjustment and are its prior; see --air-lenses).")
-@click.option("--air-lenses", type=click.Choice(["prior", "exact"]), default="prior",
+                   "adjustment and are held; see --air-lenses).")
+@click.option("--air-lenses", type=click.Choice(["exact", "prior"]), default="exact",
               show_default=True,
-              help="--refractive --air-calib: re-fit the lenses with the file as a prior "
-                   "(stated default tolerances: fx, fy, cx, cy 2 px, k1 0.005, k2 and k3 0.02, "
-                   "p1 and p2 0.0005), or hold them exact.")
+              help="--refractive --air-calib: hold the file's lenses (their covariance, where "
+                   "the file has one, enters every stated sd), or re-fit them with the file as "
+                   "a prior (tolerances: fx, fy, cx, cy 2 px, k1 0.005, k2 and k3 0.02, p1 and "
+                   "p2 0.0005) for a file made elsewhere (docs/refractive-calibration.md).")
 @click.option("--air-views", type=click.Path(file_okay=False), default=None,
               help="--refractive: folder of in-air board pairs through the same ports "
                    "(adjusted jointly; lens models estimated).")
@@ -284,7 +285,7 @@ def _through_port_glass(through_port, medium, glass_thickness, distortion, refra
 def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_side,
                           frame_glob, output, water_index, jobs, refractive, air_calib,
                           air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
-                          as_json, port_distance=None, air_lenses="prior", held_out_every=0,
+                          as_json, port_distance=None, air_lenses="exact", held_out_every=0,
                           keep_air_outliers=False, corner_refine="none"):
     # Imported here: scipy loads only for a refractive calibration.
     from uwrange.calib.priors import DEFAULT_LENS_SD, HousingPriors
