@@ -6,8 +6,9 @@ Usage (from the repository root, renders first; docs/refractive-calibration.md):
         --scene water_0.30 --scene water_0.90 --scene water_3.00
     python docs/examples/refractive_routes.py RIG_DIR rig.yaml OUT.json [ROUTE ...]
 
-For the 28-view sets of the doc, render 12 more per set with `uwrange synth calib --rig rig.yaml
---views 12 --max-tilt 45` (water: `--distance-range 0.7,1.5 --seed 12`; bare lenses: `--medium
+An air set through the ports (`uwrange synth calib RIG_DIR/air --rig rig.yaml --medium air`)
+adds the through-port routes. For the 28-view sets of the doc, render 12 more per set with
+`uwrange synth calib --rig rig.yaml --views 12 --max-tilt 45` (water: `--distance-range 0.7,1.5 --seed 12`; bare lenses: `--medium
 air --bare --distance-range 0.35,0.9 --seed 13`) and link them into RIG_DIR/water and
 RIG_DIR/air_bare as pairs 17-28.
 
@@ -76,6 +77,9 @@ def routes(root: Path, spec: dict, work: Path) -> dict:
                                                "--port-distance", "10mm+-3mm"],
         "joint through-port, t given": ["--air-views", root / "air", "--glass-thickness", t,
                                         "--glass-index", n_g],
+        # An air set shot through the ports, its plate taken out (calibrate --through-port).
+        "air-calib through-port, t given": ["--air-calib", work / "through_port.yaml",
+                                            "--glass-thickness", t, "--glass-index", n_g],
     }
 
 
@@ -87,6 +91,12 @@ def main(root, rig_file, out, *only):
     bare = work / "bare.yaml"
     if not bare.exists():
         rc, _, err = cli("calibrate", root / "air_bare", *BOARD, "-o", bare)
+        assert rc == 0, err
+    through_port = work / "through_port.yaml"
+    if (root / "air").is_dir() and not through_port.exists():
+        rc, _, err = cli("calibrate", root / "air", *BOARD, "--through-port", "--glass-thickness",
+                         f"{spec['glass_thickness_m'] * 1e3:g}mm", "--glass-index",
+                         f"{spec['glass_index']:g}", "-o", through_port)
         assert rc == 0, err
     records = json.loads(out.read_text()) if out.exists() else {}
     table = routes(root, spec, work)
