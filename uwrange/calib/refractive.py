@@ -722,7 +722,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     views : StereoViews
         In-water views (:func:`~uwrange.calib.zhang.detect_views`), board in both images.
     air : StereoCalibration, optional
-        In-air calibration (model ``none``) of the same rig: its lens models are held fixed and
+        In-air calibration (model ``none``) of the same rig: its lens models are held fixed
+        (their covariance, where the file has one, carried into every stated sd and the
+        written covariance by :func:`~uwrange.calib.covariance.two_stage_covariance`) and
         its extrinsics start the search (unless ``air_views`` are given). Without either, the
         lens models are estimated jointly from the water views, started from an in-water
         Zhang calibration, and ``water_index`` is required.
@@ -735,8 +737,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     air_views_bare : bool, optional
         The ``air_views`` were taken with the ports off (the bare lenses, before the housing):
         they are projected without a port, so they fix the lenses and the water views alone
-        fix the ports. The lenses' uncertainty then enters the ports' covariance, which it
-        cannot when an ``air`` calibration's lenses are held fixed.
+        fix the ports. The lenses' uncertainty then enters the ports' covariance through the
+        adjustment itself.
     water_index : float, optional
         n_w; estimated when None (needs ``air``).
     glass_thickness_m : float, optional
