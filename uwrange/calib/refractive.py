@@ -1084,7 +1084,7 @@ def _air_outlier_text(air_views: StereoViews, res_air: np.ndarray, bad: np.ndarr
 def _with_lens_covariance(problem, sol, cov, full, gfree, gnames, gcov, air):
     """``gnames, gcov`` extended by the held lenses (:func:`two_stage_covariance`), or as they
     are where the air file carries no lens covariance."""
-    lens = tuple(f"{p}_{side}" for side in _SIDES for p in INTRINSIC_PARAMETERS)
+    lens = LENS_PARAMETER_NAMES
     cov_lens = fixed_lens_covariance(air, lens)
     if cov_lens is None:
         return gnames, gcov
@@ -1137,8 +1137,8 @@ def _notes(air, air_views, water_index, thickness, estimate_tilt, estimate_extri
                      "deviations and the file carry its lens covariance (what its lens error "
                      "moves every parameter by)")
     elif air is not None:
-        # Without a lens covariance the fixed lenses count as exact: with a bare-lens
-        # calibration a 0.07 % error in f moved d by 1 mm (docs/refractive-calibration.md).
+        # Without a lens covariance the held lenses count as exact; the note says what that
+        # hides (measured in docs/refractive-calibration.md).
         notes.append("lens models (K, dist) held at the air calibration's; it carries no lens "
                      "covariance, so the standard deviations take them as exact (a 0.1 % error "
                      "in f moves d by about 1 mm)")
