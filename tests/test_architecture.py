@@ -15,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "uwrange"
 #: Folder (or top-level module) -> layer. A module may import its own folder or a lower layer.
 LAYERS = {
     "errors": 0,
-    "timing": 1,
+    "timing": 1, "order_stats": 1,
     "io": 2, "models": 2,
     "optics": 3, "viz": 3,
     "calib": 4,

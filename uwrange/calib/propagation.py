@@ -24,6 +24,8 @@ thumb of :mod:`uwrange.calib.uncertainty` (the stereo reprojection RMS as a disp
 
 from __future__ import annotations
 
+import operator
+
 import cv2
 import numpy as np
 
@@ -72,9 +74,17 @@ def _values(calib: StereoCalibration) -> dict[str, float]:
     return v
 
 
-def _lens(values: dict[str, float], side: str, calib: StereoCalibration
+#: Per side, a getter of the lens parameters' values in :data:`INTRINSIC_PARAMETERS` order
+#: (one C-level lookup of a parameter set instead of nine formatted keys: the Jacobian's
+#: 60-odd sets go through it twice each).
+_LENS_VALUES = {side: operator.itemgetter(*(f"{p}_{side}" for p in INTRINSIC_PARAMETERS))
+                for side in _SIDES}
+
+
+def _lens(lens: tuple[float, ...], side: str, calib: StereoCalibration
           ) -> tuple[np.ndarray, np.ndarray]:
-    g = {p: values[f"{p}_{side}"] for p in INTRINSIC_PARAMETERS}
+    """Camera matrix and distortion of one side from its lens values (:data:`_LENS_VALUES`)."""
+    g = dict(zip(INTRINSIC_PARAMETERS, lens))
     K = np.array([[g["fx"], 0.0, g["cx"]], [0.0, g["fy"], g["cy"]], [0.0, 0.0, 1.0]])
     d = np.asarray(getattr(calib, f"dist_{side}"), np.float64).ravel().copy()
     # The adjustment fits k1, k2, p1, p2, k3; further (rational) terms stay as calibrated.
@@ -153,10 +163,11 @@ def _points_of_sets(sets: list[dict[str, float]], calib: StereoCalibration,
     for side, px in (("left", raw_left), ("right", raw_right)):
         lenses: dict[tuple, np.ndarray] = {}
         air = np.empty((m, n, 3))
+        lens_of = _LENS_VALUES[side]
         for i, values in enumerate(sets):
-            key = tuple(values[f"{p}_{side}"] for p in INTRINSIC_PARAMETERS)
+            key = lens_of(values)
             if key not in lenses:
-                K, D = _lens(values, side, calib)
+                K, D = _lens(key, side, calib)
                 lenses[key] = normalised_to_rays(pixels_to_normalised(px.reshape(-1, 2), K, D))
             air[i] = lenses[key]
         if calib.port_left is None:
@@ -174,7 +185,12 @@ def _points_of_sets(sets: list[dict[str, float]], calib: StereoCalibration,
                                    each(col["t"]), each(n_g), each(n_w))
         rays.append((origins.reshape(m, n, 3), dirs.reshape(m, n, 3)))
     (o1, d1), (o2, d2) = rays
-    R = np.stack([cv2.Rodrigues(np.array([v["rx"], v["ry"], v["rz"]]))[0] for v in sets])
+    rotations: dict[tuple, np.ndarray] = {}  # most sets leave the rotation as it is
+    for v in sets:
+        key = (v["rx"], v["ry"], v["rz"])
+        if key not in rotations:
+            rotations[key] = cv2.Rodrigues(np.array(key))[0]
+    R = np.stack([rotations[(v["rx"], v["ry"], v["rz"])] for v in sets])
     T = np.array([[v["Tx"], v["Ty"], v["Tz"]] for v in sets])
     # x_left = R^T (x_right - T), row by row: (x - T) @ R.
     o2 = np.einsum("mni,mij->mnj", o2 - T[:, None, :], R)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+import uwrange.order_stats as order_stats
 from uwrange.errors import ConfigError, InputError
 from uwrange.stereo.roi import (
     DEFAULT_MARGIN_PX,
@@ -935,20 +936,20 @@ def estimate_disparity_noise_from_roughness_px(
                          f"{disp.shape} and {target.shape}")
     if lag_px < 1:
         raise InputError(f"expected lag_px >= 1, got {lag_px}")
-    x, y, w, h = cv2.boundingRect(target.astype(np.uint8))
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(target).view(np.uint8))
     if w == 0:
         return math.nan
-    d = np.where(target[y:y + h, x:x + w], disp[y:y + h, x:x + w], np.nan)
+    box = (slice(y, y + h), slice(x, x + w))
     # Differences along every k-th row and every k-th column only: about _ROUGHNESS_SAMPLES
     # of them (a robust spread needs no more), so a large near target costs what a small
-    # one does.
+    # one does; only those rows and columns are read.
     k = max(1, (2 * w * h) // (2 * _ROUGHNESS_SAMPLES))
     parts = []
     if w > 2 * lag_px:
-        rows = d[k // 2::k]
+        rows = np.where(target[box][k // 2::k], disp[box][k // 2::k], np.nan)
         parts.append((rows[:, 2 * lag_px:] - 2 * rows[:, lag_px:-lag_px] + rows[:, :-2 * lag_px]).ravel())
     if h > 2 * lag_px:
-        cols = d[:, k // 2::k]
+        cols = np.where(target[box][:, k // 2::k], disp[box][:, k // 2::k], np.nan)
         parts.append((cols[2 * lag_px:] - 2 * cols[lag_px:-lag_px] + cols[:-2 * lag_px]).ravel())
     if not parts:
         return math.nan
@@ -956,7 +957,7 @@ def estimate_disparity_noise_from_roughness_px(
     e = e[np.isfinite(e) & (np.abs(e) <= max_abs_px)]
     if e.size < min_samples:
         return math.nan
-    mad = float(np.median(np.abs(e - np.median(e))))
+    mad = float(order_stats.median(np.abs(e - order_stats.median(e))))
     return max(scale * 1.4826 * mad / math.sqrt(6.0), floor_px)
 
 

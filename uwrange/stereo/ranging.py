@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+import uwrange.order_stats as order_stats
 from uwrange.calib.rectification import RectifiedGeometry
 from uwrange.calib.uncertainty import DepthErrorModel
 from uwrange.errors import InputError, NoTargetError
@@ -503,7 +504,8 @@ def measure_target(
     fb, shift = geometry.focal_px * geometry.baseline_m, geometry.centre_shift_m
     hidden = 0
     if valid_px < target_px:
-        near, rough, far = np.percentile(z[::max(1, valid_px // _STATS_SAMPLES)], [2, 50, 98])
+        sub = z[::max(1, valid_px // _STATS_SAMPLES)]
+        near, rough, far = (order_stats.quantile(sub, q) for q in (0.02, 0.5, 0.98))
         spread_px = fb / (near + shift) - fb / (far + shift)
         hidden = half_occluded_px(in_target, valid, z_box, float(rough), float(spread_px))
     level = median_level(valid_px, hidden)
@@ -534,14 +536,15 @@ def measure_target(
     else:
         rows, cols = np.nonzero(valid)
         target_d = np.asarray(disp_px)[box][rows, cols].astype(np.float64)
-        depth, (xs, ys, zs) = _triangulated_depth(triangulator, z.astype(np.float64),
-                                                  np.arange(z.size), rows + y0, cols + x0,
-                                                  target_d, level=level)
-    centroid = np.array([np.median(xs), np.median(ys), depth])
+        rows += y0
+        cols += x0
+        depth, (xs, ys, zs) = _triangulated_depth(triangulator, z, rows, cols, target_d,
+                                                  level=level)
+    centroid = np.array([order_stats.median(xs), order_stats.median(ys), depth])
     ranges = np.sqrt(xs * xs + ys * ys + zs * zs)
-    low, high = np.percentile(xs, [2.0, 98.0]), np.percentile(ys, [2.0, 98.0])
-    low, high = np.array([low[0], high[0]]), np.array([low[1], high[1]])
-    mad = float(np.median(np.abs(zs - depth)))
+    low = np.array([order_stats.quantile(xs, 0.02), order_stats.quantile(ys, 0.02)])
+    high = np.array([order_stats.quantile(xs, 0.98), order_stats.quantile(ys, 0.98)])
+    mad = float(order_stats.median(np.abs(zs - depth)))
     sampling = _MEDIAN_SE_FACTOR * _MAD_TO_SIGMA * mad / math.sqrt(valid_px)
     noise = float(
         depth_uncertainty_m(
@@ -560,9 +563,14 @@ def measure_target(
                                          centre_shift_m=geometry.centre_shift_m))
         cal = 0.0
         if e.propagate_from is not None:  # at the target's middle pixel and median disparity
-            d_sample = np.asarray(disp_px)[box][rows, cols].astype(np.float64)
-            cal = e.calibration_sigma_m(float(np.median(cols)) + x0, float(np.median(rows)) + y0,
-                                        float(np.median(d_sample)))
+            if triangulator is None:
+                u_mid = float(order_stats.median(cols)) + x0
+                v_mid = float(order_stats.median(rows)) + y0
+                d_sample = np.asarray(disp_px)[box][rows, cols].astype(np.float64)
+            else:  # every pixel, already in image coordinates (rows ascending: np.nonzero)
+                u_mid, v_mid = _integer_median(cols), _sorted_median(rows)
+                d_sample = target_d
+            cal = e.calibration_sigma_m(u_mid, v_mid, float(order_stats.median(d_sample)))
             if not math.isfinite(cal):  # a perturbed ray found no way through a port
                 cal = depth * DepthErrorModel().scale_rel
         sigma = math.sqrt(noise_m ** 2 + bias ** 2 + (depth * e.scale_rel) ** 2 + e.offset_m ** 2
@@ -571,7 +579,7 @@ def measure_target(
     return TargetMeasurement(
         depth_m=depth,
         range_m=float(np.linalg.norm(centroid)),
-        nearest_m=float(np.percentile(ranges, 2.0)),
+        nearest_m=float(order_stats.quantile(ranges, 0.02)),
         centroid_m=tuple(float(c) for c in centroid),
         size_m=(float(high[0] - low[0]), float(high[1] - low[1])),
         uncertainty_m=uncertainty,
@@ -658,25 +666,47 @@ _RAYTRACE_SAMPLES = 4000
 
 
 def _quantile(values: np.ndarray, level: float) -> float:
-    """The ``level`` quantile (linear interpolation); ``np.median`` itself at 0.5."""
-    return float(np.median(values) if level == 0.5 else np.quantile(values, level))
+    """The ``level`` quantile (linear interpolation); the median at 0.5 (numpy's values,
+    one selection each: :mod:`uwrange.order_stats`)."""
+    return float(order_stats.median(values) if level == 0.5
+                 else order_stats.quantile(values, level))
 
 
-def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.ndarray,
-                        cols: np.ndarray, target_d: np.ndarray, *, level: float = 0.5):
+def _sorted_median(values: np.ndarray) -> float:
+    """``np.median`` of values already in ascending order (the rows of ``np.nonzero``)."""
+    n = values.size
+    return float(values[n // 2]) if n % 2 else 0.5 * (float(values[n // 2 - 1])
+                                                       + float(values[n // 2]))
+
+
+def _integer_median(values: np.ndarray) -> float:
+    """``np.median`` of non-negative integers (pixel columns) by counting, without a sort.
+
+    The k-th smallest value is where the cumulative count first exceeds k: exact, and
+    O(N + max) instead of a partition's O(N) with a larger constant.
+    """
+    n = values.size
+    cum = np.cumsum(np.bincount(values))
+    upper = int(np.searchsorted(cum, n // 2, side="right"))
+    if n % 2:
+        return float(upper)
+    return 0.5 * (float(np.searchsorted(cum, n // 2 - 1, side="right")) + upper)
+
+
+def _triangulated_depth(triangulator, z: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                        target_d: np.ndarray, *, level: float = 0.5):
     """Median depth (the ``level`` quantile) and the sample's ``(X, Y, Z)`` with the band and
     sample ray-traced.
 
-    ``z``: single-viewpoint depths of the kept pixels (``keep``: their indices into
-    ``rows``, ``cols``, ``target_d``). The sample is traced first; its largest relative
-    difference between the two models, g, sets the band's half-width
+    ``z``: single-viewpoint depths (float32) of the pixels ``rows``, ``cols`` (image
+    coordinates) with disparities ``target_d``. The sample is traced first; its largest
+    relative difference between the two models, g, sets the band's half-width
     ``max(RAYTRACE_BAND, 2.5 g + 0.001)``.
     """
 
     def trace(idx):
-        src = keep[idx]
-        pts = triangulator.points(cols[src].astype(np.float64), rows[src].astype(np.float64),
-                                  target_d[src])
+        pts = triangulator.points(cols[idx].astype(np.float64), rows[idx].astype(np.float64),
+                                  target_d[idx])
         # A pixel whose rays have no air ray (NaN) keeps its single-viewpoint depth.
         return pts, np.where(np.isfinite(pts[:, 2]), pts[:, 2], z[idx])
 
@@ -685,10 +715,10 @@ def _triangulated_depth(triangulator, z: np.ndarray, keep: np.ndarray, rows: np.
     finite = np.all(np.isfinite(sample_pts), axis=1)
     sample_out = sample_pts[finite] if finite.any() else sample_pts
     sample_out = (sample_out[:, 0], sample_out[:, 1], sample_out[:, 2])
-    narrow = _narrow_band_median(trace, z, picked, sample_z, rows[keep], cols[keep],
-                                 level=level)
+    narrow = _narrow_band_median(trace, z, picked, sample_z, rows, cols, level=level)
     if narrow is not None:
         return narrow, sample_out
+    z = z.astype(np.float64)
     centre = _quantile(z, level)
     exact = z.copy()
     exact[picked] = sample_z
@@ -738,7 +768,7 @@ def _narrow_band_median(trace, z: np.ndarray, picked: np.ndarray, sample_z: np.n
         return c[0] + u * (c[1] + c[3] * u + c[5] * v) + v * (c[2] + c[4] * v) + c[6] / depth
 
     sample = picked[ok]
-    su, sv, sz = cols[sample] / scale, rows[sample] / scale, z[sample]
+    su, sv, sz = cols[sample] / scale, rows[sample] / scale, z[sample].astype(np.float64)
     ratio = sample_z[ok] / sz
     # The normal equations by element-wise sums: lstsq and matrix products go to
     # multi-threaded BLAS, which costs tens of ms on two busy cores (docs/costs.md).
@@ -750,11 +780,12 @@ def _narrow_band_median(trace, z: np.ndarray, picked: np.ndarray, sample_z: np.n
         return None
     residual = float(np.max(np.abs(model(su, sv, sz, coef) - ratio) / ratio))
     half = max(4.0 * residual, _NARROW_BAND_MIN)
-    # Every pixel's prediction in float32: its 1e-7 rounding is far inside the band, and the
-    # pixels that decide the median are traced in float64.
-    z32 = z.astype(np.float32)
-    predicted = (z32 * model((cols / scale).astype(np.float32), (rows / scale).astype(np.float32),
-                             z32, coef.astype(np.float32))).astype(np.float64)
+    # Every pixel's prediction in float32 (z is): its 1e-7 rounding is far inside the band,
+    # and the pixels that decide the median are traced in float64.
+    inv_scale = np.float32(1.0 / scale)
+    predicted = (z * model(cols.astype(np.float32) * inv_scale,
+                           rows.astype(np.float32) * inv_scale, z,
+                           coef.astype(np.float32))).astype(np.float64)
     predicted[picked] = sample_z
     centre = _quantile(predicted, level)
     band = np.setdiff1d(np.flatnonzero(np.abs(predicted - centre) <= half * abs(centre)), picked,

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+import uwrange.order_stats as order_stats
 from uwrange.errors import InputError
 
 __all__ = ["DEFAULT_BLOCK_SIZE_PX", "DEFAULT_ITERATIONS", "MIN_TEXTURE", "RefinedDisparity",
@@ -353,7 +354,7 @@ def median_band(disparity_px: np.ndarray, mask: np.ndarray, *, max_update_px: fl
     values = values[np.isfinite(values)]
     if values.size == 0:
         return out
-    centre = float(np.median(values))
+    centre = float(order_stats.median(values))
     half = 2.0 * max_update_px + frame_spread * abs(centre) + 0.5
     with np.errstate(invalid="ignore"):
         out[box] = target[box] & (np.abs(d[box] - centre) <= half)
