@@ -30,7 +30,7 @@ def _calibration(noise_px, seed):
     truth = _truth()
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
     return calibrate_refractive(exact_views(BOARD, truth, noise_px, seed=seed), air=air,
-                                glass_thickness_m=0.008).calibration
+                                glass_thickness_m=0.008, accept_loose_port=True).calibration
 
 
 def _match_at(calib, z_m, u=640.0, v=480.0):
@@ -113,8 +113,10 @@ def test_fixed_air_lenses_with_a_covariance_widen_the_depth_sigma_less_than_alon
     air_cov = dataclasses.replace(air, parameter_names=LENS_PARAMETER_NAMES,
                                   parameter_covariance=np.diag(lens_var))
     views = exact_views(BOARD, truth, 0.1, seed=5)
-    plain_result = calibrate_refractive(views, air=air, glass_thickness_m=0.008)
-    carried_result = calibrate_refractive(views, air=air_cov, glass_thickness_m=0.008)
+    plain_result = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
+                                        accept_loose_port=True)
+    carried_result = calibrate_refractive(views, air=air_cov, glass_thickness_m=0.008,
+                                          accept_loose_port=True)
     plain, carried = plain_result.calibration, carried_result.calibration
     assert carried.parameter_names == plain.parameter_names + LENS_PARAMETER_NAMES
     # The summary states the sd the file carries: the held lenses' error included.

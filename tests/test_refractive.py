@@ -166,7 +166,8 @@ def test_tilted_ports_rendered_by_synth_are_recovered(tmp_path):
                                    tilt_y_rad=tilts["right"][1]))
     folder = write_calibration_set(tmp_path / "tilted", rig, board=BOARD, n_views=12, seed=7)
     views = detect_views(find_image_pairs(folder), BOARD, workers=2)
-    res = calibrate_refractive(views, air=truth_air_calibration(rig), glass_thickness_m=0.008)
+    res = calibrate_refractive(views, air=truth_air_calibration(rig), glass_thickness_m=0.008,
+                               accept_loose_port=True)
     msg = format_refractive_summary(res)
     for side in ("left", "right"):
         for k, axis in enumerate(("x", "y")):
@@ -256,9 +257,10 @@ def test_old_files_without_port_keys_read_as_before(tmp_path):
     assert "port_left" not in (tmp_path / "air.yaml").read_text()
 
 
-def test_cli_refractive_flags_need_refractive_and_water(tmp_path):
+@pytest.mark.parametrize("flag", [["--air-calib", "x.yaml"], ["--accept-loose-port"]])
+def test_cli_refractive_flags_need_refractive_and_water(tmp_path, flag):
     result = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--corners", "10x7",
-                                       "--square", "22mm", "--air-calib", "x.yaml"])
+                                       "--square", "22mm", *flag])
     assert result.exit_code == 2
     assert "expected --refractive with --medium water" in result.output
 
@@ -552,7 +554,7 @@ def test_an_air_view_with_wrong_corners_is_dropped_and_named():
     water, bare, shifted = _air_views_one_with_wrong_corners()
     n = len(bare.names)
     res = calibrate_refractive(water, air_views=shifted, air_views_bare=True,
-                               glass_thickness_m=0.008)
+                               glass_thickness_m=0.008, accept_loose_port=True)
     named = [w for w in res.warnings if w.startswith("dropped 1 air view(s)")]
     assert len(named) == 1 and "a04 (" in named[0] and "--keep-air-outliers" in named[0], \
         res.warnings
@@ -569,14 +571,16 @@ def test_dropping_an_air_view_equals_leaving_it_out_and_keeping_it_only_warns():
     water, bare, shifted = _air_views_one_with_wrong_corners()
     n = len(bare.names)
     res = calibrate_refractive(water, air_views=shifted, air_views_bare=True,
-                               glass_thickness_m=0.008)
+                               glass_thickness_m=0.008, accept_loose_port=True)
     by_hand = calibrate_refractive(water, air_views=bare.subset([i for i in range(n) if i != 4]),
-                                   air_views_bare=True, glass_thickness_m=0.008)
+                                   air_views_bare=True, glass_thickness_m=0.008,
+                                   accept_loose_port=True)
     for side in ("left", "right"):
         assert abs(res.estimates[f"d_{side}"][0] - by_hand.estimates[f"d_{side}"][0]) < 1e-6
     assert abs(res.rms_px["air_stereo"] - by_hand.rms_px["air_stereo"]) < 1e-4
     kept = calibrate_refractive(water, air_views=shifted, air_views_bare=True,
-                                glass_thickness_m=0.008, prune_air_outliers=False)
+                                glass_thickness_m=0.008, prune_air_outliers=False,
+                                accept_loose_port=True)
     named = [w for w in kept.warnings if w.startswith("air views reproject far worse")]
     assert len(named) == 1, kept.warnings
     assert "a04 (" in named[0] and "remove them from the --air-views folder" in named[0]

@@ -116,9 +116,9 @@ def test_the_air_lenses_as_a_prior_absorb_an_air_calibrations_focal_error():
     for K in (K1, K2):
         K[:2, :2] *= 1.0015
     biased = air.replace(K_left=K1, K_right=K2)
-    exact = calibrate_refractive(views, air=biased, glass_thickness_m=0.008)
+    exact = calibrate_refractive(views, air=biased, glass_thickness_m=0.008, accept_loose_port=True)
     prior = calibrate_refractive(views, air=biased, glass_thickness_m=0.008,
-                                 air_lens_sd=DEFAULT_LENS_SD)
+                                 air_lens_sd=DEFAULT_LENS_SD, accept_loose_port=True)
     msg = format_refractive_summary(prior)
     err_exact = abs(exact.estimates["d_left"][0] - 0.005)
     d, sd = prior.estimates["d_left"]
@@ -164,9 +164,10 @@ def test_the_air_extrinsics_as_a_prior_hold_tz_where_the_water_views_alone_do_no
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
     ext_sd = {"rx": 1e-4, "ry": 1e-4, "rz": 1e-4, "Tx": 5e-5, "Ty": 5e-5, "Tz": 5e-5}
     free = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
-                                air_lens_sd=DEFAULT_LENS_SD)
+                                air_lens_sd=DEFAULT_LENS_SD, accept_loose_port=True)
     held = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
-                                air_lens_sd=DEFAULT_LENS_SD, air_extrinsics_sd=ext_sd)
+                                air_lens_sd=DEFAULT_LENS_SD, air_extrinsics_sd=ext_sd,
+                                accept_loose_port=True)
     tz, sd = held.estimates["Tz"]
     assert sd <= 5e-5 and abs(tz - float(np.ravel(air.T)[2])) < 2 * sd, \
         format_refractive_summary(held)
@@ -181,10 +182,10 @@ def test_a_loose_port_distance_warning_names_holding_the_air_lenses_only_when_th
     truth, views = _water(8, 0.1, seed=4)
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
     prior = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
-                                 air_lens_sd=DEFAULT_LENS_SD)
+                                 air_lens_sd=DEFAULT_LENS_SD, accept_loose_port=True)
     loose = [w for w in prior.warnings if "port distance is determined only to" in w]
     assert loose and "--air-lenses exact" in loose[0], prior.warnings
-    held = calibrate_refractive(views, air=air, glass_thickness_m=0.008)
+    held = calibrate_refractive(views, air=air, glass_thickness_m=0.008, accept_loose_port=True)
     assert not any("--air-lenses exact" in w for w in held.warnings), held.warnings
 
 
@@ -212,18 +213,54 @@ def test_a_refusal_names_the_inputs_that_would_make_it_work():
         assert words in text, text
 
 
-def test_a_loose_port_distance_warns_with_what_narrows_it():
-    """Six views with 0.1 px noise and held lenses leave d to about +-10 mm: the calibration is
-    written with a warning naming the bare-lens air views, the port prior and the farther,
-    tilted corner views (docs/refractive-calibration.md measures what they narrow)."""
+def test_a_loose_port_distance_is_refused_with_what_narrows_it_unless_accepted():
+    """Six views with 0.1 px noise and the lenses as a prior leave d to about +-10 mm, over
+    PORT_SD_REFUSE_M: refused, the message naming the bare-lens air views, the port prior,
+    holding the lenses, the farther tilted corner views and --accept-loose-port; accepted, the
+    calibration comes with a warning naming the same inputs (docs/refractive-calibration.md
+    measures what they narrow)."""
+    from uwrange.calib.refractive import PORT_SD_REFUSE_M
+
     truth, views = _water(6, 0.1, seed=3)
     air = truth_air_calibration(rig_from_dict(truth["rig"]))
-    res = calibrate_refractive(views, air=air, glass_thickness_m=0.008, air_lens_sd=DEFAULT_LENS_SD)
+    hints = ("--air-views DIR --air-views-bare", "--port-distance", "--air-lenses exact",
+             "tilted up to 45 degrees", "near the image corners, some farther away (to 1.5 m)")
+    with pytest.raises(CalibrationError, match="expected the port distance determined to 1 mm") \
+            as info:
+        calibrate_refractive(views, air=air, glass_thickness_m=0.008, air_lens_sd=DEFAULT_LENS_SD)
+    for words in (*hints, "--accept-loose-port"):
+        assert words in str(info.value), str(info.value)
+    res = calibrate_refractive(views, air=air, glass_thickness_m=0.008, air_lens_sd=DEFAULT_LENS_SD,
+                               accept_loose_port=True)
     loose = [w for w in res.warnings if w.startswith("the port distance is determined only")]
-    assert len(loose) == 1 and res.estimates["d_left"][1] > 0.0005, res.warnings
-    for words in ("--air-views DIR --air-views-bare", "--port-distance",
-                  "tilted up to 45 degrees", "near the image corners, some farther away (to 1.5 m)"):
+    assert len(loose) == 1 and res.estimates["d_left"][1] > PORT_SD_REFUSE_M, res.warnings
+    for words in hints:
         assert words in loose[0], loose[0]
+
+
+def test_calibrate_refuses_a_loose_port_and_writes_nothing_unless_accepted(tmp_path, monkeypatch):
+    """From the command line: the views of the refusal above (their detection stood in for)
+    with the air file as a lens prior: exit 2, one line naming --accept-loose-port, no file;
+    with --accept-loose-port the file is written and the summary warns."""
+    import uwrange.calib.refractive as refractive
+    from uwrange.calib.file import write_calibration
+
+    truth, views = _water(6, 0.1, seed=3)
+    air = write_calibration(truth_air_calibration(rig_from_dict(truth["rig"])),
+                            tmp_path / "air.yaml")
+    monkeypatch.setattr(refractive, "find_image_pairs", lambda *a, **k: [])
+    monkeypatch.setattr(refractive, "detect_views", lambda *a, **k: views)
+    out = tmp_path / "water.yaml"
+    args = ["calibrate", str(tmp_path), "--corners", "10x7", "--square", "22mm", "--medium",
+            "water", "--refractive", "--air-calib", str(air), "--air-lenses", "prior",
+            "--glass-thickness", "8mm", "-o", str(out)]
+    refused = CliRunner().invoke(main, args)
+    assert refused.exit_code == 2 and "--accept-loose-port" in refused.output, refused.output
+    assert len(refused.output.strip().splitlines()) == 1 and "Traceback" not in refused.output
+    assert not out.exists()
+    accepted = CliRunner().invoke(main, [*args, "--accept-loose-port"])
+    assert accepted.exit_code == 0, accepted.output
+    assert out.is_file() and "port distance is determined only to" in accepted.output
 
 
 # ---------------------------------------------------------------- rig description files

@@ -257,8 +257,11 @@ def lengths_calibrations(root: Path, work_dir: Path, *, progress: Progress | Non
     refractive = work_dir / "water_refractive.yaml"
     if progress:
         progress(f"refractive calibration of {root / 'water'}")
+    # A port distance the views leave loose is reported (a warning), not refused: the bench
+    # measures what the calibration ranges, on any calib_data-like folder.
     run_refractive_calibration(root / "water", board, output=refractive, air_calib=files["air"],
-                               glass_thickness_m=thickness_m, glass_index=n_g, workers=2)
+                               glass_thickness_m=thickness_m, glass_index=n_g, workers=2,
+                               accept_loose_port=True)
     return {"in-water calibration": read_calibration(files["water"]),
             "refractive (raytrace)": read_calibration(refractive)}
 

@@ -113,6 +113,11 @@ CORRELATION_WARN = 0.95
 #: Stated sd of a port distance above which the calibration warns that d is not determined
 #: to 1 mm at 2 sd (the ranging can still hold: docs/refractive-calibration.md).
 PORT_SD_WARN_M = 0.0005
+#: Stated sd of a port distance above which the calibration is refused unless accepted
+#: (``accept_loose_port``, ``--accept-loose-port``): d is then not determined to 1 mm even at
+#: 1 sd, and the routes that end there miss it (docs/refractive-calibration.md, "Refused
+#: where d is loose").
+PORT_SD_REFUSE_M = 0.001
 #: Stated sd of a glass thickness estimated freely (neither given nor a prior) above which
 #: the views did not determine it and the calibration is refused, even inside the physical
 #: range: a quarter of a typical port's 8 mm (what such solutions look like, measured:
@@ -665,6 +670,20 @@ MORE_VIEWS_HINT = ("add water views tilted up to 45 degrees with the board near 
                    "corners, some farther away (to 1.5 m) so that it fits there")
 
 
+def _narrow_port_hint(*, air_views, air_views_bare: bool, housing: HousingPriors,
+                      lens_prior: bool) -> str:
+    """What would determine the port distance better, for the loose-port warning and
+    refusal: the inputs this run lacks, then more water views."""
+    return (("" if air_views is not None and air_views_bare else
+             "add board views in air with the ports off (--air-views DIR --air-views-bare); ")
+            + ("" if housing.port_distance is not None else
+               "give the housing's port distance with its tolerance (--port-distance "
+               "10mm+-1mm); ")
+            + ("hold the air calibration's lenses (--air-lenses exact) if it was made from "
+               "bare-lens views; " if lens_prior else "")
+            + MORE_VIEWS_HINT)
+
+
 def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_bare: bool,
              housing: HousingPriors, glass_thickness_m, water_index) -> str:
     """The message of a solution outside the physical range: what was wrong, and which input
@@ -714,7 +733,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                          extra_starts_m: tuple[float, ...] = (0.003, 0.03),
                          held_out_every: int = 0,
                          prune_air_outliers: bool = True,
-                         air_extrinsics_sd: dict | None = None) -> RefractiveCalibrationResult:
+                         air_extrinsics_sd: dict | None = None,
+                         accept_loose_port: bool = False) -> RefractiveCalibrationResult:
     """Estimate the flat ports (and n_w) of a stereo rig from in-water board views.
 
     Parameters
@@ -782,6 +802,12 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         (:func:`~uwrange.calib.zhang.outlier_views` on the joint fit's per-view RMS; their
         corners are most likely wrong) and adjust again without them, once, keeping at least
         3; a warning names what was dropped. False keeps every view and only warns.
+    accept_loose_port : bool, optional
+        Return a calibration whose port distance the views determine only to more than
+        :data:`PORT_SD_REFUSE_M` (1 sd), with a warning, instead of refusing it. Such a d
+        missed 1 mm on every rendered rig where it occurred (the air file as a lens prior,
+        an air file of worse corners, water views alone), while its depths at the views'
+        distances often held (docs/refractive-calibration.md, "Refused where d is loose").
 
     Returns
     -------
@@ -793,8 +819,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         Water index missing without an air calibration, an air calibration that is not one,
         fixed extrinsics without one, or a value out of range.
     CalibrationError
-        Fewer than 3 views, the optimiser failed, or left and right look swapped (the right
-        camera's centre left of the left one's).
+        Fewer than 3 views, the optimiser failed, left and right look swapped (the right
+        camera's centre left of the left one's), or the port distance's sd is over
+        :data:`PORT_SD_REFUSE_M` without ``accept_loose_port``.
     """
     if air is not None and (air.calibrated_in != "air" or air.refraction_model != "none"
                             or air.prerectified):
@@ -1006,20 +1033,18 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             warnings.append(f"the views left out reproject at {rms['held_out']:.2f} px against "
                             f"the fit's {rms['stereo']:.2f} px: the calibration does not "
                             "generalise; add views over the whole image")
-    loose = [side for side in _SIDES if (estimates[f"d_{side}"][1] or 0.0) > PORT_SD_WARN_M]
-    if loose:
-        worst = max(estimates[f"d_{side}"][1] for side in loose)
-        warnings.append(
-            f"the port distance is determined only to +- {worst * 1e3:.1f} mm (1 sd) by these "
-            "views; to narrow it: "
-            + ("" if air_views is not None and air_views_bare else
-               "add board views in air with the ports off (--air-views DIR --air-views-bare); ")
-            + ("" if housing.port_distance is not None else
-               "give the housing's port distance with its tolerance (--port-distance "
-               "10mm+-1mm); ")
-            + ("hold the air calibration's lenses (--air-lenses exact) if it was made from "
-               "bare-lens views; " if lens_prior else "")
-            + MORE_VIEWS_HINT)
+    d_sd_m = max(estimates[f"d_{side}"][1] or 0.0 for side in _SIDES)
+    if d_sd_m > PORT_SD_WARN_M:
+        narrow = _narrow_port_hint(air_views=air_views, air_views_bare=air_views_bare,
+                                   housing=housing, lens_prior=lens_prior)
+        if d_sd_m > PORT_SD_REFUSE_M and not accept_loose_port:
+            raise CalibrationError(
+                f"expected the port distance determined to {PORT_SD_REFUSE_M * 1e3:.0f} mm "
+                f"(1 sd), got +- {d_sd_m * 1e3:.1f} mm from these views; {narrow}; or write "
+                "it anyway with --accept-loose-port (its depths can still hold at the views' "
+                "distances, its port distance not)")
+        warnings.append(f"the port distance is determined only to +- {d_sd_m * 1e3:.1f} mm "
+                        f"(1 sd) by these views; to narrow it: {narrow}")
     if rms["stereo"] > 1.0:
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
                         "a term is missing (tilt not estimated?) or some corners are wrong")
@@ -1179,7 +1204,8 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
                                air_lens_sd: dict | None = None, held_out_every: int = 0,
                                prune_air_outliers: bool = True,
                                air_extrinsics_sd: dict | None = None,
-                               corner_refine: str = DEFAULT_CORNER_REFINE
+                               corner_refine: str = DEFAULT_CORNER_REFINE,
+                               accept_loose_port: bool = False
                                ) -> RefractiveCalibrationResult:
     """``uwrange calibrate DIR --medium water --refractive``: detect, adjust, write the file.
 
@@ -1199,7 +1225,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
     air_views_bare : bool, optional
         The ``air_views`` were taken with the ports off (see :func:`calibrate_refractive`).
     water_index, glass_thickness_m, glass_index, estimate_tilt, housing, air_lens_sd
-    held_out_every, prune_air_outliers, air_extrinsics_sd
+    held_out_every, prune_air_outliers, air_extrinsics_sd, accept_loose_port
         See :func:`calibrate_refractive`.
     corner_refine : str, optional
         ``"none"`` or ``"saddle"``, for the water and the air views
@@ -1225,6 +1251,7 @@ def run_refractive_calibration(folder: str | os.PathLike, board, *, output: str 
         glass_index=glass_index, estimate_tilt=estimate_tilt, housing=housing,
         air_lens_sd=air_lens_sd, held_out_every=held_out_every,
         prune_air_outliers=prune_air_outliers, air_extrinsics_sd=air_extrinsics_sd,
+        accept_loose_port=accept_loose_port,
         source=f"uwrange calibrate {Path(folder).name} --refractive "
                f"({board.cols}x{board.rows}, {board.square_m * 1e3:g} mm)")
     write_calibration(result.calibration, output)

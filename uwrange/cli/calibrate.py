@@ -144,6 +144,10 @@ __all__ = ["calibrate", "refract", "calib_compare"]
               help="--refractive: leave every N-th water view out of the adjustment and report "
                    "how its corners reproject (0: none).")
 @click.option("--no-tilt", is_flag=True, help="--refractive: assume aligned ports.")
+@click.option("--accept-loose-port", is_flag=True,
+              help="--refractive: write the calibration even when the views determine the "
+                   "port distance only to more than 1 mm (1 sd; refused by default, with what "
+                   "would determine it).")
 @click.option("--corner-refine", type=click.Choice(CORNER_REFINEMENTS), default=None,
               help="Chessboard corners as detected (none), or refined by a saddle-point fit "
                    "(saddle: half the corner error on rendered and real boards; "
@@ -153,7 +157,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
               output, distortion, prune_k, no_prune, min_views, water_index, report_dir, jobs,
               refractive, air_calib, air_lenses, air_views, air_views_bare, keep_air_outliers,
               through_port, port_distance, glass_thickness, glass_index, held_out_every, no_tilt,
-              corner_refine, as_json):
+              accept_loose_port, corner_refine, as_json):
     """Stereo-calibrate from chessboard (or ChArUco) image pairs in a FOLDER, or from two videos.
 
     SOURCES: a folder of left/right images, or LEFT_VIDEO RIGHT_VIDEO of a board waved in
@@ -187,7 +191,8 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
                                  "(two videos are given as LEFT_VIDEO RIGHT_VIDEO)",
                                  param_hint="SOURCES")
     refractive_flags = (refractive or air_calib or air_views or air_views_bare or no_tilt
-                        or port_distance or held_out_every or keep_air_outliers)
+                        or port_distance or held_out_every or keep_air_outliers
+                        or accept_loose_port)
     plate_m = _through_port_glass(through_port, medium, glass_thickness, distortion,
                                   refractive_flags, glass_index)
     if (refractive_flags or through_port) and board.__class__ is not BoardSpec:
@@ -200,7 +205,7 @@ def calibrate(sources, offset_frames, every, max_views, corners, square, board, 
                               frame_glob, output, water_index, jobs, refractive, air_calib,
                               air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
                               as_json, port_distance, air_lenses, held_out_every,
-                              keep_air_outliers, corner_refine)
+                              keep_air_outliers, corner_refine, accept_loose_port)
         return
     with Progress("detecting corners", unit="pairs") as progress:
         result = run_calibration(
@@ -286,7 +291,8 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
                           frame_glob, output, water_index, jobs, refractive, air_calib,
                           air_views, air_views_bare, glass_thickness, glass_index, no_tilt,
                           as_json, port_distance=None, air_lenses="exact", held_out_every=0,
-                          keep_air_outliers=False, corner_refine="none"):
+                          keep_air_outliers=False, corner_refine="none",
+                          accept_loose_port=False):
     # Imported here: scipy loads only for a refractive calibration.
     from uwrange.calib.priors import DEFAULT_LENS_SD, HousingPriors
     from uwrange.calib.refractive import format_refractive_summary, run_refractive_calibration
@@ -295,7 +301,7 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
     if not refractive or medium != "water":
         raise InputError("expected --refractive with --medium water for --air-calib, "
                          "--air-views, --air-views-bare, --keep-air-outliers, --port-distance, "
-                         "--glass-thickness or --no-tilt, got "
+                         "--glass-thickness, --no-tilt or --accept-loose-port, got "
                          f"{'--refractive' if refractive else 'no --refractive'} and --medium {medium}")
     if keep_air_outliers and air_views is None:
         raise InputError("expected --air-views with --keep-air-outliers (it keeps the air views "
@@ -310,7 +316,8 @@ def _calibrate_refractive(folder, board, medium, left_glob, right_glob, side_by_
             held_out_every=held_out_every, prune_air_outliers=not keep_air_outliers,
             left_glob=left_glob, right_glob=right_glob,
             side_by_side=side_by_side, frame_glob=frame_glob, estimate_tilt=not no_tilt,
-            progress=progress, workers=jobs, corner_refine=corner_refine)
+            progress=progress, workers=jobs, corner_refine=corner_refine,
+            accept_loose_port=accept_loose_port)
     _print_result(result, output, as_json, format_refractive_summary)
 
 
