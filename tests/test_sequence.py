@@ -358,3 +358,56 @@ def test_cli_ctrl_c_leaves_valid_files(seq, tmp_path):
     with open(out / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert 2 <= len(docs) < n_frames and [int(x["frame"]) for x in rows] == [d["frame"] for d in docs]
+
+
+# ---------------------------------------------------------------- reading the next pair ahead
+
+def test_read_ahead_keeps_the_order_and_reads_one_item_ahead():
+    """Every item once, in order; while the consumer holds item k, item k + 1 is produced."""
+    import threading
+
+    from uwrange.pipeline.sequence import _read_ahead
+
+    produced = []
+    ahead = threading.Event()
+
+    def items():
+        for k in range(50):
+            produced.append(k)
+            if k == 1:
+                ahead.set()
+            yield k
+
+    seen = []
+    for k in _read_ahead(items()):
+        if k == 0:
+            assert ahead.wait(2.0), "the next item was not produced while the first was held"
+        seen.append(k)
+    assert seen == list(range(50)) and produced == list(range(50))
+
+
+def test_read_ahead_raises_the_sources_error_where_it_happened():
+    from uwrange.pipeline.sequence import _read_ahead
+
+    def items():
+        yield 1
+        yield 2
+        raise ImageError("frame 2: cannot decode")
+
+    got = []
+    with pytest.raises(ImageError, match="frame 2: cannot decode"):
+        for k in _read_ahead(items()):
+            got.append(k)
+    assert got == [1, 2]
+
+
+def test_read_ahead_stops_its_thread_when_the_stream_ends_early():
+    import itertools
+    import threading
+
+    from uwrange.pipeline.sequence import _read_ahead
+
+    stream = _read_ahead(itertools.count())
+    assert [next(stream) for _ in range(3)] == [0, 1, 2]
+    stream.close()
+    assert not any(t.name == "uwrange-read-ahead" and t.is_alive() for t in threading.enumerate())

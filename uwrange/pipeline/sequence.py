@@ -162,6 +162,56 @@ class _Resubmitted:
         return self.future.cancel()
 
 
+def _read_ahead(items: Iterable, depth: int = 1) -> Iterator:
+    """``items`` in order, the next ``depth`` of them produced on a thread meanwhile.
+
+    The in-process stream reads and decodes the next pair (``cv2.imread`` and video decoding
+    release the GIL) while this one is measured: on 2 cores 1.12-1.16x the frames per second
+    of a rendered 48-frame sequence, the same results (docs/benchmarks.md, "Reading the next
+    pair ahead"). An exception of ``items`` is raised here, where the consumer asks for the
+    item it stopped; closing this generator (the stream ending early) stops the thread within
+    0.1 s and leaves ``items`` unfinished.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    end = object()
+    stop = threading.Event()
+
+    def put(entry) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(entry, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put((True, item)):
+                    return
+            put((True, end))
+        except BaseException as exc:  # noqa: BLE001 (raised in the consumer's thread)
+            put((False, exc))
+
+    thread = threading.Thread(target=produce, name="uwrange-read-ahead", daemon=True)
+    thread.start()
+    try:
+        while True:
+            ok, item = q.get()
+            if not ok:
+                raise item
+            if item is end:
+                return
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=1.0)
+
+
 def _error_result(item: FrameError) -> SequenceResult:
     return SequenceResult(item.index, item.time_s, item.left_label, item.right_label,
                           error=item.error)
@@ -341,12 +391,12 @@ def _stream(source: FrameSource, pipeline: Pipeline, options: MeasureOptions, *,
     else:
         if options.uses_model:
             _ = pipeline.segmenter  # set-up, not the first pair's work
-        # Frames are measured in order here: each may reuse what the last one found.
+        # Frames are measured in order here: each may reuse what the last one found; the next
+        # pair is read meanwhile.
+        frames = _read_ahead(frames)
         results = _ordered(frames, lambda f: _Done(measure_frame(pipeline, f, options,
                                                                  carry=carry)), 1)
-
-        def close() -> None:
-            return None
+        close = frames.close
     try:
         for r in results:
             if r.error is not None:
