@@ -249,3 +249,48 @@ def test_cli_run_config_and_flag_override(scene, tmp_path, monkeypatch):
     (tmp_path / "uwrange.yaml").write_text("colour: blue\n")
     res = _run([d / "left.jpg", d / "right.jpg", "--mask", d / "target_mask.png"])
     assert res.exit_code == 2 and "unknown ['colour']" in res.output
+
+
+def test_the_rectification_check_and_the_lengths_run_on_the_side_thread(scene, pipeline,
+                                                                        monkeypatch):
+    """Both jobs run on the one side thread and give what they give inline; an error there is
+    raised by measure_pair itself."""
+    import threading
+
+    import uwrange.pipeline.run as run
+
+    where = {}
+    residual, length = Pipeline._vertical_residual, Pipeline._target_length
+
+    def recorded(name, fn):
+        def call(self, *args):
+            where[name] = threading.current_thread().name
+            return fn(self, *args)
+        return call
+
+    monkeypatch.setattr(Pipeline, "_vertical_residual", recorded("residual", residual))
+    monkeypatch.setattr(Pipeline, "_target_length", recorded("length", length))
+    res = _measure(scene, pipeline)
+    assert where["residual"].startswith("uwrange-side") and where["length"].startswith("uwrange-side")
+    left, right = (cv2.imread(str(scene["dir"] / f)) for f in ("left.jpg", "right.jpg"))
+    view = pipeline._rectify_coarse(left, right, pipeline.window_plan(MeasureRequest()),
+                                    "original", run.StageTimer())
+    assert res.vertical_residual == residual(pipeline, *view.small_gray)
+    match = run.StereoMatch(res.disparity_px, None, ())
+    assert res.target_lengths == tuple(length(pipeline, match, m) for m in res.target_masks)
+
+    def broken(self, *args):
+        raise InputError("the side job failed")
+
+    monkeypatch.setattr(Pipeline, "_vertical_residual", broken)
+    with pytest.raises(InputError, match="the side job failed"):
+        _measure(scene, pipeline)
+
+
+def test_a_forked_process_gets_its_own_side_thread(monkeypatch):
+    import uwrange.pipeline.run as run
+
+    here = run.side_thread()
+    assert run.side_thread() is here
+    monkeypatch.setattr(run.os, "getpid", lambda: -1)
+    assert run.side_thread() is not here

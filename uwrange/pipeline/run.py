@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import enum
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -112,6 +114,24 @@ class WindowPlan(str, enum.Enum):
     MERGED = "merged"
     #: The whole frame (``--full-frame``: the paper's "original" timing).
     FULL_FRAME = "full-frame"
+
+
+_SIDE: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def side_thread() -> ThreadPoolExecutor:
+    """The one worker thread beside the measuring thread, for stages that need nothing else.
+
+    :meth:`Pipeline.measure_pair` checks the rectification there while it segments and
+    matches, and measures the targets' lengths there while it ranges them: on 2 cores the
+    pair's numpy stages leave one core idle (in-water median 5.08 -> 5.37x the glue, the same
+    results: docs/benchmarks.md, "The side thread"). One thread per process (a forked child
+    makes its own: threads do not survive a fork), shared by every pipeline in it.
+    """
+    global _SIDE
+    if _SIDE is None or _SIDE[0] != os.getpid():
+        _SIDE = (os.getpid(), ThreadPoolExecutor(max_workers=1, thread_name_prefix="uwrange-side"))
+    return _SIDE[1]
 
 
 class Pipeline:
@@ -276,8 +296,10 @@ class Pipeline:
             carry = None
         ready = carry is not None and carry.ready
         view = self._rectify_coarse(left, right, plan, request.variant, timer)
-        with timer.stage("match"):  # does the calibration still fit the rig?
-            residual = carry.residual if ready else self._vertical_residual(*view.small_gray)
+        # Does the calibration still fit the rig? Checked on the side thread meanwhile: it
+        # needs only the coarse pair, and the stages until matching leave a core idle.
+        residual_job = None if ready else side_thread().submit(self._vertical_residual,
+                                                               *view.small_gray)
         found = acquire_targets(self, request.source, view, timer)
         if found.targets and self._checks_by_geometry(request.source):
             found = check_by_geometry(self, found, view, timer)
@@ -301,6 +323,8 @@ class Pipeline:
                                                    ranges)
             if plan is not WindowPlan.PER_TARGET or windows:
                 self._refit_subpixel(match, found.masks, gray_l, gray_r)
+        with timer.stage("match"):
+            residual = carry.residual if ready else residual_job.result()
         if ready and not carry.ranges_hold(match.disparity_px, found.masks, carried):
             carry.fallbacks += 1
             carry.forget()
@@ -312,9 +336,12 @@ class Pipeline:
                            fractions=fractions or [None] * n, evidence=evidence or [None] * n,
                            matcher=self.matcher, carried=ready)
         with timer.stage("range"):
+            # The targets' lengths on the side thread while their depths are ranged here.
+            lengths_job = side_thread().submit(
+                lambda: [self._target_length(match, m) for m in found.masks])
             measured = self.range_targets(match, found.masks)
             point = None if point_rect is None else self._range_point(match, point_rect)
-            lengths = [self._target_length(match, m) for m in found.masks]
+            lengths = lengths_job.result()
         measured = flag_ambiguous(measured, fractions)
         measured = flag_not_objects(measured, evidence)
         if view.full is None:  # the floor holds for the model run on the coarse pair (see config)
