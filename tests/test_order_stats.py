@@ -67,3 +67,15 @@ def test_quantile_refuses_integers_and_levels_outside_0_1():
     for level in (-0.1, 1.5):
         with pytest.raises(ValueError, match=r"in \[0, 1\]"):
             order_stats.quantile(np.arange(5.0), level)
+
+
+def test_the_representative_pixels_medians_equal_numpys():
+    """The traced branch's middle pixel: rows in np.nonzero order (ascending) and columns by
+    counting give np.median's values exactly, for odd and even counts."""
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 3, 10, 999, 40_000, 40_001):
+        mask = np.zeros((960, 1280), bool)
+        mask.ravel()[rng.choice(mask.size, n, replace=False)] = True
+        rows, cols = np.nonzero(mask)
+        assert order_stats.sorted_median(rows) == np.median(rows)
+        assert order_stats.integer_median(cols) == np.median(cols)

@@ -361,16 +361,3 @@ def test_narrow_band_gives_up_where_the_traced_band_disagrees_with_the_predictio
     assert median == pytest.approx(float(np.median(z * 1.003)), rel=1e-12)
     assert _narrow_band_median(off, z, picked, sample_z, rows, cols) is None
 
-
-def test_the_representative_pixels_medians_equal_numpys():
-    """The traced branch's middle pixel: rows in np.nonzero order (ascending) and columns by
-    counting give np.median's values exactly, for odd and even counts."""
-    from uwrange.stereo.ranging import _integer_median, _sorted_median
-
-    rng = np.random.default_rng(4)
-    for n in (1, 2, 3, 10, 999, 40_000, 40_001):
-        mask = np.zeros((960, 1280), bool)
-        mask.ravel()[rng.choice(mask.size, n, replace=False)] = True
-        rows, cols = np.nonzero(mask)
-        assert _sorted_median(rows) == np.median(rows)
-        assert _integer_median(cols) == np.median(cols)

@@ -2,8 +2,8 @@
 
 ``np.median`` partitions an even-sized float array at two positions and ``np.quantile`` at
 four (both ends, for its bounds and NaN check, and the two neighbours of the virtual
-index); on the 10^5-10^6 pixels of a near target each such call costs 1.5-6 ms, and a pair
-makes several. Here one ``np.partition`` at the lower neighbour is followed by a reduction
+index), which on the 10^5-10^6 pixels of a near target is most of the call, and a pair
+makes several (docs/benchmarks.md, "Repeated work taken out of the ranging"). Here one ``np.partition`` at the lower neighbour is followed by a reduction
 (``min`` of the part above it, ``max`` for the NaN check), which gives the same order
 statistics, and the interpolation is numpy's own formula in the array's dtype, so the
 results equal numpy's to the bit (``tests/test_order_stats.py``).
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["median", "quantile"]
+__all__ = ["integer_median", "median", "quantile", "sorted_median"]
 
 
 def _neighbours(values: np.ndarray, k: int) -> tuple[np.generic, np.generic]:
@@ -90,3 +90,24 @@ def quantile(values: np.ndarray, level: float) -> np.generic:
     if gamma >= 0.5:
         return high - diff * (1 - gamma)
     return low + diff * gamma
+
+
+def sorted_median(values: np.ndarray) -> float:
+    """``np.median`` of values already in ascending order (the rows of ``np.nonzero``)."""
+    n = values.size
+    return float(values[n // 2]) if n % 2 else 0.5 * (float(values[n // 2 - 1])
+                                                       + float(values[n // 2]))
+
+
+def integer_median(values: np.ndarray) -> float:
+    """``np.median`` of non-negative integers (pixel columns) by counting, without a sort.
+
+    The k-th smallest value is where the cumulative count first exceeds k: exact, and
+    O(N + max) instead of a partition's O(N) with a larger constant.
+    """
+    n = values.size
+    cum = np.cumsum(np.bincount(values))
+    upper = int(np.searchsorted(cum, n // 2, side="right"))
+    if n % 2:
+        return float(upper)
+    return 0.5 * (float(np.searchsorted(cum, n // 2 - 1, side="right")) + upper)

@@ -124,9 +124,9 @@ def side_thread() -> ThreadPoolExecutor:
 
     :meth:`Pipeline.measure_pair` checks the rectification there while it segments and
     matches, and measures the targets' lengths there while it ranges them: on 2 cores the
-    pair's numpy stages leave one core idle (in-water median 5.08 -> 5.37x the glue, the same
-    results: docs/benchmarks.md, "The side thread"). One thread per process (a forked child
-    makes its own: threads do not survive a fork), shared by every pipeline in it.
+    pair's numpy stages leave one core idle (measured, the same results: docs/benchmarks.md,
+    "The side thread"). One thread per process (a forked child makes its own: threads do not
+    survive a fork), shared by every pipeline in it.
     """
     global _SIDE
     if _SIDE is None or _SIDE[0] != os.getpid():

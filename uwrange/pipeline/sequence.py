@@ -166,9 +166,8 @@ def _read_ahead(items: Iterable, depth: int = 1) -> Iterator:
     """``items`` in order, the next ``depth`` of them produced on a thread meanwhile.
 
     The in-process stream reads and decodes the next pair (``cv2.imread`` and video decoding
-    release the GIL) while this one is measured: on 2 cores 1.12-1.16x the frames per second
-    of a rendered 48-frame sequence, the same results (docs/benchmarks.md, "Reading the next
-    pair ahead"). An exception of ``items`` is raised here, where the consumer asks for the
+    release the GIL) while this one is measured, the same results (its frames per second:
+    docs/benchmarks.md, "Reading the next pair ahead"). An exception of ``items`` is raised here, where the consumer asks for the
     item it stopped; closing this generator (the stream ending early) stops the thread within
     0.1 s and leaves ``items`` unfinished.
     """

@@ -568,7 +568,7 @@ def measure_target(
                 v_mid = float(order_stats.median(rows)) + y0
                 d_sample = np.asarray(disp_px)[box][rows, cols].astype(np.float64)
             else:  # every pixel, already in image coordinates (rows ascending: np.nonzero)
-                u_mid, v_mid = _integer_median(cols), _sorted_median(rows)
+                u_mid, v_mid = order_stats.integer_median(cols), order_stats.sorted_median(rows)
                 d_sample = target_d
             cal = e.calibration_sigma_m(u_mid, v_mid, float(order_stats.median(d_sample)))
             if not math.isfinite(cal):  # a perturbed ray found no way through a port
@@ -670,27 +670,6 @@ def _quantile(values: np.ndarray, level: float) -> float:
     one selection each: :mod:`uwrange.order_stats`)."""
     return float(order_stats.median(values) if level == 0.5
                  else order_stats.quantile(values, level))
-
-
-def _sorted_median(values: np.ndarray) -> float:
-    """``np.median`` of values already in ascending order (the rows of ``np.nonzero``)."""
-    n = values.size
-    return float(values[n // 2]) if n % 2 else 0.5 * (float(values[n // 2 - 1])
-                                                       + float(values[n // 2]))
-
-
-def _integer_median(values: np.ndarray) -> float:
-    """``np.median`` of non-negative integers (pixel columns) by counting, without a sort.
-
-    The k-th smallest value is where the cumulative count first exceeds k: exact, and
-    O(N + max) instead of a partition's O(N) with a larger constant.
-    """
-    n = values.size
-    cum = np.cumsum(np.bincount(values))
-    upper = int(np.searchsorted(cum, n // 2, side="right"))
-    if n % 2:
-        return float(upper)
-    return 0.5 * (float(np.searchsorted(cum, n // 2 - 1, side="right")) + upper)
 
 
 def _triangulated_depth(triangulator, z: np.ndarray, rows: np.ndarray, cols: np.ndarray,
