@@ -15,7 +15,11 @@ from conftest import CALIB_DATA, exact_views, require, truth_mask_depth
 from uwrange.calib.board import BoardSpec
 from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.rectification import build_rectification, rectify_points
-from uwrange.calib.refractive import calibrate_refractive, format_refractive_summary
+from uwrange.calib.refractive import (
+    calibrate_refractive,
+    format_refractive_summary,
+    view_noise_weights,
+)
 from uwrange.calib.zhang import StereoViews, detect_views, find_image_pairs
 from uwrange.cli import main
 from uwrange.errors import CalibrationError, CalibrationFileError, InputError
@@ -105,6 +109,46 @@ def test_noisy_corners_std_matches_the_actual_error():
     for side in ("left", "right"):
         d, sd = est[f"d_{side}"]
         assert abs(d - 0.005) < 3 * sd and 2e-4 < sd < 1.5e-3, msg
+
+
+def test_view_noise_weights_are_the_inverse_of_each_views_own_noise():
+    """Residuals of known noise per camera and view: the weights are s / s_cv."""
+    rng = np.random.default_rng(3)
+    sd = np.array([[0.02, 0.2, 0.05], [0.04, 0.1, 0.008]])          # (camera, view) px
+    res = rng.normal(size=(2, 3, 2000, 2)) * sd[:, :, None, None]
+    w = view_noise_weights(res)
+    s = np.sqrt(np.mean(res ** 2))
+    np.testing.assert_allclose(w, s / sd, rtol=0.04)    # 4000 samples a block: 1.1 % sd
+    np.testing.assert_allclose(np.sqrt(np.mean((res * w[:, :, None, None]) ** 2, axis=(2, 3))),
+                               s, rtol=1e-12)        # every weighted block has the RMS s
+    exact = np.zeros((2, 2, 10, 2))
+    exact[0, 0] = 1e-9                                  # a view fitted exactly: floored
+    assert np.all(np.isfinite(view_noise_weights(exact)))
+    assert view_noise_weights(exact).max() <= 1.0
+
+
+def test_views_weighed_by_their_own_noise_narrow_the_port_and_hold_the_truth():
+    """Four of the views ten times noisier than the others (a far or blurred board): the
+    weighted adjustment gives those views about a tenth of the others' weight, determines d
+    and n_w more tightly, and its sd still holds the truth (within 3 sd)."""
+    truth = _truth()
+    air = truth_air_calibration(rig_from_dict(truth["rig"]))
+    clean, noisy = exact_views(BOARD, truth, 0.03, seed=11), exact_views(BOARD, truth, 0.3, seed=12)
+    bad = {1, 4, 7, 10}
+    pick = [noisy if i in bad else clean for i in range(len(clean.names))]
+    views = dataclasses.replace(clean, left_px=tuple(p.left_px[i] for i, p in enumerate(pick)),
+                                right_px=tuple(p.right_px[i] for i, p in enumerate(pick)))
+    plain = calibrate_refractive(views, air=air, glass_thickness_m=0.008, view_weight_passes=0,
+                                 accept_loose_port=True)
+    weighed = calibrate_refractive(views, air=air, glass_thickness_m=0.008,
+                                   accept_loose_port=True)
+    msg = format_refractive_summary(weighed)
+    for name, value in (("d_left", 0.005), ("d_right", 0.005), ("n_w", 1.34)):
+        est, sd = weighed.estimates[name]
+        assert sd < 0.6 * plain.estimates[name][1], msg
+        assert abs(est - value) < 3 * sd, msg
+    # The reported residuals are the corners' own, not the weighted ones.
+    assert abs(weighed.rms_px["stereo"] - plain.rms_px["stereo"]) < 0.01, msg
 
 
 def test_a_free_glass_thickness_the_views_do_not_determine_is_refused_and_the_fix_works():

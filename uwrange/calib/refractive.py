@@ -84,7 +84,8 @@ from uwrange.optics.refraction import (
 __all__ = ["RefractiveCalibrationResult", "calibrate_refractive", "run_refractive_calibration",
            "format_refractive_summary", "GLOBAL_PARAMETERS", "INTRINSIC_PARAMETERS",
            "PARAMETER_INDEX", "N_GLOBAL", "AdjustmentProblem", "adjust", "reprojection_rms",
-           "parameter_estimates", "rig_of", "lens_parameters", "pnp_poses", "covariance"]
+           "parameter_estimates", "rig_of", "lens_parameters", "pnp_poses", "covariance",
+           "view_noise_weights", "VIEW_WEIGHT_PASSES"]
 
 _SIDES = ("left", "right")
 #: Per-camera lens parameters of the adjustment (OpenCV's first five distortion terms).
@@ -108,6 +109,12 @@ N_GLOBAL = len(GLOBAL_PARAMETERS)
 #: constrain the parameter.
 _BOUNDS = {"n_w": (1.30, 1.40), "d": (0.0, 0.2), "t": (0.0, 0.1), "tilt_x": (-0.35, 0.35),
            "tilt_y": (-0.35, 0.35), "n_g": (1.3, 2.0)}
+#: Passes of per-view noise weighting after the plain adjustment (:func:`view_noise_weights`;
+#: each re-estimates the weights from the last solution's residuals). 0: every corner alike.
+VIEW_WEIGHT_PASSES = 1
+#: A view's corner noise is taken as at least this, px: a view fitted (nearly) exactly would
+#: otherwise take an unbounded weight.
+_MIN_VIEW_NOISE_PX = 0.005
 #: Correlations above this are reported as a trade-off the views cannot resolve.
 CORRELATION_WARN = 0.95
 #: Stated sd of a port distance above which the calibration warns that d is not determined
@@ -173,6 +180,9 @@ class AdjustmentProblem:
     prior_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
     prior_sd: np.ndarray = field(default_factory=lambda: np.zeros(0))
     prior_scale_px: float = 0.1
+    # Weight of each camera's corners in each view, (2, V) (:func:`view_noise_weights`):
+    # a view's corners weighed by the inverse of their own noise; None: all alike.
+    view_weight: np.ndarray | None = None
 
     @property
     def n_data(self) -> int:
@@ -232,7 +242,16 @@ class AdjustmentProblem:
         full = self.full(x)
         pl, pr = self.project(full)
         prior = self.prior_scale_px * (full[self.prior_index] - self.prior_mean) / self.prior_sd
-        return np.concatenate([(pl - self.obs[0]).ravel(), (pr - self.obs[1]).ravel(), prior])
+        corners = np.stack([pl - self.obs[0], pr - self.obs[1]])
+        if self.view_weight is not None:
+            corners = corners * self.view_weight[:, :, None, None]
+        return np.concatenate([corners.ravel(), prior])
+
+    def corner_residuals(self, fun: np.ndarray) -> np.ndarray:
+        """The corners' residuals in pixels, unweighted, ``(2 cameras, V, N, 2)``, from a
+        residual vector of :meth:`residuals` (an optimiser's ``fun``)."""
+        res = np.asarray(fun)[:self.n_data].reshape(2, self.n_views, -1, 2)
+        return res if self.view_weight is None else res / self.view_weight[:, :, None, None]
 
     def sparsity(self):
         from scipy.sparse import lil_matrix
@@ -734,7 +753,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                          held_out_every: int = 0,
                          prune_air_outliers: bool = True,
                          air_extrinsics_sd: dict | None = None,
-                         accept_loose_port: bool = False) -> RefractiveCalibrationResult:
+                         accept_loose_port: bool = False,
+                         view_weight_passes: int = VIEW_WEIGHT_PASSES
+                         ) -> RefractiveCalibrationResult:
     """Estimate the flat ports (and n_w) of a stereo rig from in-water board views.
 
     Parameters
@@ -808,6 +829,10 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         missed 1 mm on every rendered rig where it occurred (the air file as a lens prior,
         an air file of worse corners, water views alone), while its depths at the views'
         distances often held (docs/refractive-calibration.md, "Refused where d is loose").
+    view_weight_passes : int, optional
+        After the plain adjustment, this many re-solves with each camera's corners in each
+        view weighted by the inverse of their own noise (:func:`view_noise_weights`); 0
+        weighs every corner alike (the route before 2026-12-24's seventh round).
 
     Returns
     -------
@@ -932,7 +957,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     problem, sol, cov = _adjust_reweighed(problem, bool(priors), loss, loss_scale_px)
     dropped = ""
     if air_views is not None and prune_air_outliers:
-        res_air = sol.fun[:problem.n_data].reshape(2, in_water.size, -1, 2)[:, ~in_water]
+        res_air = problem.corner_residuals(sol.fun)[:, ~in_water]
         bad = _air_outliers(res_air)
         if bad.size and len(air_views.names) - bad.size >= 3:
             # Their wrong corners pull the lenses and so d (measured:
@@ -945,6 +970,8 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
             in_water = in_water[keep]
             air_views = air_views.subset(np.flatnonzero(keep_air).tolist())
             problem, sol, cov = _adjust_reweighed(problem, bool(priors), loss, loss_scale_px)
+    problem, sol, cov = _adjust_views_weighed(problem, sol, cov, bool(priors), loss,
+                                              loss_scale_px, view_weight_passes)
     full = problem.full(sol.x)
     free_idx = np.flatnonzero(free)
     gfree = [i for i in free_idx if i < N_GLOBAL]
@@ -982,7 +1009,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
                    lens_prior=lens_prior, housing=housing)
     notes += stage_notes + _prior_notes(problem, estimates)
     # Residuals and the calibration.
-    res_all = sol.fun[:problem.n_data].reshape(2, in_water.size, -1, 2)
+    res_all = problem.corner_residuals(sol.fun)
     per_view, rms = reprojection_rms(res_all[:, in_water])
     air_outliers = ""
     if air_views is not None:
@@ -1040,7 +1067,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         if d_sd_m > PORT_SD_REFUSE_M and not accept_loose_port:
             raise CalibrationError(
                 f"expected the port distance determined to {PORT_SD_REFUSE_M * 1e3:.0f} mm "
-                f"(1 sd), got +- {d_sd_m * 1e3:.1f} mm from these views; {narrow}; or write "
+                f"(1 sd), got +- {d_sd_m * 1e3:.2f} mm from these views; {narrow}; or write "
                 "it anyway with --accept-loose-port (its depths can still hold at the views' "
                 "distances, its port distance not)")
         warnings.append(f"the port distance is determined only to +- {d_sd_m * 1e3:.1f} mm "
@@ -1065,6 +1092,52 @@ def _adjust_reweighed(problem: AdjustmentProblem, priors: bool, loss: str, loss_
     return problem, sol, cov
 
 
+def view_noise_weights(res: np.ndarray) -> np.ndarray:
+    """Weights of each camera's corners in each view from their residuals: ``s / s_cv``.
+
+    Parameters
+    ----------
+    res : ndarray, shape (2, V, N, 2)
+        The corners' residuals of an adjustment, px, unweighted
+        (:meth:`AdjustmentProblem.corner_residuals`).
+
+    Returns
+    -------
+    ndarray, shape (2, V)
+        ``s / s_cv``: ``s_cv`` the RMS of camera c's residuals in view v (at least
+        :data:`_MIN_VIEW_NOISE_PX`), ``s`` the RMS of all of them.
+
+    Notes
+    -----
+    The plain adjustment takes every corner's error as the same normal noise. It is not: a
+    far, tilted or blurred board is located worse than a near, square-on one (on the rendered
+    rigs of docs/refractive-calibration.md the views' RMS spread over 10x, and the worst views
+    carried most of the port distance's error). Least squares is then best with each
+    observation weighted by the inverse of its own standard deviation; the views' variances
+    are estimated from their residuals (variance component estimation: Förstner, Z. Vermess.
+    104, 1979; Koch, *Parameter Estimation and Hypothesis Testing in Linear Models*, 2nd ed.,
+    §3.6). Each view has 4N corner coordinates and 6 pose parameters of its own, so its
+    redundancy is close to 1 and is not corrected for. With the weights ``s / s_cv`` every
+    weighted block has the RMS ``s``: the weighted residuals keep the corners' scale, which
+    the priors (:attr:`AdjustmentProblem.prior_scale_px`) and :func:`covariance` use.
+    """
+    res = np.asarray(res, np.float64)
+    s_cv = np.sqrt(np.mean(res ** 2, axis=(2, 3)))
+    return float(np.sqrt(np.mean(res ** 2))) / np.maximum(s_cv, _MIN_VIEW_NOISE_PX)
+
+
+def _adjust_views_weighed(problem: AdjustmentProblem, sol, cov, priors: bool, loss: str,
+                          loss_scale_px: float, passes: int):
+    """``passes`` re-solves of ``problem`` from ``sol``, each with the views weighed by the
+    noise of the last solution's residuals (:func:`view_noise_weights`).
+    Returns ``(problem, sol, cov)``."""
+    for _ in range(passes):
+        weight = view_noise_weights(problem.corner_residuals(sol.fun))
+        problem = replace(problem, base=problem.full(sol.x), view_weight=weight)
+        problem, sol, cov = _adjust_reweighed(problem, priors, loss, loss_scale_px)
+    return problem, sol, cov
+
+
 def _without_views(problem: AdjustmentProblem, x: np.ndarray, keep: np.ndarray
                    ) -> AdjustmentProblem:
     """``problem`` with only the views ``keep`` (bool, one per view), started from ``x``."""
@@ -1074,7 +1147,9 @@ def _without_views(problem: AdjustmentProblem, x: np.ndarray, keep: np.ndarray
     return replace(problem, obs=tuple(o[keep] for o in problem.obs),
                    base=np.concatenate([full[:N_GLOBAL], poses]),
                    free=np.concatenate([problem.free[:N_GLOBAL], free_poses]),
-                   in_water=problem.in_water[keep])
+                   in_water=problem.in_water[keep],
+                   view_weight=None if problem.view_weight is None
+                   else problem.view_weight[:, keep])
 
 
 def _air_outliers(res_air: np.ndarray) -> np.ndarray:
