@@ -1110,9 +1110,9 @@ def view_noise_weights(res: np.ndarray) -> np.ndarray:
     Notes
     -----
     The plain adjustment takes every corner's error as the same normal noise. It is not: a
-    far, tilted or blurred board is located worse than a near, square-on one (on the rendered
-    rigs of docs/refractive-calibration.md the views' RMS spread over 10x, and the worst views
-    carried most of the port distance's error). Least squares is then best with each
+    far, tilted or blurred board is located worse than a near, square-on one, and a few such
+    views then steer the port distance (measured: docs/refractive-calibration.md, "Each view
+    weighed by its own corner noise"). Least squares is then best with each
     observation weighted by the inverse of its own standard deviation; the views' variances
     are estimated from their residuals (variance component estimation: Förstner, Z. Vermess.
     104, 1979; Koch, *Parameter Estimation and Hypothesis Testing in Linear Models*, 2nd ed.,
