@@ -659,7 +659,7 @@ def _held_out_rms(g: np.ndarray, views: StereoViews, glass_index: float, n_w: fl
     problem = AdjustmentProblem(views.board.object_points(np.float64), obs, glass_index, free,
                                 base, np.ones(len(views.names), bool))
     sol, _ = adjust(problem)
-    return reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))[1]["stereo"]
+    return reprojection_rms(problem.corner_residuals(sol.fun))[1]["stereo"]
 
 
 def _prior_notes(problem: AdjustmentProblem, estimates: dict) -> list[str]:

@@ -119,7 +119,7 @@ def remove_port_plate(result: CalibrationResult, *, glass_thickness_m: float,
     K1, D1, K2, D2, R, T = rig_of(full)
     R1, R2, P1, P2, Q = stereo_rectify(K1, D1, K2, D2, R, T, views.image_size,
                                        refraction_model="none", alpha=alpha)
-    per_view, rms = reprojection_rms(sol.fun.reshape(2, len(views.names), -1, 2))
+    per_view, rms = reprojection_rms(problem.corner_residuals(sol.fun))
     # The bare lenses' covariance replaces the plain calibration's (lens_and_pose is named
     # as uwrange.calib.covariance.STEREO_PARAMETER_NAMES).
     pos = {int(i): k for k, i in enumerate(np.flatnonzero(free))}
