@@ -66,6 +66,39 @@ def test_strips_that_are_not_a_half_occlusion_are_not_counted():
     assert half_occluded_px(mask2, valid2, depth2, float(np.median(depth2[valid2])), 200.0) == 0
 
 
+def _led(lead_px: int, strip_px: int):
+    """The pipe of :func:`_pipe` with its leftmost ``lead_px`` columns matched (their true
+    values, as SGBM often fills the outermost pixels of a flank) and the next ``strip_px``
+    unmatched."""
+    disp, mask, truth = _pipe(0)
+    x0 = int(np.argmax(mask.any(axis=0)))
+    disp[90:150, x0 + lead_px:x0 + lead_px + strip_px] = np.nan
+    return disp, mask, truth
+
+
+def test_a_strip_behind_a_matched_lead_at_the_edge_is_counted():
+    """Measured on the rendered 0.3 m pipes (docs/matching.md, "Half-occluded flanks"): most
+    rows had a few matched pixels at the outline before the unmatched strip."""
+    disp, mask, _ = _led(4, 10)
+    valid, depth = _box(disp, mask)
+    median = float(np.nanmedian(depth[valid]))
+    assert half_occluded_px(mask, valid, depth, median, 200.0) == 60 * 10
+    # A lead wider than the disparity spread is not the flank's edge.
+    assert half_occluded_px(mask, valid, depth, median, 3.0) == 0
+    # A lead nearer than the median: the surface does not recede there.
+    near = depth.copy()
+    x0 = int(np.argmax(mask.any(axis=0)))
+    near[90:150, x0:x0 + 4] = median - 0.01
+    assert half_occluded_px(mask, valid, near, median, 200.0) == 0
+
+
+def test_the_median_of_a_pipe_with_a_lead_and_a_hidden_strip_is_the_whole_pipe_s():
+    disp, mask, truth = _led(4, 10)
+    m = measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.1)
+    assert m.half_occluded_px == 60 * 10
+    assert abs(m.depth_m - truth) < 1e-4
+
+
 def test_median_level():
     assert median_level(100, 0) == 0.5
     assert median_level(100, 20) == pytest.approx(0.6)

@@ -38,10 +38,13 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     Returns
     -------
     int
-        The number of pixels, over the rows, in strips that (1) start at the target's left
-        edge in the row, (2) have no depth, (3) end at a matched pixel, (4) are no wider than
-        ``disparity_spread_px`` + 1 px, and (5) are followed by
-        :data:`INNER_PX` matched pixels in a row whose median depth is beyond ``median_depth_m``.
+        The number of pixels, over the rows, in strips that (1) are the row's first run of
+        unmatched target pixels, starting at the target's left edge or after a lead of
+        matched ones no wider than ``disparity_spread_px`` + 1 px whose depths all lie
+        beyond ``median_depth_m``, (2) have no depth, (3) end at a matched pixel, (4) are no
+        wider than ``disparity_spread_px`` + 1 px, and (5) are followed by
+        :data:`INNER_PX` matched pixels in a row whose median depth is beyond ``median_depth_m``;
+        the mask has no gap from the edge to the end of the strip.
 
     Notes
     -----
@@ -51,29 +54,57 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     across it, :math:`d_{occluder} - d_{hidden}` (the classic occlusion geometry: Belhumeur
     & Mumford, CVPR 1992; Egnal & Wildes, PAMI 2002). Within one target the jump is at most
     its disparity spread, hence (4); a flank receding into the strip, (5), makes its pixels
-    farther than the matched ones beside it, hence farther than the median. Strips that fail
+    farther than the matched ones beside it, hence farther than the median. SGBM's cost
+    aggregation often gives the outermost pixels of such a flank a value (its neighbours'),
+    so the strip may follow a lead of matched pixels at the outline, (1): where those too lie
+    beyond the median, the lead and the strip are one far flank (measured on rendered pipes
+    at 0.3 m: most of the unmatched flank pixels lay behind such a lead; docs/matching.md). Strips that fail
     a test (a textureless patch, a mask that spills over the outline) are not counted.
     """
     rows = np.flatnonzero(in_target.any(axis=1) & valid.any(axis=1))
     if rows.size == 0:
         return 0
     mask, ok = in_target[rows], valid[rows]
+    width = mask.shape[1]
     first = np.argmax(mask, axis=1)
-    first_valid = np.argmax(ok, axis=1)
-    run = first_valid - first
-    keep = (run > 0) & (run <= disparity_spread_px + 1.0)
+    # The strip is the row's first run of unmatched target pixels. It may follow a lead of
+    # matched ones at the edge (SGBM's aggregation often fills the outermost pixels of a
+    # flank with its neighbours' values): counted then only where the lead lies beyond the
+    # median too, so that the lead and the strip are both the far flank. Lead and strip each
+    # at most ``bound`` wide: only a window of the row from its left edge is looked at.
+    bound = disparity_spread_px + 1.0
+    span = int(min(2 * bound + 1, width))
+    at = np.arange(rows.size)[:, None]
+    cols = first[:, None] + np.arange(span)
+    inside_image = cols < width
+    cols = np.minimum(cols, width - 1)
+    win_mask = mask[at, cols] & inside_image
+    win_ok = ok[at, cols]
+    unmatched = win_mask & ~win_ok
+    start = np.argmax(unmatched, axis=1)
+    matched_after = win_ok & win_mask & (np.arange(span) > start[:, None])
+    end = np.argmax(matched_after, axis=1)
+    lead, run = start, end - start
+    # No gap in the mask from the edge to the end of the strip.
+    gapless = np.cumsum(win_mask, axis=1, dtype=np.int32)[np.arange(rows.size), end - 1] == end
+    keep = unmatched.any(axis=1) & matched_after.any(axis=1) & (run <= bound) & \
+        (lead <= bound) & gapless
     if not keep.any():
         return 0
     idx = np.flatnonzero(keep)
-    mask, ok, first, first_valid, run = mask[idx], ok[idx], first[idx], first_valid[idx], run[idx]
-    # No gap in the strip: the mask's pixels between its left edge and the first match.
-    counts = np.cumsum(mask, axis=1, dtype=np.int32)
-    inside = counts[np.arange(idx.size), first_valid - 1] - counts[np.arange(idx.size), first] + 1
-    width = mask.shape[1]
-    cols = np.minimum(first_valid[:, None] + np.arange(INNER_PX), width - 1)
-    inner_ok = ok[np.arange(idx.size)[:, None], cols].all(axis=1)
-    inner = np.median(depth_m[rows[idx][:, None], cols], axis=1)
-    counted = (inside == run) & inner_ok & (inner > median_depth_m)
+    first, lead, end, run = first[idx], lead[idx], end[idx], run[idx]
+    r = rows[idx][:, None]
+    n_lead = int(lead.max())
+    if n_lead:
+        lead_depth = depth_m[r, np.minimum(first[:, None] + np.arange(n_lead), width - 1)]
+        lead_far = np.where(np.arange(n_lead) < lead[:, None], lead_depth, np.inf).min(axis=1) \
+            > median_depth_m
+    else:
+        lead_far = np.ones(idx.size, bool)
+    inner_cols = np.minimum((first + end)[:, None] + np.arange(INNER_PX), width - 1)
+    inner_ok = ok[idx[:, None], inner_cols].all(axis=1)
+    inner = np.median(depth_m[r, inner_cols], axis=1)
+    counted = inner_ok & (inner > median_depth_m) & lead_far
     return int(np.sum(run[counted]))
 
 
