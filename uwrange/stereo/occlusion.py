@@ -14,7 +14,8 @@ import numpy as np
 
 __all__ = ["INNER_PX", "half_occluded_px", "median_level"]
 
-#: Matched pixels right of a strip whose depths say whether the surface recedes into it.
+#: Matched pixels right of a strip whose depths say whether the surface recedes into it (odd:
+#: their median is then their middle order statistic).
 INNER_PX = 5
 
 
@@ -64,22 +65,22 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     rows = np.flatnonzero(in_target.any(axis=1) & valid.any(axis=1))
     if rows.size == 0:
         return 0
-    mask, ok = in_target[rows], valid[rows]
-    width = mask.shape[1]
-    first = np.argmax(mask, axis=1)
+    width = in_target.shape[1]
+    first = np.argmax(in_target[rows], axis=1)
     # The strip is the row's first run of unmatched target pixels. It may follow a lead of
     # matched ones at the edge (SGBM's aggregation often fills the outermost pixels of a
     # flank with its neighbours' values): counted then only where the lead lies beyond the
     # median too, so that the lead and the strip are both the far flank. Lead and strip each
-    # at most ``bound`` wide: only a window of the row from its left edge is looked at.
+    # at most ``bound`` wide: only a window of the row from its left edge is looked at,
+    # gathered by flat indices (a 2-D fancy index costs three times as much).
     bound = disparity_spread_px + 1.0
     span = int(min(2 * bound + 1, width))
-    at = np.arange(rows.size)[:, None]
+    row_start = (rows * width)[:, None]
     cols = first[:, None] + np.arange(span)
     inside_image = cols < width
-    cols = np.minimum(cols, width - 1)
-    win_mask = mask[at, cols] & inside_image
-    win_ok = ok[at, cols]
+    flat = row_start + np.minimum(cols, width - 1)
+    win_mask = in_target.ravel().take(flat) & inside_image
+    win_ok = valid.ravel().take(flat)
     unmatched = win_mask & ~win_ok
     start = np.argmax(unmatched, axis=1)
     matched_after = win_ok & win_mask & (np.arange(span) > start[:, None])
@@ -92,18 +93,20 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     if not keep.any():
         return 0
     idx = np.flatnonzero(keep)
-    first, lead, end, run = first[idx], lead[idx], end[idx], run[idx]
-    r = rows[idx][:, None]
+    first, lead, end, run, row_start = first[idx], lead[idx], end[idx], run[idx], row_start[idx]
+    depth = depth_m.ravel()
     n_lead = int(lead.max())
     if n_lead:
-        lead_depth = depth_m[r, np.minimum(first[:, None] + np.arange(n_lead), width - 1)]
+        lead_depth = depth.take(row_start + np.minimum(first[:, None] + np.arange(n_lead),
+                                                       width - 1))
         lead_far = np.where(np.arange(n_lead) < lead[:, None], lead_depth, np.inf).min(axis=1) \
             > median_depth_m
     else:
         lead_far = np.ones(idx.size, bool)
-    inner_cols = np.minimum((first + end)[:, None] + np.arange(INNER_PX), width - 1)
-    inner_ok = ok[idx[:, None], inner_cols].all(axis=1)
-    inner = np.median(depth_m[r, inner_cols], axis=1)
+    inner_flat = row_start + np.minimum((first + end)[:, None] + np.arange(INNER_PX), width - 1)
+    inner_ok = valid.ravel().take(inner_flat).all(axis=1)
+    # The median of an odd number of values is its middle order statistic.
+    inner = np.partition(depth.take(inner_flat), INNER_PX // 2, axis=1)[:, INNER_PX // 2]
     counted = inner_ok & (inner > median_depth_m) & lead_far
     return int(np.sum(run[counted]))
 
