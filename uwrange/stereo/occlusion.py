@@ -59,8 +59,9 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     aggregation often gives the outermost pixels of such a flank a value (its neighbours'),
     so the strip may follow a lead of matched pixels at the outline, (1): where those too lie
     beyond the median, the lead and the strip are one far flank (measured on rendered pipes
-    at 0.3 m: most of the unmatched flank pixels lay behind such a lead; docs/matching.md). Strips that fail
-    a test (a textureless patch, a mask that spills over the outline) are not counted.
+    at 0.3 m: most of the unmatched flank pixels lay behind such a lead; docs/matching.md).
+    Strips that fail a test (a textureless patch, a mask that spills over the outline) are not
+    counted.
     """
     rows = np.flatnonzero(in_target.any(axis=1) & valid.any(axis=1))
     if rows.size == 0:
