@@ -153,3 +153,48 @@ def test_measure_reports_the_hidden_flank_of_the_near_pipe(tmp_path):
     (t,) = json.loads(res.stdout)["targets"]
     assert t["half_occluded_px"] > 500
     assert abs(t["depth_m"] / truth["target"]["median_depth_m"] - 1) < 0.0025
+
+
+def _count_row_by_row(in_target, valid, depth, median, spread):
+    """The rules of :func:`half_occluded_px` read one row at a time (the reference)."""
+    from uwrange.stereo.occlusion import INNER_PX
+
+    bound, total = spread + 1.0, 0
+    h, w = in_target.shape
+    for r in range(h):
+        m, ok = in_target[r], valid[r]
+        if not (m.any() and ok.any()):
+            continue
+        first = int(np.argmax(m))
+        start = next((c for c in range(first, w) if m[c] and not ok[c]), None)
+        if start is None or start - first > bound:
+            continue
+        end = next((c for c in range(start + 1, w) if m[c] and ok[c]), None)
+        if end is None or end - start > bound or not m[first:end].all():
+            continue
+        inner = [min(c, w - 1) for c in range(end, end + INNER_PX)]
+        if any(depth[r, c] <= median for c in range(first, start)) or \
+                not all(ok[c] for c in inner) or np.median(depth[r, inner]) <= median:
+            continue
+        total += end - start
+    return total
+
+
+def test_the_count_is_the_rules_read_row_by_row():
+    """Random masks (gaps, ragged edges), matches and depths: the vectorised count equals the
+    rules applied to each row in turn."""
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        h, w = int(rng.integers(3, 30)), int(rng.integers(5, 60))
+        mask = np.zeros((h, w), bool)
+        for r in range(h):
+            a = int(rng.integers(0, w))
+            mask[r, a:int(rng.integers(a, w + 1))] = True
+            if rng.random() < 0.2:
+                mask[r, int(rng.integers(0, w))] = False
+        valid = mask & (rng.random((h, w)) < rng.uniform(0.3, 0.95))
+        depth = np.where(valid, rng.uniform(0.9, 1.1, (h, w)), np.nan)
+        median = float(np.nanmedian(depth[valid])) if valid.any() else 1.0
+        spread = float(rng.uniform(0, 15))
+        assert half_occluded_px(mask, valid, depth, median, spread) == \
+            _count_row_by_row(mask, valid, depth, median, spread)
