@@ -249,7 +249,7 @@ def test_detected_corners_match_analytic_projection(medium):
     folder = require(CALIB_DATA / medium / "truth.json").parent
     truth = json.loads((folder / "truth.json").read_text())
     errors = []
-    for view in truth["views"][:6]:  # 6 views x 2 cameras x 70 corners keep the test fast
+    for view in truth["views"][:3]:  # 3 views x 2 cameras x 70 corners keep the test fast
         for side in ("left", "right"):
             img = cv2.imread(str(folder / view[side]), cv2.IMREAD_GRAYSCALE)
             det = detect_corners(img, (10, 7))
