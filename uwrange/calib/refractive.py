@@ -832,7 +832,7 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     view_weight_passes : int, optional
         After the plain adjustment, this many re-solves with each camera's corners in each
         view weighted by the inverse of their own noise (:func:`view_noise_weights`); 0
-        weighs every corner alike (the route before 2026-12-24's seventh round).
+        weighs every corner alike.
 
     Returns
     -------

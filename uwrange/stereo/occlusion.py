@@ -58,8 +58,8 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     farther than the matched ones beside it, hence farther than the median. SGBM's cost
     aggregation often gives the outermost pixels of such a flank a value (its neighbours'),
     so the strip may follow a lead of matched pixels at the outline, (1): where those too lie
-    beyond the median, the lead and the strip are one far flank (measured on rendered pipes
-    at 0.3 m: most of the unmatched flank pixels lay behind such a lead; docs/matching.md).
+    beyond the median, the lead and the strip are one far flank (docs/matching.md,
+    "Half-occluded flanks").
     Strips that fail a test (a textureless patch, a mask that spills over the outline) are not
     counted.
     """
@@ -73,20 +73,21 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     # flank with its neighbours' values): counted then only where the lead lies beyond the
     # median too, so that the lead and the strip are both the far flank. Lead and strip each
     # at most ``bound`` wide: only a window of the row from its left edge is looked at,
-    # gathered by flat indices (a 2-D fancy index costs three times as much).
+    # gathered by flat indices (cheaper than a 2-D fancy index).
     bound = disparity_spread_px + 1.0
     span = int(min(2 * bound + 1, width))
     row_start = (rows * width)[:, None]
     cols = first[:, None] + np.arange(span)
     inside_image = cols < width
     flat = row_start + np.minimum(cols, width - 1)
+    valid_flat = valid.ravel()
     win_mask = in_target.ravel().take(flat) & inside_image
-    win_ok = valid.ravel().take(flat)
+    win_ok = valid_flat.take(flat)
     unmatched = win_mask & ~win_ok
     start = np.argmax(unmatched, axis=1)
     matched_after = win_ok & win_mask & (np.arange(span) > start[:, None])
     end = np.argmax(matched_after, axis=1)
-    lead, run = start, end - start
+    lead, run = start, end - start               # the lead runs from the edge to the strip
     # No gap in the mask from the edge to the end of the strip.
     gapless = np.cumsum(win_mask, axis=1, dtype=np.int32)[np.arange(rows.size), end - 1] == end
     keep = unmatched.any(axis=1) & matched_after.any(axis=1) & (run <= bound) & \
@@ -96,16 +97,12 @@ def half_occluded_px(in_target: np.ndarray, valid: np.ndarray, depth_m: np.ndarr
     idx = np.flatnonzero(keep)
     first, lead, end, run, row_start = first[idx], lead[idx], end[idx], run[idx], row_start[idx]
     depth = depth_m.ravel()
-    n_lead = int(lead.max())
-    if n_lead:
-        lead_depth = depth.take(row_start + np.minimum(first[:, None] + np.arange(n_lead),
-                                                       width - 1))
-        lead_far = np.where(np.arange(n_lead) < lead[:, None], lead_depth, np.inf).min(axis=1) \
-            > median_depth_m
-    else:
-        lead_far = np.ones(idx.size, bool)
+    at_lead = np.arange(int(lead.max()))
+    lead_depth = depth.take(row_start + np.minimum(first[:, None] + at_lead, width - 1))
+    lead_far = np.where(at_lead < lead[:, None], lead_depth, np.inf).min(
+        axis=1, initial=np.inf) > median_depth_m
     inner_flat = row_start + np.minimum((first + end)[:, None] + np.arange(INNER_PX), width - 1)
-    inner_ok = valid.ravel().take(inner_flat).all(axis=1)
+    inner_ok = valid_flat.take(inner_flat).all(axis=1)
     # The median of an odd number of values is its middle order statistic.
     inner = np.partition(depth.take(inner_flat), INNER_PX // 2, axis=1)[:, INNER_PX // 2]
     counted = inner_ok & (inner > median_depth_m) & lead_far
