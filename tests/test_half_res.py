@@ -13,7 +13,7 @@ from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.request import MeasureRequest
 from uwrange.pipeline.run import Pipeline, TargetSource
 from uwrange.stereo.roi import Window
-from uwrange.stereo.window_groups import half_fits, half_ranges
+from uwrange.stereo.window_groups import half_fits, half_ranges, rows_per_group
 
 from conftest import CALIB_DATA, require
 
@@ -50,12 +50,12 @@ def test_near_target_matched_at_half_resolution_keeps_the_full_resolution_median
     assert half.valid_fraction == pytest.approx(full.valid_fraction, abs=0.01)
 
 
-def test_rows_averaged_in_pairs_keep_the_truth():
+def test_rows_averaged_keep_the_truth():
     """water_0.55 (disparities from about 124 px) with the renderer's calibration without its
     port (Z = f B / d: no re-fit, so no half-resolution match): the group is matched with its
-    rows averaged in pairs, and the median depth stays within 0.05 % of the full-row match and
-    of the truth (measured with the in-water calibration: 0.036 -> 0.039 % off the truth,
-    docs/matching.md "Fewer rows")."""
+    rows averaged in fours, and the median depth stays within 0.05 % of the every-row match
+    and of the truth (measured with the bench's in-water calibration: 0.023 -> 0.004 % off
+    the truth, and 0.027 % with full-frame matching; docs/matching.md "Fewer rows")."""
     from dataclasses import replace
 
     from uwrange.synth.truth import truth_water_calibration
@@ -64,43 +64,58 @@ def test_rows_averaged_in_pairs_keep_the_truth():
     truth = read_truth(d)
     calib = replace(truth_water_calibration(rig_from_truth(truth)), port_distance_m=None)
     p = Pipeline(calib, RunConfig())
-    assert not p.subpixel and p.half_rows_from_px == 48
+    assert not p.subpixel and p.row_group_px == 24
     left, right = read_image(d / "left.jpg"), read_image(d / "right.jpg")
     request = MeasureRequest(source=TargetSource("mask", mask_path=d / "target_mask.png"))
-    half_rows = p.measure_pair(left, right, request)
-    assert half_rows.half_rows_groups == 1 and half_rows.half_resolution_groups == 0
-    p.half_rows_from_px = None
-    full_rows = p.measure_pair(left, right, request)
-    assert full_rows.half_rows_groups == 0
-    half, full = half_rows.targets[0].depth_m, full_rows.targets[0].depth_m
-    assert abs(half / full - 1) < 5e-4
-    assert abs(half / truth["target"]["median_depth_m"] - 1) < 2.5e-3
-    assert half_rows.targets[0].valid_fraction == pytest.approx(full_rows.targets[0].valid_fraction,
-                                                                abs=0.02)
+    averaged = p.measure_pair(left, right, request)
+    assert averaged.averaged_rows_groups == 1 and averaged.half_resolution_groups == 0
+    assert rows_per_group(min(d0 for d0, _ in averaged.window_ranges)) == 4
+    p.row_group_px = None
+    every_row = p.measure_pair(left, right, request)
+    assert every_row.averaged_rows_groups == 0
+    fewer, every = averaged.targets[0].depth_m, every_row.targets[0].depth_m
+    assert abs(fewer / every - 1) < 5e-4
+    assert abs(fewer / truth["target"]["median_depth_m"] - 1) < 2.5e-3
+    assert averaged.targets[0].valid_fraction == pytest.approx(every_row.targets[0].valid_fraction,
+                                                               abs=0.02)
 
 
-def test_half_rows_match_fills_only_its_windows_and_both_rows_of_a_pair():
-    """A shifted texture: every window pixel gets the true shift, both rows of a pair alike,
+def test_rows_per_group_grows_with_the_disparity_up_to_its_cap():
+    # One row more per 24 px of range start: every row below 48 px, pairs from 48, threes
+    # from 72, at most four (from 96 px on).
+    assert [rows_per_group(d) for d in (0, 47, 48, 71, 72, 95, 96, 250)] == [1, 1, 2, 2, 3, 3,
+                                                                              4, 4]
+    assert rows_per_group(250, None) == 1
+    assert rows_per_group(250, 24, max_rows=8) == 8
+
+
+@pytest.mark.parametrize("rows", [2, 3, 4])
+def test_averaged_rows_match_fills_only_its_windows_and_every_row_of_a_group(rows):
+    """A shifted texture: every window pixel gets the true shift, every row of a group alike,
     and nothing outside the windows."""
     import numpy as np
 
     from uwrange.stereo.matching import MatcherConfig
-    from uwrange.stereo.window_groups import match_at_half_rows
+    from uwrange.stereo.window_groups import match_at_averaged_rows
 
     rng = np.random.default_rng(3)
     right = (rng.random((121, 240)) * 255).astype(np.uint8)
     right = cv2_blur(right)
     left = np.roll(right, 20, axis=1)   # disparity 20 px everywhere
-    win = Window(100, 31, 200, 91)      # odd top row: the pair average starts a row above
-    m = match_at_half_rows(left, right, MatcherConfig(block_size=5, min_disparity=0,
-                                                      num_disparities=16),
-                           [win], [(8, 32)])
+    win = Window(100, 31, 200, 91)      # a top row off the groups' grid: the first group
+    m = match_at_averaged_rows(left, right, MatcherConfig(block_size=5, min_disparity=0,
+                                                          num_disparities=16),
+                               [win], [(8, 32)], rows_per_group=rows)
     inside = m.disparity_px[win.slices]
     assert np.isnan(m.disparity_px[:31]).all() and np.isnan(m.disparity_px[91:]).all()
     assert np.isnan(m.disparity_px[:, :100]).all() and np.isnan(m.disparity_px[:, 200:]).all()
-    core = inside[4:-4, 48:-4]          # past the crop's unmatched left N columns
+    core = inside[2 * rows:-2 * rows, 48:-4]   # past the crop's unmatched left N columns
     assert np.nanmedian(np.abs(core - 20)) < 0.1 and np.isfinite(core).mean() > 0.9
-    assert np.array_equal(m.disparity_px[32:90:2], m.disparity_px[33:91:2], equal_nan=True)
+    # Rows y and y + 1 of one group (groups start at a multiple of ``rows``) are equal.
+    first = -(-31 // rows) * rows
+    for y in range(first, 90 - rows, rows):
+        for j in range(1, rows):
+            assert np.array_equal(m.disparity_px[y], m.disparity_px[y + j], equal_nan=True)
 
 
 def cv2_blur(img):

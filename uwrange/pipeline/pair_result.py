@@ -63,8 +63,8 @@ class PairResult:
         With ``--target-at``: the seed and the route taken.
     half_resolution_groups : int
         Window groups matched on the halved pair (:mod:`uwrange.stereo.window_groups`).
-    half_rows_groups : int
-        Window groups matched with their rows averaged in pairs (the same module).
+    averaged_rows_groups : int
+        Window groups matched with their rows averaged (the same module).
     target_lengths : tuple of TargetLength or None
         Per target, its length along its major axis and its width across it at the middle
         (:func:`uwrange.stereo.target_length.target_length`; ends in the physical left camera
@@ -95,7 +95,7 @@ class PairResult:
     ambiguous_fractions: tuple[float, ...] = ()
     target_at: dict | None = None
     half_resolution_groups: int = 0
-    half_rows_groups: int = 0
+    averaged_rows_groups: int = 0
     object_evidence: tuple[dict, ...] = ()
     confidences: tuple[float, ...] = ()
     target_lengths: tuple = ()

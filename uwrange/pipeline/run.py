@@ -85,7 +85,7 @@ from uwrange.stereo.subpixel import refine_target
 from uwrange.stereo.triangulate import RaytraceTriangulator
 from uwrange.stereo.window_groups import (
     HALF_RES_MIN_DISPARITY_PX,
-    HALF_ROWS_MIN_DISPARITY_PX,
+    ROW_GROUP_DISPARITY_PX,
     match_window_groups,
 )
 from uwrange.timing import StageTimer
@@ -192,9 +192,9 @@ class Pipeline:
         #: Window groups whose ranges start at this disparity (px) or more are matched at half
         #: resolution when the sub-pixel re-fit follows (None: never; docs/matching.md).
         self.half_resolution_from_px: int | None = HALF_RES_MIN_DISPARITY_PX
-        #: Window groups whose ranges start at this disparity (px) or more, and not matched at
-        #: half resolution, are matched with their rows averaged in pairs (None: never).
-        self.half_rows_from_px: int | None = HALF_ROWS_MIN_DISPARITY_PX
+        #: Window groups not matched at half resolution average one row more into each matched
+        #: row for every this many pixels their ranges start at (None: every row matched).
+        self.row_group_px: int | None = ROW_GROUP_DISPARITY_PX
         self._maps_half = (reduced_maps(r.map_left, r.image_size, 2),
                            reduced_maps(r.map_right, r.image_size, 2))
         self._setup_ms = 1000 * (time.perf_counter() - t0)
@@ -319,7 +319,7 @@ class Pipeline:
         matcher = self._matcher_for(plan)
         gray_l, gray_r = self._rectify_windows(left, right, matched, windows, ranges, timer)
         with timer.stage("match"):
-            match, halved, half_rows = self._match(plan, matcher, gray_l, gray_r, windows,
+            match, halved, averaged = self._match(plan, matcher, gray_l, gray_r, windows,
                                                    ranges)
             if plan is not WindowPlan.PER_TARGET or windows:
                 self._refit_subpixel(match, found.masks, gray_l, gray_r)
@@ -360,7 +360,7 @@ class Pipeline:
                           warnings=tuple(warnings), geometric_check=found.geometric_check,
                           vertical_residual=residual, ambiguous_fractions=tuple(fractions),
                           target_at=found.target_at, half_resolution_groups=halved,
-                          half_rows_groups=half_rows,
+                          averaged_rows_groups=averaged,
                           object_evidence=tuple(e.to_dict() for e in evidence),
                           confidences=tuple(found.confidences or ()),
                           target_lengths=tuple(lengths))
@@ -520,7 +520,7 @@ class Pipeline:
                ) -> tuple[StereoMatch, int, int]:
         """Stage 5: SGBM on the plan's windows (NaN = invalid); the window groups matched at
         half resolution (the per-target plan only, when the re-fit follows) and with their
-        rows averaged in pairs (the per-target plan only)."""
+        rows averaged (the per-target plan only)."""
         if plan is WindowPlan.FULL_FRAME:
             return match_stereo(gray_l, gray_r, matcher), 0, 0
         if not windows:
@@ -531,8 +531,8 @@ class Pipeline:
         grouped = match_window_groups(
             gray_l, gray_r, matcher, windows, ranges,
             half_resolution_from_px=self.half_resolution_from_px if self.subpixel else None,
-            half_rows_from_px=self.half_rows_from_px)
-        return grouped.match, grouped.half_resolution_groups, grouped.half_rows_groups
+            row_group_px=self.row_group_px)
+        return grouped.match, grouped.half_resolution_groups, grouped.averaged_rows_groups
 
     def _refit_subpixel(self, match: StereoMatch, masks: list[np.ndarray], gray_l: np.ndarray,
                         gray_r: np.ndarray) -> None:

@@ -7,8 +7,8 @@ crop costs no more than the two apart (:func:`sgbm_cost`); a group whose whole r
 at a large disparity may be matched on the halved pair (:func:`match_at_half_resolution`),
 which the caller must then re-fit at full resolution
 (:func:`uwrange.stereo.subpixel.refine_target`), and a group whose range starts at a
-moderate disparity with its rows averaged in pairs (:func:`match_at_half_rows`: every column
-kept). Why the thresholds are where they are: ``docs/matching.md`` ("Window groups and half
+moderate disparity with its rows averaged in groups of :func:`rows_per_group`
+(:func:`match_at_averaged_rows`: every column kept). Why the thresholds are where they are: ``docs/matching.md`` ("Window groups and half
 resolution", "Fewer rows").
 """
 
@@ -24,18 +24,23 @@ from uwrange.stereo.matching import MatcherConfig, StereoMatch, match_stereo
 from uwrange.stereo.roi import Window, merge_ranged_windows
 from uwrange.stereo.subpixel import upsample_disparity
 
-__all__ = ["HALF_RES_MIN_DISPARITY_PX", "HALF_ROWS_MIN_DISPARITY_PX", "GroupedMatch",
-           "half_ranges", "half_fits", "match_at_half_resolution", "match_at_half_rows",
-           "match_window_groups", "sgbm_cost"]
+__all__ = ["HALF_RES_MIN_DISPARITY_PX", "ROW_GROUP_DISPARITY_PX", "MAX_ROWS_PER_GROUP",
+           "GroupedMatch", "half_ranges", "half_fits", "rows_per_group",
+           "match_at_half_resolution", "match_at_averaged_rows", "match_window_groups",
+           "sgbm_cost"]
 
 #: A window group whose whole disparity range lies at or above this (px) may be matched at
 #: half resolution, when its disparities are re-fitted at full resolution afterwards.
 HALF_RES_MIN_DISPARITY_PX = 128
 
-#: A window group whose whole disparity range lies at or above this (px) and that is not
-#: matched at half resolution is matched with its rows averaged in pairs
-#: (:func:`match_at_half_rows`); measured against the truth in docs/matching.md.
-HALF_ROWS_MIN_DISPARITY_PX = 48
+#: A window group not matched at half resolution has one row more averaged into each matched
+#: row for every this many pixels its range starts at (:func:`rows_per_group`: pairs from
+#: 48 px); measured against the truth in docs/matching.md ("Fewer rows").
+ROW_GROUP_DISPARITY_PX = 24
+
+#: At most this many rows averaged into one: the averaged rows' depth bias grows with their
+#: number, and in air it is not cancelled (docs/matching.md, "Fewer rows").
+MAX_ROWS_PER_GROUP = 4
 
 
 @dataclass(frozen=True)
@@ -50,13 +55,13 @@ class GroupedMatch:
     half_resolution_groups : int
         How many groups were matched on the halved pair (0 when none; then no re-fit is
         needed for the half-pixel step).
-    half_rows_groups : int
-        How many groups were matched with their rows averaged in pairs.
+    averaged_rows_groups : int
+        How many groups were matched with their rows averaged (:func:`rows_per_group`).
     """
 
     match: StereoMatch
     half_resolution_groups: int = 0
-    half_rows_groups: int = 0
+    averaged_rows_groups: int = 0
 
 
 def sgbm_cost(window: Window, num_disparities: int) -> float:
@@ -141,9 +146,41 @@ def match_at_half_resolution(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Ma
                            ranges)
 
 
-def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
-                       windows: list[Window], ranges: list[tuple[int, int]]) -> StereoMatch:
-    """Match full-resolution windows on the pair with its rows averaged in pairs.
+def rows_per_group(range_start_px: int, per_row_px: int | None = ROW_GROUP_DISPARITY_PX,
+                   max_rows: int = MAX_ROWS_PER_GROUP) -> int:
+    """How many rows a window group's matching averages into one.
+
+    Parameters
+    ----------
+    range_start_px : int
+        The smallest disparity of the group's ranges, px.
+    per_row_px : int or None, optional
+        One row more for every this many pixels of ``range_start_px``; None: always 1.
+    max_rows : int, optional
+        The largest number of rows averaged.
+
+    Returns
+    -------
+    int
+        :math:`k = \\min(k_{max}, \\lfloor d_0 / p \\rfloor)`, at least 1 (1: every row matched).
+
+    Notes
+    -----
+    A group of :math:`k` rows at disparity :math:`d` spans :math:`k B / d` of the scene
+    vertically (baseline :math:`B`: a row is :math:`Z / f = B / d` high at depth
+    :math:`Z = f B / d`), so :math:`k \\propto d` keeps that height about :math:`B / p`
+    whatever the distance: the near targets, large and expensive at full resolution, lose
+    no more vertical detail than the far ones.
+    """
+    if per_row_px is None:
+        return 1
+    return max(1, min(max_rows, range_start_px // per_row_px))
+
+
+def match_at_averaged_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
+                       windows: list[Window], ranges: list[tuple[int, int]],
+                       rows_per_group: int = 2) -> StereoMatch:
+    """Match full-resolution windows on the pair with its rows averaged in groups.
 
     Parameters
     ----------
@@ -151,38 +188,41 @@ def match_at_half_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherC
         As for :func:`match_at_half_resolution`: the full-resolution grey pair, the
         matcher settings, the shifted left crops and their full-resolution ``(d0, N)``
         ranges (matched as they are: the columns are not reduced).
+    rows_per_group : int, optional
+        How many rows are averaged into one (2: pairs; :func:`rows_per_group`).
 
     Returns
     -------
     StereoMatch
-        Disparities (H, W) at full resolution inside ``windows`` only, NaN elsewhere; both
-        rows of a pair carry the disparity of their average.
+        Disparities (H, W) at full resolution inside ``windows`` only, NaN elsewhere; every
+        row of a group carries the disparity of their average.
 
     Notes
     -----
     Rectified rows are epipolar lines: a disparity is a shift along a row, so averaging
-    rows 2k and 2k+1 of both images (``cv2.INTER_AREA`` to (W, H/2)) halves the pixels SGBM
-    matches while every column, and with it SGBM's 1/16 px disparity step, is kept. The
-    price is vertical detail: a disparity is then that of a block twice as tall
-    (docs/matching.md, "Fewer rows").
+    rows :math:`k g \\ldots k g + k - 1` of both images (``cv2.INTER_AREA`` to (W, H/k))
+    divides the pixels SGBM matches by :math:`k` while every column, and with it SGBM's
+    1/16 px disparity step, is kept. The price is vertical detail: a disparity is then that
+    of a block :math:`k` times as tall (docs/matching.md, "Fewer rows").
     """
+    k = rows_per_group
     h, w = gray_l.shape[:2]
-    y0 = min(v.y0 for v in windows) // 2 * 2
-    half = min(-(-(max(v.y1 for v in windows) - y0) // 2), (h - y0) // 2)
-    y1 = y0 + 2 * half
+    y0 = min(v.y0 for v in windows) // k * k
+    reduced = min(-(-(max(v.y1 for v in windows) - y0) // k), (h - y0) // k)
+    y1 = y0 + k * reduced
     # Only the columns SGBM reads: each left crop and its right crop, d0 further left (a
     # negative range is matched in place and reaches -d0 to the right: stereo/roi.py).
     x0 = max(0, min(v.x0 - max(d0, 0) for v, (d0, _) in zip(windows, ranges)))
     x1 = min(w, max(v.x1 - min(d0, 0) for v, (d0, _) in zip(windows, ranges)))
-    hl = cv2.resize(gray_l[y0:y1, x0:x1], (x1 - x0, half), interpolation=cv2.INTER_AREA)
-    hr = cv2.resize(gray_r[y0:y1, x0:x1], (x1 - x0, half), interpolation=cv2.INTER_AREA)
-    half_windows = []
+    hl = cv2.resize(gray_l[y0:y1, x0:x1], (x1 - x0, reduced), interpolation=cv2.INTER_AREA)
+    hr = cv2.resize(gray_r[y0:y1, x0:x1], (x1 - x0, reduced), interpolation=cv2.INTER_AREA)
+    reduced_windows = []
     for v in windows:
-        top = min(half - 1, (v.y0 - y0) // 2)
-        half_windows.append(Window(v.x0 - x0, top, v.x1 - x0,
-                                   max(top + 1, min(half, -(-(v.y1 - y0) // 2)))))
-    m = match_stereo(hl, hr, matcher, windows=half_windows, window_ranges=ranges)
-    return _inside_windows(np.repeat(m.disparity_px, 2, axis=0), (y0, x0), (h, w), windows,
+        top = min(reduced - 1, (v.y0 - y0) // k)
+        reduced_windows.append(Window(v.x0 - x0, top, v.x1 - x0,
+                                      max(top + 1, min(reduced, -(-(v.y1 - y0) // k)))))
+    m = match_stereo(hl, hr, matcher, windows=reduced_windows, window_ranges=ranges)
+    return _inside_windows(np.repeat(m.disparity_px, k, axis=0), (y0, x0), (h, w), windows,
                            ranges)
 
 
@@ -229,7 +269,7 @@ def _groups(windows: list[Window], ranges: list[tuple[int, int]], image_size_wh:
 def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
                         windows: list[Window], ranges: list[tuple[int, int]], *,
                         half_resolution_from_px: int | None = None,
-                        half_rows_from_px: int | None = None) -> GroupedMatch:
+                        row_group_px: int | None = None) -> GroupedMatch:
     """Match shifted crop windows, each with its own range, merging only where it is cheaper.
 
     Parameters
@@ -246,10 +286,10 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
         Match a group on the halved pair (:func:`match_at_half_resolution`) when its ranges
         all start at this disparity or more and its half crops fit (:func:`half_fits`); None:
         every group at full resolution. The caller must re-fit such groups.
-    half_rows_from_px : int, optional
-        Match a group not halved so with its rows averaged in pairs
-        (:func:`match_at_half_rows`) when its ranges all start at this disparity or more;
-        None: never.
+    row_group_px : int, optional
+        Match a group not halved so with its rows averaged
+        (:func:`match_at_averaged_rows`) in groups of ``rows_per_group(d0, row_group_px)``
+        where that is 2 or more; None: every row matched.
 
     Returns
     -------
@@ -267,16 +307,17 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
     groups = _groups(windows, ranges, (gray_l.shape[1], gray_l.shape[0]))
     groups.sort(key=lambda g: sum(w.width * w.height for w in g[0]))
     disparity = None
-    done_windows, done_ranges, halved, half_rows = [], [], 0, 0
+    done_windows, done_ranges, halved, averaged = [], [], 0, 0
     for group_windows, group_ranges in groups:
         range_start_px = min(d0 for d0, _ in group_ranges)
         if (half_resolution_from_px is not None and range_start_px >= half_resolution_from_px
                 and half_fits(group_windows, group_ranges)):
             m = match_at_half_resolution(gray_l, gray_r, matcher, group_windows, group_ranges)
             halved += 1
-        elif half_rows_from_px is not None and range_start_px >= half_rows_from_px:
-            m = match_at_half_rows(gray_l, gray_r, matcher, group_windows, group_ranges)
-            half_rows += 1
+        elif (k := rows_per_group(range_start_px, row_group_px)) > 1:
+            m = match_at_averaged_rows(gray_l, gray_r, matcher, group_windows, group_ranges,
+                                       rows_per_group=k)
+            averaged += 1
         else:
             m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
                              window_ranges=group_ranges)
@@ -291,4 +332,4 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
     if disparity is None:
         disparity = np.full(gray_l.shape[:2], np.nan, np.float32)
     return GroupedMatch(StereoMatch(disparity, None, tuple(done_windows), tuple(done_ranges)),
-                        halved, half_rows)
+                        halved, averaged)
