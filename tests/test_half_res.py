@@ -122,3 +122,27 @@ def cv2_blur(img):
     import cv2
 
     return cv2.GaussianBlur(img, (5, 5), 1.0)
+
+
+@pytest.mark.parametrize("rows", [2, 3, 4])
+def test_averaged_rows_reach_the_image_bottom(rows):
+    """A window that ends at the bottom of an image whose height is not a multiple of the
+    group (121 rows): the last, short group is matched too, so the last row gets the shift;
+    a one-row window on the last row is matched without an error (SGBM finds nothing in so
+    few rows at any resolution) and nothing outside it is written."""
+    import numpy as np
+
+    from uwrange.stereo.matching import MatcherConfig
+    from uwrange.stereo.window_groups import match_at_averaged_rows
+
+    rng = np.random.default_rng(5)
+    right = cv2_blur((rng.random((121, 240)) * 255).astype(np.uint8))
+    left = np.roll(right, 20, axis=1)
+    config = MatcherConfig(block_size=5, min_disparity=0, num_disparities=16)
+    m = match_at_averaged_rows(left, right, config, [Window(100, 81, 200, 121)], [(8, 32)],
+                               rows_per_group=rows)
+    last = m.disparity_px[120, 148:196]
+    assert np.isfinite(last).mean() > 0.9 and np.nanmedian(np.abs(last - 20)) < 0.25
+    one = match_at_averaged_rows(left, right, config, [Window(100, 120, 200, 121)], [(8, 32)],
+                                 rows_per_group=rows)
+    assert one.disparity_px.shape == (121, 240) and np.isnan(one.disparity_px[:120]).all()

@@ -208,14 +208,20 @@ def match_at_averaged_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matc
     k = rows_per_group
     h, w = gray_l.shape[:2]
     y0 = min(v.y0 for v in windows) // k * k
-    reduced = min(-(-(max(v.y1 for v in windows) - y0) // k), (h - y0) // k)
-    y1 = y0 + k * reduced
+    y_end = min(h, max(v.y1 for v in windows))
+    reduced = -(-(y_end - y0) // k)
     # Only the columns SGBM reads: each left crop and its right crop, d0 further left (a
     # negative range is matched in place and reaches -d0 to the right: stereo/roi.py).
     x0 = max(0, min(v.x0 - max(d0, 0) for v, (d0, _) in zip(windows, ranges)))
     x1 = min(w, max(v.x1 - min(d0, 0) for v, (d0, _) in zip(windows, ranges)))
-    hl = cv2.resize(gray_l[y0:y1, x0:x1], (x1 - x0, reduced), interpolation=cv2.INTER_AREA)
-    hr = cv2.resize(gray_r[y0:y1, x0:x1], (x1 - x0, reduced), interpolation=cv2.INTER_AREA)
+    # A last group that the image's bottom cuts short averages the rows it has (the last
+    # one repeated), so that every window row is matched.
+    y1 = min(h, y0 + k * reduced)
+    pad = y0 + k * reduced - y1
+    hl, hr = ((cv2.copyMakeBorder(g[y0:y1, x0:x1], 0, pad, 0, 0, cv2.BORDER_REPLICATE)
+               if pad else g[y0:y1, x0:x1]) for g in (gray_l, gray_r))
+    hl = cv2.resize(hl, (x1 - x0, reduced), interpolation=cv2.INTER_AREA)
+    hr = cv2.resize(hr, (x1 - x0, reduced), interpolation=cv2.INTER_AREA)
     reduced_windows = []
     for v in windows:
         top = min(reduced - 1, (v.y0 - y0) // k)
