@@ -15,7 +15,8 @@ from conftest import CALIB_DATA, exact_views, require
 
 from uwrange.calib.board import BoardSpec, parse_length
 from uwrange.calib.priors import DEFAULT_LENS_SD, HousingPriors, Prior, parse_prior
-from uwrange.calib.refractive import calibrate_refractive, format_refractive_summary
+from uwrange.calib.refractive import (calibrate_refractive, format_refractive_summary,
+                                     water_views_for_port_sd)
 from uwrange.cli import main
 from uwrange.cli.options import GLASS_INDEX, GLASS_THICKNESS, Toleranced
 from uwrange.errors import CalibrationError, InputError
@@ -185,6 +186,11 @@ def test_a_loose_port_distance_warning_names_holding_the_air_lenses_only_when_th
                                  air_lens_sd=DEFAULT_LENS_SD, accept_loose_port=True)
     loose = [w for w in prior.warnings if "port distance is determined only to" in w]
     assert loose and "--air-lenses exact" in loose[0], prior.warnings
+    # How many water views like these would be needed at least, from the stated sd.
+    d_sd = max(prior.estimates[f"d_{side}"][1] for side in ("left", "right"))
+    need = water_views_for_port_sd(8, d_sd)
+    assert need > 8 and f"at least {need} water views like these in all for +- 0.5 mm, " \
+        "against the 8 here" in loose[0], loose[0]
     held = calibrate_refractive(views, air=air, glass_thickness_m=0.008, accept_loose_port=True)
     assert not any("--air-lenses exact" in w for w in held.warnings), held.warnings
 
@@ -347,3 +353,11 @@ def test_views_left_out_reproject_as_well_as_the_fit_on_exact_corners():
     assert not [w for w in res.warnings if "views left out" in w], msg
     with pytest.raises(InputError, match="held-out step of at least 2"):
         calibrate_refractive(views, air=air, glass_thickness_m=0.008, held_out_every=5)
+
+
+def test_water_views_for_a_port_sd_scale_as_one_over_the_root_of_the_views_at_least():
+    # n (s / s*)^2, never fewer than the views there are: 28 views at 0.6 mm for 0.5 mm
+    # need 28 * 1.44 = 40.32 -> 41; a sd already under the target needs no more.
+    assert water_views_for_port_sd(28, 0.0006) == 41
+    assert water_views_for_port_sd(28, 0.0003) == 28
+    assert water_views_for_port_sd(10, 0.002, target_sd_m=0.001) == 40

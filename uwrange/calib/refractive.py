@@ -47,6 +47,7 @@ Oceanography 15-16, 2016.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -82,6 +83,7 @@ from uwrange.optics.refraction import (
 )
 
 __all__ = ["RefractiveCalibrationResult", "calibrate_refractive", "run_refractive_calibration",
+           "water_views_for_port_sd",
            "format_refractive_summary", "GLOBAL_PARAMETERS", "INTRINSIC_PARAMETERS",
            "PARAMETER_INDEX", "N_GLOBAL", "AdjustmentProblem", "adjust", "reprojection_rms",
            "parameter_estimates", "rig_of", "lens_parameters", "pnp_poses", "covariance",
@@ -689,10 +691,39 @@ MORE_VIEWS_HINT = ("add water views tilted up to 45 degrees with the board near 
                    "corners, some farther away (to 1.5 m) so that it fits there")
 
 
+def water_views_for_port_sd(n_views: int, sd_m: float, target_sd_m: float = PORT_SD_WARN_M
+                            ) -> int:
+    """The fewest water views like these that could state the port distance to ``target_sd_m``.
+
+    Parameters
+    ----------
+    n_views : int
+        Water views in the adjustment.
+    sd_m : float
+        The port distance's stated sd from them, m.
+    target_sd_m : float, optional
+        The sd wanted, m (:data:`PORT_SD_WARN_M`: 1 mm at 2 sd).
+
+    Returns
+    -------
+    int
+        :math:`\\lceil n\\,(s / s^*)^2 \\rceil`, at least ``n_views``.
+
+    Notes
+    -----
+    A sd that fell as :math:`1 / \\sqrt{n}` would reach :math:`s^*` there; it falls more
+    slowly (the lenses, the air views and the priors do not grow with the water views:
+    28 -> 56 water views of one rendered rig took the joint routes' sd from 0.38 to 0.31 mm,
+    not 0.27; docs/refractive-calibration.md), so this is a lower bound.
+    """
+    return max(int(n_views), math.ceil(n_views * (sd_m / target_sd_m) ** 2))
+
+
 def _narrow_port_hint(*, air_views, air_views_bare: bool, housing: HousingPriors,
-                      lens_prior: bool) -> str:
+                      lens_prior: bool, n_water_views: int, d_sd_m: float) -> str:
     """What would determine the port distance better, for the loose-port warning and
-    refusal: the inputs this run lacks, then more water views."""
+    refusal: the inputs this run lacks, then more water views (how many at least)."""
+    more = water_views_for_port_sd(n_water_views, d_sd_m)
     return (("" if air_views is not None and air_views_bare else
              "add board views in air with the ports off (--air-views DIR --air-views-bare); ")
             + ("" if housing.port_distance is not None else
@@ -700,7 +731,8 @@ def _narrow_port_hint(*, air_views, air_views_bare: bool, housing: HousingPriors
                "10mm+-1mm); ")
             + ("hold the air calibration's lenses (--air-lenses exact) if it was made from "
                "bare-lens views; " if lens_prior else "")
-            + MORE_VIEWS_HINT)
+            + MORE_VIEWS_HINT + f" (at least {more} water views like these in all for "
+            f"+- {PORT_SD_WARN_M * 1e3:.1f} mm, against the {n_water_views} here)")
 
 
 def _refusal(full: np.ndarray, outside: list[int], *, air, air_views, air_views_bare: bool,
@@ -1063,7 +1095,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
     d_sd_m = max(estimates[f"d_{side}"][1] or 0.0 for side in _SIDES)
     if d_sd_m > PORT_SD_WARN_M:
         narrow = _narrow_port_hint(air_views=air_views, air_views_bare=air_views_bare,
-                                   housing=housing, lens_prior=lens_prior)
+                                   housing=housing, lens_prior=lens_prior,
+                                   n_water_views=int(np.count_nonzero(in_water)),
+                                   d_sd_m=d_sd_m)
         if d_sd_m > PORT_SD_REFUSE_M and not accept_loose_port:
             raise CalibrationError(
                 f"expected the port distance determined to {PORT_SD_REFUSE_M * 1e3:.0f} mm "
