@@ -51,20 +51,21 @@ def test_near_target_matched_at_half_resolution_keeps_the_full_resolution_median
 
 
 def test_rows_averaged_keep_the_truth():
-    """water_0.55 (disparities from about 124 px) with the renderer's calibration without its
+    """water_0.30 (disparities from about 226 px) with the renderer's calibration without its
     port (Z = f B / d: no re-fit, so no half-resolution match): the group is matched with its
     rows averaged in fours, and the median depth stays within 0.05 % of the every-row match
-    and of the truth (measured with the bench's in-water calibration: 0.023 -> 0.004 % off
-    the truth, and 0.027 % with full-frame matching; docs/matching.md "Fewer rows")."""
+    and within 0.25 % of the truth (measured with the bench's in-water calibration, truth
+    mask: 0.090 -> 0.044 % off the truth, full-frame matching 0.049 %; docs/matching.md
+    "Fewer rows")."""
     from dataclasses import replace
 
     from uwrange.synth.truth import truth_water_calibration
 
-    d = require(CALIB_DATA / "scenes" / "water_0.55")
+    d = require(CALIB_DATA / "scenes" / "water_0.30")
     truth = read_truth(d)
     calib = replace(truth_water_calibration(rig_from_truth(truth)), port_distance_m=None)
     p = Pipeline(calib, RunConfig())
-    assert not p.subpixel and p.row_group_px == 24
+    assert not p.subpixel and p.row_group_px == 48
     left, right = read_image(d / "left.jpg"), read_image(d / "right.jpg")
     request = MeasureRequest(source=TargetSource("mask", mask_path=d / "target_mask.png"))
     averaged = p.measure_pair(left, right, request)
@@ -81,10 +82,10 @@ def test_rows_averaged_keep_the_truth():
 
 
 def test_rows_per_group_grows_with_the_disparity_up_to_its_cap():
-    # One row more per 24 px of range start: every row below 48 px, pairs from 48, threes
-    # from 72, at most four (from 96 px on).
-    assert [rows_per_group(d) for d in (0, 47, 48, 71, 72, 95, 96, 250)] == [1, 1, 2, 2, 3, 3,
-                                                                              4, 4]
+    # One row more per 48 px of range start: every row below 96 px, pairs from 96, threes
+    # from 144, at most four (from 192 px on).
+    assert [rows_per_group(d) for d in (0, 95, 96, 143, 144, 191, 192, 400)] == [1, 1, 2, 2, 3,
+                                                                                 3, 4, 4]
     assert rows_per_group(250, None) == 1
     assert rows_per_group(250, 24, max_rows=8) == 8
 

@@ -35,8 +35,10 @@ HALF_RES_MIN_DISPARITY_PX = 128
 
 #: A window group not matched at half resolution has one row more averaged into each matched
 #: row for every this many pixels its range starts at (:func:`rows_per_group`: pairs from
-#: 48 px); measured against the truth in docs/matching.md ("Fewer rows").
-ROW_GROUP_DISPARITY_PX = 24
+#: 96 px). The averaged rows move a target's median disparity by a fraction of a pixel, which
+#: only a large disparity makes small in depth (measured against the truth in
+#: docs/matching.md, "Fewer rows").
+ROW_GROUP_DISPARITY_PX = 48
 
 #: At most this many rows averaged into one: the averaged rows' depth bias grows with their
 #: number, and in air it is not cancelled (docs/matching.md, "Fewer rows").
