@@ -147,3 +147,34 @@ def test_averaged_rows_reach_the_image_bottom(rows):
     one = match_at_averaged_rows(left, right, config, [Window(100, 120, 200, 121)], [(8, 32)],
                                  rows_per_group=rows)
     assert one.disparity_px.shape == (121, 240) and np.isnan(one.disparity_px[:120]).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("distance_m, aim, seed", [(0.95, "0.5,0.4", 51), (1.3, "0.4,0.5", 63)])
+def test_a_turbid_target_at_about_a_metre_keeps_every_row(tmp_path, distance_m, aim, seed):
+    """Turbid water, 0.95 and 1.3 m (ranges from about 68 and 52 px), the renderer's
+    calibration without its port: every row is matched there, and the windowed path stays
+    within the accuracy rule's 0.05 points of full-frame matching. With pairs from 48 px (the
+    rule until the ninth round) these two scenes read +0.075 and +0.116 points against the
+    full frame (docs/matching.md, "Fewer rows"); with every row -0.002 and +0.027."""
+    from dataclasses import replace
+
+    from click.testing import CliRunner
+
+    from uwrange.bench.speed_accuracy import accuracy_of
+    from uwrange.cli import main
+    from uwrange.synth.truth import truth_water_calibration
+
+    d = tmp_path / "scene"
+    r = CliRunner().invoke(main, ["synth", "scene", str(d), "--distance", str(distance_m),
+                                  "--water", "turbid", "--aim", aim, "--seed", str(seed)])
+    assert r.exit_code == 0, r.output
+    truth = read_truth(d)
+    calib = replace(truth_water_calibration(rig_from_truth(truth)), port_distance_m=None)
+    p = Pipeline(calib, RunConfig())
+    left, right = read_image(d / "left.jpg"), read_image(d / "right.jpg")
+    request = MeasureRequest(source=TargetSource("mask", mask_path=d / "target_mask.png"))
+    rule = accuracy_of(p, left, right, d)
+    assert rule["difference_points"] <= 0.05, rule
+    res = p.measure_pair(left, right, request)
+    assert min(d0 for d0, _ in res.window_ranges) < 96 and res.averaged_rows_groups == 0
