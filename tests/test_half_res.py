@@ -106,7 +106,7 @@ def test_averaged_rows_match_fills_only_its_windows_and_every_row_of_a_group(row
     win = Window(100, 31, 200, 91)      # a top row off the groups' grid: the first group
     m = match_at_averaged_rows(left, right, MatcherConfig(block_size=5, min_disparity=0,
                                                           num_disparities=16),
-                               [win], [(8, 32)], rows_per_group=rows)
+                               [win], [(8, 32)], rows=rows)
     inside = m.disparity_px[win.slices]
     assert np.isnan(m.disparity_px[:31]).all() and np.isnan(m.disparity_px[91:]).all()
     assert np.isnan(m.disparity_px[:, :100]).all() and np.isnan(m.disparity_px[:, 200:]).all()
@@ -141,11 +141,11 @@ def test_averaged_rows_reach_the_image_bottom(rows):
     left = np.roll(right, 20, axis=1)
     config = MatcherConfig(block_size=5, min_disparity=0, num_disparities=16)
     m = match_at_averaged_rows(left, right, config, [Window(100, 81, 200, 121)], [(8, 32)],
-                               rows_per_group=rows)
+                               rows=rows)
     last = m.disparity_px[120, 148:196]
     assert np.isfinite(last).mean() > 0.9 and np.nanmedian(np.abs(last - 20)) < 0.25
     one = match_at_averaged_rows(left, right, config, [Window(100, 120, 200, 121)], [(8, 32)],
-                                 rows_per_group=rows)
+                                 rows=rows)
     assert one.disparity_px.shape == (121, 240) and np.isnan(one.disparity_px[:120]).all()
 
 

@@ -8,8 +8,8 @@ at a large disparity may be matched on the halved pair (:func:`match_at_half_res
 which the caller must then re-fit at full resolution
 (:func:`uwrange.stereo.subpixel.refine_target`), and a group whose range starts at a
 moderate disparity with its rows averaged in groups of :func:`rows_per_group`
-(:func:`match_at_averaged_rows`: every column kept). Why the thresholds are where they are: ``docs/matching.md`` ("Window groups and half
-resolution", "Fewer rows").
+(:func:`match_at_averaged_rows`: every column kept). Why the thresholds are where they are:
+``docs/matching.md`` ("Window groups and half resolution", "Fewer rows").
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ HALF_RES_MIN_DISPARITY_PX = 128
 #: docs/matching.md, "Fewer rows").
 ROW_GROUP_DISPARITY_PX = 48
 
-#: At most this many rows averaged into one: the averaged rows' depth bias grows with their
-#: number, and in air it is not cancelled (docs/matching.md, "Fewer rows").
+#: At most this many rows averaged into one: the averaged rows' shift of the depth grows with
+#: their number (docs/matching.md, "Fewer rows").
 MAX_ROWS_PER_GROUP = 4
 
 
@@ -180,8 +180,8 @@ def rows_per_group(range_start_px: int, per_row_px: int | None = ROW_GROUP_DISPA
 
 
 def match_at_averaged_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: MatcherConfig,
-                       windows: list[Window], ranges: list[tuple[int, int]],
-                       rows_per_group: int = 2) -> StereoMatch:
+                           windows: list[Window], ranges: list[tuple[int, int]],
+                           rows: int = 2) -> StereoMatch:
     """Match full-resolution windows on the pair with its rows averaged in groups.
 
     Parameters
@@ -190,7 +190,7 @@ def match_at_averaged_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matc
         As for :func:`match_at_half_resolution`: the full-resolution grey pair, the
         matcher settings, the shifted left crops and their full-resolution ``(d0, N)``
         ranges (matched as they are: the columns are not reduced).
-    rows_per_group : int, optional
+    rows : int, optional
         How many rows are averaged into one (2: pairs; :func:`rows_per_group`).
 
     Returns
@@ -207,7 +207,7 @@ def match_at_averaged_rows(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matc
     1/16 px disparity step, is kept. The price is vertical detail: a disparity is then that
     of a block :math:`k` times as tall (docs/matching.md, "Fewer rows").
     """
-    k = rows_per_group
+    k = rows
     h, w = gray_l.shape[:2]
     y0 = min(v.y0 for v in windows) // k * k
     y_end = min(h, max(v.y1 for v in windows))
@@ -324,7 +324,7 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
             halved += 1
         elif (k := rows_per_group(range_start_px, row_group_px)) > 1:
             m = match_at_averaged_rows(gray_l, gray_r, matcher, group_windows, group_ranges,
-                                       rows_per_group=k)
+                                       rows=k)
             averaged += 1
         else:
             m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
