@@ -46,7 +46,7 @@ from uwrange.pipeline.acquire import (
     acquire_targets,
     check_by_geometry,
 )
-from uwrange.pipeline.carry import CarriedTarget, FrameCarry
+from uwrange.pipeline.carry import EDGE_SHARE, CarriedTarget, FrameCarry, edge_share
 from uwrange.pipeline.config import RunConfig
 from uwrange.pipeline.pair_result import COMPUTE_STAGES, PairResult
 from uwrange.pipeline.reliability import (
@@ -70,6 +70,7 @@ from uwrange.stereo.matching import (
     estimate_disparity_noise_px,
     estimate_disparity_range_reduced,
     match_stereo,
+    range_covering,
     range_of_coarse_values,
 )
 from uwrange.stereo.target_length import TargetLength, length_of_points
@@ -98,6 +99,18 @@ __all__ = ["Pipeline", "WindowPlan", "MeasureRequest", "TargetSource", "SourceKi
 
 #: The former name of :class:`TargetSource` (kept for scripts written against version 0.2).
 RoiSource = TargetSource
+
+#: Room the coarse pass leaves on each side of a target's coarse disparities (2nd-98th
+#: percentile), full-resolution px: two coarse pixels, what a coarse disparity is good to. A
+#: target whose matched disparities then sit at an end of its range is matched again with the
+#: range widened by :data:`RANGE_WIDEN_PX` (docs/matching.md, "Constants").
+COARSE_RANGE_MARGIN_PX = 2 * COARSE_SCALE
+
+#: How far a target's range is widened on each side where its disparities sat at an end, px.
+RANGE_WIDEN_PX = 16
+
+#: Fewest valid disparities of a target for its share at the range's ends to be judged.
+MIN_EDGE_VALUES = 20
 
 #: Most pixels of a target that its automatic length is computed from (a larger target is
 #: sampled on a coarser grid: docs/matching.md, "Constants").
@@ -321,6 +334,11 @@ class Pipeline:
         with timer.stage("match"):
             match, halved, averaged = self._match(plan, matcher, gray_l, gray_r, windows,
                                                    ranges)
+        if plan is WindowPlan.PER_TARGET:
+            match, gray_l, gray_r = self._widen_at_edges(
+                match, found, windows, ranges, carried, (left, right), matched,
+                (gray_l, gray_r), timer)
+        with timer.stage("match"):
             if plan is not WindowPlan.PER_TARGET or windows:
                 self._refit_subpixel(match, found.masks, gray_l, gray_r)
         with timer.stage("match"):
@@ -470,15 +488,15 @@ class Pipeline:
                     continue
                 fractions.append(ambiguous_fraction(small_gl, small_gr, m_small,
                                                     coarse.min_disparity, coarse.num_disparities))
-                # A coarse disparity is good to about one coarse pixel (s px); the 4 px keep
-                # the true values off the range's ends.
+                # A coarse disparity is good to about one coarse pixel (s px): two on each
+                # side, and a range that still misses is widened after matching.
                 if coarse_map is not None:
                     rng = range_of_coarse_values(coarse_map[m_small], coarse_matcher, scale=s,
-                                                 margin_px=2 * s + 4)
+                                                 margin_px=COARSE_RANGE_MARGIN_PX)
                 else:
                     rng = estimate_disparity_range_reduced(
                         small_gl, small_gr, m_small, coarse_matcher, scale=s,
-                        margin_px=2 * s + 4, fallback_to_configured=False)
+                        margin_px=COARSE_RANGE_MARGIN_PX, fallback_to_configured=False)
                 boxes.append((t.bbox, rng or whole))  # missed by the coarse pass: whole range
             if point_rect is not None:
                 boxes.append((self._point_box(point_rect), whole))
@@ -533,6 +551,52 @@ class Pipeline:
             half_resolution_from_px=self.half_resolution_from_px if self.subpixel else None,
             row_group_px=self.row_group_px)
         return grouped.match, grouped.half_resolution_groups, grouped.averaged_rows_groups
+
+    def _widen_at_edges(self, match: StereoMatch, found: Targets, windows: list[Window],
+                        ranges: list, carried: list[CarriedTarget | None],
+                        raw: tuple[np.ndarray, np.ndarray], matched: CoarseView,
+                        gray: tuple[np.ndarray, np.ndarray], timer: StageTimer
+                        ) -> tuple[StereoMatch, np.ndarray, np.ndarray]:
+        """Stage 5b: each target whose disparities sit at an end of the range the coarse pass
+        gave it (more than :data:`~uwrange.pipeline.carry.EDGE_SHARE` of them within
+        :data:`~uwrange.pipeline.carry.EDGE_PX`) is matched again with the range widened by
+        :data:`RANGE_WIDEN_PX` on each side, and takes those disparities. A carried range has
+        its own check (the stream's fall-back). Returns the match and the grey pair, remapped
+        further where the wider windows reach."""
+        size = self.calibration.image_size
+        redo, wide = [], []
+        for i, (t, c) in enumerate(zip(found.targets, carried)):
+            if c is not None or ranges[i] is None:
+                continue
+            values = match.disparity_px[t.mask]
+            # A target with (almost) no disparity at all is no sign of a range too narrow.
+            if (np.count_nonzero(np.isfinite(values)) < MIN_EDGE_VALUES
+                    or edge_share(values, ranges[i]) <= EDGE_SHARE):
+                continue
+            d0, n = ranges[i]
+            rng = range_covering(d0, d0 + n - 1, self.matcher, margin_px=RANGE_WIDEN_PX)
+            if rng is not None and rng != tuple(ranges[i]):  # the working range's end: as is
+                redo.append(i)
+                wide.append(rng)
+        if not redo:
+            return match, *gray
+        opts = self.config.matcher
+        again_windows = [crop_window(found.targets[i].bbox, image_size_wh=size,
+                                     min_disparity=r[0], num_disparities=r[1],
+                                     margin_px=opts.margin_px, shifted=True)
+                         for i, r in zip(redo, wide)]
+        gray = self._rectify_windows(*raw, matched, [*windows, *again_windows],
+                                     [*ranges, *wide], timer)
+        with timer.stage("match"):
+            again, _, _ = self._match(WindowPlan.PER_TARGET,
+                                      self._matcher_for(WindowPlan.PER_TARGET), *gray,
+                                      again_windows, wide)
+        for i in redo:
+            m = found.targets[i].mask
+            match.disparity_px[m] = again.disparity_px[m]
+        return (StereoMatch(match.disparity_px, match.lr_difference_px,
+                            match.windows + again.windows,
+                            match.window_ranges + again.window_ranges), *gray)
 
     def _refit_subpixel(self, match: StereoMatch, masks: list[np.ndarray], gray_l: np.ndarray,
                         gray_r: np.ndarray) -> None:
