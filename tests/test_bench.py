@@ -150,6 +150,8 @@ def test_bench_calib_times_scene_folders_against_the_glue(tiny_scenes, tmp_path)
     # within 0.05 % on the bundled scenes); speed-ups are ratios of medians, only positive here.
     assert abs(row["depth_rel_diff_vs_glue"][0]) < 5e-4
     assert row["speedup_total"] > 0 and math.isfinite(row["speedup_total"])
+    # One repeat: the paired ratio is that repeat's, the ratio of the medians too.
+    assert row["speedup_paired"] == pytest.approx(row["speedup_total"])
     # The rendered folder has its truth: the accuracy rule is judged (the rig's own
     # calibration, 0.6 m: both routes within a fraction of a percent of the truth).
     acc = row["accuracy"]
@@ -201,3 +203,13 @@ def test_refractive_calibration_of_the_speed_section_reuses_the_work_folder_s(ti
     calib = refractive_calibration(tmp_path / "no-such-data", tmp_path)
     assert calib.image_size == (320, 240)
     assert path.is_file()
+
+
+def test_paired_speedup_is_the_median_of_each_repeats_ratio():
+    from uwrange.bench.speed import paired_speedup
+
+    # The second repeat ran on a machine twice as slow for both: its ratio is still 5, while
+    # the ratio of the medians (60 / 10 = 6) is moved by the slow repeat's glue alone.
+    ours = [{"total": 10.0}, {"total": 20.0}, {"total": 10.0}]
+    glue = [{"total": 50.0}, {"total": 100.0}, {"total": 60.0}]
+    assert paired_speedup(ours, glue) == pytest.approx(5.0)

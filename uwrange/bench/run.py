@@ -275,8 +275,8 @@ def _scene_speed_table(sp: dict[str, Any]) -> list[str]:
              f"{sp.get('scenes_source', 'bundled model')}, 3-way SGBM, compute ms (median): "
              "uwrange ROI vs the OpenCV glue; accuracy rule on the truth mask (|error| %)",
              f"{'scene':<20}{'calibration':<12}{'targets':>8}{'ROI':>9}{'glue':>9}{'speed-up':>10}"
-             f"{'vs checked':>12}{'depth vs glue':>15}{'fast':>8}{'full':>8}{'diff':>8}"
-             f"{'rule':>6}"]
+             f"{'paired':>9}{'vs checked':>12}{'depth vs glue':>15}{'fast':>8}{'full':>8}"
+             f"{'diff':>8}{'rule':>6}"]
     for r in sp["scenes"]:
         diff = r["depth_rel_diff_vs_glue"]
         acc = r.get("accuracy")
@@ -285,17 +285,23 @@ def _scene_speed_table(sp: dict[str, Any]) -> list[str]:
         lines.append(f"{r['scene']:<20}{r.get('medium', ''):<12}{r['targets']:>8}"
                      f"{r['roi']['total']['median']:9.1f}"
                      f"{r['glue']['total']['median']:9.1f}{r['speedup_total']:9.2f}x"
+                     f"{r.get('speedup_paired', math.nan):8.2f}x"
                      f"{r['speedup_vs_checked']:11.2f}x"
                      f"{(_fmt_pct(diff[0]) if diff else '   n/a'):>15}{rule}")
     for medium in dict.fromkeys(r.get("medium", "") for r in sp["scenes"]):
         sel = [r for r in sp["scenes"] if r.get("medium", "") == medium]
         ups = [r["speedup_total"] for r in sel]
+        paired = [r["speedup_paired"] for r in sel if "speedup_paired" in r]
         judged = [r["accuracy"] for r in sel if r.get("accuracy")]
         lines.append(f"{medium or 'all'}: speed-up {min(ups):.2f}-{max(ups):.2f}x, median "
                      f"{median_and_spread(ups).median:.2f}x, >= 5x on {sum(u >= 5 for u in ups)} "
-                     f"of {len(ups)}" + (f"; accuracy rule passed on "
-                                         f"{sum(a['passed'] for a in judged)} of {len(judged)}"
-                                         if judged else ""))
+                     f"of {len(ups)}"
+                     + (f" (paired: median {median_and_spread(paired).median:.2f}x, >= 5x on "
+                        f"{sum(u >= 5 for u in paired)})" if paired else "")
+                     + (f"; accuracy rule passed on {sum(a['passed'] for a in judged)} of "
+                        f"{len(judged)}" if judged else ""))
+    lines.append("(speed-up = the glue's median over ours; paired = the median of each "
+                 "interleaved repeat's ratio, which a machine slowing down for a while moves less)")
     lines.append("(fast / full = |depth error| % vs the truth of the windowed path / full-frame "
                  "matching, same calibration, truth mask; diff in points; rule: diff <= 0.05 and "
                  "within 0.25 % to 1 m / 0.5 % to 3 m where the full frame is)")

@@ -103,6 +103,17 @@ def opencv_glue(left: np.ndarray, right: np.ndarray, p: Pipeline, masks: list[np
     return depths, dict(timer.timing_ms)
 
 
+def paired_speedup(ours: list[dict[str, float]], glue: list[dict[str, float]]) -> float:
+    """The median over the interleaved repeats of each repeat's glue / ours total time.
+
+    The repeats run ours and the glue back to back, so a machine that slows down for a while
+    slows both of a repeat alike; the ratio of a repeat cancels that, which the ratio of the
+    two medians does not. Per scene both still move between runs (docs/benchmarks.md,
+    "Paired ratios": the measured spreads).
+    """
+    return float(np.median([g["total"] / o["total"] for o, g in zip(ours, glue)]))
+
+
 def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: TargetSource,
               repeats: int, folder: Path | None = None) -> dict[str, Any]:
     """Median compute times of the ROI pipeline, the OpenCV glue and our checked full frame.
@@ -131,6 +142,7 @@ def _speed_of(p: Pipeline, left: np.ndarray, right: np.ndarray, source: TargetSo
             "matched_area_fraction": fraction, "targets": len(roi.targets),
             "num_disparities": p.matcher.num_disparities,
             "speedup_total": glue_med["total"]["median"] / roi_med["total"]["median"],
+            "speedup_paired": paired_speedup(roi_runs, glue_runs),
             "speedup_vs_checked": full_med["total"]["median"] / roi_med["total"]["median"],
             "speedup_match": glue_med["match"]["median"] / roi_med["match"]["median"],
             "depth_rel_diff_vs_glue": [(a - b) / b if b else math.nan
