@@ -569,9 +569,9 @@ class Pipeline:
             if c is not None or ranges[i] is None:
                 continue
             values = match.disparity_px[t.mask]
+            values = values[np.isfinite(values)]
             # A target with (almost) no disparity at all is no sign of a range too narrow.
-            if (np.count_nonzero(np.isfinite(values)) < MIN_EDGE_VALUES
-                    or edge_share(values, ranges[i]) <= EDGE_SHARE):
+            if values.size < MIN_EDGE_VALUES or edge_share(values, ranges[i]) <= EDGE_SHARE:
                 continue
             d0, n = ranges[i]
             rng = range_covering(d0, d0 + n - 1, self.matcher, margin_px=RANGE_WIDEN_PX)

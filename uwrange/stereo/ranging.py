@@ -338,16 +338,23 @@ def _camera_depth_on_grid(disp_px: np.ndarray, x0: int, y0: int, geometry: Recti
     """
     g = geometry
     h, w = disp_px.shape
+    # One float32 array worked in place: the block is up to a million pixels and each
+    # temporary a pass over memory (the same values as with temporaries, bit for bit).
     with np.errstate(divide="ignore", invalid="ignore"):
-        shifted = np.asarray(disp_px, dtype=np.float32) + np.float32(g.doffs_px)
-        zv = np.float32(g.focal_px * g.baseline_m) / np.where(shifted > 0, shifted, np.nan)
+        z = np.add(disp_px, np.float32(g.doffs_px), dtype=np.float32)
+        z[~(z > 0)] = np.nan
+        np.divide(np.float32(g.focal_px * g.baseline_m), z, out=z)
     if g.rectified_to_camera is None:
-        return zv - np.float32(g.centre_shift_m)
+        z -= np.float32(g.centre_shift_m)
+        return z
     r = np.asarray(g.rectified_to_camera, dtype=np.float64).reshape(3, 3)
     cols = (r[2, 0] / g.focal_px) * (np.arange(x0, x0 + w) - g.cx)
     rows = (r[2, 1] / g.focal_px) * (np.arange(y0, y0 + h) - g.cy) + r[2, 2]
-    scale = (rows[:, None] + cols[None, :]).astype(np.float32)
-    return zv * scale - np.float32(r[2, 2] * g.centre_shift_m)
+    scale = np.empty((h, w), np.float32)
+    np.add(rows[:, None], cols[None, :], out=scale, casting="same_kind")  # summed in float64
+    z *= scale
+    z -= np.float32(r[2, 2] * g.centre_shift_m)
+    return z
 
 
 def _gate(
