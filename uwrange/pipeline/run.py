@@ -336,7 +336,7 @@ class Pipeline:
                                                    ranges)
         if plan is WindowPlan.PER_TARGET:
             match, gray_l, gray_r = self._widen_at_edges(
-                match, found, windows, ranges, carried, (left, right), matched,
+                match, matcher, found, windows, ranges, carried, (left, right), matched,
                 (gray_l, gray_r), timer)
         with timer.stage("match"):
             if plan is not WindowPlan.PER_TARGET or windows:
@@ -500,10 +500,15 @@ class Pipeline:
                 boxes.append((t.bbox, rng or whole))  # missed by the coarse pass: whole range
             if point_rect is not None:
                 boxes.append((self._point_box(point_rect), whole))
-            windows = [crop_window(box, image_size_wh=size, min_disparity=rng[0],
-                                   num_disparities=rng[1], margin_px=opts.margin_px, shifted=True)
-                       for box, rng in boxes]
+            windows = [self._shifted_window(box, rng) for box, rng in boxes]
         return windows, [rng for _, rng in boxes], fractions
+
+    def _shifted_window(self, box: tuple[int, int, int, int], rng: tuple[int, int]) -> Window:
+        """The per-target plan's shifted crop window of a box and its ``(first, count)``
+        range."""
+        return crop_window(box, image_size_wh=self.calibration.image_size,
+                           min_disparity=rng[0], num_disparities=rng[1],
+                           margin_px=self.config.matcher.margin_px, shifted=True)
 
     def _matcher_for(self, plan: WindowPlan) -> MatcherConfig:
         """The per-target plan relies on OpenCV's own left-right check (no mirrored pass: its
@@ -552,8 +557,9 @@ class Pipeline:
             row_group_px=self.row_group_px)
         return grouped.match, grouped.half_resolution_groups, grouped.averaged_rows_groups
 
-    def _widen_at_edges(self, match: StereoMatch, found: Targets, windows: list[Window],
-                        ranges: list, carried: list[CarriedTarget | None],
+    def _widen_at_edges(self, match: StereoMatch, matcher: MatcherConfig, found: Targets,
+                        windows: list[Window], ranges: list[tuple[int, int]],
+                        carried: list[CarriedTarget | None],
                         raw: tuple[np.ndarray, np.ndarray], matched: CoarseView,
                         gray: tuple[np.ndarray, np.ndarray], timer: StageTimer
                         ) -> tuple[StereoMatch, np.ndarray, np.ndarray]:
@@ -563,10 +569,9 @@ class Pipeline:
         :data:`RANGE_WIDEN_PX` on each side, and takes those disparities. A carried range has
         its own check (the stream's fall-back). Returns the match and the grey pair, remapped
         further where the wider windows reach."""
-        size = self.calibration.image_size
         redo, wide = [], []
         for i, (t, c) in enumerate(zip(found.targets, carried)):
-            if c is not None or ranges[i] is None:
+            if c is not None:
                 continue
             values = match.disparity_px[t.mask]
             values = values[np.isfinite(values)]
@@ -575,22 +580,17 @@ class Pipeline:
                 continue
             d0, n = ranges[i]
             rng = range_covering(d0, d0 + n - 1, self.matcher, margin_px=RANGE_WIDEN_PX)
-            if rng is not None and rng != tuple(ranges[i]):  # the working range's end: as is
+            if rng is not None and rng != ranges[i]:  # the working range's end: as is
                 redo.append(i)
                 wide.append(rng)
         if not redo:
             return match, *gray
-        opts = self.config.matcher
-        again_windows = [crop_window(found.targets[i].bbox, image_size_wh=size,
-                                     min_disparity=r[0], num_disparities=r[1],
-                                     margin_px=opts.margin_px, shifted=True)
+        again_windows = [self._shifted_window(found.targets[i].bbox, r)
                          for i, r in zip(redo, wide)]
         gray = self._rectify_windows(*raw, matched, [*windows, *again_windows],
                                      [*ranges, *wide], timer)
         with timer.stage("match"):
-            again, _, _ = self._match(WindowPlan.PER_TARGET,
-                                      self._matcher_for(WindowPlan.PER_TARGET), *gray,
-                                      again_windows, wide)
+            again, _, _ = self._match(WindowPlan.PER_TARGET, matcher, *gray, again_windows, wide)
         for i in redo:
             m = found.targets[i].mask
             match.disparity_px[m] = again.disparity_px[m]
