@@ -136,6 +136,46 @@ def test_a_folder_sequence_and_a_viame_file(case, tmp_path):
                                                            "overlay_000001.png"}
 
 
+def _dive_line(track, name, frame, head, tail):
+    return (f"{track},{name},{frame},0,0,10,10,1,-1,panel,1,(kp) head {head[0]} {head[1]},"
+            f"(kp) tail {tail[0]} {tail[1]}\n")
+
+
+def test_a_viame_file_with_the_right_cameras_file(case, tmp_path):
+    """Track 0 has its right ends in the right camera's file (the truth, exact), track 1 has
+    none (found), track 5 is in the right file only (an error)."""
+    u, r = case["uv"], case["right_uv"]
+    left, right = tmp_path / "left.csv", tmp_path / "right.csv"
+    left.write_text(_dive_line(0, "l.png", 0, u[0], u[1]) + _dive_line(1, "l.png", 0, u[2], u[3]))
+    right.write_text(_dive_line(0, "r.png", 0, r[0], r[1]) + _dive_line(5, "r.png", 0, r[4], r[5]))
+    res = _run(case, "length", "--points", left, "--points-right", right, "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    given, found = doc["lengths"]
+    assert [e["right_found"] for e in given["ends"]] == [False, False]
+    assert np.allclose([e["right_uv"] for e in given["ends"]], r[:2], atol=1e-9)
+    assert [e["right_found"] for e in found["ends"]] == [True, True]
+    for m, (a, b) in ((given, (0, 1)), (found, (2, 3))):
+        truth = np.linalg.norm(case["xyz"][a] - case["xyz"][b])
+        # Exact right points: the rig's own calibration reads the truth within 0.1 % (the
+        # left points are exact too); found ones within 0.5 % (the test above).
+        assert abs(m["length_m"] - truth) < (0.001 if m is given else 0.005) * truth
+    assert len(doc["errors"]) == 1 and doc["errors"][0].startswith("right line 2: ")
+    assert "to have track 5 on frame 0" in doc["errors"][0]
+
+
+def test_points_right_needs_a_viame_points_file(case, tmp_path):
+    f = tmp_path / "p.csv"
+    f.write_text("frame,label,from_u,from_v,to_u,to_v\n0,a,300,200,320,220\n")
+    res = _run(case, "length", "--points", f, "--points-right", f)
+    _refused = res.exit_code == 2 and "VIAME/DIVE --points file (its detections are paired" \
+        in res.stderr
+    assert _refused, res.output
+    res = _run(case, "length", "--from", "300,200", "--to", "320,220", "--points-right", f)
+    assert res.exit_code == 2 and "give the right ends with --from-right/--to-right" \
+        in res.stderr, res.output
+
+
 def test_a_labelme_file(case, tmp_path):
     u = case["uv"]
     f = tmp_path / "left.json"

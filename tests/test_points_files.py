@@ -12,6 +12,7 @@ from uwrange.points import Checks, LengthMeasurement, PointMeasurement
 from uwrange.points.files import (
     LENGTH_CSV_COLUMNS,
     POINT_CSV_COLUMNS,
+    pair_viame_right,
     read_length_rows,
     read_point_rows,
     write_jsonl,
@@ -67,6 +68,46 @@ def test_viame_dive_csv_gives_one_length_per_head_and_tail(tmp_path):
     assert "a (kp) head and a (kp) tail keypoint, got (kp) head" in errors[0].message
     assert "at least 10 columns" in errors[1].message
     assert read_length_rows(f, fmt="viame")[0] == rows
+
+
+#: The right camera's file of VIAME_CSV's detections: track 0 on frame 0 (paired), track 2
+#: twice on frame 1 (not paired), track 7 with no left detection, and a line without a tail.
+VIAME_RIGHT_CSV = """# right camera
+0,right_0001.png,0,60,100,200,160,1.0,-1,snapper,0.9,(kp) head 70.5 130.5,(kp) tail 199 140
+2,right_0002.png,1,10,10,50,50,1.0,-1,snapper,1.0,(kp) head 30 20,(kp) tail 1 40
+2,right_0002.png,1,10,10,50,50,1.0,-1,snapper,1.0,(kp) head 31 20,(kp) tail 2 40
+7,right_0002.png,1,10,10,50,50,1.0,-1,snapper,1.0,(kp) head 5 5,(kp) tail 9 9
+8,right_0002.png,1,10,10,50,50,1.0,-1,snapper,1.0,(kp) head 5 5
+"""
+
+
+def test_the_right_cameras_viame_file_gives_the_right_ends_by_track_and_frame(tmp_path):
+    left, right = tmp_path / "left.csv", tmp_path / "right.csv"
+    left.write_text(VIAME_CSV)
+    right.write_text(VIAME_RIGHT_CSV)
+    rows, _ = read_length_rows(left)
+    paired, errors, unpaired = pair_viame_right(rows, right)
+    assert [(r.label, r.from_right_uv, r.to_right_uv) for r in paired] == [
+        ("0:snapper", (70.5, 130.5), (199.0, 140.0)),   # head -> from, tail -> to
+        ("2:snapper", None, None)]                       # twice in the right file: found
+    assert [r.from_uv for r in paired] == [r.from_uv for r in rows]
+    assert [(str(e).split(":")[0], e.line) for e in errors] == [("right line 6", 6),
+                                                                 ("right line 5", 5)]
+    assert "a (kp) head and a (kp) tail" in errors[0].message
+    assert "to have track 7 on frame 1, got none" in errors[1].message
+    (u,) = unpaired
+    assert u.line == 3 and "track 2 on frame 1 in the right camera's file, got 2 (lines 3, 4)" \
+        in u.message and "the right ends are found" in u.message
+
+
+def test_a_right_viame_file_without_a_detection_raises(tmp_path):
+    left, right = tmp_path / "left.csv", tmp_path / "right.csv"
+    left.write_text(VIAME_CSV)
+    right.write_text("# nothing\n3,right_0002.png,1,10,10\n")
+    rows, _ = read_length_rows(left)
+    with pytest.raises(InputError, match="readable detection with a head and a tail in the "
+                                         "right camera's file .*right.csv, got none"):
+        pair_viame_right(rows, right)
 
 
 def test_points_csv(tmp_path):

@@ -263,25 +263,42 @@ def _write_outputs(out_dir: Path, kind: str, images: dict, rows, drawn, doc: dic
                    "JSON (line shapes) or COCO keypoints JSON (skeleton edges).")
 @click.option("--points-format", type=click.Choice(POINTS_FILE_FORMATS), default="auto",
               show_default=True, help="Format of --points.")
+@click.option("--points-right", "points_right", type=click.Path(path_type=Path),
+              help="With a VIAME/DIVE --points file (the left camera's): the right camera's "
+                   "file of the same detections. A detection of the same track on the same "
+                   "frame gives the right ends (head, tail); without one they are found.")
 @_common
-def length(from_uv, to_uv, from_right, to_right, points_file, points_format, **kw) -> None:
+def length(from_uv, to_uv, from_right, to_right, points_file, points_format, points_right,
+           **kw) -> None:
     """The length between two points of the left image of LEFT RIGHT, with its 95 % interval.
 
     The right-image points are found along the epipolar line unless given; the rays are
     intersected exactly for the calibration's model; the field's rules accept or reject.
     """
     from uwrange.points import length_to_json, measure_length
-    from uwrange.points.files import LengthRow, read_length_rows
+    from uwrange.points.files import LengthRow, pair_viame_right, read_length_rows
 
     if (points_file is None) == (from_uv is None or to_uv is None):
         raise InputError("expected --from U,V and --to U,V, or --points FILE, got "
                          + ("both" if points_file is not None else "neither (or one end only)"))
     if points_file is not None and (from_right or to_right):
         raise InputError("expected --from-right/--to-right with --from/--to, got --points")
+    if points_right is not None and points_file is None:
+        raise InputError("expected --points-right with a VIAME/DIVE --points file, got "
+                         "--from/--to: give the right ends with --from-right/--to-right")
     rules = _rules(kw)
     row_errors = []
     if points_file is not None:
         rows, row_errors = read_length_rows(points_file, fmt=points_format)
+        if points_right is not None:
+            if rows[0].track is None:
+                raise InputError(f"expected --points-right with a VIAME/DIVE --points file "
+                                 f"(its detections are paired by track id), got {points_file} "
+                                 "in another format: give the right ends in its own columns")
+            rows, right_errors, unpaired = pair_viame_right(rows, points_right)
+            for e in unpaired:
+                _warn(f"points file {e}")
+            row_errors += right_errors
     else:
         rows = [LengthRow(0, kw["frame"], None, from_uv, to_uv, from_right, to_right)]
     calib, prep, (lo, hi), frames = _by_frame(rows, row_errors, kw, points_file is not None)

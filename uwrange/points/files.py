@@ -13,7 +13,9 @@ Read:
 * **VIAME / DIVE CSV** (lengths): the detection CSV of VIAME and its web annotator DIVE, lines
   ``track_id,image_or_video_id,frame_id,tl_x,tl_y,br_x,br_y,confidence,length,species,
   confidence,...,(kp) head X Y,(kp) tail X Y``; each detection with both a head and a tail
-  keypoint is one length (label ``track_id:species``); ``#`` lines are comments.
+  keypoint is one length (label ``track_id:species``); ``#`` lines are comments. With the
+  right camera's file of the same detections (:func:`pair_viame_right`) each length takes
+  its right ends from the right camera's detection of the same track on the same frame.
 * **COCO keypoints JSON** (lengths or points): a document with ``images``, ``annotations``
   and ``categories`` (COCO's person-keypoints format, as CVAT, Label Studio and
   Roboflow export it). Each annotation's ``keypoints`` is ``[x1, y1, v1, x2, y2, v2, ...]``
@@ -42,16 +44,16 @@ import json
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from uwrange.errors import InputError
 from uwrange.io.atomic import atomic_write
 from uwrange.points.results import LengthMeasurement, PointMeasurement
 
-__all__ = ["POINTS_FILE_FORMATS", "LengthRow", "PointRow", "RowError", "read_length_rows",
-           "read_point_rows", "write_lengths_csv", "write_points_csv", "write_jsonl",
-           "LENGTH_CSV_COLUMNS", "POINT_CSV_COLUMNS"]
+__all__ = ["POINTS_FILE_FORMATS", "LengthRow", "PointRow", "RowError", "pair_viame_right",
+           "read_length_rows", "read_point_rows", "write_lengths_csv", "write_points_csv",
+           "write_jsonl", "LENGTH_CSV_COLUMNS", "POINT_CSV_COLUMNS"]
 
 #: Formats of :func:`read_length_rows`.
 POINTS_FILE_FORMATS = ("auto", "csv", "viame", "labelme", "coco")
@@ -78,6 +80,10 @@ class LengthRow:
         Raw left pixels.
     from_right_uv, to_right_uv : tuple of float or None
         Raw right pixels when given.
+    unit : str
+        What :attr:`line` counts (``line``, ``shape``, ``annotation``).
+    track : str or None
+        The VIAME/DIVE track id (what pairs the detection with the right camera's).
     """
 
     line: int
@@ -88,6 +94,7 @@ class LengthRow:
     from_right_uv: tuple[float, float] | None = None
     to_right_uv: tuple[float, float] | None = None
     unit: str = "line"
+    track: str | None = None
 
     @property
     def where(self) -> str:
@@ -276,13 +283,79 @@ def _viame_rows(text: str) -> tuple[list[LengthRow], list[RowError]]:
             if "head" not in kps or "tail" not in kps:
                 raise ValueError("expected a (kp) head and a (kp) tail keypoint, got "
                                  + (", ".join(f"(kp) {k}" for k in kps) or "none"))
-            species = cells[9].strip()
-            label = f"{cells[0].strip()}:{species}" if species else cells[0].strip()
+            track, species = cells[0].strip(), cells[9].strip()
+            label = f"{track}:{species}" if species else track
             out.append(LengthRow(line=line_no, frame=frame, label=label, from_uv=kps["head"],
-                                 to_uv=kps["tail"]))
+                                 to_uv=kps["tail"], track=track))
         except ValueError as exc:
             errors.append(RowError(line_no, str(exc)))
     return out, errors
+
+
+def pair_viame_right(rows: list[LengthRow], right_path: str | os.PathLike
+                     ) -> tuple[list[LengthRow], list[RowError], list[RowError]]:
+    """The lengths of a VIAME/DIVE left-camera file with their right ends from the right
+    camera's file.
+
+    VIAME writes the two detections of one fish in a stereo pair with the same track id in
+    the two cameras' CSVs (its ``measure_objects`` process pairs them and gives both the same
+    id). A left detection whose track the right file has on the same frame takes that
+    detection's head and tail as its right ends (``from_right_uv`` = head, ``to_right_uv`` =
+    tail); one without keeps its right ends to be found along the epipolar line.
+
+    Parameters
+    ----------
+    rows : list of LengthRow
+        From :func:`read_length_rows` of the left camera's VIAME/DIVE file.
+    right_path : str or path-like
+        The right camera's VIAME/DIVE CSV.
+
+    Returns
+    -------
+    rows : list of LengthRow
+        ``rows``, paired where the right file has the track.
+    errors : list of RowError
+        What is not measured: the right file's unreadable lines and its detections that have
+        no left one (``right line N``).
+    unpaired : list of RowError
+        Tracks that either file has more than once on one frame: not paired (which of them
+        would be a guess), so those lengths are measured with their right ends found.
+
+    Raises
+    ------
+    InputError
+        A right file that cannot be read or has no readable detection.
+    """
+    text = _read_text(right_path)
+    right, bad = _viame_rows(text)
+    if not right:
+        detail = f" ({bad[0]})" if bad else ""
+        raise InputError(f"expected at least one readable detection with a head and a tail "
+                         f"in the right camera's file {os.fsdecode(right_path)}, got none{detail}")
+    errors = [RowError(e.line, e.message, "right line") for e in bad]
+    unpaired: list[RowError] = []
+
+    def once(found: list[LengthRow], side: str, unit: str) -> dict:
+        keys: dict = {}
+        for r in found:
+            keys.setdefault((r.frame, r.track), []).append(r)
+        for (frame, track), same in keys.items():
+            if len(same) > 1:
+                unpaired.append(RowError(same[0].line, f"expected one detection of track "
+                                         f"{track} on frame {frame} in the {side} camera's "
+                                         f"file, got {len(same)} (lines "
+                                         f"{', '.join(str(r.line) for r in same)}): not "
+                                         "paired, the right ends are found", unit))
+        return {k: v[0] for k, v in keys.items() if len(v) == 1}
+
+    lefts, rights = once(rows, "left", "line"), once(right, "right", "right line")
+    on_left = {(r.frame, r.track) for r in rows}
+    errors += [RowError(r.line, f"expected the left camera's file to have track {key[1]} on "
+                                f"frame {key[0]}, got none", "right line")
+               for key, r in rights.items() if key not in on_left]
+    out = [replace(r, from_right_uv=rights[k].from_uv, to_right_uv=rights[k].to_uv)
+           if (k := (r.frame, r.track)) in lefts and k in rights else r for r in rows]
+    return out, errors, unpaired
 
 
 def read_point_rows(path: str | os.PathLike) -> tuple[list[PointRow], list[RowError]]:
