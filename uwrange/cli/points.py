@@ -276,7 +276,7 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, poi
     intersected exactly for the calibration's model; the field's rules accept or reject.
     """
     from uwrange.points import length_to_json, measure_length
-    from uwrange.points.files import LengthRow, pair_viame_right, read_length_rows
+    from uwrange.points.files import LengthRow
 
     if (points_file is None) == (from_uv is None or to_uv is None):
         raise InputError("expected --from U,V and --to U,V, or --points FILE, got "
@@ -289,16 +289,7 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, poi
     rules = _rules(kw)
     row_errors = []
     if points_file is not None:
-        rows, row_errors = read_length_rows(points_file, fmt=points_format)
-        if points_right is not None:
-            if rows[0].track is None:
-                raise InputError(f"expected --points-right with a VIAME/DIVE --points file "
-                                 f"(its detections are paired by track id), got {points_file} "
-                                 "in another format: give the right ends in its own columns")
-            rows, right_errors, unpaired = pair_viame_right(rows, points_right)
-            for e in unpaired:
-                _warn(f"points file {e}")
-            row_errors += right_errors
+        rows, row_errors = _length_file(points_file, points_format, points_right)
     else:
         rows = [LengthRow(0, kw["frame"], None, from_uv, to_uv, from_right, to_right)]
     calib, prep, (lo, hi), frames = _by_frame(rows, row_errors, kw, points_file is not None)
@@ -332,6 +323,24 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, poi
     _finish("length", doc, docs, kw, images, results, drawn,
             [_length_line(f, m) for f, m in results],
             measured=any(math.isfinite(m.length_m) for _, m in results))
+
+
+def _length_file(points_file: Path, points_format: str, points_right: Path | None):
+    """The rows of a lengths points file and those that could not be read; with
+    ``points_right`` (a VIAME/DIVE left file only) paired with the right camera's file."""
+    from uwrange.points.files import pair_viame_right, read_length_rows
+
+    rows, errors = read_length_rows(points_file, fmt=points_format)
+    if points_right is None:
+        return rows, errors
+    if rows[0].track is None:
+        raise InputError(f"expected --points-right with a VIAME/DIVE --points file (its "
+                         f"detections are paired by track id), got {points_file} in another "
+                         "format: give the right ends in its own columns")
+    rows, right_errors, unpaired = pair_viame_right(rows, points_right)
+    for e in unpaired:   # measured, with their right ends found
+        _warn(f"points file {e}")
+    return rows, errors + right_errors
 
 
 def _finish(kind, doc, docs, kw, images, rows, drawn, lines, *, measured: bool) -> None:
