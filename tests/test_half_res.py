@@ -178,32 +178,3 @@ def test_a_turbid_target_at_about_a_metre_keeps_every_row(tmp_path, distance_m, 
     assert rule["difference_points"] <= 0.05, rule
     res = p.measure_pair(left, right, request)
     assert min(d0 for d0, _ in res.window_ranges) < 96 and res.averaged_rows_groups == 0
-
-
-def test_full_row_groups_skip_the_speckle_filter_and_near_groups_keep_it(monkeypatch):
-    """SGBM's speckle filter is a tenth of a full-row window's SGBM and moves no target's
-    median there (docs/matching.md, "Constants"); an averaged group keeps the matcher's."""
-    import numpy as np
-
-    import uwrange.stereo.window_groups as wg
-    from uwrange.stereo.matching import MatcherConfig
-
-    seen = []
-    real = wg.match_stereo
-
-    def spy(gray_l, gray_r, matcher, **kw):
-        seen.append((gray_l.shape[0], matcher.speckle_window_size))
-        return real(gray_l, gray_r, matcher, **kw)
-
-    monkeypatch.setattr(wg, "match_stereo", spy)
-    rng = np.random.default_rng(5)
-    right = cv2_blur((rng.random((240, 640)) * 255).astype(np.uint8))
-    left = np.roll(right, 40, axis=1)
-    matcher = MatcherConfig(block_size=5, min_disparity=0, num_disparities=256)
-    far, near = Window(100, 20, 220, 120), Window(420, 20, 620, 120)
-    wg.match_window_groups(left, right, matcher, [far, near], [(32, 32), (160, 32)],
-                           row_group_px=48)
-    # The far window (range from 32 px) at full resolution with every row; the near one
-    # (from 160 px: three rows averaged) on the reduced pair.
-    assert sorted(seen) == sorted([(240, 0), (-(-(120 - 18) // 3), matcher.speckle_window_size)])
-    assert matcher.speckle_window_size == 100

@@ -15,7 +15,7 @@ moderate disparity with its rows averaged in groups of :func:`rows_per_group`
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -25,7 +25,6 @@ from uwrange.stereo.roi import Window, merge_ranged_windows
 from uwrange.stereo.subpixel import upsample_disparity
 
 __all__ = ["HALF_RES_MIN_DISPARITY_PX", "ROW_GROUP_DISPARITY_PX", "MAX_ROWS_PER_GROUP",
-           "SPECKLE_FILTER_AT_FULL_ROWS",
            "GroupedMatch", "half_ranges", "half_fits", "rows_per_group",
            "match_at_half_resolution", "match_at_averaged_rows", "match_window_groups",
            "sgbm_cost"]
@@ -44,13 +43,6 @@ ROW_GROUP_DISPARITY_PX = 48
 #: At most this many rows averaged into one: the averaged rows' shift of the depth grows with
 #: their number (docs/matching.md, "Fewer rows").
 MAX_ROWS_PER_GROUP = 4
-
-#: A group matched at full resolution with every row is matched without SGBM's speckle
-#: filter: its connected-region pass is a tenth of such a window's SGBM, and the target's
-#: median, gate and roughness see past the few small regions it would have removed. Near
-#: groups (rows averaged or halved) keep it: there one matched pixel stands for several and
-#: a speckle left in moves the median (docs/matching.md, "Constants").
-SPECKLE_FILTER_AT_FULL_ROWS = False
 
 
 @dataclass(frozen=True)
@@ -318,9 +310,7 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
     cost. Here two groups are merged only when the merged crop costs no more than the two apart
     (:func:`sgbm_cost`). Groups that still overlap are matched one after another, smallest
     first, and where two write the same pixel the later (larger) one wins, so that a large
-    target's pixels are never overwritten by a small neighbour's. A group matched at full
-    resolution with every row skips SGBM's speckle filter
-    (:data:`SPECKLE_FILTER_AT_FULL_ROWS`); halved and averaged groups keep ``matcher``'s.
+    target's pixels are never overwritten by a small neighbour's.
     """
     groups = _groups(windows, ranges, (gray_l.shape[1], gray_l.shape[0]))
     groups.sort(key=lambda g: sum(w.width * w.height for w in g[0]))
@@ -337,9 +327,7 @@ def match_window_groups(gray_l: np.ndarray, gray_r: np.ndarray, matcher: Matcher
                                        rows=k)
             averaged += 1
         else:
-            full_rows = matcher if SPECKLE_FILTER_AT_FULL_ROWS else replace(
-                matcher, speckle_window_size=0)
-            m = match_stereo(gray_l, gray_r, full_rows, windows=group_windows,
+            m = match_stereo(gray_l, gray_r, matcher, windows=group_windows,
                              window_ranges=group_ranges)
         if disparity is None:  # NaN outside its windows already: the first group's map is kept
             disparity = m.disparity_px
