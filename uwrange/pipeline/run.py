@@ -573,7 +573,9 @@ class Pipeline:
         for i, (t, c) in enumerate(zip(found.targets, carried)):
             if c is not None:
                 continue
-            values = match.disparity_px[t.mask]
+            x, y, w, h = t.bbox  # the target's box: a full-frame mask index scans every pixel
+            box = (slice(y, y + h), slice(x, x + w))
+            values = match.disparity_px[box][t.mask[box]]
             values = values[np.isfinite(values)]
             # A target with (almost) no disparity at all is no sign of a range too narrow.
             if values.size < MIN_EDGE_VALUES or edge_share(values, ranges[i]) <= EDGE_SHARE:
