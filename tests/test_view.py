@@ -17,6 +17,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -34,7 +35,13 @@ from uwrange.points import length_to_json, measure_length, measure_points, point
 from uwrange.points.files import read_length_rows
 from uwrange.synth.rig import rig_from_dict
 from uwrange.synth.truth import truth_water_calibration
-from uwrange.view import MeasurementStore, ViewServer, ViewSession, ViewSettings
+from uwrange.view import (
+    MeasurementStore,
+    SessionStopping,
+    ViewServer,
+    ViewSession,
+    ViewSettings,
+)
 from uwrange.view.epipolar import epipolar_curve
 
 SCENE = CALIB_DATA / "scenes" / "water_0.80"
@@ -406,6 +413,64 @@ def test_ctrl_c_stops_the_server_cleanly_and_keeps_the_list(data, tmp_path):
     assert "stopped; 1 measurements" in stdout and "Traceback" not in stderr
     assert json.loads((out / "lengths.jsonl").read_text()) == {"frame": 0, **rec["result"]}
     assert not [p.name for p in tmp_path.iterdir() if p.name.endswith((".tmp", ".lock"))]
+
+
+def test_stop_waits_for_work_in_progress_and_refuses_new_requests(data, tmp_path):
+    """A request (here: a held ``working()`` block) keeps :meth:`stop` waiting; once stopping,
+    a new request is refused with 503 and a message, and nothing is measured."""
+    session = ViewSession(data["left"], data["right"], data["calib"],
+                          MeasurementStore(tmp_path / "list"), settings=SETTINGS)
+    server = ViewServer(session)
+    server.serve_in_thread()
+    entered, release = threading.Event(), threading.Event()
+
+    def hold():
+        with session.working():
+            entered.set()
+            release.wait(30)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    try:
+        assert entered.wait(30) and session.busy()
+        assert session.stop(timeout_s=0.05) is False  # the held block still runs
+        status, doc, _ = _request(server, "POST", "/api/measure",
+                                  body={"frame": 0, "left": [list(FROM_UV), list(TO_UV)]})
+        assert status == 503 and "stopping" in doc["error"] and "uwrange view" in doc["error"]
+        with pytest.raises(SessionStopping, match="stopping"):
+            with session.working():
+                pass
+    finally:
+        release.set()
+        holder.join(30)
+        server.shutdown()
+        server.server_close()
+    assert session.stop(timeout_s=30) is True and not session.busy()
+    assert session.measurements() == []
+
+
+@pytest.mark.slow  # a real process, stopped while it builds its tables (3-5 s)
+def test_ctrl_c_during_the_warm_up_stops_cleanly(data, tmp_path):
+    """Ctrl-C at once after start-up, while the calibration's tables and the model are being
+    built in a background thread: a clean exit 0, not std::terminate (exit -6)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uwrange", "view", str(data["left"]), str(data["right"]),
+         "--calib", str(data["calib"]), "--out", str(tmp_path / "list"), "--no-browser"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line or line.startswith("open http://127.0.0.1:"):
+                break
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "stopped; 0 measurements" in stdout and "Traceback" not in stderr
 
 
 def test_folders_are_stepped_frame_by_frame(data, tmp_path):

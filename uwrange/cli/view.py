@@ -86,20 +86,34 @@ def view(left, right, calib, out_dir, config_path, min_distance, max_distance, c
         raise InputError(f"expected an address of this machine for --host and a port it "
                          f"may use, got {host}:{port} ({exc.strerror or exc})") from None
     session.start()
-    click.echo(f"uwrange view: {session.description}; measurements saved to {store.path} "
-               f"after each one" + (f" ({restored} reopened, measured again)" if restored else ""))
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        click.echo(f"uwrange view: listening on {host}: other machines can reach it (they need "
-                   "the token)", err=True)
-    click.echo(f"open {server.url}")
-    click.echo("Ctrl-C stops it")
-    if not no_browser:
-        webbrowser.open(server.url)
     try:
+        click.echo(f"uwrange view: {session.description}; measurements saved to {store.path} "
+                   f"after each one" + (f" ({restored} reopened, measured again)"
+                                        if restored else ""))
+        if host not in ("127.0.0.1", "localhost", "::1"):
+            click.echo(f"uwrange view: listening on {host}: other machines can reach it (they "
+                       "need the token)", err=True)
+        click.echo(f"open {server.url}")
+        click.echo("Ctrl-C stops it")
+        if not no_browser:
+            webbrowser.open(server.url)
         server.serve_forever()
     except KeyboardInterrupt:
         pass
     finally:
         server.server_close()
+        _wait_for_work(session)
         store.close()
     click.echo(f"stopped; {len(store.records())} measurements in {store.path}")
+
+
+def _wait_for_work(session) -> None:
+    """Let a measurement in progress (or the warm-up) end before the process exits.
+
+    Exiting while another thread is inside OpenCV or onnxruntime ends the process with
+    ``std::terminate`` (exit -6), not the clean stop a user expects from Ctrl-C.
+    """
+    if session.busy():
+        click.echo("uwrange view: waiting for the work in progress to end (a measurement, or "
+                   "building the calibration's tables)", err=True)
+    session.stop()

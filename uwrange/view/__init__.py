@@ -7,7 +7,7 @@ server) and ``static/`` (the page: plain HTML, CSS and JavaScript, no build step
 """
 
 from uwrange.view.server import ViewServer
-from uwrange.view.session import ViewSession, ViewSettings
+from uwrange.view.session import SessionStopping, ViewSession, ViewSettings
 from uwrange.view.store import MeasurementStore
 
-__all__ = ["MeasurementStore", "ViewServer", "ViewSession", "ViewSettings"]
+__all__ = ["MeasurementStore", "SessionStopping", "ViewServer", "ViewSession", "ViewSettings"]

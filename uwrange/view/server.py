@@ -42,6 +42,7 @@ from importlib import resources
 from urllib.parse import parse_qs, urlsplit
 
 from uwrange.errors import NoTargetError, UwrangeError
+from uwrange.view.session import SessionStopping
 
 __all__ = ["ViewServer", "STATIC_FILES", "TOKEN_HEADER"]
 
@@ -223,7 +224,12 @@ class _Handler(BaseHTTPRequestHandler):
             self._check_token(query)
             parts = [p for p in url.path.split("/") if p]
             route = getattr(self, f"_{method.lower()}_route")
-            route(parts, query)
+            with self.server.session.working():
+                route(parts, query)
+        except SessionStopping as exc:
+            self.close_connection = True
+            self._error(HTTPStatus.SERVICE_UNAVAILABLE, f"expected a running viewer, got {exc} "
+                                                         "(Ctrl-C): start uwrange view again")
         except RequestError as exc:
             self._error(exc.status, str(exc))
         except NoTargetError as exc:  # a measurement that could not be made: its reason

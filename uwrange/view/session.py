@@ -15,6 +15,7 @@ import os
 import threading
 import time
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -54,6 +55,10 @@ class ViewSettings:
                              f"{self.min_distance_m} and {self.max_distance_m} m")
         if not (math.isfinite(self.click_noise_px) and self.click_noise_px > 0):
             raise InputError(f"expected a click noise > 0 px, got {self.click_noise_px}")
+
+
+class SessionStopping(RuntimeError):
+    """Raised by :meth:`ViewSession.working` once :meth:`ViewSession.stop` has been called."""
 
 
 class ViewSession:
@@ -114,6 +119,9 @@ class ViewSession:
             min_distance_m=settings.min_distance_m, max_distance_m=settings.max_distance_m)
         self._pipeline = None
         self._pipeline_lock = threading.Lock()
+        self._work = threading.Condition()
+        self._working = 0
+        self._stopping = False
         self.frame(0)  # fail now, not in the browser, on an unreadable or mis-sized first pair
 
     # ------------------------------------------------------------------ frames
@@ -195,10 +203,58 @@ class ViewSession:
 
     def _warm_up(self) -> None:
         try:
-            self.prepared()
-            self._target_pipeline()
-        except Exception:  # noqa: BLE001 - the request that needs them raises it with its message
+            with self.working():
+                self.prepared()
+                self._target_pipeline()
+        except Exception:  # noqa: BLE001 - stopping, or the request that needs them raises it
             pass
+
+    # ------------------------------------------------------------------ stopping
+    @contextmanager
+    def working(self):
+        """Hold the session open while the block runs (a request, the warm-up).
+
+        :meth:`stop` waits for every such block to end. The reason: the interpreter must not
+        exit while a daemon thread is inside OpenCV or onnxruntime, whose native threads then
+        end the process with ``std::terminate`` (exit -6 instead of a clean stop).
+
+        Raises
+        ------
+        SessionStopping
+            :meth:`stop` has been called: no new work starts.
+        """
+        with self._work:
+            if self._stopping:
+                raise SessionStopping("the viewer is stopping")
+            self._working += 1
+        try:
+            yield
+        finally:
+            with self._work:
+                self._working -= 1
+                self._work.notify_all()
+
+    def busy(self) -> bool:
+        """True while a request or the warm-up is running."""
+        with self._work:
+            return self._working > 0
+
+    def stop(self, timeout_s: float | None = None) -> bool:
+        """Refuse new work and wait for the running work to end.
+
+        Parameters
+        ----------
+        timeout_s : float or None, optional
+            The longest wait in seconds; None waits as long as it takes.
+
+        Returns
+        -------
+        bool
+            True when nothing runs any more; False when ``timeout_s`` passed first.
+        """
+        with self._work:
+            self._stopping = True
+            return self._work.wait_for(lambda: self._working == 0, timeout_s)
 
     def prepared(self):
         """The calibration's :class:`~uwrange.points.StereoPoints` (built once; waits for them).
