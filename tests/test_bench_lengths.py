@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from uwrange.bench.lengths import (
+    exact_interval_ratio,
     format_lengths,
     glue_length_m,
     glue_points,
@@ -59,6 +60,8 @@ def test_summary_counts_kept_lengths_and_interval_coverage():
     assert a["worst_abs_error_pct_incl_refused"] == pytest.approx(50.0)
     assert a["coverage"] == pytest.approx(2 / 3)
     assert a["halfwidth_over_median_error"] == pytest.approx(0.3 / 0.2)
+    assert a["median_abs_z"] == pytest.approx(1.959964 * 0.2 / 0.3)
+    assert set(a["exact_interval_ratio"]) == {"median", "p05", "p95", "share_at_most_3"}
     assert a["right_error_px"]["median"] == pytest.approx(0.25)
     assert s["all"]["n"] == 5 and list(s["by_angle"]) == ["0", "60"]
     section = {"scenes_root": "x", "summary": [s], "rows": rows}
@@ -67,6 +70,20 @@ def test_summary_counts_kept_lengths_and_interval_coverage():
     charts = lengths_charts(section)
     assert set(charts) == {"lengths_vs_distance", "lengths_vs_angle"}
     assert charts["lengths_vs_angle"].shape == (560, 1100, 3)
+
+
+def test_exact_interval_ratio_is_2_9_for_equal_widths_and_more_for_spread_ones():
+    """Known answers: for equal sigmas the median half-width over the median |N(0, s)| is
+    1.96 / 0.6745 = 2.906 (many lengths: the median scatters little); half-widths spread
+    10x as the bench's 0.5-5 m lengths are give a larger ratio, and 30 lengths scatter it."""
+    equal = exact_interval_ratio(np.ones(4000), draws=200)
+    assert equal["median"] == pytest.approx(1.959964 / 0.674490, rel=0.01)
+    assert equal["p95"] - equal["p05"] < 0.25
+    spread = exact_interval_ratio(np.geomspace(1.0, 10.0, 4000), draws=200)
+    assert spread["median"] > 3.1
+    few = exact_interval_ratio(np.geomspace(1.0, 10.0, 30))
+    assert few["p05"] < 3.0 < few["p95"] and 0.0 < few["share_at_most_3"] < 0.6
+    assert exact_interval_ratio(np.geomspace(1.0, 10.0, 30)) == few  # seeded: repeats
 
 
 def test_glue_rows_have_no_interval():

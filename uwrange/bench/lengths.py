@@ -35,6 +35,7 @@ from uwrange.io.images import read_image
 
 __all__ = ["glue_points", "glue_length_m", "length_rows", "summarise_lengths",
            "lengths_calibrations", "lengths_scenes", "lengths_section", "BENCH_LENGTHS_SEED", "format_lengths", "lengths_charts", "METHODS",
+           "exact_interval_ratio",
            "LENGTHS_MIN_DISTANCE_M", "LENGTHS_MAX_DISTANCE_M"]
 
 #: Row names of the three ways to measure, in the report's order.
@@ -198,12 +199,59 @@ def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
         out["median_halfwidth_pct"] = float(np.median(unc_pct))
         med = out["median_abs_error_pct"]
         out["halfwidth_over_median_error"] = float(np.median(unc_pct) / med) if med > 0 else math.nan
+        err_cov = np.array([abs(r["error_pct"]) for r in cov])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out["median_abs_z"] = float(np.median(Z_95 * err_cov / unc_pct))
+        out["exact_interval_ratio"] = exact_interval_ratio(unc_pct)
     found = [e for r in rows if r.get("right_error_px") for e in r["right_error_px"]
              if e is not None and math.isfinite(e)]
     if found:
         out["right_error_px"] = {"median": float(np.median(found)),
                                  "p95": float(np.percentile(found, 95)), "n": len(found)}
     return out
+
+
+#: The 95 % two-sided quantile of a standard normal: half-width = Z_95 sigma.
+Z_95 = 1.959964
+
+#: Draws and seed of :func:`exact_interval_ratio` (fixed: the bench's numbers repeat).
+EXACT_INTERVAL_DRAWS, EXACT_INTERVAL_SEED = 2000, 0
+
+
+def exact_interval_ratio(half_widths, *, draws: int = EXACT_INTERVAL_DRAWS,
+                         seed: int = EXACT_INTERVAL_SEED) -> dict[str, float]:
+    """The half-width / median error an exact 95 % interval would show on these lengths.
+
+    The issue's width target compares the median half-width with the median |error| over
+    lengths at 0.5-5 m, whose half-widths differ by 7-11x. If each error were exactly normal
+    with its own interval's sigma, :math:`e_i = \\sigma_i z_i`, :math:`\\sigma_i = h_i / 1.96`,
+    :math:`z_i \\sim N(0, 1)`, the ratio would be
+
+    .. math::
+
+        r = \\frac{\\operatorname{median}_i h_i}{\\operatorname{median}_i |\\sigma_i z_i|},
+
+    which is 1.96 / 0.674 = 2.91 only when every :math:`\\sigma_i` is equal; a spread of
+    :math:`\\sigma_i` raises it (the median of products is not the product of medians), and a
+    median over about 30 lengths scatters it. Drawn ``draws`` times with a fixed seed.
+
+    Parameters
+    ----------
+    half_widths : array-like
+        The lengths' 95 % half-widths (any one unit, e.g. % of the length).
+    draws, seed : int, optional
+
+    Returns
+    -------
+    dict
+        ``median``, ``p05``, ``p95`` of :math:`r` over the draws, and ``share_at_most_3``: the
+        share of draws with :math:`r \\le 3` (how often an exact interval meets a 3x target).
+    """
+    h = np.asarray(half_widths, np.float64)
+    z = np.random.default_rng(seed).standard_normal((draws, h.size))
+    r = np.median(h) / np.median(np.abs(z * (h / Z_95)), axis=1)
+    return {"median": float(np.median(r)), "p05": float(np.percentile(r, 5)),
+            "p95": float(np.percentile(r, 95)), "share_at_most_3": float(np.mean(r <= 3.0))}
 
 
 def summarise_lengths(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -306,7 +354,8 @@ def format_lengths(section: dict[str, Any]) -> list[str]:
              "half-width / median error"]
     lines.append(f"{'calibration':<26}{'method':<26}{'kind':<6}"
                  + "".join(f"{d + ' m':>16}" for d in distances)
-                 + f"{'kept':>9}{'cover':>7}{'w/err':>7}{'right px med/p95':>18}")
+                 + f"{'kept':>9}{'cover':>7}{'w/err':>7}{'exact':>7}{'|z|':>6}"
+                 + f"{'right px med/p95':>18}")
     for s in summary:
         cells = [f"{_pct(b['median_abs_error_pct'])}/{_pct(b['worst_abs_error_pct'])}"
                  for b in s["by_distance"].values()]
@@ -316,12 +365,16 @@ def format_lengths(section: dict[str, Any]) -> list[str]:
                      + "".join(f"{c:>16}" for c in cells)
                      + f"{a['accepted']:>5}/{a['n']:<3}"
                      + (f"{100 * a['coverage']:6.0f}%{a['halfwidth_over_median_error']:7.2f}"
-                        if "coverage" in a else f"{'':>14}")
+                        f"{a['exact_interval_ratio']['median']:7.2f}{a['median_abs_z']:6.2f}"
+                        if "coverage" in a else f"{'':>27}")
                      + (f"{found['median']:9.3f}/{found['p95']:.3f}" if found else ""))
     lines.append("(errors over the lengths the acceptance rules keep; kept = kept / measured at "
                  "0-45 deg; cover = share of kept lengths whose 95 % interval holds the truth; "
-                 "w/err = median half-width / median |error|; right px = found right points "
-                 "against their exact projection)")
+                 "w/err = median half-width / median |error|; exact = the w/err an exact 95 % "
+                 "interval would show on the same lengths (their half-widths differ with "
+                 "distance; 2.91 only when all are equal); |z| = median |error| / sigma, 0.67 "
+                 "for an exact interval, less when it is wider than it needs; right px = found "
+                 "right points against their exact projection)")
     failed = [r for r in section["rows"] if r.get("failed")]
     if failed:
         lines.append(f"({len(failed)} measurements raised an error, e.g. {failed[0]['failed']})")
