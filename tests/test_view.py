@@ -380,35 +380,46 @@ def test_view_refuses_a_port_in_use_and_a_missing_calibration(data, tmp_path, se
     assert res.exit_code == 2 and "address of this machine" in res.output
 
 
+def _start_view(data, out, cwd, *extra):
+    """``uwrange view`` as a real process; it and the URL it printed (None when none came)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uwrange", "view", str(data["left"]), str(data["right"]),
+         "--calib", str(data["calib"]), "--out", str(out), "--no-browser", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)), cwd=cwd)
+    url, deadline = None, time.monotonic() + 60
+    while url is None and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if line.startswith("open http://127.0.0.1:"):
+            url = line.split()[1]
+    return proc, url
+
+
+def _interrupt(proc):
+    """Ctrl-C the process: its (stdout, stderr) once it has ended (killed after 60 s)."""
+    try:
+        proc.send_signal(signal.SIGINT)
+        return proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 @pytest.mark.slow  # a real process: start-up, the calibration's tables, a measurement (5-7 s)
 def test_ctrl_c_stops_the_server_cleanly_and_keeps_the_list(data, tmp_path):
     out = tmp_path / "list"
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uwrange", "view", str(data["left"]), str(data["right"]),
-         "--calib", str(data["calib"]), "--out", str(out), "--no-browser", "--min-distance",
-         "0.3", "--max-distance", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, env=env, cwd=tmp_path)
+    proc, url = _start_view(data, out, tmp_path, "--min-distance", "0.3", "--max-distance", "3")
     try:
-        url = None
-        deadline = time.monotonic() + 60
-        while url is None and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            if line.startswith("open http://127.0.0.1:"):
-                url = line.split()[1]
-        assert url, proc.stderr.read()
+        assert url, "no URL printed"
         port, token = int(url.split(":")[2].split("/")[0]), url.split("token=")[1]
         server = type("S", (), {"port": port, "token": token})
         status, rec, _ = _request(server, "POST", "/api/measure",
                                   body={"frame": 0, "left": [list(FROM_UV), list(TO_UV)]})
         assert status == 200
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        stdout, stderr = _interrupt(proc)
     assert proc.returncode == 0, stderr
     assert "stopped; 1 measurements" in stdout and "Traceback" not in stderr
     assert json.loads((out / "lengths.jsonl").read_text()) == {"frame": 0, **rec["result"]}
@@ -453,23 +464,9 @@ def test_stop_waits_for_work_in_progress_and_refuses_new_requests(data, tmp_path
 def test_ctrl_c_during_the_warm_up_stops_cleanly(data, tmp_path):
     """Ctrl-C at once after start-up, while the calibration's tables and the model are being
     built in a background thread: a clean exit 0, not std::terminate (exit -6)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uwrange", "view", str(data["left"]), str(data["right"]),
-         "--calib", str(data["calib"]), "--out", str(tmp_path / "list"), "--no-browser"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line or line.startswith("open http://127.0.0.1:"):
-                break
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, stderr
+    proc, url = _start_view(data, tmp_path / "list", tmp_path)
+    stdout, stderr = _interrupt(proc)
+    assert url and proc.returncode == 0, stderr
     assert "stopped; 0 measurements" in stdout and "Traceback" not in stderr
 
 
