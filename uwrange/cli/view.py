@@ -115,5 +115,5 @@ def _wait_for_work(session) -> None:
     """
     if session.busy():
         click.echo("uwrange view: waiting for the work in progress to end (a measurement, or "
-                   "building the calibration's tables)", err=True)
+                   "building the calibration's tables; Ctrl-C again quits at once)", err=True)
     session.stop()
