@@ -30,6 +30,7 @@ import numpy as np
 from uwrange.bench.options import Progress
 from uwrange.bench.truth import TRUTH_FILE, read_truth
 from uwrange.calib.model import StereoCalibration
+from uwrange.calib.uncertainty import CONFIDENCE_95_Z
 from uwrange.errors import DatasetError, UwrangeError
 from uwrange.io.images import read_image
 
@@ -201,7 +202,7 @@ def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
         out["halfwidth_over_median_error"] = float(np.median(unc_pct) / med) if med > 0 else math.nan
         err_cov = np.array([abs(r["error_pct"]) for r in cov])
         with np.errstate(divide="ignore", invalid="ignore"):
-            out["median_abs_z"] = float(np.median(Z_95 * err_cov / unc_pct))
+            out["median_abs_z"] = float(np.median(CONFIDENCE_95_Z * err_cov / unc_pct))
         out["exact_interval_ratio"] = exact_interval_ratio(unc_pct)
     found = [e for r in rows if r.get("right_error_px") for e in r["right_error_px"]
              if e is not None and math.isfinite(e)]
@@ -210,9 +211,6 @@ def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
                                  "p95": float(np.percentile(found, 95)), "n": len(found)}
     return out
 
-
-#: The 95 % two-sided quantile of a standard normal: half-width = Z_95 sigma.
-Z_95 = 1.959964
 
 #: Draws and seed of :func:`exact_interval_ratio` (fixed: the bench's numbers repeat).
 EXACT_INTERVAL_DRAWS, EXACT_INTERVAL_SEED = 2000, 0
@@ -249,7 +247,7 @@ def exact_interval_ratio(half_widths, *, draws: int = EXACT_INTERVAL_DRAWS,
     """
     h = np.asarray(half_widths, np.float64)
     z = np.random.default_rng(seed).standard_normal((draws, h.size))
-    r = np.median(h) / np.median(np.abs(z * (h / Z_95)), axis=1)
+    r = np.median(h) / np.median(np.abs(z * (h / CONFIDENCE_95_Z)), axis=1)
     return {"median": float(np.median(r)), "p05": float(np.percentile(r, 5)),
             "p95": float(np.percentile(r, 95)), "share_at_most_3": float(np.mean(r <= 3.0))}
 
