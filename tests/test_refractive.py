@@ -93,6 +93,11 @@ def test_exact_corners_give_the_renderers_port_and_water_exactly():
     assert "n_w" in c.parameter_names and c.parameter_covariance.shape == (
         len(c.parameter_names),) * 2
     assert "glass thickness fixed at 8.00 mm" in " ".join(res.notes)
+    # The boards' depths (calib/volume.py) from the adjustment's poses: the true ones.
+    obj = BOARD.object_points()
+    z = np.concatenate([(obj @ np.array(v["pose"]["R"]).T + np.array(v["pose"]["t"]))[:, 2]
+                        for v in truth["views"]])
+    assert c.board_depth_m == pytest.approx((z.min(), z.max()), abs=1e-6)
 
 
 def test_noisy_corners_std_matches_the_actual_error():

@@ -126,7 +126,7 @@ def write_calibration(calib: StereoCalibration, path: str | os.PathLike) -> Path
 
 
 def _write_ports_and_covariance(fs: cv2.FileStorage, calib: StereoCalibration) -> None:
-    # Optional keys (raytrace model): files without them read as before.
+    # Optional keys (raytrace model; the boards' depths): files without them read as before.
     for side, port in (("left", calib.port_left), ("right", calib.port_right)):
         if port is not None:
             fs.writeComment(f"{side} port: distance d, thickness t (m), glass index, normal nx ny nz")
@@ -139,6 +139,9 @@ def _write_ports_and_covariance(fs: cv2.FileStorage, calib: StereoCalibration) -
             fs.write("", name)
         fs.endWriteStruct()
         fs.write("parameter_covariance", calib.parameter_covariance)
+    if calib.board_depth_m is not None:
+        fs.writeComment("depths of the used views' board corners, left camera: near, far (m)")
+        fs.write("board_depth_m", np.array([calib.board_depth_m], np.float64))
 
 
 def _read_ports_and_covariance(fs: cv2.FileStorage) -> dict:
@@ -154,6 +157,9 @@ def _read_ports_and_covariance(fs: cv2.FileStorage) -> dict:
         out["parameter_names"] = tuple(names.at(i).string() for i in range(names.size()))
         cov = fs.getNode("parameter_covariance").mat()
         out["parameter_covariance"] = np.zeros((0, 0)) if cov is None else cov
+    depths = fs.getNode("board_depth_m").mat()
+    if depths is not None and depths.size == 2:
+        out["board_depth_m"] = (float(depths.ravel()[0]), float(depths.ravel()[1]))
     return out
 
 

@@ -75,6 +75,10 @@ class StereoCalibration:
         angles in rad).
     parameter_covariance : ndarray, shape (P, P)
         Their covariance, ``s^2 (J^T J)^-1`` (empty when unknown).
+    board_depth_m : tuple of float or None
+        ``(near, far)``: the smallest and largest depth of the used views' board corners in
+        the left camera frame, m (:mod:`uwrange.calib.volume`); None when unknown (files made
+        before, or by other tools).
     """
 
     K_left: np.ndarray
@@ -109,6 +113,7 @@ class StereoCalibration:
     port_right: FlatPort | None = None
     parameter_names: tuple[str, ...] = ()
     parameter_covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    board_depth_m: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         for name, shape in _MATRICES.items():
@@ -149,6 +154,12 @@ class StereoCalibration:
         object.__setattr__(self, "per_view_rms_px",
                            np.asarray(self.per_view_rms_px, np.float64).reshape(-1, 3))
         object.__setattr__(self, "view_names", tuple(str(v) for v in self.view_names))
+        if self.board_depth_m is not None:
+            near, far = (float(v) for v in self.board_depth_m)
+            if not (np.isfinite(near) and np.isfinite(far) and 0 < near <= far):
+                raise InputError(f"expected board depths 0 < near <= far in m, got "
+                                 f"{self.board_depth_m}")
+            object.__setattr__(self, "board_depth_m", (near, far))
         _check_physical(self)
 
     @property

@@ -62,6 +62,7 @@ from uwrange.calib.file import read_calibration, write_calibration
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.priors import UNDETERMINED_RATIO, HousingPriors
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
+from uwrange.calib.volume import board_depth_line, board_depth_range_m
 from uwrange.calib.zhang import (
     DEFAULT_PRUNE_K,
     StereoViews,
@@ -1110,6 +1111,9 @@ def calibrate_refractive(views: StereoViews, *, air: StereoCalibration | None = 
         warnings.append(f"reprojection RMS {rms['stereo']:.2f} px is large for a flat-port model: "
                         "a term is missing (tilt not estimated?) or some corners are wrong")
     pose_arr = full[N_GLOBAL:].reshape(-1, 6)[in_water]
+    calib = calib.replace(board_depth_m=board_depth_range_m(
+        [views.object_points(k, np.float64) for k in range(len(views.names))],
+        pose_arr[:, :3], pose_arr[:, 3:]))
     return RefractiveCalibrationResult(calib, estimates, correlations, rms, per_view, views,
                                        pose_arr[:, :3].copy(), pose_arr[:, 3:].copy(),
                                        tuple(notes), int(sol.nfev), tuple(warnings))
@@ -1390,6 +1394,8 @@ def format_refractive_summary(result: RefractiveCalibrationResult) -> str:
     lines.append(f"baseline: {c.baseline_m * 1e3:.2f} mm (T = "
                  f"{', '.join(f'{v * 1e3:.2f}' for v in c.T)} mm)   glass index "
                  f"{c.port_glass_index:g} (fixed)   epipolar error {c.epipolar_error_px:.3f} px")
+    if c.board_depth_m is not None:
+        lines.append(board_depth_line(c))
     lines += [f"note: {n}" for n in result.notes]
     lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)

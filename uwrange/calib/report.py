@@ -30,6 +30,7 @@ import numpy as np
 
 from uwrange.calib.covariance import stereo_covariance
 from uwrange.calib.uncertainty import BUDGET_DISTANCES_M, calibration_budget_m
+from uwrange.calib.volume import board_depth_line
 from uwrange.errors import InputError
 from uwrange.io.atomic import atomic_write
 
@@ -114,6 +115,8 @@ def format_summary(result: "CalibrationResult") -> str:
     budget = calibration_budget_m(c)
     lines.append("depth error from the calibration alone (95 %, no matching noise): " + ", ".join(
         f"{z:g} m +- {1000 * u:.1f} mm" for z, u in zip(BUDGET_DISTANCES_M, budget)))
+    if c.board_depth_m is not None:
+        lines.append(board_depth_line(c))
     for r in result.rejected:
         lines.append(f"rejected {r.name}: {r.reason}")
     for w in _all_warnings(result):

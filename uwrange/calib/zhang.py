@@ -44,6 +44,7 @@ from uwrange.calib.board import (
 from uwrange.calib.covariance import stereo_covariance, stereo_parameter_block
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import epipolar_error_px, stereo_rectify
+from uwrange.calib.volume import board_depth_range_m
 from uwrange.errors import BoardNotFoundError, CalibrationError, ImageError, InputError
 from uwrange.io.formats import to_jsonable
 from uwrange.io.images import read_image
@@ -223,6 +224,7 @@ class CalibrationResult:
             "refraction_model": c.refraction_model,
             "distortion_model": self.distortion_model,
             "image_size": list(c.image_size),
+            "board_depth_m": None if c.board_depth_m is None else list(c.board_depth_m),
             "coverage": {"left": self.coverage_left.grid_fraction,
                          "right": self.coverage_right.grid_fraction,
                          "left_edges": self.coverage_left.edge_fraction,
@@ -619,7 +621,10 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
         cluster_robust=True)
     names, block = stereo_parameter_block(cov, n_lens)
     calib = calib.replace(epipolar_error_px=epi_rms, parameter_names=names,
-                          parameter_covariance=block)
+                          parameter_covariance=block,
+                          board_depth_m=board_depth_range_m(
+                              [current.object_points(k, np.float64)
+                               for k in range(len(current.names))], rvecs, tvecs))
     cov_l = coverage(list(current.left_px), current.image_size)
     cov_r = coverage(list(current.right_px), current.image_size)
     warnings = list(views.warnings)

@@ -174,6 +174,25 @@ def _warn(message: str) -> None:
     click.echo(f"uwrange: warning: {message}", err=True)
 
 
+def _note_calibrated_depths(calib, points) -> None:
+    """One warning when measured points lie outside the depths the calibration's boards held
+    (:mod:`uwrange.calib.volume`): the calibration is extrapolated there."""
+    from uwrange.calib.volume import FARTHER, NEARER
+
+    points = [p for p in points if p.calibrated_depths is not None]
+    outside = [p.depth_m for p in points if p.calibrated_depths in (NEARER, FARTHER)]
+    if not outside:
+        return
+    near, far = calib.board_depth_m
+    advice = ("an in-water pinhole file's lengths drift with distance outside them (measured: "
+              "docs/lengths-accuracy.md); calibrate with boards over the working range, or "
+              "with --refractive" if calib.refraction_model == "watercal" else
+              "calibrate with boards over the working range to measure there as well")
+    _warn(f"{len(outside)} of {len(points)} measured points lie at {min(outside):.2f}-"
+          f"{max(outside):.2f} m, outside the depths of the calibration's boards ({near:.2f}-"
+          f"{far:.2f} m): the calibration is extrapolated there; {advice}")
+
+
 def _length_label(m) -> str:
     name = f"{m.label}: " if m.label else ""
     if not math.isfinite(m.length_m):
@@ -320,6 +339,7 @@ def length(from_uv, to_uv, from_right, to_right, points_file, points_format, poi
     doc = {"lengths": docs}
     if points_file is not None:
         doc["errors"] = [str(e) for e in row_errors]
+    _note_calibrated_depths(calib, [e for _, m in results for e in m.ends])
     _finish("length", doc, docs, kw, images, results, drawn,
             [_length_line(f, m) for f, m in results],
             measured=any(math.isfinite(m.length_m) for _, m in results))
@@ -428,6 +448,7 @@ def points(point_uv, right_uv, points_file, **kw) -> None:
     doc = {"points": docs}
     if points_file is not None:
         doc["errors"] = [str(e) for e in row_errors]
+    _note_calibrated_depths(calib, [p for _, _, p in results])
     _finish("point", doc, docs, kw, images, results, drawn,
             [_point_line(f, lab, p) for f, lab, p in results],
             measured=any(p.measured for _, _, p in results))

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from uwrange.calib.volume import FARTHER, NEARER, depth_position
 from uwrange.io.atomic import atomic_update
 from uwrange.io.formats import (
     provenance,
@@ -60,6 +61,7 @@ def result_document(m: Measurement) -> dict[str, Any]:
             "water_index": calib.water_index, "focal_px": g.focal_px,
             "baseline_m": g.baseline_m, "centre_shift_m": g.centre_shift_m,
             "doffs_px": g.doffs_px, "image_size": list(calib.image_size),
+            "board_depth_m": None if calib.board_depth_m is None else list(calib.board_depth_m),
         },
         "model": ({"path": str(m.model_path), "classes": list(m.target_classes)}
                   if m.source.kind == "model" else None),
@@ -83,6 +85,8 @@ def result_document(m: Measurement) -> dict[str, Any]:
         "output_dir": None if m.output_dir is None else str(m.output_dir),
         "setup_ms": m.setup_ms,
     }
+    for d in doc["targets"]:  # inside the depths the calibration was fitted at? (calib/volume.py)
+        d["calibrated_depths"] = depth_position(d["depth_m"], calib.board_depth_m)
     for d, fraction in zip(doc["targets"], result.ambiguous_fractions):  # the per-target plan
         d["ambiguous_fraction"] = fraction  # periodic texture (stereo/ambiguity.py)
     for d, evidence in zip(doc["targets"], result.object_evidence):  # the model's blobs
@@ -172,6 +176,12 @@ def format_summary(doc: dict[str, Any]) -> str:
         p = doc["point"]
         lines.append(f"point ({p['u']:.1f}, {p['v']:.1f}): depth {1000 * p['depth_m']:.1f} mm, "
                      f"range {1000 * p['range_m']:.1f} mm")
+    depths = cal.get("board_depth_m")
+    for t in doc["targets"]:
+        if t.get("calibrated_depths") in (NEARER, FARTHER):
+            lines.append(f"note: target {t['id']} lies {t['calibrated_depths']} than the "
+                         f"calibration's boards ({depths[0]:.2f}-{depths[1]:.2f} m): the "
+                         "calibration is extrapolated there")
     for w in doc["warnings"]:
         lines.append(f"warning: {w}")
     ref = doc.get("full_frame", {}).get("timing_ms") if doc.get("full_frame") else None

@@ -24,6 +24,7 @@ import numpy as np
 
 from uwrange.calib.model import StereoCalibration
 from uwrange.calib.rectification import Rectification, build_rectification, unrectify_points
+from uwrange.calib.volume import depth_position
 from uwrange.errors import InputError
 from uwrange.io.images import to_gray
 from uwrange.points.finder import DEFAULT_PATCH_PX, find_right_point
@@ -253,7 +254,8 @@ def _measure(left, right, calibration, left_uv, right_uv, min_distance_m, max_di
             epipolar_residual_px=epi,
             xyz_cov_m2=tuple(tuple(float(x) for x in row) for row in cov),
             uncertainty_m=half_width_m(float(np.sqrt(lam))) if lam >= 0 else float("nan"),
-            uncertainty_basis=basis, checks=Checks.of(reasons)))
+            uncertainty_basis=basis, checks=Checks.of(reasons),
+            calibrated_depths=depth_position(float(xyz[i, 2]), calibration.board_depth_m)))
     return out, prec
 
 

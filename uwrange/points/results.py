@@ -53,6 +53,11 @@ class PointMeasurement:
         without one) the depth error model's rules of thumb
         (:data:`uwrange.points.precision.UNCERTAINTY_FROM_COVARIANCE` / ``_ERROR_MODEL``).
     checks : Checks
+    calibrated_depths : str or None
+        Where the point's depth lies against the depths of the calibration's boards
+        (:func:`uwrange.calib.volume.depth_position`): ``"inside"``, ``"nearer"`` or
+        ``"farther"``; None when the file does not record them or there is no point.
+        Informational: no rule rejects on it.
     """
 
     left_uv: tuple[float, float]
@@ -72,6 +77,7 @@ class PointMeasurement:
     match_sigma_px: float | None = None
     uncertainty_confidence: float = 0.95
     uncertainty_basis: str = ""
+    calibrated_depths: str | None = None
 
     @property
     def measured(self) -> bool:
@@ -128,7 +134,8 @@ def _pair(values):
 POINT_KEYS = ("left_uv", "right_uv", "right_found", "xyz_m", "depth_m", "range_m", "miss_m",
               "match_score", "ambiguity", "lr_error_px", "match_sigma_px", "epipolar_residual_px",
               "xyz_cov_m2",
-              "uncertainty_m", "uncertainty_confidence", "uncertainty_basis", "checks")
+              "uncertainty_m", "uncertainty_confidence", "uncertainty_basis",
+              "calibrated_depths", "checks")
 #: Keys of :func:`length_to_json`, in order.
 LENGTH_KEYS = ("label", "length_m", "length_uncertainty_m", "uncertainty_confidence",
                "uncertainty_basis", "direction_deg", "checks", "ends")
@@ -150,7 +157,8 @@ def point_to_json(m: PointMeasurement) -> dict:
         "xyz_cov_m2": [_pair(row) for row in m.xyz_cov_m2],
         "uncertainty_m": _num(m.uncertainty_m),
         "uncertainty_confidence": m.uncertainty_confidence,
-        "uncertainty_basis": m.uncertainty_basis, "checks": _checks(m.checks),
+        "uncertainty_basis": m.uncertainty_basis, "calibrated_depths": m.calibrated_depths,
+        "checks": _checks(m.checks),
     }
 
 
