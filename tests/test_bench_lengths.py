@@ -67,6 +67,9 @@ def test_summary_counts_kept_lengths_and_interval_coverage():
     section = {"scenes_root": "x", "summary": [s], "rows": rows}
     text = "\n".join(format_lengths(section))
     assert "0.200/ 0.500" in text and "3/4" in text
+    # The coverage per distance, beside the pooled share: all four rows lie at 1 m here.
+    cover = text.split("95 % interval coverage per distance")[1].splitlines()
+    assert "1 m" in cover[1] and cover[2].split()[-1] == "67%"
     charts = lengths_charts(section)
     assert set(charts) == {"lengths_vs_distance", "lengths_vs_angle"}
     assert charts["lengths_vs_angle"].shape == (560, 1100, 3)

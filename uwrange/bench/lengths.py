@@ -373,9 +373,27 @@ def format_lengths(section: dict[str, Any]) -> list[str]:
                  "distance; 2.91 only when all are equal); |z| = median |error| / sigma, 0.67 "
                  "for an exact interval, less when it is wider than it needs; right px = found "
                  "right points against their exact projection)")
+    lines += _coverage_by_distance(summary, distances)
     failed = [r for r in section["rows"] if r.get("failed")]
     if failed:
         lines.append(f"({len(failed)} measurements raised an error, e.g. {failed[0]['failed']})")
+    return lines
+
+
+def _coverage_by_distance(summary: list[dict[str, Any]], distances: list[str]) -> list[str]:
+    """The interval's coverage per distance: a pooled share can hide one distance where the
+    interval is too narrow (an in-water pinhole nearer than its boards)."""
+    rows = [s for s in summary if "coverage" in s["angles_0_45"]]
+    if not rows:
+        return []
+    lines = ["95 % interval coverage per distance (m), kept lengths at 0-45 deg"]
+    lines.append(f"{'calibration':<26}{'method':<26}{'kind':<6}"
+                 + "".join(f"{d + ' m':>9}" for d in distances))
+    for s in rows:
+        cells = [f"{100 * b['coverage']:8.0f}%" if "coverage" in b else f"{'n/a':>9}"
+                 for b in s["by_distance"].values()]
+        lines.append(f"{s['calibration'][:25]:<26}{s['method']:<26}{s['kind']:<6}"
+                     + "".join(cells))
     return lines
 
 
