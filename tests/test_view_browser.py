@@ -53,7 +53,8 @@ def calib(tmp_path_factory):
 
     require(SCENE)
     rig = rig_from_dict(json.loads((SCENE / "truth.json").read_text())["rig"])
-    return write_calibration(truth_water_calibration(rig),
+    # Boards at 0.5-1.0 m, as `calibrate` records them: the pipe at 0.8 m lies inside.
+    return write_calibration(truth_water_calibration(rig).replace(board_depth_m=(0.5, 1.0)),
                              tmp_path_factory.mktemp("calib") / "calib.yaml")
 
 
@@ -159,6 +160,7 @@ def test_two_clicks_give_the_length_of_uwrange_length(server, browser, calib):
     assert shown.startswith(f"{1000 * cli['length_m']:.1f}")
     assert f"± {1000 * cli['length_uncertainty_m']:.1f} mm" in shown
     assert "accepted" in browser.find_element("id", "result").text
+    assert "inside / inside" in browser.find_element("id", "result").text
 
 
 def test_the_saved_list_reloads(server, browser, calib, tmp_path):

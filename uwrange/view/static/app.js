@@ -321,6 +321,12 @@ function showResult(m, error) {
       ["match score", score(p)],
     ];
   }
+  // Where the calibration was fitted (its boards' depths): shown when the file records them.
+  if (ends.some((e) => e.calibrated_depths)) {
+    rows.push(["calibrated depths", ends.map((e) => !e.calibrated_depths ? "–"
+      : e.calibrated_depths === "inside" ? "inside" : e.calibrated_depths + " than the boards")
+      .join(" / ")]);
+  }
   const verdict = checks.accepted ? `<span class="verdict ok">accepted</span>`
     : `<span class="verdict bad">rejected</span>`;
   const missing = ends.findIndex((e) => !e.right_uv || !known(e.right_uv[0]));
