@@ -144,7 +144,11 @@ def test_measure_says_where_its_target_lies(tmp_path_factory):
     assert doc["calibration"]["board_depth_m"] == pytest.approx([0.3, 0.5])
     # The pipe lies at 0.7 m, beyond boards at 0.3-0.5 m.
     assert [t["calibrated_depths"] for t in doc["targets"]] == [FARTHER]
-    text = CliRunner().invoke(main, args)
+    out = s["root"] / "out"
+    text = CliRunner().invoke(main, [*args, "--out", str(out)])
     assert text.exit_code == 0, text.output
     assert ("note: target 1 lies farther than the calibration's boards (0.30-0.50 m)"
             in text.stdout)
+    page = (out / "report.html").read_text(encoding="utf-8")
+    assert "boards&#x27; depths (m)" in page or "boards' depths (m)" in page
+    assert "0.30-0.50" in page and "farther" in page

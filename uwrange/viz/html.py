@@ -230,6 +230,8 @@ def measurement_page(doc: Mapping[str, Any], *, images: Mapping[str, str | os.Pa
         ("medium / refraction model", f"{cal.get('medium')} / {cal.get('refraction_model')}"),
         ("focal length (px)", _fixed(cal.get("focal_px"), 1)),
         ("baseline (mm)", _mm(cal.get("baseline_m"))),
+        ("boards' depths (m)", "-" if not cal.get("board_depth_m") else
+         f"{cal['board_depth_m'][0]:.2f}-{cal['board_depth_m'][1]:.2f}"),
         ("matching", str(doc.get("matching", "-"))),
         ("matched area (% of image)", _fixed(100 * float(doc.get("matched_area_fraction", math.nan)), 1)),
         ("speed-up vs full frame", _fixed(doc.get("speedup"), 2, "x")),
@@ -240,9 +242,11 @@ def measurement_page(doc: Mapping[str, Any], *, images: Mapping[str, str | os.Pa
         rows.append((t.get("id"), _mm(t.get("depth_m")), _mm(t.get("uncertainty_m")),
                      _mm(t.get("range_m")), f"{_mm(size[0])} x {_mm(size[1])}",
                      _fixed(100 * float(t.get("valid_fraction", math.nan)), 1), t.get("valid_px"),
-                     "yes" if t.get("reliable") else "no", t.get("reason") or ""))
+                     "yes" if t.get("reliable") else "no", t.get("reason") or "",
+                     t.get("calibrated_depths") or "-"))
     targets = Table(("target", "depth (mm)", "+- (mm, 95 %)", "range (mm)", "size (mm)",
-                     "valid (%)", "valid px", "reliable", "reason"), tuple(rows))
+                     "valid (%)", "valid px", "reliable", "reason", "calibrated depths"),
+                    tuple(rows))
     timing = {k: float(v) for k, v in doc["timing_ms"].items()}
     stages = [k for k in timing if k != "total"]
     timing_table = Table(("stage", "ms"), tuple((k, timing[k]) for k in stages + (
