@@ -2,6 +2,7 @@
 reported and the rest read; CSV and JSON Lines out, whole or not at all."""
 
 import csv
+import dataclasses
 import json
 import math
 
@@ -160,7 +161,8 @@ def _point(z):
 
 
 def test_results_files_are_written_whole(tmp_path):
-    m = LengthMeasurement(ends=(_point(1.0), _point(1.2)), length_m=0.2,
+    far = dataclasses.replace(_point(1.2), calibrated_depths="farther")
+    m = LengthMeasurement(ends=(_point(1.0), far), length_m=0.2,
                           length_uncertainty_m=0.003, uncertainty_confidence=0.95,
                           direction_deg=90.0, checks=Checks.of(["precision", "direction"]),
                           label="a,b")
@@ -171,6 +173,9 @@ def test_results_files_are_written_whole(tmp_path):
     assert rec["frame"] == "3" and rec["label"] == "a,b" and rec["accepted"] == "false"
     assert rec["reasons"] == "precision; direction" and float(rec["to_z_m"]) == 1.2
     assert rec["from_epipolar_residual_px"] == ""
+    # Where the ends lie against the calibration's boards: last, empty when not known.
+    assert rows[0][-2:] == ["from_calibrated_depths", "to_calibrated_depths"]
+    assert rec["from_calibrated_depths"] == "" and rec["to_calibrated_depths"] == "farther"
     pts = write_points_csv(tmp_path / "points.csv", [(0, None, _point(1.0))])
     assert tuple(next(csv.reader(pts.open()))) == POINT_CSV_COLUMNS
     jl = write_jsonl(tmp_path / "x.jsonl", [{"a": 1}, {"b": None}])

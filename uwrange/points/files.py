@@ -557,12 +557,14 @@ def _cell(value) -> str:
 
 _END = ("u", "v", "right_u", "right_v", "right_found", "x_m", "y_m", "z_m", "range_m",
         "miss_m", "match_score", "ambiguity", "epipolar_residual_px", "uncertainty_m")
-#: Columns of :func:`write_points_csv`.
-POINT_CSV_COLUMNS = ("frame", "label", *_END, "accepted", "reasons")
-#: Columns of :func:`write_lengths_csv`.
+#: Columns of :func:`write_points_csv` (added columns go at the end: scripts read by name or
+#: by position).
+POINT_CSV_COLUMNS = ("frame", "label", *_END, "accepted", "reasons", "calibrated_depths")
+#: Columns of :func:`write_lengths_csv` (the same rule).
 LENGTH_CSV_COLUMNS = ("frame", "label", "length_m", "length_uncertainty_m", "direction_deg",
                       "accepted", "reasons", *(f"from_{c}" for c in _END),
-                      *(f"to_{c}" for c in _END))
+                      *(f"to_{c}" for c in _END), "from_calibrated_depths",
+                      "to_calibrated_depths")
 
 
 def _end_cells(p: PointMeasurement) -> list[str]:
@@ -586,7 +588,9 @@ def write_lengths_csv(path: str | os.PathLike,
     """One row per length (:data:`LENGTH_CSV_COLUMNS`), ``(frame, length)`` pairs; atomic."""
     rows = [[str(frame), _cell(m.label), _cell(m.length_m), _cell(m.length_uncertainty_m),
              _cell(m.direction_deg), _cell(m.checks.accepted), "; ".join(m.checks.reasons),
-             *_end_cells(m.ends[0]), *_end_cells(m.ends[1])] for frame, m in results]
+             *_end_cells(m.ends[0]), *_end_cells(m.ends[1]),
+             _cell(m.ends[0].calibrated_depths), _cell(m.ends[1].calibrated_depths)]
+            for frame, m in results]
     return _write_csv(path, LENGTH_CSV_COLUMNS, rows)
 
 
@@ -594,7 +598,8 @@ def write_points_csv(path: str | os.PathLike,
                      results: list[tuple[int, str | None, PointMeasurement]]) -> Path:
     """One row per point (:data:`POINT_CSV_COLUMNS`), ``(frame, label, point)``; atomic."""
     rows = [[str(frame), _cell(label), *_end_cells(p), _cell(p.checks.accepted),
-             "; ".join(p.checks.reasons)] for frame, label, p in results]
+             "; ".join(p.checks.reasons), _cell(p.calibrated_depths)]
+            for frame, label, p in results]
     return _write_csv(path, POINT_CSV_COLUMNS, rows)
 
 
