@@ -171,6 +171,9 @@ def test_writer_files(seq, reference, tmp_path):
     with open(tmp_path / "o" / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == list(CSV_COLUMNS) and len(rows) == N
+    # Every row has every column (DictReader puts extra cells under None, missing ones as None).
+    assert all(None not in row and None not in row.values() for row in rows)
+    assert {row["calibrated_depths"] for row in rows} <= {"", "inside", "nearer", "farther"}
     assert float(rows[2]["depth_m"]) == pytest.approx(reference[2].targets[0]["depth_m"], rel=1e-5)
     png = cv2.imread(str(tmp_path / "o" / "range.png"))
     assert png is not None and png.shape == (600, 1200, 3)
@@ -411,3 +414,15 @@ def test_read_ahead_stops_its_thread_when_the_stream_ends_early():
     assert [next(stream) for _ in range(3)] == [0, 1, 2]
     stream.close()
     assert not any(t.name == "uwrange-read-ahead" and t.is_alive() for t in threading.enumerate())
+
+
+def test_a_failed_pair_has_a_full_csv_row():
+    """A pair that could not be measured still fills every column (empty where unknown)."""
+    from uwrange.errors import ImageError
+    from uwrange.pipeline.sequence_outputs import _rows
+    from uwrange.pipeline.workers import SequenceResult
+
+    (row,) = _rows(SequenceResult(7, None, "l.png", "r.png", error=ImageError("frame 7: bad")))
+    assert len(row) == len(CSV_COLUMNS)
+    rec = dict(zip(CSV_COLUMNS, row))
+    assert rec["frame"] == "7" and rec["error"] == "frame 7: bad" and rec["calibrated_depths"] == ""

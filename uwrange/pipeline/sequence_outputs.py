@@ -28,11 +28,12 @@ from uwrange.pipeline.workers import SequenceResult
 __all__ = ["CSV_COLUMNS", "SequenceWriter", "frame_document", "write_range_plot"]
 
 #: Columns of ``results.csv`` (one row per pair and target; a pair without a target, or one
-#: that failed, has one row with the target columns empty).
+#: that failed, has one row with the target columns empty). Added columns go at the end.
 CSV_COLUMNS = ("frame", "time_s", "left", "right", "target", "depth_m", "depth_smoothed_m",
                "track", "range_m", "uncertainty_m", "centroid_x_m", "centroid_y_m",
                "centroid_z_m", "size_w_m", "size_h_m", "valid_fraction", "reliable", "reason",
-               "rectify_ms", "segment_ms", "match_ms", "range_ms", "total_ms", "error")
+               "rectify_ms", "segment_ms", "match_ms", "range_ms", "total_ms", "error",
+               "calibrated_depths")
 
 
 def frame_document(r: SequenceResult) -> dict[str, Any]:
@@ -52,11 +53,11 @@ def _num(v: Any) -> str:
 def _rows(r: SequenceResult) -> list[list[str]]:
     head = [str(r.frame), _num(r.time_s), r.left, r.right]
     if r.document is None or not r.document["targets"]:
-        tail = [""] * (len(CSV_COLUMNS) - len(head) - 6)
+        tail = [""] * (len(CSV_COLUMNS) - len(head) - 7)
         timing = r.document["timing_ms"] if r.document else {}
         return [head + tail + [_num(timing.get(k)) for k in ("rectify", "segment", "match",
                                                               "range", "total")]
-                + ["" if r.error is None else str(r.error)]]
+                + ["" if r.error is None else str(r.error), ""]]
     timing = r.document["timing_ms"]
     rows = []
     for t in r.document["targets"]:
@@ -68,7 +69,7 @@ def _rows(r: SequenceResult) -> list[list[str]]:
             _num(c[0]), _num(c[1]), _num(c[2]), _num(size[0]), _num(size[1]),
             _num(t["valid_fraction"]), str(bool(t["reliable"])).lower(), t.get("reason") or "",
             *(_num(timing.get(k)) for k in ("rectify", "segment", "match", "range", "total")),
-            ""])
+            "", t.get("calibrated_depths") or ""])
     return rows
 
 
