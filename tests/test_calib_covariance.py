@@ -153,7 +153,9 @@ def test_an_in_water_pinhole_splits_its_residual_into_a_common_and_an_own_part()
     assert rms > 0
     left, right = _raw_pixels()
     sizes = {}
-    for calib in (air, dataclasses.replace(air, refraction_model="watercal", medium="water")):
+    # Without the boards' depths: the part that grows at near range is the next test's.
+    for calib in (air, dataclasses.replace(air, refraction_model="watercal", medium="water",
+                                           board_depth_m=None)):
         tri = PointTriangulator(calib)
         rl, rr = tri.rectify(left, "left"), tri.rectify(right, "right")
         xyz, _ = tri.from_rectified(rl, rr)
@@ -174,3 +176,31 @@ def test_an_in_water_pinhole_splits_its_residual_into_a_common_and_an_own_part()
         assert own_air == 0
         assert bias_w == pytest.approx(WATERCAL_COMMON_PER_RMS * bias_air, rel=1e-9)
         assert own_w == pytest.approx(WATERCAL_OWN_PER_RMS * bias_air, rel=1e-9)
+
+
+def test_an_in_water_pinholes_own_part_grows_nearer_than_its_boards():
+    """With the boards' depths in the file, a point nearer than their middle depth Z_b (the
+    harmonic mean of the nearest and farthest) gets an own part Z_b / Z times larger; at or
+    beyond Z_b, or without the depths, it is unchanged (precision.near_range_factor)."""
+    from uwrange.points.precision import near_range_factor, point_precision
+
+    air = calibrate_views(synthetic_views(0.2, seed=4, n_views=8), prune_k=None).calibration
+    water = dataclasses.replace(air, refraction_model="watercal", medium="water")
+    left, right = _raw_pixels()
+    own = {}
+    for name, depths in (("none", None), ("far boards", (3.0 * 2, 3.0 * 2)),
+                         ("near boards", (0.01, 0.01))):
+        calib = dataclasses.replace(water, board_depth_m=depths)
+        tri = PointTriangulator(calib)
+        rl, rr = tri.rectify(left, "left"), tri.rectify(right, "right")
+        xyz, _ = tri.from_rectified(rl, rr)
+        precs = point_precision(tri, left, rl, right, rr, xyz, np.zeros(2, bool),
+                                np.zeros((2, 2, 2)), 0.0)
+        own[name] = [float(np.linalg.norm(p.own_dir_m)) for p in precs]
+        z = xyz[:, 2]
+    assert own["near boards"] == pytest.approx(own["none"], rel=1e-12)   # the points lie beyond
+    assert own["far boards"] == pytest.approx([o * 6.0 / zi for o, zi in zip(own["none"], z)],
+                                              rel=1e-9)
+    assert near_range_factor(0.5, (0.6, 1.2)) == pytest.approx(0.8 / 0.5)
+    assert near_range_factor(1.0, (0.6, 1.2)) == 1.0
+    assert near_range_factor(0.5, None) == 1.0 and near_range_factor(float("nan"), (0.6, 1.2)) == 1.0

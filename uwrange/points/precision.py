@@ -37,7 +37,12 @@ A point :math:`X = F(\\mathbf{p}_l, \\mathbf{p}_r)` of its two rectified pixels
   :math:`\\sigma_b = k_b r`, and partly their own, :math:`\\sigma_e = k_e r`, independent
   between the ends (:data:`WATERCAL_COMMON_PER_RMS`, :data:`WATERCAL_OWN_PER_RMS`). The common
   part scales a length; the own parts reach it through each end's line of sight, so they
-  grow with the length's angle to the image plane, as the measured errors do.
+  grow with the length's angle to the image plane, as the measured errors do. Nearer than
+  the boards' middle depth :math:`Z_b` (the harmonic mean of the nearest and farthest, where
+  the file records them: :attr:`~uwrange.calib.model.StereoCalibration.board_depth_m`) the own
+  part grows as :math:`\\sigma_e = k_e r \\, Z_b / Z`: the rays of a flat port miss a single
+  viewpoint by a fixed offset, whose image grows as 1/Z, and the pinhole absorbed it at the
+  boards' depths only (:func:`near_range_factor`).
 
 A length :math:`L = |X_1 - X_2|` with :math:`g = (X_1 - X_2) / L`: the ends' localisation is
 independent, the systematic terms are common to both ends (an offset moves both alike and
@@ -73,8 +78,8 @@ from uwrange.calib.uncertainty import (
 from uwrange.points.triangulate import PointTriangulator
 
 __all__ = ["PointPrecision", "point_precision", "length_sigma_m", "half_width_m",
-           "has_covariance", "UNCERTAINTY_FROM_COVARIANCE", "UNCERTAINTY_FROM_ERROR_MODEL",
-           "WATERCAL_COMMON_PER_RMS", "WATERCAL_OWN_PER_RMS"]
+           "has_covariance", "near_range_factor", "UNCERTAINTY_FROM_COVARIANCE",
+           "UNCERTAINTY_FROM_ERROR_MODEL", "WATERCAL_COMMON_PER_RMS", "WATERCAL_OWN_PER_RMS"]
 
 #: ``uncertainty_basis`` of a result whose calibration file carries its covariance.
 UNCERTAINTY_FROM_COVARIANCE = "calibration covariance"
@@ -223,12 +228,29 @@ def point_precision(tri: PointTriangulator, raw_left: np.ndarray, rect_left: np.
             loc = jl[i] @ sl @ jl[i].T + jr[i] @ sr @ jr[i].T
         bias = -jr[i][:, 0] * bias_px             # a right pixel moved by +1 is d - 1
         own = -jr[i][:, 0] * own_px
+        if own_px and calib.refraction_model == "watercal":
+            own = own * near_range_factor(float(xyz_m[i][2]), calib.board_depth_m)
         x = xyz_m[i]
         cal = cal_jac[i] @ cov_theta @ cal_jac[i].T if cal_jac.shape[2] else np.zeros((3, 3))
         cov = loc + np.outer(bias, bias) + np.outer(own, own) + scale_rel ** 2 * np.outer(x, x) \
             + model.offset_m ** 2 * np.outer(ez, ez) + cal
         out.append(PointPrecision(cov, loc, bias, cal_jac[i], scale_rel, model.offset_m, own))
     return out
+
+
+def near_range_factor(depth_m: float, board_depth_m: tuple[float, float] | None) -> float:
+    """How much an in-water pinhole's own disparity error grows at a depth nearer than its
+    boards' middle depth: :math:`\\max(1, Z_b / Z)`, :math:`Z_b = 2 / (1 / Z_{near} + 1 /
+    Z_{far})` (see the module); 1 when the file does not record the boards' depths.
+
+    Measured (docs/lengths-accuracy.md, thirteenth round): with both ends given, the 0.5 m
+    lengths of six held-out rendered sets were covered 60-67 % without it and 80-90 % with it,
+    the 1-5 m lengths unchanged.
+    """
+    if board_depth_m is None or not depth_m > 0:
+        return 1.0
+    near, far = board_depth_m
+    return max(1.0, 2.0 / (1.0 / near + 1.0 / far) / depth_m)
 
 
 def has_covariance(calib: StereoCalibration) -> bool:
