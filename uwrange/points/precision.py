@@ -243,9 +243,8 @@ def near_range_factor(depth_m: float, board_depth_m: tuple[float, float] | None)
     boards' middle depth: :math:`\\max(1, Z_b / Z)`, :math:`Z_b = 2 / (1 / Z_{near} + 1 /
     Z_{far})` (see the module); 1 when the file does not record the boards' depths.
 
-    Measured (docs/lengths-accuracy.md, thirteenth round): with both ends given, the 0.5 m
-    lengths of six held-out rendered sets were covered 60-67 % without it and 80-90 % with it,
-    the 1-5 m lengths unchanged.
+    What it changes, measured on held-out rendered lengths: docs/lengths-accuracy.md
+    (thirteenth round).
     """
     if board_depth_m is None or not depth_m > 0:
         return 1.0
