@@ -220,8 +220,8 @@ def exact_interval_ratio(half_widths, *, draws: int = EXACT_INTERVAL_DRAWS,
                          seed: int = EXACT_INTERVAL_SEED) -> dict[str, float]:
     """The half-width / median error an exact 95 % interval would show on these lengths.
 
-    The issue's width target compares the median half-width with the median |error| over
-    lengths at 0.5-5 m, whose half-widths differ by 7-11x. If each error were exactly normal
+    A width target of the form "median half-width <= k x median |error|" compares two
+    medians over lengths at 0.5-5 m, whose half-widths differ several-fold. If each error were exactly normal
     with its own interval's sigma, :math:`e_i = \\sigma_i z_i`, :math:`\\sigma_i = h_i / 1.96`,
     :math:`z_i \\sim N(0, 1)`, the ratio would be
 

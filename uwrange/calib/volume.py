@@ -5,9 +5,8 @@ A calibration is fitted to board corners at the depths its views held; between t
 is what the views support, beyond them it is extrapolated. For a model that represents the
 flat port exactly (``raytrace``) little changes there. For a pinhole calibrated in water
 (``watercal``) the port's refraction is absorbed into the lens at the boards' depths only
-(docs/optics.md §6.1): lengths measured from exact corners with boards at 0.45-1.0 m come out
-+0.07 % long at 2 m and +0.26 % at 5 m, half that with boards out to 2 m
-(docs/lengths-accuracy.md, thirteenth round). Field practice states the same rule as "measure
+(docs/optics.md §6.1), and its lengths drift with distance outside them (measured:
+docs/lengths-accuracy.md, thirteenth round). Field practice states the same rule as "measure
 inside the calibration volume" (SeaGIS CAL and EventMeasure; Shortis, "Calibration
 techniques for accurate measurements by underwater camera systems", Sensors 15, 2015).
 
@@ -29,7 +28,8 @@ import numpy as np
 
 from uwrange.errors import InputError
 
-__all__ = ["board_depth_line", "board_depth_range_m", "depth_position", "INSIDE", "NEARER", "FARTHER"]
+__all__ = ["board_depth_line", "board_depth_range_m", "depth_position", "INSIDE", "NEARER",
+           "FARTHER"]
 
 #: :func:`depth_position`'s answers.
 INSIDE, NEARER, FARTHER = "inside", "nearer", "farther"

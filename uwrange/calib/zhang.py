@@ -615,16 +615,14 @@ def calibrate_views(views: StereoViews, *, distortion_model: str = "standard",
     epi_rms, epi_max = epipolar_error_px(list(current.left_px), list(current.right_px), calib)
     # The parameters' covariance goes into the file: the points' and lengths' intervals
     # propagate it (uwrange.points.precision) instead of a rule-of-thumb scale error.
+    objects = [current.object_points(k, np.float64) for k in range(len(current.names))]
     cov, n_lens, _ = stereo_covariance(
-        calib, [current.object_points(k, np.float64) for k in range(len(current.names))],
-        list(current.left_px), list(current.right_px), list(rvecs), list(tvecs),
+        calib, objects, list(current.left_px), list(current.right_px), list(rvecs), list(tvecs),
         cluster_robust=True)
     names, block = stereo_parameter_block(cov, n_lens)
     calib = calib.replace(epipolar_error_px=epi_rms, parameter_names=names,
                           parameter_covariance=block,
-                          board_depth_m=board_depth_range_m(
-                              [current.object_points(k, np.float64)
-                               for k in range(len(current.names))], rvecs, tvecs))
+                          board_depth_m=board_depth_range_m(objects, rvecs, tvecs))
     cov_l = coverage(list(current.left_px), current.image_size)
     cov_r = coverage(list(current.right_px), current.image_size)
     warnings = list(views.warnings)
