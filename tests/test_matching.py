@@ -19,6 +19,7 @@ from uwrange.stereo.matching import (
     compute_disparity,
     create_matcher,
     disparity_search_range,
+    estimate_disparity_noise_from_roughness_px,
     estimate_disparity_noise_px,
     estimate_disparity_range,
     fixed_point_to_px,
@@ -257,6 +258,34 @@ def test_noise_estimate_recovers_known_sigma():
         estimate_disparity_noise_px(diff, mask[:5])
     with pytest.raises(InputError, match="difference map"):
         estimate_disparity_noise_px(np.zeros(5))
+
+
+def test_roughness_noise_recovers_known_sigma_on_a_slanted_plane():
+    # d = plane + N(0, sigma^2): the second difference d(x+l) - 2 d(x) + d(x-l) removes the
+    # plane and has variance 6 sigma^2, so 1.4826 MAD / sqrt(6) is sigma (|e| <= 2 px keeps
+    # 99.4 % of them at sigma_e = 0.73 px; the ~20 000 differences are good to about 2 %).
+    rng = np.random.default_rng(5)
+    sigma = 0.3
+    yy, xx = np.mgrid[0:240, 0:320]
+    disp = (30 + 0.05 * xx + 0.02 * yy + rng.normal(0, sigma, xx.shape)).astype(np.float32)
+    mask = ((xx - 160) / 120.0) ** 2 + ((yy - 120) / 90.0) ** 2 <= 1
+    est = estimate_disparity_noise_from_roughness_px(disp, mask, lag_px=5, floor_px=0.0)
+    assert est == pytest.approx(sigma, rel=0.05)
+    # The caller's box (cv2.boundingRect of the mask) gives the same number without the pass.
+    box = tuple(int(v) for v in cv2.boundingRect(mask.astype(np.uint8)))
+    assert estimate_disparity_noise_from_roughness_px(disp, mask, lag_px=5, floor_px=0.0,
+                                                      bbox=box) == est
+    # A noiseless plane reads the sub-pixel floor; an empty mask or too few pixels, NaN.
+    plane = (30 + 0.05 * xx + 0.02 * yy).astype(np.float32)
+    assert estimate_disparity_noise_from_roughness_px(plane, mask) == SUBPIXEL_FLOOR_PX
+    assert math.isnan(estimate_disparity_noise_from_roughness_px(disp, np.zeros_like(mask)))
+    small = np.zeros_like(mask)
+    small[100:103, 100:108] = True  # narrower and lower than 2 lags: no difference at all
+    assert math.isnan(estimate_disparity_noise_from_roughness_px(disp, small))
+    with pytest.raises(InputError, match="same shape"):
+        estimate_disparity_noise_from_roughness_px(disp, mask[:10])
+    with pytest.raises(InputError, match="lag_px >= 1"):
+        estimate_disparity_noise_from_roughness_px(disp, mask, lag_px=0)
 
 
 def test_noise_estimate_tracks_true_error(pair):

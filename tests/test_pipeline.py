@@ -294,3 +294,32 @@ def test_a_forked_process_gets_its_own_side_thread(monkeypatch):
     assert run.side_thread() is here
     monkeypatch.setattr(run.os, "getpid", lambda: -1)
     assert run.side_thread() is not here
+
+
+@pytest.mark.parametrize("size_wh", [(1280, 960), (1920, 1080), (1279, 957), (642, 481)])
+def test_a_blob_s_box_and_area_read_near_it_are_those_of_the_whole_frame(size_wh):
+    # The box and the area are read only where the bilinear upsampling can reach (one coarse
+    # pixel around the blob's coarse box): they must equal cv2.boundingRect and the count of
+    # the whole full-resolution mask, for single pixels, ragged blobs and blobs at the edges,
+    # also where the image is not a whole number of coarse pixels.
+    from uwrange.pipeline.acquire import _upsample_blob, blob_at_full_resolution
+
+    rng = np.random.default_rng(size_wh[0])
+    ws, hs = size_wh[0] // 4, size_wh[1] // 4
+    for trial in range(120):
+        small = np.zeros((hs, ws), bool)
+        x0, y0 = int(rng.integers(0, ws)), int(rng.integers(0, hs))
+        if trial % 3 == 0:
+            small[y0, x0] = True
+        else:
+            x1, y1 = min(ws, x0 + int(rng.integers(1, 30))), min(hs, y0 + int(rng.integers(1, 30)))
+            small[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0)) > (0.6 if trial % 3 == 2 else 0)
+        if trial % 10 == 0:
+            small[:, -1] = True  # along the right and bottom edges
+            small[-1, :] = True
+        full, bbox, area = blob_at_full_resolution(small, size_wh)
+        whole = _upsample_blob(small, size_wh)
+        assert np.array_equal(full, whole)
+        assert bbox == tuple(cv2.boundingRect(whole.astype(np.uint8)))
+        assert area == int(np.count_nonzero(whole))
+    assert blob_at_full_resolution(np.zeros((hs, ws), bool), size_wh)[1:] == ((0, 0, 0, 0), 0)

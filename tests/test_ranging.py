@@ -149,6 +149,19 @@ def test_measure_target_on_plane_hand_values():
     assert as_dict["centroid_m"] == list(m.centroid_m) and as_dict["bbox"] == [100, 60, 100, 80]
 
 
+def test_measure_target_with_the_callers_box_is_the_same_measurement():
+    # A pipeline passes each target's box (cv2.boundingRect of its mask) to skip a pass over
+    # the whole mask: every statistic must be the one computed without it.
+    disp, mask = _plane()
+    rng = np.random.default_rng(3)
+    disp = disp + rng.normal(0, 0.05, disp.shape).astype(disp.dtype)
+    box = tuple(int(v) for v in cv2.boundingRect(mask.astype(np.uint8)))
+    plain = measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.2, depth_gate_m=(1, 3))
+    boxed = measure_target(disp, mask, GEOMETRY, disparity_noise_px=0.2, depth_gate_m=(1, 3),
+                           bbox=box)
+    assert boxed.to_dict() == plain.to_dict() and boxed.bbox == (100, 60, 100, 80)
+
+
 def test_measure_target_median_and_gate_reject_background():
     disp, mask = _plane()
     disp[60:68, 100:200] = 4.0  # 10 % of the mask sees the background at 20 m

@@ -30,8 +30,8 @@ from uwrange.timing import StageTimer
 if TYPE_CHECKING:
     from uwrange.pipeline.run import Pipeline
 
-__all__ = ["COARSE_SCALE", "CoarseView", "Targets", "acquire_targets", "check_by_geometry",
-           "reduce_image", "seed_targets", "user_mask"]
+__all__ = ["COARSE_SCALE", "CoarseView", "Targets", "acquire_targets", "blob_at_full_resolution",
+           "check_by_geometry", "reduce_image", "seed_targets", "user_mask"]
 
 #: Reduction of the coarse rectified pair (the segmenter's input on the windowed plan, the
 #: coarse disparity pass, the rectification check).
@@ -134,6 +134,49 @@ def _upsample_blob(mask_small: np.ndarray, size_wh: tuple[int, int]) -> np.ndarr
     return cv2.resize(mask_small.astype(np.uint8) * 255, size_wh, interpolation=cv2.INTER_LINEAR) >= 128
 
 
+def blob_at_full_resolution(mask_small: np.ndarray, size_wh: tuple[int, int]
+                            ) -> tuple[np.ndarray, tuple[int, int, int, int], int]:
+    """A 1/4-size blob at full resolution, with its bounding box and its area.
+
+    Parameters
+    ----------
+    mask_small : ndarray
+        The blob, (h, w) bool.
+    size_wh : tuple of int
+        The full-resolution ``(W, H)``.
+
+    Returns
+    -------
+    mask : ndarray
+        (H, W) bool (:func:`_upsample_blob`).
+    bbox : tuple of int
+        ``(x, y, w, h)``, as ``cv2.boundingRect`` of ``mask`` gives it ((0, 0, 0, 0) when
+        empty).
+    area_px : int
+        Its pixels.
+
+    Notes
+    -----
+    A bilinear upsampling by :math:`f = W / w` reads, for the full pixel :math:`x`, the two
+    coarse pixels around :math:`(x + 1/2) / f - 1/2`, so a blob whose coarse box spans
+    columns :math:`b_0 \ldots b_1 - 1` can set only full columns in
+    :math:`[(b_0 - 1) f, (b_1 + 1) f)` (rows alike). The box and area are read there, not by
+    three passes over the whole frame (docs/benchmarks.md, twelfth round).
+    """
+    full = _upsample_blob(mask_small, size_wh)
+    bx, by, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask_small, dtype=bool).view(np.uint8))
+    if bw == 0:
+        return full, (0, 0, 0, 0), 0
+    (w, h), (hs, ws) = size_wh, mask_small.shape
+    fx, fy = w / ws, h / hs
+    x0, y0 = max(0, math.floor((bx - 1) * fx)), max(0, math.floor((by - 1) * fy))
+    x1, y1 = min(w, math.ceil((bx + bw + 1) * fx)), min(h, math.ceil((by + bh + 1) * fy))
+    part = full[y0:y1, x0:x1]
+    x, y, pw, ph = cv2.boundingRect(part.view(np.uint8))
+    bbox = (x + x0, y + y0, pw, ph) if pw else (0, 0, 0, 0)
+    return full, bbox, int(np.count_nonzero(part))
+
+
 def user_mask(pipeline: Pipeline, source: TargetSource) -> np.ndarray:
     """A user's mask or box (raw left frame) in the rectified left frame, (H, W) bool.
 
@@ -178,11 +221,10 @@ def _model_blobs_small(pipeline: Pipeline, small_left: np.ndarray) -> Targets:
     blobs = split_targets(tm.mask, min_area_px=1) if tm.mask.any() else []
     targets, small, confidences = [], [], []
     for b in blobs:
-        full = _upsample_blob(b.mask, size)
-        if not full.any():
+        full, bbox, area = blob_at_full_resolution(b.mask, size)
+        if not area:
             continue
-        x, y, bw, bh = cv2.boundingRect(full.astype(np.uint8))
-        targets.append(Target(len(targets) + 1, full, (x, y, bw, bh), int(full.sum())))
+        targets.append(Target(len(targets) + 1, full, bbox, area))
         small.append(b.mask)
         confidences.append(float(tm.probability[b.mask].mean()))
     return Targets(targets, small, confidences=confidences)
@@ -276,12 +318,11 @@ def seed_targets(pipeline: Pipeline, source: TargetSource, view: CoarseView,
         d = coarse_disparity(small_gl, small_gr, pipeline.matcher, s)
     with timer.stage("segment"):
         region = disparity_region(d, small_gl, seed, block_px=coarse.block_size)
-        full = _upsample_blob(region.mask, (w, h))
-        bbox = cv2.boundingRect(full.astype(np.uint8))
+        full, bbox, area = blob_at_full_resolution(region.mask, (w, h))
     record.update(route="disparity region", region_coarse_px=int(region.mask.sum()),
                   coarse_seed_px=list(region.seed_px),
                   coarse_disparity_px=round(region.disparity_px, 3))
-    return Targets([Target(1, full, bbox, int(full.sum()))], [region.mask], target_at=record)
+    return Targets([Target(1, full, bbox, area)], [region.mask], target_at=record)
 
 
 def check_by_geometry(pipeline: Pipeline, found: Targets, view: CoarseView,

@@ -357,7 +357,7 @@ class Pipeline:
             # The targets' lengths on the side thread while their depths are ranged here.
             lengths_job = side_thread().submit(
                 lambda: [self._target_length(match, m) for m in found.masks])
-            measured = self.range_targets(match, found.masks)
+            measured = self.range_targets(match, found.masks, [t.bbox for t in found.targets])
             point = None if point_rect is None else self._range_point(match, point_rect)
             lengths = lengths_job.result()
         measured = flag_ambiguous(measured, fractions)
@@ -609,25 +609,31 @@ class Pipeline:
         for m in masks:
             refine_target(gray_l, gray_r, match.disparity_px, m)
 
-    def _noise_px(self, match: StereoMatch, mask: np.ndarray | None) -> float:
+    def _noise_px(self, match: StereoMatch, mask: np.ndarray | None,
+                  bbox: tuple[int, int, int, int] | None = None) -> float:
         """The disparity noise: from the left-right disagreement where the match has a mirrored
-        pass, else from the disparities' roughness at the block's lag."""
+        pass, else from the disparities' roughness at the block's lag (``bbox``: the mask's,
+        when known)."""
         if match.lr_difference_px is not None:
             return estimate_disparity_noise_px(match.lr_difference_px, mask)
         return estimate_disparity_noise_from_roughness_px(match.disparity_px, mask,
-                                                          lag_px=self.matcher.block_size)
+                                                          lag_px=self.matcher.block_size,
+                                                          bbox=bbox)
 
-    def range_targets(self, match: StereoMatch, masks: list[np.ndarray]) -> list[TargetMeasurement]:
-        """Stage 7: range each target mask, depth-gated to the working range."""
+    def range_targets(self, match: StereoMatch, masks: list[np.ndarray],
+                      boxes: list[tuple[int, int, int, int]] | None = None
+                      ) -> list[TargetMeasurement]:
+        """Stage 7: range each target mask, depth-gated to the working range (``boxes``: the
+        masks' bounding boxes as ``cv2.boundingRect`` gives them, when known)."""
         gate = (self.config.min_distance_m, self.config.max_distance_m)
         # Without the re-fit the disparities come in SGBM's 1/16 px steps: the median of the
         # depths as intervals, not points (stereo/ranging.interval_median).
         step = None if self.subpixel else DISPARITY_STEP_PX
         return [measure_target(match.disparity_px, m, self.geometry, depth_gate_m=gate,
-                               disparity_noise_px=self._noise_px(match, m),
+                               disparity_noise_px=self._noise_px(match, m, box),
                                error_model=self.error_model, triangulator=self.triangulator,
-                               disparity_step_px=step)
-                for m in masks]
+                               disparity_step_px=step, bbox=box)
+                for m, box in zip(masks, boxes or [None] * len(masks))]
 
     def _target_length(self, match: StereoMatch, mask: np.ndarray) -> TargetLength | None:
         """A target's length along its major axis and its width across it at the middle

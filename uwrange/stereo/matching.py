@@ -827,6 +827,9 @@ def estimate_disparity_noise_px(
         (:data:`LR_ERROR_SCALE`, measured).
     min_samples : int, optional
         Fewer usable differences give NaN (no estimate).
+    bbox : tuple of int, optional
+        The mask's bounding box ``(x, y, w, h)`` exactly as ``cv2.boundingRect`` gives it,
+        when the caller has it: saves a pass over the whole mask. None: computed here.
 
     Returns
     -------
@@ -886,6 +889,7 @@ def estimate_disparity_noise_from_roughness_px(
     floor_px: float = SUBPIXEL_FLOOR_PX,
     scale: float = ROUGHNESS_ERROR_SCALE,
     min_samples: int = 20,
+    bbox: tuple[int, int, int, int] | None = None,
 ) -> float:
     """Disparity noise (standard deviation, px) from the roughness of the target's disparities.
 
@@ -909,6 +913,9 @@ def estimate_disparity_noise_from_roughness_px(
         True error / roughness ratio :math:`k` (:data:`ROUGHNESS_ERROR_SCALE`).
     min_samples : int, optional
         Fewer usable differences give NaN (no estimate).
+    bbox : tuple of int, optional
+        The mask's bounding box ``(x, y, w, h)`` exactly as ``cv2.boundingRect`` gives it,
+        when the caller has it: saves a pass over the whole mask. None: computed here.
 
     Returns
     -------
@@ -936,7 +943,8 @@ def estimate_disparity_noise_from_roughness_px(
                          f"{disp.shape} and {target.shape}")
     if lag_px < 1:
         raise InputError(f"expected lag_px >= 1, got {lag_px}")
-    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(target).view(np.uint8))
+    x, y, w, h = (cv2.boundingRect(np.ascontiguousarray(target).view(np.uint8))
+                  if bbox is None else bbox)
     if w == 0:
         return math.nan
     box = (slice(y, y + h), slice(x, x + w))

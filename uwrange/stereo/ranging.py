@@ -397,6 +397,7 @@ def measure_target(
     error_model: DepthErrorModel | None = None,
     triangulator=None,
     disparity_step_px: float | None = None,
+    bbox: tuple[int, int, int, int] | None = None,
 ) -> TargetMeasurement:
     """Robust depth, range, position, size and uncertainty of one target.
 
@@ -436,6 +437,10 @@ def measure_target(
         With a step the depth is the median of the pixels' depths as intervals rather than
         points (:func:`interval_median`), so that it does not jump by a whole step when a
         few pixels change level (ignored with a ``triangulator``).
+    bbox : tuple of int, optional
+        The mask's bounding box ``(x, y, w, h)`` exactly as ``cv2.boundingRect`` gives it,
+        when the caller has it (a pipeline's targets carry theirs): saves a pass over the
+        whole mask. None: computed here.
 
     Returns
     -------
@@ -482,7 +487,7 @@ def measure_target(
     mask = _check_mask(disp_px, mask)
     if not (disparity_noise_px >= 0 or math.isnan(disparity_noise_px)):
         raise InputError(f"expected disparity_noise_px >= 0 or NaN, got {disparity_noise_px}")
-    bbox = tuple(int(v) for v in cv2.boundingRect(mask.view(np.uint8)))
+    bbox = tuple(int(v) for v in (cv2.boundingRect(mask.view(np.uint8)) if bbox is None else bbox))
     # Work inside the target's box only: the mask is usually a small part of the image.
     x0, y0, bw, bh = bbox
     box = (slice(y0, y0 + bh), slice(x0, x0 + bw))
