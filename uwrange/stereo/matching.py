@@ -827,9 +827,6 @@ def estimate_disparity_noise_px(
         (:data:`LR_ERROR_SCALE`, measured).
     min_samples : int, optional
         Fewer usable differences give NaN (no estimate).
-    bbox : tuple of int, optional
-        The mask's bounding box ``(x, y, w, h)`` exactly as ``cv2.boundingRect`` gives it,
-        when the caller has it: saves a pass over the whole mask. None: computed here.
 
     Returns
     -------
